@@ -1,0 +1,246 @@
+"""The `anklecam` command line. Every command takes --json and then prints one JSON object on stdout.
+Errors: exit status 2 and one line on stderr naming the problem; never a traceback.
+
+The GUI command is registered by app.launcher (core never imports Qt); see `anklecam gui --help`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from core import calibration_io, dlt, tables
+from core.errors import AnkleCamError, InputError
+from core.estimation import METHODS, fit_record, total_stiffness
+from core.frequency import frequency_check
+from core.pendulum import inertia_from_mass
+
+EXIT_ERROR = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, as for every other error
+        raise InputError(f"{self.prog}: {message} (see {self.prog} --help)")
+
+
+def jsonable(obj):
+    """NaN and infinity become null; numpy scalars and arrays become plain JSON."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def emit(result: dict, as_json: bool, text: str) -> None:
+    if as_json:
+        sys.stdout.write(json.dumps(jsonable(result)) + "\n")
+    else:
+        sys.stdout.write(text.rstrip("\n") + "\n")
+
+
+def positive(name: str, lo: float = 0.0, hi: float = math.inf) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not math.isfinite(v) or not (lo < v <= hi):
+            raise argparse.ArgumentTypeError(f"{name} must be in ({lo:g}, {hi:g}], got {text}")
+        return v
+    return parse
+
+
+MASS = positive("mass (kg)", 0.0, 400.0)
+HEIGHT_M = positive("h (m)", 0.0, 3.0)
+INERTIA = positive("inertia (kg m^2)", 0.0, 2000.0)
+
+
+# --- calibrate ---------------------------------------------------------------------------------------------
+
+
+def cmd_calibrate(args) -> int:
+    per_cam = [tables.read_calibration_points(p) for p in args.points]
+    fits = []
+    for (ids, X, x), path in zip(per_cam, args.points):
+        try:
+            fits.append(dlt.fit_dlt(X, x, distortion=args.distortion, ids=ids))
+        except AnkleCamError as exc:
+            raise type(exc)(f"{path}: {exc}") from exc
+    loo = None
+    if len(per_cam) >= 2:
+        loo = dlt.leave_one_out([p[1] for p in per_cam], [p[2] for p in per_cam], [p[0] for p in per_cam],
+                                distortion=args.distortion).as_dict()
+    cal = calibration_io.Calibration(cameras=[f.camera for f in fits], rms_px=[f.rms_px for f in fits],
+                                     n_points=[len(p[0]) for p in per_cam], loo=loo,
+                                     source="anklecam calibrate " + " ".join(str(p) for p in args.points))
+    doc = calibration_io.calibration_to_json(cal)
+    if args.out:
+        calibration_io.save_calibration(cal, args.out)
+        doc["out"] = str(args.out)
+    lines = [f"camera {i}: RMS {f.rms_px:.3f} px, centre {np.round(c['center'], 1).tolist()} mm"
+             for i, (f, c) in enumerate(zip(fits, doc["cameras"]))]
+    if loo:
+        lines.append(f"leave-one-out 3D error: mean {loo['mean']:.3f}, SD {loo['sd']:.3f}, max {loo['max']:.3f} "
+                     f"(n = {loo['n']}, world units)")
+    if args.out:
+        lines.append(f"saved {args.out}")
+    emit(doc, args.json, "\n".join(lines))
+    return 0
+
+
+# --- triangulate ---------------------------------------------------------------------------------------------
+
+
+def cmd_triangulate(args) -> int:
+    cal = calibration_io.load_calibration(args.calibration, image_origin=args.image_origin,
+                                          image_height=args.image_height)
+    if len(args.points2d) != len(cal.cameras):
+        raise InputError(f"the calibration has {len(cal.cameras)} cameras but {len(args.points2d)} --points2d "
+                         "files were given; give one per camera, in the calibration's order")
+    per_cam = [tables.read_image_points(p) for p in args.points2d]
+    ids = []
+    for cam_ids, _ in per_cam:
+        ids += [i for i in cam_ids if i not in ids]
+    obs = np.full((len(per_cam), len(ids), 2), np.nan)
+    for c, (cam_ids, x) in enumerate(per_cam):
+        where = {pid: j for j, pid in enumerate(cam_ids)}
+        for n, pid in enumerate(ids):
+            if pid in where:
+                obs[c, n] = x[where[pid]]
+    tri = dlt.triangulate(cal.cameras, obs)
+    points = []
+    for n, pid in enumerate(ids):
+        X = tri.points_3d[n]
+        r = tri.residuals_px[n]
+        seen = np.isfinite(r)
+        points.append({"point": pid, "X": X[0], "Y": X[1], "Z": X[2],
+                       "residual_px": float(np.sqrt(np.mean(r[seen] ** 2))) if seen.any() and np.isfinite(X[0])
+                       else None, "residuals_px": r.tolist(), "cameras": int(tri.n_cameras[n])})
+    text = "\n".join(f"{p['point']}: " + (f"{p['X']:.2f} {p['Y']:.2f} {p['Z']:.2f}  (residual "
+                                           f"{p['residual_px']:.2f} px)" if np.isfinite(p["X"]) else
+                                           f"not triangulated (seen by {p['cameras']} camera(s), need 2)")
+                     for p in points)
+    emit({"points": points}, args.json, text)
+    return 0
+
+
+# --- fit -------------------------------------------------------------------------------------------------
+
+
+def cmd_fit(args) -> int:
+    t, y, has_omega = tables.read_angle_record(args.angle_csv)
+    if args.measure == "theta+omega" and not has_omega:
+        raise InputError(f"{args.angle_csv} has no omega_rad_s column; use --measure theta")
+    if args.inertia is None and (args.mass is None or args.h_m is None):
+        raise InputError("give --inertia KGM2, or --mass KG with --h-m M (then I = m h^2)")
+    if (args.mass is None) != (args.h_m is None):
+        raise InputError("--mass and --h-m go together (k = k_s + m g h needs both)")
+    inertia = args.inertia if args.inertia is not None else inertia_from_mass(args.mass, args.h_m)
+    yy = y if args.measure == "theta+omega" else y[:, 0]
+    fit = fit_record(t, yy, inertia, method=args.method, measure=args.measure)
+    out = fit.as_dict()
+    lines = [f"b   = {fit.b:.2f} +- {fit.b_se:.2f} N m s/rad", f"k_s = {fit.k_s:.2f} +- {fit.k_s_se:.2f} N m/rad",
+             f"theta_f = {fit.theta_f:.4f} rad, zeta = {fit.zeta:.3f}, omega_n = {fit.omega_n:.3f} rad/s",
+             f"{fit.method} method, {fit.iterations} EKF passes, converged: {fit.converged}"]
+    if args.mass is not None:
+        stiff = total_stiffness(fit, args.mass, args.h_m)
+        fc = frequency_check(t, y[:, 0], mass_kg=args.mass, h_m=args.h_m, zeta=fit.zeta, inertia_kgm2=inertia,
+                             model_theta=fit.theta_est, model_omega_n=fit.omega_n)
+        out.update({"k": stiff.k, "k_se": stiff.k_se, "k_over_mgh": stiff.k_over_mgh, "k_freq": fc.k_freq,
+                    "k_freq_corrected": fc.k_freq_corrected, "freq_peak_hz": fc.peak_hz,
+                    "k_freq_reason": fc.reason or None})
+        lines.append(f"k   = {stiff.k:.1f} +- {stiff.k_se:.1f} N m/rad (k/mgh {stiff.k_over_mgh:.3f})")
+        lines.append(f"k_freq = {fc.k_freq:.1f}, corrected {fc.k_freq_corrected:.1f} N m/rad" if fc.available
+                     else f"k_freq: none ({fc.reason})")
+    for note in fit.notes:
+        lines.append(f"note: {note}")
+    emit(out, args.json, "\n".join(lines))
+    return 0
+
+
+# --- parser ----------------------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="anklecam", description="Ankle stiffness and damping from two webcams.")
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
+
+    p = sub.add_parser("calibrate", help="fit a DLT camera per points CSV (point,X,Y,Z,x,y) and the LOO error")
+    p.add_argument("--points", action="append", required=True, type=Path, metavar="CAM.csv",
+                   help="one CSV per camera, header point,X,Y,Z,x,y (mm, px); repeat per camera")
+    p.add_argument("--distortion", action="store_true", help="also fit radial distortion k1, k2")
+    p.add_argument("--out", type=Path, metavar="CAL.json", help="write the calibration file")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_calibrate)
+
+    p = sub.add_parser("triangulate", help="3D points from 2D points (point,x,y) in 2 or more cameras")
+    p.add_argument("--calibration", required=True, type=Path, metavar="CAL",
+                   help="AnkleCam calibration JSON or DLT coefficient CSV (11 rows x cameras)")
+    p.add_argument("--points2d", action="append", required=True, type=Path, metavar="CAM.csv")
+    p.add_argument("--image-origin", choices=calibration_io.IMAGE_ORIGINS, default="top-left",
+                   help="origin of a DLT CSV's image coordinates (DLTdv8 and Argus: bottom-left)")
+    p.add_argument("--image-height", type=positive("image height (px)", 0, 1e5),
+                   help="image height in px, needed to convert a bottom-left DLT CSV")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_triangulate)
+
+    p = sub.add_parser("fit", help="b and k_s from an angle record (t_s,theta_rad[,omega_rad_s])")
+    p.add_argument("angle_csv", type=Path, metavar="ANGLE.csv")
+    p.add_argument("--inertia", type=INERTIA, metavar="KGM2", help="I_h in kg m^2 (default m h^2)")
+    p.add_argument("--mass", type=MASS, metavar="KG")
+    p.add_argument("--h-m", type=HEIGHT_M, metavar="M", help="ankle to COG marker distance in m")
+    p.add_argument("--method", choices=METHODS, default="best")
+    p.add_argument("--measure", choices=("theta", "theta+omega"), default="theta")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_fit)
+    return parser
+
+
+def main(argv: list[str] | None = None, extra_commands: dict | None = None) -> int:
+    """Run the CLI. extra_commands: {name: (help, add_arguments(parser), handler(args) -> int)}, used by
+    app.launcher to add the GUI without core importing it."""
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        parser = build_parser()
+        if extra_commands:
+            sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+            for name, (help_text, add_args, handler) in extra_commands.items():
+                p = sub.add_parser(name, help=help_text)
+                add_args(p)
+                p.set_defaults(func=handler)
+        args = parser.parse_args(argv)
+        if getattr(args, "func", None) is None:
+            parser.print_help()
+            return 0
+        return int(args.func(args) or 0)
+    except AnkleCamError as exc:
+        sys.stderr.write(f"anklecam: error: {exc}\n")
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        sys.stderr.write("anklecam: interrupted\n")
+        return 130
+    except Exception as exc:  # the CLI promises one line, never a traceback
+        sys.stderr.write(f"anklecam: unexpected error ({type(exc).__name__}: {exc}); please report it\n")
+        return EXIT_ERROR
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,463 @@
+"""The 11-parameter DLT camera ("general linear camera", paper eq. 1-4), triangulation (eq. 5 as corrected
+in READING-NOTES) and the leave-one-out accuracy check of section II.D.
+
+Conventions: world points in millimetres (any consistent unit works; reports say mm), image points in pixels
+with the origin at the centre of the top-left pixel, x right, y down.
+
+    u = (L1 X + L2 Y + L3 Z + L4) / (L9 X + L10 Y + L11 Z + 1)
+    v = (L5 X + L6 Y + L7 Z + L8) / (L9 X + L10 Y + L11 Z + 1)
+
+Optional radial distortion (k1, k2) acts about the principal point on radii normalised by the focal length
+(as OpenCV's k1, k2): observed = p + (ideal - p) * (1 + k1 r^2 + k2 r^4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+
+from core.errors import CalibrationError
+
+MIN_POINTS = 6
+DEFAULT_MAX_RMS_PX = 25.0
+
+
+@dataclass(frozen=True)
+class Decomposition:
+    """C = K R [I | -D] (eq. 1-2). K: (3, 3) with K[2, 2] = 1 (pixels); R: (3, 3) rotation world->camera;
+    center: (3,) camera centre D in world units (mm)."""
+
+    K: np.ndarray
+    R: np.ndarray
+    center: np.ndarray
+
+    @property
+    def focal_px(self) -> tuple[float, float]:
+        return float(self.K[0, 0]), float(self.K[1, 1])
+
+    @property
+    def principal_point_px(self) -> tuple[float, float]:
+        return float(self.K[0, 2]), float(self.K[1, 2])
+
+
+@dataclass(frozen=True)
+class DltCamera:
+    """One calibrated camera.
+
+    dlt: (11,) float, the coefficients L1..L11 (L12 = 1).
+    image_size: (width, height) in pixels, or None when unknown.
+    k1, k2: radial distortion (0 = the paper's pure DLT).
+    """
+
+    dlt: np.ndarray
+    image_size: tuple[int, int] | None = None
+    k1: float = 0.0
+    k2: float = 0.0
+
+    def __post_init__(self) -> None:
+        dlt = np.asarray(self.dlt, dtype=float).reshape(-1)
+        if dlt.shape != (11,):
+            raise CalibrationError(f"a DLT camera needs 11 coefficients, got {dlt.size}")
+        if not np.all(np.isfinite(dlt)):
+            raise CalibrationError("the DLT coefficients hold NaN or infinity; recalibrate the camera")
+        object.__setattr__(self, "dlt", dlt)
+
+    @property
+    def has_distortion(self) -> bool:
+        return self.k1 != 0.0 or self.k2 != 0.0
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """(3, 4) projection matrix with P[2, 3] = 1."""
+        return np.append(self.dlt, 1.0).reshape(3, 4)
+
+    def decompose(self) -> Decomposition:
+        return decompose_projection(self.matrix)
+
+    def project_ideal(self, points_3d: np.ndarray) -> np.ndarray:
+        """points_3d: (N, 3) world -> (N, 2) undistorted pixels (NaN rows stay NaN)."""
+        return _project_dlt(self.dlt, points_3d)
+
+    def project(self, points_3d: np.ndarray) -> np.ndarray:
+        """points_3d: (N, 3) world -> (N, 2) observed (distorted) pixels."""
+        ideal = self.project_ideal(points_3d)
+        if not self.has_distortion:
+            return ideal
+        return _distort(ideal, self.dlt, self.k1, self.k2)
+
+    def undistort(self, points_2d: np.ndarray) -> np.ndarray:
+        """points_2d: (N, 2) observed pixels -> (N, 2) ideal pixels that the linear DLT maps to."""
+        points_2d = np.asarray(points_2d, dtype=float)
+        if not self.has_distortion:
+            return points_2d
+        return _undistort(points_2d, self.dlt, self.k1, self.k2)
+
+
+def _project_dlt(dlt: np.ndarray, points_3d: np.ndarray) -> np.ndarray:
+    X = np.asarray(points_3d, dtype=float).reshape(-1, 3)
+    w = X @ dlt[8:11] + 1.0
+    u = (X @ dlt[0:3] + dlt[3]) / w
+    v = (X @ dlt[4:7] + dlt[7]) / w
+    return np.column_stack([u, v])
+
+
+def _principal_point_and_focal(dlt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Principal point (2,) and focal lengths (2,) in pixels straight from the coefficients (no RQ)."""
+    a1, a2, a3 = dlt[0:3], dlt[4:7], dlt[8:11]
+    n2 = a3 @ a3
+    px = (a1 @ a3) / n2
+    py = (a2 @ a3) / n2
+    fx = np.sqrt(max(a1 @ a1 / n2 - px * px, 1e-12))
+    fy = np.sqrt(max(a2 @ a2 / n2 - py * py, 1e-12))
+    return np.array([px, py]), np.array([fx, fy])
+
+
+def _distort(ideal: np.ndarray, dlt: np.ndarray, k1: float, k2: float) -> np.ndarray:
+    pp, f = _principal_point_and_focal(dlt)
+    d = (ideal - pp) / f
+    r2 = np.sum(d * d, axis=-1, keepdims=True)
+    return pp + (ideal - pp) * (1.0 + k1 * r2 + k2 * r2 * r2)
+
+
+def _undistort(observed: np.ndarray, dlt: np.ndarray, k1: float, k2: float, iterations: int = 20) -> np.ndarray:
+    pp, f = _principal_point_and_focal(dlt)
+    offset = observed - pp
+    ideal = offset.copy()
+    for _ in range(iterations):
+        d = ideal / f
+        r2 = np.sum(d * d, axis=-1, keepdims=True)
+        ideal = offset / (1.0 + k1 * r2 + k2 * r2 * r2)
+    return ideal + pp
+
+
+def decompose_projection(P: np.ndarray) -> Decomposition:
+    """RQ-decompose a (3, 4) projection matrix into K (positive diagonal, K[2,2] = 1), a proper rotation R
+    and the camera centre D (eq. 1)."""
+    P = np.asarray(P, dtype=float)
+    M = P[:, :3]
+    if np.linalg.det(M) < 0:
+        P = -P
+        M = P[:, :3]
+    K, R = scipy.linalg.rq(M)
+    signs = np.diag(np.sign(np.diag(K)))
+    K = K @ signs
+    R = signs @ R
+    center = -np.linalg.solve(M, P[:, 3])
+    return Decomposition(K=K / K[2, 2], R=R, center=center)
+
+
+def _hartley_transform(points: np.ndarray) -> np.ndarray:
+    """Similarity T that moves the centroid to 0 and the mean distance to sqrt(dim)."""
+    dim = points.shape[1]
+    centroid = points.mean(axis=0)
+    mean_dist = np.mean(np.linalg.norm(points - centroid, axis=1))
+    scale = np.sqrt(dim) / mean_dist
+    T = np.eye(dim + 1)
+    T[:dim, :dim] *= scale
+    T[:dim, dim] = -scale * centroid
+    return T
+
+
+def validate_correspondences(points_3d: np.ndarray, points_2d: np.ndarray, ids: list | None = None) -> None:
+    """Refuse what cannot give a camera: shapes, NaN, too few, duplicated, coplanar or collinear points."""
+    if points_3d.ndim != 2 or points_3d.shape[1] != 3:
+        raise CalibrationError(f"3D points must be an (N, 3) array, got shape {points_3d.shape}")
+    if points_2d.shape != (points_3d.shape[0], 2):
+        raise CalibrationError(
+            f"need one 2D point per 3D point: {points_3d.shape[0]} 3D points but 2D shape {points_2d.shape}")
+    bad = ~(np.all(np.isfinite(points_3d), axis=1) & np.all(np.isfinite(points_2d), axis=1))
+    if bad.any():
+        names = _names(np.flatnonzero(bad), ids)
+        raise CalibrationError(f"points {names} hold NaN or infinity; remove them or fix the file")
+    n = points_3d.shape[0]
+    if n < MIN_POINTS:
+        raise CalibrationError(
+            f"only {n} calibration points; the 11-parameter DLT needs at least {MIN_POINTS} non-coplanar "
+            "points (the rig gives over 100): add points")
+    rounded = np.round(points_3d, 9)
+    _, inverse, counts = np.unique(rounded, axis=0, return_inverse=True, return_counts=True)
+    dup_rows = np.flatnonzero(counts[inverse.reshape(-1)] > 1)
+    if dup_rows.size:
+        raise CalibrationError(
+            f"points {_names(dup_rows, ids)} share a 3D position; each calibration point must be a distinct "
+            "corner: remove the duplicates")
+    centered = points_3d - points_3d.mean(axis=0)
+    s = np.linalg.svd(centered, compute_uv=False)
+    if s[0] <= 0 or s[1] / s[0] < 1e-3:
+        raise CalibrationError(
+            "the calibration points are collinear; the DLT needs points spread in 3D (use the whole rig)")
+    if s[2] / s[0] < 1e-2:
+        raise CalibrationError(
+            "the calibration points are (nearly) coplanar; the 11-parameter DLT needs points off one plane: "
+            "use boards on both faces of the rig, or at least two planes")
+
+
+def _names(rows, ids) -> str:
+    rows = list(rows)
+    labels = [str(ids[i]) if ids is not None else str(i) for i in rows[:8]]
+    more = f" and {len(rows) - 8} more" if len(rows) > 8 else ""
+    return ", ".join(labels) + more
+
+
+def linear_dlt(points_3d: np.ndarray, points_2d: np.ndarray) -> np.ndarray:
+    """Normalised linear DLT (Hartley & Zisserman): returns the 11 coefficients (L12 = 1)."""
+    T3 = _hartley_transform(points_3d)
+    T2 = _hartley_transform(points_2d)
+    Xn = (np.column_stack([points_3d, np.ones(len(points_3d))]) @ T3.T)
+    xn = (np.column_stack([points_2d, np.ones(len(points_2d))]) @ T2.T)
+    n = len(points_3d)
+    A = np.zeros((2 * n, 12))
+    A[0::2, 0:4] = Xn
+    A[0::2, 8:12] = -xn[:, [0]] * Xn
+    A[1::2, 4:8] = Xn
+    A[1::2, 8:12] = -xn[:, [1]] * Xn
+    _, _, vt = np.linalg.svd(A, full_matrices=False)
+    Pn = vt[-1].reshape(3, 4)
+    P = np.linalg.solve(T2, Pn @ T3)
+    if abs(P[2, 3]) < 1e-12 * np.abs(P).max():
+        raise CalibrationError(
+            "the world origin lies on the camera's principal plane, so the 11-parameter form (L12 = 1) does "
+            "not exist; move the world origin into the calibrated volume")
+    return (P / P[2, 3]).reshape(-1)[:11]
+
+
+def _residuals_no_distortion(dlt: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray:
+    return (_project_dlt(dlt, X) - x).reshape(-1)
+
+
+def _jacobian_no_distortion(dlt: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray:
+    n = len(X)
+    Xh = np.column_stack([X, np.ones(n)])
+    w = Xh[:, :3] @ dlt[8:11] + 1.0
+    uv = _project_dlt(dlt, X)
+    J = np.zeros((2 * n, 11))
+    J[0::2, 0:4] = Xh / w[:, None]
+    J[1::2, 4:8] = Xh / w[:, None]
+    J[0::2, 8:11] = -uv[:, [0]] * X / w[:, None]
+    J[1::2, 8:11] = -uv[:, [1]] * X / w[:, None]
+    return J
+
+
+def _residuals_distortion(params: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray:
+    dlt, k1, k2 = params[:11], params[11], params[12]
+    return (_distort(_project_dlt(dlt, X), dlt, k1, k2) - x).reshape(-1)
+
+
+@dataclass(frozen=True)
+class DltFit:
+    """A fitted camera and how well it fits. residuals_px: (N, 2) observed - reprojected, pixels."""
+
+    camera: DltCamera
+    rms_px: float
+    residuals_px: np.ndarray = field(repr=False)
+
+    @property
+    def residual_norms_px(self) -> np.ndarray:
+        return np.linalg.norm(self.residuals_px, axis=1)
+
+
+def fit_dlt(points_3d, points_2d, *, distortion: bool = False, image_size: tuple[int, int] | None = None,
+            refine: bool = True, max_rms_px: float = DEFAULT_MAX_RMS_PX, ids: list | None = None,
+            initial: DltCamera | None = None) -> DltFit:
+    """Fit one camera from >= 6 non-coplanar correspondences.
+
+    points_3d: (N, 3) float, world (mm); points_2d: (N, 2) float, observed pixels.
+    Normalised linear DLT, then Levenberg-Marquardt on the reprojection error (jointly with k1, k2 when
+    `distortion`). Raises CalibrationError when the data cannot give a trustworthy camera.
+    """
+    X = np.asarray(points_3d, dtype=float)
+    x = np.asarray(points_2d, dtype=float)
+    validate_correspondences(X, x, ids)
+    if initial is not None:
+        dlt0 = initial.dlt
+    else:
+        dlt0 = linear_dlt(X, x)
+    dlt = dlt0
+    k1 = k2 = 0.0
+    if distortion and len(X) < 8:
+        raise CalibrationError("fitting lens distortion needs at least 8 points; add points or fit without "
+                               "distortion")
+    if refine and len(X) > MIN_POINTS:
+        if distortion and initial is not None and initial.has_distortion:
+            start = np.concatenate([dlt0, [initial.k1, initial.k2]])
+        else:
+            res = scipy.optimize.least_squares(_residuals_no_distortion, dlt0, jac=_jacobian_no_distortion,
+                                               args=(X, x), method="lm", x_scale="jac")
+            dlt = res.x
+            start = np.concatenate([dlt, [0.0, 0.0]])
+        if distortion:
+            res = scipy.optimize.least_squares(_residuals_distortion, start, args=(X, x), method="lm",
+                                               x_scale="jac")
+            dlt, k1, k2 = res.x[:11], float(res.x[11]), float(res.x[12])
+    elif distortion:
+        raise CalibrationError("fitting lens distortion needs the non-linear refinement (refine=True)")
+    camera = DltCamera(dlt=dlt, image_size=image_size, k1=k1, k2=k2)
+    w = X @ dlt[8:11] + 1.0
+    if not (np.all(w > 0) or np.all(w < 0)):
+        raise CalibrationError(
+            "the fitted camera puts some calibration points behind it; the 3D and 2D points do not match "
+            "(check point ids, units and the image origin)")
+    residuals = x - camera.project(X)
+    rms = float(np.sqrt(np.mean(np.sum(residuals ** 2, axis=1))))
+    if not np.isfinite(rms) or rms > max_rms_px:
+        worst = int(np.argmax(np.linalg.norm(residuals, axis=1)))
+        raise CalibrationError(
+            f"the camera fit is absurd: RMS reprojection error {rms:.1f} px (limit {max_rms_px:g} px; worst "
+            f"point {_names([worst], ids)}); the 3D and 2D points probably do not match: check point ids, "
+            "units and the image origin")
+    return DltFit(camera=camera, rms_px=rms, residuals_px=residuals)
+
+
+# --- triangulation -------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Triangulation:
+    """points_3d: (N, 3) world (mm), NaN where fewer than 2 cameras saw the point.
+    residuals_px: (N, C) reprojection distance per camera in pixels, NaN where not seen.
+    n_cameras: (N,) int, cameras used per point."""
+
+    points_3d: np.ndarray
+    residuals_px: np.ndarray
+    n_cameras: np.ndarray
+
+
+def triangulate(cameras: list[DltCamera], points_2d, *, refine: bool = True, iterations: int = 5) -> Triangulation:
+    """Triangulate N points seen by C >= 2 cameras.
+
+    points_2d: (C, N, 2) float, observed pixels, NaN = not detected in that camera.
+    Linear least squares of eq. 5 (corrected), per camera and coordinate
+    (c1 - x c9) X + (c2 - x c10) Y + (c3 - x c11) Z = x - c4, on undistorted points; then Gauss-Newton on
+    the reprojection error through each camera's full model when `refine`.
+    """
+    obs = np.asarray(points_2d, dtype=float)
+    if obs.ndim == 2:
+        obs = obs[:, None, :]
+    C, N = obs.shape[0], obs.shape[1]
+    if C != len(cameras):
+        raise CalibrationError(f"{len(cameras)} cameras but observations for {C}")
+    seen = np.all(np.isfinite(obs), axis=2)  # (C, N)
+    n_cams = seen.sum(axis=0)
+    ideal = np.stack([cam.undistort(np.where(seen[c][:, None], obs[c], 0.0))
+                      for c, cam in enumerate(cameras)])
+    L = np.stack([cam.dlt for cam in cameras])  # (C, 11)
+    # rows: (C, N, 2, 3) and rhs (C, N, 2)
+    xs, ys = ideal[..., 0], ideal[..., 1]
+    A = np.empty((C, N, 2, 3))
+    A[:, :, 0, :] = L[:, None, 0:3] - xs[..., None] * L[:, None, 8:11]
+    A[:, :, 1, :] = L[:, None, 4:7] - ys[..., None] * L[:, None, 8:11]
+    rhs = np.stack([xs - L[:, None, 3], ys - L[:, None, 7]], axis=-1)
+    wmask = seen[..., None].astype(float)
+    A = A * wmask[..., None]
+    rhs = rhs * wmask
+    AtA = np.einsum("cnri,cnrj->nij", A, A)
+    Atb = np.einsum("cnri,cnr->ni", A, rhs)
+    ok = n_cams >= 2
+    X = np.full((N, 3), np.nan)
+    if ok.any():
+        X[ok] = np.linalg.solve(AtA[ok], Atb[ok][..., None])[..., 0]
+        if refine:
+            X[ok] = _refine_points(cameras, obs[:, ok], seen[:, ok], X[ok], iterations)
+    residuals = np.full((C, N), np.nan)
+    for c, cam in enumerate(cameras):
+        proj = cam.project(np.where(ok[:, None], X, 0.0))
+        r = np.linalg.norm(proj - obs[c], axis=1)
+        residuals[c] = np.where(seen[c] & ok, r, np.nan)
+    return Triangulation(points_3d=X, residuals_px=residuals.T, n_cameras=n_cams)
+
+
+def _refine_points(cameras, obs, seen, X, iterations):
+    """Batched Gauss-Newton on the reprojection error. obs: (C, M, 2), seen: (C, M), X: (M, 3)."""
+    step = 1e-3 * max(1.0, float(np.nanmax(np.abs(X))) * 1e-3)
+    eye = np.eye(3) * step
+    for _ in range(iterations):
+        JtJ = np.zeros((len(X), 3, 3))
+        Jtr = np.zeros((len(X), 3))
+        for c, cam in enumerate(cameras):
+            m = seen[c][:, None].astype(float)
+            r0 = (cam.project(X) - obs[c]) * m
+            r0 = np.nan_to_num(r0)
+            J = np.stack([(np.nan_to_num(cam.project(X + eye[k]) - obs[c]) * m - r0) / step
+                          for k in range(3)], axis=-1)  # (M, 2, 3)
+            JtJ += np.einsum("mri,mrj->mij", J, J)
+            Jtr += np.einsum("mri,mr->mi", J, r0)
+        JtJ += np.eye(3) * 1e-9
+        delta = np.linalg.solve(JtJ, Jtr[..., None])[..., 0]
+        X = X - delta
+        if np.nanmax(np.abs(delta)) < 1e-9:
+            break
+    return X
+
+
+# --- leave-one-out (section II.D) -----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LooReport:
+    """Leave-one-out 3D error (II.D). errors_mm: (n,) per point, in world units; point_ids: the ids."""
+
+    errors_mm: np.ndarray
+    point_ids: list
+
+    @property
+    def n(self) -> int:
+        return int(self.errors_mm.size)
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.errors_mm))
+
+    @property
+    def sd(self) -> float:
+        return float(np.std(self.errors_mm, ddof=1)) if self.n > 1 else 0.0
+
+    @property
+    def max(self) -> float:
+        return float(np.max(self.errors_mm))
+
+    def worst(self, count: int = 5) -> list[tuple[object, float]]:
+        order = np.argsort(self.errors_mm)[::-1][:count]
+        return [(self.point_ids[i], float(self.errors_mm[i])) for i in order]
+
+    def as_dict(self) -> dict:
+        return {"mean": self.mean, "sd": self.sd, "max": self.max, "n": self.n,
+                "per_point": [{"point": pid, "error": float(e)} for pid, e in zip(self.point_ids,
+                                                                                   self.errors_mm)]}
+
+
+def leave_one_out(points_3d_per_camera: list[np.ndarray], points_2d_per_camera: list[np.ndarray],
+                  ids_per_camera: list[list], *, distortion: bool = False,
+                  image_sizes: list | None = None) -> LooReport:
+    """For every point seen by all cameras: refit each camera without it, triangulate it, 3D error.
+
+    points_3d_per_camera[c]: (N_c, 3), points_2d_per_camera[c]: (N_c, 2), ids_per_camera[c]: N_c ids.
+    """
+    C = len(points_3d_per_camera)
+    if C < 2:
+        raise CalibrationError("leave-one-out needs at least 2 cameras")
+    index = [{pid: i for i, pid in enumerate(ids)} for ids in ids_per_camera]
+    common = [pid for pid in ids_per_camera[0] if all(pid in idx for idx in index[1:])]
+    if len(common) < MIN_POINTS + 1:
+        raise CalibrationError(
+            f"only {len(common)} points are seen by all cameras; leave-one-out needs at least "
+            f"{MIN_POINTS + 1}: make sure both cameras see the rig")
+    full = [fit_dlt(points_3d_per_camera[c], points_2d_per_camera[c], distortion=distortion,
+                    ids=ids_per_camera[c]).camera for c in range(C)]
+    errors = np.empty(len(common))
+    for k, pid in enumerate(common):
+        cams = []
+        obs = np.empty((C, 1, 2))
+        for c in range(C):
+            i = index[c][pid]
+            keep = np.ones(len(ids_per_camera[c]), dtype=bool)
+            keep[i] = False
+            fit = fit_dlt(points_3d_per_camera[c][keep], points_2d_per_camera[c][keep], distortion=distortion,
+                          initial=full[c], max_rms_px=np.inf)
+            cams.append(fit.camera)
+            obs[c, 0] = points_2d_per_camera[c][i]
+        X = triangulate(cams, obs).points_3d[0]
+        errors[k] = np.linalg.norm(X - points_3d_per_camera[0][index[0][pid]])
+    return LooReport(errors_mm=errors, point_ids=common)

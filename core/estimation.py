@@ -1,0 +1,322 @@
+"""Estimating damping b and net stiffness k_s from a recoil record: the paper's method and our default.
+
+method="paper": the iterated hybrid EKF of II.F with the eq. 14 tuning, theta measured about theta_f (the
+    final equilibrium, taken as the mean of the record's last fifth), standard errors from the filter's
+    final covariance (the paper reports none; these are the filter's own, not calibrated).
+method="best" (default): the same hybrid EKF with noise tuned from the data gives the state estimate and a
+    start, then an output-error refinement: a weighted least-squares fit of the exact free response of eq. 7
+    in (theta0, omega0, b, k_s, theta_f), started from the EKF and a grid over (omega_n, zeta) so it finds
+    the global minimum for under- and over-damped records alike. Its standard errors come from the
+    Jacobian at the optimum, with the noise level estimated from the residuals (checked over many seeds to
+    cover the truth at the nominal rate).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.optimize
+
+from core import ekf as ekf_mod
+from core.errors import EstimationError, InputError
+from core.pendulum import G_M_S2, damping_ratio, free_response, natural_frequency
+
+METHODS = ("paper", "best")
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """What a fit gives. b in N m s/rad, k_s in N m/rad, theta_f in rad, omega_n in rad/s.
+
+    t_s: (N,) sample times; theta_est: (N,) estimated theta (absolute, rad); omega_est: (N,) rad/s.
+    pass_history: (passes, 2) b and k_s at the end of each EKF pass.
+    """
+
+    method: str
+    measure: str
+    inertia_kgm2: float
+    b: float
+    b_se: float
+    k_s: float
+    k_s_se: float
+    theta_f: float
+    theta_f_se: float
+    iterations: int
+    converged: bool
+    t_s: np.ndarray = field(repr=False)
+    theta_est: np.ndarray = field(repr=False)
+    omega_est: np.ndarray = field(repr=False)
+    pass_history: np.ndarray = field(repr=False)
+    residual_sd: tuple = ()
+    notes: tuple = ()
+
+    @property
+    def zeta(self) -> float:
+        return damping_ratio(self.b, self.k_s, self.inertia_kgm2)
+
+    @property
+    def omega_n(self) -> float:
+        return natural_frequency(self.k_s, self.inertia_kgm2)
+
+    def as_dict(self) -> dict:
+        return {"method": self.method, "measure": self.measure, "inertia_kgm2": self.inertia_kgm2,
+                "b": self.b, "b_se": self.b_se, "k_s": self.k_s, "k_s_se": self.k_s_se,
+                "theta_f": self.theta_f, "theta_f_se": self.theta_f_se, "zeta": _finite(self.zeta),
+                "omega_n": _finite(self.omega_n), "iterations": self.iterations, "converged": self.converged,
+                "notes": list(self.notes)}
+
+
+def _finite(v: float):
+    return float(v) if np.isfinite(v) else None
+
+
+def validate_record(t_s, y, measure: str) -> tuple[np.ndarray, np.ndarray]:
+    """Check a record: t_s (N,) strictly increasing seconds, y (N, m) finite or NaN (missing)."""
+    if measure not in ekf_mod.MEASURES:
+        raise InputError(f"measure {measure!r} is not one of {', '.join(ekf_mod.MEASURES)}")
+    t_s = np.asarray(t_s, dtype=float).reshape(-1)
+    y = np.asarray(y, dtype=float)
+    if y.ndim == 1:
+        y = y[:, None]
+    m = 2 if measure == "theta+omega" else 1
+    if y.shape[0] != t_s.size:
+        raise InputError(f"{t_s.size} times but {y.shape[0]} measurements")
+    if y.shape[1] < m:
+        raise InputError("measure theta+omega needs an omega column (omega_rad_s); use --measure theta")
+    y = y[:, :m]
+    if not np.all(np.isfinite(t_s)):
+        raise InputError("the time column holds NaN or infinity; every sample needs a time")
+    if np.any(np.diff(t_s) <= 0):
+        i = int(np.flatnonzero(np.diff(t_s) <= 0)[0])
+        raise InputError(f"time does not increase at sample {i + 1} (t = {t_s[i]:g} then {t_s[i + 1]:g} s); "
+                         "sort the record or remove repeated rows")
+    if np.any(np.isinf(y)):
+        raise InputError("the angle record holds infinity; mark missing samples as NaN (empty) instead")
+    good = np.isfinite(y[:, 0])
+    if good.sum() < 10:
+        raise EstimationError(f"only {int(good.sum())} valid theta samples; an estimate needs at least 10 "
+                              "(record a longer recoil)")
+    if t_s[-1] - t_s[0] <= 0:
+        raise EstimationError("the record has no duration")
+    return t_s, y
+
+
+def _tail_mean(t_s: np.ndarray, theta: np.ndarray) -> float:
+    good = np.isfinite(theta)
+    tt, th = t_s[good], theta[good]
+    sel = tt >= tt[0] + 0.8 * (tt[-1] - tt[0])
+    return float(np.mean(th[sel])) if sel.sum() >= 2 else float(np.mean(th[-2:]))
+
+
+def fit_record(t_s, y, inertia_kgm2: float, *, method: str = "best", measure: str = "theta",
+               theta_f: float | None = None, max_passes: int | None = None) -> FitResult:
+    """Estimate b and k_s from a recoil record.
+
+    t_s: (N,) s, strictly increasing (uneven allowed); y: (N,) theta or (N, 2) [theta, omega] in rad and
+    rad/s, NaN = missing. theta_f: the equilibrium if known; else estimated.
+    """
+    if method not in METHODS:
+        raise InputError(f"method {method!r} is not one of {', '.join(METHODS)}")
+    if not (np.isfinite(inertia_kgm2) and inertia_kgm2 > 0):
+        raise InputError(f"the inertia must be a positive number of kg m^2, got {inertia_kgm2}")
+    t_s, y = validate_record(t_s, y, measure)
+    t_rel = t_s - t_s[0]
+    if method == "paper":
+        return _fit_paper(t_rel, t_s, y, inertia_kgm2, measure, theta_f, max_passes or 500)
+    return _fit_best(t_rel, t_s, y, inertia_kgm2, measure, theta_f, max_passes or 30)
+
+
+def _fit_paper(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResult:
+    th_f = _tail_mean(t_rel, y[:, 0]) if theta_f is None else float(theta_f)
+    yy = y.copy()
+    yy[:, 0] -= th_f
+    tuning = ekf_mod.paper_tuning(measure)
+    it = ekf_mod.iterate(t_rel, yy, inertia, tuning, max_passes=max_passes)
+    final = it.final
+    b, k_s = final.b, final.k_s
+    P = final.P_final
+    notes = ["standard errors are the EKF's final covariance (eq. 14 tuning), not calibrated"]
+    if not it.converged:
+        notes.append(f"the re-filtering did not settle to 0.01 within {it.iterations} passes")
+    return FitResult(method="paper", measure=measure, inertia_kgm2=inertia, b=b, b_se=float(np.sqrt(P[2, 2])),
+                     k_s=k_s, k_s_se=float(np.sqrt(P[3, 3])), theta_f=th_f, theta_f_se=float("nan"),
+                     iterations=it.iterations, converged=it.converged, t_s=t_s,
+                     theta_est=final.states[:, 0] + th_f, omega_est=final.states[:, 1],
+                     pass_history=it.history, notes=tuple(notes))
+
+
+# --- the default method ----------------------------------------------------------------------------------
+
+
+def _noise_sd(values: np.ndarray) -> float:
+    """Robust white-noise SD from third differences (removes a smooth signal to O(dt^3))."""
+    v = values[np.isfinite(values)]
+    if v.size < 8:
+        return float(np.nanstd(values)) or 1e-3
+    d = np.diff(v, 3)
+    mad = np.median(np.abs(d - np.median(d))) * 1.4826
+    return max(float(mad / np.sqrt(20.0)), 1e-6)
+
+
+def _model(params, t, inertia, channels):
+    th0, om0, b, k_s, th_f = params
+    theta, omega = free_response(t, th0, om0, b, k_s, inertia, th_f)
+    return theta, omega
+
+
+def _residuals(params, t, y, w, inertia, channels):
+    theta, omega = _model(params, t, inertia, channels)
+    r = [(theta - y[:, 0]) * w[0]]
+    if channels == 2:
+        r.append((omega - y[:, 1]) * w[1])
+    return np.concatenate(r)
+
+
+def _profile_start(t, y, w, inertia, channels, b, k_s, fixed_f):
+    """For fixed (b, k_s) the response is linear in (theta0 - theta_f, omega0, theta_f): solve exactly."""
+    a, c = k_s / inertia, b / inertia
+    th_a, om_a = free_response(t, 1.0, 0.0, b, k_s, inertia)  # response to unit displacement
+    th_b, om_b = free_response(t, 0.0, 1.0, b, k_s, inertia)  # to unit velocity
+    cols_th = [th_a, th_b]
+    cols_om = [om_a, om_b]
+    if fixed_f is None:
+        cols_th.append(np.ones_like(t))
+        cols_om.append(np.zeros_like(t))
+    A = np.column_stack(cols_th) * w[0]
+    rhs = (y[:, 0] - (0.0 if fixed_f is None else fixed_f)) * w[0]
+    if channels == 2:
+        A = np.vstack([A, np.column_stack(cols_om) * w[1]])
+        rhs = np.concatenate([rhs, y[:, 1] * w[1]])
+    coef, *_ = np.linalg.lstsq(A, rhs, rcond=None)
+    cost = float(np.sum((A @ coef - rhs) ** 2))
+    th_f = coef[2] if fixed_f is None else fixed_f
+    del a, c
+    return cost, (coef[0] + th_f, coef[1], b, k_s, th_f)
+
+
+def output_error_fit(t_rel, y, inertia, *, starts, theta_f=None, weights=(1.0, 1.0)):
+    """Weighted LS fit of the exact free response. y: (N, m) with no NaN rows. Returns (params, cov,
+    residual SDs). params: (theta0, omega0, b, k_s, theta_f)."""
+    channels = y.shape[1]
+    w = np.asarray(weights, dtype=float)
+    best = None
+    for b0, k0 in starts:
+        if not (np.isfinite(b0) and np.isfinite(k0)) or k0 <= 0:
+            continue
+        cost, p = _profile_start(t_rel, y, w, inertia, channels, b0, k0, theta_f)
+        if best is None or cost < best[0]:
+            best = (cost, p)
+    if best is None:
+        raise EstimationError("no usable starting point for the output-error fit")
+    p0 = np.array(best[1], dtype=float)
+    free = np.ones(5, dtype=bool)
+    if theta_f is not None:
+        free[4] = False
+
+    def fun(q):
+        full = p0.copy()
+        full[free] = q
+        return _residuals(full, t_rel, y, w, inertia, channels)
+
+    res = scipy.optimize.least_squares(fun, p0[free], method="lm", x_scale="jac")
+    params = p0.copy()
+    params[free] = res.x
+    J = res.jac
+    n, k = J.shape
+    dof = max(n - k, 1)
+    s2 = float(np.sum(res.fun ** 2)) / dof
+    try:
+        cov_free = np.linalg.inv(J.T @ J) * s2
+    except np.linalg.LinAlgError:
+        cov_free = np.full((k, k), np.nan)
+    cov = np.full((5, 5), np.nan)
+    cov[np.ix_(free, free)] = cov_free
+    theta, omega = _model(params, t_rel, inertia, channels)
+    sds = [float(np.std(theta - y[:, 0], ddof=1))]
+    if channels == 2:
+        sds.append(float(np.std(omega - y[:, 1], ddof=1)))
+    return params, cov, tuple(sds)
+
+
+def _grid_starts(inertia: float, duration_s: float, dt_s: float):
+    w_lo = 2 * np.pi / max(duration_s, 1.0) * 0.5
+    w_hi = min(np.pi / dt_s, 40.0)
+    starts = []
+    for wn in np.geomspace(w_lo, w_hi, 28):
+        for zeta in np.geomspace(0.03, 4.0, 18):
+            starts.append((2 * zeta * inertia * wn, inertia * wn * wn))
+    return starts
+
+
+def _fit_best(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResult:
+    channels = y.shape[1]
+    th_f0 = _tail_mean(t_rel, y[:, 0]) if theta_f is None else float(theta_f)
+    sd = [_noise_sd(y[:, j]) for j in range(channels)]
+    # 1) hybrid EKF, noise from the data: R from the measured scatter, small random walk on b and k_s
+    yy = y.copy()
+    yy[:, 0] -= th_f0
+    grid = _grid_starts(inertia, float(t_rel[-1]), float(np.median(np.diff(t_rel))))
+    good = np.all(np.isfinite(y), axis=1)
+    if good.sum() < 8:
+        raise EstimationError("too few complete samples for an estimate (need 8 or more)")
+    w = np.array([1.0 / sd[j] for j in range(channels)] + [1.0] * (2 - channels))
+    # start the EKF from the best grid point so it does not wander from a far guess
+    _, p_grid = min((_profile_start(t_rel[good], y[good], w, inertia, channels, b0, k0, theta_f)
+                     for b0, k0 in grid), key=lambda r: r[0])
+    x0 = np.array([yy[np.flatnonzero(good)[0], 0], 0.0 if channels == 1 else yy[np.flatnonzero(good)[0], 1],
+                   max(p_grid[2], 1e-3), max(p_grid[3], 1e-3)])
+    scale_b, scale_k = max(abs(x0[2]), 1.0), max(abs(x0[3]), 1.0)
+    tuning = ekf_mod.EkfTuning(
+        x0=x0, P0=np.diag([sd[0] ** 2 * 4 + 1e-6, (sd[-1] ** 2 * 4 if channels == 2 else 1.0),
+                           (0.5 * scale_b) ** 2, (0.5 * scale_k) ** 2]),
+        Q=np.diag([1e-6 * inertia ** 2, 1e-6 * scale_b ** 2, 1e-6 * scale_k ** 2]),
+        R=np.diag(np.square(sd)))
+    notes = []
+    try:
+        it = ekf_mod.iterate(t_rel, yy, inertia, tuning, max_passes=max_passes,
+                             tol=0.001 * max(scale_b, scale_k))
+        ekf_b, ekf_k = it.final.b, it.final.k_s
+        history, iterations, converged = it.history, it.iterations, it.converged
+        ekf_states = it.final.states
+    except ekf_mod.EstimationError:
+        notes.append("the EKF diverged; the output-error fit started from the grid alone")
+        ekf_b, ekf_k = p_grid[2], p_grid[3]
+        history, iterations, converged = np.empty((0, 2)), 0, False
+        ekf_states = None
+    # 2) output-error refinement: weighted LS of the exact free response, two rounds of noise weights
+    starts = [(ekf_b, ekf_k), (p_grid[2], p_grid[3])]
+    params, cov, sds = output_error_fit(t_rel[good], y[good], inertia, starts=starts, theta_f=theta_f,
+                                        weights=w)
+    if channels == 2:
+        w = np.array([1.0 / max(s, 1e-9) for s in sds])
+        params, cov, sds = output_error_fit(t_rel[good], y[good], inertia,
+                                            starts=[(params[2], params[3])], theta_f=theta_f, weights=w)
+    th0, om0, b, k_s, th_f = params
+    theta_est, omega_est = free_response(t_rel, th0, om0, b, k_s, inertia, th_f)
+    if k_s <= 0:
+        notes.append("the net stiffness is not positive: the fitted model is unstable, check the record")
+    del ekf_states
+    return FitResult(method="best", measure=measure, inertia_kgm2=inertia, b=float(b),
+                     b_se=float(np.sqrt(cov[2, 2])), k_s=float(k_s), k_s_se=float(np.sqrt(cov[3, 3])),
+                     theta_f=float(th_f), theta_f_se=float(np.sqrt(cov[4, 4])) if theta_f is None else 0.0,
+                     iterations=iterations, converged=bool(converged), t_s=t_s, theta_est=theta_est,
+                     omega_est=omega_est, pass_history=history, residual_sd=sds, notes=tuple(notes))
+
+
+@dataclass(frozen=True)
+class Stiffness:
+    """k = k_s + m g h (N m/rad), its SE (from k_s; m and h taken as known) and k / (m g h)."""
+
+    k: float
+    k_se: float
+    mgh: float
+
+    @property
+    def k_over_mgh(self) -> float:
+        return self.k / self.mgh
+
+
+def total_stiffness(fit: FitResult, mass_kg: float, h_m: float) -> Stiffness:
+    mgh = mass_kg * G_M_S2 * h_m
+    return Stiffness(k=fit.k_s + mgh, k_se=fit.k_s_se, mgh=mgh)

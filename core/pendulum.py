@@ -1,0 +1,248 @@
+"""The inverted-pendulum model of quiet standing (paper eq. 6-7) and simulated hold-and-release trials.
+
+    eq. 6 (nonlinear): I_h th'' + b th' + k (th - th_ref) = m g h sin(th)
+    eq. 7 (linear):    I_h th'' + b th' + k_s (th - th_f) = 0,     k_s = k - m g h
+
+theta is the sway angle from the vertical (rad), positive in the chosen sway direction; b in N m s/rad,
+k and k_s in N m/rad, I_h in kg m^2, m in kg, h in m.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from core.errors import InputError
+
+G_M_S2 = 9.81
+
+
+def inertia_from_mass(mass_kg: float, h_m: float) -> float:
+    """I_h = m h^2 (eq. 15): the body as a point mass at the COG marker."""
+    return float(mass_kg) * float(h_m) ** 2
+
+
+def net_stiffness(k: float, mass_kg: float, h_m: float) -> float:
+    return k - mass_kg * G_M_S2 * h_m
+
+
+def damping_ratio(b: float, k_s: float, inertia: float) -> float:
+    """zeta = b / (2 sqrt(I k_s)); NaN when k_s <= 0 (the linear model is then unstable)."""
+    return float(b / (2.0 * np.sqrt(inertia * k_s))) if k_s > 0 else float("nan")
+
+
+def natural_frequency(k_s: float, inertia: float) -> float:
+    """omega_n = sqrt(k_s / I) in rad/s; NaN when k_s <= 0."""
+    return float(np.sqrt(k_s / inertia)) if k_s > 0 else float("nan")
+
+
+def _transition_terms(t: np.ndarray, a: float, c: float) -> tuple[np.ndarray, np.ndarray]:
+    """For A = [[0, 1], [-a, -c]]: e^{A t} = e^{mu t} (ch I + sh (A - mu I)), mu = -c/2, with
+    ch = cosh(r t), sh = sinh(r t) / r, r = sqrt(c^2/4 - a) (cos/sin when complex).
+    Returns (e^{mu t} ch, e^{mu t} sh), written so that neither overflows when the two real poles are far
+    apart, and by series near critical damping."""
+    mu = -0.5 * c
+    delta = 0.25 * c * c - a
+    t = np.asarray(t, dtype=float)
+    z = delta * t * t
+    small = np.abs(z) < 1e-4
+    root = np.sqrt(abs(delta))
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore", under="ignore"):
+        if delta > 0:
+            fast = np.exp((mu - root) * t)
+            slow = np.exp((mu + root) * t)
+            ec = 0.5 * (slow + fast)
+            es = 0.5 * (slow - fast) / root
+        else:
+            e = np.exp(mu * t)
+            ec = e * np.cos(root * t)
+            es = e * (np.sin(root * t) / root if delta < 0 else t)
+        e = np.exp(mu * t)
+        ec = np.where(small, e * (1.0 + z / 2.0 + z * z / 24.0), ec)
+        es = np.where(small, e * t * (1.0 + z / 6.0 + z * z / 120.0), es)
+    return ec, es
+
+
+def free_response(t_s, theta0: float, omega0: float, b: float, k_s: float, inertia: float,
+                  theta_f: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Exact solution of eq. 7 from (theta0, omega0) at t = 0 (vectorised over t_s).
+
+    t_s: (N,) seconds from the start; returns theta (N,) rad and omega (N,) rad/s."""
+    a, c = k_s / inertia, b / inertia
+    ec, es = _transition_terms(np.asarray(t_s, dtype=float), a, c)
+    d0 = theta0 - theta_f
+    theta = theta_f + ec * d0 + es * (0.5 * c * d0 + omega0)
+    omega = ec * omega0 + es * (-a * d0 - 0.5 * c * omega0)
+    return theta, omega
+
+
+def simulate_nonlinear(t_s, theta0: float, omega0: float, *, b: float, k: float, mass_kg: float, h_m: float,
+                       inertia: float | None = None, theta_ref: float = 0.0, torque=None) -> np.ndarray:
+    """Integrate eq. 6 with an optional external torque torque(t) (N m). Returns (N, 2) [theta, omega]."""
+    inertia = inertia_from_mass(mass_kg, h_m) if inertia is None else inertia
+    mgh = mass_kg * G_M_S2 * h_m
+
+    def rhs(t, x):
+        u = torque(t) if torque is not None else 0.0
+        return [x[1], (mgh * np.sin(x[0]) - k * (x[0] - theta_ref) - b * x[1] + u) / inertia]
+
+    t_s = np.asarray(t_s, dtype=float)
+    sol = solve_ivp(rhs, (t_s[0], t_s[-1]), [theta0, omega0], t_eval=t_s, method="DOP853", rtol=1e-10,
+                    atol=1e-12, max_step=0.01)
+    return sol.y.T
+
+
+def equilibrium_angle(theta_ref: float, k: float, mass_kg: float, h_m: float) -> float:
+    """The rest angle of eq. 6: k (th - th_ref) = m g h sin(th), solved by Newton iteration."""
+    mgh = mass_kg * G_M_S2 * h_m
+    th = theta_ref * k / (k - mgh)
+    for _ in range(50):
+        f = k * (th - theta_ref) - mgh * np.sin(th)
+        th -= f / (k - mgh * np.cos(th))
+    return float(th)
+
+
+@dataclass(frozen=True)
+class HoldReleaseTruth:
+    """Ground truth of a simulated hold-and-release trial."""
+
+    mass_kg: float
+    h_m: float
+    inertia_kgm2: float
+    b: float
+    k: float
+    theta_f: float
+    t_release_s: float
+    t_recoil_s: float
+
+    @property
+    def k_s(self) -> float:
+        return net_stiffness(self.k, self.mass_kg, self.h_m)
+
+    @property
+    def zeta(self) -> float:
+        return damping_ratio(self.b, self.k_s, self.inertia_kgm2)
+
+    def as_dict(self) -> dict:
+        return {"mass_kg": self.mass_kg, "h_m": self.h_m, "inertia_kgm2": self.inertia_kgm2, "b": self.b,
+                "k": self.k, "k_s": self.k_s, "zeta": self.zeta, "theta_f": self.theta_f,
+                "t_release_s": self.t_release_s, "t_recoil_s": self.t_recoil_s}
+
+
+def damping_for_ratio(zeta: float, k: float, mass_kg: float, h_m: float, inertia: float | None = None) -> float:
+    inertia = inertia_from_mass(mass_kg, h_m) if inertia is None else inertia
+    k_s = net_stiffness(k, mass_kg, h_m)
+    if k_s <= 0:
+        raise InputError(f"k = {k} N m/rad does not exceed m g h = {k - k_s:.1f}: the subject would fall")
+    return 2.0 * zeta * np.sqrt(inertia * k_s)
+
+
+def simulate_hold_release(t_s, *, mass_kg: float, h_m: float, k: float, b: float, lean_rad: float = 0.02,
+                          push_rad: float = 0.08, t_push_s: float = 1.0, t_hold_s: float = 2.5,
+                          t_release_s: float = 4.5, sway_noise_nm: float = 0.0,
+                          rng: np.random.Generator | None = None) -> tuple[np.ndarray, HoldReleaseTruth]:
+    """A hold-and-release trial (Fig. 1) by eq. 6: quiet stance at a forward lean, a push backwards
+    ramped in over [t_push, t_hold], held, released at t_release; recoil and settling to the lean.
+
+    The push holds the body about push_rad behind its lean. Returns ((N, 2) [theta, omega], truth).
+    sway_noise_nm: SD of a slowly varying torque disturbance (0 = none), for realism.
+    """
+    inertia = inertia_from_mass(mass_kg, h_m)
+    mgh = mass_kg * G_M_S2 * h_m
+    if k <= mgh:
+        raise InputError(f"k = {k} N m/rad does not exceed m g h = {mgh:.1f}: the subject would fall")
+    # theta_ref: the neural set-point that makes the lean an equilibrium of eq. 6.
+    theta_ref = lean_rad - mgh * np.sin(lean_rad) / k
+    # A steady push that holds the body at lean - push: k (th - ref) - mgh sin th = u at th = lean - push.
+    th_hold = lean_rad - push_rad
+    u_hold = k * (th_hold - theta_ref) - mgh * np.sin(th_hold)
+
+    noise = None
+    if sway_noise_nm > 0:
+        rng = rng or np.random.default_rng(0)
+        knots_t = np.arange(t_s[0] - 1.0, t_s[-1] + 1.0, 0.25)
+        knots = rng.normal(0.0, sway_noise_nm, knots_t.size)
+        noise = (knots_t, knots)
+
+    def torque(t):
+        if t < t_push_s:
+            u = 0.0
+        elif t < t_hold_s:
+            s = (t - t_push_s) / (t_hold_s - t_push_s)
+            u = u_hold * (3 * s * s - 2 * s ** 3)
+        elif t < t_release_s:
+            u = u_hold
+        else:
+            u = 0.0
+        if noise is not None:
+            u += np.interp(t, noise[0], noise[1])
+        return u
+
+    # integrate in pieces so the release discontinuity is hit exactly
+    t_s = np.asarray(t_s, dtype=float)
+    states = np.empty((t_s.size, 2))
+    x0 = [lean_rad, 0.0]
+    edges = [t_s[0], t_release_s, t_s[-1] + 1e-9]
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        sel = (t_s >= lo) & (t_s < hi)
+        grid = np.concatenate([[lo], t_s[sel], [hi]])
+        grid = np.unique(grid)
+        sol = solve_ivp(lambda t, x: [x[1], (mgh * np.sin(x[0]) - k * (x[0] - theta_ref) - b * x[1] +
+                                             torque(t)) / inertia],
+                        (grid[0], grid[-1]), x0, t_eval=grid, method="DOP853", rtol=1e-10, atol=1e-12,
+                        max_step=0.01)
+        values = sol.y.T
+        idx = np.searchsorted(grid, t_s[sel])
+        states[sel] = values[idx]
+        x0 = list(values[-1])
+    after = t_s >= t_release_s
+    # recoil: the extreme displacement after release, where the paper starts the analysis (Fig. 1D)
+    theta_f = equilibrium_angle(theta_ref, k, mass_kg, h_m)
+    if after.any():
+        i_after = np.flatnonzero(after)
+        dev = np.abs(states[i_after, 0] - theta_f)
+        # the first extreme after release: where omega changes sign from positive
+        om = states[i_after, 1]
+        sign_change = np.flatnonzero((om[:-1] > 0) & (om[1:] <= 0))
+        i_rec = i_after[sign_change[0] + 1] if sign_change.size else i_after[int(np.argmax(dev))]
+        t_recoil = float(t_s[i_rec])
+    else:
+        t_recoil = float("nan")
+    truth = HoldReleaseTruth(mass_kg=mass_kg, h_m=h_m, inertia_kgm2=inertia, b=b, k=k, theta_f=theta_f,
+                             t_release_s=t_release_s, t_recoil_s=t_recoil)
+    return states, truth
+
+
+# --- the paper's synthetic test (section II.F) ------------------------------------------------------------
+
+PAPER_SYNTHETIC = {"inertia": 100.0, "mass_kg": 80.0, "h_m": 1.0, "k": 1000.0, "theta0": 0.1, "omega0": 0.0,
+                   "rate_hz": 10.0, "duration_s": 30.0}
+
+
+def paper_synthetic_truth() -> dict:
+    p = PAPER_SYNTHETIC
+    k_s = net_stiffness(p["k"], p["mass_kg"], p["h_m"])
+    return {"k_s": k_s, "b": float(np.sqrt(p["inertia"] * k_s)), **p}
+
+
+def paper_synthetic_record(seed: int, noise_sd: float = 0.02, *, zeta: float | None = None,
+                           rate_hz: float | None = None, theta_f: float = 0.0,
+                           duration_s: float | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The paper's synthetic data: eq. 7 from x0 = [0.1, 0], I = 100, k_s = 215.2, b = sqrt(I k_s)
+    (zeta 0.5) unless `zeta` is given, 10 Hz for 30 s, N(0, noise_sd) on theta and omega.
+
+    Returns t_s (N,), y (N, 2) [theta, omega] measured (theta about 0 plus theta_f), truth dict."""
+    truth = paper_synthetic_truth()
+    if zeta is not None:
+        truth["b"] = float(2 * zeta * np.sqrt(truth["inertia"] * truth["k_s"]))
+    rate = rate_hz or truth["rate_hz"]
+    duration = duration_s or truth["duration_s"]
+    t = np.arange(0.0, duration + 1e-9, 1.0 / rate)
+    theta, omega = free_response(t, truth["theta0"], truth["omega0"], truth["b"], truth["k_s"],
+                                 truth["inertia"])
+    rng = np.random.default_rng(seed)
+    y = np.column_stack([theta + theta_f, omega]) + rng.normal(0.0, noise_sd, (t.size, 2))
+    truth = {**truth, "theta_f": theta_f, "zeta": damping_ratio(truth["b"], truth["k_s"], truth["inertia"])}
+    return t, y, truth

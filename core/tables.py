@@ -1,0 +1,104 @@
+"""Reading the CSV tables the CLI takes, with errors that name the file, the row and the fix."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+from core.errors import InputError
+
+
+def read_csv_rows(path: str | Path, required: list[str], optional: list[str] = ()) -> tuple[list[dict], list[str]]:
+    """Rows of a headed CSV as dicts of the stripped strings; checks the header has `required`."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path} does not exist; check the path")
+    if path.is_dir():
+        raise InputError(f"{path} is a folder, not a CSV file")
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path} is not a text CSV file ({exc.reason})") from exc
+    except OSError as exc:
+        raise InputError(f"cannot read {path}: {exc.strerror or exc}") from exc
+    if "\x00" in text:
+        raise InputError(f"{path} is not a text CSV file (it holds NUL bytes)")
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise InputError(f"{path} is empty; expected a header {','.join(required)} and data rows")
+    reader = csv.reader(lines)
+    header = [h.strip() for h in next(reader)]
+    missing = [c for c in required if c not in header]
+    if missing:
+        raise InputError(f"{path}: the header lacks {', '.join(missing)}; expected {','.join(required)}"
+                         f"{(' [,' + ','.join(optional) + ']') if optional else ''} (got {','.join(header)})")
+    rows = []
+    for lineno, cells in enumerate(reader, start=2):
+        if len(cells) < len(header):
+            cells = cells + [""] * (len(header) - len(cells))
+        rows.append({"__line__": lineno, **{h: c.strip() for h, c in zip(header, cells)}})
+    if not rows:
+        raise InputError(f"{path} has a header but no data rows")
+    return rows, header
+
+
+def parse_float(value: str, path, row: dict, column: str, *, allow_missing: bool = False) -> float:
+    if value == "" or value.lower() in ("nan", "na"):
+        if allow_missing:
+            return math.nan
+        raise InputError(f"{path} line {row['__line__']}: '{column}' is empty; every row needs a number there")
+    try:
+        v = float(value)
+    except ValueError:
+        raise InputError(f"{path} line {row['__line__']}: '{column}' = {value!r} is not a number") from None
+    if math.isinf(v) or (math.isnan(v) and not allow_missing):
+        raise InputError(f"{path} line {row['__line__']}: '{column}' = {value!r} is not a finite number")
+    return v
+
+
+def read_calibration_points(path) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """`point,X,Y,Z,x,y` -> ids, points_3d (N, 3) mm, points_2d (N, 2) px."""
+    rows, _ = read_csv_rows(path, ["point", "X", "Y", "Z", "x", "y"])
+    ids = [r["point"] for r in rows]
+    _check_ids(path, rows, ids)
+    X = np.array([[parse_float(r[c], path, r, c) for c in ("X", "Y", "Z")] for r in rows])
+    x = np.array([[parse_float(r[c], path, r, c) for c in ("x", "y")] for r in rows])
+    return ids, X, x
+
+
+def read_image_points(path) -> tuple[list[str], np.ndarray]:
+    """`point,x,y` -> ids, points_2d (N, 2) px; empty or NaN cells = not seen."""
+    rows, _ = read_csv_rows(path, ["point", "x", "y"])
+    ids = [r["point"] for r in rows]
+    _check_ids(path, rows, ids)
+    x = np.array([[parse_float(r[c], path, r, c, allow_missing=True) for c in ("x", "y")] for r in rows])
+    return ids, x
+
+
+def read_angle_record(path) -> tuple[np.ndarray, np.ndarray, bool]:
+    """`t_s,theta_rad[,omega_rad_s]` -> t_s (N,), y (N, 1 or 2), has_omega. Empty cells = missing sample."""
+    rows, header = read_csv_rows(path, ["t_s", "theta_rad"], ["omega_rad_s"])
+    has_omega = "omega_rad_s" in header
+    t = np.array([parse_float(r["t_s"], path, r, "t_s") for r in rows])
+    cols = ["theta_rad", "omega_rad_s"] if has_omega else ["theta_rad"]
+    y = np.array([[parse_float(r[c], path, r, c, allow_missing=True) for c in cols] for r in rows])
+    d = np.diff(t)
+    if np.any(d <= 0):
+        i = int(np.flatnonzero(d <= 0)[0])
+        raise InputError(f"{path} line {rows[i + 1]['__line__']}: time runs backwards or repeats "
+                         f"(t_s {t[i]:g} then {t[i + 1]:g}); the record must be in time order")
+    return t, y, has_omega
+
+
+def _check_ids(path, rows, ids) -> None:
+    seen = {}
+    for r, pid in zip(rows, ids):
+        if pid == "":
+            raise InputError(f"{path} line {r['__line__']}: the point id is empty")
+        if pid in seen:
+            raise InputError(f"{path} line {r['__line__']}: point id {pid!r} repeats line {seen[pid]}; "
+                             "each point once per file")
+        seen[pid] = r["__line__"]
