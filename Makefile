@@ -14,8 +14,9 @@ $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# Until the GUI lands, `make run` runs the headless virtual-lab demo (it prints true vs estimated values).
 run: $(STAMP)
-	$(BIN)/anklecam gui --simulate
+	$(BIN)/anklecam demo --out demo-output
 
 demo: $(STAMP)
 	$(BIN)/anklecam demo --out demo-output

@@ -176,6 +176,17 @@ def cmd_fit(args) -> int:
     return 0
 
 
+# --- demo ----------------------------------------------------------------------------------------------
+
+
+def cmd_demo(args) -> int:
+    from core.demo import demo_text, run_demo
+
+    report = run_demo(args.out, seed=args.seed, zeta=args.zeta, sway_deg=args.sway_deg)
+    emit(report, args.json, demo_text(report))
+    return 0
+
+
 # --- parser ----------------------------------------------------------------------------------------------
 
 
@@ -211,6 +222,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--measure", choices=("theta", "theta+omega"), default="theta")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_fit)
+
+    p = sub.add_parser("demo", help="the whole pipeline on the simulated virtual lab, true vs estimated")
+    p.add_argument("--out", type=Path, default=Path("demo-output"), metavar="DIR")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--zeta", type=positive("zeta", 0.0, 5.0), default=0.4, help="true damping ratio")
+    p.add_argument("--sway-deg", type=float, default=30.0, help="sway direction in world XY, degrees")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_demo)
     return parser
 
 

@@ -165,17 +165,26 @@ def simulate_hold_release(t_s, *, mass_kg: float, h_m: float, k: float, b: float
         knots_t = np.arange(t_s[0] - 1.0, t_s[-1] + 1.0, 0.25)
         knots = rng.normal(0.0, sway_noise_nm, knots_t.size)
         noise = (knots_t, knots)
+    # The experimenter's hand: a stiff, well-damped support that leads the body to the held posture and
+    # keeps it still, so the body is at rest when it is let go (as in a real hold).
+    k_hand = 5.0 * k
+    b_hand = 2.0 * np.sqrt((k_hand + k - mgh) * inertia)
 
-    def torque(t):
+    def target(t):
         if t < t_push_s:
-            u = 0.0
-        elif t < t_hold_s:
+            return lean_rad
+        if t < t_hold_s:
             s = (t - t_push_s) / (t_hold_s - t_push_s)
-            u = u_hold * (3 * s * s - 2 * s ** 3)
-        elif t < t_release_s:
-            u = u_hold
-        else:
+            return lean_rad - push_rad * (3 * s * s - 2 * s ** 3)
+        return th_hold
+
+    def torque(t, x):
+        if t < t_push_s or t >= t_release_s:
             u = 0.0
+        else:
+            blend = min(1.0, (t - t_push_s) / (0.2 * (t_hold_s - t_push_s)))
+            ff = u_hold * (lean_rad - target(t)) / push_rad if push_rad else 0.0
+            u = ff + blend * (k_hand * (target(t) - x[0]) - b_hand * x[1])
         if noise is not None:
             u += np.interp(t, noise[0], noise[1])
         return u
@@ -190,7 +199,7 @@ def simulate_hold_release(t_s, *, mass_kg: float, h_m: float, k: float, b: float
         grid = np.concatenate([[lo], t_s[sel], [hi]])
         grid = np.unique(grid)
         sol = solve_ivp(lambda t, x: [x[1], (mgh * np.sin(x[0]) - k * (x[0] - theta_ref) - b * x[1] +
-                                             torque(t)) / inertia],
+                                             torque(t, x)) / inertia],
                         (grid[0], grid[-1]), x0, t_eval=grid, method="DOP853", rtol=1e-10, atol=1e-12,
                         max_step=0.01)
         values = sol.y.T

@@ -106,3 +106,27 @@ def test_console_script_runs_as_a_process(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "core.cli", "fit", str(tmp_path / "x.csv"), "--inertia", "1"],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stderr.startswith("anklecam: error:")
+
+
+def test_demo_recovers_the_virtual_lab_truth(tmp_path, capsys):
+    code, out, err = run(capsys, "demo", "--out", str(tmp_path / "d"), "--json")
+    assert code == 0, err
+    rep = json.loads(out)
+    assert rep["simulated"] is True
+    assert rep["calibration"]["loo_mean_mm"] < 1.0
+    est, tr = rep["estimate"], rep["truth"]
+    assert abs(est["k"] - tr["k"]) < 3 * est["k_se"] and abs(est["k"] - tr["k"]) / tr["k"] < 0.03
+    assert abs(est["b"] - tr["b"]) < 3 * est["b_se"]
+    assert est["h_m"] == pytest.approx(tr["h_m"], abs=0.005)
+    for name in ("calibration.json", "frames.csv", "result.json"):
+        assert (tmp_path / "d" / name).exists()
+
+
+def test_demo_over_damped_says_why_no_fft(tmp_path, capsys):
+    code, out, err = run(capsys, "demo", "--out", str(tmp_path / "d"), "--zeta", "1.2", "--sway-deg", "-60",
+                         "--json")
+    assert code == 0, err
+    est, tr = json.loads(out)["estimate"], json.loads(out)["truth"]
+    assert est["k_freq"] is None and "over-damped" in est["k_freq_reason"]
+    assert abs(est["k_s"] - tr["k_s"]) < 3 * est["k_s_se"]
+    assert abs(est["b"] - tr["b"]) < 3 * est["b_se"]

@@ -1,0 +1,41 @@
+import numpy as np
+import pytest
+
+from core.demo import subject_markers
+from core.errors import EstimationError
+from core.kinematics import sway_angle
+from core.pendulum import damping_for_ratio, simulate_hold_release
+from core.recoil import find_recoil
+
+
+@pytest.mark.parametrize("sway_deg", [0.0, 30.0, 135.0, -60.0])
+def test_sway_angle_in_any_direction(sway_deg):
+    t = np.arange(0, 20, 1 / 30)
+    states, truth = simulate_hold_release(t, mass_kg=70, h_m=0.95, k=900, b=damping_for_ratio(0.4, 900, 70, 0.95))
+    ankle, cog = subject_markers(states[:, 0], 0.95, sway_deg)
+    sway = sway_angle(ankle, cog)
+    np.testing.assert_allclose(sway.theta_rad, states[:, 0], atol=1e-9)
+    assert sway.h_m == pytest.approx(0.95)
+    rec = find_recoil(t, sway.theta_rad)
+    assert rec.overshoot
+    assert rec.t_release_s == pytest.approx(truth.t_release_s, abs=0.1)
+    assert rec.t_start_s == pytest.approx(truth.t_recoil_s, abs=0.07)
+
+
+def test_over_damped_recoil_starts_at_release():
+    t = np.arange(0, 20, 1 / 30)
+    states, truth = simulate_hold_release(t, mass_kg=70, h_m=0.95, k=900, b=damping_for_ratio(1.3, 900, 70, 0.95))
+    rec = find_recoil(t, states[:, 0])
+    assert not rec.overshoot
+    assert rec.t_start_s == pytest.approx(truth.t_release_s, abs=0.1)
+
+
+def test_errors_name_the_problem():
+    t = np.arange(0, 10, 0.1)
+    with pytest.raises(EstimationError, match="no release"):
+        find_recoil(t, np.zeros_like(t) + 0.01)
+    ankle = np.zeros((50, 3))
+    with pytest.raises(EstimationError, match="not a standing body"):
+        sway_angle(ankle, ankle + [0, 0, 50.0])
+    with pytest.raises(EstimationError, match="both markers"):
+        sway_angle(np.full((50, 3), np.nan), ankle)
