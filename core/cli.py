@@ -95,6 +95,10 @@ def cmd_calibrate(args) -> int:
     if args.out:
         calibration_io.save_calibration(cal, args.out)
         doc["out"] = str(args.out)
+    if args.dlt_csv:
+        calibration_io.write_dlt_csv(cal, args.dlt_csv, image_origin=args.image_origin,
+                                     image_height=args.image_height)
+        doc["dlt_csv"] = str(args.dlt_csv)
     lines = [f"camera {i}: RMS {f.rms_px:.3f} px, centre {np.round(c['center'], 1).tolist()} mm"
              for i, (f, c) in enumerate(zip(fits, doc["cameras"]))]
     if loo:
@@ -199,6 +203,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="one CSV per camera, header point,X,Y,Z,x,y (mm, px); repeat per camera")
     p.add_argument("--distortion", action="store_true", help="also fit radial distortion k1, k2")
     p.add_argument("--out", type=Path, metavar="CAL.json", help="write the calibration file")
+    p.add_argument("--dlt-csv", type=Path, metavar="COEFS.csv",
+                   help="also write the 11-row DLT coefficient CSV that DLTdv and Argus read")
+    p.add_argument("--image-origin", choices=calibration_io.IMAGE_ORIGINS, default="top-left",
+                   help="image origin of the --dlt-csv file (DLTdv8 and Argus: bottom-left)")
+    p.add_argument("--image-height", type=positive("image height (px)", 0, 1e5),
+                   help="image height in px, needed for a bottom-left --dlt-csv")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_calibrate)
 
@@ -207,7 +217,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="AnkleCam calibration JSON or DLT coefficient CSV (11 rows x cameras)")
     p.add_argument("--points2d", action="append", required=True, type=Path, metavar="CAM.csv")
     p.add_argument("--image-origin", choices=calibration_io.IMAGE_ORIGINS, default="top-left",
-                   help="origin of a DLT CSV's image coordinates (DLTdv8 and Argus: bottom-left)")
+                   help="origin of a DLT CSV's image coordinates (DLTdv8 and Argus: bottom-left); the --points2d files "
+                        "are always top-left")
     p.add_argument("--image-height", type=positive("image height (px)", 0, 1e5),
                    help="image height in px, needed to convert a bottom-left DLT CSV")
     p.add_argument("--json", action="store_true")

@@ -52,6 +52,18 @@ def test_calibrate_and_triangulate(points_csvs, tmp_path, capsys):
     got = np.array([[p["X"], p["Y"], p["Z"]] for p in pts[:5]])
     np.testing.assert_allclose(got, X[:5], atol=3.0)
     assert pts[5]["point"] == "ghost" and pts[5]["X"] is None
+    # the same through a DLTdv-style (bottom-left) coefficient CSV
+    csv_file = tmp_path / "coefs.csv"
+    code, _, err = run(capsys, "calibrate", "--points", str(paths[0]), "--points", str(paths[1]),
+                       "--dlt-csv", str(csv_file), "--image-origin", "bottom-left", "--image-height", "480")
+    assert code == 0, err
+    # --image-origin describes the coefficient file; image points stay in AnkleCam's top-left convention
+    code, out, err = run(capsys, "triangulate", "--calibration", str(csv_file), "--image-origin", "bottom-left",
+                         "--image-height", "480", "--points2d", str(p2d[0]), "--points2d", str(p2d[1]),
+                         "--json")
+    assert code == 0, err
+    got2 = np.array([[p["X"], p["Y"], p["Z"]] for p in json.loads(out)["points"][:5]])
+    np.testing.assert_allclose(got2, got, atol=1e-6)
 
 
 def test_fit_json(tmp_path, capsys):
