@@ -19,6 +19,7 @@ from core import calibration_io, dlt, tables
 from core.errors import AnkleCamError, InputError
 from core.estimation import METHODS, fit_record, total_stiffness
 from core.frequency import frequency_check
+from core.jsonutil import jsonable
 from core.pendulum import inertia_from_mass
 
 EXIT_ERROR = 2
@@ -27,26 +28,6 @@ EXIT_ERROR = 2
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2, as for every other error
         raise InputError(f"{self.prog}: {message} (see {self.prog} --help)")
-
-
-def jsonable(obj):
-    """NaN and infinity become null; numpy scalars and arrays become plain JSON."""
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (np.bool_,)):
-        return bool(obj)
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
 
 
 def emit(result: dict, as_json: bool, text: str) -> None:

@@ -16,6 +16,7 @@ import numpy as np
 
 from core import calibration_io, dlt
 from core.errors import InputError
+from core.jsonutil import jsonable
 from core.pendulum import damping_for_ratio, simulate_hold_release
 from core.rig import load_rig
 from core.trial import analyse_markers
@@ -82,20 +83,8 @@ def run_demo(out_dir: str | Path, *, seed: int = 1, mass_kg: float = 75.0, h_m: 
                                  "k_s": 100 * (result.fit.k_s - truth.k_s) / truth.k_s,
                                  "b": 100 * (result.fit.b - truth.b) / truth.b},
               "simulated": True, "out": str(out)}
-    (out / "result.json").write_text(json.dumps(_clean(report), indent=2), encoding="utf-8")
+    (out / "result.json").write_text(json.dumps(jsonable(report), indent=2), encoding="utf-8")
     return report
-
-
-def _clean(obj):
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if np.isfinite(obj) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    return obj
 
 
 def demo_text(report: dict) -> str:

@@ -159,14 +159,13 @@ def _noise_sd(values: np.ndarray) -> float:
     return max(float(mad / np.sqrt(20.0)), 1e-6)
 
 
-def _model(params, t, inertia, channels):
+def _model(params, t, inertia):
     th0, om0, b, k_s, th_f = params
-    theta, omega = free_response(t, th0, om0, b, k_s, inertia, th_f)
-    return theta, omega
+    return free_response(t, th0, om0, b, k_s, inertia, th_f)
 
 
 def _residuals(params, t, y, w, inertia, channels):
-    theta, omega = _model(params, t, inertia, channels)
+    theta, omega = _model(params, t, inertia)
     r = [(theta - y[:, 0]) * w[0]]
     if channels == 2:
         r.append((omega - y[:, 1]) * w[1])
@@ -175,7 +174,6 @@ def _residuals(params, t, y, w, inertia, channels):
 
 def _profile_start(t, y, w, inertia, channels, b, k_s, fixed_f):
     """For fixed (b, k_s) the response is linear in (theta0 - theta_f, omega0, theta_f): solve exactly."""
-    a, c = k_s / inertia, b / inertia
     th_a, om_a = free_response(t, 1.0, 0.0, b, k_s, inertia)  # response to unit displacement
     th_b, om_b = free_response(t, 0.0, 1.0, b, k_s, inertia)  # to unit velocity
     cols_th = [th_a, th_b]
@@ -191,7 +189,6 @@ def _profile_start(t, y, w, inertia, channels, b, k_s, fixed_f):
     coef, *_ = np.linalg.lstsq(A, rhs, rcond=None)
     cost = float(np.sum((A @ coef - rhs) ** 2))
     th_f = coef[2] if fixed_f is None else fixed_f
-    del a, c
     return cost, (coef[0] + th_f, coef[1], b, k_s, th_f)
 
 
@@ -232,7 +229,7 @@ def output_error_fit(t_rel, y, inertia, *, starts, theta_f=None, weights=(1.0, 1
         cov_free = np.full((k, k), np.nan)
     cov = np.full((5, 5), np.nan)
     cov[np.ix_(free, free)] = cov_free
-    theta, omega = _model(params, t_rel, inertia, channels)
+    theta, omega = _model(params, t_rel, inertia)
     sds = [float(np.std(theta - y[:, 0], ddof=1))]
     if channels == 2:
         sds.append(float(np.std(omega - y[:, 1], ddof=1)))
@@ -278,12 +275,10 @@ def _fit_best(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResult
                              tol=0.001 * max(scale_b, scale_k))
         ekf_b, ekf_k = it.final.b, it.final.k_s
         history, iterations, converged = it.history, it.iterations, it.converged
-        ekf_states = it.final.states
-    except ekf_mod.EstimationError:
+    except EstimationError:
         notes.append("the EKF diverged; the output-error fit started from the grid alone")
         ekf_b, ekf_k = p_grid[2], p_grid[3]
         history, iterations, converged = np.empty((0, 2)), 0, False
-        ekf_states = None
     # 2) output-error refinement: weighted LS of the exact free response, two rounds of noise weights
     starts = [(ekf_b, ekf_k), (p_grid[2], p_grid[3])]
     params, cov, sds = output_error_fit(t_rel[good], y[good], inertia, starts=starts, theta_f=theta_f,
@@ -296,7 +291,6 @@ def _fit_best(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResult
     theta_est, omega_est = free_response(t_rel, th0, om0, b, k_s, inertia, th_f)
     if k_s <= 0:
         notes.append("the net stiffness is not positive: the fitted model is unstable, check the record")
-    del ekf_states
     return FitResult(method="best", measure=measure, inertia_kgm2=inertia, b=float(b),
                      b_se=float(np.sqrt(cov[2, 2])), k_s=float(k_s), k_s_se=float(np.sqrt(cov[3, 3])),
                      theta_f=float(th_f), theta_f_se=float(np.sqrt(cov[4, 4])) if theta_f is None else 0.0,
