@@ -63,9 +63,10 @@ def find_recoil(t_s: np.ndarray, theta: np.ndarray, *, max_duration_s: float = 3
             i_start = i + 1 if abs(om[i + 1]) < abs(om[i]) else i
             break
     overshoot = i_start is not None
-    amp_release = abs(th[i_rel] - np.mean(th[-max(3, len(th) // 10):]))
+    settled = np.mean(th[-max(3, len(th) // 10):])
+    amp_release = abs(th[i_rel] - settled)
     if overshoot:
-        amp = abs(th[i_start] - np.mean(th[-max(3, len(th) // 10):]))
+        amp = abs(th[i_start] - settled)
         if amp < 0.1 * amp_release:
             overshoot = False  # a wiggle in an over-damped approach, not a recoil
     if not overshoot:
