@@ -21,3 +21,25 @@ def realdata():
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def rig_views():
+    """Four still frames of the rig from each paper camera of the virtual lab (rendered pixels)."""
+    from core.lab import VirtualLab, VirtualLabCamera
+
+    lab = VirtualLab(scene="rig", seed=3)
+    views = []
+    for k in range(2):
+        with VirtualLabCamera(lab, k) as cam:
+            views.append([cam.read().image for _ in range(4)])
+    return lab, views
+
+
+@pytest.fixture(scope="session")
+def lab_calibration(rig_views):
+    """The virtual lab calibrated from its rendered rig images (as the wizard does)."""
+    from core.rig_calibration import calibrate_from_images
+
+    lab, views = rig_views
+    return lab, calibrate_from_images(views, lab.rig)

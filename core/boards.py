@@ -1,0 +1,440 @@
+"""Finding a calibration rig's checkerboards in an image and naming every corner.
+
+A rig holds several identical boards, so a board found in the image says nothing about which board it is.
+The pipeline:
+
+1. free detection: OpenCV's sector-based detector on a 2x upsampled image, masking each board found and
+   looking again, until no more are found;
+2. assignment: every way of naming two boards on different planes gives a linear DLT, extended to the
+   other detections it predicts; each distinct naming is then checked against the image (step 3) and the
+   one under which the most rig boards are really seen wins. A runner-up that does as well means the view
+   is ambiguous (refused);
+3. model-based refinement: each board of the rig (found or not) is resampled through the current camera
+   model into a fronto-parallel image, where its corners are refined with cornerSubPix and mapped back.
+   Boards the free detector missed (strongly foreshortened ones) are recovered this way; a board counts as
+   found only if its rectified image really is a checkerboard.
+
+Images: (H, W) or (H, W, 3) uint8 or float. Corners: (N, 2) float pixels, origin at the centre of the
+top-left pixel.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from core import dlt
+from core.errors import CalibrationError
+from core.rig import Board, Rig
+
+RECT_PX_PER_SQUARE = 12
+RECT_MARGIN_SQUARES = 0.5
+MATCH_TOLERANCE_PX = 3.0
+MIN_CHECKER_SCORE = 0.5
+
+
+@dataclass(frozen=True)
+class RigDetection:
+    """Corners of the rig seen in one camera.
+
+    points_2d: (N, 2) float pixels; points_3d: (N, 3) mm; ids: N corner ids ('board:i:j');
+    boards_found / boards_missing: board ids; camera: the DLT fitted to the corners (no distortion)."""
+
+    points_2d: np.ndarray
+    points_3d: np.ndarray
+    ids: list[str]
+    boards_found: list[str]
+    boards_missing: list[str]
+    camera: dlt.DltCamera
+    free_detections: int
+    notes: list[str] = field(default_factory=list)
+
+
+def to_gray_float(image: np.ndarray) -> np.ndarray:
+    img = np.asarray(image)
+    if img.ndim == 3:
+        img = cv2.cvtColor(img.astype(np.float32) if img.dtype != np.uint8 else img, cv2.COLOR_BGR2GRAY)
+    return img.astype(np.float32)
+
+
+def average_frames(frames: list[np.ndarray]) -> np.ndarray:
+    """Average still frames of a still rig (sensor noise falls as 1/sqrt(n)): (H, W) float32 grey."""
+    if not frames:
+        raise CalibrationError("no frames to average; capture at least one frame of the rig")
+    shapes = {np.asarray(f).shape[:2] for f in frames}
+    if len(shapes) != 1:
+        raise CalibrationError(f"the frames to average differ in size ({sorted(shapes)}); use one camera mode")
+    return np.mean([to_gray_float(f) for f in frames], axis=0).astype(np.float32)
+
+
+def _board_grid(board: Board) -> np.ndarray:
+    """(M, 2) board coordinates (in squares) of the inner corners, in OpenCV's order."""
+    jj, ii = np.mgrid[1:board.rows, 1:board.cols]
+    return np.column_stack([ii.ravel(), jj.ravel()]).astype(np.float64)
+
+
+FREE_ATTEMPTS = (  # (detector, x scale, y scale): cheap first; stretching x helps oblique boards
+    ("classic", 2.0, 2.0),
+    ("classic", 3.0, 2.0),
+    ("sector", 2.0, 2.0),
+)
+
+
+def detect_free(gray: np.ndarray, pattern: tuple[int, int], max_boards: int = 16, *,
+                detector: str = "classic", scale=(2.0, 2.0), known: list[np.ndarray] | None = None
+                ) -> list[np.ndarray]:
+    """Boards of inner-corner pattern (cols-1, rows-1) found without the rig's help: list of (M, 2) px.
+
+    Each board found is painted over (white, a quiet zone for its neighbours) and the search repeats.
+    detector: 'classic' (fast) or 'sector' (OpenCV's sector-based one: slower, finds some the classic
+    misses); scale: the upsampling (x, y) used for the search; known: boards found before, painted over
+    first, so only new ones are returned."""
+    sx, sy = scale
+    img8 = np.clip(gray, 0, 255).astype(np.uint8)
+    work = cv2.resize(img8, None, fx=sx, fy=sy, interpolation=cv2.INTER_CUBIC)
+    cols, rows = pattern[0] + 1, pattern[1] + 1
+    jj, ii = np.mgrid[1:rows, 1:cols]
+    grid = np.column_stack([ii.ravel(), jj.ravel()]).astype(np.float32)
+    outer = np.array([[[-0.15, -0.15], [cols + 0.15, -0.15], [cols + 0.15, rows + 0.15], [-0.15, rows + 0.15]]],
+                     np.float32)
+    to_work = np.array([sx, sy])
+    offset = (1.0 / to_work - 1.0) / 2.0  # cv2.resize keeps pixel centres: src = dst / s + (1 / s - 1) / 2
+
+    def paint(corners_work: np.ndarray) -> bool:
+        H, _ = cv2.findHomography(grid, corners_work.astype(np.float32))
+        if H is None:
+            return False
+        quad = cv2.perspectiveTransform(outer, H)[0]
+        cv2.fillConvexPoly(work, np.round(quad).astype(np.int32), 255)
+        return True
+
+    for c in known or []:
+        paint((c - offset) * to_work)
+    if detector == "classic":
+        def find(im):
+            return cv2.findChessboardCorners(im, pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH |
+                                             cv2.CALIB_CB_NORMALIZE_IMAGE)
+    elif detector == "sector":
+        def find(im):
+            return cv2.findChessboardCornersSB(im, pattern, flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
+    else:
+        raise ValueError(f"unknown detector {detector!r}")
+    found = []
+    while len(found) + len(known or []) < max_boards:
+        ok, corners = find(work)
+        if not ok:
+            break
+        c = corners.reshape(-1, 2).astype(np.float64)
+        found.append(c / to_work + offset)
+        if not paint(c):
+            break
+    return found
+
+
+def _orientations(board: Board) -> list[np.ndarray]:
+    """Index permutations taking a detected board's corners to the board's own order. A detector may start
+    at any outer corner and run either way along the rows; the camera check rules out the wrong ones."""
+    n_per_row, n_rows = board.cols - 1, board.rows - 1
+    idx = np.arange(n_per_row * n_rows).reshape(n_rows, n_per_row)
+    return [idx.ravel(), idx[::-1, ::-1].ravel(), idx[::-1, :].ravel(), idx[:, ::-1].ravel()]
+
+
+@dataclass
+class _Hypothesis:
+    names: dict  # detection index -> (board index, orientation index)
+    camera: dlt.DltCamera
+    rms_px: float
+
+
+def _camera_is_sane(P: np.ndarray, X: np.ndarray) -> bool:
+    """A real camera: roughly square pixels, little skew, and (cheirality) every point in front of it. A
+    mirror-image or degenerate naming of the boards can fit the linear DLT as well as the right one, but
+    not as a real camera."""
+    M = P[:, :3]
+    sv = np.linalg.svd(M, compute_uv=False)
+    if not np.all(np.isfinite(sv)) or sv[-1] < 1e-6 * sv[0]:
+        return False
+    dec = dlt.decompose_projection(P)
+    fx, fy, skew = dec.K[0, 0], dec.K[1, 1], dec.K[0, 1]
+    if not (fx > 0 and 0.67 < fy / fx < 1.5 and abs(skew) < 0.1 * fx):
+        return False
+    w = (X @ P[2, :3] + P[2, 3]) * np.sign(np.linalg.det(M))
+    return bool(np.all(w > 0))
+
+
+def _rms(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))))
+
+
+def _batched_linear_dlt(X: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Normalised linear DLT for one set of 3D points and B sets of image points at once.
+    X: (N, 3); x: (B, N, 2). Returns (B, 3, 4) projection matrices (any scale)."""
+    n = len(X)
+    c3 = X.mean(axis=0)
+    s3 = np.sqrt(3.0) / np.mean(np.linalg.norm(X - c3, axis=1))
+    Xn = np.column_stack([(X - c3) * s3, np.ones(n)])  # (N, 4)
+    c2 = x.mean(axis=1, keepdims=True)
+    s2 = np.sqrt(2.0) / np.mean(np.linalg.norm(x - c2, axis=2), axis=1)  # (B,)
+    xn = (x - c2) * s2[:, None, None]
+    B = x.shape[0]
+    A = np.zeros((B, 2 * n, 12))
+    A[:, 0::2, 0:4] = Xn
+    A[:, 0::2, 8:12] = -xn[:, :, [0]] * Xn
+    A[:, 1::2, 4:8] = Xn
+    A[:, 1::2, 8:12] = -xn[:, :, [1]] * Xn
+    _, _, vt = np.linalg.svd(A, full_matrices=False)
+    Pn = vt[:, -1].reshape(B, 3, 4)
+    T3 = np.eye(4)
+    T3[:3, :3] *= s3
+    T3[:3, 3] = -s3 * c3
+    T2inv = np.zeros((B, 3, 3))
+    T2inv[:, 0, 0] = T2inv[:, 1, 1] = 1.0 / s2
+    T2inv[:, :2, 2] = c2[:, 0, :]
+    T2inv[:, 2, 2] = 1.0
+    return T2inv @ Pn @ T3
+
+
+def _project_batch(P: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """(B, 3, 4), (N, 3) -> (B, N, 2)."""
+    h = np.einsum("bij,nj->bni", P, np.column_stack([X, np.ones(len(X))]))
+    return h[..., :2] / h[..., 2:3]
+
+
+def _seed_hypotheses(detections, d1: int, d2: int, boards, grids3d) -> list[_Hypothesis]:
+    """Every naming of detections d1, d2 as two non-coplanar boards gives a DLT; extend each by naming the
+    other detections after the boards it predicts, and refit."""
+    out = []
+    nb = len(boards)
+    combos = list(itertools.product(range(4), range(4)))
+    for b1, b2 in itertools.permutations(range(nb), 2):
+        if abs(abs(boards[b1].normal @ boards[b2].normal) - 1.0) < 1e-6:
+            continue  # coplanar boards cannot fix a DLT
+        X = np.vstack([grids3d[b1], grids3d[b2]])
+        o1s, o2s = _orientations(boards[b1]), _orientations(boards[b2])
+        x = np.stack([np.vstack([detections[d1][o1s[o1]], detections[d2][o2s[o2]]]) for o1, o2 in combos])
+        P = _batched_linear_dlt(X, x)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            err = np.sqrt(np.mean(np.sum((_project_batch(P, X) - x) ** 2, axis=2), axis=1))
+        for c in np.flatnonzero(err < MATCH_TOLERANCE_PX):
+            Pc = P[c]
+            if abs(Pc[2, 3]) < 1e-12 * np.abs(Pc).max():
+                continue
+            cam = dlt.DltCamera((Pc / Pc[2, 3]).reshape(-1)[:11])
+            if not _camera_is_sane(cam.matrix, X):
+                continue
+            o1, o2 = combos[c]
+            names = {d1: (b1, o1), d2: (b2, o2)}
+            used = {b1, b2}
+            for d in range(len(detections)):
+                if d in names:
+                    continue
+                best = None
+                for b in range(nb):
+                    if b in used:
+                        continue
+                    proj = cam.project(grids3d[b])
+                    for o, perm in enumerate(_orientations(boards[b])):
+                        e = _rms(proj, detections[d][perm])
+                        if best is None or e < best[0]:
+                            best = (e, b, o)
+                if best is not None and best[0] < MATCH_TOLERANCE_PX * 2:
+                    names[d] = (best[1], best[2])
+                    used.add(best[1])
+            items = sorted(names.items())
+            Xa = np.vstack([grids3d[b] for d, (b, o) in items])
+            xa = np.vstack([detections[d][_orientations(boards[b])[o]] for d, (b, o) in items])
+            try:
+                cam_a = dlt.DltCamera(dlt.linear_dlt(Xa, xa))
+            except (np.linalg.LinAlgError, CalibrationError):
+                continue
+            out.append(_Hypothesis(names=names, camera=cam_a, rms_px=_rms(cam_a.project(Xa), xa)))
+    return out
+
+
+def candidate_namings(detections: list[np.ndarray], rig: Rig, max_candidates: int = 6,
+                      all_anchors: bool = False) -> list[_Hypothesis]:
+    """Ways of naming the free detections with rig boards, best fitting first, one per distinct naming.
+    They are only candidates: detect_rig keeps the one under which the most rig boards are really seen."""
+    boards = rig.boards
+    grids3d = [b.inner_corners()[0] for b in boards]
+    if len(detections) < 2:
+        raise CalibrationError(
+            f"only {len(detections)} board(s) found in the image; the camera must see boards on both faces of "
+            "the rig (check lighting, focus and that the rig fills a good part of the view)")
+    enough = min(3, len(detections))
+    # Seed from one anchor detection at a time: every naming of the anchor is tried against every other
+    # detection, so the right naming of the whole view is among these if the anchor is a real board (a
+    # spurious detection, e.g. two boards merged across the rig's edge, names nothing and the next is tried).
+    hyps: list[_Hypothesis] = []
+    for anchor in range(len(detections)):
+        for d2 in range(len(detections)):
+            if d2 != anchor:
+                hyps.extend(_seed_hypotheses(detections, anchor, d2, boards, grids3d))
+        if not all_anchors and hyps and max(len(h.names) for h in hyps) >= enough:
+            break
+    if not hyps:
+        raise CalibrationError(
+            "the boards found do not fit the rig file as one camera view: check that the rig file matches the "
+            "rig (board sizes and positions) and that no other checkerboard is in view")
+    hyps.sort(key=lambda h: (-len(h.names), h.rms_px))
+    distinct, seen = [], set()
+    for h in hyps:
+        key = tuple(sorted((d, b) for d, (b, _) in h.names.items()))
+        if key not in seen:
+            seen.add(key)
+            distinct.append(h)
+        if len(distinct) >= max_candidates:
+            break
+    return distinct
+
+
+def _rectify_board(gray: np.ndarray, camera: dlt.DltCamera, board: Board):
+    """Resample the board through the camera model: (rect image, map from rect px -> board squares)."""
+    ppsq, margin = RECT_PX_PER_SQUARE, RECT_MARGIN_SQUARES
+    w = int(round((board.cols + 2 * margin) * ppsq))
+    h = int(round((board.rows + 2 * margin) * ppsq))
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    u, v = xs / ppsq - margin, ys / ppsq - margin
+    world = board.corner(u.ravel(), v.ravel())
+    img_pts = camera.project(world).reshape(h, w, 2).astype(np.float32)
+    rect = cv2.remap(gray, img_pts[..., 0], img_pts[..., 1], cv2.INTER_CUBIC, borderMode=cv2.BORDER_CONSTANT,
+                     borderValue=0)
+    return rect
+
+
+def _checker_score(rect: np.ndarray, board: Board) -> float:
+    """Correlation of the rectified image with the ideal checker pattern (1 = perfect, 0 = unrelated)."""
+    ppsq, margin = RECT_PX_PER_SQUARE, RECT_MARGIN_SQUARES
+    h, w = rect.shape
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    u, v = xs / ppsq - margin, ys / ppsq - margin
+    inside = (u > 0.2) & (v > 0.2) & (u < board.cols - 0.2) & (v < board.rows - 0.2)
+    frac_u, frac_v = np.mod(u, 1.0), np.mod(v, 1.0)
+    away = (np.abs(frac_u - 0.5) < 0.3) & (np.abs(frac_v - 0.5) < 0.3)  # square centres only
+    sel = inside & away
+    ideal = -((np.floor(u) + np.floor(v)) % 2 == 0).astype(float)  # black on (0, 0)
+    a, b = rect[sel] - rect[sel].mean(), ideal[sel] - ideal[sel].mean()
+    denom = np.sqrt((a * a).sum() * (b * b).sum())
+    return float((a * b).sum() / denom) if denom > 0 else 0.0
+
+
+def refine_board(gray: np.ndarray, camera: dlt.DltCamera, board: Board) -> tuple[np.ndarray, float]:
+    """Model-based sub-pixel corners of one board: ((M, 2) pixels in the board's order, checker score)."""
+    rect = _rectify_board(gray, camera, board)
+    score = _checker_score(rect, board)
+    grid = _board_grid(board)
+    ppsq, margin = RECT_PX_PER_SQUARE, RECT_MARGIN_SQUARES
+    start = ((grid + margin) * ppsq).astype(np.float32).reshape(-1, 1, 2)
+    win = ppsq // 2 - 1
+    refined = cv2.cornerSubPix(rect, start.copy(), (win, win), (-1, -1),
+                               (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)).reshape(-1, 2)
+    uv = refined.astype(np.float64) / ppsq - margin
+    moved = np.linalg.norm(uv - grid, axis=1)
+    if np.any(moved > 0.35):  # a corner that wandered off is not a corner of this board
+        score = min(score, 0.0)
+    return camera.project(board.corner(uv[:, 0], uv[:, 1])), score
+
+
+def _measure(gray: np.ndarray, camera: dlt.DltCamera, rig: Rig, distortion: bool, passes: int):
+    """Refine every board through the camera model and refit: (found {board index: (M, 2)}, camera, RMS px).
+    A board counts as found when its resampled image is a checkerboard and it lies inside the image."""
+    found: dict[int, np.ndarray] = {}
+    rms = float("inf")
+    for _ in range(passes):
+        found = {}
+        for k, board in enumerate(rig.boards):
+            corners, score = refine_board(gray, camera, board)
+            if score >= MIN_CHECKER_SCORE and _inside_image(corners, gray.shape):
+                found[k] = corners
+        if len(found) < 2:
+            return found, camera, rms
+        X = np.vstack([rig.boards[k].inner_corners()[0] for k in sorted(found)])
+        x = np.vstack([found[k] for k in sorted(found)])
+        try:
+            fit = dlt.fit_dlt(X, x, distortion=distortion and len(found) >= 3)
+        except CalibrationError:  # e.g. every board found lies on one plane
+            return {}, camera, rms
+        camera, rms = fit.camera, fit.rms_px
+    return found, camera, rms
+
+
+def detect_rig(image_or_frames, rig: Rig, *, distortion: bool = False, passes: int = 3) -> RigDetection:
+    """Find and name every corner of the rig in one camera's view (one image, or a list of still frames
+    that are averaged first). distortion: refine through a model with radial distortion (k1, k2), so
+    boards far from the image centre of a wide lens resample right. Raises CalibrationError, saying what to
+    change, when it cannot."""
+    gray = average_frames(image_or_frames) if isinstance(image_or_frames, (list, tuple)) else \
+        to_gray_float(image_or_frames)
+    patterns = {(b.cols - 1, b.rows - 1) for b in rig.boards}
+    if len(patterns) != 1:
+        raise CalibrationError("rigs whose boards differ in pattern are not supported yet; use one board design")
+    pattern = patterns.pop()
+    problem = None
+    free: list[np.ndarray] = []
+    corners_3d = np.vstack([b.inner_corners()[0] for b in rig.boards])
+    best = None  # (found, missing in view, camera, hypothesis)
+    for attempt, (detector, sx, sy) in enumerate(FREE_ATTEMPTS):
+        new = detect_free(gray, pattern, max_boards=len(rig.boards) + 2, detector=detector, scale=(sx, sy),
+                          known=free)
+        if not new and attempt > 0:
+            continue
+        free = free + new
+        try:
+            candidates = candidate_namings(free, rig, all_anchors=attempt == len(FREE_ATTEMPTS) - 1)
+        except CalibrationError as exc:
+            problem = exc
+            continue
+        scored = []
+        for hyp in candidates:
+            found, camera, rms = _measure(gray, hyp.camera, rig, distortion, passes=1)
+            # boards the camera model puts well inside the image but that are not there count against it
+            in_view = [k for k, b in enumerate(rig.boards)
+                       if _inside_image(camera.project(b.inner_corners()[0]), gray.shape, margin=10.0)]
+            missing = sum(1 for k in in_view if k not in found)
+            scored.append((len(found), missing, rms, hyp, camera))
+        scored.sort(key=lambda s: (-s[0], s[1], s[2]))
+        n_best, miss_best, rms_best, hyp, camera = scored[0]
+        if n_best < 3:
+            problem = CalibrationError(
+                f"only {n_best} board(s) of the rig could be measured; the camera must see boards at several "
+                "heights on both faces of the rig")
+            continue
+        view = camera.project(corners_3d)
+        rival = next((s for s in scored[1:] if s[0] == n_best and s[1] == miss_best and
+                      s[2] < 1.5 * rms_best + 0.2 and
+                      np.max(np.abs(s[4].project(corners_3d) - view)) > 2.0), None)  # a different solution
+        if rival is not None:
+            problem = CalibrationError(
+                "the boards in view can be matched to the rig in more than one way; make sure boards at several "
+                "heights on both faces are visible to this camera")
+            continue
+        if best is None or (n_best, -miss_best) > (best[0], -best[1]):
+            best = (n_best, miss_best, camera, hyp)
+        if miss_best == 0:
+            break
+    if best is not None:
+        n_best, miss_best, camera, hyp = best
+        found, camera, rms = _measure(gray, camera, rig, distortion, passes=passes)
+        if len(found) >= 3:
+            pts3d, pts2d, ids = [], [], []
+            for k in sorted(found):
+                p3, names = rig.boards[k].inner_corners()
+                pts3d.append(p3)
+                pts2d.append(found[k])
+                ids.extend(names)
+            notes = [f"{len(free)} board(s) found directly, {len(hyp.names)} matched to the rig, "
+                     f"{len(found)} measured"]
+            return RigDetection(points_2d=np.vstack(pts2d), points_3d=np.vstack(pts3d), ids=ids,
+                                boards_found=[rig.boards[k].id for k in sorted(found)],
+                                boards_missing=[b.id for k, b in enumerate(rig.boards) if k not in found],
+                                camera=camera, free_detections=len(free), notes=notes)
+    raise problem or CalibrationError("the rig could not be measured in this view")
+
+
+def _inside_image(points: np.ndarray, shape, margin: float = 3.0) -> bool:
+    h, w = shape[:2]
+    return bool(np.all(np.isfinite(points)) and np.all(points[:, 0] > margin) and np.all(points[:, 1] > margin)
+                and np.all(points[:, 0] < w - 1 - margin) and np.all(points[:, 1] < h - 1 - margin))

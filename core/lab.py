@@ -1,0 +1,324 @@
+"""The virtual lab's scenes and cameras: the calibration rig, and a subject doing a hold-and-release trial
+with two green markers, seen by two simulated webcams (core.virtual_lab) and rendered to real frames
+(core.render). Ground truth is kept with every scene.
+
+World frame as in the rig file: mm, Z up, the rig (and later the subject) near (90, 90, 0).
+Timing: camera c exposes at t = phase_c + n / fps on the scene clock; its frame is stamped
+latency_c + jitter later (that is what a host's monotonic clock sees); frames can be dropped.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from core.camera import CameraInfo, Frame, _SourceBase
+from core.errors import CameraError, InputError
+from core.pendulum import HoldReleaseTruth, damping_for_ratio, simulate_hold_release
+from core.render import (MARKER_BGR, Sensor, SensorModel, draw_capsule, draw_sphere, render_lab_background,
+                         render_rig, to_uint8)
+from core.rig import Rig, load_rig
+from core.virtual_lab import TrueCamera, paper_cameras
+
+MARKER_RADIUS_MM = 20.0
+ANKLE_POSITION_MM = (90.0, 90.0, 80.0)
+FACING_CAMERAS_DEG = 225.0  # both paper cameras stand towards -x, -y of the rig
+SIM_RATE_HZ = 500.0
+CLOCK_BASE_S = 1000.0  # simulated monotonic clock at scene time 0
+
+
+@dataclass(frozen=True)
+class CameraTiming:
+    phase_s: float = 0.0
+    latency_s: float = 0.030
+    jitter_s: float = 0.001
+    fps: float = 30.0
+    drop_probability: float = 0.0
+
+
+DEFAULT_TIMING = (CameraTiming(phase_s=0.0, latency_s=0.030), CameraTiming(phase_s=0.013, latency_s=0.036))
+
+
+@dataclass(frozen=True)
+class SubjectSpec:
+    """A subject for the virtual lab. sway_deg: direction of forward sway in world XY (deg from +X);
+    zeta sets b = 2 zeta sqrt(I k_s) unless b is given."""
+
+    mass_kg: float = 75.0
+    h_m: float = 1.0
+    k: float = 1000.0
+    zeta: float = 0.4
+    b: float | None = None
+    lean_rad: float = 0.02
+    push_rad: float = 0.08
+    sway_deg: float = FACING_CAMERAS_DEG
+    ankle_mm: tuple[float, float, float] = ANKLE_POSITION_MM
+    t_push_s: float = 1.0
+    t_hold_s: float = 2.5
+    t_release_s: float = 4.5
+    duration_s: float = 20.0
+    sway_noise_nm: float = 0.0
+
+    def damping(self) -> float:
+        return float(self.b) if self.b is not None else damping_for_ratio(self.zeta, self.k, self.mass_kg,
+                                                                           self.h_m)
+
+
+@dataclass(frozen=True)
+class Hidden:
+    """A marker ('ankle' or 'cog') hidden from one camera over [t0_s, t1_s) of the scene clock."""
+
+    camera: int
+    marker: str
+    t0_s: float
+    t1_s: float
+
+
+@dataclass(frozen=True)
+class Faults:
+    hidden: tuple[Hidden, ...] = ()
+    stray_green_mm: tuple[float, float, float] | None = None  # a second green object (a ball) in view
+    stray_radius_mm: float = 30.0
+    swap_after_s: float | None = None  # unused by the renderer; tracking tests swap detections themselves
+
+
+class SubjectMotion:
+    """The subject's sway angle over the scene clock (eq. 6, simulated finely and interpolated)."""
+
+    def __init__(self, spec: SubjectSpec, seed: int = 0):
+        self.spec = spec
+        self.t_s = np.arange(0.0, spec.duration_s + 1.0, 1.0 / SIM_RATE_HZ)
+        rng = np.random.default_rng(seed)
+        states, truth = simulate_hold_release(
+            self.t_s, mass_kg=spec.mass_kg, h_m=spec.h_m, k=spec.k, b=spec.damping(), lean_rad=spec.lean_rad,
+            push_rad=spec.push_rad, t_push_s=spec.t_push_s, t_hold_s=spec.t_hold_s,
+            t_release_s=spec.t_release_s, sway_noise_nm=spec.sway_noise_nm, rng=rng)
+        self.theta = states[:, 0]
+        self.truth: HoldReleaseTruth = truth
+
+    def theta_at(self, t_s) -> np.ndarray:
+        return np.interp(t_s, self.t_s, self.theta)
+
+
+def _body_frame(spec: SubjectSpec):
+    d = np.radians(spec.sway_deg)
+    forward = np.array([np.cos(d), np.sin(d), 0.0])
+    lateral = np.cross([0.0, 0.0, 1.0], forward)  # to the subject's left
+    return forward, lateral
+
+
+def marker_positions(spec: SubjectSpec, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ankle and COG marker centres (N, 3) mm for sway angle theta (N,). The ankle marker sits on the ankle
+    axis (the lateral malleolus); the COG marker h_m from it, in the plane of sway."""
+    theta = np.atleast_1d(np.asarray(theta, float))
+    forward, _ = _body_frame(spec)
+    ankle = np.tile(np.asarray(spec.ankle_mm, float), (theta.size, 1))
+    r = 1000.0 * spec.h_m
+    cog = ankle + r * (np.sin(theta)[:, None] * forward + np.cos(theta)[:, None] * np.array([0.0, 0.0, 1.0]))
+    return ankle, cog
+
+
+class VirtualLab:
+    """Two virtual webcams and a scene ('rig' or 'subject'). Thread-safe for one reader per camera."""
+
+    def __init__(self, cameras: list[TrueCamera] | None = None, *, rig: Rig | None = None,
+                 subject: SubjectSpec | None = None, faults: Faults | None = None,
+                 sensor: SensorModel | None = None, timing=DEFAULT_TIMING, scene: str = "subject",
+                 seed: int = 0):
+        self.cameras = cameras if cameras is not None else paper_cameras()
+        self.rig = rig if rig is not None else load_rig()
+        self.subject = subject or SubjectSpec()
+        self.faults = faults or Faults()
+        self.sensor_model = sensor or SensorModel()
+        self.timing = tuple(timing)
+        if len(self.timing) < len(self.cameras):
+            raise InputError("give one CameraTiming per virtual camera")
+        self.seed = seed
+        self._lock = threading.Lock()
+        self._backgrounds: dict[int, np.ndarray] = {}
+        self._rig_images: dict[int, np.ndarray] = {}
+        self.motion = SubjectMotion(self.subject, seed=seed)
+        self.trial_origin_s = 0.0  # scene time at which the subject's timeline starts
+        self.set_scene(scene)
+
+    # ---- scene ------------------------------------------------------------------------------------------
+    def set_scene(self, scene: str) -> None:
+        if scene not in ("rig", "subject"):
+            raise InputError(f"unknown virtual lab scene {scene!r}; use 'rig' or 'subject'")
+        self.scene = scene
+
+    def start_trial(self, scene_time_s: float) -> None:
+        """The virtual experimenter starts a new hold-and-release at scene_time_s (quiet stance first)."""
+        self.trial_origin_s = float(scene_time_s)
+
+    @property
+    def truth(self) -> HoldReleaseTruth:
+        return self.motion.truth
+
+    def theta_at(self, t_scene_s) -> np.ndarray:
+        t = np.asarray(t_scene_s, float) - self.trial_origin_s
+        return self.motion.theta_at(np.clip(t, 0.0, self.subject.duration_s))
+
+    def markers_at(self, t_scene_s) -> tuple[np.ndarray, np.ndarray]:
+        return marker_positions(self.subject, self.theta_at(t_scene_s))
+
+    def true_marker_pixels(self, camera: int, t_scene_s: float) -> np.ndarray:
+        """(2, 2) projected centres of [ankle, cog] in the camera (distortion included)."""
+        a, c = self.markers_at(t_scene_s)
+        return self.cameras[camera].project(np.vstack([a, c]))
+
+    # ---- rendering --------------------------------------------------------------------------------------
+    def _background(self, cam: int) -> np.ndarray:
+        with self._lock:
+            if cam not in self._backgrounds:
+                self._backgrounds[cam] = to_uint8(render_lab_background(self.cameras[cam]))
+            return self._backgrounds[cam]
+
+    def _rig_image(self, cam: int) -> np.ndarray:
+        with self._lock:
+            if cam not in self._rig_images:
+                self._rig_images[cam] = to_uint8(render_rig(self.cameras[cam], self.rig))
+            return self._rig_images[cam]
+
+    def render_radiance(self, cam: int, t_scene_s: float) -> np.ndarray:
+        """The scene before the sensor: (H, W, 3) uint8 BGR."""
+        if self.scene == "rig":
+            return self._rig_image(cam).copy()
+        image = self._background(cam).copy()
+        camera = self.cameras[cam]
+        theta = float(np.atleast_1d(self.theta_at(t_scene_s))[0])
+        self._draw_body(image, camera, theta)
+        ankle, cog = marker_positions(self.subject, np.array([theta]))
+        t_rel = t_scene_s
+        for name, pos in (("ankle", ankle[0]), ("cog", cog[0])):
+            if any(h.camera == cam and h.marker == name and h.t0_s <= t_rel < h.t1_s for h in self.faults.hidden):
+                continue
+            draw_sphere(image, camera, pos, MARKER_RADIUS_MM, MARKER_BGR)
+        if self.faults.stray_green_mm is not None:
+            draw_sphere(image, camera, np.asarray(self.faults.stray_green_mm, float), self.faults.stray_radius_mm,
+                        MARKER_BGR * 0.95)
+        return image
+
+    def _draw_body(self, image: np.ndarray, camera: TrueCamera, theta: float) -> None:
+        spec = self.subject
+        forward, lateral = _body_frame(spec)
+        up = np.array([0.0, 0.0, 1.0])
+        ankle = np.asarray(spec.ankle_mm, float)
+        # the marker is on the ankle that faces the cameras; the body's midline is 110 mm inwards
+        to_cams = np.mean([c.center_mm for c in self.cameras], axis=0) - ankle
+        side = 1.0 if to_cams @ lateral > 0 else -1.0
+        mid = -side * 110.0
+        H = 1000.0 * spec.h_m
+        c, s = np.cos(theta), np.sin(theta)
+
+        def body(f, l, z):  # body frame -> world, rotated about the ankle axis
+            return ankle + (f * c + z * s) * forward + l * lateral + (-f * s + z * c) * up
+
+        def floor(f, l, z):
+            return ankle + f * forward + l * lateral + z * up
+
+        parts = []  # (points, radius, colour)
+        for leg in (-1.0, 1.0):
+            lat = mid + leg * 95.0
+            parts.append(((floor(-40, lat, -50), floor(170, lat, -60)), 45.0, (0.20, 0.20, 0.22)))  # shoe
+            parts.append(((body(-20, lat, 0), body(-10, lat, 0.48 * H)), 58.0, (0.45, 0.30, 0.20)))  # shank
+            parts.append(((body(-10, lat, 0.48 * H), body(-40, lat, 0.86 * H)), 75.0, (0.45, 0.30, 0.20)))
+        parts.append(((body(-150, mid, 0.80 * H), body(-140, mid, 1.38 * H)), 150.0, (0.55, 0.35, 0.25)))  # trunk
+        for arm in (-1.0, 1.0):
+            lat = mid + arm * 215.0
+            parts.append(((body(-140, lat, 1.38 * H), body(-120, lat, 0.88 * H)), 45.0, (0.55, 0.35, 0.25)))
+        parts.append(((body(-130, mid, 1.48 * H), body(-130, mid, 1.50 * H)), 50.0, (0.55, 0.65, 0.80)))  # neck
+        parts.append(((body(-120, mid, 1.62 * H), body(-120, mid, 1.66 * H)), 105.0, (0.55, 0.65, 0.80)))  # head
+        # painter's order: far parts first
+        parts.sort(key=lambda p: -float(camera.depth_mm(np.mean(p[0], axis=0)[None])[0]))
+        for (a, b), r, colour in parts:
+            draw_capsule(image, camera, a, b, r, colour)
+
+
+class VirtualLabCamera(_SourceBase):
+    """A CameraSource on the virtual lab: camera `index` of `lab`, delivering frames until duration_s of
+    scene time (None = forever). realtime paces frames to the wall clock (the GUI); otherwise frames come
+    as fast as they render, stamped with the simulated clock (tests, demo)."""
+
+    def __init__(self, lab: VirtualLab, index: int, camera_id: int | None = None, *, realtime: bool = False,
+                 duration_s: float | None = None, seed: int | None = None, fail_after_frames: int | None = None):
+        if not 0 <= index < len(lab.cameras):
+            raise CameraError(f"the virtual lab has {len(lab.cameras)} cameras; there is no camera {index}")
+        self.lab = lab
+        self.index = index
+        self.camera_id = index if camera_id is None else camera_id
+        self.realtime = realtime
+        self.duration_s = duration_s
+        self.fail_after_frames = fail_after_frames
+        self.timing = lab.timing[index]
+        self._seed = lab.seed * 1000 + 17 * index + 1 if seed is None else seed
+        self.info = None
+
+    def open(self) -> CameraInfo:
+        self._rng = np.random.default_rng(self._seed)
+        self._sensor = Sensor(self.lab.sensor_model, self.lab.cameras[self.index].image_size, seed=self._seed)
+        self._exposure = 0
+        self._delivered = 0
+        self._t0_wall = time.monotonic()
+        w, h = self.lab.cameras[self.index].image_size
+        self.info = CameraInfo(name=f"virtual camera {self.index}", width=w, height=h, fps=self.timing.fps,
+                               fourcc="MJPG", simulated=True, notes=("SIMULATED",))
+        return self.info
+
+    @property
+    def scene_time_s(self) -> float:
+        """The scene clock now (realtime) or at the next exposure (offline)."""
+        if self.realtime:
+            return time.monotonic() - self._t0_wall
+        return self.timing.phase_s + self._exposure / self.timing.fps
+
+    def read(self) -> Frame | None:
+        self._require_open()
+        if self.fail_after_frames is not None and self._delivered >= self.fail_after_frames:
+            raise CameraError(f"camera {self.camera_id} ({self.info.name}) stopped delivering frames: check its "
+                              "cable, then reconnect")
+        timing = self.timing
+        while True:
+            t_exp = timing.phase_s + self._exposure / timing.fps
+            self._exposure += 1
+            if self.duration_s is not None and t_exp > self.duration_s:
+                return None
+            if timing.drop_probability and self._rng.random() < timing.drop_probability:
+                continue
+            break
+        jitter = abs(self._rng.normal(0.0, timing.jitter_s)) if timing.jitter_s else 0.0
+        if self.realtime:
+            due = self._t0_wall + t_exp + timing.latency_s + jitter
+            wait = due - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+            elif wait < -1.0 / timing.fps:  # fell behind (a slow machine): skip to now, as a camera would
+                self._exposure = int((time.monotonic() - self._t0_wall - timing.phase_s) * timing.fps) + 1
+        image = self._sensor.expose(self.lab.render_radiance(self.index, t_exp))
+        t_capture = time.monotonic() if self.realtime else CLOCK_BASE_S + t_exp + timing.latency_s + jitter
+        frame = Frame(self.camera_id, self._delivered, t_capture, image)
+        self._delivered += 1
+        return frame
+
+    def exposure_time(self, t_capture_s: float) -> float:
+        """Scene time of the exposure behind an offline timestamp (for ground truth in tests)."""
+        return t_capture_s - CLOCK_BASE_S - self.timing.latency_s
+
+    def close(self) -> None:
+        self.info = None
+
+
+@dataclass(frozen=True)
+class LabTrialTruth:
+    """What a recorded virtual trial really was."""
+
+    truth: HoldReleaseTruth
+    sway_deg: float
+    hidden: tuple[Hidden, ...] = field(default=())
+
+    def as_dict(self) -> dict:
+        return {**self.truth.as_dict(), "sway_deg": self.sway_deg,
+                "hidden": [h.__dict__ for h in self.hidden]}

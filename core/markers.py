@@ -1,0 +1,266 @@
+"""Green marker detection and tracking (II.E: "filtering all colours except green and computing the centroid
+of the detected pixel clusters").
+
+Detection: an HSV range picks candidate pixels; a small opening removes sensor speckle; connected clusters
+are gated by area and shape. The centroid is sub-pixel: pixels around each cluster are weighted by their
+alpha of the mix of marker colour and the (inpainted) background behind it, so a pixel half covered
+by the marker counts half.
+
+Tracking: two identities, the ankle marker (the lower one in the image) and the COG marker (above the
+navel). Each is predicted from its last positions and takes the nearest candidate inside a gate, so a stray
+green object or a missed frame does not swap them.
+
+Images are (H, W, 3) uint8 BGR; positions are pixels, origin at the centre of the top-left pixel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+from core.errors import InputError
+
+MARKER_NAMES = ("ankle", "cog")
+
+
+@dataclass(frozen=True)
+class HsvRange:
+    """OpenCV's HSV scale: H 0..179, S and V 0..255. The default takes lime to emerald green under dim or
+    bright light and leaves yellow (H about 20-25), cyan (H 85 and up, also its dark edges) out."""
+
+    h_lo: int = 30
+    h_hi: int = 80
+    s_lo: int = 70
+    s_hi: int = 255
+    v_lo: int = 45
+    v_hi: int = 255
+
+    def __post_init__(self):
+        for name, lo, hi, top in (("H", self.h_lo, self.h_hi, 179), ("S", self.s_lo, self.s_hi, 255),
+                                  ("V", self.v_lo, self.v_hi, 255)):
+            if not (0 <= lo <= hi <= top):
+                raise InputError(f"HSV range: {name} must satisfy 0 <= low <= high <= {top} (got {lo}..{hi})")
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class DetectorSettings:
+    hsv: HsvRange = HsvRange()
+    min_area_px: int = 6
+    max_area_px: int = 40000
+    min_fill: float = 0.3     # cluster area / bounding-box area
+    max_aspect: float = 4.0   # long side / short side of the bounding box
+    open_px: int = 1          # radius of the morphological opening (0 = none)
+
+
+@dataclass(frozen=True)
+class Blob:
+    """A green cluster: sub-pixel centroid (x, y) px, area_px, bbox (x, y, w, h), fill, aspect."""
+
+    x: float
+    y: float
+    area_px: int
+    bbox: tuple[int, int, int, int]
+    fill: float
+    aspect: float
+
+    def as_dict(self) -> dict:
+        return {"x": self.x, "y": self.y, "area_px": self.area_px, "bbox": list(self.bbox), "fill": self.fill,
+                "aspect": self.aspect}
+
+
+def _check_image(image) -> np.ndarray:
+    img = np.asarray(image)
+    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+        raise InputError(f"marker detection needs an (H, W, 3) uint8 BGR image, got {img.shape} {img.dtype}")
+    return img
+
+
+def green_mask(image: np.ndarray, hsv: HsvRange = HsvRange()) -> np.ndarray:
+    """(H, W) uint8 mask (255 = inside the range)."""
+    img = _check_image(image)
+    hsv_img = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
+    return cv2.inRange(hsv_img, (hsv.h_lo, hsv.s_lo, hsv.v_lo), (hsv.h_hi, hsv.s_hi, hsv.v_hi))
+
+
+def _subpixel_centroid(image: np.ndarray, labels: np.ndarray, label: int, bbox) -> tuple[float, float]:
+    """Alpha-weighted centroid. Each pixel near the cluster is a mix alpha M + (1 - alpha) B of the marker's
+    colour M (the cluster's core) and the background B behind it (inpainted from the surroundings, so a
+    marker in front of an edge between two colours is still measured right)."""
+    x, y, w, h = bbox
+    m = 4
+    H, W = labels.shape
+    x0, y0, x1, y1 = max(x - m, 0), max(y - m, 0), min(x + w + m, W), min(y + h + m, H)
+    inside = (labels[y0:y1, x0:x1] == label).astype(np.uint8)
+    patch = image[y0:y1, x0:x1]
+    near = cv2.dilate(inside, np.ones((5, 5), np.uint8))
+    core = cv2.erode(inside, np.ones((3, 3), np.uint8)).astype(bool)
+    if not core.any():
+        core = inside.astype(bool)
+    background = cv2.inpaint(patch, near, 2, cv2.INPAINT_TELEA).astype(np.float32)
+    pix = patch.astype(np.float32)
+    marker = np.median(pix[core], axis=0)
+    diff = marker[None, None, :] - background
+    denom = np.sum(diff * diff, axis=2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        alpha = np.where(denom > 25.0, np.sum((pix - background) * diff, axis=2) / denom, inside)
+    wts = np.clip(alpha, 0.0, 1.0) * near
+    total = float(wts.sum())
+    ys, xs = np.mgrid[y0:y1, x0:x1]
+    if total <= 0:
+        sel = inside.astype(bool)
+        return float(xs[sel].mean()), float(ys[sel].mean())
+    return float((wts * xs).sum() / total), float((wts * ys).sum() / total)
+
+
+def detect_markers(image: np.ndarray, settings: DetectorSettings = DetectorSettings(), *,
+                   roi: tuple[int, int, int, int] | None = None) -> list[Blob]:
+    """Green clusters that pass the gates, largest first. roi: (x, y, w, h) to search only part of the
+    image (positions are still full-image pixels)."""
+    img = _check_image(image)
+    ox = oy = 0
+    if roi is not None:
+        rx, ry, rw, rh = (int(v) for v in roi)
+        H, W = img.shape[:2]
+        rx0, ry0, rx1, ry1 = max(rx, 0), max(ry, 0), min(rx + rw, W), min(ry + rh, H)
+        if rx1 <= rx0 or ry1 <= ry0:
+            return []
+        img = img[ry0:ry1, rx0:rx1]
+        ox, oy = rx0, ry0
+    mask = green_mask(img, settings.hsv)
+    if settings.open_px > 0:
+        k = 2 * settings.open_px + 1
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    blobs = []
+    for lab in range(1, n):
+        x, y, w, h, area = (int(v) for v in stats[lab])
+        if not settings.min_area_px <= area <= settings.max_area_px:
+            continue
+        fill = area / float(w * h)
+        aspect = max(w, h) / float(min(w, h))
+        if fill < settings.min_fill or aspect > settings.max_aspect:
+            continue
+        cx, cy = _subpixel_centroid(img, labels + 0, lab, (x, y, w, h))
+        blobs.append(Blob(x=cx + ox, y=cy + oy, area_px=area, bbox=(x + ox, y + oy, w, h), fill=fill,
+                          aspect=aspect))
+    blobs.sort(key=lambda b: -b.area_px)
+    return blobs
+
+
+def tune_from_click(image: np.ndarray, x: float, y: float, *, radius_px: int = 3) -> HsvRange:
+    """An HSV range for the marker under a click at (x, y): its hue +- 12, saturation and value down to
+    half of the marker's own, so shading and motion blur stay inside."""
+    img = _check_image(image)
+    H, W = img.shape[:2]
+    xi, yi = int(round(x)), int(round(y))
+    if not (0 <= xi < W and 0 <= yi < H):
+        raise InputError(f"the click ({x:.0f}, {y:.0f}) is outside the {W}x{H} image")
+    patch = img[max(yi - radius_px, 0):yi + radius_px + 1, max(xi - radius_px, 0):xi + radius_px + 1]
+    hsv = cv2.cvtColor(patch, cv2.COLOR_BGR2HSV).reshape(-1, 3).astype(float)
+    h, s, v = np.median(hsv, axis=0)
+    if s < 40 or v < 25:
+        raise InputError("the clicked point is not a coloured marker (too grey or too dark); click the middle "
+                         "of a marker")
+    return HsvRange(h_lo=int(max(h - 12, 0)), h_hi=int(min(h + 12, 179)), s_lo=int(max(s * 0.5, 30)), s_hi=255,
+                    v_lo=int(max(v * 0.45, 20)), v_hi=255)
+
+
+# ---- tracking --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class MarkerFix:
+    """Both markers in one frame: positions (2, 2) px [ankle, cog] (NaN = not seen), predicted: which are
+    predictions only, candidates: how many blobs passed the gates."""
+
+    positions: np.ndarray
+    seen: tuple[bool, bool]
+    candidates: int
+
+
+class MarkerTracker:
+    """Keeps the ankle and COG identities across frames of one camera."""
+
+    def __init__(self, *, gate_px: float = 25.0, max_missed: int = 10, min_separation_px: float = 30.0):
+        self.gate_px = gate_px
+        self.max_missed = max_missed
+        self.min_separation_px = min_separation_px
+        self.reset()
+
+    def reset(self) -> None:
+        self._pos = np.full((2, 2), np.nan)
+        self._vel = np.zeros((2, 2))
+        self._missed = np.zeros(2, int)
+        self.initialised = False
+
+    def _initialise(self, pts: np.ndarray, areas: np.ndarray) -> bool:
+        best, best_score = None, -np.inf
+        for i in range(len(pts)):
+            for j in range(len(pts)):
+                if i == j:
+                    continue
+                dx, dy = pts[i, 0] - pts[j, 0], pts[i, 1] - pts[j, 1]  # i below j
+                if dy < self.min_separation_px or abs(dx) > dy:
+                    continue  # a standing body: the COG marker is well above the ankle marker
+                size = min(areas[i], areas[j]) / max(areas[i], areas[j])
+                score = dy - 2.0 * abs(dx) + 50.0 * size
+                if score > best_score:
+                    best, best_score = (i, j), score
+        if best is None:
+            return False
+        self._pos = np.array([pts[best[0]], pts[best[1]]])
+        self._vel[:] = 0.0
+        self._missed[:] = 0
+        self.initialised = True
+        return True
+
+    def update(self, blobs: list[Blob]) -> MarkerFix:
+        pts = np.array([[b.x, b.y] for b in blobs]).reshape(-1, 2)
+        areas = np.array([b.area_px for b in blobs], float)
+        if not self.initialised:
+            if not self._initialise(pts, areas):
+                return MarkerFix(np.full((2, 2), np.nan), (False, False), len(blobs))
+            return MarkerFix(self._pos.copy(), (True, True), len(blobs))
+        pred = self._pos + self._vel
+        seen = [False, False]
+        out = np.full((2, 2), np.nan)
+        if len(pts):
+            d = np.linalg.norm(pred[:, None, :] - pts[None, :, :], axis=2)  # (2, B)
+            gates = self.gate_px + 2.0 * np.linalg.norm(self._vel, axis=1) + 5.0 * self._missed
+            taken = set()
+            for m in np.argsort(d.min(axis=1)):
+                order = np.argsort(d[m])
+                for b in order:
+                    if b in taken or d[m, b] > gates[m]:
+                        continue
+                    taken.add(int(b))
+                    new = pts[b]
+                    if self._missed[m] == 0:
+                        self._vel[m] = 0.5 * self._vel[m] + 0.5 * (new - self._pos[m])
+                    else:
+                        self._vel[m] *= 0.5
+                    self._pos[m] = new
+                    self._missed[m] = 0
+                    out[m] = new
+                    seen[m] = True
+                    break
+        for m in range(2):
+            if not seen[m]:
+                self._missed[m] += 1
+                self._pos[m] = pred[m]
+        if np.all(self._missed > self.max_missed):
+            self.reset()
+        return MarkerFix(out, (seen[0], seen[1]), len(blobs))
+
+
+def detect_and_track(image: np.ndarray, tracker: MarkerTracker,
+                     settings: DetectorSettings = DetectorSettings()) -> MarkerFix:
+    return tracker.update(detect_markers(image, settings))
+
+
+def with_hsv(settings: DetectorSettings, hsv: HsvRange) -> DetectorSettings:
+    return replace(settings, hsv=hsv)

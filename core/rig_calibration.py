@@ -1,0 +1,81 @@
+"""Calibrating the cameras from images of the rig: detect and name the corners in each camera, fit the DLT
+(optionally with radial distortion), and the leave-one-out report (II.D)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from core import boards, dlt
+from core.calibration_io import Calibration
+from core.errors import AnkleCamError, CalibrationError
+from core.rig import Rig
+
+POOR_LOO_MM = 5.0
+
+
+@dataclass(frozen=True)
+class RigCalibration:
+    calibration: Calibration
+    detections: list[boards.RigDetection]
+    fits: list[dlt.DltFit]
+    loo: dlt.LooReport
+
+    def summary_lines(self) -> list[str]:
+        lines = []
+        for c, (det, fit) in enumerate(zip(self.detections, self.fits)):
+            cam = fit.camera
+            centre = cam.decompose().center
+            lines.append(f"camera {c}: {len(det.boards_found)}/{len(det.boards_found) + len(det.boards_missing)} "
+                         f"boards, {len(det.ids)} corners, RMS {fit.rms_px:.3f} px, centre "
+                         f"{np.round(centre).astype(int).tolist()} mm" +
+                         (f", k1 {cam.k1:+.4f} k2 {cam.k2:+.4f}" if cam.has_distortion else ""))
+            if det.boards_missing:
+                lines.append(f"  not measured: {', '.join(det.boards_missing)}")
+        centres = [f.camera.decompose().center for f in self.fits]
+        if len(centres) >= 2:
+            lines.append(f"distance between the cameras: {np.linalg.norm(centres[0] - centres[1]):.0f} mm")
+        lines.append(f"leave-one-out 3D error: mean {self.loo.mean:.2f} mm, SD {self.loo.sd:.2f}, "
+                     f"max {self.loo.max:.2f} (n = {self.loo.n})")
+        worst = ", ".join(f"{pid} {e:.2f}" for pid, e in self.loo.worst(3))
+        lines.append(f"worst points: {worst}")
+        return lines
+
+
+def calibrate_from_images(views: list, rig: Rig, *, distortion: bool = False, source: str = "",
+                          max_loo_mm: float | None = POOR_LOO_MM) -> RigCalibration:
+    """views[c]: camera c's image of the rig, or a list of still frames of it (averaged).
+
+    Raises CalibrationError naming the camera and what to change when a camera does not see the rig well
+    enough, or when the result is poor (LOO mean over max_loo_mm; None = accept anything)."""
+    if len(views) < 2:
+        raise CalibrationError("calibration needs the rig seen by two cameras")
+    detections, fits = [], []
+    for c, view in enumerate(views):
+        try:
+            det = boards.detect_rig(view, rig, distortion=distortion)
+            fit = dlt.fit_dlt(det.points_3d, det.points_2d, distortion=distortion, ids=det.ids,
+                              image_size=_image_size(view))
+        except AnkleCamError as exc:
+            raise CalibrationError(f"camera {c}: {exc}") from exc
+        detections.append(det)
+        fits.append(fit)
+    loo = dlt.leave_one_out([d.points_3d for d in detections], [d.points_2d for d in detections],
+                            [d.ids for d in detections], distortion=distortion)
+    cal = Calibration(cameras=[f.camera for f in fits], rms_px=[f.rms_px for f in fits],
+                      n_points=[len(d.ids) for d in detections], loo=loo.as_dict(), rig=rig.as_dict(),
+                      source=source or f"rig images ({rig.name})")
+    result = RigCalibration(calibration=cal, detections=detections, fits=fits, loo=loo)
+    if max_loo_mm is not None and loo.mean > max_loo_mm:
+        raise CalibrationError(
+            f"the calibration is poor: leave-one-out mean {loo.mean:.1f} mm (limit {max_loo_mm:g} mm). Check that "
+            "the rig file matches the rig, that the rig did not move between frames and that the cameras are "
+            "in focus; try --distortion for a wide-angle lens")
+    return result
+
+
+def _image_size(view) -> tuple[int, int]:
+    img = view[0] if isinstance(view, (list, tuple)) else view
+    h, w = np.asarray(img).shape[:2]
+    return (w, h)
