@@ -291,13 +291,16 @@ class VideoRecorder:
     """Writes frames to an MJPG AVI plus its timestamp sidecar, flushing the sidecar as it goes, so a
     recording cut short is still readable up to the last frame written."""
 
-    def __init__(self, path: str | Path, size=REQUESTED_SIZE, fps: float = REQUESTED_FPS, quality: int = 90):
+    def __init__(self, path: str | Path, size=REQUESTED_SIZE, fps: float = REQUESTED_FPS, quality: int = 95):
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise InputError(f"cannot create the folder for {self.path}: {exc.strerror or exc}") from exc
-        self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"MJPG"), float(fps), tuple(size))
+        # OpenCV's own MJPEG writer honours the quality setting (the FFmpeg one ignores it); re-encoding
+        # webcam MJPG costs centroid accuracy, so record at high quality
+        self._writer = cv2.VideoWriter(str(self.path), cv2.CAP_OPENCV_MJPEG, cv2.VideoWriter_fourcc(*"MJPG"),
+                                       float(fps), tuple(size))
         if not self._writer.isOpened():
             raise InputError(f"cannot write the video {self.path}: is the folder writable?")
         self._writer.set(cv2.VIDEOWRITER_PROP_QUALITY, quality)

@@ -161,6 +161,109 @@ def cmd_fit(args) -> int:
     return 0
 
 
+# --- images and videos ----------------------------------------------------------------------------------
+
+
+def _read_image(path: Path):
+    import cv2
+
+    if not path.is_file():
+        raise InputError(f"image {path} does not exist")
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise InputError(f"{path} is not an image OpenCV can read (PNG, JPEG, BMP, ...)")
+    return image
+
+
+def _hsv_range(text: str):
+    from core.markers import HsvRange
+
+    parts = text.split(",")
+    if len(parts) != 6:
+        raise InputError(f"--hsv takes six numbers h_lo,h_hi,s_lo,s_hi,v_lo,v_hi (OpenCV scale), got {text!r}")
+    try:
+        values = [int(p) for p in parts]
+    except ValueError:
+        raise InputError(f"--hsv takes whole numbers, got {text!r}") from None
+    return HsvRange(*values)
+
+
+def _detector_settings(args):
+    from core.markers import DetectorSettings
+
+    return DetectorSettings(hsv=_hsv_range(args.hsv)) if args.hsv else DetectorSettings()
+
+
+def cmd_markers(args) -> int:
+    from core.markers import detect_markers
+
+    image = _read_image(args.image)
+    settings = _detector_settings(args)
+    blobs = detect_markers(image, settings)
+    out = {"image": str(args.image), "width": int(image.shape[1]), "height": int(image.shape[0]),
+           "hsv": settings.hsv.as_dict(), "markers": [b.as_dict() for b in blobs]}
+    lines = [f"{len(blobs)} green marker(s) in {args.image}"]
+    lines += [f"  x {b.x:8.2f}  y {b.y:8.2f}  area {b.area_px:6d} px" for b in blobs]
+    emit(out, args.json, "\n".join(lines))
+    return 0
+
+
+def cmd_analyze(args) -> int:
+    from core.trial import check_mass
+    from core.video_analysis import analyse_videos
+
+    check_mass(args.mass)
+    cal = calibration_io.load_calibration(args.calibration, image_origin=args.image_origin,
+                                          image_height=args.image_height)
+    analysis = analyse_videos(cal, args.video, mass_kg=args.mass, out_dir=args.out, method=args.method,
+                              settings=_detector_settings(args))
+    out = analysis.summary()
+    out["files"] = analysis.files
+    if analysis.result is None:
+        raise InputError(f"no estimate from these videos: {analysis.error}")
+    lines = [f"k   = {out['k']:.1f} +- {out['k_se']:.1f} N m/rad (k/mgh {out['k_over_mgh']:.3f})",
+             f"k_s = {out['k_s']:.1f} +- {out['k_s_se']:.1f} N m/rad",
+             f"b   = {out['b']:.1f} +- {out['b_se']:.1f} N m s/rad",
+             f"h = {out['h_m']:.3f} m, I = {out['inertia_kgm2']:.1f} kg m^2, theta_f = {out['theta_f']:.4f} rad",
+             (f"k_freq = {out['k_freq']:.1f} N m/rad" if out["k_freq"] is not None and np.isfinite(out["k_freq"])
+              else f"k_freq: none ({out['k_freq_reason']})"),
+             f"recoil from t = {out['t_recoil_s']:.2f} s; {out['frames']} frames, {out['frames_missing']} missing; "
+             f"camera drops {out['sync']['cameras'][0]['drops']} / {out['sync']['cameras'][1]['drops']}"]
+    if analysis.files:
+        lines.append(f"files: {', '.join(Path(p).name for p in analysis.files.values())} in {args.out}")
+    emit(out, args.json, "\n".join(lines))
+    return 0
+
+
+def cmd_calibrate_rig(args) -> int:
+    from core.rig import load_rig
+    from core.rig_calibration import calibrate_from_images
+
+    rig = load_rig(args.rig) if args.rig else load_rig()
+    views = [[_read_image(p) for p in paths] for paths in args.camera]
+    result = calibrate_from_images(views, rig, distortion=args.distortion,
+                                   source="anklecam calibrate-rig " + " ".join(str(p) for ps in args.camera
+                                                                                for p in ps))
+    calibration_io.save_calibration(result.calibration, args.out)
+    doc = calibration_io.calibration_to_json(result.calibration)
+    doc["out"] = str(args.out)
+    doc["boards_found"] = [d.boards_found for d in result.detections]
+    doc["boards_missing"] = [d.boards_missing for d in result.detections]
+    emit(doc, args.json, "\n".join(result.summary_lines() + [f"saved {args.out}"]))
+    return 0
+
+
+def cmd_boards(args) -> int:
+    from core.printable import write_boards
+    from core.rig import load_rig
+
+    rig = load_rig(args.rig) if args.rig else load_rig()
+    paths = write_boards(rig, args.out)
+    emit({"files": [str(p) for p in paths]}, args.json,
+         "\n".join([f"wrote {p}" for p in paths] + ["print at 100 % and check the 100 mm bar with a ruler"]))
+    return 0
+
+
 # --- demo ----------------------------------------------------------------------------------------------
 
 
@@ -219,9 +322,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("demo-output"), metavar="DIR")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--zeta", type=positive("zeta", 0.0, 5.0), default=0.4, help="true damping ratio")
-    p.add_argument("--sway-deg", type=float, default=30.0, help="sway direction in world XY, degrees")
+    p.add_argument("--sway-deg", type=float, default=135.0,
+                   help="sway direction in world XY, degrees (135: side-on to both cameras)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("markers", help="green markers in one image: sub-pixel centroids and areas")
+    p.add_argument("image", type=Path, metavar="IMAGE")
+    p.add_argument("--hsv", metavar="H1,H2,S1,S2,V1,V2", help="HSV range, OpenCV scale (default: green)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_markers)
+
+    p = sub.add_parser("analyze", help="k, k_s and b from two videos of a hold-and-release trial")
+    p.add_argument("--calibration", required=True, type=Path, metavar="CAL",
+                   help="AnkleCam calibration JSON or DLT coefficient CSV")
+    p.add_argument("--video", action="append", required=True, type=Path, metavar="CAM.avi",
+                   help="one video per camera, in the calibration's order (timestamps from CAM.avi.timestamps.csv)")
+    p.add_argument("--mass", required=True, type=MASS, metavar="KG")
+    p.add_argument("--out", type=Path, metavar="DIR", help="write frames.csv, result.json and PNG plots here")
+    p.add_argument("--method", choices=METHODS, default="best")
+    p.add_argument("--hsv", metavar="H1,H2,S1,S2,V1,V2", help="marker HSV range, OpenCV scale")
+    p.add_argument("--image-origin", choices=calibration_io.IMAGE_ORIGINS, default="top-left")
+    p.add_argument("--image-height", type=positive("image height (px)", 0, 1e5))
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_analyze)
+
+    p = sub.add_parser("calibrate-rig", help="calibrate the cameras from images of the checkerboard rig")
+    p.add_argument("--camera", action="append", nargs="+", required=True, type=Path, metavar="IMAGE",
+                   help="one or more still images of the rig from one camera (averaged); repeat per camera")
+    p.add_argument("--rig", type=Path, metavar="RIG.json", help="rig file (default: the paper's rig)")
+    p.add_argument("--distortion", action="store_true", help="also fit radial lens distortion")
+    p.add_argument("--out", required=True, type=Path, metavar="CAL.json")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_calibrate_rig)
+
+    p = sub.add_parser("boards", help="printable SVG boards of a rig, at exact scale with a 100 mm check bar")
+    p.add_argument("--rig", type=Path, metavar="RIG.json")
+    p.add_argument("--out", required=True, type=Path, metavar="DIR")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_boards)
     return parser
 
 

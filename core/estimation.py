@@ -230,10 +230,44 @@ def output_error_fit(t_rel, y, inertia, *, starts, theta_f=None, weights=(1.0, 1
     cov = np.full((5, 5), np.nan)
     cov[np.ix_(free, free)] = cov_free
     theta, omega = _model(params, t_rel, inertia)
+    # Video-based angles carry slowly varying errors (a centroid's bias moves as the marker crosses pixels
+    # and MJPG blocks), so residuals are correlated and the white-noise covariance is too small. A
+    # Newey-West (Bartlett, 1 s lag window) estimate per channel widens the SEs where that is so; it never
+    # narrows them below the white-noise ones.
+    cov = _widen_for_correlation(cov, free, J, res.fun, n_channels=channels, t_s=t_rel)
     sds = [float(np.std(theta - y[:, 0], ddof=1))]
     if channels == 2:
         sds.append(float(np.std(omega - y[:, 1], ddof=1)))
     return params, cov, tuple(sds)
+
+
+def _widen_for_correlation(cov: np.ndarray, free: np.ndarray, J: np.ndarray, r: np.ndarray, *, n_channels: int,
+                           t_s: np.ndarray, window_s: float = 1.0) -> np.ndarray:
+    """cov: (5, 5) white-noise covariance; J: (n_channels * N, k) Jacobian of the weighted residuals r."""
+    N = len(t_s)
+    if N < 10 or not np.all(np.isfinite(cov[np.ix_(free, free)])):
+        return cov
+    dt = float(np.median(np.diff(t_s)))
+    lags = int(min(max(2, round(window_s / dt)), N // 4))
+    try:
+        bread = np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        return cov
+    k = J.shape[1]
+    meat = np.zeros((k, k))
+    for c in range(n_channels):
+        g = J[c * N:(c + 1) * N] * r[c * N:(c + 1) * N, None]  # per-sample scores (N, k)
+        meat += g.T @ g
+        for lag in range(1, lags + 1):
+            w = 1.0 - lag / (lags + 1.0)
+            gamma = g[lag:].T @ g[:-lag]
+            meat += w * (gamma + gamma.T)
+    hac = bread @ meat @ bread * N / max(N - k, 1)
+    white = cov[np.ix_(free, free)]
+    factor = np.sqrt(np.maximum(1.0, np.diag(hac) / np.diag(white)))
+    out = cov.copy()
+    out[np.ix_(free, free)] = white * np.outer(factor, factor)
+    return out
 
 
 def _grid_starts(inertia: float, duration_s: float, dt_s: float):

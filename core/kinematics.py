@@ -17,7 +17,8 @@ from core.errors import EstimationError
 
 @dataclass(frozen=True)
 class SwayAngle:
-    """theta_rad: (N,) NaN where a marker was missing; h_m: median ankle->COG distance in m;
+    """theta_rad: (N,) NaN where a marker was missing; h_m: median distance of the COG marker from the ankle
+    axis in m (the ankle->COG vector in the plane of sway);
     direction: (2,) unit vector of the sway plane in world XY (positive theta); out_of_plane_rad: (N,)."""
 
     theta_rad: np.ndarray
@@ -34,10 +35,9 @@ def sway_angle(ankle_mm: np.ndarray, cog_mm: np.ndarray, *, forward_hint: np.nda
         raise EstimationError(f"only {int(good.sum())} frames have both markers in 3D; need at least 10 "
                               "(check that both cameras see both markers)")
     length = np.linalg.norm(v[good], axis=1)
-    h_m = float(np.median(length)) / 1000.0
-    if not 0.3 <= h_m <= 2.0:
-        raise EstimationError(f"the ankle-COG distance is {h_m:.2f} m, not a standing body (0.3-2 m): check "
-                              "the marker identities and the calibration units (mm)")
+    if not 0.3 <= float(np.median(length)) / 1000.0 <= 2.0:
+        raise EstimationError(f"the ankle-COG distance is {np.median(length) / 1000:.2f} m, not a standing body "
+                              "(0.3-2 m): check the marker identities and the calibration units (mm)")
     horiz = v[good, :2]
     centred = horiz - horiz.mean(axis=0)
     _, _, vt = np.linalg.svd(centred, full_matrices=False)
@@ -53,6 +53,10 @@ def sway_angle(ankle_mm: np.ndarray, cog_mm: np.ndarray, *, forward_hint: np.nda
         lo, hi = np.min(along), np.max(along)
         if abs(hi - tail) > abs(tail - lo):  # the hold was at the high end: forward is towards low values
             direction = -direction
+    # h is the COG marker's distance from the ankle axis: the part of the ankle->COG vector along the axis
+    # (the ankle marker sits on the lateral malleolus, the COG marker on the midline) does not swing
+    in_plane = np.hypot(v[good, :2] @ direction, v[good, 2])
+    h_m = float(np.median(in_plane)) / 1000.0
     theta = np.full(len(v), np.nan)
     off = np.full(len(v), np.nan)
     theta[good] = np.arctan2(v[good, :2] @ direction, v[good, 2])

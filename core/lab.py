@@ -24,6 +24,8 @@ from core.rig import Rig, load_rig
 from core.virtual_lab import TrueCamera, paper_cameras
 
 MARKER_RADIUS_MM = 20.0
+# A marker protrudes from the body: a camera sees it from up to 115 deg off its outward direction
+MARKER_HIDDEN_COS = float(np.cos(np.radians(115.0)))
 ANKLE_POSITION_MM = (90.0, 90.0, 80.0)
 FACING_CAMERAS_DEG = 225.0  # both paper cameras stand towards -x, -y of the rig
 SIM_RATE_HZ = 500.0
@@ -53,7 +55,7 @@ class SubjectSpec:
     zeta: float = 0.4
     b: float | None = None
     lean_rad: float = 0.02
-    push_rad: float = 0.08
+    push_rad: float = 0.10  # held about 0.1 rad behind the lean, as in the paper (III)
     sway_deg: float = FACING_CAMERAS_DEG
     ankle_mm: tuple[float, float, float] = ANKLE_POSITION_MM
     t_push_s: float = 1.0
@@ -61,6 +63,8 @@ class SubjectSpec:
     t_release_s: float = 4.5
     duration_s: float = 20.0
     sway_noise_nm: float = 0.0
+    active_nm: float = 25.0  # the subject's own resistance to the push, outlasting the release (phase C)
+    reaction_s: float = 0.25
 
     def damping(self) -> float:
         return float(self.b) if self.b is not None else damping_for_ratio(self.zeta, self.k, self.mass_kg,
@@ -95,7 +99,8 @@ class SubjectMotion:
         states, truth = simulate_hold_release(
             self.t_s, mass_kg=spec.mass_kg, h_m=spec.h_m, k=spec.k, b=spec.damping(), lean_rad=spec.lean_rad,
             push_rad=spec.push_rad, t_push_s=spec.t_push_s, t_hold_s=spec.t_hold_s,
-            t_release_s=spec.t_release_s, sway_noise_nm=spec.sway_noise_nm, rng=rng)
+            t_release_s=spec.t_release_s, sway_noise_nm=spec.sway_noise_nm, active_nm=spec.active_nm,
+            reaction_s=spec.reaction_s, rng=rng)
         self.theta = states[:, 0]
         self.truth: HoldReleaseTruth = truth
 
@@ -110,14 +115,20 @@ def _body_frame(spec: SubjectSpec):
     return forward, lateral
 
 
-def marker_positions(spec: SubjectSpec, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+MIDLINE_FROM_ANKLE_MARKER_MM = 110.0
+
+
+def marker_positions(spec: SubjectSpec, theta: np.ndarray, *, midline_mm: float = 0.0
+                     ) -> tuple[np.ndarray, np.ndarray]:
     """Ankle and COG marker centres (N, 3) mm for sway angle theta (N,). The ankle marker sits on the ankle
-    axis (the lateral malleolus); the COG marker h_m from it, in the plane of sway."""
+    axis (the lateral malleolus); the COG marker on the body's midline, midline_mm along the axis from it
+    (to the subject's left when positive), h_m from the axis in the plane of sway."""
     theta = np.atleast_1d(np.asarray(theta, float))
-    forward, _ = _body_frame(spec)
+    forward, lateral = _body_frame(spec)
     ankle = np.tile(np.asarray(spec.ankle_mm, float), (theta.size, 1))
     r = 1000.0 * spec.h_m
-    cog = ankle + r * (np.sin(theta)[:, None] * forward + np.cos(theta)[:, None] * np.array([0.0, 0.0, 1.0]))
+    cog = ankle + midline_mm * lateral + r * (np.sin(theta)[:, None] * forward +
+                                              np.cos(theta)[:, None] * np.array([0.0, 0.0, 1.0]))
     return ankle, cog
 
 
@@ -141,6 +152,10 @@ class VirtualLab:
         self._backgrounds: dict[int, np.ndarray] = {}
         self._rig_images: dict[int, np.ndarray] = {}
         self.motion = SubjectMotion(self.subject, seed=seed)
+        # the ankle marker goes on the ankle that faces the cameras; the midline is inwards of it
+        forward, lateral = _body_frame(self.subject)
+        to_cams = np.mean([c.center_mm for c in self.cameras], axis=0) - np.asarray(self.subject.ankle_mm, float)
+        self.midline_mm = -MIDLINE_FROM_ANKLE_MARKER_MM if to_cams @ lateral > 0 else MIDLINE_FROM_ANKLE_MARKER_MM
         self.trial_origin_s = 0.0  # scene time at which the subject's timeline starts
         self.set_scene(scene)
 
@@ -163,7 +178,7 @@ class VirtualLab:
         return self.motion.theta_at(np.clip(t, 0.0, self.subject.duration_s))
 
     def markers_at(self, t_scene_s) -> tuple[np.ndarray, np.ndarray]:
-        return marker_positions(self.subject, self.theta_at(t_scene_s))
+        return marker_positions(self.subject, self.theta_at(t_scene_s), midline_mm=self.midline_mm)
 
     def true_marker_pixels(self, camera: int, t_scene_s: float) -> np.ndarray:
         """(2, 2) projected centres of [ankle, cog] in the camera (distortion included)."""
@@ -191,11 +206,16 @@ class VirtualLab:
         camera = self.cameras[cam]
         theta = float(np.atleast_1d(self.theta_at(t_scene_s))[0])
         self._draw_body(image, camera, theta)
-        ankle, cog = marker_positions(self.subject, np.array([theta]))
+        ankle, cog = marker_positions(self.subject, np.array([theta]), midline_mm=self.midline_mm)
         t_rel = t_scene_s
+        forward, lateral = _body_frame(self.subject)
+        outward = {"ankle": -np.sign(self.midline_mm) * lateral, "cog": forward}
         for name, pos in (("ankle", ankle[0]), ("cog", cog[0])):
             if any(h.camera == cam and h.marker == name and h.t0_s <= t_rel < h.t1_s for h in self.faults.hidden):
                 continue
+            to_camera = camera.center_mm - pos
+            if to_camera @ outward[name] < MARKER_HIDDEN_COS * np.linalg.norm(to_camera):
+                continue  # on the far side of the body: hidden by it
             draw_sphere(image, camera, pos, MARKER_RADIUS_MM, MARKER_BGR)
         if self.faults.stray_green_mm is not None:
             draw_sphere(image, camera, np.asarray(self.faults.stray_green_mm, float), self.faults.stray_radius_mm,
@@ -208,9 +228,7 @@ class VirtualLab:
         up = np.array([0.0, 0.0, 1.0])
         ankle = np.asarray(spec.ankle_mm, float)
         # the marker is on the ankle that faces the cameras; the body's midline is 110 mm inwards
-        to_cams = np.mean([c.center_mm for c in self.cameras], axis=0) - ankle
-        side = 1.0 if to_cams @ lateral > 0 else -1.0
-        mid = -side * 110.0
+        mid = self.midline_mm
         H = 1000.0 * spec.h_m
         c, s = np.cos(theta), np.sin(theta)
 
@@ -322,3 +340,27 @@ class LabTrialTruth:
     def as_dict(self) -> dict:
         return {**self.truth.as_dict(), "sway_deg": self.sway_deg,
                 "hidden": [h.__dict__ for h in self.hidden]}
+
+
+def record_trial(lab: VirtualLab, out_dir, *, duration_s: float | None = None, names=("cam0.avi", "cam1.avi")
+                 ) -> tuple[list, LabTrialTruth]:
+    """Record the lab's subject trial to one MJPG video (with timestamp sidecar) per camera, the way the app
+    records webcams. Returns (video paths, truth); truth.json is written beside them."""
+    import json
+    from pathlib import Path
+
+    from core.camera import VideoRecorder
+    from core.jsonutil import jsonable
+
+    out = Path(out_dir)
+    duration = lab.subject.duration_s if duration_s is None else duration_s
+    paths = []
+    for k, name in enumerate(names[:len(lab.cameras)]):
+        path = out / name
+        with VirtualLabCamera(lab, k, duration_s=duration) as cam, VideoRecorder(path, fps=cam.timing.fps) as rec:
+            while (frame := cam.read()) is not None:
+                rec.write(frame)
+        paths.append(path)
+    truth = LabTrialTruth(truth=lab.truth, sway_deg=lab.subject.sway_deg, hidden=lab.faults.hidden)
+    (out / "truth.json").write_text(json.dumps(jsonable(truth.as_dict()), indent=2), encoding="utf-8")
+    return paths, truth

@@ -87,6 +87,15 @@ def green_mask(image: np.ndarray, hsv: HsvRange = HsvRange()) -> np.ndarray:
     return cv2.inRange(hsv_img, (hsv.h_lo, hsv.s_lo, hsv.v_lo), (hsv.h_hi, hsv.s_hi, hsv.v_hi))
 
 
+# BGR -> (luma, chroma). MJPG keeps luma at full resolution but halves chroma and quantises it in
+# 8x8 blocks; measuring the mix in this space (rather than BGR) halved the centroid scatter on MJPG frames.
+
+_CHROMA_WEIGHT = 1.0
+_TO_YCC = np.array([[0.114, 0.587, 0.299],
+                    [0.5 * _CHROMA_WEIGHT, -0.331 * _CHROMA_WEIGHT, -0.169 * _CHROMA_WEIGHT],
+                    [-0.081 * _CHROMA_WEIGHT, -0.419 * _CHROMA_WEIGHT, 0.5 * _CHROMA_WEIGHT]], np.float32).T
+
+
 def _subpixel_centroid(image: np.ndarray, labels: np.ndarray, label: int, bbox) -> tuple[float, float]:
     """Alpha-weighted centroid. Each pixel near the cluster is a mix alpha M + (1 - alpha) B of the marker's
     colour M (the cluster's core) and the background B behind it (inpainted from the surroundings, so a
@@ -101,8 +110,8 @@ def _subpixel_centroid(image: np.ndarray, labels: np.ndarray, label: int, bbox) 
     core = cv2.erode(inside, np.ones((3, 3), np.uint8)).astype(bool)
     if not core.any():
         core = inside.astype(bool)
-    background = cv2.inpaint(patch, near, 2, cv2.INPAINT_TELEA).astype(np.float32)
-    pix = patch.astype(np.float32)
+    background = cv2.inpaint(patch, near, 2, cv2.INPAINT_TELEA).astype(np.float32) @ _TO_YCC
+    pix = patch.astype(np.float32) @ _TO_YCC
     marker = np.median(pix[core], axis=0)
     diff = marker[None, None, :] - background
     denom = np.sum(diff * diff, axis=2)
@@ -197,6 +206,14 @@ class MarkerTracker:
         self._missed = np.zeros(2, int)
         self.initialised = False
 
+    @property
+    def missed(self) -> np.ndarray:
+        return self._missed.copy()
+
+    def predicted(self) -> np.ndarray:
+        """(2, 2) where the ankle and COG markers are expected next (NaN before initialisation)."""
+        return self._pos + self._vel
+
     def _initialise(self, pts: np.ndarray, areas: np.ndarray) -> bool:
         best, best_score = None, -np.inf
         for i in range(len(pts)):
@@ -258,7 +275,19 @@ class MarkerTracker:
 
 
 def detect_and_track(image: np.ndarray, tracker: MarkerTracker,
-                     settings: DetectorSettings = DetectorSettings()) -> MarkerFix:
+                     settings: DetectorSettings = DetectorSettings(), *, window_px: int = 40) -> MarkerFix:
+    """One frame: once both markers are tracked, search only windows of +-window_px around their predicted
+    positions (fast, and blind to green things elsewhere); otherwise the whole image."""
+    if tracker.initialised and np.all(tracker.missed <= 2):
+        blobs = []
+        for x, y in tracker.predicted():
+            if not (np.isfinite(x) and np.isfinite(y)):
+                break
+            found = detect_markers(image, settings, roi=(int(x) - window_px, int(y) - window_px,
+                                                         2 * window_px + 1, 2 * window_px + 1))
+            blobs.extend(b for b in found if all(abs(b.x - o.x) > 0.5 or abs(b.y - o.y) > 0.5 for o in blobs))
+        else:
+            return tracker.update(blobs)
     return tracker.update(detect_markers(image, settings))
 
 

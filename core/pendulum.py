@@ -141,13 +141,17 @@ def damping_for_ratio(zeta: float, k: float, mass_kg: float, h_m: float, inertia
 
 def simulate_hold_release(t_s, *, mass_kg: float, h_m: float, k: float, b: float, lean_rad: float = 0.02,
                           push_rad: float = 0.08, t_push_s: float = 1.0, t_hold_s: float = 2.5,
-                          t_release_s: float = 4.5, sway_noise_nm: float = 0.0,
+                          t_release_s: float = 4.5, sway_noise_nm: float = 0.0, active_nm: float = 0.0,
+                          reaction_s: float = 0.25, active_ramp_s: float = 0.15,
                           rng: np.random.Generator | None = None) -> tuple[np.ndarray, HoldReleaseTruth]:
     """A hold-and-release trial (Fig. 1) by eq. 6: quiet stance at a forward lean, a push backwards
     ramped in over [t_push, t_hold], held, released at t_release; recoil and settling to the lean.
 
     The push holds the body about push_rad behind its lean. Returns ((N, 2) [theta, omega], truth).
     sway_noise_nm: SD of a slowly varying torque disturbance (0 = none), for realism.
+    active_nm: the subject's own forward torque against the push during the hold (II.A, phase B). It outlasts
+    the release by a reaction time (reaction_s, then fades over active_ramp_s): the body falls forward well
+    past its lean (phase C) before the recoil (phase D), which then is the free response of eq. 6.
     """
     inertia = inertia_from_mass(mass_kg, h_m)
     mgh = mass_kg * G_M_S2 * h_m
@@ -178,13 +182,25 @@ def simulate_hold_release(t_s, *, mass_kg: float, h_m: float, k: float, b: float
             return lean_rad - push_rad * (3 * s * s - 2 * s ** 3)
         return th_hold
 
+    def active(t):
+        if t < t_push_s:
+            return 0.0
+        if t < t_hold_s:
+            return active_nm * (t - t_push_s) / (t_hold_s - t_push_s)
+        after = t - t_release_s - reaction_s
+        if after <= 0:
+            return active_nm
+        return active_nm * max(0.0, 1.0 - after / active_ramp_s) if active_ramp_s > 0 else 0.0
+
     def torque(t, x):
         if t < t_push_s or t >= t_release_s:
             u = 0.0
         else:
             blend = min(1.0, (t - t_push_s) / (0.2 * (t_hold_s - t_push_s)))
-            ff = u_hold * (lean_rad - target(t)) / push_rad if push_rad else 0.0
+            ff = (u_hold * (lean_rad - target(t)) / push_rad if push_rad else 0.0) - active(t)
             u = ff + blend * (k_hand * (target(t) - x[0]) - b_hand * x[1])
+        if active_nm:
+            u += active(t)
         if noise is not None:
             u += np.interp(t, noise[0], noise[1])
         return u
@@ -194,6 +210,10 @@ def simulate_hold_release(t_s, *, mass_kg: float, h_m: float, k: float, b: float
     states = np.empty((t_s.size, 2))
     x0 = [lean_rad, 0.0]
     edges = [t_s[0], t_release_s, t_s[-1] + 1e-9]
+    if active_nm:
+        edges = sorted({t_s[0], t_release_s, t_release_s + reaction_s, t_release_s + reaction_s + active_ramp_s,
+                        t_s[-1] + 1e-9})
+        edges = [e for e in edges if t_s[0] <= e <= t_s[-1] + 1e-9]
     for lo, hi in zip(edges[:-1], edges[1:]):
         sel = (t_s >= lo) & (t_s < hi)
         grid = np.concatenate([[lo], t_s[sel], [hi]])

@@ -3,7 +3,8 @@
 The release is where the body leaves the held posture: walking back from the fastest forward motion to where
 the forward velocity began (its zero crossing, or 2 % of its peak). The recoil phase starts at the first extreme
 after release (velocity crossing zero, Fig. 1D), where the paper starts the analysis; an over-damped subject
-has no such extreme, and the phase then starts at the release (from rest the motion is a free response too).
+has no such extreme, and the phase then starts 0.2 s after the fastest forward motion, when the subject's own
+reaction to the release (a torque that outlasts it) is over and the motion is a free response again.
 """
 
 from __future__ import annotations
@@ -26,6 +27,9 @@ class RecoilPhase:
     t_release_s: float
     t_start_s: float
     overshoot: bool
+
+
+REACTION_ALLOWANCE_S = 0.2
 
 
 def _fill(t: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -70,7 +74,9 @@ def find_recoil(t_s: np.ndarray, theta: np.ndarray, *, max_duration_s: float = 3
         if amp < 0.1 * amp_release:
             overshoot = False  # a wiggle in an over-damped approach, not a recoil
     if not overshoot:
-        i_start = i_rel
+        # No extreme to start from. Past the fastest forward motion the subject's own reaction to the release
+        # is over and the motion is a free response (from a non-zero velocity, which the fit estimates).
+        i_start = min(i_peak + int(round(REACTION_ALLOWANCE_S / dt)), len(th) - 1)
     t_rel, t_start = grid[i_rel], grid[i_start]
     i_release = int(np.searchsorted(t_s, t_rel))
     j_start = int(np.searchsorted(t_s, t_start))

@@ -29,6 +29,7 @@ class TrialResult:
     frames: int
     frames_missing: int
     t_s: np.ndarray = field(repr=False)
+    extra: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
         f = self.fit
@@ -40,7 +41,7 @@ class TrialResult:
                 "k_freq_reason": self.freq.reason or None, "t_release_s": self.recoil.t_release_s,
                 "t_recoil_s": self.recoil.t_start_s, "recoil_overshoot": self.recoil.overshoot,
                 "frames": self.frames, "frames_missing": self.frames_missing, "method": f.method,
-                "iterations": f.iterations, "converged": f.converged, "notes": list(f.notes)}
+                "iterations": f.iterations, "converged": f.converged, "notes": list(f.notes), **self.extra}
 
 
 def check_mass(mass_kg: float) -> float:

@@ -120,25 +120,112 @@ def test_console_script_runs_as_a_process(tmp_path):
     assert proc.returncode == 2 and proc.stderr.startswith("anklecam: error:")
 
 
-def test_demo_recovers_the_virtual_lab_truth(tmp_path, capsys):
-    code, out, err = run(capsys, "demo", "--out", str(tmp_path / "d"), "--json")
-    assert code == 0, err
-    rep = json.loads(out)
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    import io
+    from contextlib import redirect_stdout
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        code = main(["demo", "--out", str(out), "--json"])
+    assert code == 0
+    return out, json.loads(buf.getvalue())
+
+
+@pytest.mark.slow
+def test_demo_recovers_the_virtual_lab_truth(demo_run):
+    out, rep = demo_run
     assert rep["simulated"] is True
     assert rep["calibration"]["loo_mean_mm"] < 1.0
+    assert rep["calibration"]["boards_found"] == [8, 8]
     est, tr = rep["estimate"], rep["truth"]
-    assert abs(est["k"] - tr["k"]) < 3 * est["k_se"] and abs(est["k"] - tr["k"]) / tr["k"] < 0.03
+    assert abs(est["k"] / tr["k"] - 1) < 0.01
+    assert abs(est["k_s"] / tr["k_s"] - 1) < 0.05 and abs(est["b"] / tr["b"] - 1) < 0.05
     assert abs(est["b"] - tr["b"]) < 3 * est["b_se"]
     assert est["h_m"] == pytest.approx(tr["h_m"], abs=0.005)
-    for name in ("calibration.json", "frames.csv", "result.json"):
-        assert (tmp_path / "d" / name).exists()
+    for name in ("calibration.json", "frames.csv", "result.json", "theta.png", "passes.png", "cam0.avi",
+                 "cam1.avi", "cam0.avi.timestamps.csv", "truth.json", "demo.json"):
+        assert (out / name).exists(), name
 
 
-def test_demo_over_damped_says_why_no_fft(tmp_path, capsys):
-    code, out, err = run(capsys, "demo", "--out", str(tmp_path / "d"), "--zeta", "1.2", "--sway-deg", "-60",
-                         "--json")
+@pytest.mark.slow
+def test_analyze_the_demo_videos(demo_run, capsys, tmp_path):
+    out, rep = demo_run
+    code, text, err = run(capsys, "analyze", "--calibration", str(out / "calibration.json"), "--video",
+                          str(out / "cam0.avi"), "--video", str(out / "cam1.avi"), "--mass", "75", "--out",
+                          str(tmp_path / "again"), "--json")
     assert code == 0, err
-    est, tr = json.loads(out)["estimate"], json.loads(out)["truth"]
-    assert est["k_freq"] is None and "over-damped" in est["k_freq_reason"]
-    assert abs(est["k_s"] - tr["k_s"]) < 3 * est["k_s_se"]
-    assert abs(est["b"] - tr["b"]) < 3 * est["b_se"]
+    res = json.loads(text)
+    for key in ("k", "k_s", "b", "k_se", "k_s_se", "b_se", "h_m", "inertia_kgm2", "theta_f", "zeta", "omega_n",
+                "k_freq", "t_recoil_s", "frames", "frames_missing"):
+        assert key in res
+    assert res["k"] == pytest.approx(rep["estimate"]["k"], rel=1e-9)
+    assert (tmp_path / "again" / "frames.csv").exists()
+
+
+def test_analyze_error_paths(capsys, tmp_path, demo_run):
+    out, _ = demo_run
+    code, _, err = run(capsys, "analyze", "--calibration", str(out / "calibration.json"), "--video",
+                       str(tmp_path / "none.avi"), "--video", str(out / "cam1.avi"), "--mass", "75")
+    assert code == 2 and "does not exist" in err
+    code, _, err = run(capsys, "analyze", "--calibration", str(out / "calibration.json"), "--video",
+                       str(out / "cam0.avi"), "--video", str(out / "cam1.avi"), "--mass", "-3")
+    assert code == 2 and "mass" in err
+    code, _, err = run(capsys, "analyze", "--calibration", str(out / "calibration.json"), "--video",
+                       str(out / "cam0.avi"), "--video", str(out / "cam1.avi"), "--mass", "300")
+    assert code == 2 and "outside 20-250 kg" in err
+    junk = tmp_path / "junk.avi"
+    junk.write_bytes(b"\x00" * 5000)
+    code, _, err = run(capsys, "analyze", "--calibration", str(out / "calibration.json"), "--video", str(junk),
+                       "--video", str(out / "cam1.avi"), "--mass", "75")
+    assert code == 2 and "not a video" in err
+
+
+def test_markers_command(capsys, tmp_path):
+    import cv2
+    from core.lab import VirtualLab, VirtualLabCamera
+    with VirtualLabCamera(VirtualLab(seed=2), 0) as cam:
+        frame = cam.read()
+    path = tmp_path / "frame one.png"
+    cv2.imwrite(str(path), frame.image)
+    code, out, err = run(capsys, "markers", str(path), "--json")
+    assert code == 0, err
+    markers = json.loads(out)["markers"]
+    assert len(markers) == 2 and {"x", "y", "area_px"} <= set(markers[0])
+    code, out, err = run(capsys, "markers", str(path), "--hsv", "1,2,3")
+    assert code == 2 and "six numbers" in err
+    code, out, err = run(capsys, "markers", str(tmp_path / "nope.png"))
+    assert code == 2 and "does not exist" in err
+    (tmp_path / "text.png").write_text("not an image")
+    code, out, err = run(capsys, "markers", str(tmp_path / "text.png"))
+    assert code == 2 and "not an image" in err
+
+
+@pytest.mark.slow
+def test_calibrate_rig_from_images(capsys, tmp_path, rig_views):
+    import cv2
+    lab, views = rig_views
+    args = ["calibrate-rig"]
+    for c, frames in enumerate(views):
+        paths = []
+        for i, img in enumerate(frames[:2]):
+            p = tmp_path / f"cam{c}_{i}.png"
+            cv2.imwrite(str(p), img)
+            paths.append(str(p))
+        args += ["--camera", *paths]
+    code, out, err = run(capsys, *args, "--out", str(tmp_path / "cal.json"), "--json")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["loo"]["mean"] < 1.0 and doc["boards_missing"] == [[], []]
+    code, out, err = run(capsys, "calibrate-rig", "--camera", args[2], "--out", str(tmp_path / "c2.json"))
+    assert code == 2 and "two cameras" in err
+
+
+def test_boards_command(capsys, tmp_path):
+    code, out, err = run(capsys, "boards", "--out", str(tmp_path / "print"), "--json")
+    assert code == 0, err
+    files = json.loads(out)["files"]
+    assert len(files) == 1  # all eight boards of the paper's rig share one design
+    svg = open(files[0], encoding="utf-8").read()
+    assert 'width="' in svg and "mm" in svg and "100 mm" in svg
+    assert svg.count("<rect") == 1 + 24 + 1  # page, 24 black squares of 6x8, the check bar

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from core.demo import subject_markers
+from core.lab import SubjectSpec, marker_positions
 from core.errors import EstimationError
 from core.kinematics import sway_angle
 from core.pendulum import damping_for_ratio, simulate_hold_release
@@ -12,7 +12,7 @@ from core.recoil import find_recoil
 def test_sway_angle_in_any_direction(sway_deg):
     t = np.arange(0, 20, 1 / 30)
     states, truth = simulate_hold_release(t, mass_kg=70, h_m=0.95, k=900, b=damping_for_ratio(0.4, 900, 70, 0.95))
-    ankle, cog = subject_markers(states[:, 0], 0.95, sway_deg)
+    ankle, cog = marker_positions(SubjectSpec(h_m=0.95, sway_deg=sway_deg), states[:, 0])
     sway = sway_angle(ankle, cog)
     np.testing.assert_allclose(sway.theta_rad, states[:, 0], atol=1e-9)
     assert sway.h_m == pytest.approx(0.95)
@@ -22,12 +22,13 @@ def test_sway_angle_in_any_direction(sway_deg):
     assert rec.t_start_s == pytest.approx(truth.t_recoil_s, abs=0.07)
 
 
-def test_over_damped_recoil_starts_at_release():
+def test_over_damped_recoil_starts_after_the_fastest_forward_motion():
     t = np.arange(0, 20, 1 / 30)
     states, truth = simulate_hold_release(t, mass_kg=70, h_m=0.95, k=900, b=damping_for_ratio(1.3, 900, 70, 0.95))
     rec = find_recoil(t, states[:, 0])
     assert not rec.overshoot
-    assert rec.t_start_s == pytest.approx(truth.t_release_s, abs=0.1)
+    assert rec.t_release_s == pytest.approx(truth.t_release_s, abs=0.1)
+    assert truth.t_release_s + 0.2 < rec.t_start_s < truth.t_release_s + 1.5
 
 
 def test_errors_name_the_problem():

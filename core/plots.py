@@ -1,0 +1,61 @@
+"""PNG plots of a trial for the report: theta measured vs estimated with the recoil phase marked, and b and
+k_s over the filter passes. Matplotlib's Agg canvas only (no GUI toolkit is loaded)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from core.errors import InputError
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    FigureCanvasAgg(fig)
+    try:
+        fig.savefig(path, dpi=110)
+    except OSError as exc:
+        raise InputError(f"cannot write the plot {path}: {exc.strerror or exc}") from exc
+    return path
+
+
+def plot_theta(path: str | Path, t_s: np.ndarray, theta_rad: np.ndarray, fit_t_s: np.ndarray,
+               fit_theta_rad: np.ndarray, *, t_recoil_s: float, t_release_s: float, title: str = "") -> Path:
+    """t_s, theta_rad: (N,) the whole trial; fit_t_s, fit_theta_rad: (M,) the estimate over the recoil."""
+    fig = Figure(figsize=(8, 3.6))
+    ax = fig.add_subplot(111)
+    ax.plot(t_s, np.degrees(theta_rad), ".", ms=2.5, color="0.45", label="measured")
+    ax.plot(fit_t_s, np.degrees(fit_theta_rad), "-", lw=1.6, color="tab:red", label="estimated")
+    ax.axvspan(t_recoil_s, fit_t_s[-1] if len(fit_t_s) else t_recoil_s, color="tab:orange", alpha=0.12,
+               label="recoil phase")
+    ax.axvline(t_release_s, color="tab:blue", lw=0.8, ls="--", label="release")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("theta (deg, forward +)")
+    ax.set_title(title or "sway angle")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return _save(fig, Path(path))
+
+
+def plot_passes(path: str | Path, pass_history: np.ndarray, *, b: float, k_s: float, b_se: float,
+                k_s_se: float) -> Path:
+    """pass_history: (P, 2) b and k_s after each EKF pass; the final estimates with +-1 SE bands."""
+    hist = np.asarray(pass_history, float).reshape(-1, 2)
+    fig = Figure(figsize=(8, 3.6))
+    for col, (name, value, se, unit) in enumerate((("b", b, b_se, "N m s/rad"), ("k_s", k_s, k_s_se, "N m/rad"))):
+        ax = fig.add_subplot(1, 2, col + 1)
+        passes = np.arange(1, len(hist) + 1)
+        if len(hist):
+            ax.plot(passes, hist[:, col], "o-", ms=3, label="EKF passes")
+        ax.axhline(value, color="tab:red", label="final")
+        if np.isfinite(se):
+            ax.axhspan(value - se, value + se, color="tab:red", alpha=0.15, label="+-1 SE")
+        ax.set_xlabel("filter pass")
+        ax.set_ylabel(f"{name} ({unit})")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, Path(path))

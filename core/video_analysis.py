@@ -1,0 +1,270 @@
+"""From two videos to the result: markers in every frame, sub-frame alignment of the two unsynchronised
+cameras, triangulation, theta, release and recoil, the EKF, the FFT check, and the trial's files.
+
+Alignment: webcams expose at their own times. Rather than triangulating a camera-0 frame with the nearest
+camera-1 frame (up to half a frame apart, several mm for a swaying body), camera 1's marker tracks are
+interpolated to camera 0's timestamps. Frames too far from any camera-1 sample stay missing.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from core import dlt
+from core.calibration_io import Calibration
+from core.camera import VideoFileCamera
+from core.errors import EstimationError, InputError
+from core.files import ensure_dir
+from core.jsonutil import jsonable
+from core.markers import DetectorSettings, MarkerTracker, detect_and_track
+from core.sync import Pairing, pair_streams
+from core.trial import TrialResult, analyse_markers
+
+MAX_RESIDUAL_PX = 3.0
+MAX_MISSING_FRACTION = 0.2
+END_ON_PX_PER_DEG = 2.5  # a 1 m COG marker 2.5 m away, swaying across the view, moves about 4 px per degree
+
+
+@dataclass(frozen=True)
+class MarkerTrack:
+    """One camera's markers over a video. t_s: (N,) capture times; index: (N,) source frame indices;
+    positions: (N, 2, 2) px [frame, (ankle, cog), (x, y)], NaN = not seen; candidates: (N,) blobs seen."""
+
+    camera_id: int
+    t_s: np.ndarray
+    index: np.ndarray
+    positions: np.ndarray
+    candidates: np.ndarray
+    source: str = ""
+
+    @property
+    def frames(self) -> int:
+        return int(self.t_s.size)
+
+
+def track_frames(frames, camera_id: int = 0, settings: DetectorSettings = DetectorSettings(),
+                 source: str = "") -> MarkerTrack:
+    """frames: an iterable of Frame. Detects and tracks both markers in each."""
+    tracker = MarkerTracker()
+    t, idx, pos, cand = [], [], [], []
+    for f in frames:
+        fix = detect_and_track(f.image, tracker, settings)
+        t.append(f.t_capture_s)
+        idx.append(f.index)
+        pos.append(fix.positions)
+        cand.append(fix.candidates)
+    return MarkerTrack(camera_id=camera_id, t_s=np.array(t, float), index=np.array(idx, int),
+                       positions=np.array(pos, float).reshape(-1, 2, 2), candidates=np.array(cand, int),
+                       source=source)
+
+
+def track_video(path: str | Path, camera_id: int = 0, settings: DetectorSettings = DetectorSettings()
+                ) -> MarkerTrack:
+    cam = VideoFileCamera(path, camera_id)
+    with cam:
+        def frames():
+            while (f := cam.read()) is not None:
+                yield f
+        track = track_frames(frames(), camera_id, settings, source=str(path))
+    if track.frames == 0:
+        raise InputError(f"{path} holds no frames that can be decoded")
+    return track
+
+
+def align_to(reference_t_s: np.ndarray, track: MarkerTrack, max_gap_s: float) -> np.ndarray:
+    """Interpolate a track's positions to reference times: (N_ref, 2, 2) px, NaN where the track has no
+    sample within max_gap_s on both sides."""
+    out = np.full((len(reference_t_s), 2, 2), np.nan)
+    t = track.t_s
+    for m in range(2):
+        ok = np.all(np.isfinite(track.positions[:, m]), axis=1)
+        if ok.sum() < 2:
+            continue
+        ts, ps = t[ok], track.positions[ok, m]
+        j = np.searchsorted(ts, reference_t_s)
+        inside = (j > 0) & (j < len(ts))
+        jj = np.clip(j, 1, len(ts) - 1)
+        t_lo, t_hi = ts[jj - 1], ts[jj]
+        near = inside & (reference_t_s - t_lo <= max_gap_s) & (t_hi - reference_t_s <= max_gap_s)
+        w = np.where(t_hi > t_lo, (reference_t_s - t_lo) / np.where(t_hi > t_lo, t_hi - t_lo, 1.0), 0.0)
+        interp = ps[jj - 1] + w[:, None] * (ps[jj] - ps[jj - 1])
+        out[near, m] = interp[near]
+    return out
+
+
+@dataclass(frozen=True)
+class VideoAnalysis:
+    """Everything from one trial's videos. points_2d: (C, N, 2, 2) px aligned to t_s; ankle_mm, cog_mm:
+    (N, 3); residual_px: (N, 2) worst reprojection residual per marker; flags: (N,) str."""
+
+    t_s: np.ndarray
+    tracks: list[MarkerTrack]
+    points_2d: np.ndarray
+    ankle_mm: np.ndarray
+    cog_mm: np.ndarray
+    residual_px: np.ndarray
+    pairing: Pairing
+    result: TrialResult | None
+    error: str = ""
+    timings_s: dict = field(default_factory=dict)
+    files: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
+
+    @property
+    def frames_missing(self) -> int:
+        return int(np.sum(~(np.all(np.isfinite(self.ankle_mm), axis=1) & np.all(np.isfinite(self.cog_mm), axis=1))))
+
+    def summary(self) -> dict:
+        out = self.result.as_dict() if self.result is not None else {}
+        out.update({"frames": int(len(self.t_s)), "frames_missing": self.frames_missing,
+                    "sync": self.pairing.as_dict(), "error": self.error or None, "timings_s": self.timings_s,
+                    "warnings": list(self.notes)})
+        return out
+
+
+def triangulate_tracks(calibration: Calibration, tracks: list[MarkerTrack], *,
+                       max_residual_px: float = MAX_RESIDUAL_PX):
+    """Align the tracks to camera 0's times and triangulate both markers.
+    Returns (t_s (N,), points_2d (C, N, 2, 2), ankle (N, 3), cog (N, 3), residual_px (N, 2))."""
+    if len(tracks) != len(calibration.cameras):
+        raise InputError(f"the calibration has {len(calibration.cameras)} cameras but {len(tracks)} videos were "
+                         "given; give one video per calibrated camera, in the calibration's order")
+    ref = tracks[0]
+    period = float(np.median(np.diff(ref.t_s))) if ref.frames > 1 else 1 / 30
+    pts = [ref.positions] + [align_to(ref.t_s, tr, max_gap_s=1.5 * period) for tr in tracks[1:]]
+    points_2d = np.stack(pts)  # (C, N, 2, 2)
+    out3d, resid = [], np.full((ref.frames, 2), np.nan)
+    for m in range(2):
+        tri = dlt.triangulate(calibration.cameras, points_2d[:, :, m])
+        X = tri.points_3d.copy()
+        worst = np.nanmax(np.where(np.isfinite(tri.residuals_px), tri.residuals_px, -np.inf), axis=1)
+        worst[~np.isfinite(worst)] = np.nan
+        resid[:, m] = worst
+        # a marker seen by fewer than all cameras, or far off its rays, is not trusted
+        bad = (tri.n_cameras < len(calibration.cameras)) | ~(worst <= max_residual_px)
+        X[bad] = np.nan
+        out3d.append(X)
+    return ref.t_s, points_2d, out3d[0], out3d[1], resid
+
+
+def sway_visibility_px_per_deg(cameras: list[dlt.DltCamera], ankle_mm: np.ndarray, cog_mm: np.ndarray,
+                               direction_xy: np.ndarray) -> np.ndarray:
+    """How far the COG marker moves in each image per degree of sway (C,) px, at its median position.
+    Sway along a camera's line of sight hardly moves the marker in that camera; if both cameras see the
+    plane of sway end-on, theta comes from small image motions and MJPG artefacts weigh heavily."""
+    X = np.nanmedian(cog_mm, axis=0)
+    A = np.nanmedian(ankle_mm, axis=0)
+    h = np.linalg.norm(X - A)
+    step = np.append(np.asarray(direction_xy, float), 0.0) * h * np.radians(1.0)
+    out = []
+    for cam in cameras:
+        a, b = cam.project(np.vstack([X - step / 2, X + step / 2]))
+        out.append(float(np.linalg.norm(b - a)))
+    return np.array(out)
+
+
+def analyse_tracks(calibration: Calibration, tracks: list[MarkerTrack], *, mass_kg: float,
+                   method: str = "best") -> VideoAnalysis:
+    t0 = time.perf_counter()
+    t_s, points_2d, ankle, cog, resid = triangulate_tracks(calibration, tracks)
+    pairing = pair_streams(tracks[0].t_s, tracks[1].t_s, index0=tracks[0].index, index1=tracks[1].index) \
+        if len(tracks) >= 2 else None
+    t1 = time.perf_counter()
+    both = np.all(np.isfinite(ankle), axis=1) & np.all(np.isfinite(cog), axis=1)
+    missing_fraction = 1.0 - both.mean() if both.size else 1.0
+    result, error = None, ""
+    if missing_fraction > MAX_MISSING_FRACTION:
+        error = (f"both markers were measured in 3D in only {100 * (1 - missing_fraction):.0f} % of the frames "
+                 f"(at least {100 * (1 - MAX_MISSING_FRACTION):.0f} % are needed): check that both cameras see "
+                 "both markers and the marker colour settings")
+    else:
+        try:
+            result = analyse_markers(t_s - t_s[0], ankle, cog, mass_kg=mass_kg, method=method)
+        except EstimationError as exc:
+            error = str(exc)
+    t2 = time.perf_counter()
+    notes = []
+    if result is not None:
+        vis = sway_visibility_px_per_deg(calibration.cameras, ankle, cog, result.sway.direction)
+        result.extra["sway_visibility_px_per_deg"] = vis.tolist()
+        if np.max(vis) < END_ON_PX_PER_DEG:
+            notes.append(f"both cameras see the plane of sway nearly end-on ({', '.join(f'{v:.1f}' for v in vis)} "
+                         "px per degree): theta is less precise; place the cameras to the subject's side")
+    return VideoAnalysis(t_s=t_s - t_s[0], tracks=tracks, points_2d=points_2d, ankle_mm=ankle, cog_mm=cog,
+                         residual_px=resid, pairing=pairing, result=result, error=error,
+                         timings_s={"triangulate": t1 - t0, "estimate": t2 - t1}, notes=notes)
+
+
+def analyse_videos(calibration: Calibration, videos: list[str | Path], *, mass_kg: float,
+                   out_dir: str | Path | None = None, method: str = "best",
+                   settings: DetectorSettings = DetectorSettings(), plots: bool = True) -> VideoAnalysis:
+    """Track both videos (in parallel: decoding and colour conversion release the GIL), then analyse."""
+    if len(videos) != len(calibration.cameras):
+        raise InputError(f"the calibration has {len(calibration.cameras)} cameras but {len(videos)} videos were "
+                         "given; give one --video per calibrated camera, in the calibration's order")
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=len(videos)) as pool:
+        tracks = list(pool.map(lambda cv: track_video(cv[1], cv[0], settings), enumerate(videos)))
+    t_track = time.perf_counter() - t0
+    analysis = analyse_tracks(calibration, tracks, mass_kg=mass_kg, method=method)
+    analysis.timings_s["track"] = t_track
+    analysis.timings_s["frames_per_s"] = sum(tr.frames for tr in tracks) / len(tracks) / max(t_track, 1e-9)
+    if out_dir is not None:
+        analysis.files.update(write_trial(analysis, out_dir, plots=plots))
+    return analysis
+
+
+FRAME_COLUMNS = ["t_s", "cam0_ankle_x", "cam0_ankle_y", "cam0_cog_x", "cam0_cog_y", "cam1_ankle_x",
+                 "cam1_ankle_y", "cam1_cog_x", "cam1_cog_y", "ankle_X_mm", "ankle_Y_mm", "ankle_Z_mm", "cog_X_mm",
+                 "cog_Y_mm", "cog_Z_mm", "theta_rad", "residual_ankle_px", "residual_cog_px", "in_recoil",
+                 "missing"]
+
+
+def write_trial(analysis: VideoAnalysis, out_dir: str | Path, *, plots: bool = True) -> dict:
+    """The per-frame CSV, the result JSON and the PNG plots. Returns {name: path}."""
+    from core.plots import plot_passes, plot_theta
+
+    out = ensure_dir(out_dir)
+    files = {}
+    res = analysis.result
+    theta = res.sway.theta_rad if res is not None else np.full(len(analysis.t_s), np.nan)
+    in_recoil = np.zeros(len(analysis.t_s), bool)
+    if res is not None:
+        in_recoil[res.recoil.i_start:res.recoil.i_end] = True
+    missing = ~(np.all(np.isfinite(analysis.ankle_mm), axis=1) & np.all(np.isfinite(analysis.cog_mm), axis=1))
+    path = out / "frames.csv"
+    try:
+        with open(path, "w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh)
+            w.writerow(FRAME_COLUMNS)
+            p = analysis.points_2d
+            for i in range(len(analysis.t_s)):
+                row = [analysis.t_s[i], *p[0, i].ravel(), *(p[1, i].ravel() if p.shape[0] > 1 else [np.nan] * 4),
+                       *analysis.ankle_mm[i], *analysis.cog_mm[i], theta[i], *analysis.residual_px[i]]
+                w.writerow(["" if not np.isfinite(v) else f"{v:.6g}" for v in row] +
+                           [int(in_recoil[i]), int(missing[i])])
+    except OSError as exc:
+        raise InputError(f"cannot write {path}: {exc.strerror or exc}") from exc
+    files["frames_csv"] = str(path)
+    path = out / "result.json"
+    try:
+        path.write_text(json.dumps(jsonable(analysis.summary()), indent=2), encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"cannot write {path}: {exc.strerror or exc}") from exc
+    files["result_json"] = str(path)
+    if plots and res is not None:
+        f = res.fit
+        files["theta_png"] = str(plot_theta(out / "theta.png", analysis.t_s, theta, f.t_s, f.theta_est,
+                                            t_recoil_s=res.recoil.t_start_s, t_release_s=res.recoil.t_release_s,
+                                            title=f"k = {res.k:.0f} +- {res.k_se:.0f} N m/rad, "
+                                                  f"b = {f.b:.1f} +- {f.b_se:.1f} N m s/rad"))
+        files["passes_png"] = str(plot_passes(out / "passes.png", f.pass_history, b=f.b, k_s=f.k_s, b_se=f.b_se,
+                                              k_s_se=f.k_s_se))
+    return files

@@ -1,0 +1,131 @@
+"""From rendered videos to k, k_s and b: the images-to-stiffness pipeline on the virtual lab's truth."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from core.errors import InputError
+from core.lab import CameraTiming, Faults, Hidden, SubjectSpec, VirtualLab, record_trial
+from core.video_analysis import FRAME_COLUMNS, align_to, analyse_videos, MarkerTrack
+
+pytestmark = pytest.mark.slow
+
+# (zeta, sway direction deg, faults, timing): under-damped and over-damped, several directions, a marker
+# hidden for a few frames, a stray green ball, a camera that drops frames
+TRIALS = {
+    "under_0.3_hidden": (0.3, 135.0, Faults(hidden=(Hidden(0, "cog", 7.0, 7.2), Hidden(1, "ankle", 9.0, 9.1))),
+                         None),
+    "under_0.5_stray_drops": (0.5, 290.0, Faults(stray_green_mm=(-300.0, 600.0, 800.0)),
+                              (CameraTiming(drop_probability=0.02), CameraTiming(phase_s=0.02, latency_s=0.04))),
+    "under_0.4_oblique": (0.4, 315.0, Faults(), None),
+    "over_1.2": (1.2, 160.0, Faults(hidden=(Hidden(0, "cog", 6.0, 6.15),)), None),
+}
+
+
+@pytest.fixture(scope="module", params=sorted(TRIALS))
+def trial(request, lab_calibration, tmp_path_factory):
+    zeta, sway, faults, timing = TRIALS[request.param]
+    lab = VirtualLab(subject=SubjectSpec(zeta=zeta, sway_deg=sway, duration_s=15.0), faults=faults,
+                     timing=timing or VirtualLab().timing, seed=20 + sorted(TRIALS).index(request.param))
+    out = tmp_path_factory.mktemp(request.param)
+    videos, truth = record_trial(lab, out)
+    _, calib = lab_calibration
+    analysis = analyse_videos(calib.calibration, videos, mass_kg=75.0, out_dir=out / "result")
+    return request.param, analysis, truth, out
+
+
+def test_estimates_match_the_truth(trial):
+    name, analysis, truth, _ = trial
+    assert analysis.result is not None, analysis.error
+    est, tr = analysis.summary(), truth.truth
+    if name.startswith("under"):
+        assert abs(est["k"] / tr.k - 1) < 0.01
+        assert abs(est["k_s"] / tr.k_s - 1) < 0.05
+        assert abs(est["b"] / tr.b - 1) < 0.05
+    else:  # over-damped: the truth inside 3 reported SE
+        assert abs(est["k"] - tr.k) < 3 * est["k_se"]
+        assert abs(est["k_s"] - tr.k_s) < 3 * est["k_s_se"]
+        assert abs(est["b"] - tr.b) < 3 * est["b_se"]
+        assert est["k_freq"] is None or not np.isfinite(est["k_freq"])
+        assert est["k_freq_reason"]
+    assert est["h_m"] == pytest.approx(1.0, abs=0.005)
+    if name.startswith("under"):
+        assert est["t_recoil_s"] == pytest.approx(tr.t_recoil_s, abs=0.1)
+
+
+def test_faults_are_counted(trial):
+    name, analysis, truth, _ = trial
+    est = analysis.summary()
+    if "hidden" in name or name.startswith("over"):
+        assert est["frames_missing"] >= 4
+    if "drops" in name:
+        assert est["sync"]["cameras"][0]["drops"] > 0
+        assert est["frames_missing"] < 0.1 * est["frames"]
+
+
+def test_trial_files(trial):
+    _, analysis, _, out = trial
+    files = analysis.files
+    for key in ("frames_csv", "result_json", "theta_png", "passes_png"):
+        assert key in files
+    with open(files["frames_csv"], newline="", encoding="utf-8") as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0] == FRAME_COLUMNS
+    assert len(rows) - 1 == analysis.summary()["frames"]
+    result = json.loads(open(files["result_json"], encoding="utf-8").read())
+    for key in ("k", "k_s", "b", "k_se", "k_s_se", "b_se", "h_m", "inertia_kgm2", "theta_f", "zeta", "omega_n",
+                "k_freq", "t_recoil_s", "frames", "frames_missing"):
+        assert key in result
+    assert open(files["theta_png"], "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def test_align_to_interpolates_and_leaves_gaps():
+    t = np.arange(10) / 30.0
+    pos = np.stack([np.column_stack([t * 30, t * 0]), np.column_stack([t * 0, t * 60])], axis=1)
+    pos[5] = np.nan
+    track = MarkerTrack(camera_id=1, t_s=t, index=np.arange(10), positions=pos, candidates=np.full(10, 2))
+    ref = t + 0.5 / 30.0
+    out = align_to(ref, track, max_gap_s=1.5 / 30)
+    assert out[0, 0, 0] == pytest.approx(0.5)
+    assert out[2, 1, 1] == pytest.approx(5.0)
+    assert np.isnan(out[9]).all()  # past the last sample
+
+
+def test_videos_must_match_the_calibration(lab_calibration, tmp_path):
+    _, calib = lab_calibration
+    with pytest.raises(InputError, match="2 cameras but 1 videos"):
+        analyse_videos(calib.calibration, [tmp_path / "a.avi"], mass_kg=70.0)
+
+
+def test_a_trial_without_markers_says_so(lab_calibration, tmp_path):
+    _, calib = lab_calibration
+    lab = VirtualLab(subject=SubjectSpec(duration_s=3.0), seed=3,
+                     faults=Faults(hidden=tuple(Hidden(c, m, 0.0, 99.0) for c in (0, 1) for m in ("ankle", "cog"))))
+    videos, _ = record_trial(lab, tmp_path)
+    analysis = analyse_videos(calib.calibration, videos, mass_kg=70.0)
+    assert analysis.result is None
+    assert "both markers" in analysis.error
+
+
+def test_end_on_sway_is_flagged(lab_calibration):
+    from core.lab import marker_positions
+    from core.video_analysis import sway_visibility_px_per_deg
+    _, calib = lab_calibration
+    cams = calib.calibration.cameras
+    vis = {}
+    for sway in (225.0, 315.0):
+        a, c = marker_positions(SubjectSpec(sway_deg=sway), np.zeros(3))
+        d = np.array([np.cos(np.radians(sway)), np.sin(np.radians(sway))])
+        vis[sway] = sway_visibility_px_per_deg(cams, a, c, d)
+    assert vis[225.0].max() < 2.5 < vis[315.0].max()  # facing the cameras: end-on in both
+
+
+def test_markers_behind_the_body_are_not_drawn():
+    from core.markers import detect_markers
+    from core.lab import VirtualLabCamera
+    lab = VirtualLab(subject=SubjectSpec(sway_deg=45.0), seed=1)  # facing away from both cameras
+    with VirtualLabCamera(lab, 0) as cam:
+        blobs = detect_markers(cam.read().image)
+    assert len(blobs) == 1  # the ankle marker only; the front one is hidden by the trunk
