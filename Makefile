@@ -14,9 +14,9 @@ $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
-# Until the GUI lands, `make run` runs the headless virtual-lab demo (it prints true vs estimated values).
+# The app on the virtual lab (SIMULATED cameras). Linux needs Qt's xcb libraries: `anklecam gui` names them.
 run: $(STAMP)
-	$(BIN)/anklecam demo --out demo-output
+	$(BIN)/anklecam gui --simulate --study anklecam-study-simulated
 
 demo: $(STAMP)
 	$(BIN)/anklecam demo --out demo-output

@@ -52,7 +52,7 @@ def main() -> None:
             t0 = time.perf_counter()
             fixes = [detect_and_track(f.image, tr) for f, tr in zip((f0, f1), trackers)]
             pts = np.stack([fx.positions for fx in fixes])  # (C, 2, 2)
-            tri = dlt.triangulate(cams, pts.transpose(1, 0, 2))  # markers as points: (2 markers,) per camera
+            tri = dlt.triangulate(cams, pts)  # (C, 2 markers, 2): the markers as points
             v = tri.points_3d[1] - tri.points_3d[0]
             _theta = np.arctan2(np.hypot(v[0], v[1]), v[2])
             costs.append(time.perf_counter() - t0)

@@ -15,11 +15,11 @@ from core import calibration_io
 from core.errors import InputError
 from core.files import ensure_dir
 from core.jsonutil import jsonable
-from core.lab import Faults, Hidden, SubjectSpec, VirtualLab, VirtualLabCamera, record_trial
+from core.lab import SIDE_ON_DEG, Faults, Hidden, SubjectSpec, VirtualLab, VirtualLabCamera, record_trial
 from core.rig_calibration import calibrate_from_images
 from core.video_analysis import analyse_videos
 
-DEMO_SWAY_DEG = 135.0  # side-on to both cameras, as a lab would set them up for sagittal sway
+DEMO_SWAY_DEG = SIDE_ON_DEG
 
 
 def run_demo(out_dir: str | Path, *, seed: int = 1, mass_kg: float = 75.0, h_m: float = 1.0, k: float = 1000.0,

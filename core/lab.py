@@ -28,6 +28,7 @@ MARKER_RADIUS_MM = 20.0
 MARKER_HIDDEN_COS = float(np.cos(np.radians(115.0)))
 ANKLE_POSITION_MM = (90.0, 90.0, 80.0)
 FACING_CAMERAS_DEG = 225.0  # both paper cameras stand towards -x, -y of the rig
+SIDE_ON_DEG = 135.0  # sagittal sway seen from the side by both cameras, as a lab sets them up
 SIM_RATE_HZ = 500.0
 CLOCK_BASE_S = 1000.0  # simulated monotonic clock at scene time 0
 
@@ -56,7 +57,7 @@ class SubjectSpec:
     b: float | None = None
     lean_rad: float = 0.02
     push_rad: float = 0.10  # held about 0.1 rad behind the lean, as in the paper (III)
-    sway_deg: float = FACING_CAMERAS_DEG
+    sway_deg: float = SIDE_ON_DEG
     ankle_mm: tuple[float, float, float] = ANKLE_POSITION_MM
     t_push_s: float = 1.0
     t_hold_s: float = 2.5
@@ -157,6 +158,7 @@ class VirtualLab:
         to_cams = np.mean([c.center_mm for c in self.cameras], axis=0) - np.asarray(self.subject.ankle_mm, float)
         self.midline_mm = -MIDLINE_FROM_ANKLE_MARKER_MM if to_cams @ lateral > 0 else MIDLINE_FROM_ANKLE_MARKER_MM
         self.trial_origin_s = 0.0  # scene time at which the subject's timeline starts
+        self._wall_origin = None
         self.set_scene(scene)
 
     # ---- scene ------------------------------------------------------------------------------------------
@@ -164,6 +166,16 @@ class VirtualLab:
         if scene not in ("rig", "subject"):
             raise InputError(f"unknown virtual lab scene {scene!r}; use 'rig' or 'subject'")
         self.scene = scene
+
+    def wall_origin(self) -> float:
+        """The monotonic time of scene time 0, shared by the realtime cameras (one clock for the scene)."""
+        with self._lock:
+            if self._wall_origin is None:
+                self._wall_origin = time.monotonic()
+            return self._wall_origin
+
+    def scene_now(self) -> float:
+        return time.monotonic() - self.wall_origin()
 
     def start_trial(self, scene_time_s: float) -> None:
         """The virtual experimenter starts a new hold-and-release at scene_time_s (quiet stance first)."""
@@ -280,7 +292,9 @@ class VirtualLabCamera(_SourceBase):
         self._sensor = Sensor(self.lab.sensor_model, self.lab.cameras[self.index].image_size, seed=self._seed)
         self._exposure = 0
         self._delivered = 0
-        self._t0_wall = time.monotonic()
+        self._t0_wall = self.lab.wall_origin() if self.realtime else time.monotonic()
+        if self.realtime:  # join the scene clock where it is now
+            self._exposure = max(0, int((time.monotonic() - self._t0_wall - self.timing.phase_s) * self.timing.fps) + 1)
         w, h = self.lab.cameras[self.index].image_size
         self.info = CameraInfo(name=f"virtual camera {self.index}", width=w, height=h, fps=self.timing.fps,
                                fourcc="MJPG", simulated=True, notes=("SIMULATED",))

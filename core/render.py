@@ -169,8 +169,11 @@ class Sensor:
         self.rng = np.random.default_rng(seed)
         w, h = image_size
         self._pad = 32
-        self._bank = [np.round(self.rng.normal(0.0, model.noise_sd_dn, (h + self._pad, w + self._pad, 3)))
-                      .astype(np.int16) for _ in range(bank if model.noise_sd_dn > 0 else 0)]
+        # noise as (positive, negative) uint8 parts: two saturating cv2 adds, fast and GIL-free
+        self._bank = []
+        for _ in range(bank if model.noise_sd_dn > 0 else 0):
+            n = np.round(self.rng.normal(0.0, model.noise_sd_dn, (h + self._pad, w + self._pad, 3)))
+            self._bank.append((np.clip(n, 0, 255).astype(np.uint8), np.clip(-n, 0, 255).astype(np.uint8)))
 
     def expose(self, radiance: np.ndarray) -> np.ndarray:
         """(H, W, 3) float radiance (or uint8) -> (H, W, 3) uint8 BGR, blurred, noisy, compressed."""
@@ -179,9 +182,9 @@ class Sensor:
             img = cv2.GaussianBlur(img, (0, 0), self.model.blur_sigma_px)
         if self._bank:
             h, w = img.shape[:2]
-            noise = self._bank[int(self.rng.integers(len(self._bank)))]
+            pos, neg = self._bank[int(self.rng.integers(len(self._bank)))]
             dy, dx = self.rng.integers(0, self._pad, size=2)
-            img = np.clip(img.astype(np.int16) + noise[dy:dy + h, dx:dx + w], 0, 255).astype(np.uint8)
+            img = cv2.subtract(cv2.add(img, pos[dy:dy + h, dx:dx + w]), neg[dy:dy + h, dx:dx + w])
         if self.model.jpeg_quality > 0:
             ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(self.model.jpeg_quality)])
             img = cv2.imdecode(buf, cv2.IMREAD_COLOR)

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+os.environ.setdefault("QT_LOGGING_RULES", "qt.qpa.*=false")  # the offscreen plugin's size-hint chatter
 
 REPO = Path(__file__).resolve().parent.parent
 REALDATA = REPO.parent / "shared" / "realdata"
@@ -43,3 +44,12 @@ def lab_calibration(rig_views):
 
     lab, views = rig_views
     return lab, calibrate_from_images(views, lab.rig)
+
+
+@pytest.fixture
+def no_thread_left():
+    """Fails the test if any QThread the app started is still running at its end."""
+    yield
+    from app.capture import LIVE_THREADS
+    running = [t.objectName() for t in list(LIVE_THREADS) if t.isRunning()]
+    assert not running, f"threads left running: {running}"

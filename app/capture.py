@@ -1,0 +1,133 @@
+"""Capture workers: one per camera, each moved to its own QThread.
+
+The worker grabs frames, finds the markers (core), and emits frame_captured(frame, fix). The display keeps
+only the newest frame. While recording, frames also go into a bounded queue that a writer thread drains
+to the video file; when the queue is full the frame is dropped and counted (the report shows it), so
+capture never stalls behind a slow disk.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+import weakref
+
+from PySide6.QtCore import QObject, Qt, QThread, Signal, Slot
+
+from core.camera import VideoRecorder
+from core.errors import AnkleCamError
+
+
+class RecordingSink:
+    """A bounded queue and a writer thread for one camera's recording."""
+
+    def __init__(self, path, size, fps, capacity: int = 90):
+        self.recorder = VideoRecorder(path, size=size, fps=fps)
+        self.queue: queue.Queue = queue.Queue(maxsize=capacity)
+        self.dropped = 0
+        self.error = ""
+        self._thread = threading.Thread(target=self._drain, name=f"writer {path}", daemon=True)
+        self._thread.start()
+
+    def put(self, frame) -> None:
+        try:
+            self.queue.put_nowait(frame)
+        except queue.Full:
+            self.dropped += 1
+
+    def _drain(self) -> None:
+        while True:
+            frame = self.queue.get()
+            if frame is None:
+                break
+            if self.error:
+                continue
+            try:
+                self.recorder.write(frame)
+            except (AnkleCamError, OSError) as exc:  # disk full, unplugged drive: stop writing, keep what is there
+                self.error = str(exc)
+
+    def close(self) -> int:
+        self.queue.put(None)
+        self._thread.join()
+        self.recorder.close()
+        return self.recorder.frames_written
+
+
+class CaptureWorker(QObject):
+    """Reads one CameraSource in a loop on its own thread."""
+
+    frame_captured = Signal(object, object)  # Frame, MarkerFix
+    camera_failed = Signal(int, str)
+    capture_stopped = Signal(int)
+
+    def __init__(self, source, slot: int, detect):
+        super().__init__()
+        self.source = source
+        self.slot = slot
+        self.detect = detect
+        self._stop = threading.Event()
+        self._sink: RecordingSink | None = None
+        self._sink_lock = threading.Lock()
+        self.frames = 0
+        self.fps = 0.0
+        self._t_last = None
+
+    def request_stop(self) -> None:
+        self._stop.set()
+
+    def attach_sink(self, sink: RecordingSink | None) -> None:
+        with self._sink_lock:
+            self._sink = sink
+
+    @Slot()
+    def run(self) -> None:
+        try:
+            self.source.open()
+            while not self._stop.is_set():
+                frame = self.source.read()
+                if frame is None:
+                    time.sleep(0.005)
+                    continue
+                with self._sink_lock:
+                    if self._sink is not None:
+                        self._sink.put(frame)
+                fix = self.detect(self.slot, frame.image)
+                self.frames += 1
+                if self._t_last is not None:
+                    dt = frame.t_capture_s - self._t_last
+                    if dt > 0:
+                        self.fps = 0.9 * self.fps + 0.1 / dt if self.fps else 1.0 / dt
+                self._t_last = frame.t_capture_s
+                self.frame_captured.emit(frame, fix)
+        except AnkleCamError as exc:
+            self.camera_failed.emit(self.slot, str(exc))
+        finally:
+            self.source.close()
+            self.capture_stopped.emit(self.slot)
+
+
+LIVE_THREADS: "weakref.WeakSet[QThread]" = weakref.WeakSet()  # every QThread the app starts (tests check them)
+
+
+class CameraThread:
+    """A worker on its own QThread, with the stop protocol: flag, then quit() and wait()."""
+
+    def __init__(self, source, slot: int, detect):
+        self.thread = QThread()
+        LIVE_THREADS.add(self.thread)
+        self.thread.setObjectName(f"capture-{slot}")
+        self.worker = CaptureWorker(source, slot, detect)
+        self.worker.moveToThread(self.thread)
+        self.thread.started.connect(self.worker.run)
+        # direct: quit() from the worker's own thread as run() ends, so the thread's loop exits at once
+        self.worker.capture_stopped.connect(self.thread.quit, Qt.DirectConnection)
+
+    def start(self) -> None:
+        self.thread.start()
+
+    def stop(self, timeout_ms: int = 3000) -> bool:
+        self.worker.request_stop()
+        self.thread.quit()
+        return self.thread.wait(timeout_ms)

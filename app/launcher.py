@@ -1,0 +1,96 @@
+"""The `anklecam` entry point: core's CLI plus the `gui` command (Qt is imported only when it runs)."""
+
+from __future__ import annotations
+
+import ctypes.util
+import os
+import platform
+import sys
+from pathlib import Path
+
+from core.cli import main as core_main
+from core.errors import CameraError, InputError
+
+XCB_LIBS = ("xcb-cursor", "xcb-icccm", "xkbcommon-x11", "xcb-keysyms", "xcb-image", "xcb-render-util",
+            "xcb-xinerama", "xcb-randr", "xcb-shape")
+APT_LINE = ("sudo apt-get install -y libxcb-cursor0 libxcb-icccm4 libxkbcommon-x11-0 libxcb-keysyms1 "
+            "libxcb-image0 libxcb-render-util0 libxcb-xinerama0 libxcb-randr0 libxcb-shape0")
+
+
+def missing_system_libraries() -> list[str]:
+    """On Linux with a real display, the libraries Qt 6's xcb plugin needs that are not installed."""
+    if platform.system() != "Linux" or os.environ.get("QT_QPA_PLATFORM", "").startswith(("offscreen", "minimal")):
+        return []
+    if os.environ.get("WAYLAND_DISPLAY") and not os.environ.get("DISPLAY"):
+        return []
+    return [lib for lib in XCB_LIBS if ctypes.util.find_library(lib) is None]
+
+
+def _gui_arguments(p) -> None:
+    p.add_argument("--simulate", action="store_true",
+                   help="use the virtual lab (two simulated cameras and a subject) instead of webcams")
+    p.add_argument("--study", type=Path, default=Path("anklecam-study"), metavar="DIR",
+                   help="study folder (created if absent; default ./anklecam-study)")
+    p.add_argument("--camera", type=int, action="append", metavar="INDEX",
+                   help="webcam device index, twice (default 0 and 1); see `anklecam cameras`")
+
+
+def run_gui(args) -> int:
+    missing = missing_system_libraries()
+    if missing:
+        raise InputError("the GUI needs system libraries that are missing (" + ", ".join(missing) + "). "
+                         f"Install them with: {APT_LINE}")
+    from PySide6.QtWidgets import QApplication
+
+    from app.main_window import MainWindow
+    from core.camera import OpenCvCamera
+    from core.lab import VirtualLab, VirtualLabCamera
+    from core.study import Study
+
+    app = QApplication.instance() or QApplication(sys.argv[:1])
+    study = Study(args.study)
+    lab = None
+    if args.simulate:
+        lab = VirtualLab()
+        sources = [VirtualLabCamera(lab, k, realtime=True) for k in range(2)]
+    else:
+        indices = args.camera or [0, 1]
+        if len(indices) != 2:
+            raise InputError("give --camera twice (two webcams), e.g. --camera 0 --camera 2")
+        sources = [OpenCvCamera(i, k) for k, i in enumerate(indices)]
+        for src in sources:  # a camera missing at start: say so now, not a black view
+            try:
+                src.open()
+            except CameraError:
+                study.close()
+                raise
+            src.close()
+    window = MainWindow(sources, study, lab=lab)
+    window.resize(1500, 950)
+    window.show()
+    code = app.exec()
+    study.close()
+    return int(code)
+
+
+def cmd_cameras(args) -> int:
+    from core.camera import list_cameras
+    from core.cli import emit
+
+    cams = list_cameras()
+    emit({"cameras": [c.__dict__ for c in cams]}, args.json,
+         "\n".join(f"{c.name}: {c.width}x{c.height} at {c.fps:g} fps ({c.fourcc})" for c in cams) or
+         "no camera found")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return core_main(argv, extra_commands={
+        "gui": ("the desktop app (--simulate: the virtual lab)", _gui_arguments, run_gui),
+        "cameras": ("list the webcams OpenCV can open", lambda p: p.add_argument("--json", action="store_true"),
+                    cmd_cameras),
+    })
+
+
+if __name__ == "__main__":
+    sys.exit(main())

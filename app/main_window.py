@@ -1,0 +1,571 @@
+"""The main window: both cameras live with marker overlays, the live sway angle, the session controls and
+the result of the last trial. Composes widgets and threads; the science is in core."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtCore import QObject, Qt, QTimer, Signal
+from PySide6.QtGui import QKeySequence, QShortcut
+from PySide6.QtWidgets import (QCheckBox, QComboBox, QDialog, QDialogButtonBox, QDoubleSpinBox, QFileDialog,
+                               QFormLayout, QGridLayout, QGroupBox, QHBoxLayout, QLabel, QLineEdit, QMainWindow,
+                               QMessageBox, QProgressBar, QPushButton, QVBoxLayout, QWidget)
+
+from app.capture import CameraThread, RecordingSink
+from app.workers import JobThread
+from core.errors import AnkleCamError, SessionError
+from core.live import LiveProcessor
+from core.report import write_subject_report
+from core.session import SessionController, State
+from core.video_analysis import analyse_videos
+
+pg.setConfigOptions(imageAxisOrder="row-major", antialias=True)
+
+LIVE_WINDOW_S = 12.0
+AUTO_STOP_MIN_S = 8.0
+AUTO_STOP_STILL_RAD = 0.003
+
+
+class QtSession(QObject):
+    """The thin Qt adapter over core's SessionController."""
+
+    state_changed = Signal(str, str)
+
+    def __init__(self):
+        super().__init__()
+        self.controller = SessionController()
+        self.controller.add_listener(lambda old, new, s: self.state_changed.emit(old.value, new.value))
+
+
+class CameraView(QWidget):
+    """One camera: the newest frame, its markers, and its live figures."""
+
+    def __init__(self, title: str):
+        super().__init__()
+        self.graphics = pg.GraphicsLayoutWidget()
+        self.graphics.setMinimumSize(400, 300)
+        self.view = self.graphics.addViewBox(lockAspect=True, invertY=True)
+        self.view.setMouseEnabled(False, False)
+        self.view.setDefaultPadding(0.0)
+        self.image = pg.ImageItem()
+        self.view.addItem(self.image)
+        self.markers = pg.ScatterPlotItem(size=16, pen=pg.mkPen("m", width=2), brush=None, symbol="o")
+        self.view.addItem(self.markers)
+        self.title = QLabel(f"<b>{title}</b>")
+        self.stats = QLabel("waiting for frames")
+        lay = QVBoxLayout(self)
+        lay.setContentsMargins(0, 0, 0, 0)
+        lay.addWidget(self.title)
+        lay.addWidget(self.graphics, 1)
+        lay.addWidget(self.stats)
+        self._shown_index = -1
+
+    def show_frame(self, frame, fix) -> None:
+        if frame.index == self._shown_index:
+            return
+        self._shown_index = frame.index
+        self.image.setImage(frame.image[..., ::-1], autoLevels=False, levels=(0, 255))
+        pts = fix.positions[np.all(np.isfinite(fix.positions), axis=1)]
+        self.markers.setData(pos=pts)
+
+
+class SubjectDialog(QDialog):
+    """Add a subject: pseudonymous ID, mass, height, notes (validated by core.study)."""
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self.setWindowTitle("Add subject")
+        self.id_edit = QLineEdit()
+        self.id_edit.setPlaceholderText("a code such as S01, not a name")
+        self.mass = QDoubleSpinBox()
+        self.mass.setRange(0, 400)
+        self.mass.setValue(70)
+        self.mass.setSuffix(" kg")
+        self.height = QDoubleSpinBox()
+        self.height.setRange(0, 3)
+        self.height.setDecimals(2)
+        self.height.setSingleStep(0.01)
+        self.height.setValue(1.70)
+        self.height.setSuffix(" m")
+        self.notes = QLineEdit()
+        form = QFormLayout(self)
+        form.addRow("Subject ID", self.id_edit)
+        form.addRow("Mass", self.mass)
+        form.addRow("Height", self.height)
+        form.addRow("Notes", self.notes)
+        self.error = QLabel("")
+        self.error.setStyleSheet("color: #b00020")
+        form.addRow(self.error)
+        buttons = QDialogButtonBox(QDialogButtonBox.Ok | QDialogButtonBox.Cancel)
+        buttons.accepted.connect(self.accept)
+        buttons.rejected.connect(self.reject)
+        form.addRow(buttons)
+
+
+class MainWindow(QMainWindow):
+    trial_finished = Signal(object)  # the VideoAnalysis of the trial just analysed
+
+    def __init__(self, sources, study, *, lab=None, auto_stop_s: float | None = None):
+        super().__init__()
+        self.sources = sources
+        self.study = study
+        self.lab = lab
+        self.simulated = lab is not None
+        self.auto_stop_s = auto_stop_s
+        self.setWindowTitle("AnkleCam" + (" - SIMULATED" if self.simulated else ""))
+        latest = study.latest_calibration()
+        self.calibration_id, self.calibration = latest if latest else (None, None)
+        self.processor = LiveProcessor(self.calibration)
+        self.session = QtSession()
+        self.session.state_changed.connect(self._on_state_changed)
+        self.newest = [None, None]
+        self.live_t, self.live_theta = [], []
+        self.sinks: list[RecordingSink] = []
+        self.trial = None
+        self.analysis = None
+        self.jobs: list[JobThread] = []
+        self._record_started = None
+        self._build()
+        self.cameras = [CameraThread(src, k, self.processor.detect) for k, src in enumerate(sources)]
+        for cam in self.cameras:
+            cam.worker.frame_captured.connect(self._on_frame)
+            cam.worker.camera_failed.connect(self._on_camera_failed)
+        for cam in self.cameras:
+            cam.start()
+        self.timer = QTimer(self)
+        self.timer.timeout.connect(self._refresh)
+        self.timer.start(33)
+        QShortcut(QKeySequence(Qt.Key_Space), self, activated=self.toggle_session)
+        self._refresh_subjects()
+        self._show_calibration()
+
+    # ---- layout ------------------------------------------------------------------------------------------
+    def _build(self) -> None:
+        central = QWidget()
+        root = QVBoxLayout(central)
+        if self.simulated:
+            banner = QLabel("SIMULATED - virtual lab cameras, not a patient")
+            banner.setObjectName("simulatedBanner")
+            banner.setAlignment(Qt.AlignCenter)
+            banner.setStyleSheet("background: #f57c00; color: white; font-weight: bold; font-size: 16px; "
+                                 "padding: 4px;")
+            root.addWidget(banner)
+        top = QHBoxLayout()
+        self.calibration_label = QLabel()
+        top.addWidget(self.calibration_label, 1)
+        self.calibrate_button = QPushButton("Calibrate...")
+        self.calibrate_button.clicked.connect(self.open_wizard)
+        top.addWidget(self.calibrate_button)
+        self.subject_button = QPushButton("Add subject...")
+        self.subject_button.clicked.connect(self.add_subject)
+        top.addWidget(self.subject_button)
+        self.report_button = QPushButton("Export report...")
+        self.report_button.clicked.connect(self.export_report)
+        top.addWidget(self.report_button)
+        root.addLayout(top)
+
+        grid = QGridLayout()
+        self.views = [CameraView("Camera 0"), CameraView("Camera 1")]
+        grid.addWidget(self.views[0], 0, 0)
+        grid.addWidget(self.views[1], 0, 1)
+        live_box = QGroupBox("Live sway angle")
+        live_lay = QVBoxLayout(live_box)
+        self.live_plot = pg.PlotWidget()
+        self.live_plot.setLabel("left", "theta", units="deg")
+        self.live_plot.setLabel("bottom", "time", units="s")
+        self.live_curve = self.live_plot.plot(pen=pg.mkPen("#1565c0", width=2))
+        live_lay.addWidget(self.live_plot, 1)
+        row = QHBoxLayout()
+        self.quality_light = QLabel()
+        self.quality_light.setFixedSize(18, 18)
+        row.addWidget(self.quality_light)
+        self.live_label = QLabel("no markers yet")
+        row.addWidget(self.live_label, 1)
+        self.sync_label = QLabel("")
+        row.addWidget(self.sync_label)
+        live_lay.addLayout(row)
+        grid.addWidget(live_box, 0, 2)
+        grid.setColumnStretch(0, 3)
+        grid.setColumnStretch(1, 3)
+        grid.setColumnStretch(2, 3)
+        root.addLayout(grid, 3)
+
+        bottom = QHBoxLayout()
+        session_box = QGroupBox("Trial")
+        s = QFormLayout(session_box)
+        self.subject_combo = QComboBox()
+        s.addRow("Subject", self.subject_combo)
+        self.state_label = QLabel("idle")
+        self.state_label.setObjectName("stateLabel")
+        self.state_label.setStyleSheet("font-size: 18px; font-weight: bold;")
+        s.addRow("State", self.state_label)
+        buttons = QHBoxLayout()
+        self.arm_button = QPushButton("Arm")
+        self.arm_button.clicked.connect(self.arm)
+        self.record_button = QPushButton("Record")
+        self.record_button.clicked.connect(self.start_recording)
+        self.stop_button = QPushButton("Stop")
+        self.stop_button.clicked.connect(self.stop_recording)
+        for b in (self.arm_button, self.record_button, self.stop_button):
+            buttons.addWidget(b)
+        s.addRow(buttons)
+        self.auto_stop = QCheckBox("Stop by itself once the subject has settled")
+        self.auto_stop.setChecked(True)
+        s.addRow(self.auto_stop)
+        s.addRow(QLabel("Space: arm / record / stop"))
+        self.progress = QProgressBar()
+        self.progress.setRange(0, 1)
+        self.progress.setValue(0)
+        self.progress.setTextVisible(False)
+        s.addRow("Analysis", self.progress)
+        review = QHBoxLayout()
+        self.note_edit = QLineEdit()
+        self.note_edit.setPlaceholderText("note on this trial")
+        self.accept_button = QPushButton("Accept")
+        self.accept_button.clicked.connect(lambda: self.review(True))
+        self.reject_button = QPushButton("Reject")
+        self.reject_button.clicked.connect(lambda: self.review(False))
+        review.addWidget(self.note_edit, 1)
+        review.addWidget(self.accept_button)
+        review.addWidget(self.reject_button)
+        s.addRow(review)
+        self.message = QLabel("")
+        self.message.setWordWrap(True)
+        s.addRow(self.message)
+        bottom.addWidget(session_box, 2)
+
+        result_box = QGroupBox("Result of the last trial")
+        r = QGridLayout(result_box)
+        self.theta_plot = pg.PlotWidget()
+        self.theta_plot.setLabel("left", "theta", units="deg")
+        self.theta_plot.setLabel("bottom", "time", units="s")
+        self.theta_plot.addLegend(offset=(10, 10))
+        self.theta_measured = self.theta_plot.plot(pen=None, symbol="o", symbolSize=3, symbolBrush="#757575",
+                                                   symbolPen=None, name="measured")
+        self.theta_estimated = self.theta_plot.plot(pen=pg.mkPen("#c62828", width=2), name="estimated")
+        self.recoil_region = pg.LinearRegionItem(movable=False, brush=pg.mkBrush(255, 152, 0, 40))
+        self.theta_plot.addItem(self.recoil_region)
+        r.addWidget(self.theta_plot, 0, 0)
+        self.passes_plot = pg.PlotWidget()
+        self.passes_plot.setLabel("bottom", "filter pass")
+        self.passes_plot.addLegend(offset=(10, 10))
+        self.passes_b = self.passes_plot.plot(pen=pg.mkPen("#2e7d32", width=2), symbol="o", symbolSize=4,
+                                              name="b (N m s/rad)")
+        self.passes_k = self.passes_plot.plot(pen=pg.mkPen("#6a1b9a", width=2), symbol="t", symbolSize=4,
+                                              name="k_s (N m/rad)")
+        r.addWidget(self.passes_plot, 0, 1)
+        self.result_label = QLabel("no trial analysed yet")
+        self.result_label.setObjectName("resultLabel")
+        self.result_label.setTextFormat(Qt.RichText)
+        self.result_label.setWordWrap(True)
+        self.result_label.setMinimumWidth(260)
+        self.result_label.setMaximumWidth(360)
+        self.result_label.setAlignment(Qt.AlignTop | Qt.AlignLeft)
+        r.addWidget(self.result_label, 0, 2)
+        r.setColumnStretch(0, 4)
+        r.setColumnStretch(1, 3)
+        r.setColumnStretch(2, 0)
+        bottom.addWidget(result_box, 5)
+        root.addLayout(bottom, 2)
+        self.setCentralWidget(central)
+        self.statusBar().showMessage(f"study: {self.study.folder}")
+        self._update_buttons(State.IDLE.value)
+
+    # ---- live --------------------------------------------------------------------------------------------
+    def _on_frame(self, frame, fix) -> None:
+        slot = frame.camera_id if frame.camera_id in (0, 1) else 0
+        self.newest[slot] = (frame, fix)
+        for point in self.processor.add_fix(slot, fix, frame.t_capture_s):
+            if np.isfinite(point.theta_rad):
+                self.live_t.append(point.t_s)
+                self.live_theta.append(point.theta_rad)
+            self._last_point = point
+
+    def _refresh(self) -> None:
+        for k, view in enumerate(self.views):
+            if self.newest[k] is not None:
+                frame, fix = self.newest[k]
+                view.show_frame(frame, fix)
+                w = self.cameras[k].worker
+                dropped = self.sinks[k].dropped if len(self.sinks) > k else 0
+                view.stats.setText(f"{w.fps:5.1f} fps, {self.processor.pairer.unpaired[k]} unpaired, "
+                                   f"{dropped} dropped while recording")
+        if self.live_t:
+            t_end = self.live_t[-1]
+            while self.live_t and self.live_t[0] < t_end - LIVE_WINDOW_S:
+                self.live_t.pop(0)
+                self.live_theta.pop(0)
+            t = np.array(self.live_t) - t_end
+            self.live_curve.setData(t, np.degrees(self.live_theta))
+        point = getattr(self, "_last_point", None)
+        if point is not None:
+            colour = {"good": "#2e7d32", "poor": "#f9a825", "lost": "#c62828"}[point.quality]
+            self.quality_light.setStyleSheet(f"background: {colour}; border-radius: 9px;")
+            if np.isfinite(point.theta_rad):
+                self.live_label.setText(f"theta {np.degrees(point.theta_rad):+.2f} deg, h {point.h_m:.3f} m, "
+                                        f"residual {point.residual_px:.2f} px")
+            else:
+                self.live_label.setText("markers not seen in both cameras" if point.quality == "lost" else
+                                        "no calibration: run the calibration wizard")
+            self.sync_label.setText(f"sync skew {1000 * point.skew_s:+.1f} ms")
+        if self.session.controller.state == State.RECORDING:
+            self._maybe_auto_stop()
+
+    def _maybe_auto_stop(self) -> None:
+        elapsed = time.monotonic() - self._record_started
+        if self.auto_stop_s is not None and elapsed >= self.auto_stop_s:
+            self.stop_recording()
+            return
+        if not self.auto_stop.isChecked() or elapsed < AUTO_STOP_MIN_S or self.auto_stop_s is not None:
+            return
+        t = np.array(self.live_t)
+        th = np.array(self.live_theta)
+        recent = th[t > t[-1] - 3.0] if t.size else th
+        moved = th[t > t[-1] - elapsed] if t.size else th
+        if recent.size > 30 and np.ptp(recent) < AUTO_STOP_STILL_RAD and np.ptp(moved) > 10 * AUTO_STOP_STILL_RAD:
+            self.stop_recording()
+
+    # ---- session -----------------------------------------------------------------------------------------
+    def _subject_id(self) -> str:
+        return self.subject_combo.currentText()
+
+    def toggle_session(self) -> None:
+        state = self.session.controller.state
+        if state in (State.IDLE, State.DONE, State.FAILED, State.INTERRUPTED):
+            self.arm()
+        elif state == State.ARMED:
+            self.start_recording()
+        elif state == State.RECORDING:
+            self.stop_recording()
+
+    def arm(self) -> None:
+        try:
+            if self.calibration is None:
+                raise SessionError("calibrate the cameras first (Calibrate...)")
+            c = self.session.controller
+            if c.state in (State.DONE, State.FAILED, State.INTERRUPTED):
+                c.next_trial()
+            subject = self._subject_id()
+            c.arm(subject, self.study.next_trial_number(subject) if subject else 0)
+            self.message.setText("armed: press Space or Record to start")
+        except AnkleCamError as exc:
+            self.message.setText(str(exc))
+
+    def start_recording(self) -> None:
+        try:
+            c = self.session.controller
+            if c.state != State.ARMED:
+                raise SessionError("arm the trial first")
+            self.trial = self.study.new_trial(self._subject_id(), calibration_id=self.calibration_id,
+                                              simulated=self.simulated)
+            folder = Path(self.trial["path"])
+            self.sinks = []
+            for k, cam in enumerate(self.cameras):
+                info = cam.worker.source.info
+                size = (info.width, info.height) if info else (640, 480)
+                fps = info.fps if info and info.fps else 30.0
+                self.sinks.append(RecordingSink(folder / f"cam{k}.avi", size, fps))
+            if self.lab is not None:
+                self.lab.start_trial(self.lab.scene_now())  # the virtual experimenter pushes, holds, lets go
+            for sink, cam in zip(self.sinks, self.cameras):
+                cam.worker.attach_sink(sink)
+            self._record_started = time.monotonic()
+            c.start_recording()
+            self.message.setText(f"recording trial {self.trial['number']} of {self.trial['subject_id']}")
+        except AnkleCamError as exc:
+            self.message.setText(str(exc))
+
+    def _close_sinks(self) -> list[int]:
+        for cam in self.cameras:
+            cam.worker.attach_sink(None)
+        written = [s.close() for s in self.sinks]
+        return written
+
+    def stop_recording(self) -> None:
+        c = self.session.controller
+        if c.state != State.RECORDING:
+            return
+        written = self._close_sinks()
+        drops = [s.dropped for s in self.sinks]
+        errors = [s.error for s in self.sinks if s.error]
+        self.study.set_trial_state(self.trial["id"], "recorded", frames=min(written), drops=drops)
+        c.stop_recording()
+        if errors:
+            self.message.setText("recording stopped early: " + "; ".join(errors))
+        self._analyse(self.trial)
+
+    def _analyse(self, trial) -> None:
+        folder = Path(trial["path"])
+        videos = [folder / f"cam{k}.avi" for k in range(len(self.cameras))]
+        mass = self.study.subject(trial["subject_id"]).mass_kg
+        cal = self.calibration
+        self.progress.setRange(0, 0)
+        job = JobThread(lambda: analyse_videos(cal, videos, mass_kg=mass, out_dir=folder / "result"), "analysis")
+        job.job.job_finished.connect(self._on_analysed)
+        job.job.job_failed.connect(self._on_analysis_failed)
+        self.jobs.append(job)
+        job.start()
+
+    def _on_analysed(self, analysis) -> None:
+        self.progress.setRange(0, 1)
+        self.progress.setValue(1)
+        self.analysis = analysis
+        summary = analysis.summary()
+        self.study.add_result(self.trial["id"], summary, calibration_id=self.calibration_id)
+        ok = analysis.result is not None
+        self.session.controller.analysis_finished(ok, analysis.error)
+        self.message.setText(f"trial {self.trial['number']} analysed: accept or reject it (a note helps)" if ok else
+                             f"trial {self.trial['number']}: no estimate ({analysis.error})")
+        self._show_result(analysis)
+        self.trial_finished.emit(analysis)
+
+    def _on_analysis_failed(self, message: str) -> None:
+        self.progress.setRange(0, 1)
+        self.progress.setValue(0)
+        self.study.set_trial_state(self.trial["id"], "failed", reason=message)
+        self.session.controller.analysis_finished(False, message)
+        self.message.setText(f"analysis failed: {message}")
+        self.trial_finished.emit(None)
+
+    def _on_camera_failed(self, slot: int, message: str) -> None:
+        c = self.session.controller
+        if c.state == State.RECORDING:
+            written = self._close_sinks()
+            self.study.set_trial_state(self.trial["id"], "interrupted", frames=min(written),
+                                       drops=[s.dropped for s in self.sinks], reason=message)
+            c.interrupt(message)
+        self.message.setText(f"camera {slot}: {message}. Every frame recorded so far was kept.")
+        self.notice("Camera stopped", f"Camera {slot} stopped:\n{message}\n\nThe frames recorded so far are kept. "
+                                      "Check the cable, then restart AnkleCam to reconnect.")
+
+    def notice(self, title: str, text: str) -> None:
+        """A non-modal message: the app keeps running (and recording the other camera's state) behind it."""
+        box = QMessageBox(QMessageBox.Warning, title, text, QMessageBox.Ok, self)
+        box.setModal(False)
+        box.show()
+        self.last_notice = box
+
+    def review(self, accepted: bool) -> None:
+        if self.trial is None:
+            return
+        self.study.review_trial(self.trial["id"], accepted=accepted, note=self.note_edit.text())
+        self.message.setText(f"trial {self.trial['number']} {'accepted' if accepted else 'rejected'}")
+
+    def _on_state_changed(self, old: str, new: str) -> None:
+        self.state_label.setText(new)
+        self._update_buttons(new)
+
+    def _update_buttons(self, state: str) -> None:
+        self.arm_button.setEnabled(state in ("idle", "done", "failed", "interrupted"))
+        self.record_button.setEnabled(state == "armed")
+        self.stop_button.setEnabled(state == "recording")
+        self.accept_button.setEnabled(state == "done")
+        self.reject_button.setEnabled(state in ("done", "failed"))
+        self.calibrate_button.setEnabled(state in ("idle", "done", "failed", "interrupted"))
+
+    # ---- results -----------------------------------------------------------------------------------------
+    def _show_result(self, analysis) -> None:
+        res = analysis.result
+        if res is None:
+            self.result_label.setText(f"<b>No estimate</b><br>{analysis.error}")
+            return
+        f = res.fit
+        self.theta_measured.setData(analysis.t_s, np.degrees(res.sway.theta_rad))
+        self.theta_estimated.setData(f.t_s, np.degrees(f.theta_est))
+        self.recoil_region.setRegion((res.recoil.t_start_s, f.t_s[-1]))
+        hist = np.asarray(f.pass_history).reshape(-1, 2)
+        passes = np.arange(1, len(hist) + 1)
+        self.passes_b.setData(passes, hist[:, 0])
+        self.passes_k.setData(passes, hist[:, 1])
+        d = analysis.summary()
+        kf = d["k_freq"]
+        kf_text = f"{kf:.0f} N m/rad" if kf is not None and np.isfinite(kf) else f"none ({d['k_freq_reason']})"
+        warn = "".join(f"<br><span style='color:#e65100'>{w}</span>" for w in d.get("warnings", []))
+        self.result_label.setText(
+            f"<b>k</b> = {d['k']:.0f} &plusmn; {d['k_se']:.0f} N m/rad<br>"
+            f"<b>k<sub>s</sub></b> = {d['k_s']:.0f} &plusmn; {d['k_s_se']:.0f} N m/rad<br>"
+            f"<b>b</b> = {d['b']:.1f} &plusmn; {d['b_se']:.1f} N m s/rad<br>"
+            f"&zeta; = {d['zeta']:.2f}, &omega;<sub>n</sub> = {d['omega_n']:.2f} rad/s<br>"
+            f"k/mgh = {d['k_over_mgh']:.2f}, h = {d['h_m']:.3f} m<br>"
+            f"k<sub>freq</sub> = {kf_text}<br>"
+            f"frames {d['frames']}, missing {d['frames_missing']}, dropped "
+            f"{d['sync']['cameras'][0]['drops']} / {d['sync']['cameras'][1]['drops']}{warn}")
+
+    # ---- subjects, calibration, report -------------------------------------------------------------------
+    def _refresh_subjects(self, select: str | None = None) -> None:
+        self.subject_combo.clear()
+        for s in self.study.subjects():
+            self.subject_combo.addItem(s.id)
+        if select:
+            self.subject_combo.setCurrentText(select)
+
+    def add_subject(self) -> None:
+        dlg = SubjectDialog(self)
+        while dlg.exec() == QDialog.Accepted:
+            try:
+                s = self.study.add_subject(dlg.id_edit.text().strip(), dlg.mass.value(), dlg.height.value(),
+                                           dlg.notes.text())
+            except AnkleCamError as exc:
+                dlg.error.setText(str(exc))
+                continue
+            self._refresh_subjects(select=s.id)
+            return
+
+    def _show_calibration(self) -> None:
+        if self.calibration is None:
+            self.calibration_label.setText("<b style='color:#c62828'>No calibration</b>: run Calibrate... with the "
+                                           "rig in view")
+        else:
+            loo = self.calibration.loo
+            self.calibration_label.setText(
+                f"Calibration #{self.calibration_id}, {self.calibration.created_utc[:16].replace('T', ' ')} UTC, "
+                f"LOO {loo['mean']:.2f} mm" if loo else f"Calibration #{self.calibration_id}")
+
+    def set_calibration(self, cal) -> None:
+        self.calibration_id = self.study.add_calibration(cal)
+        self.calibration = cal
+        self.processor.calibration = cal
+        self._show_calibration()
+
+    def open_wizard(self) -> None:
+        from app.wizard import CalibrationWizard
+
+        self.wizard = CalibrationWizard(self)
+        self.wizard.open()
+
+    def export_report(self, path: str | None = None) -> dict | None:
+        subject = self._subject_id()
+        if not subject:
+            self.message.setText("add a subject first")
+            return None
+        if path is None:
+            path, _ = QFileDialog.getSaveFileName(self, "Export report", f"{subject}-report.csv", "CSV (*.csv)")
+            if not path:
+                return None
+        try:
+            summary = write_subject_report(self.study, subject, path)
+        except AnkleCamError as exc:
+            self.notice("Report not written", str(exc))
+            return None
+        self.message.setText(f"report written: {path}")
+        return summary
+
+    # ---- shutdown ----------------------------------------------------------------------------------------
+    def shutdown(self) -> None:
+        if self.session.controller.state == State.RECORDING:
+            written = self._close_sinks()
+            self.study.set_trial_state(self.trial["id"], "interrupted", frames=min(written),
+                                       reason="the app was closed while recording")
+            self.session.controller.interrupt("the app was closed while recording")
+        self.timer.stop()
+        for cam in self.cameras:
+            cam.stop()
+        for job in self.jobs:
+            job.wait()
+
+    def closeEvent(self, event) -> None:
+        self.shutdown()
+        super().closeEvent(event)

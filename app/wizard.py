@@ -1,0 +1,198 @@
+"""The calibration wizard: choose the rig file -> capture still frames of the rig from both cameras and fit ->
+results (per camera RMS, LOO mean/SD/max, worst points, camera centres and their distance, residuals) ->
+accept and save, or go back. The fit runs on a worker thread; core refuses poor results with guidance."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtCore import QTimer
+from PySide6.QtWidgets import (QFileDialog, QHBoxLayout, QLabel, QLineEdit, QPushButton, QVBoxLayout, QWizard,
+                               QWizardPage)
+
+from app.workers import JobThread
+from core.errors import AnkleCamError
+from core.rig import PAPER_RIG_PATH, load_rig
+from core.rig_calibration import calibrate_from_images
+
+FRAMES_TO_AVERAGE = 4
+
+
+class RigPage(QWizardPage):
+    def __init__(self, wizard):
+        super().__init__()
+        self.wiz = wizard
+        self.setTitle("1. The calibration rig")
+        self.setSubTitle("Place the rig where the subject will stand, so that both cameras see both of its faces.")
+        self.path = QLineEdit(str(PAPER_RIG_PATH))
+        browse = QPushButton("Browse...")
+        browse.clicked.connect(self._browse)
+        self.info = QLabel()
+        self.info.setWordWrap(True)
+        row = QHBoxLayout()
+        row.addWidget(self.path, 1)
+        row.addWidget(browse)
+        lay = QVBoxLayout(self)
+        lay.addWidget(QLabel("Rig file (calibration_targets/README.md explains the format):"))
+        lay.addLayout(row)
+        lay.addWidget(self.info)
+        self.path.textChanged.connect(self._describe)
+        self._describe()
+
+    def _browse(self) -> None:
+        path, _ = QFileDialog.getOpenFileName(self, "Rig file", str(Path(self.path.text()).parent), "Rig (*.json)")
+        if path:
+            self.path.setText(path)
+
+    def _describe(self) -> None:
+        try:
+            rig = load_rig(self.path.text())
+        except AnkleCamError as exc:
+            self.info.setText(f"<span style='color:#c62828'>{exc}</span>")
+            self.wiz.rig = None
+        else:
+            n = len(rig.corners(inner_only=True)[0])
+            self.info.setText(f"{rig.name}<br>{len(rig.boards)} boards, {n} inner corners")
+            self.wiz.rig = rig
+        self.completeChanged.emit()
+
+    def isComplete(self) -> bool:
+        return self.wiz.rig is not None
+
+
+class CapturePage(QWizardPage):
+    def __init__(self, wizard):
+        super().__init__()
+        self.wiz = wizard
+        self.setTitle("2. Capture the rig")
+        self.setSubTitle(f"Keep the rig still. {FRAMES_TO_AVERAGE} frames from each camera are averaged, then the "
+                         "boards are found, named and fitted.")
+        self.views = []
+        row = QHBoxLayout()
+        for k in range(2):
+            w = pg.GraphicsLayoutWidget()
+            w.setMinimumSize(320, 240)
+            vb = w.addViewBox(lockAspect=True, invertY=True)
+            img = pg.ImageItem()
+            vb.addItem(img)
+            dots = pg.ScatterPlotItem(size=5, pen=None, brush=pg.mkBrush(0, 200, 0, 200))
+            vb.addItem(dots)
+            self.views.append((img, dots))
+            row.addWidget(w)
+        self.capture_button = QPushButton("Capture and fit")
+        self.capture_button.clicked.connect(self.capture)
+        self.status = QLabel("")
+        self.status.setWordWrap(True)
+        lay = QVBoxLayout(self)
+        lay.addLayout(row, 1)
+        lay.addWidget(self.capture_button)
+        lay.addWidget(self.status)
+        self._frames = [[], []]
+        self.timer = QTimer(self)
+        self.timer.timeout.connect(self._tick)
+        self.timer.start(40)
+        self._capturing = False
+
+    def _tick(self) -> None:
+        for k, (img, _) in enumerate(self.views):
+            newest = self.wiz.main.newest[k]
+            if newest is not None:
+                frame = newest[0]
+                img.setImage(frame.image[..., ::-1], autoLevels=False, levels=(0, 255))
+                if self._capturing and (not self._frames[k] or self._frames[k][-1][0] != frame.index):
+                    self._frames[k].append((frame.index, frame.image))
+        if self._capturing and all(len(f) >= FRAMES_TO_AVERAGE for f in self._frames):
+            self._capturing = False
+            self._fit()
+
+    def capture(self) -> None:
+        self.wiz.result = None
+        self.completeChanged.emit()
+        self._frames = [[], []]
+        self._capturing = True
+        self.capture_button.setEnabled(False)
+        self.status.setText("capturing...")
+
+    def _fit(self) -> None:
+        views = [[img for _, img in frames[:FRAMES_TO_AVERAGE]] for frames in self._frames]
+        rig = self.wiz.rig
+        self.status.setText("finding the boards and fitting (a few seconds)...")
+        self.job = JobThread(lambda: calibrate_from_images(views, rig, source="calibration wizard"), "calibration")
+        self.job.job.job_finished.connect(self._fitted)
+        self.job.job.job_failed.connect(self._failed)
+        self.wiz.main.jobs.append(self.job)
+        self.job.start()
+
+    def _fitted(self, result) -> None:
+        self.wiz.result = result
+        for (img, dots), det in zip(self.views, result.detections):
+            dots.setData(pos=det.points_2d)
+        found = [f"camera {k}: {len(d.boards_found)} boards" + (f" (missing {', '.join(d.boards_missing)})"
+                                                                 if d.boards_missing else "")
+                 for k, d in enumerate(result.detections)]
+        self.status.setText("; ".join(found) + f". LOO mean {result.loo.mean:.2f} mm. Next shows the details.")
+        self.capture_button.setEnabled(True)
+        self.completeChanged.emit()
+
+    def _failed(self, message: str) -> None:
+        self.status.setText(f"<span style='color:#c62828'><b>Not calibrated.</b> {message}</span>")
+        self.capture_button.setEnabled(True)
+
+    def isComplete(self) -> bool:
+        return self.wiz.result is not None
+
+
+class ResultsPage(QWizardPage):
+    def __init__(self, wizard):
+        super().__init__()
+        self.wiz = wizard
+        self.setTitle("3. Result")
+        self.setSubTitle("Finish saves this calibration and makes it the active one; Back captures again.")
+        self.text = QLabel()
+        self.text.setWordWrap(True)
+        self.plot = pg.PlotWidget(title="reprojection residuals (x200), camera 0 blue, camera 1 red")
+        self.plot.invertY(True)
+        self.plot.setAspectLocked(True)
+        lay = QVBoxLayout(self)
+        lay.addWidget(self.text)
+        lay.addWidget(self.plot, 1)
+
+    def initializePage(self) -> None:
+        r = self.wiz.result
+        self.text.setText("<br>".join(r.summary_lines()))
+        self.plot.clear()
+        for fit, det, colour in zip(r.fits, r.detections, ("#1565c0", "#c62828")):
+            start = det.points_2d
+            end = start + 200.0 * fit.residuals_px
+            xy = np.empty((2 * len(start), 2))
+            xy[0::2], xy[1::2] = start, end
+            self.plot.plot(xy[:, 0], xy[:, 1], pen=pg.mkPen(colour, width=1), connect="pairs")
+
+
+class CalibrationWizard(QWizard):
+    def __init__(self, main):
+        super().__init__(main)
+        self.main = main
+        self.rig = None
+        self.result = None
+        self.setWindowTitle("Calibrate the cameras")
+        self.resize(900, 640)
+        if main.lab is not None:
+            main.lab.set_scene("rig")  # the virtual experimenter brings the rig in
+        self.addPage(RigPage(self))
+        self.capture_page = CapturePage(self)
+        self.addPage(self.capture_page)
+        self.addPage(ResultsPage(self))
+        self.finished.connect(self._done)
+
+    def accept(self) -> None:
+        if self.result is not None:
+            self.main.set_calibration(self.result.calibration)
+        super().accept()
+
+    def _done(self, _code: int) -> None:
+        self.capture_page.timer.stop()
+        if self.main.lab is not None:
+            self.main.lab.set_scene("subject")

@@ -1,0 +1,123 @@
+"""The trial session controller: a plain state machine (the Qt adapter lives in app/).
+
+    idle -> armed -> recording -> analysing -> done
+                  \\-> idle (disarm)   \\-> failed (the analysis gave no estimate)
+    recording -> interrupted (a camera failed or the app stopped: every frame so far is kept)
+    done | failed | interrupted -> idle (next trial)
+
+An illegal transition raises SessionError, so a double click or a stray key can never skip a state.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+
+from core.errors import SessionError
+
+
+class State(str, Enum):
+    IDLE = "idle"
+    ARMED = "armed"
+    RECORDING = "recording"
+    ANALYSING = "analysing"
+    DONE = "done"
+    FAILED = "failed"
+    INTERRUPTED = "interrupted"
+
+
+TRANSITIONS = {
+    State.IDLE: {State.ARMED},
+    State.ARMED: {State.RECORDING, State.IDLE},
+    State.RECORDING: {State.ANALYSING, State.INTERRUPTED},
+    State.ANALYSING: {State.DONE, State.FAILED},
+    State.DONE: {State.IDLE},
+    State.FAILED: {State.IDLE},
+    State.INTERRUPTED: {State.IDLE, State.ANALYSING},
+}
+
+
+@dataclass
+class TrialSession:
+    """What the controller knows about the trial in hand."""
+
+    subject_id: str
+    trial_number: int
+    started_monotonic_s: float | None = None
+    stopped_monotonic_s: float | None = None
+    reason: str = ""
+    history: list = field(default_factory=list)
+
+
+class SessionController:
+    """Drives one trial after another for the current subject. Listeners get (old, new, session)."""
+
+    def __init__(self):
+        self.state = State.IDLE
+        self.session: TrialSession | None = None
+        self._listeners = []
+
+    def add_listener(self, fn) -> None:
+        self._listeners.append(fn)
+
+    def _go(self, new: State, reason: str = "") -> None:
+        if new not in TRANSITIONS[self.state]:
+            raise SessionError(f"cannot go from {self.state.value} to {new.value}")
+        old, self.state = self.state, new
+        if self.session is not None:
+            self.session.history.append((time.monotonic(), new.value, reason))
+            if reason:
+                self.session.reason = reason
+        for fn in list(self._listeners):
+            fn(old, new, self.session)
+
+    def arm(self, subject_id: str, trial_number: int) -> None:
+        if not subject_id:
+            raise SessionError("choose a subject before arming a trial")
+        if self.state != State.IDLE:
+            raise SessionError(f"cannot arm while {self.state.value}")
+        self.session = TrialSession(subject_id=subject_id, trial_number=trial_number)
+        self._go(State.ARMED)
+
+    def disarm(self) -> None:
+        self._go(State.IDLE)
+        self.session = None
+
+    def start_recording(self) -> None:
+        self._go(State.RECORDING)
+        self.session.started_monotonic_s = time.monotonic()
+
+    def stop_recording(self) -> None:
+        self.session.stopped_monotonic_s = time.monotonic()
+        self._go(State.ANALYSING)
+
+    def interrupt(self, reason: str) -> None:
+        self.session.stopped_monotonic_s = time.monotonic()
+        self._go(State.INTERRUPTED, reason)
+
+    def analysis_finished(self, ok: bool, reason: str = "") -> None:
+        self._go(State.DONE if ok else State.FAILED, reason)
+
+    def reanalyse(self) -> None:
+        """An interrupted recording can still be analysed (its frames were kept)."""
+        self._go(State.ANALYSING)
+
+    def next_trial(self) -> None:
+        self._go(State.IDLE)
+        self.session = None
+
+    def toggle(self, subject_id: str, trial_number: int) -> State:
+        """The Space key: idle -> armed -> recording -> analysing; from a finished trial, arm the next."""
+        if self.state == State.IDLE:
+            self.arm(subject_id, trial_number)
+        elif self.state == State.ARMED:
+            self.start_recording()
+        elif self.state == State.RECORDING:
+            self.stop_recording()
+        elif self.state in (State.DONE, State.FAILED, State.INTERRUPTED):
+            self.next_trial()
+            self.arm(subject_id, trial_number)
+        else:
+            raise SessionError(f"busy ({self.state.value}); wait for the analysis to finish")
+        return self.state

@@ -1,0 +1,341 @@
+"""A study is a folder: an SQLite database (subjects, calibrations, trials, results) and one folder per trial
+with the raw recording (both videos, their timestamps), so any trial can be re-analysed later.
+
+    STUDY/study.sqlite            WAL mode; schema version in meta; migrations applied on open
+    STUDY/study.lock              held while the study is open: a second app instance is refused
+    STUDY/calibrations/cal-0001.json
+    STUDY/trials/<subject>/trial-001/cam0.avi, cam0.avi.timestamps.csv, cam1.avi, ..., result/
+
+A trial row is written before its first frame (state 'recording'); one still 'recording' when the study is
+next opened was cut off (a crash or power loss) and becomes 'interrupted', its frames kept and analysable.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import sqlite3
+from dataclasses import dataclass
+from pathlib import Path
+
+from core.calibration_io import Calibration, calibration_to_json, load_calibration_json, save_calibration, utc_now
+from core.errors import InputError, SessionError
+from core.jsonutil import jsonable
+
+DB_NAME = "study.sqlite"
+LOCK_NAME = "study.lock"
+SCHEMA_VERSION = 1
+MASS_RANGE_KG = (20.0, 250.0)
+HEIGHT_RANGE_M = (0.8, 2.3)
+SUBJECT_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\- ]{0,39}$")
+TRIAL_STATES = ("recording", "interrupted", "recorded", "analysed", "failed")
+
+MIGRATIONS = {
+    1: """
+    CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+    CREATE TABLE subjects (
+        id TEXT PRIMARY KEY, mass_kg REAL NOT NULL, height_m REAL NOT NULL, notes TEXT NOT NULL DEFAULT '',
+        created_utc TEXT NOT NULL);
+    CREATE TABLE calibrations (
+        id INTEGER PRIMARY KEY, created_utc TEXT NOT NULL, source TEXT NOT NULL, loo_mean_mm REAL,
+        path TEXT NOT NULL);
+    CREATE TABLE trials (
+        id INTEGER PRIMARY KEY, subject_id TEXT NOT NULL REFERENCES subjects(id), number INTEGER NOT NULL,
+        state TEXT NOT NULL, folder TEXT NOT NULL, calibration_id INTEGER REFERENCES calibrations(id),
+        started_utc TEXT NOT NULL, frames INTEGER NOT NULL DEFAULT 0, drops TEXT NOT NULL DEFAULT '[]',
+        simulated INTEGER NOT NULL DEFAULT 0, accepted INTEGER, note TEXT NOT NULL DEFAULT '',
+        reason TEXT NOT NULL DEFAULT '', UNIQUE (subject_id, number));
+    CREATE TABLE results (
+        id INTEGER PRIMARY KEY, trial_id INTEGER NOT NULL REFERENCES trials(id), created_utc TEXT NOT NULL,
+        calibration_id INTEGER REFERENCES calibrations(id), method TEXT NOT NULL, current INTEGER NOT NULL,
+        k REAL, k_se REAL, k_s REAL, k_s_se REAL, b REAL, b_se REAL, h_m REAL, zeta REAL, omega_n REAL,
+        k_freq REAL, k_over_mgh REAL, t_recoil_s REAL, frames INTEGER, frames_missing INTEGER,
+        error TEXT, summary TEXT NOT NULL);
+    """,
+}
+
+
+@dataclass(frozen=True)
+class Subject:
+    id: str
+    mass_kg: float
+    height_m: float
+    notes: str = ""
+
+
+def validate_subject(subject_id: str, mass_kg: float, height_m: float) -> None:
+    if not isinstance(subject_id, str) or not SUBJECT_ID_RE.match(subject_id or ""):
+        raise InputError("subject ID: 1-40 letters, digits, space, '_', '-' or '.', starting with a letter or "
+                         "digit (use a pseudonymous code such as S01, not a name)")
+    lo, hi = MASS_RANGE_KG
+    if not (isinstance(mass_kg, (int, float)) and lo <= float(mass_kg) <= hi):
+        raise InputError(f"mass {mass_kg} kg is outside {lo:g}-{hi:g} kg; enter the subject's mass in kg")
+    lo, hi = HEIGHT_RANGE_M
+    if not (isinstance(height_m, (int, float)) and lo <= float(height_m) <= hi):
+        raise InputError(f"height {height_m} m is outside {lo:g}-{hi:g} m; enter the subject's height in metres")
+
+
+class _Lock:
+    """An exclusive lock on the study folder for this process's lifetime with it open."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._fh = None
+
+    def acquire(self) -> None:
+        try:
+            fh = open(self.path, "a+", encoding="utf-8")
+        except OSError as exc:
+            raise InputError(f"cannot open the study lock {self.path}: {exc.strerror or exc}") from exc
+        try:
+            if os.name == "nt":
+                import msvcrt
+                msvcrt.locking(fh.fileno(), msvcrt.LK_NBLCK, 1)
+            else:
+                import fcntl
+                fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.close()
+            raise SessionError(f"the study {self.path.parent} is open in another AnkleCam window or process; "
+                               "close it there first") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"pid {os.getpid()}\n")
+        fh.flush()
+        self._fh = fh
+
+    def release(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+
+class Study:
+    """An open study. Use as a context manager, or call close()."""
+
+    def __init__(self, folder: str | Path, *, create: bool = True):
+        self.folder = Path(folder)
+        if not self.folder.exists():
+            if not create:
+                raise InputError(f"study folder {self.folder} does not exist")
+            try:
+                self.folder.mkdir(parents=True)
+            except OSError as exc:
+                raise InputError(f"cannot create the study folder {self.folder}: {exc.strerror or exc}") from exc
+        elif not self.folder.is_dir():
+            raise InputError(f"{self.folder} is a file, not a study folder")
+        db_path = self.folder / DB_NAME
+        if not create and not db_path.exists():
+            raise InputError(f"{self.folder} is not an AnkleCam study (no {DB_NAME})")
+        self._lock = _Lock(self.folder / LOCK_NAME)
+        self._lock.acquire()
+        try:
+            self.db = sqlite3.connect(db_path, timeout=5.0, isolation_level=None)
+            self.db.row_factory = sqlite3.Row
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute("PRAGMA foreign_keys=ON")
+            self._migrate()
+            self.recovered = self._recover_interrupted()
+        except sqlite3.DatabaseError as exc:
+            self._lock.release()
+            raise InputError(f"{db_path} is not a readable study database ({exc}); restore it from a backup or "
+                             "start a new study folder") from exc
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def close(self) -> None:
+        if getattr(self, "db", None) is not None:
+            self.db.close()
+            self.db = None
+        self._lock.release()
+
+    # ---- schema ------------------------------------------------------------------------------------------
+    def _version(self) -> int:
+        has_meta = self.db.execute("SELECT name FROM sqlite_master WHERE type='table' AND name='meta'").fetchone()
+        if not has_meta:
+            return 0
+        row = self.db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+        return int(row["value"]) if row else 0
+
+    def _migrate(self) -> None:
+        version = self._version()
+        if version > SCHEMA_VERSION:
+            raise InputError(f"the study was written by a newer AnkleCam (schema {version}, this one knows "
+                             f"{SCHEMA_VERSION}); update AnkleCam")
+        for v in range(version + 1, SCHEMA_VERSION + 1):
+            self.db.execute("BEGIN IMMEDIATE")
+            try:
+                for statement in MIGRATIONS[v].split(";"):
+                    if statement.strip():
+                        self.db.execute(statement)
+                self.db.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('schema_version', ?)", (str(v),))
+                self.db.execute("COMMIT")
+            except sqlite3.DatabaseError:
+                self.db.execute("ROLLBACK")
+                raise
+
+    def _recover_interrupted(self) -> list[int]:
+        rows = self.db.execute("SELECT id FROM trials WHERE state='recording'").fetchall()
+        ids = [r["id"] for r in rows]
+        if ids:
+            self.db.execute("UPDATE trials SET state='interrupted', reason='the recording was cut off (the app "
+                            "or the computer stopped); its frames were kept' WHERE state='recording'")
+        return ids
+
+    # ---- subjects ----------------------------------------------------------------------------------------
+    def add_subject(self, subject_id: str, mass_kg: float, height_m: float, notes: str = "") -> Subject:
+        validate_subject(subject_id, mass_kg, height_m)
+        try:
+            self.db.execute("INSERT INTO subjects (id, mass_kg, height_m, notes, created_utc) VALUES (?,?,?,?,?)",
+                            (subject_id, float(mass_kg), float(height_m), notes or "", utc_now()))
+        except sqlite3.IntegrityError:
+            raise InputError(f"subject {subject_id!r} already exists in this study; choose another ID") from None
+        return Subject(subject_id, float(mass_kg), float(height_m), notes or "")
+
+    def update_subject(self, subject_id: str, mass_kg: float, height_m: float, notes: str = "") -> Subject:
+        validate_subject(subject_id, mass_kg, height_m)
+        cur = self.db.execute("UPDATE subjects SET mass_kg=?, height_m=?, notes=? WHERE id=?",
+                              (float(mass_kg), float(height_m), notes or "", subject_id))
+        if cur.rowcount == 0:
+            raise InputError(f"no subject {subject_id!r} in this study")
+        return Subject(subject_id, float(mass_kg), float(height_m), notes or "")
+
+    def subject(self, subject_id: str) -> Subject:
+        row = self.db.execute("SELECT * FROM subjects WHERE id=?", (subject_id,)).fetchone()
+        if row is None:
+            raise InputError(f"no subject {subject_id!r} in the study {self.folder}")
+        return Subject(row["id"], row["mass_kg"], row["height_m"], row["notes"])
+
+    def subjects(self) -> list[Subject]:
+        return [Subject(r["id"], r["mass_kg"], r["height_m"], r["notes"])
+                for r in self.db.execute("SELECT * FROM subjects ORDER BY id")]
+
+    # ---- calibrations ------------------------------------------------------------------------------------
+    def add_calibration(self, cal: Calibration) -> int:
+        folder = self.folder / "calibrations"
+        folder.mkdir(exist_ok=True)
+        self.db.execute("BEGIN IMMEDIATE")
+        try:
+            cur = self.db.execute("INSERT INTO calibrations (created_utc, source, loo_mean_mm, path) VALUES "
+                                  "(?,?,?,'')", (cal.created_utc, cal.source, (cal.loo or {}).get("mean")))
+            cal_id = int(cur.lastrowid)
+            rel = f"calibrations/cal-{cal_id:04d}.json"
+            save_calibration(cal, self.folder / rel)
+            self.db.execute("UPDATE calibrations SET path=? WHERE id=?", (rel, cal_id))
+            self.db.execute("COMMIT")
+        except BaseException:
+            self.db.execute("ROLLBACK")
+            raise
+        return cal_id
+
+    def calibration(self, cal_id: int) -> Calibration:
+        row = self.db.execute("SELECT path FROM calibrations WHERE id=?", (cal_id,)).fetchone()
+        if row is None:
+            raise InputError(f"no calibration {cal_id} in this study")
+        return load_calibration_json(self.folder / row["path"])
+
+    def latest_calibration(self) -> tuple[int, Calibration] | None:
+        row = self.db.execute("SELECT id FROM calibrations ORDER BY id DESC LIMIT 1").fetchone()
+        return (row["id"], self.calibration(row["id"])) if row else None
+
+    # ---- trials ------------------------------------------------------------------------------------------
+    def next_trial_number(self, subject_id: str) -> int:
+        row = self.db.execute("SELECT MAX(number) AS n FROM trials WHERE subject_id=?", (subject_id,)).fetchone()
+        return int(row["n"] or 0) + 1
+
+    def new_trial(self, subject_id: str, *, calibration_id: int | None, simulated: bool = False) -> dict:
+        self.subject(subject_id)
+        number = self.next_trial_number(subject_id)
+        rel = f"trials/{subject_id}/trial-{number:03d}"
+        folder = self.folder / rel
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"cannot create the trial folder {folder}: {exc.strerror or exc}") from exc
+        cur = self.db.execute("INSERT INTO trials (subject_id, number, state, folder, calibration_id, started_utc, "
+                              "simulated) VALUES (?,?,?,?,?,?,?)",
+                              (subject_id, number, "recording", rel, calibration_id, utc_now(), int(simulated)))
+        return self.trial(int(cur.lastrowid))
+
+    def trial(self, trial_id: int) -> dict:
+        row = self.db.execute("SELECT * FROM trials WHERE id=?", (trial_id,)).fetchone()
+        if row is None:
+            raise InputError(f"no trial {trial_id} in this study")
+        out = dict(row)
+        out["path"] = str(self.folder / row["folder"])
+        out["drops"] = json.loads(row["drops"])
+        return out
+
+    def set_trial_state(self, trial_id: int, state: str, *, frames: int | None = None, drops=None,
+                        reason: str | None = None) -> None:
+        if state not in TRIAL_STATES:
+            raise InputError(f"unknown trial state {state!r}")
+        sets, args = ["state=?"], [state]
+        if frames is not None:
+            sets.append("frames=?")
+            args.append(int(frames))
+        if drops is not None:
+            sets.append("drops=?")
+            args.append(json.dumps(list(drops)))
+        if reason is not None:
+            sets.append("reason=?")
+            args.append(reason)
+        self.db.execute(f"UPDATE trials SET {', '.join(sets)} WHERE id=?", (*args, trial_id))
+
+    def review_trial(self, trial_id: int, *, accepted: bool | None, note: str = "") -> None:
+        self.db.execute("UPDATE trials SET accepted=?, note=? WHERE id=?",
+                        (None if accepted is None else int(accepted), note or "", trial_id))
+
+    def add_result(self, trial_id: int, summary: dict, *, calibration_id: int | None, method: str = "best") -> int:
+        """Store an analysis; earlier results of the trial are kept but no longer current."""
+        keys = ("k", "k_se", "k_s", "k_s_se", "b", "b_se", "h_m", "zeta", "omega_n", "k_freq", "k_over_mgh",
+                "t_recoil_s", "frames", "frames_missing")
+        values = [summary.get(k) for k in keys]
+        values = [None if (isinstance(v, float) and v != v) else v for v in values]  # NaN -> NULL
+        self.db.execute("BEGIN IMMEDIATE")
+        try:
+            self.db.execute("UPDATE results SET current=0 WHERE trial_id=?", (trial_id,))
+            cur = self.db.execute(
+                f"INSERT INTO results (trial_id, created_utc, calibration_id, method, current, {', '.join(keys)}, "
+                f"error, summary) VALUES (?,?,?,?,1,{','.join('?' * len(keys))},?,?)",
+                (trial_id, utc_now(), calibration_id, method, *values, summary.get("error"),
+                 json.dumps(jsonable(summary))))
+            self.db.execute("UPDATE trials SET state=? WHERE id=?",
+                            ("analysed" if summary.get("k") is not None else "failed", trial_id))
+            self.db.execute("COMMIT")
+        except BaseException:
+            self.db.execute("ROLLBACK")
+            raise
+        return int(cur.lastrowid)
+
+    def trials(self, subject_id: str | None = None) -> list[dict]:
+        """Trials with their current result (result fields None when not analysed)."""
+        sql = ("SELECT t.*, r.k, r.k_se, r.k_s, r.k_s_se, r.b, r.b_se, r.h_m, r.zeta, r.omega_n, r.k_freq, "
+               "r.k_over_mgh, r.t_recoil_s, r.frames_missing, r.error, r.method, r.calibration_id AS result_cal, "
+               "r.id AS result_id FROM trials t LEFT JOIN results r ON r.trial_id = t.id AND r.current = 1")
+        args = ()
+        if subject_id is not None:
+            sql += " WHERE t.subject_id=?"
+            args = (subject_id,)
+        sql += " ORDER BY t.subject_id, t.number"
+        out = []
+        for row in self.db.execute(sql, args):
+            d = dict(row)
+            d["path"] = str(self.folder / row["folder"])
+            d["drops"] = json.loads(row["drops"])
+            out.append(d)
+        return out
+
+    def results_history(self, trial_id: int) -> list[dict]:
+        return [dict(r) for r in self.db.execute("SELECT * FROM results WHERE trial_id=? ORDER BY id", (trial_id,))]
+
+
+def calibration_summary(cal: Calibration) -> dict:
+    doc = calibration_to_json(cal)
+    return {"created_utc": cal.created_utc, "loo": cal.loo and {k: cal.loo[k] for k in ("mean", "sd", "max", "n")},
+            "cameras": len(doc["cameras"])}

@@ -1,0 +1,144 @@
+"""The desktop app on the virtual lab, driven as a user would: calibrate through the wizard, add a subject,
+record a trial, get a result within tolerance of the truth, export the report; nothing left running.
+Screenshots of each main screen go to docs/screenshots/ (looked at when the GUI changes)."""
+
+import csv
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("PySide6")
+
+from app.main_window import MainWindow, SubjectDialog  # noqa: E402
+from core.lab import VirtualLab, VirtualLabCamera  # noqa: E402
+from core.session import State  # noqa: E402
+from core.study import Study  # noqa: E402
+
+SHOTS = Path(__file__).resolve().parent.parent / "docs" / "screenshots"
+
+pytestmark = pytest.mark.slow
+
+
+def _shot(widget, name):
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    widget.grab().save(str(SHOTS / f"{name}.png"))
+
+
+@pytest.fixture
+def app_window(qtbot, tmp_path, no_thread_left):
+    study = Study(tmp_path / "study with spaces")
+    lab = VirtualLab(seed=5)
+    window = MainWindow([VirtualLabCamera(lab, k, realtime=True) for k in range(2)], study, lab=lab,
+                        auto_stop_s=13.0)
+    qtbot.addWidget(window)
+    window.resize(1500, 950)
+    window.show()
+    yield window, study, lab
+    window.shutdown()
+    study.close()
+
+
+def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path):
+    window, study, lab = app_window
+    qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=10000)
+    assert window.findChild(type(window.state_label), "simulatedBanner").text().startswith("SIMULATED")
+    assert "No calibration" in window.calibration_label.text()
+    window.arm()  # refused: nothing is calibrated yet
+    assert window.session.controller.state == State.IDLE and "calibrate" in window.message.text()
+
+    # calibration wizard: rig page -> capture and fit -> results -> finish
+    window.open_wizard()
+    wiz = window.wizard
+    qtbot.waitUntil(lambda: wiz.isVisible(), timeout=3000)
+    assert wiz.rig is not None
+    _shot(wiz, "wizard-1-rig")
+    wiz.next()
+    qtbot.wait(1500)  # the rig comes into the virtual cameras' view
+    wiz.capture_page.capture()
+    qtbot.waitUntil(lambda: wiz.result is not None or "Not calibrated" in wiz.capture_page.status.text(),
+                    timeout=60000)
+    assert wiz.result is not None, wiz.capture_page.status.text()
+    _shot(wiz, "wizard-2-capture")
+    wiz.next()
+    _shot(wiz, "wizard-3-results")
+    wiz.accept()
+    assert window.calibration is not None and window.calibration.loo["mean"] < 1.0
+    assert "LOO" in window.calibration_label.text()
+    assert lab.scene == "subject"
+
+    # a subject, then a trial
+    study.add_subject("S01", 75.0, 1.75, "virtual")
+    window._refresh_subjects(select="S01")
+    qtbot.wait(1500)
+    _shot(window, "main-live")
+    done = []
+    window.trial_finished.connect(done.append)
+    window.toggle_session()  # Space: arm
+    assert window.session.controller.state == State.ARMED
+    window.toggle_session()  # Space: record
+    assert window.session.controller.state == State.RECORDING
+    qtbot.wait(2500)
+    _shot(window, "main-recording")
+    qtbot.waitUntil(lambda: bool(done), timeout=60000)
+    analysis = done[0]
+    assert window.session.controller.state == State.DONE, window.message.text()
+    truth = lab.truth
+    est = analysis.summary()
+    assert abs(est["k"] / truth.k - 1) < 0.03
+    assert abs(est["b"] / truth.b - 1) < 0.15
+    qtbot.wait(300)
+    _shot(window, "main-result")
+    window.note_edit.setText("=cmd|' /C calc'!A0")  # a note that a spreadsheet would run
+    window.review(True)
+
+    report = tmp_path / "réport S01.csv"
+    summary = window.export_report(str(report))
+    assert summary["accepted"] == 1
+    rows = list(csv.reader(open(report, encoding="utf-8-sig")))
+    header = next(r for r in rows if r and r[0] == "subject" and len(r) > 5)
+    trial_row = rows[rows.index(header) + 1]
+    record = dict(zip(header, trial_row))
+    assert float(record["k_Nm_per_rad"]) == pytest.approx(est["k"], rel=1e-6)
+    assert record["accepted"] == "yes"
+    assert record["note"].startswith("'=")  # neutralised
+    trials = study.trials("S01")
+    assert trials[0]["state"] == "analysed" and trials[0]["calibration_id"] == window.calibration_id
+    assert (Path(trials[0]["path"]) / "cam0.avi").stat().st_size > 100000
+
+
+def test_subject_dialog_and_validation(app_window, qtbot):
+    window, study, _ = app_window
+    dlg = SubjectDialog(window)
+    dlg.id_edit.setText("S02")
+    dlg.mass.setValue(300)
+    with pytest.raises(Exception, match="outside 20-250 kg"):
+        study.add_subject(dlg.id_edit.text(), dlg.mass.value(), dlg.height.value())
+    assert study.subjects() == []
+
+
+def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, no_thread_left):
+    import pickle
+    from core.rig_calibration import calibrate_from_images  # noqa: F401  (calibration from the session fixture)
+    study = Study(tmp_path / "s")
+    lab = VirtualLab(seed=6)
+    cams = [VirtualLabCamera(lab, 0, realtime=True, fail_after_frames=120), VirtualLabCamera(lab, 1, realtime=True)]
+    from core.calibration_io import Calibration
+    study.add_calibration(Calibration(cameras=[c.as_dlt_camera() for c in lab.cameras],
+                                      loo={"mean": 0.5, "sd": 0.1, "max": 1.0, "n": 10}))
+    study.add_subject("S01", 70.0, 1.7)
+    window = MainWindow(cams, study, lab=lab)
+    qtbot.addWidget(window)
+    window._refresh_subjects(select="S01")
+    qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=10000)
+    window.arm()
+    window.start_recording()
+    qtbot.waitUntil(lambda: window.session.controller.state == State.INTERRUPTED, timeout=20000)
+    assert "camera 0" in window.message.text() and "kept" in window.message.text()
+    _shot(window, "main-camera-failed")
+    trial = study.trials("S01")[0]
+    assert trial["state"] == "interrupted" and trial["frames"] > 10
+    assert (Path(trial["path"]) / "cam0.avi.timestamps.csv").read_text().count("\n") > 10
+    window.shutdown()
+    study.close()
