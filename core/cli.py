@@ -212,13 +212,40 @@ def cmd_analyze(args) -> int:
     from core.trial import check_mass
     from core.video_analysis import analyse_videos
 
-    check_mass(args.mass)
+    if (args.study is None) != (args.subject is None):
+        raise InputError("--study and --subject go together (the trial is filed under that subject)")
     cal = calibration_io.load_calibration(args.calibration, image_origin=args.image_origin,
                                           image_height=args.image_height)
-    analysis = analyse_videos(cal, args.video, mass_kg=args.mass, out_dir=args.out, method=args.method,
-                              settings=_detector_settings(args))
+    study = trial = cal_id = None
+    if args.study is not None:
+        from core.study import Study
+        study = Study(args.study)
+    try:
+        if study is not None:
+            subject = study.subject(args.subject)
+            mass = subject.mass_kg if args.mass is None else args.mass
+            cal_id = study.add_calibration(cal)
+            trial = study.new_trial(args.subject, calibration_id=cal_id)
+            videos = _copy_recording(args.video, Path(trial["path"]))
+            out_dir = Path(trial["path"]) / "result"
+        else:
+            if args.mass is None:
+                raise InputError("give --mass KG (or --study and --subject, whose mass is on file)")
+            mass, videos, out_dir = args.mass, args.video, args.out
+        check_mass(mass)
+        analysis = analyse_videos(cal, videos, mass_kg=mass, out_dir=out_dir, method=args.method,
+                                  settings=_detector_settings(args))
+        if study is not None:
+            study.set_trial_state(trial["id"], "recorded", frames=len(analysis.t_s),
+                                  drops=[s.drops for s in analysis.pairing.streams])
+            study.add_result(trial["id"], analysis.summary(), calibration_id=cal_id, method=args.method)
+    finally:
+        if study is not None:
+            study.close()
     out = analysis.summary()
     out["files"] = analysis.files
+    if trial is not None:
+        out["trial"] = {"subject": trial["subject_id"], "number": trial["number"], "folder": trial["path"]}
     if analysis.result is None:
         raise InputError(f"no estimate from these videos: {analysis.error}")
     lines = [f"k   = {out['k']:.1f} +- {out['k_se']:.1f} N m/rad (k/mgh {out['k_over_mgh']:.3f})",
@@ -232,6 +259,102 @@ def cmd_analyze(args) -> int:
     if analysis.files:
         lines.append(f"files: {', '.join(Path(p).name for p in analysis.files.values())} in {args.out}")
     emit(out, args.json, "\n".join(lines))
+    return 0
+
+
+def _copy_recording(videos, folder: Path) -> list[Path]:
+    """Copy each video (and its timestamp sidecar) into a trial folder as cam0.avi, cam1.avi, ..."""
+    import shutil
+
+    from core.camera import timestamps_path
+
+    out = []
+    for k, src in enumerate(videos):
+        src = Path(src)
+        if not src.is_file():
+            raise InputError(f"video {src} does not exist")
+        dst = folder / f"cam{k}{src.suffix or '.avi'}"
+        try:
+            shutil.copyfile(src, dst)
+            if timestamps_path(src).is_file():
+                shutil.copyfile(timestamps_path(src), timestamps_path(dst))
+        except OSError as exc:
+            raise InputError(f"cannot copy {src} into the study: {exc.strerror or exc}") from exc
+        out.append(dst)
+    return out
+
+
+def cmd_report(args) -> int:
+    from core.report import write_subject_report
+    from core.study import Study
+
+    with Study(args.study, create=False) as study:
+        summary = write_subject_report(study, args.subject, args.out)
+    k = summary["k"]
+    emit(summary, args.json, f"{summary['trials']} trials, {summary['accepted']} accepted; k over accepted: "
+         + (f"{k['mean']:.1f}" + (f" +- {k['sd']:.1f}" if k['sd'] is not None else "") if k["mean"] is not None
+            else "none") + f" N m/rad; written {args.out}")
+    return 0
+
+
+def _reanalyse_one(job: dict) -> dict:
+    """One stored trial, in a worker process: returns its summary, or the error."""
+    from core.calibration_io import load_calibration_json
+    from core.errors import AnkleCamError
+    from core.video_analysis import analyse_videos
+
+    try:
+        cal = load_calibration_json(job["calibration"])
+        analysis = analyse_videos(cal, job["videos"], mass_kg=job["mass_kg"], out_dir=job["out"],
+                                  method=job["method"])
+        return {"trial_id": job["trial_id"], "summary": analysis.summary()}
+    except AnkleCamError as exc:
+        return {"trial_id": job["trial_id"], "error": str(exc)}
+
+
+def cmd_reanalyze(args) -> int:
+    import concurrent.futures as cf
+    import time as _time
+
+    from core.study import Study
+
+    with Study(args.study, create=False) as study:
+        if args.calibration is not None:
+            cal_id = study.add_calibration(calibration_io.load_calibration(args.calibration))
+        jobs = []
+        for t in study.trials():
+            folder = Path(t["path"])
+            videos = sorted(folder.glob("cam*.avi"))
+            use_cal = cal_id if args.calibration is not None else t["calibration_id"]
+            if len(videos) < 2 or use_cal is None:
+                continue
+            row = study.db.execute("SELECT path FROM calibrations WHERE id=?", (use_cal,)).fetchone()
+            stamp = _time.strftime("%Y%m%d-%H%M%S")
+            jobs.append({"trial_id": t["id"], "videos": [str(v) for v in videos], "calibration_id": use_cal,
+                         "calibration": str(study.folder / row["path"]), "method": args.method,
+                         "mass_kg": study.subject(t["subject_id"]).mass_kg, "out": str(folder / f"result-{stamp}")})
+        done, failed = 0, []
+        workers = max(1, min(args.jobs, len(jobs) or 1))
+        with cf.ProcessPoolExecutor(max_workers=workers) as pool:
+            futures = {pool.submit(_reanalyse_one, j): j for j in jobs}
+            for fut in cf.as_completed(futures):
+                j = futures[fut]
+                res = fut.result()
+                if "error" in res:
+                    failed.append({"trial_id": j["trial_id"], "error": res["error"]})
+                else:
+                    study.add_result(j["trial_id"], res["summary"], calibration_id=j["calibration_id"],
+                                     method=j["method"])
+                done += 1
+                if not args.json:
+                    bar = "#" * int(30 * done / len(jobs))
+                    sys.stderr.write(f"\r[{bar:<30s}] {done}/{len(jobs)} trials")
+                    sys.stderr.flush()
+        if not args.json and jobs:
+            sys.stderr.write("\n")
+    emit({"trials": len(jobs), "reanalysed": done - len(failed), "failed": failed}, args.json,
+         f"re-analysed {done - len(failed)} of {len(jobs)} trials (earlier results kept)" +
+         "".join(f"\n  trial {f['trial_id']}: {f['error']}" for f in failed))
     return 0
 
 
@@ -338,8 +461,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="AnkleCam calibration JSON or DLT coefficient CSV")
     p.add_argument("--video", action="append", required=True, type=Path, metavar="CAM.avi",
                    help="one video per camera, in the calibration's order (timestamps from CAM.avi.timestamps.csv)")
-    p.add_argument("--mass", required=True, type=MASS, metavar="KG")
-    p.add_argument("--out", type=Path, metavar="DIR", help="write frames.csv, result.json and PNG plots here")
+    p.add_argument("--mass", type=MASS, metavar="KG", help="subject mass (default: the study's, with --study)")
+    p.add_argument("--out", type=Path, metavar="DIR", help="write frames.csv, result.json, PNG plots, C3D here")
+    p.add_argument("--study", type=Path, metavar="DIR", help="file the trial (videos and result) into this study")
+    p.add_argument("--subject", metavar="ID", help="the study's subject this trial belongs to")
     p.add_argument("--method", choices=METHODS, default="best")
     p.add_argument("--hsv", metavar="H1,H2,S1,S2,V1,V2", help="marker HSV range, OpenCV scale")
     p.add_argument("--image-origin", choices=calibration_io.IMAGE_ORIGINS, default="top-left")
@@ -355,6 +480,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=Path, metavar="CAL.json")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_calibrate_rig)
+
+    p = sub.add_parser("report", help="per-subject CSV report of a study (all trials, mean and SD of accepted)")
+    p.add_argument("--study", required=True, type=Path, metavar="DIR")
+    p.add_argument("--subject", required=True, metavar="ID")
+    p.add_argument("--out", required=True, type=Path, metavar="FILE.csv")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("reanalyze", help="re-run every stored trial of a study (earlier results are kept)")
+    p.add_argument("--study", required=True, type=Path, metavar="DIR")
+    p.add_argument("--calibration", type=Path, metavar="CAL", help="use this calibration instead of each trial's")
+    p.add_argument("--jobs", type=int, default=2, metavar="N", help="parallel processes (default 2)")
+    p.add_argument("--method", choices=METHODS, default="best")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_reanalyze)
 
     p = sub.add_parser("boards", help="printable SVG boards of a rig, at exact scale with a 100 mm check bar")
     p.add_argument("--rig", type=Path, metavar="RIG.json")

@@ -267,4 +267,8 @@ def write_trial(analysis: VideoAnalysis, out_dir: str | Path, *, plots: bool = T
                                                   f"b = {f.b:.1f} +- {f.b_se:.1f} N m s/rad"))
         files["passes_png"] = str(plot_passes(out / "passes.png", f.pass_history, b=f.b, k_s=f.k_s, b_se=f.b_se,
                                               k_s_se=f.k_s_se))
+    from core.c3d_export import write_c3d
+    if len(analysis.t_s) >= 2:
+        files["c3d"] = str(write_c3d(out / "markers.c3d", analysis.t_s, analysis.ankle_mm, analysis.cog_mm,
+                                     analysis.residual_px))
     return files

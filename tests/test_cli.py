@@ -229,3 +229,36 @@ def test_boards_command(capsys, tmp_path):
     svg = open(files[0], encoding="utf-8").read()
     assert 'width="' in svg and "mm" in svg and "100 mm" in svg
     assert svg.count("<rect") == 1 + 24 + 1  # page, 24 black squares of 6x8, the check bar
+
+
+@pytest.mark.slow
+def test_study_from_the_cli(demo_run, capsys, tmp_path):
+    from core.c3d_export import read_c3d_points
+    from core.study import Study
+    out, rep = demo_run
+    study = tmp_path / "my study"
+    with Study(study) as st:
+        st.add_subject("S01", 75.0, 1.75)
+    code, text, err = run(capsys, "analyze", "--calibration", str(out / "calibration.json"), "--video",
+                          str(out / "cam0.avi"), "--video", str(out / "cam1.avi"), "--study", str(study),
+                          "--subject", "S01", "--json")
+    assert code == 0, err
+    filed = json.loads(text)
+    assert filed["trial"]["number"] == 1
+    rate, labels, pts = read_c3d_points(filed["files"]["c3d"])
+    assert labels == ["ANKLE", "COG"] and rate == pytest.approx(30.0, rel=0.02) and len(pts) == filed["frames"]
+    code, text, err = run(capsys, "reanalyze", "--study", str(study), "--jobs", "1", "--json")
+    assert code == 0, err
+    assert json.loads(text)["reanalysed"] == 1
+    code, text, err = run(capsys, "report", "--study", str(study), "--subject", "S01", "--out",
+                          str(tmp_path / "r.csv"), "--json")
+    assert code == 0, err
+    assert json.loads(text)["trials"] == 1
+    with Study(study) as st:
+        assert len(st.results_history(1)) == 2
+    code, text, err = run(capsys, "report", "--study", str(tmp_path / "none"), "--subject", "S01", "--out",
+                          str(tmp_path / "r2.csv"))
+    assert code == 2 and "does not exist" in err
+    code, text, err = run(capsys, "analyze", "--calibration", str(out / "calibration.json"), "--video",
+                          str(out / "cam0.avi"), "--video", str(out / "cam1.avi"), "--study", str(study))
+    assert code == 2 and "go together" in err
