@@ -42,19 +42,31 @@ def run_gui(args) -> int:
                          f"Install them with: {APT_LINE}")
     from PySide6.QtWidgets import QApplication
 
+    from app import qt_messages
     from app.main_window import MainWindow
     from core.camera import OpenCvCamera
     from core.lab import VirtualLab, VirtualLabCamera
     from core.study import Study
 
+    # two capture threads share the interpreter with the GUI: a short GIL switch interval keeps it responsive
+    sys.setswitchinterval(0.001)
     app = QApplication.instance() or QApplication(sys.argv[:1])
+    qt_messages.install()
     study = Study(args.study)
     lab = None
     if args.simulate:
         lab = VirtualLab()
         sources = [VirtualLabCamera(lab, k, realtime=True) for k in range(2)]
     else:
-        indices = args.camera or [0, 1]
+        indices = args.camera
+        if not indices:
+            from app.camera_picker import CameraPicker, remember_cameras
+            picker = CameraPicker()
+            if picker.exec() != picker.Accepted or None in picker.chosen():
+                study.close()
+                raise CameraError("no cameras chosen; connect two webcams, or run with --simulate")
+            indices = picker.chosen()
+            remember_cameras(indices)
         if len(indices) != 2:
             raise InputError("give --camera twice (two webcams), e.g. --camera 0 --camera 2")
         sources = [OpenCvCamera(i, k) for k, i in enumerate(indices)]
@@ -65,11 +77,16 @@ def run_gui(args) -> int:
                 study.close()
                 raise
             src.close()
-    window = MainWindow(sources, study, lab=lab)
-    window.resize(1500, 950)
-    window.show()
-    code = app.exec()
-    study.close()
+    try:
+        window = MainWindow(sources, study, lab=lab)
+        try:
+            window.resize(1500, 950)
+            window.show()
+            code = app.exec()
+        finally:
+            window.shutdown()  # idempotent: threads stopped and waited for whatever happened
+    finally:
+        study.close()
     return int(code)
 
 

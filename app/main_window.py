@@ -6,9 +6,10 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtCore import QObject, Qt, QTimer, Signal
+from PySide6.QtCore import QObject, QRectF, Qt, QTimer, Signal
 from PySide6.QtGui import QKeySequence, QShortcut
 from PySide6.QtWidgets import (QCheckBox, QComboBox, QDialog, QDialogButtonBox, QDoubleSpinBox, QFileDialog,
                                QFormLayout, QGridLayout, QGroupBox, QHBoxLayout, QLabel, QLineEdit, QMainWindow,
@@ -18,11 +19,12 @@ from app.capture import CameraThread, RecordingSink
 from app.workers import JobThread
 from core.errors import AnkleCamError, SessionError
 from core.live import LiveProcessor
+from core.markers import DetectorSettings, tune_from_click
 from core.report import write_subject_report
 from core.session import SessionController, State
 from core.video_analysis import analyse_videos
 
-pg.setConfigOptions(imageAxisOrder="row-major", antialias=True)
+pg.setConfigOptions(imageAxisOrder="row-major", antialias=False)  # software painting: keep it cheap
 
 LIVE_WINDOW_S = 12.0
 AUTO_STOP_MIN_S = 8.0
@@ -41,7 +43,9 @@ class QtSession(QObject):
 
 
 class CameraView(QWidget):
-    """One camera: the newest frame, its markers, and its live figures."""
+    """One camera: the newest frame, its markers, and its live figures. A click reports image pixels."""
+
+    clicked = Signal(float, float)
 
     def __init__(self, title: str):
         super().__init__()
@@ -62,12 +66,21 @@ class CameraView(QWidget):
         lay.addWidget(self.graphics, 1)
         lay.addWidget(self.stats)
         self._shown_index = -1
+        self.graphics.scene().sigMouseClicked.connect(self._on_click)
+
+    def _on_click(self, event) -> None:
+        p = self.view.mapSceneToView(event.scenePos())
+        self.clicked.emit(float(p.x()), float(p.y()))
 
     def show_frame(self, frame, fix) -> None:
         if frame.index == self._shown_index:
             return
         self._shown_index = frame.index
-        self.image.setImage(frame.image[..., ::-1], autoLevels=False, levels=(0, 255))
+        h, w = frame.image.shape[:2]
+        # shown at half resolution (the view is about that size): a quarter of the painting, same geometry
+        small = cv2.resize(frame.image, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+        self.image.setImage(cv2.cvtColor(small, cv2.COLOR_BGR2RGB), autoLevels=False, levels=(0, 255))
+        self.image.setRect(QRectF(-0.5, -0.5, w, h))
         pts = fix.positions[np.all(np.isfinite(fix.positions), axis=1)]
         self.markers.setData(pos=pts)
 
@@ -169,6 +182,8 @@ class MainWindow(QMainWindow):
 
         grid = QGridLayout()
         self.views = [CameraView("Camera 0"), CameraView("Camera 1")]
+        for k, v in enumerate(self.views):
+            v.clicked.connect(lambda x, y, k=k: self.tune_marker_colour(k, x, y))
         grid.addWidget(self.views[0], 0, 0)
         grid.addWidget(self.views[1], 0, 1)
         live_box = QGroupBox("Live sway angle")
@@ -247,6 +262,7 @@ class MainWindow(QMainWindow):
                                                    symbolPen=None, name="measured")
         self.theta_estimated = self.theta_plot.plot(pen=pg.mkPen("#c62828", width=2), name="estimated")
         self.recoil_region = pg.LinearRegionItem(movable=False, brush=pg.mkBrush(255, 152, 0, 40))
+        self.recoil_region.setVisible(False)
         self.theta_plot.addItem(self.recoil_region)
         r.addWidget(self.theta_plot, 0, 0)
         self.passes_plot = pg.PlotWidget()
@@ -328,6 +344,21 @@ class MainWindow(QMainWindow):
         if recent.size > 30 and np.ptp(recent) < AUTO_STOP_STILL_RAD and np.ptp(moved) > 10 * AUTO_STOP_STILL_RAD:
             self.stop_recording()
 
+    def tune_marker_colour(self, slot: int, x: float, y: float) -> None:
+        """A click on a marker sets the colour range both cameras look for."""
+        if self.newest[slot] is None:
+            return
+        try:
+            hsv = tune_from_click(self.newest[slot][0].image, x, y)
+        except AnkleCamError as exc:
+            self.message.setText(str(exc))
+            return
+        self.processor.settings = DetectorSettings(hsv=hsv)
+        for tracker in self.processor.trackers:
+            tracker.reset()
+        self.message.setText(f"marker colour set from camera {slot}: H {hsv.h_lo}-{hsv.h_hi}, S >= {hsv.s_lo}, "
+                             f"V >= {hsv.v_lo}")
+
     # ---- session -----------------------------------------------------------------------------------------
     def _subject_id(self) -> str:
         return self.subject_combo.currentText()
@@ -401,9 +432,10 @@ class MainWindow(QMainWindow):
         folder = Path(trial["path"])
         videos = [folder / f"cam{k}.avi" for k in range(len(self.cameras))]
         mass = self.study.subject(trial["subject_id"]).mass_kg
-        cal = self.calibration
+        cal, settings = self.calibration, self.processor.settings
         self.progress.setRange(0, 0)
-        job = JobThread(lambda: analyse_videos(cal, videos, mass_kg=mass, out_dir=folder / "result"), "analysis")
+        job = JobThread(lambda: analyse_videos(cal, videos, mass_kg=mass, out_dir=folder / "result",
+                                               settings=settings), "analysis")
         job.job.job_finished.connect(self._on_analysed)
         job.job.job_failed.connect(self._on_analysis_failed)
         self.jobs.append(job)
@@ -476,6 +508,7 @@ class MainWindow(QMainWindow):
         self.theta_measured.setData(analysis.t_s, np.degrees(res.sway.theta_rad))
         self.theta_estimated.setData(f.t_s, np.degrees(f.theta_est))
         self.recoil_region.setRegion((res.recoil.t_start_s, f.t_s[-1]))
+        self.recoil_region.setVisible(True)
         hist = np.asarray(f.pass_history).reshape(-1, 2)
         passes = np.arange(1, len(hist) + 1)
         self.passes_b.setData(passes, hist[:, 0])
@@ -555,6 +588,9 @@ class MainWindow(QMainWindow):
 
     # ---- shutdown ----------------------------------------------------------------------------------------
     def shutdown(self) -> None:
+        if getattr(self, "_shut_down", False):
+            return
+        self._shut_down = True
         if self.session.controller.state == State.RECORDING:
             written = self._close_sinks()
             self.study.set_trial_state(self.trial["id"], "interrupted", frames=min(written),

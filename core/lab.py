@@ -31,6 +31,7 @@ FACING_CAMERAS_DEG = 225.0  # both paper cameras stand towards -x, -y of the rig
 SIDE_ON_DEG = 135.0  # sagittal sway seen from the side by both cameras, as a lab sets them up
 SIM_RATE_HZ = 500.0
 CLOCK_BASE_S = 1000.0  # simulated monotonic clock at scene time 0
+BUFFERED_FRAMES = 4  # a UVC driver queues a few frames for a reader that is briefly late
 
 
 @dataclass(frozen=True)
@@ -327,10 +328,15 @@ class VirtualLabCamera(_SourceBase):
             wait = due - time.monotonic()
             if wait > 0:
                 time.sleep(wait)
-            elif wait < -1.0 / timing.fps:  # fell behind (a slow machine): skip to now, as a camera would
+            elif wait < -BUFFERED_FRAMES / timing.fps:
+                # the reader fell further behind than the driver's buffers hold: those frames are lost, as
+                # with a real camera; carry on from now
                 self._exposure = int((time.monotonic() - self._t0_wall - timing.phase_s) * timing.fps) + 1
+                t_exp = timing.phase_s + (self._exposure - 1) / timing.fps
+                due = self._t0_wall + t_exp + timing.latency_s + jitter
         image = self._sensor.expose(self.lab.render_radiance(self.index, t_exp))
-        t_capture = time.monotonic() if self.realtime else CLOCK_BASE_S + t_exp + timing.latency_s + jitter
+        # a driver stamps the frame when it arrives, not when the program gets round to reading it
+        t_capture = due if self.realtime else CLOCK_BASE_S + t_exp + timing.latency_s + jitter
         frame = Frame(self.camera_id, self._delivered, t_capture, image)
         self._delivered += 1
         return frame

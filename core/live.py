@@ -46,6 +46,7 @@ class LiveProcessor:
         self._lean = deque(maxlen=300)  # horizontal ankle->COG vectors, for the forward direction
 
     def detect(self, camera_slot: int, image: np.ndarray) -> MarkerFix:
+        """Called on camera_slot's own capture thread; settings may be replaced from the GUI (one assignment)."""
         return detect_and_track(image, self.trackers[camera_slot], self.settings)
 
     def add_fix(self, camera_slot: int, fix: MarkerFix, t_s: float) -> list[LivePoint]:

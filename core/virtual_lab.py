@@ -5,6 +5,7 @@ every end-to-end test and the demo. This module holds the camera models; renderi
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -26,13 +27,17 @@ class TrueCamera:
     k1: float = 0.0
     k2: float = 0.0
 
-    @property
+    @cached_property
     def P(self) -> np.ndarray:
         """(3, 4) projection matrix scaled so P[2, 3] = 1."""
         P = self.K @ self.R @ np.hstack([np.eye(3), -self.center_mm[:, None]])
         return P / P[2, 3]
 
     def as_dlt_camera(self) -> DltCamera:
+        return self._dlt_camera
+
+    @cached_property
+    def _dlt_camera(self) -> DltCamera:
         return DltCamera(dlt=self.P.reshape(-1)[:11], image_size=self.image_size, k1=self.k1, k2=self.k2)
 
     def depth_mm(self, points_3d: np.ndarray) -> np.ndarray:

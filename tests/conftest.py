@@ -46,6 +46,12 @@ def lab_calibration(rig_views):
     return lab, calibrate_from_images(views, lab.rig)
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _quiet_qt():
+    from app import qt_messages
+    qt_messages.install()
+
+
 @pytest.fixture
 def no_thread_left():
     """Fails the test if any QThread the app started is still running at its end."""

@@ -86,8 +86,10 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path):
     assert window.session.controller.state == State.DONE, window.message.text()
     truth = lab.truth
     est = analysis.summary()
-    assert abs(est["k"] / truth.k - 1) < 0.03
-    assert abs(est["b"] / truth.b - 1) < 0.15
+    diag = (f"k {est['k']:.1f}+-{est['k_se']:.1f} (true {truth.k}), b {est['b']:.1f} (true {truth.b:.1f}), frames "
+            f"{est['frames']}, missing {est['frames_missing']}, sync {est['sync']}, recoil {est['t_recoil_s']}")
+    assert abs(est["k"] / truth.k - 1) < 0.03, diag
+    assert abs(est["b"] / truth.b - 1) < 0.15, diag
     qtbot.wait(300)
     _shot(window, "main-result")
     window.note_edit.setText("=cmd|' /C calc'!A0")  # a note that a spreadsheet would run
@@ -142,3 +144,26 @@ def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, n
     assert (Path(trial["path"]) / "cam0.avi.timestamps.csv").read_text().count("\n") > 10
     window.shutdown()
     study.close()
+
+
+def test_click_a_marker_to_tune_its_colour(app_window, qtbot):
+    window, _, lab = app_window
+    qtbot.waitUntil(lambda: window.newest[0] is not None, timeout=10000)
+    frame = window.newest[0][0]
+    x, y = lab.true_marker_pixels(0, lab.scene_now())[1]
+    window.tune_marker_colour(0, x, y)
+    assert "marker colour set" in window.message.text()
+    window.tune_marker_colour(0, 20.0, 20.0)  # the wall
+    assert "not a coloured marker" in window.message.text()
+    assert frame.image.shape == (480, 640, 3)
+
+
+def test_missing_xcb_libraries_are_named(monkeypatch, capsys):
+    import app.launcher as launcher
+    monkeypatch.setattr(launcher.platform, "system", lambda: "Linux")
+    monkeypatch.setenv("QT_QPA_PLATFORM", "xcb")
+    monkeypatch.setenv("DISPLAY", ":0")
+    monkeypatch.setattr(launcher.ctypes.util, "find_library", lambda name: None)
+    code = launcher.main(["gui", "--simulate"])
+    err = capsys.readouterr().err
+    assert code == 2 and "apt-get install" in err and "libxcb-cursor0" in err
