@@ -34,6 +34,7 @@ RECT_PX_PER_SQUARE = 12
 RECT_MARGIN_SQUARES = 0.5
 MATCH_TOLERANCE_PX = 3.0
 MIN_CHECKER_SCORE = 0.5
+MAX_STILL_CHANGE_DN = 6.0  # sensor noise and MJPG leave about 2 grey levels between frames of a still view
 
 
 @dataclass(frozen=True)
@@ -67,7 +68,16 @@ def average_frames(frames: list[np.ndarray]) -> np.ndarray:
     shapes = {np.asarray(f).shape[:2] for f in frames}
     if len(shapes) != 1:
         raise CalibrationError(f"the frames to average differ in size ({sorted(shapes)}); use one camera mode")
-    return np.mean([to_gray_float(f) for f in frames], axis=0).astype(np.float32)
+    grays = [to_gray_float(f) for f in frames]
+    median = np.median(grays, axis=0)
+    for k, g in enumerate(grays):
+        change = float(np.mean(np.abs(g - median)))
+        if change > MAX_STILL_CHANGE_DN:
+            raise CalibrationError(
+                f"the view changed while the frames were captured (frame {k + 1} differs from the others by "
+                f"{change:.1f} grey levels on average): keep the rig, the cameras and people still, then capture "
+                "again")
+    return np.mean(grays, axis=0).astype(np.float32)
 
 
 def _board_grid(board: Board) -> np.ndarray:

@@ -55,10 +55,17 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path):
     assert wiz.rig is not None
     _shot(wiz, "wizard-1-rig")
     wiz.next()
-    qtbot.wait(1500)  # the rig comes into the virtual cameras' view
-    wiz.capture_page.capture()
-    qtbot.waitUntil(lambda: wiz.result is not None or "Not calibrated" in wiz.capture_page.status.text(),
-                    timeout=60000)
+    # the rig comes into the virtual cameras' view (its first rendering takes a moment), then still frames
+    qtbot.waitUntil(lambda: len(lab._rig_images) == 2, timeout=20000)
+    qtbot.wait(700)
+    for _attempt in range(2):  # a capture that caught the rig coming into view is refused: capture again
+        wiz.capture_page.capture()
+        qtbot.waitUntil(lambda: wiz.result is not None or "Not calibrated" in wiz.capture_page.status.text(),
+                        timeout=60000)
+        if wiz.result is not None:
+            break
+        assert "view changed" in wiz.capture_page.status.text(), wiz.capture_page.status.text()
+        qtbot.wait(500)
     assert wiz.result is not None, wiz.capture_page.status.text()
     _shot(wiz, "wizard-2-capture")
     wiz.next()
@@ -86,7 +93,9 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path):
     assert window.session.controller.state == State.DONE, window.message.text()
     truth = lab.truth
     est = analysis.summary()
-    diag = (f"k {est['k']:.1f}+-{est['k_se']:.1f} (true {truth.k}), b {est['b']:.1f} (true {truth.b:.1f}), frames "
+    diag = (f"k {est['k']:.1f}+-{est['k_se']:.1f} (true {truth.k}), b {est['b']:.1f} (true {truth.b:.1f}), h "
+            f"{est['h_m']:.4f}, k_s {est['k_s']:.1f} (true {truth.k_s:.1f}), LOO {window.calibration.loo['mean']:.2f}, "
+            f"frames "
             f"{est['frames']}, missing {est['frames_missing']}, sync {est['sync']}, recoil {est['t_recoil_s']}")
     assert abs(est["k"] / truth.k - 1) < 0.03, diag
     assert abs(est["b"] / truth.b - 1) < 0.15, diag

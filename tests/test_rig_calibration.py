@@ -94,6 +94,14 @@ def test_average_frames_rejects_mixed_sizes():
         boards.average_frames([])
 
 
+def test_frames_of_a_moving_view_are_refused(rig_views):
+    lab, views = rig_views
+    moved = [views[0][0], views[0][1], np.roll(views[0][2], 25, axis=1)]
+    with pytest.raises(CalibrationError, match="view changed"):
+        boards.average_frames(moved)
+    boards.average_frames(views[0])  # still frames pass
+
+
 def test_mirror_naming_is_not_a_camera():
     cam = paper_cameras()[0]
     X = np.array([[0, 0, 0], [100, 0, 0], [0, 100, 0], [0, 0, 100], [100, 100, 100], [50, 0, 200.0]])
