@@ -1,5 +1,7 @@
 """One contract for every CameraSource: the virtual lab camera, the video file reader, the OpenCV camera."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -113,3 +115,25 @@ def test_realtime_virtual_camera_paces_to_the_clock():
     with VirtualLabCamera(lab, 0, realtime=True) as cam:
         t = [cam.read().t_capture_s for _ in range(4)]
     assert np.median(np.diff(t)) == pytest.approx(1 / 30, abs=0.012)
+
+
+def test_a_recording_cut_off_by_power_loss_is_readable(tmp_path):
+    import subprocess
+    import sys
+    script = ("import os, sys\n"
+              "from core.lab import VirtualLab, VirtualLabCamera\n"
+              "from core.camera import VideoRecorder\n"
+              "with VirtualLabCamera(VirtualLab(seed=1), 0) as cam:\n"
+              "    rec = VideoRecorder(sys.argv[1])\n"
+              "    for i in range(40):\n"
+              "        rec.write(cam.read())\n"
+              "    os._exit(0)  # killed: nothing closed, no AVI index written\n")
+    path = tmp_path / "cut.avi"
+    subprocess.run([sys.executable, "-c", script, str(path)], check=True, cwd=Path(__file__).resolve().parent.parent)
+    idx, t = read_timestamps(timestamps_path(path))
+    assert len(t) == 40
+    with VideoFileCamera(path) as cam:
+        frames = []
+        while (f := cam.read()) is not None:
+            frames.append(f)
+    assert len(frames) >= 38 and frames[5].t_capture_s == pytest.approx(t[5])

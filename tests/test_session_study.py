@@ -125,3 +125,13 @@ def test_broken_database_is_a_clear_error(tmp_path):
     (np.float64(2.5), 2.5)])
 def test_spreadsheet_safe_cells(value, expected):
     assert safe_cell(value) == expected
+
+
+def test_report_to_an_unwritable_place_says_so(tmp_path):
+    with Study(tmp_path / "st") as st:
+        st.add_subject("S01", 70, 1.7)
+        blocker = tmp_path / "file"
+        blocker.write_text("x")
+        with pytest.raises(InputError, match="cannot write the report"):
+            write_subject_report(st, "S01", blocker / "r.csv")
+        assert not list(tmp_path.glob("*.part"))

@@ -1,0 +1,55 @@
+"""Recording under faults: a full disk stops writing cleanly and keeps what was written."""
+
+import errno
+
+import pytest
+
+from app.capture import RecordingSink
+from core.camera import VideoFileCamera
+from core.errors import InputError
+from core.lab import VirtualLab, VirtualLabCamera
+
+
+def test_disk_full_while_recording_keeps_the_frames_written(tmp_path, monkeypatch):
+    sink = RecordingSink(tmp_path / "cam0.avi", (640, 480), 30.0)
+    real_write = sink.recorder.write
+    calls = {"n": 0}
+
+    def write(frame):
+        calls["n"] += 1
+        if calls["n"] > 20:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real_write(frame)
+
+    monkeypatch.setattr(sink.recorder, "write", write)
+    with VirtualLabCamera(VirtualLab(seed=1), 0) as cam:
+        for _ in range(30):
+            sink.put(cam.read())
+    written = sink.close()
+    assert written == 20 and "No space left" in sink.error
+    with VideoFileCamera(tmp_path / "cam0.avi") as cam:
+        n = 0
+        while cam.read() is not None:
+            n += 1
+    assert n == 20
+
+
+def test_a_full_queue_drops_and_counts(tmp_path, monkeypatch):
+    import threading
+    gate = threading.Event()
+    sink = RecordingSink(tmp_path / "c.avi", (640, 480), 30.0, capacity=3)
+    real_write = sink.recorder.write
+    monkeypatch.setattr(sink.recorder, "write", lambda f: (gate.wait(), real_write(f)))
+    with VirtualLabCamera(VirtualLab(seed=1), 0) as cam:
+        for _ in range(10):
+            sink.put(cam.read())
+    gate.set()
+    written = sink.close()
+    assert sink.dropped >= 6 and written + sink.dropped == 10
+
+
+def test_unwritable_recording_folder_is_refused(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(InputError, match="cannot create the folder"):
+        RecordingSink(blocker / "cam0.avi", (640, 480), 30.0)
