@@ -307,8 +307,10 @@ class MainWindow(QMainWindow):
                 view.show_frame(frame, fix)
                 w = self.cameras[k].worker
                 dropped = self.sinks[k].dropped if len(self.sinks) > k else 0
+                info = w.source.info
+                notes = f" - {'; '.join(info.notes)}" if info is not None and info.notes and not info.simulated else ""
                 view.stats.setText(f"{w.fps:5.1f} fps, {self.processor.pairer.unpaired[k]} unpaired, "
-                                   f"{dropped} dropped while recording")
+                                   f"{dropped} dropped while recording{notes}")
         if self.live_t:
             t_end = self.live_t[-1]
             while self.live_t and self.live_t[0] < t_end - LIVE_WINDOW_S:

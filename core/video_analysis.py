@@ -29,6 +29,7 @@ from core.trial import TrialResult, analyse_markers
 
 MAX_RESIDUAL_PX = 3.0
 MAX_MISSING_FRACTION = 0.2
+MAX_DROPPED_FRACTION = 0.05
 END_ON_PX_PER_DEG = 2.5  # a 1 m COG marker 2.5 m away, swaying across the view, moves about 4 px per degree
 
 
@@ -191,6 +192,12 @@ def analyse_tracks(calibration: Calibration, tracks: list[MarkerTrack], *, mass_
             error = str(exc)
     t2 = time.perf_counter()
     notes = []
+    if pairing is not None:
+        for k, stream in enumerate(pairing.streams):
+            lost = stream.drops / max(stream.frames + stream.drops, 1)
+            if lost > MAX_DROPPED_FRACTION:
+                notes.append(f"camera {k} lost {stream.drops} frames ({100 * lost:.0f} %): check the USB bandwidth "
+                             "(one camera per USB controller) and the lighting (long exposures lower the frame rate)")
     if result is not None:
         vis = sway_visibility_px_per_deg(calibration.cameras, ankle, cog, result.sway.direction)
         result.extra["sway_visibility_px_per_deg"] = vis.tolist()

@@ -129,3 +129,14 @@ def test_markers_behind_the_body_are_not_drawn():
     with VirtualLabCamera(lab, 0) as cam:
         blobs = detect_markers(cam.read().image)
     assert len(blobs) == 1  # the ankle marker only; the front one is hidden by the trunk
+
+
+def test_a_camera_losing_many_frames_is_flagged(lab_calibration, tmp_path):
+    _, calib = lab_calibration
+    lab = VirtualLab(subject=SubjectSpec(duration_s=12.0), seed=8,
+                     timing=(CameraTiming(drop_probability=0.12), CameraTiming(phase_s=0.01)))
+    videos, _ = record_trial(lab, tmp_path)
+    analysis = analyse_videos(calib.calibration, videos, mass_kg=75.0)
+    warnings = analysis.summary()["warnings"]
+    assert any("camera 0 lost" in w for w in warnings)
+    assert not any("camera 1 lost" in w for w in warnings)
