@@ -440,6 +440,7 @@ class MainWindow(QMainWindow):
                                                settings=settings), "analysis")
         job.job.job_finished.connect(self._on_analysed)
         job.job.job_failed.connect(self._on_analysis_failed)
+        self.jobs = [j for j in self.jobs if j.thread.isRunning()]  # finished jobs need no keeping
         self.jobs.append(job)
         job.start()
 

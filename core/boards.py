@@ -159,6 +159,18 @@ class _Hypothesis:
     rms_px: float
 
 
+MAX_CAMERA_DISTANCE_MM = 50_000.0
+
+
+def camera_is_plausible(camera: dlt.DltCamera, X: np.ndarray) -> bool:
+    """A fitted camera that could be a webcam looking at these points: a real camera (see _camera_is_sane)
+    within 50 m of them. An affine (centre at infinity) fit can reach a small RMS on a small rig."""
+    if not _camera_is_sane(camera.matrix, X):
+        return False
+    centre = camera.decompose().center
+    return bool(np.all(np.isfinite(centre)) and np.linalg.norm(centre - X.mean(axis=0)) < MAX_CAMERA_DISTANCE_MM)
+
+
 def _camera_is_sane(P: np.ndarray, X: np.ndarray) -> bool:
     """A real camera: roughly square pixels, little skew, and (cheirality) every point in front of it. A
     mirror-image or degenerate naming of the boards can fit the linear DLT as well as the right one, but
@@ -367,6 +379,8 @@ def _measure(gray: np.ndarray, camera: dlt.DltCamera, rig: Rig, distortion: bool
             fit = dlt.fit_dlt(X, x, distortion=distortion and len(found) >= 3)
         except CalibrationError:  # e.g. every board found lies on one plane
             return {}, camera, rms
+        if not camera_is_plausible(fit.camera, X):
+            return {}, camera, rms  # a degenerate (e.g. affine) fit: this naming is not a view of the rig
         camera, rms = fit.camera, fit.rms_px
     return found, camera, rms
 

@@ -57,6 +57,9 @@ def calibrate_from_images(views: list, rig: Rig, *, distortion: bool = False, so
             det = boards.detect_rig(view, rig, distortion=distortion)
             fit = dlt.fit_dlt(det.points_3d, det.points_2d, distortion=distortion, ids=det.ids,
                               image_size=_image_size(view))
+            if not boards.camera_is_plausible(fit.camera, det.points_3d):
+                raise CalibrationError("the fit gives no real camera (its centre is not in front of the rig within "
+                                       "50 m); capture again with the whole rig in view")
         except AnkleCamError as exc:
             raise CalibrationError(f"camera {c}: {exc}") from exc
         detections.append(det)

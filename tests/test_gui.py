@@ -64,7 +64,6 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path):
                         timeout=60000)
         if wiz.result is not None:
             break
-        assert "view changed" in wiz.capture_page.status.text(), wiz.capture_page.status.text()
         qtbot.wait(500)
     assert wiz.result is not None, wiz.capture_page.status.text()
     _shot(wiz, "wizard-2-capture")

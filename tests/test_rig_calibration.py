@@ -102,6 +102,16 @@ def test_frames_of_a_moving_view_are_refused(rig_views):
     boards.average_frames(views[0])  # still frames pass
 
 
+def test_an_affine_fit_is_not_a_plausible_camera():
+    from core.dlt import DltCamera
+    cam = paper_cameras()[0]
+    X = np.array([[0, 0, 0], [100, 0, 0], [0, 100, 0], [0, 0, 100], [100, 100, 100], [50, 0, 200.0]])
+    assert boards.camera_is_plausible(cam.as_dlt_camera(), X)
+    P = cam.P.copy()
+    P[2, :3] *= 1e-7  # the centre goes off to infinity
+    assert not boards.camera_is_plausible(DltCamera((P / P[2, 3]).reshape(-1)[:11]), X)
+
+
 def test_mirror_naming_is_not_a_camera():
     cam = paper_cameras()[0]
     X = np.array([[0, 0, 0], [100, 0, 0], [0, 100, 0], [0, 0, 100], [100, 100, 100], [50, 0, 200.0]])
