@@ -17,26 +17,13 @@ os.environ.setdefault("QT_LOGGING_RULES", "qt.qpa.*=false")
 
 import numpy as np  # noqa: E402
 from PySide6.QtCore import QEventLoop, QTimer  # noqa: E402
-from PySide6.QtWidgets import QApplication  # noqa: E402
 
 
 def main(seconds: float = 20.0) -> None:
-    sys.setswitchinterval(float(os.environ.get("BENCH_SWITCH", "0.001")))  # as app.launcher sets it
-    app = QApplication.instance() or QApplication([])
-    from app import qt_messages
-    qt_messages.install()
-    from app.main_window import MainWindow
-    from core.calibration_io import Calibration
-    from core.lab import VirtualLab, VirtualLabCamera
-    from core.study import Study
+    from simulated_app import open_simulated_window
 
     with tempfile.TemporaryDirectory() as d:
-        study = Study(d)
-        lab = VirtualLab(seed=1)
-        study.add_calibration(Calibration(cameras=[c.as_dlt_camera() for c in lab.cameras]))
-        window = MainWindow([VirtualLabCamera(lab, k, realtime=True) for k in range(2)], study, lab=lab)
-        window.resize(1500, 950)
-        window.show()
+        window, study, lab = open_simulated_window(d)
         gui_times, stamps = [], [[], []]
         on_frame, refresh = window._on_frame, window._refresh
 

@@ -15,7 +15,6 @@ os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 
 import numpy as np  # noqa: E402
 from PySide6.QtCore import QEventLoop, QTimer  # noqa: E402
-from PySide6.QtWidgets import QApplication  # noqa: E402
 
 
 def rss_mb() -> float:
@@ -24,26 +23,11 @@ def rss_mb() -> float:
 
 
 def main(minutes: float = 10.0) -> None:
-    sys.setswitchinterval(0.001)
-    app = QApplication.instance() or QApplication([])
-    from app import qt_messages
-    qt_messages.install()
-    from app.main_window import MainWindow
-    from core.calibration_io import Calibration
-    from core.lab import VirtualLab, VirtualLabCamera
     from core.session import State
-    from core.study import Study
+    from simulated_app import open_simulated_window
 
     with tempfile.TemporaryDirectory() as d:
-        study = Study(d)
-        lab = VirtualLab(seed=1)
-        study.add_calibration(Calibration(cameras=[c.as_dlt_camera() for c in lab.cameras]))
-        study.add_subject("SOAK", 75.0, 1.75)
-        window = MainWindow([VirtualLabCamera(lab, k, realtime=True) for k in range(2)], study, lab=lab,
-                            auto_stop_s=15.0)
-        window.resize(1500, 950)
-        window.show()
-        window._refresh_subjects(select="SOAK")
+        window, study, lab = open_simulated_window(d, auto_stop_s=15.0, subject="SOAK")
         stamps = [[], []]
         for cam in window.cameras:
             cam.worker.frame_captured.connect(lambda f, fix: stamps[f.camera_id].append(f.t_capture_s))
