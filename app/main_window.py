@@ -142,18 +142,36 @@ class MainWindow(QMainWindow):
         self.jobs: list[JobThread] = []
         self._record_started = None
         self._build()
-        self.cameras = [CameraThread(src, k, self.processor.detect) for k, src in enumerate(sources)]
-        for cam in self.cameras:
-            cam.worker.frame_captured.connect(self._on_frame)
-            cam.worker.camera_failed.connect(self._on_camera_failed)
-        for cam in self.cameras:
-            cam.start()
+        self.cameras = []
+        self._start_cameras()
         self.timer = QTimer(self)
         self.timer.timeout.connect(self._refresh)
         self.timer.start(33)
         QShortcut(QKeySequence(Qt.Key_Space), self, activated=self.toggle_session)
         self._refresh_subjects()
         self._show_calibration()
+
+    def _start_cameras(self) -> None:
+        self.cameras = [CameraThread(src, k, self.processor.detect) for k, src in enumerate(self.sources)]
+        for cam in self.cameras:
+            cam.worker.frame_captured.connect(self._on_frame)
+            cam.worker.camera_failed.connect(self._on_camera_failed)
+        for cam in self.cameras:
+            cam.start()
+
+    def reconnect(self) -> None:
+        """Stop both capture threads and open the cameras again (after one was unplugged and plugged back)."""
+        if self.session.controller.state == State.RECORDING:
+            self.message.setText("stop the recording before reconnecting the cameras")
+            return
+        for cam in self.cameras:
+            cam.stop()
+        for tracker in self.processor.trackers:
+            tracker.reset()
+        self.newest = [None, None]
+        self._start_cameras()
+        self.reconnect_button.setVisible(False)
+        self.message.setText("cameras reconnected")
 
     # ---- layout ------------------------------------------------------------------------------------------
     def _build(self) -> None:
@@ -178,6 +196,11 @@ class MainWindow(QMainWindow):
         self.report_button = QPushButton("Export report...")
         self.report_button.clicked.connect(self.export_report)
         top.addWidget(self.report_button)
+        self.reconnect_button = QPushButton("Reconnect cameras")
+        self.reconnect_button.setStyleSheet("background: #c62828; color: white; font-weight: bold;")
+        self.reconnect_button.clicked.connect(self.reconnect)
+        self.reconnect_button.setVisible(False)
+        top.addWidget(self.reconnect_button)
         root.addLayout(top)
 
         grid = QGridLayout()
@@ -473,8 +496,9 @@ class MainWindow(QMainWindow):
                                        drops=[s.dropped for s in self.sinks], reason=message)
             c.interrupt(message)
         self.message.setText(f"camera {slot}: {message}. Every frame recorded so far was kept.")
+        self.reconnect_button.setVisible(True)
         self.notice("Camera stopped", f"Camera {slot} stopped:\n{message}\n\nThe frames recorded so far are kept. "
-                                      "Check the cable, then restart AnkleCam to reconnect.")
+                                      "Check the cable, then press Reconnect cameras.")
 
     def notice(self, title: str, text: str) -> None:
         """A non-modal message: the app keeps running (and recording the other camera's state) behind it."""

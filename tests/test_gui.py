@@ -150,6 +150,13 @@ def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, n
     trial = study.trials("S01")[0]
     assert trial["state"] == "interrupted" and trial["frames"] > 10
     assert (Path(trial["path"]) / "cam0.avi.timestamps.csv").read_text().count("\n") > 10
+    # plugged back in: reconnect, and frames flow again
+    assert window.reconnect_button.isVisibleTo(window)
+    window.reconnect()
+    qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=10000)
+    assert "reconnected" in window.message.text()
+    window.arm()
+    assert window.session.controller.state == State.ARMED
     window.shutdown()
     study.close()
 
