@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -84,13 +85,9 @@ def write_subject_report(study: Study, subject_id: str, path: str | Path) -> dic
             w = csv.writer(fh)
             for row in rows:
                 w.writerow([safe_cell(v) for v in row])
-        os_replace(tmp, path)
+        os.replace(tmp, path)
     except OSError as exc:
         raise InputError(f"cannot write the report {path}: {exc.strerror or exc}") from exc
     summary["out"] = str(path)
     return summary
 
-
-def os_replace(src: Path, dst: Path) -> None:
-    import os
-    os.replace(src, dst)

@@ -19,14 +19,14 @@ import sqlite3
 from dataclasses import dataclass
 from pathlib import Path
 
-from core.calibration_io import Calibration, calibration_to_json, load_calibration_json, save_calibration, utc_now
+from core.calibration_io import Calibration, load_calibration_json, save_calibration, utc_now
 from core.errors import InputError, SessionError
 from core.jsonutil import jsonable
+from core.trial import MASS_RANGE_KG
 
 DB_NAME = "study.sqlite"
 LOCK_NAME = "study.lock"
 SCHEMA_VERSION = 1
-MASS_RANGE_KG = (20.0, 250.0)
 HEIGHT_RANGE_M = (0.8, 2.3)
 SUBJECT_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\- ]{0,39}$")
 TRIAL_STATES = ("recording", "interrupted", "recorded", "analysed", "failed")
@@ -334,8 +334,3 @@ class Study:
     def results_history(self, trial_id: int) -> list[dict]:
         return [dict(r) for r in self.db.execute("SELECT * FROM results WHERE trial_id=? ORDER BY id", (trial_id,))]
 
-
-def calibration_summary(cal: Calibration) -> dict:
-    doc = calibration_to_json(cal)
-    return {"created_utc": cal.created_utc, "loo": cal.loo and {k: cal.loo[k] for k in ("mean", "sd", "max", "n")},
-            "cameras": len(doc["cameras"])}
