@@ -9,6 +9,11 @@ The propagation is exact for x (for fixed b, k_s the (theta, omega) flow is line
 exponential, with the flow's sensitivities to b and k_s from the exponential of the block-triangular
 system) and the transition matrix; the process-noise integral uses Simpson's rule on the exact transition
 (error O(dt^5)). `propagate_reference` does the same by solve_ivp, for tests and the benchmark.
+
+Speed: the propagation's scalar 2x2 blocks and a fused form of filterpy's Joseph update (H picks theta or
+theta and omega, so P H^T is a column slice) are compiled with numba, and a whole pass runs in one compiled
+loop. `run_pass(..., propagator=...)` with any other propagator takes the plain Python loop around filterpy's
+own `ExtendedKalmanFilter.update`; the tests hold the two to the same numbers.
 """
 
 from __future__ import annotations
@@ -17,8 +22,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
-from scipy.integrate import solve_ivp
+from numba import njit
 
 from core.errors import EstimationError
 
@@ -46,6 +50,7 @@ def paper_tuning(measure: str = "theta+omega") -> EkfTuning:
                      Q=0.1 * np.eye(3), R=0.001 * np.eye(m))
 
 
+@njit(cache=True)
 def _series(h: float, a: float, c: float, inv_i: float):
     """e^{M h} for the block-triangular system of (theta, omega) and its sensitivities to b and k_s.
 
@@ -79,24 +84,28 @@ def _series(h: float, a: float, c: float, inv_i: float):
     return (e00, e01, e10, e11), (gb00, gb01, gb10, gb11), (gk00, gk01, gk10, gk11)
 
 
+@njit(cache=True)
 def _mm(A, B):
     """2x2 product of row-major 4-tuples."""
     return (A[0] * B[0] + A[1] * B[2], A[0] * B[1] + A[1] * B[3],
             A[2] * B[0] + A[3] * B[2], A[2] * B[1] + A[3] * B[3])
 
 
+@njit(cache=True)
 def _mmt(A, B):
     """A B^T for row-major 2x2 4-tuples."""
     return (A[0] * B[0] + A[1] * B[1], A[0] * B[2] + A[1] * B[3],
             A[2] * B[0] + A[3] * B[1], A[2] * B[2] + A[3] * B[3])
 
 
+@njit(cache=True)
 def _sensitivity(Gb, Gk, th, om):
     """d x12(h) / d (b, k_s) for start state (th, om): a 2x2 block, columns b and k_s."""
     return (Gb[0] * th + Gb[1] * om, Gk[0] * th + Gk[1] * om,
             Gb[2] * th + Gb[3] * om, Gk[2] * th + Gk[3] * om)
 
 
+@njit(cache=True)
 def _congruence(A, g, Pxx, Pxp, Ppp):
     """Phi P Phi^T for Phi = [[A, g], [0, I]] on the blocks of a symmetric 4x4 P (2x2 row-major tuples)."""
     APxp = _mm(A, Pxp)
@@ -112,6 +121,7 @@ def _congruence(A, g, Pxx, Pxp, Ppp):
     return Pxx_new, Pxp_new
 
 
+@njit(cache=True)
 def _noise_xx(A, g, qs, qb, qk):
     """The theta-omega block of Phi Lq Phi^T with Lq = diag(0, qs, qb, qk)."""
     return (A[1] * A[1] * qs + g[0] * g[0] * qb + g[1] * g[1] * qk,
@@ -129,26 +139,15 @@ def noise_intensity(Q: np.ndarray, inertia: float) -> np.ndarray:
     return L @ Q @ L.T
 
 
-def propagate(x: np.ndarray, P: np.ndarray, dt: float, inertia: float, LQL: np.ndarray):
-    """Integrate x' = f(x, 0), P' = F P + P F^T + L Q L^T over dt (eq. 12). x: (4,), P: (4, 4).
-
-    LQL must be diagonal in [w_s, w_B, w_Ks] (the paper's Q is); the blocks are done in scalars for speed."""
-    if dt <= 0:
-        return x, P
-    b, k_s = float(x[2]), float(x[3])
-    inv_i = 1.0 / inertia
+@njit(cache=True)
+def _propagate_blocks(th, om, b, k_s, Pxx, Pxp, Ppp, dt, inv_i, qs, qb, qk):
+    """The exact propagation on scalars: theta, omega and the three 2x2 blocks of P (row-major tuples)."""
     a, c = k_s * inv_i, b * inv_i
     norm = abs(a) + abs(c) + 1.0
     n_sub = max(1, math.ceil(dt * norm / _MAX_NORM_STEP))
     tau = dt / n_sub
     E, Gb, Gk = _series(0.5 * tau, a, c, inv_i)
     E2 = _mm(E, E)
-    qs, qb, qk = float(LQL[1, 1]), float(LQL[2, 2]), float(LQL[3, 3])
-    p = P.tolist()
-    Pxx = (p[0][0], p[0][1], p[1][0], p[1][1])
-    Pxp = (p[0][2], p[0][3], p[1][2], p[1][3])
-    Ppp = (p[2][2], p[2][3], p[3][2], p[3][3])
-    th, om = float(x[0]), float(x[1])
     w = tau / 6.0
     for _ in range(n_sub):
         g1 = _sensitivity(Gb, Gk, th, om)
@@ -170,18 +169,132 @@ def propagate(x: np.ndarray, P: np.ndarray, dt: float, inertia: float, LQL: np.n
         Pxp = (Pxp[0] + w * (g[0] * qb + 4.0 * g2[0] * qb), Pxp[1] + w * (g[1] * qk + 4.0 * g2[1] * qk),
                Pxp[2] + w * (g[2] * qb + 4.0 * g2[2] * qb), Pxp[3] + w * (g[3] * qk + 4.0 * g2[3] * qk))
         Ppp = (Ppp[0] + tau * qb, Ppp[1], Ppp[2], Ppp[3] + tau * qk)
+    return th, om, Pxx, Pxp, Ppp
+
+
+@njit(cache=True)
+def _propagate_inplace(x, P, dt, inv_i, qs, qb, qk):
+    """x: (4,), P: (4, 4) symmetric, both overwritten with the propagated values."""
+    Pxx = (P[0, 0], P[0, 1], P[1, 0], P[1, 1])
+    Pxp = (P[0, 2], P[0, 3], P[1, 2], P[1, 3])
+    Ppp = (P[2, 2], P[2, 3], P[3, 2], P[3, 3])
+    th, om, Pxx, Pxp, Ppp = _propagate_blocks(x[0], x[1], x[2], x[3], Pxx, Pxp, Ppp, dt, inv_i, qs, qb, qk)
+    x[0] = th
+    x[1] = om
     sym01 = 0.5 * (Pxx[1] + Pxx[2])
     sym23 = 0.5 * (Ppp[1] + Ppp[2])
-    P_new = np.array([[Pxx[0], sym01, Pxp[0], Pxp[1]],
-                      [sym01, Pxx[3], Pxp[2], Pxp[3]],
-                      [Pxp[0], Pxp[2], Ppp[0], sym23],
-                      [Pxp[1], Pxp[3], sym23, Ppp[3]]])
-    return np.array([th, om, b, k_s]), P_new
+    P[0, 0] = Pxx[0]
+    P[0, 1] = sym01
+    P[1, 0] = sym01
+    P[1, 1] = Pxx[3]
+    P[0, 2] = P[2, 0] = Pxp[0]
+    P[0, 3] = P[3, 0] = Pxp[1]
+    P[1, 2] = P[2, 1] = Pxp[2]
+    P[1, 3] = P[3, 1] = Pxp[3]
+    P[2, 2] = Ppp[0]
+    P[2, 3] = sym23
+    P[3, 2] = sym23
+    P[3, 3] = Ppp[3]
+
+
+@njit(cache=True)
+def _joseph_update(x, P, z, seen, R):
+    """filterpy's ExtendedKalmanFilter.update for H = the rows of I4 where `seen` (theta, omega), in place:
+    S = H P H^T + R, K = P H^T S^-1, x += K (z - H x), P = (I - K H) P (I - K H)^T + K R K^T.
+    x: (4,), P: (4, 4), z: (m,), seen: (m,) bool, R: (m, m); m = 1 or 2."""
+    idx = np.empty(2, dtype=np.int64)
+    ms = 0
+    for j in range(z.shape[0]):
+        if seen[j]:
+            idx[ms] = j
+            ms += 1
+    if ms == 0:
+        return
+    K = np.zeros((4, 2))
+    if ms == 1:
+        i0 = idx[0]
+        s = P[i0, i0] + R[i0, i0]
+        for r in range(4):
+            K[r, 0] = P[r, i0] / s
+    else:
+        i0, i1 = idx[0], idx[1]
+        s00 = P[i0, i0] + R[i0, i0]
+        s01 = P[i0, i1] + R[i0, i1]
+        s10 = P[i1, i0] + R[i1, i0]
+        s11 = P[i1, i1] + R[i1, i1]
+        det = s00 * s11 - s01 * s10
+        si00, si01, si10, si11 = s11 / det, -s01 / det, -s10 / det, s00 / det
+        for r in range(4):
+            K[r, 0] = P[r, i0] * si00 + P[r, i1] * si10
+            K[r, 1] = P[r, i0] * si01 + P[r, i1] * si11
+    innov0 = z[idx[0]] - x[idx[0]]
+    innov1 = z[idx[1]] - x[idx[1]] if ms == 2 else 0.0
+    for r in range(4):
+        x[r] += K[r, 0] * innov0 + K[r, 1] * innov1
+    A = np.eye(4)  # I - K H
+    for r in range(4):
+        for j in range(ms):
+            A[r, idx[j]] -= K[r, j]
+    AP = np.zeros((4, 4))
+    for r in range(4):
+        for c in range(4):
+            acc = 0.0
+            for q in range(4):
+                acc += A[r, q] * P[q, c]
+            AP[r, c] = acc
+    for r in range(4):
+        for c in range(4):
+            acc = 0.0
+            for q in range(4):
+                acc += AP[r, q] * A[c, q]
+            for j in range(ms):
+                for l in range(ms):
+                    acc += K[r, j] * R[idx[j], idx[l]] * K[c, l]
+            P[r, c] = acc
+
+
+@njit(cache=True)
+def _pass_kernel(t_s, y, inv_i, x0, P0, qs, qb, qk, R):
+    """A whole pass: y (N, m) with NaN = missing. Returns states (N, 4), P_diag (N, 4), P_final (4, 4)."""
+    n, m = y.shape
+    x = x0.copy()
+    P = P0.copy()
+    states = np.empty((n, 4))
+    pdiag = np.empty((n, 4))
+    seen = np.empty(m, dtype=np.bool_)
+    t_prev = t_s[0]
+    for i in range(n):
+        dt = t_s[i] - t_prev
+        if dt > 0:
+            _propagate_inplace(x, P, dt, inv_i, qs, qb, qk)
+        t_prev = t_s[i]
+        for j in range(m):
+            seen[j] = np.isfinite(y[i, j])
+        _joseph_update(x, P, y[i], seen, R)
+        for r in range(4):
+            states[i, r] = x[r]
+            pdiag[i, r] = P[r, r]
+    return states, pdiag, P
+
+
+def propagate(x: np.ndarray, P: np.ndarray, dt: float, inertia: float, LQL: np.ndarray):
+    """Integrate x' = f(x, 0), P' = F P + P F^T + L Q L^T over dt (eq. 12). x: (4,), P: (4, 4).
+
+    LQL must be diagonal in [w_s, w_B, w_Ks] (the paper's Q is); the blocks are done in scalars for speed."""
+    if dt <= 0:
+        return x, P
+    x_new = np.array(x, dtype=float)
+    P_new = np.array(P, dtype=float)
+    _propagate_inplace(x_new, P_new, float(dt), 1.0 / inertia, float(LQL[1, 1]), float(LQL[2, 2]),
+                       float(LQL[3, 3]))
+    return x_new, P_new
 
 
 def propagate_reference(x: np.ndarray, P: np.ndarray, dt: float, inertia: float, LQL: np.ndarray,
                         rtol: float = 1e-10, atol: float = 1e-12):
     """The straightforward way: solve_ivp on the 4 + 16 states of eq. 12. For tests and benchmarks."""
+    from scipy.integrate import solve_ivp
+
     if dt <= 0:
         return x, P
 
@@ -231,17 +344,33 @@ _H_FULL = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
 
 
 def run_pass(t_s: np.ndarray, y: np.ndarray, inertia: float, x0: np.ndarray, P0: np.ndarray, Q: np.ndarray,
-             R: np.ndarray, propagator=propagate) -> EkfPass:
+             R: np.ndarray, propagator=None) -> EkfPass:
     """One pass of the hybrid EKF. t_s: (N,) s, strictly increasing; y: (N, m) measurements about theta_f
-    (m = 1: theta; m = 2: theta, omega), NaN = missing (propagated through, no update)."""
+    (m = 1: theta; m = 2: theta, omega), NaN = missing (propagated through, no update).
+
+    propagator=None runs the compiled pass; any other (e.g. propagate_reference) the Python loop around
+    filterpy's update."""
     y = np.asarray(y, dtype=float)
     if y.ndim == 1:
         y = y[:, None]
+    LQL = noise_intensity(Q, inertia)
+    R = np.asarray(R, dtype=float)
+    if propagator is None:
+        states, pdiag, P_final = _pass_kernel(np.asarray(t_s, dtype=float), np.ascontiguousarray(y),
+                                              1.0 / inertia, np.asarray(x0, dtype=float),
+                                              np.asarray(P0, dtype=float), float(LQL[1, 1]),
+                                              float(LQL[2, 2]), float(LQL[3, 3]), R)
+        return EkfPass(states=states, P_diag=pdiag, P_final=P_final)
+    return _run_pass_filterpy(t_s, y, inertia, x0, P0, LQL, R, propagator)
+
+
+def _run_pass_filterpy(t_s, y, inertia, x0, P0, LQL, R, propagator) -> EkfPass:
+    from filterpy.kalman import ExtendedKalmanFilter
+
     m = y.shape[1]
     ekf = ExtendedKalmanFilter(dim_x=4, dim_z=m)
     ekf.x = np.array(x0, dtype=float)
     ekf.P = np.array(P0, dtype=float)
-    LQL = noise_intensity(Q, inertia)
     n = len(t_s)
     states = np.empty((n, 4))
     pdiag = np.empty((n, 4))
@@ -282,7 +411,7 @@ class IteratedEkf:
 
 
 def iterate(t_s, y, inertia: float, tuning: EkfTuning, *, tol: float = 0.01, max_passes: int = 100,
-            propagator=propagate, keep_passes: bool = False) -> IteratedEkf:
+            propagator=None, keep_passes: bool = False) -> IteratedEkf:
     """Re-run the filter on the same record, each pass starting from the last pass's b and k_s, until both
     change by less than `tol` (or max_passes). Only the final pass's states are kept unless keep_passes."""
     t_s = np.asarray(t_s, dtype=float)
@@ -307,3 +436,10 @@ def iterate(t_s, y, inertia: float, tuning: EkfTuning, *, tol: float = 0.01, max
             converged = True
             break
     return IteratedEkf(passes=passes, history=np.array(history), converged=converged)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's on-disk cache) the kernels now rather than on the first real trial."""
+    tuning = paper_tuning()
+    run_pass(np.arange(6.0), np.zeros((6, 2)), 60.0, tuning.x0, tuning.P0, tuning.Q, tuning.R)
+    propagate(tuning.x0, tuning.P0, 0.1, 60.0, noise_intensity(tuning.Q, 60.0))

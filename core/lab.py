@@ -160,13 +160,40 @@ class VirtualLab:
         self.midline_mm = -MIDLINE_FROM_ANKLE_MARKER_MM if to_cams @ lateral > 0 else MIDLINE_FROM_ANKLE_MARKER_MM
         self.trial_origin_s = 0.0  # scene time at which the subject's timeline starts
         self._wall_origin = None
+        self._listeners: list = []
         self.set_scene(scene)
+
+    # a lab crosses to a rendering process (core.lab_process) without its lock, caches or listeners
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        for key in ("_lock", "_backgrounds", "_rig_images", "_listeners"):
+            state.pop(key, None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
+        self._backgrounds, self._rig_images, self._listeners = {}, {}, []
+
+    def add_listener(self, listener) -> None:
+        """listener(method_name, *args) is called after set_scene and start_trial, so that copies of the lab
+        in rendering processes follow the experimenter."""
+        self._listeners.append(listener)
+
+    def remove_listener(self, listener) -> None:
+        if listener in self._listeners:
+            self._listeners.remove(listener)
+
+    def _notify(self, name: str, *args) -> None:
+        for listener in list(self._listeners):
+            listener(name, *args)
 
     # ---- scene ------------------------------------------------------------------------------------------
     def set_scene(self, scene: str) -> None:
         if scene not in ("rig", "subject"):
             raise InputError(f"unknown virtual lab scene {scene!r}; use 'rig' or 'subject'")
         self.scene = scene
+        self._notify("set_scene", scene)
 
     def wall_origin(self) -> float:
         """The monotonic time of scene time 0, shared by the realtime cameras (one clock for the scene)."""
@@ -181,6 +208,7 @@ class VirtualLab:
     def start_trial(self, scene_time_s: float) -> None:
         """The virtual experimenter starts a new hold-and-release at scene_time_s (quiet stance first)."""
         self.trial_origin_s = float(scene_time_s)
+        self._notify("start_trial", self.trial_origin_s)
 
     @property
     def truth(self) -> HoldReleaseTruth:
@@ -269,24 +297,39 @@ class VirtualLab:
             draw_capsule(image, camera, a, b, r, colour)
 
 
-class VirtualLabCamera(_SourceBase):
+class LabCameraBase(_SourceBase):
+    """What the in-process and the process-rendered virtual cameras share: which camera of which lab, and
+    the injectable failure (fail_after_frames: a CameraError instead of frame number fail_after_frames)."""
+
+    def __init__(self, lab: VirtualLab, index: int, camera_id: int | None, fail_after_frames: int | None):
+        if not 0 <= index < len(lab.cameras):
+            raise CameraError(f"the virtual lab has {len(lab.cameras)} cameras; there is no camera {index}")
+        self.lab = lab
+        self.index = index
+        self.camera_id = index if camera_id is None else camera_id
+        self.fail_after_frames = fail_after_frames
+        self.timing = lab.timing[index]
+        self.info = None
+        self._delivered = 0
+
+    def _check_failure(self) -> None:
+        self._require_open()
+        if self.fail_after_frames is not None and self._delivered >= self.fail_after_frames:
+            raise CameraError(f"camera {self.camera_id} ({self.info.name}) stopped delivering frames: check its "
+                              "cable, then reconnect")
+
+
+class VirtualLabCamera(LabCameraBase):
     """A CameraSource on the virtual lab: camera `index` of `lab`, delivering frames until duration_s of
     scene time (None = forever). realtime paces frames to the wall clock (the GUI); otherwise frames come
     as fast as they render, stamped with the simulated clock (tests, demo)."""
 
     def __init__(self, lab: VirtualLab, index: int, camera_id: int | None = None, *, realtime: bool = False,
                  duration_s: float | None = None, seed: int | None = None, fail_after_frames: int | None = None):
-        if not 0 <= index < len(lab.cameras):
-            raise CameraError(f"the virtual lab has {len(lab.cameras)} cameras; there is no camera {index}")
-        self.lab = lab
-        self.index = index
-        self.camera_id = index if camera_id is None else camera_id
+        super().__init__(lab, index, camera_id, fail_after_frames)
         self.realtime = realtime
         self.duration_s = duration_s
-        self.fail_after_frames = fail_after_frames
-        self.timing = lab.timing[index]
         self._seed = lab.seed * 1000 + 17 * index + 1 if seed is None else seed
-        self.info = None
 
     def open(self) -> CameraInfo:
         self._rng = np.random.default_rng(self._seed)
@@ -309,10 +352,7 @@ class VirtualLabCamera(_SourceBase):
         return self.timing.phase_s + self._exposure / self.timing.fps
 
     def read(self) -> Frame | None:
-        self._require_open()
-        if self.fail_after_frames is not None and self._delivered >= self.fail_after_frames:
-            raise CameraError(f"camera {self.camera_id} ({self.info.name}) stopped delivering frames: check its "
-                              "cable, then reconnect")
+        self._check_failure()
         timing = self.timing
         while True:
             t_exp = timing.phase_s + self._exposure / timing.fps

@@ -12,8 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import solve_ivp
-
 from core.errors import InputError
 
 G_M_S2 = 9.81
@@ -87,6 +85,8 @@ def simulate_nonlinear(t_s, theta0: float, omega0: float, *, b: float, k: float,
     def rhs(t, x):
         u = torque(t) if torque is not None else 0.0
         return [x[1], (mgh * np.sin(x[0]) - k * (x[0] - theta_ref) - b * x[1] + u) / inertia]
+
+    from scipy.integrate import solve_ivp
 
     t_s = np.asarray(t_s, dtype=float)
     sol = solve_ivp(rhs, (t_s[0], t_s[-1]), [theta0, omega0], t_eval=t_s, method="DOP853", rtol=1e-10,
@@ -207,6 +207,8 @@ def simulate_hold_release(t_s, *, mass_kg: float, h_m: float, k: float, b: float
 
     # integrate in pieces so the release discontinuity is hit exactly
     t_s = np.asarray(t_s, dtype=float)
+    from scipy.integrate import solve_ivp
+
     states = np.empty((t_s.size, 2))
     x0 = [lean_rad, 0.0]
     edges = [t_s[0], t_release_s, t_s[-1] + 1e-9]

@@ -9,6 +9,7 @@ from core.camera import (CameraSource, OpenCvCamera, VideoFileCamera, VideoRecor
                          timestamps_path)
 from core.errors import CameraError, InputError
 from core.lab import CameraTiming, VirtualLab, VirtualLabCamera
+from core.lab_process import ProcessLabCamera
 
 N_FRAMES = 12
 
@@ -26,12 +27,14 @@ def recorded_video(tmp_path_factory):
 def _sources(kind, video):
     if kind == "virtual":
         return VirtualLabCamera(VirtualLab(seed=7), 0, duration_s=(N_FRAMES - 0.5) / 30.0)
+    if kind == "virtual-process":
+        return ProcessLabCamera(VirtualLab(seed=7), 0, max_frames=N_FRAMES)
     if kind == "video":
         return VideoFileCamera(video, 0)
     return OpenCvCamera(str(video), 0)  # the UVC class, fed a file: no webcam on this machine
 
 
-@pytest.mark.parametrize("kind", ["virtual", "video", "opencv"])
+@pytest.mark.parametrize("kind", ["virtual", "virtual-process", "video", "opencv"])
 def test_contract(kind, recorded_video):
     source = _sources(kind, recorded_video)
     assert isinstance(source, CameraSource)
@@ -137,3 +140,41 @@ def test_a_recording_cut_off_by_power_loss_is_readable(tmp_path):
         while (f := cam.read()) is not None:
             frames.append(f)
     assert len(frames) >= 38 and frames[5].t_capture_s == pytest.approx(t[5])
+
+
+def test_process_camera_follows_the_lab_and_counts_what_a_slow_reader_loses():
+    import time
+
+    lab = VirtualLab(seed=3)
+    rig_view = lab._rig_image(0).astype(float)
+    with ProcessLabCamera(lab, 0) as cam:
+        first = cam.read()
+        assert np.abs(first.image.astype(float) - rig_view).mean() > 10  # the subject scene
+        lab.set_scene("rig")  # forwarded to the rendering process; frames already buffered come first
+        diffs = [np.abs(cam.read().image.astype(float) - rig_view).mean() for _ in range(8)]
+        assert diffs[-1] < 6  # sensor noise and JPEG only
+        lost_before = cam.frames_lost
+        before = cam.read()
+        time.sleep(0.5)  # a reader stalled for 15 frame periods: the driver keeps only the newest few
+        after = cam.read()
+        assert cam.frames_lost - lost_before >= 8
+        assert after.index == before.index + 1
+        assert after.t_capture_s - before.t_capture_s > 0.3
+        process = cam._process
+    assert not process.is_alive()
+
+
+def test_process_camera_whose_renderer_dies_is_a_camera_error():
+    lab = VirtualLab(seed=3)
+    cam = ProcessLabCamera(lab, 1)
+    cam.open()
+    try:
+        cam.read()
+        cam._process.kill()
+        cam._process.join(5)
+        with pytest.raises(CameraError, match="virtual camera 1.*reconnect"):
+            for _ in range(20):  # the frames already in the pipe come first
+                cam.read()
+    finally:
+        cam.close()
+    assert cam.info is None

@@ -92,3 +92,24 @@ def test_rejects_bad_times():
         ekf.iterate(np.array([0, 1, 1, 2, 3, 4.0]), np.zeros((6, 2)), 100.0, tun)
     with pytest.raises(EstimationError, match="at least 5"):
         ekf.iterate(np.array([0, 1.0]), np.zeros((2, 2)), 100.0, tun)
+
+
+@pytest.mark.parametrize("measure", ["theta", "theta+omega"])
+def test_compiled_pass_equals_filterpy_loop(measure):
+    """The compiled pass (fused Joseph update) gives filterpy's numbers, gaps and half-missing rows included."""
+    rng = np.random.default_rng(11)
+    t = np.cumsum(rng.uniform(0.02, 0.06, 400))
+    th, om = free_response(t - t[0], 0.1, 0.0, 146.7, 215.2, 100.0)
+    y = np.column_stack([th, om]) + rng.normal(0, 0.002, (t.size, 2))
+    y[100:130] = np.nan
+    y[200, 1] = np.nan
+    y[201, 0] = np.nan
+    if measure == "theta":
+        y = y[:, :1]
+    tun = ekf.paper_tuning(measure)
+    Q = np.diag([5.0, 0.1, 0.2])
+    fast = ekf.run_pass(t, y, 100.0, tun.x0, tun.P0, Q, tun.R)
+    slow = ekf.run_pass(t, y, 100.0, tun.x0, tun.P0, Q, tun.R, propagator=ekf.propagate)
+    np.testing.assert_allclose(fast.states, slow.states, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(fast.P_diag, slow.P_diag, rtol=1e-9, atol=1e-14)
+    np.testing.assert_allclose(fast.P_final, slow.P_final, rtol=1e-9, atol=1e-14)

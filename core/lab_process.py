@@ -1,0 +1,185 @@
+"""A virtual lab camera rendered in its own process, as a webcam's frames come from its own hardware.
+
+Rendering a frame of the virtual lab costs milliseconds of Python and numpy. Done on the capture thread, that
+work would compete for the app's interpreter lock and count as the app's own processing; a real webcam costs
+the app only a copy. So `ProcessLabCamera` runs a realtime `VirtualLabCamera` in a child process that writes
+each frame into a ring of shared-memory slots when the frame is due and then sends (slot sequence, stamp)
+over a pipe. The reader copies the slot out. Like a UVC driver it holds BUFFERED_FRAMES frames: a reader that
+falls further behind loses the oldest, and counts them (`frames_lost`). A slot overwritten while being read
+(the reader was preempted for a whole ring) is lost too, never delivered torn.
+
+The child's lab follows the parent's: set_scene and start_trial on the parent lab are forwarded.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+from collections import deque
+from multiprocessing import shared_memory
+
+import numpy as np
+
+from core.camera import CameraInfo, Frame
+from core.errors import CameraError
+from core.lab import BUFFERED_FRAMES, LabCameraBase, VirtualLab, VirtualLabCamera
+
+RING_SLOTS = 16
+START_TIMEOUT_S = 60.0  # the child imports numpy and OpenCV and renders the lab's background first
+FRAME_TIMEOUT_S = 5.0
+
+
+def _serve(lab: VirtualLab, index: int, seed, max_frames, shm_name: str, frame_conn, command_conn) -> None:
+    """The child: render camera `index` in real time into the ring until told to stop or orphaned."""
+    shm = shared_memory.SharedMemory(name=shm_name)
+    header = images = None
+    try:
+        camera = VirtualLabCamera(lab, index, realtime=True, seed=seed)
+        info = camera.open()
+        w, h = info.width, info.height
+        header = np.ndarray((RING_SLOTS,), dtype=np.int64, buffer=shm.buf)
+        images = np.ndarray((RING_SLOTS, h, w, 3), dtype=np.uint8, buffer=shm.buf, offset=8 * RING_SLOTS)
+        frame_conn.send(("ready", info))
+        parent = os.getppid()
+        seq = 0
+        while True:
+            while command_conn.poll():
+                name, args = command_conn.recv()
+                if name == "stop":
+                    return
+                getattr(lab, name)(*args)
+            if os.getppid() != parent:
+                return  # the app died: do not render for nobody
+            if max_frames is not None and seq >= max_frames:
+                frame_conn.send(("end",))
+                return
+            frame = camera.read()
+            slot = seq % RING_SLOTS
+            header[slot] = -1  # being written
+            images[slot] = frame.image
+            header[slot] = seq
+            frame_conn.send(("frame", seq, frame.t_capture_s))
+            seq += 1
+    except (BrokenPipeError, EOFError, ConnectionResetError):
+        return  # the parent went away
+    finally:
+        del header, images  # views into the segment must go before it can close
+        shm.close()
+
+
+class ProcessLabCamera(LabCameraBase):
+    """A CameraSource: camera `index` of `lab`, rendered in real time by a child process (see module doc).
+
+    max_frames: end of stream (read() gives None) after that many frames; None = forever.
+    frames_lost: frames the reader was too slow to take before the driver's buffer overflowed."""
+
+    def __init__(self, lab: VirtualLab, index: int, camera_id: int | None = None, *, seed: int | None = None,
+                 max_frames: int | None = None, fail_after_frames: int | None = None):
+        super().__init__(lab, index, camera_id, fail_after_frames)
+        self.seed = seed
+        self.max_frames = max_frames
+        self.frames_lost = 0
+        self._process = None
+        self._shm = None
+
+    def open(self) -> CameraInfo:
+        if self.info is not None:
+            return self.info
+        w, h = self.lab.cameras[self.index].image_size
+        self._shm = shared_memory.SharedMemory(create=True, size=8 * RING_SLOTS + RING_SLOTS * h * w * 3)
+        self._header = np.ndarray((RING_SLOTS,), dtype=np.int64, buffer=self._shm.buf)
+        self._header[:] = -1
+        self._images = np.ndarray((RING_SLOTS, h, w, 3), dtype=np.uint8, buffer=self._shm.buf, offset=8 * RING_SLOTS)
+        ctx = mp.get_context("spawn")  # never fork a process that runs Qt threads
+        self._frames, child_frames = ctx.Pipe(duplex=False)
+        child_commands, self._commands = ctx.Pipe(duplex=False)
+        self.lab.wall_origin()  # fix the shared scene clock before the lab is copied
+        self._process = ctx.Process(target=_serve, name=f"virtual-camera-{self.index}", daemon=True,
+                                    args=(self.lab, self.index, self.seed, self.max_frames, self._shm.name, child_frames,
+                                          child_commands))
+        self._process.start()
+        child_frames.close()
+        child_commands.close()
+        self.lab.add_listener(self._forward)
+        try:
+            message = self._receive(START_TIMEOUT_S, "start")
+        except CameraError:
+            self.close()
+            raise
+        self.info = message[1]
+        self._pending: deque = deque()
+        self._ended = False
+        self._delivered = 0
+        self.frames_lost = 0
+        return self.info
+
+    def _forward(self, name: str, *args) -> None:
+        try:
+            self._commands.send((name, args))
+        except (BrokenPipeError, OSError):
+            pass  # the renderer is gone; the next read says so
+
+    def _receive(self, timeout_s: float, what: str):
+        if not self._frames.poll(timeout_s):
+            alive = self._process is not None and self._process.is_alive()
+            raise CameraError(f"virtual camera {self.camera_id} delivered no {what} frame within {timeout_s:.0f} s"
+                              + ("" if alive else " (its rendering process ended)") + "; reconnect the cameras")
+        try:
+            return self._frames.recv()
+        except (EOFError, OSError) as exc:
+            raise CameraError(f"virtual camera {self.camera_id}: its rendering process ended; reconnect the "
+                              "cameras") from exc
+
+    def read(self) -> Frame | None:
+        self._check_failure()
+        while True:
+            if not self._pending and not self._ended:
+                self._take(self._receive(FRAME_TIMEOUT_S, "new"))
+            while not self._ended and self._frames.poll(0):
+                self._take(self._frames.recv())
+            while len(self._pending) > BUFFERED_FRAMES:  # the driver's buffers overflowed: oldest lost
+                self._pending.popleft()
+                self.frames_lost += 1
+            if not self._pending:
+                return None  # end of stream
+            _, seq, t_capture = self._pending.popleft()
+            slot = seq % RING_SLOTS
+            image = self._images[slot].copy()
+            if self._header[slot] == seq:
+                break
+            self.frames_lost += 1  # overwritten while we copied it: lost, never torn
+        frame = Frame(self.camera_id, self._delivered, t_capture, image)
+        self._delivered += 1
+        return frame
+
+    def _take(self, message) -> None:
+        if message[0] == "end":
+            self._ended = True
+        else:
+            self._pending.append(message)
+
+    def close(self) -> None:
+        self.lab.remove_listener(self._forward)
+        if self._process is not None:
+            self._forward("stop")
+            deadline = time.monotonic() + 5.0
+            while self._process.is_alive() and time.monotonic() < deadline:
+                try:  # keep the frame pipe flowing, so that a child blocked on it sees the stop
+                    if self._frames.poll(0.05):
+                        self._frames.recv()
+                except (EOFError, OSError):
+                    break
+            self._process.join(timeout=2.0)
+            if self._process.is_alive():
+                self._process.terminate()
+                self._process.join(timeout=5.0)
+            self._process = None
+            self._frames.close()
+            self._commands.close()
+        if self._shm is not None:
+            self._header = self._images = None
+            self._shm.close()
+            self._shm.unlink()
+            self._shm = None
+        self.info = None
