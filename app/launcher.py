@@ -45,7 +45,8 @@ def run_gui(args) -> int:
     from app import qt_messages
     from app.main_window import MainWindow
     from core.camera import OpenCvCamera
-    from core.lab import VirtualLab, VirtualLabCamera
+    from core.lab import VirtualLab
+    from core.lab_process import ProcessLabCamera
     from core.study import Study
 
     # two capture threads share the interpreter with the GUI: a short GIL switch interval keeps it responsive
@@ -56,7 +57,7 @@ def run_gui(args) -> int:
     lab = None
     if args.simulate:
         lab = VirtualLab()
-        sources = [VirtualLabCamera(lab, k, realtime=True) for k in range(2)]
+        sources = [ProcessLabCamera(lab, k) for k in range(2)]  # rendered as a webcam's hardware would
     else:
         indices = args.camera
         if not indices:
@@ -82,12 +83,23 @@ def run_gui(args) -> int:
         try:
             window.resize(1500, 950)
             window.show()
+            settle_garbage_collector()
             code = app.exec()
         finally:
             window.shutdown()  # idempotent: threads stopped and waited for whatever happened
     finally:
         study.close()
     return int(code)
+
+
+def settle_garbage_collector() -> None:
+    """Move everything alive after start-up (Qt wrappers, numpy, scipy, OpenCV: ~150k objects) out of the
+    collector's reach: a full collection then walks only what came later, a few ms instead of 30-45 ms with
+    every thread stopped."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
 
 
 def cmd_cameras(args) -> int:

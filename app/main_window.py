@@ -11,12 +11,12 @@ import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import QObject, QRectF, Qt, QTimer, Signal
 from PySide6.QtGui import QKeySequence, QShortcut
-from PySide6.QtWidgets import (QCheckBox, QComboBox, QDialog, QDialogButtonBox, QDoubleSpinBox, QFileDialog,
+from PySide6.QtWidgets import (QCheckBox, QSizePolicy, QComboBox, QDialog, QDialogButtonBox, QDoubleSpinBox, QFileDialog,
                                QFormLayout, QGridLayout, QGroupBox, QHBoxLayout, QLabel, QLineEdit, QMainWindow,
                                QMessageBox, QProgressBar, QPushButton, QVBoxLayout, QWidget)
 
 from app.capture import CameraThread, RecordingSink
-from app.workers import JobThread
+from app.workers import AnalysisProcess, JobThread
 from core.errors import AnkleCamError, SessionError
 from core.live import LiveProcessor
 from core.markers import DetectorSettings, tune_from_click
@@ -59,7 +59,7 @@ class CameraView(QWidget):
         self.markers = pg.ScatterPlotItem(size=16, pen=pg.mkPen("m", width=2), brush=None, symbol="o")
         self.view.addItem(self.markers)
         self.title = QLabel(f"<b>{title}</b>")
-        self.stats = QLabel("waiting for frames")
+        self.stats = steady_label("waiting for frames")
         lay = QVBoxLayout(self)
         lay.setContentsMargins(0, 0, 0, 0)
         lay.addWidget(self.title)
@@ -83,6 +83,20 @@ class CameraView(QWidget):
         self.image.setRect(QRectF(-0.5, -0.5, w, h))
         pts = fix.positions[np.all(np.isfinite(fix.positions), axis=1)]
         self.markers.setData(pos=pts)
+
+
+def steady_label(text: str) -> QLabel:
+    """A label for text that changes many times a second: its width never asks the layout for room, so a new
+    text repaints the label alone instead of laying out the whole window again."""
+    label = QLabel(text)
+    label.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
+    label.setMinimumWidth(120)
+    return label
+
+
+def set_text(label: QLabel, text: str) -> None:
+    if label.text() != text:
+        label.setText(text)
 
 
 class SubjectDialog(QDialog):
@@ -140,6 +154,8 @@ class MainWindow(QMainWindow):
         self.trial = None
         self.analysis = None
         self.jobs: list[JobThread] = []
+        self.analysis_process = AnalysisProcess()
+        self.analysis_process.start()
         self._record_started = None
         self._build()
         self.cameras = []
@@ -220,9 +236,9 @@ class MainWindow(QMainWindow):
         self.quality_light = QLabel()
         self.quality_light.setFixedSize(18, 18)
         row.addWidget(self.quality_light)
-        self.live_label = QLabel("no markers yet")
+        self.live_label = steady_label("no markers yet")
         row.addWidget(self.live_label, 1)
-        self.sync_label = QLabel("")
+        self.sync_label = steady_label("")
         row.addWidget(self.sync_label)
         live_lay.addLayout(row)
         grid.addWidget(live_box, 0, 2)
@@ -332,8 +348,8 @@ class MainWindow(QMainWindow):
                 dropped = self.sinks[k].dropped if len(self.sinks) > k else 0
                 info = w.source.info
                 notes = f" - {'; '.join(info.notes)}" if info is not None and info.notes and not info.simulated else ""
-                view.stats.setText(f"{w.fps:5.1f} fps, {self.processor.pairer.unpaired[k]} unpaired, "
-                                   f"{dropped} dropped while recording{notes}")
+                set_text(view.stats, f"{w.fps:5.1f} fps, {self.processor.pairer.unpaired[k]} unpaired, "
+                                     f"{dropped} dropped while recording{notes}")
         if self.live_t:
             t_end = self.live_t[-1]
             while self.live_t and self.live_t[0] < t_end - LIVE_WINDOW_S:
@@ -344,14 +360,16 @@ class MainWindow(QMainWindow):
         point = getattr(self, "_last_point", None)
         if point is not None:
             colour = {"good": "#2e7d32", "poor": "#f9a825", "lost": "#c62828"}[point.quality]
-            self.quality_light.setStyleSheet(f"background: {colour}; border-radius: 9px;")
+            if self.quality_light.property("colour") != colour:  # a new style sheet re-polishes the widget
+                self.quality_light.setProperty("colour", colour)
+                self.quality_light.setStyleSheet(f"background: {colour}; border-radius: 9px;")
             if np.isfinite(point.theta_rad):
-                self.live_label.setText(f"theta {np.degrees(point.theta_rad):+.2f} deg, h {point.h_m:.3f} m, "
-                                        f"residual {point.residual_px:.2f} px")
+                set_text(self.live_label, f"theta {np.degrees(point.theta_rad):+.2f} deg, h {point.h_m:.3f} m, "
+                                          f"residual {point.residual_px:.2f} px")
             else:
-                self.live_label.setText("markers not seen in both cameras" if point.quality == "lost" else
-                                        "no calibration: run the calibration wizard")
-            self.sync_label.setText(f"sync skew {1000 * point.skew_s:+.1f} ms")
+                set_text(self.live_label, "markers not seen in both cameras" if point.quality == "lost" else
+                         "no calibration: run the calibration wizard")
+            set_text(self.sync_label, f"sync skew {1000 * point.skew_s:+.1f} ms")
         if self.session.controller.state == State.RECORDING:
             self._maybe_auto_stop()
 
@@ -459,8 +477,9 @@ class MainWindow(QMainWindow):
         mass = self.study.subject(trial["subject_id"]).mass_kg
         cal, settings = self.calibration, self.processor.settings
         self.progress.setRange(0, 0)
-        job = JobThread(lambda: analyse_videos(cal, videos, mass_kg=mass, out_dir=folder / "result",
-                                               settings=settings), "analysis")
+        job = JobThread(lambda: self.analysis_process.call(analyse_videos, cal, videos, mass_kg=mass,
+                                                           out_dir=folder / "result", settings=settings),
+                        "analysis")
         job.job.job_finished.connect(self._on_analysed)
         job.job.job_failed.connect(self._on_analysis_failed)
         self.jobs = [j for j in self.jobs if j.thread.isRunning()]  # finished jobs need no keeping
@@ -628,6 +647,7 @@ class MainWindow(QMainWindow):
             cam.stop()
         for job in self.jobs:
             job.wait()
+        self.analysis_process.shutdown()
 
     def closeEvent(self, event) -> None:
         self.shutdown()

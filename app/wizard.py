@@ -119,7 +119,9 @@ class CapturePage(QWizardPage):
         views = [[img for _, img in frames[:FRAMES_TO_AVERAGE]] for frames in self._frames]
         rig = self.wiz.rig
         self.status.setText("finding the boards and fitting (a few seconds)...")
-        self.job = JobThread(lambda: calibrate_from_images(views, rig, source="calibration wizard"), "calibration")
+        analysis_process = self.wiz.main.analysis_process
+        self.job = JobThread(lambda: analysis_process.call(calibrate_from_images, views, rig,
+                                                           source="calibration wizard"), "calibration")
         self.job.job.job_finished.connect(self._fitted)
         self.job.job.job_failed.connect(self._failed)
         self.wiz.main.jobs.append(self.job)

@@ -1,12 +1,23 @@
 """Background jobs for the GUI (analysis of a trial, calibration fit): a worker object on a QThread, with
-past-tense signals. The science is in core; these only carry it off the GUI thread."""
+past-tense signals. The science is in core; these only carry it off the GUI thread.
+
+Heavy jobs go one step further, to `AnalysisProcess`: one worker process at a lower CPU priority. A trial's
+analysis is seconds of Python; on the GUI's process it would hold the interpreter lock against the capture
+threads, and at normal priority it would take the CPU from them on a 2-core machine. The QThread then only
+waits for the process's answer.
+"""
 
 from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 
 from PySide6.QtCore import QObject, Qt, QThread, Signal, Slot
 
 from app.capture import LIVE_THREADS
-from core.errors import AnkleCamError
+from core.errors import AnalysisError, AnkleCamError
 
 
 class Job(QObject):
@@ -49,3 +60,51 @@ class JobThread:
 
     def wait(self, timeout_ms: int = 60000) -> bool:
         return self.thread.wait(timeout_ms)
+
+
+ANALYSIS_NICENESS = 10
+
+
+def _lower_priority_and_warm_up() -> None:
+    if hasattr(os, "nice"):
+        os.nice(ANALYSIS_NICENESS)
+    import core.rig_calibration  # noqa: F401  (imports paid once, at start-up, not by the first trial)
+    import core.video_analysis  # noqa: F401
+    from core.ekf import warm_up
+
+    warm_up()
+
+
+def _ready() -> bool:
+    return True
+
+
+class AnalysisProcess:
+    """One worker process for heavy jobs, started (and warmed up) ahead of the first one.
+
+    call(fn, *args, **kwargs) blocks until fn's result comes back (call it from a JobThread); fn and its
+    arguments must pickle. A worker that dies is replaced on the next call, and the call that lost it fails
+    with an AnalysisError that says the recorded files are kept."""
+
+    def __init__(self):
+        self._pool: ProcessPoolExecutor | None = None
+
+    def start(self) -> None:
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"),
+                                             initializer=_lower_priority_and_warm_up)
+            self._pool.submit(_ready)  # start the worker now
+
+    def call(self, fn, *args, **kwargs):
+        self.start()
+        try:
+            return self._pool.submit(fn, *args, **kwargs).result()
+        except BrokenProcessPool as exc:
+            self._pool = None
+            raise AnalysisError("the analysis process stopped unexpectedly; the recorded videos are kept, "
+                                "re-analyse the trial (anklecam reanalyze --study DIR)") from exc
+
+    def shutdown(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None

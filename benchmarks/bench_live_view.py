@@ -20,7 +20,7 @@ from PySide6.QtCore import QEventLoop, QTimer  # noqa: E402
 
 
 def main(seconds: float = 20.0) -> None:
-    from simulated_app import open_simulated_window
+    from simulated_app import EventLoopWatch, open_simulated_window
 
     with tempfile.TemporaryDirectory() as d:
         window, study, lab = open_simulated_window(d)
@@ -43,35 +43,27 @@ def main(seconds: float = 20.0) -> None:
             cam.worker.frame_captured.connect(timed_frame)
         window.timer.timeout.disconnect()
         window.timer.timeout.connect(timed_refresh)
-        # the event loop's longest gap: a timer that should fire every 10 ms
-        gaps, last = [], [time.perf_counter()]
-
-        def beat():
-            now = time.perf_counter()
-            gaps.append(now - last[0])
-            last[0] = now
-        heart = QTimer()
-        heart.timeout.connect(beat)
-        heart.start(10)
+        watch = EventLoopWatch()
         loop = QEventLoop()
         QTimer.singleShot(int(1000 * seconds), loop.quit)
         loop.exec()
-        heart.stop()
+        watch.stop()
+        reader_lost = [cam.worker.source.frames_lost for cam in window.cameras]
         window.shutdown()
         study.close()
     for k in range(2):
         t = np.array(stamps[k][30:])  # after the first second
         dt = np.diff(t)
-        lost = int(np.sum(np.maximum(np.round(dt * 30.0) - 1, 0)))
-        print(f"camera {k}: {len(t) / (t[-1] - t[0]):.1f} fps delivered, {lost} frames lost of "
-              f"{len(t) + lost} ({100 * lost / (len(t) + lost):.1f} %)")
+        gaps = int(np.sum(np.maximum(np.round(dt * 30.0) - 1, 0)))
+        print(f"camera {k}: {len(t) / (t[-1] - t[0]):.1f} fps delivered; {reader_lost[k]} frames lost to processing "
+              f"(the reader fell behind), {gaps} missing in the stamps after the first second "
+              f"({100 * gaps / (len(t) + gaps):.1f} %)")
     g = np.array(gui_times) * 1000
-    steady = gaps[200:]  # after the first 2 s (window shown, backgrounds rendered)
-    if os.environ.get("BENCH_VERBOSE"):
-        order = np.argsort(steady)[::-1][:8]
-        print("longest gaps (ms at beat):", [(round(1000 * steady[i]), int(i)) for i in order])
     print(f"GUI thread: median {np.median(g):.2f} ms per handler call, 99th percentile {np.percentile(g, 99):.1f} ms; "
-          f"event loop longest block {1000 * (max(steady) - 0.010):.0f} ms after start-up (target under 50 ms)")
+          f"event loop longest block {watch.longest_block_ms():.0f} ms after start-up (target under 50 ms)")
+    print("longest blocks (ms, at s):", watch.longest_blocks())
+    if watch.stalls:
+        print("where the GUI thread was during blocks over 40 ms:\n" + watch.stall_report())
 
 
 if __name__ == "__main__":

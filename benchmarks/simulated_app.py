@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import os
 import sys
+import time
+from pathlib import Path
+
+import numpy as np
 
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 
@@ -17,7 +21,8 @@ def open_simulated_window(study_dir: str, *, auto_stop_s: float | None = None, s
     from app import qt_messages
     from app.main_window import MainWindow
     from core.calibration_io import Calibration
-    from core.lab import VirtualLab, VirtualLabCamera
+    from core.lab import VirtualLab
+    from core.lab_process import ProcessLabCamera
     from core.study import Study
 
     qt_messages.install()
@@ -26,10 +31,84 @@ def open_simulated_window(study_dir: str, *, auto_stop_s: float | None = None, s
     study.add_calibration(Calibration(cameras=[c.as_dlt_camera() for c in lab.cameras]))
     if subject:
         study.add_subject(subject, 75.0, 1.75)
-    window = MainWindow([VirtualLabCamera(lab, k, realtime=True) for k in range(2)], study, lab=lab,
+    window = MainWindow([ProcessLabCamera(lab, k) for k in range(2)], study, lab=lab,
                         auto_stop_s=auto_stop_s)
     window.resize(1500, 950)
     window.show()
+    from app.launcher import settle_garbage_collector
+
+    settle_garbage_collector()  # as app.launcher does
     if subject:
         window._refresh_subjects(select=subject)
     return window, study, lab
+
+
+class EventLoopWatch:
+    """How long the GUI event loop goes without running a 10 ms timer, and where the GUI thread was when it
+    was late: a watchdog thread samples the GUI thread's stack once per block of more than `report_ms`.
+
+    gaps_s: the timer's intervals; stalls: [['file:line function', innermost first]] per block."""
+
+    def __init__(self, report_ms: float = 40.0, on_beat=None):
+        import threading
+        import traceback
+
+        from PySide6.QtCore import QTimer
+
+        self.gaps_s: list[float] = []
+        self.stalls: list[list[str]] = []
+        self._last = time.perf_counter()
+        self._on_beat = on_beat
+        self._stop = threading.Event()
+        self._main = threading.main_thread().ident
+        self._report_s = report_ms / 1000.0
+        self._traceback = traceback
+        self.timer = QTimer()
+        self.timer.timeout.connect(self._beat)
+        self.timer.start(10)
+        self._thread = threading.Thread(target=self._watch, daemon=True)
+        self._thread.start()
+
+    def _beat(self) -> None:
+        now = time.perf_counter()
+        self.gaps_s.append(now - self._last)
+        self._last = now
+        if self._on_beat:
+            self._on_beat()
+
+    def _watch(self) -> None:
+        seen_for = None
+        while not self._stop.wait(0.005):
+            last = self._last
+            if time.perf_counter() - last > self._report_s and seen_for != last:
+                seen_for = last
+                frame = sys._current_frames().get(self._main)
+                where = [f"{Path(f.filename).name}:{f.lineno} {f.name}"
+                         for f in reversed(self._traceback.extract_stack(frame)[-8:])] if frame else []
+                self.stalls.append(where)
+
+    def stop(self) -> None:
+        self.timer.stop()
+        self._stop.set()
+        self._thread.join()
+
+    def longest_blocks(self, n: int = 8, skip_s: float = 2.0) -> list[tuple[float, float]]:
+        """The n longest blocks as (ms, seconds since the watch started)."""
+        gaps = np.array(self.gaps_s)
+        t = np.cumsum(gaps)
+        order = np.argsort(gaps)[::-1]
+        return [(round(1000 * (gaps[i] - 0.010)), round(float(t[i]), 1)) for i in order if t[i] > skip_s][:n]
+
+    def longest_block_ms(self, skip_s: float = 2.0) -> float:
+        steady = np.array(self.gaps_s[int(skip_s / 0.010):])
+        return float(1000 * (steady.max() - 0.010)) if steady.size else float("nan")
+
+    def percentile_block_ms(self, q: float, skip_s: float = 2.0) -> float:
+        steady = np.array(self.gaps_s[int(skip_s / 0.010):])
+        return float(1000 * (np.percentile(steady, q) - 0.010)) if steady.size else float("nan")
+
+    def stall_report(self, top: int = 6) -> str:
+        from collections import Counter
+
+        counts = Counter(" < ".join(where[:4]) for where in self.stalls)
+        return "\n".join(f"  {n} x {where}" for where, n in counts.most_common(top))

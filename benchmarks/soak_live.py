@@ -17,55 +17,59 @@ import numpy as np  # noqa: E402
 from PySide6.QtCore import QEventLoop, QTimer  # noqa: E402
 
 
-def rss_mb() -> float:
-    with open("/proc/self/statm") as fh:
+def rss_mb(pid="self") -> float:
+    with open(f"/proc/{pid}/statm") as fh:
         return int(fh.read().split()[1]) * resource.getpagesize() / 2 ** 20
+
+
+def children_rss_mb() -> float:
+    """The app's own child processes (the two virtual cameras, the analysis worker)."""
+    import multiprocessing
+
+    return sum(rss_mb(p.pid) for p in multiprocessing.active_children())
 
 
 def main(minutes: float = 10.0) -> None:
     from core.session import State
-    from simulated_app import open_simulated_window
+    from simulated_app import EventLoopWatch, open_simulated_window
 
     with tempfile.TemporaryDirectory() as d:
         window, study, lab = open_simulated_window(d, auto_stop_s=15.0, subject="SOAK")
         stamps = [[], []]
         for cam in window.cameras:
             cam.worker.frame_captured.connect(lambda f, fix: stamps[f.camera_id].append(f.t_capture_s))
-        gaps, last = [], [time.perf_counter()]
-
-        def beat():
-            now = time.perf_counter()
-            gaps.append(now - last[0])
-            last[0] = now
+        def keep_recording():
             if window.session.controller.state in (State.IDLE, State.DONE, State.FAILED):
                 window.arm()
                 window.start_recording()
-        heart = QTimer()
-        heart.timeout.connect(beat)
-        heart.start(10)
         loop = QEventLoop()
-        QTimer.singleShot(3000, loop.quit)
+        QTimer.singleShot(5000, loop.quit)  # start-up: the camera and analysis processes come up
         loop.exec()
-        rss0 = rss_mb()
+        rss0, kids0 = rss_mb(), children_rss_mb()
+        watch = EventLoopWatch(on_beat=keep_recording)
         loop = QEventLoop()
         QTimer.singleShot(int(60000 * minutes), loop.quit)
         loop.exec()
-        rss1 = rss_mb()
-        heart.stop()
+        rss1, kids1 = rss_mb(), children_rss_mb()
+        watch.stop()
+        reader_lost = [cam.worker.source.frames_lost for cam in window.cameras]
         trials = study.trials("SOAK")
         rec_drops = sum(sum(t["drops"]) for t in trials)
         window.shutdown()
         study.close()
     for k in range(2):
-        t = np.array(stamps[k][90:])
-        lost = int(np.sum(np.maximum(np.round(np.diff(t) * 30.0) - 1, 0)))
-        print(f"camera {k}: {len(t)} frames, {lost} lost to processing ({100 * lost / (len(t) + lost):.2f} %)")
-    steady = np.array(gaps[300:])
+        t = np.array(stamps[k][150:])
+        gaps = int(np.sum(np.maximum(np.round(np.diff(t) * 30.0) - 1, 0)))
+        print(f"camera {k}: {len(t)} frames; {reader_lost[k]} lost to processing (the reader fell behind the "
+              f"driver's buffer); {gaps} missing in the timestamps ({100 * gaps / (len(t) + gaps):.2f} %)")
     print(f"{len(trials)} trials recorded and analysed ({sum(t['state'] == 'analysed' for t in trials)} with an "
           f"estimate); {rec_drops} frames dropped by the recording queues")
-    print(f"memory: {rss0:.0f} MB after start-up, {rss1:.0f} MB at the end (growth {rss1 - rss0:+.0f} MB; target < 50)")
-    print(f"event loop: longest block {1000 * (steady.max() - 0.010):.0f} ms, 99.9th percentile "
-          f"{1000 * (np.percentile(steady, 99.9) - 0.010):.0f} ms (target: never over 50 ms)")
+    print(f"memory: {rss0:.0f} MB after start-up, {rss1:.0f} MB at the end (growth {rss1 - rss0:+.0f} MB; target < 50); "
+          f"child processes {kids0:.0f} -> {kids1:.0f} MB")
+    print(f"event loop: longest block {watch.longest_block_ms(0):.0f} ms, 99.9th percentile "
+          f"{watch.percentile_block_ms(99.9, 0):.0f} ms, 99th {watch.percentile_block_ms(99, 0):.0f} ms "
+          f"(target: never over 50 ms)")
+    print("longest blocks (ms, at s):", watch.longest_blocks(8, skip_s=0))
 
 
 if __name__ == "__main__":

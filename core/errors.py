@@ -23,3 +23,7 @@ class EstimationError(AnkleCamError):
 
 class SessionError(AnkleCamError):
     """An illegal session transition or a study-database problem."""
+
+
+class AnalysisError(AnkleCamError):
+    """A background analysis could not run to the end (its process died); the recorded data are kept."""

@@ -12,7 +12,8 @@ import pytest
 pytest.importorskip("PySide6")
 
 from app.main_window import MainWindow, SubjectDialog  # noqa: E402
-from core.lab import VirtualLab, VirtualLabCamera  # noqa: E402
+from core.lab import VirtualLab  # noqa: E402
+from core.lab_process import ProcessLabCamera  # noqa: E402
 from core.session import State  # noqa: E402
 from core.study import Study  # noqa: E402
 
@@ -30,7 +31,7 @@ def _shot(widget, name):
 def app_window(qtbot, tmp_path, no_thread_left):
     study = Study(tmp_path / "study with spaces")
     lab = VirtualLab(seed=5)
-    window = MainWindow([VirtualLabCamera(lab, k, realtime=True) for k in range(2)], study, lab=lab,
+    window = MainWindow([ProcessLabCamera(lab, k) for k in range(2)], study, lab=lab,
                         auto_stop_s=13.0)
     qtbot.addWidget(window)
     window.resize(1500, 950)
@@ -54,10 +55,12 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path):
     qtbot.waitUntil(lambda: wiz.isVisible(), timeout=3000)
     assert wiz.rig is not None
     _shot(wiz, "wizard-1-rig")
+    rig_views = [lab._rig_image(k).astype(np.float32) for k in range(2)]  # what the cameras will show
     wiz.next()
-    # the rig comes into the virtual cameras' view (its first rendering takes a moment), then still frames
-    qtbot.waitUntil(lambda: len(lab._rig_images) == 2, timeout=20000)
-    qtbot.wait(700)
+    # the rig comes into the virtual cameras' view (rendered in their processes, first one takes a moment)
+    qtbot.waitUntil(lambda: all(np.abs(n[0].image - rig_views[k]).mean() < 8 for k, n in enumerate(window.newest)),
+                    timeout=30000)
+    qtbot.wait(300)
     for _attempt in range(2):  # a capture that caught the rig coming into view is refused: capture again
         wiz.capture_page.capture()
         qtbot.waitUntil(lambda: wiz.result is not None or "Not calibrated" in wiz.capture_page.status.text(),
@@ -133,7 +136,7 @@ def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, n
     from core.rig_calibration import calibrate_from_images  # noqa: F401  (calibration from the session fixture)
     study = Study(tmp_path / "s")
     lab = VirtualLab(seed=6)
-    cams = [VirtualLabCamera(lab, 0, realtime=True, fail_after_frames=120), VirtualLabCamera(lab, 1, realtime=True)]
+    cams = [ProcessLabCamera(lab, 0, fail_after_frames=120), ProcessLabCamera(lab, 1)]
     from core.calibration_io import Calibration
     study.add_calibration(Calibration(cameras=[c.as_dlt_camera() for c in lab.cameras],
                                       loo={"mean": 0.5, "sd": 0.1, "max": 1.0, "n": 10}))
