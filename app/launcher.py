@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from core.cli import main as core_main
-from core.errors import CameraError, InputError
+from core.errors import AnkleCamError, CameraError, InputError
 
 XCB_LIBS = ("xcb-cursor", "xcb-icccm", "xkbcommon-x11", "xcb-keysyms", "xcb-image", "xcb-render-util",
             "xcb-xinerama", "xcb-randr", "xcb-shape")
@@ -44,40 +44,23 @@ def run_gui(args) -> int:
 
     from app import qt_messages
     from app.main_window import MainWindow
-    from core.camera import OpenCvCamera
-    from core.lab import VirtualLab
-    from core.lab_process import ProcessLabCamera
     from core.study import Study
 
     # two capture threads share the interpreter with the GUI: a short GIL switch interval keeps it responsive
     sys.setswitchinterval(0.001)
     app = QApplication.instance() or QApplication(sys.argv[:1])
     qt_messages.install()
-    study = Study(args.study)
-    lab = None
-    if args.simulate:
-        lab = VirtualLab()
-        sources = [ProcessLabCamera(lab, k) for k in range(2)]  # rendered as a webcam's hardware would
-    else:
-        indices = args.camera
-        if not indices:
-            from app.camera_picker import CameraPicker, remember_cameras
-            picker = CameraPicker()
-            if picker.exec() != picker.Accepted or None in picker.chosen():
-                study.close()
-                raise CameraError("no cameras chosen; connect two webcams, or run with --simulate")
-            indices = picker.chosen()
-            remember_cameras(indices)
-        if len(indices) != 2:
-            raise InputError("give --camera twice (two webcams), e.g. --camera 0 --camera 2")
-        sources = [OpenCvCamera(i, k) for k, i in enumerate(indices)]
-        for src in sources:  # a camera missing at start: say so now, not a black view
-            try:
-                src.open()
-            except CameraError:
-                study.close()
-                raise
-            src.close()
+    try:
+        study = Study(args.study)
+    except AnkleCamError as exc:
+        show_startup_error(f"The study {args.study} cannot be opened", exc)
+        raise
+    try:
+        sources, lab = _open_sources(args)
+    except AnkleCamError as exc:
+        study.close()
+        show_startup_error("The cameras cannot be used", exc)
+        raise
     try:
         window = MainWindow(sources, study, lab=lab)
         try:
@@ -90,6 +73,41 @@ def run_gui(args) -> int:
     finally:
         study.close()
     return int(code)
+
+
+def _open_sources(args):
+    """(sources, lab): the two virtual lab cameras (--simulate) or the chosen webcams, checked to open."""
+    from core.camera import OpenCvCamera
+    from core.lab import VirtualLab
+    from core.lab_process import ProcessLabCamera
+
+    if args.simulate:
+        lab = VirtualLab()
+        return [ProcessLabCamera(lab, k) for k in range(2)], lab  # rendered as a webcam's hardware would
+    indices = args.camera
+    if not indices:
+        from app.camera_picker import CameraPicker, remember_cameras
+        picker = CameraPicker()
+        if picker.exec() != picker.Accepted or None in picker.chosen():
+            raise CameraError("no cameras chosen; connect two webcams, or run with --simulate")
+        indices = picker.chosen()
+        remember_cameras(indices)
+    if len(indices) != 2:
+        raise InputError("give --camera twice (two webcams), e.g. --camera 0 --camera 2")
+    sources = [OpenCvCamera(i, k) for k, i in enumerate(indices)]
+    for src in sources:  # a camera missing at start: say so now, not a black view
+        src.open()
+        src.close()
+    return sources, None
+
+
+def show_startup_error(title: str, exc: Exception) -> None:
+    """A dialog for a start-up failure: someone who started the app from a menu never sees the terminal."""
+    from PySide6.QtWidgets import QMessageBox
+
+    box = QMessageBox(QMessageBox.Critical, "AnkleCam", f"{title}.\n\n{exc}", QMessageBox.Ok)
+    box.setObjectName("startupError")
+    box.exec()
 
 
 def settle_garbage_collector() -> None:

@@ -20,7 +20,7 @@ from PySide6.QtCore import QEventLoop, QTimer  # noqa: E402
 
 
 def main(seconds: float = 20.0) -> None:
-    from simulated_app import EventLoopWatch, open_simulated_window
+    from simulated_app import EventLoopWatch, idle_event_loop_baseline, open_simulated_window
 
     with tempfile.TemporaryDirectory() as d:
         window, study, lab = open_simulated_window(d)
@@ -62,6 +62,8 @@ def main(seconds: float = 20.0) -> None:
     print(f"GUI thread: median {np.median(g):.2f} ms per handler call, 99th percentile {np.percentile(g, 99):.1f} ms; "
           f"event loop longest block {watch.longest_block_ms():.0f} ms after start-up (target under 50 ms)")
     print("longest blocks (ms, at s):", watch.longest_blocks())
+    print(watch.block_report())
+    print("the same measure on an idle Qt event loop, right after:", idle_event_loop_baseline())
     if watch.stalls:
         print("where the GUI thread was during blocks over 40 ms:\n" + watch.stall_report())
 

@@ -63,16 +63,33 @@ class EventLoopWatch:
         self._main = threading.main_thread().ident
         self._report_s = report_ms / 1000.0
         self._traceback = traceback
+        self.blocks: list[tuple[float, float, float]] = []
+        self._schedstat_path = f"/proc/self/task/{threading.get_native_id()}/schedstat"
+        self._ran, self._queued = self._schedstat()
         self.timer = QTimer()
         self.timer.timeout.connect(self._beat)
         self.timer.start(10)
         self._thread = threading.Thread(target=self._watch, daemon=True)
         self._thread.start()
 
+    def _schedstat(self):
+        try:
+            with open(self._schedstat_path) as fh:
+                ran, queued, _ = fh.read().split()
+            return int(ran) / 1e6, int(queued) / 1e6
+        except (OSError, ValueError):
+            return 0.0, 0.0
+
     def _beat(self) -> None:
         now = time.perf_counter()
-        self.gaps_s.append(now - self._last)
+        gap = now - self._last
+        self.gaps_s.append(gap)
         self._last = now
+        ran, queued = self._schedstat()
+        if gap > self._report_s:
+            # Linux: how the GUI thread spent the block - on a CPU, waiting for one, or asleep (the GIL)
+            self.blocks.append((1000 * gap, ran - self._ran, queued - self._queued))
+        self._ran, self._queued = ran, queued
         if self._on_beat:
             self._on_beat()
 
@@ -107,8 +124,39 @@ class EventLoopWatch:
         steady = np.array(self.gaps_s[int(skip_s / 0.010):])
         return float(1000 * (np.percentile(steady, q) - 0.010)) if steady.size else float("nan")
 
+    def block_report(self) -> str:
+        """Over the blocks longer than report_ms: the GUI thread's share running, waiting for a CPU, asleep."""
+        if not self.blocks:
+            return "no blocks"
+        b = np.array(self.blocks)
+        total = b[:, 0].sum()
+        ran, queued = b[:, 1].sum(), b[:, 2].sum()
+        return (f"{len(b)} blocks over {self._report_s * 1000:.0f} ms: the GUI thread ran {100 * ran / total:.0f} %, "
+                f"waited for a CPU {100 * queued / total:.0f} %, slept {100 * (total - ran - queued) / total:.0f} % "
+                f"(asleep = waiting for the interpreter lock or the timer); its own CPU time in any one block: "
+                f"max {b[:, 1].max():.0f} ms")
+
+    def max_ran_ms(self) -> float:
+        return float(max((b[1] for b in self.blocks), default=0.0))
+
     def stall_report(self, top: int = 6) -> str:
         from collections import Counter
 
         counts = Counter(" < ".join(where[:4]) for where in self.stalls)
         return "\n".join(f"  {n} x {where}" for where, n in counts.most_common(top))
+
+
+def idle_event_loop_baseline(seconds: float = 15.0) -> str:
+    """The same watch on a bare Qt event loop in a fresh process, nothing else running: what this machine's
+    scheduler alone does to a 10 ms timer (on a busy or virtual machine, far from nothing)."""
+    import subprocess
+
+    code = ("import os, sys; os.environ.setdefault('QT_QPA_PLATFORM', 'offscreen'); "
+            f"sys.path.insert(0, {str(Path(__file__).parent)!r}); "
+            "from PySide6.QtCore import QEventLoop, QTimer; from PySide6.QtWidgets import QApplication; "
+            "app = QApplication([]); from simulated_app import EventLoopWatch; w = EventLoopWatch(); "
+            f"loop = QEventLoop(); QTimer.singleShot({int(seconds * 1000)}, loop.quit); loop.exec(); w.stop(); "
+            "print(f'longest block {w.longest_block_ms(1):.0f} ms, 99.9th percentile "
+            "{w.percentile_block_ms(99.9, 1):.0f} ms; ' + w.block_report())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=seconds + 60)
+    return out.stdout.strip() or out.stderr.strip()[-300:]

@@ -22,16 +22,16 @@ def rss_mb(pid="self") -> float:
         return int(fh.read().split()[1]) * resource.getpagesize() / 2 ** 20
 
 
-def children_rss_mb() -> float:
-    """The app's own child processes (the two virtual cameras, the analysis worker)."""
+def children_rss_mb() -> dict:
+    """The app's own child processes (the two virtual cameras, the analysis worker): {name: MB}."""
     import multiprocessing
 
-    return sum(rss_mb(p.pid) for p in multiprocessing.active_children())
+    return {p.name: rss_mb(p.pid) for p in multiprocessing.active_children()}
 
 
 def main(minutes: float = 10.0) -> None:
     from core.session import State
-    from simulated_app import EventLoopWatch, open_simulated_window
+    from simulated_app import EventLoopWatch, idle_event_loop_baseline, open_simulated_window
 
     with tempfile.TemporaryDirectory() as d:
         window, study, lab = open_simulated_window(d, auto_stop_s=15.0, subject="SOAK")
@@ -64,12 +64,17 @@ def main(minutes: float = 10.0) -> None:
               f"driver's buffer); {gaps} missing in the timestamps ({100 * gaps / (len(t) + gaps):.2f} %)")
     print(f"{len(trials)} trials recorded and analysed ({sum(t['state'] == 'analysed' for t in trials)} with an "
           f"estimate); {rec_drops} frames dropped by the recording queues")
-    print(f"memory: {rss0:.0f} MB after start-up, {rss1:.0f} MB at the end (growth {rss1 - rss0:+.0f} MB; target < 50); "
-          f"child processes {kids0:.0f} -> {kids1:.0f} MB")
+    print(f"memory: {rss0:.0f} MB after start-up, {rss1:.0f} MB at the end (growth {rss1 - rss0:+.0f} MB; target < 50)")
+    for name in kids1:
+        print(f"  child {name}: {kids0.get(name, float('nan')):.0f} -> {kids1[name]:.0f} MB")
     print(f"event loop: longest block {watch.longest_block_ms(0):.0f} ms, 99.9th percentile "
           f"{watch.percentile_block_ms(99.9, 0):.0f} ms, 99th {watch.percentile_block_ms(99, 0):.0f} ms "
           f"(target: never over 50 ms)")
     print("longest blocks (ms, at s):", watch.longest_blocks(8, skip_s=0))
+    print(watch.block_report())
+    print("the same measure on an idle Qt event loop, right after:", idle_event_loop_baseline())
+    if watch.stalls:
+        print("where the GUI thread was during blocks over 40 ms:\n" + watch.stall_report(10))
 
 
 if __name__ == "__main__":

@@ -28,10 +28,15 @@ from core.lab import BUFFERED_FRAMES, LabCameraBase, VirtualLab, VirtualLabCamer
 RING_SLOTS = 16
 START_TIMEOUT_S = 60.0  # the child imports numpy and OpenCV and renders the lab's background first
 FRAME_TIMEOUT_S = 5.0
+# A webcam's frames cost the host no CPU; the simulated camera standing in for one must not take the CPU from
+# the app it feeds, so its process yields to the app's threads (it still has most of a core to itself).
+RENDER_NICENESS = 5
 
 
 def _serve(lab: VirtualLab, index: int, seed, max_frames, shm_name: str, frame_conn, command_conn) -> None:
     """The child: render camera `index` in real time into the ring until told to stop or orphaned."""
+    if hasattr(os, "nice"):
+        os.nice(RENDER_NICENESS)
     shm = shared_memory.SharedMemory(name=shm_name)
     header = images = None
     try:

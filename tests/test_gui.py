@@ -185,3 +185,23 @@ def test_missing_xcb_libraries_are_named(monkeypatch, capsys):
     code = launcher.main(["gui", "--simulate"])
     err = capsys.readouterr().err
     assert code == 2 and "apt-get install" in err and "libxcb-cursor0" in err
+
+
+def test_a_study_that_cannot_be_opened_is_a_dialog_and_one_line(tmp_path, monkeypatch, capsys, no_thread_left):
+    import app.launcher as launcher
+    from PySide6.QtWidgets import QMessageBox
+    shown = []
+    monkeypatch.setattr(QMessageBox, "exec", lambda box: shown.append(box.text()) or 0)
+    first = Study(tmp_path / "busy study")  # another instance has it open
+    try:
+        code = launcher.main(["gui", "--simulate", "--study", str(tmp_path / "busy study")])
+    finally:
+        first.close()
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "busy study" in err
+    assert len(shown) == 1 and "cannot be opened" in shown[0] and "busy study" in shown[0]
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "study.sqlite").write_bytes(b"not a database at all" * 50)
+    code = launcher.main(["gui", "--simulate", "--study", str(broken)])
+    assert code == 2 and len(shown) == 2 and "broken" in shown[1]
