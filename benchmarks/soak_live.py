@@ -46,19 +46,21 @@ def main(minutes: float = 10.0) -> None:
         QTimer.singleShot(5000, loop.quit)  # start-up: the camera and analysis processes come up
         loop.exec()
         rss0, kids0 = rss_mb(), children_rss_mb()
+        lost0 = [cam.worker.source.frames_lost for cam in window.cameras]
+        n0 = [len(s) for s in stamps]
         watch = EventLoopWatch(on_beat=keep_recording)
         loop = QEventLoop()
         QTimer.singleShot(int(60000 * minutes), loop.quit)
         loop.exec()
         rss1, kids1 = rss_mb(), children_rss_mb()
         watch.stop()
-        reader_lost = [cam.worker.source.frames_lost for cam in window.cameras]
+        reader_lost = [cam.worker.source.frames_lost - lost0[k] for k, cam in enumerate(window.cameras)]
         trials = study.trials("SOAK")
         rec_drops = sum(sum(t["drops"]) for t in trials)
         window.shutdown()
         study.close()
     for k in range(2):
-        t = np.array(stamps[k][150:])
+        t = np.array(stamps[k][n0[k]:])  # the soak proper, after start-up
         gaps = int(np.sum(np.maximum(np.round(np.diff(t) * 30.0) - 1, 0)))
         print(f"camera {k}: {len(t)} frames; {reader_lost[k]} lost to processing (the reader fell behind the "
               f"driver's buffer); {gaps} missing in the timestamps ({100 * gaps / (len(t) + gaps):.2f} %)")

@@ -13,7 +13,7 @@ method="best" (default): the same hybrid EKF with noise tuned from the data give
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.optimize
@@ -123,8 +123,14 @@ def fit_record(t_s, y, inertia_kgm2: float, *, method: str = "best", measure: st
     t_s, y = validate_record(t_s, y, measure)
     t_rel = t_s - t_s[0]
     if method == "paper":
-        return _fit_paper(t_rel, t_s, y, inertia_kgm2, measure, theta_f, max_passes or 500)
-    return _fit_best(t_rel, t_s, y, inertia_kgm2, measure, theta_f, max_passes or 30)
+        fit = _fit_paper(t_rel, t_s, y, inertia_kgm2, measure, theta_f, max_passes or 500)
+    else:
+        fit = _fit_best(t_rel, t_s, y, inertia_kgm2, measure, theta_f, max_passes or 30)
+    missing = int(np.sum(~np.isfinite(y[:, 0])))
+    if missing:  # said, not silent: the filter carried the state across them, the fit left them out
+        fit = replace(fit, notes=fit.notes + (f"{missing} of {len(t_s)} theta samples are missing (NaN); the "
+                                              "estimate rests on the other samples",))
+    return fit
 
 
 def _fit_paper(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResult:

@@ -18,7 +18,7 @@ FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
 TRIAL_COLUMNS = ["subject", "trial", "started_utc", "state", "accepted", "k_Nm_per_rad", "k_se", "k_s_Nm_per_rad",
                  "k_s_se", "b_Nms_per_rad", "b_se", "zeta", "omega_n_rad_s", "k_freq_Nm_per_rad",
                  "k_freq_vs_k_error_percent", "k_over_mgh", "h_m", "t_recoil_s", "frames", "frames_missing",
-                 "drops_cam0", "drops_cam1", "calibration", "method", "note"]
+                 "drops_cam0", "drops_cam1", "calibration", "method", "flags", "note"]
 
 
 def safe_cell(value):
@@ -43,6 +43,12 @@ def _error_percent(k_freq, k):
     return 100.0 * (k_freq - k) / k
 
 
+def _flags(trial: dict) -> str:
+    """Why a trial has no estimate, or what to doubt about the one it has (drops, end-on views, ...)."""
+    parts = [trial.get("error"), trial.get("reason")] + list(trial.get("warnings") or [])
+    return "; ".join(dict.fromkeys(p for p in parts if p))
+
+
 def subject_report(study: Study, subject_id: str) -> tuple[list[list], dict]:
     """(rows for the CSV, summary dict with mean/SD over accepted trials)."""
     subject = study.subject(subject_id)
@@ -55,7 +61,7 @@ def subject_report(study: Study, subject_id: str) -> tuple[list[list], dict]:
                      {None: "", 1: "yes", 0: "no"}[t["accepted"]], t["k"], t["k_se"], t["k_s"], t["k_s_se"], t["b"],
                      t["b_se"], t["zeta"], t["omega_n"], t["k_freq"], _error_percent(t["k_freq"], t["k"]),
                      t["k_over_mgh"], t["h_m"], t["t_recoil_s"], t["frames"], t["frames_missing"], drops[0],
-                     drops[1], t["calibration_id"], t["method"], t["note"]])
+                     drops[1], t["calibration_id"], t["method"], _flags(t), t["note"]])
     accepted = [t for t in trials if t["accepted"] == 1 and t["k"] is not None]
     summary = {"subject": subject.id, "mass_kg": subject.mass_kg, "height_m": subject.height_m,
                "trials": len(trials), "accepted": len(accepted)}

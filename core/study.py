@@ -317,7 +317,7 @@ class Study:
         """Trials with their current result (result fields None when not analysed)."""
         sql = ("SELECT t.*, r.k, r.k_se, r.k_s, r.k_s_se, r.b, r.b_se, r.h_m, r.zeta, r.omega_n, r.k_freq, "
                "r.k_over_mgh, r.t_recoil_s, r.frames_missing, r.error, r.method, r.calibration_id AS result_cal, "
-               "r.id AS result_id FROM trials t LEFT JOIN results r ON r.trial_id = t.id AND r.current = 1")
+               "r.id AS result_id, r.summary AS result_summary FROM trials t LEFT JOIN results r ON r.trial_id = t.id AND r.current = 1")
         args = ()
         if subject_id is not None:
             sql += " WHERE t.subject_id=?"
@@ -328,6 +328,8 @@ class Study:
             d = dict(row)
             d["path"] = str(self.folder / row["folder"])
             d["drops"] = json.loads(row["drops"])
+            summary = json.loads(d.pop("result_summary") or "{}")
+            d["warnings"] = list(summary.get("warnings") or [])
             out.append(d)
         return out
 

@@ -49,7 +49,8 @@ def parse_float(value: str, path, row: dict, column: str, *, allow_missing: bool
     if value == "" or value.lower() in ("nan", "na"):
         if allow_missing:
             return math.nan
-        raise InputError(f"{path} line {row['__line__']}: '{column}' is empty; every row needs a number there")
+        what = "is empty" if value == "" else f"holds {value!r}"
+        raise InputError(f"{path} line {row['__line__']}: '{column}' {what}; every row needs a number there")
     try:
         v = float(value)
     except ValueError:

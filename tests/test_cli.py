@@ -86,6 +86,7 @@ def test_fit_json(tmp_path, capsys):
     (["fit", "{angle}"], "--inertia"),
     (["fit", "{angle}", "--mass", "80"], "--h-m"),
     (["fit", "{backwards}", "--inertia", "100"], "backwards"),
+    (["fit", "{nan_time}", "--inertia", "100"], "line 3: 't_s' holds 'nan'"),
     (["fit", "{angle}", "--inertia", "100", "--measure", "theta+omega"], "omega"),
     (["calibrate", "--points", "{few}"], "at least 6"),
     (["calibrate", "--points", "{coplanar}"], "coplanar"),
@@ -96,6 +97,7 @@ def test_errors_exit_2_with_one_line(tmp_path, capsys, argv, match):
     files = {
         "angle": "t_s,theta_rad\n" + "".join(f"{i * 0.1},{0.1 * np.exp(-i / 20)}\n" for i in range(40)),
         "backwards": "t_s,theta_rad\n0,0.1\n0.2,0.1\n0.1,0.1\n",
+        "nan_time": "t_s,theta_rad\n0,0.1\nnan,0.1\n0.2,0.1\n",
         "few": "point,X,Y,Z,x,y\n" + "".join(f"{i},{i},{i * i},{i ** 3},{i},{i}\n" for i in range(4)),
         "coplanar": "point,X,Y,Z,x,y\n" + "".join(f"{i},{i % 3},{i // 3},0,{i},{i * 2 % 7}\n" for i in range(9)),
         "broken": "{\"format\": ",

@@ -108,3 +108,13 @@ def test_bad_arguments():
         fit_record(t, y, -1.0)
     with pytest.raises(InputError, match="omega"):
         fit_record(t, y[:, 0], 100.0, measure="theta+omega")
+
+
+def test_missing_theta_samples_are_said_not_silent():
+    t = np.arange(300) * 0.1
+    rng = np.random.default_rng(4)
+    theta = 0.1 * np.exp(-t / 5) * np.cos(2 * t) + rng.normal(0, 1e-4, t.size)
+    theta[50:55] = np.nan
+    fit = fit_record(t, theta, 100.0)
+    assert any("5 of 300 theta samples are missing" in n for n in fit.notes)
+    assert np.isfinite(fit.b) and np.isfinite(fit.k_s)

@@ -77,7 +77,8 @@ def test_trials_results_and_crash_recovery(tmp_path):
         t1 = st.new_trial("S01", calibration_id=cal_id, simulated=True)
         st.add_result(t1["id"], {"k": 1000.0, "k_se": 5.0, "k_s": 215.0, "b": 140.0, "k_freq": 950.0, "frames": 450,
                                  "frames_missing": 3, "zeta": 0.5, "h_m": 1.0}, calibration_id=cal_id)
-        st.add_result(t1["id"], {"k": 1010.0, "k_se": 5.0, "k_s": 225.0, "b": 141.0, "k_freq": float("nan")},
+        st.add_result(t1["id"], {"k": 1010.0, "k_se": 5.0, "k_s": 225.0, "b": 141.0, "k_freq": float("nan"),
+                                 "warnings": ["camera 1 lost 40 frames (9 %)"]},
                       calibration_id=cal_id, method="paper")  # re-analysis keeps the old result
         st.review_trial(t1["id"], accepted=True, note="+SUM(A1)")
         t2 = st.new_trial("S01", calibration_id=cal_id)  # the power goes off while recording
@@ -96,6 +97,9 @@ def test_trials_results_and_crash_recovery(tmp_path):
     header = next(r for r in rows if r and r[0] == "subject" and len(r) > 5)
     first = dict(zip(header, rows[rows.index(header) + 1]))
     assert first["note"] == "'+SUM(A1)" and first["k_Nm_per_rad"] == "1010.0"
+    assert first["flags"] == "camera 1 lost 40 frames (9 %)"  # a trial with losses is flagged in the report
+    second = dict(zip(header, rows[rows.index(header) + 2]))
+    assert second["state"] == "interrupted" and "cut off" in second["flags"]
 
 
 def test_schema_version_and_newer_study_refused(tmp_path):
