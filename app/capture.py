@@ -59,6 +59,7 @@ class CaptureWorker(QObject):
     """Reads one CameraSource in a loop on its own thread."""
 
     frame_captured = Signal(object, object)  # Frame, MarkerFix
+    camera_opened = Signal(int, object)  # slot, CameraInfo: what the camera really delivers
     camera_failed = Signal(int, str)
     capture_stopped = Signal(int)
 
@@ -84,7 +85,7 @@ class CaptureWorker(QObject):
     @Slot()
     def run(self) -> None:
         try:
-            self.source.open()
+            self.camera_opened.emit(self.slot, self.source.open())
             while not self._stop.is_set():
                 frame = self.source.read()
                 if frame is None:

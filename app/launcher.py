@@ -132,6 +132,9 @@ def cmd_cameras(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import multiprocessing
+
+    multiprocessing.freeze_support()  # the camera and analysis processes, should the app ever be frozen
     return core_main(argv, extra_commands={
         "gui": ("the desktop app (--simulate: the virtual lab)", _gui_arguments, run_gui),
         "cameras": ("list the webcams OpenCV can open", lambda p: p.add_argument("--json", action="store_true"),

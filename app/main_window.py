@@ -22,6 +22,7 @@ from core.live import LiveProcessor
 from core.markers import DetectorSettings, tune_from_click
 from core.report import write_subject_report
 from core.session import SessionController, State
+from core.camera import check_against_calibration
 from core.video_analysis import analyse_videos
 
 pg.setConfigOptions(imageAxisOrder="row-major", antialias=False)  # software painting: keep it cheap
@@ -154,6 +155,8 @@ class MainWindow(QMainWindow):
         self.trial = None
         self.analysis = None
         self.jobs: list[JobThread] = []
+        self.camera_info: dict = {}
+        self._formats_said: set[str] = set()
         self.analysis_process = AnalysisProcess()
         self.analysis_process.start()
         self._record_started = None
@@ -169,8 +172,10 @@ class MainWindow(QMainWindow):
 
     def _start_cameras(self) -> None:
         self.cameras = [CameraThread(src, k, self.processor.detect) for k, src in enumerate(self.sources)]
+        self.format_errors: dict[int, list[str]] = {}
         for cam in self.cameras:
             cam.worker.frame_captured.connect(self._on_frame)
+            cam.worker.camera_opened.connect(self._on_camera_opened)
             cam.worker.camera_failed.connect(self._on_camera_failed)
         for cam in self.cameras:
             cam.start()
@@ -419,6 +424,8 @@ class MainWindow(QMainWindow):
         try:
             if self.calibration is None:
                 raise SessionError("calibrate the cameras first (Calibrate...)")
+            if self.format_errors:
+                raise SessionError(next(iter(self.format_errors.values()))[0])
             c = self.session.controller
             if c.state in (State.DONE, State.FAILED, State.INTERRUPTED):
                 c.next_trial()
@@ -506,6 +513,27 @@ class MainWindow(QMainWindow):
         self.session.controller.analysis_finished(False, message)
         self.message.setText(f"analysis failed: {message}")
         self.trial_finished.emit(None)
+
+    def _on_camera_opened(self, slot: int, info) -> None:
+        """A camera that delivers another size than it was calibrated at cannot be measured with; another
+        frame rate can, coarser. Both are said at once, in a dialog."""
+        self.camera_info[slot] = info
+        self._check_camera_formats()
+
+    def _check_camera_formats(self) -> None:
+        problems = []
+        self.format_errors = {}
+        for slot, info in self.camera_info.items():
+            cam = self.calibration.cameras[slot] if self.calibration and slot < len(self.calibration.cameras) else None
+            errors, warnings = check_against_calibration(info, cam.image_size if cam else None, slot)
+            if errors:
+                self.format_errors[slot] = errors
+            problems += errors + warnings
+        new = [p for p in problems if p not in self._formats_said]
+        if new:
+            self._formats_said.update(new)
+            self.message.setText(new[0])
+            self.notice("Camera format", "\n\n".join(new))
 
     def _on_camera_failed(self, slot: int, message: str) -> None:
         c = self.session.controller
@@ -608,6 +636,7 @@ class MainWindow(QMainWindow):
         self.calibration = cal
         self.processor.calibration = cal
         self._show_calibration()
+        self._check_camera_formats()
 
     def open_wizard(self) -> None:
         from app.wizard import CalibrationWizard

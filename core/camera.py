@@ -48,6 +48,23 @@ class CameraInfo:
     notes: tuple[str, ...] = ()
 
 
+def check_against_calibration(info: CameraInfo, calibrated_size, slot: int, *, fps: float = REQUESTED_FPS
+                              ) -> tuple[list[str], list[str]]:
+    """What is wrong with a camera's delivered format for live use: (errors, warnings), messages.
+
+    calibrated_size: (width, height) px of the calibration of this camera, or None (unknown). A different
+    image size makes every 3D point wrong (the DLT is in the calibrated pixels): an error. A different frame
+    rate only makes the record coarser: a warning."""
+    errors, warnings = [], []
+    if calibrated_size is not None and (info.width, info.height) != tuple(calibrated_size):
+        errors.append(f"camera {slot} gives {info.width}x{info.height} images but was calibrated at "
+                        f"{calibrated_size[0]}x{calibrated_size[1]}: set it back to that size, or calibrate again")
+    if info.fps and abs(info.fps - fps) > 0.5 and not info.simulated:
+        warnings.append(f"camera {slot} runs at {info.fps:g} fps instead of {fps:g}: the record will be coarser "
+                        "(check its USB port and lighting; many webcams slow down in dim light)")
+    return errors, warnings
+
+
 @runtime_checkable
 class CameraSource(Protocol):
     camera_id: int

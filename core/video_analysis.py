@@ -66,10 +66,16 @@ def track_frames(frames, camera_id: int = 0, settings: DetectorSettings = Detect
                        source=source)
 
 
-def track_video(path: str | Path, camera_id: int = 0, settings: DetectorSettings = DetectorSettings()
-                ) -> MarkerTrack:
+def track_video(path: str | Path, camera_id: int = 0, settings: DetectorSettings = DetectorSettings(), *,
+                expected_size=None) -> MarkerTrack:
+    """expected_size: (width, height) px the video must have (its camera's calibrated size), or None."""
     cam = VideoFileCamera(path, camera_id)
     with cam:
+        if expected_size is not None and (cam.info.width, cam.info.height) != tuple(expected_size):
+            raise InputError(f"{path} is {cam.info.width}x{cam.info.height} but camera {camera_id} was calibrated "
+                             f"at {expected_size[0]}x{expected_size[1]}; analyse it with a calibration made at "
+                             "the recording's size")
+
         def frames():
             while (f := cam.read()) is not None:
                 yield f
@@ -218,7 +224,9 @@ def analyse_videos(calibration: Calibration, videos: list[str | Path], *, mass_k
                          "given; give one --video per calibrated camera, in the calibration's order")
     t0 = time.perf_counter()
     with ThreadPoolExecutor(max_workers=len(videos)) as pool:
-        tracks = list(pool.map(lambda cv: track_video(cv[1], cv[0], settings), enumerate(videos)))
+        tracks = list(pool.map(lambda cv: track_video(cv[1], cv[0], settings,
+                                                      expected_size=calibration.cameras[cv[0]].image_size),
+                               enumerate(videos)))
     t_track = time.perf_counter() - t0
     analysis = analyse_tracks(calibration, tracks, mass_kg=mass_kg, method=method)
     analysis.timings_s["track"] = t_track

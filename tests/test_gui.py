@@ -205,3 +205,27 @@ def test_a_study_that_cannot_be_opened_is_a_dialog_and_one_line(tmp_path, monkey
     (broken / "study.sqlite").write_bytes(b"not a database at all" * 50)
     code = launcher.main(["gui", "--simulate", "--study", str(broken)])
     assert code == 2 and len(shown) == 2 and "broken" in shown[1]
+
+
+def test_a_camera_of_another_size_than_calibrated_is_said_and_blocks_recording(qtbot, tmp_path, monkeypatch,
+                                                                               no_thread_left):
+    from dataclasses import replace
+    from core.calibration_io import Calibration
+    said = []
+    monkeypatch.setattr(MainWindow, "notice", lambda self, title, text: said.append((title, text)))
+    study = Study(tmp_path / "s")
+    lab = VirtualLab(seed=6)
+    study.add_calibration(Calibration(cameras=[replace(c.as_dlt_camera(), image_size=(1280, 720))
+                                               for c in lab.cameras]))
+    study.add_subject("S01", 70.0, 1.7)
+    window = MainWindow([ProcessLabCamera(lab, k) for k in range(2)], study, lab=lab)
+    qtbot.addWidget(window)
+    window._refresh_subjects(select="S01")
+    qtbot.waitUntil(lambda: len(window.camera_info) == 2, timeout=20000)
+    assert said and said[0][0] == "Camera format"
+    assert "gives 640x480 images but was calibrated at 1280x720" in said[-1][1]
+    window.arm()
+    assert window.session.controller.state == State.IDLE
+    assert "calibrated at 1280x720" in window.message.text()
+    window.shutdown()
+    study.close()

@@ -109,6 +109,26 @@ def test_a_trial_without_markers_says_so(lab_calibration, tmp_path):
     assert "both markers" in analysis.error
 
 
+def test_videos_of_another_size_than_calibrated_are_refused(lab_calibration, tmp_path):
+    from dataclasses import replace
+    _, calib = lab_calibration
+    videos, _ = record_trial(VirtualLab(subject=SubjectSpec(duration_s=1.0), seed=3), tmp_path)
+    cal = replace(calib.calibration, cameras=[replace(c, image_size=(1280, 720)) for c in calib.calibration.cameras])
+    with pytest.raises(InputError, match="640x480 but camera 0 was calibrated at 1280x720"):
+        analyse_videos(cal, videos, mass_kg=70.0)
+
+
+def test_a_camera_format_other_than_calibrated_is_named():
+    from core.camera import CameraInfo, check_against_calibration
+    info = CameraInfo(name="usb", width=1280, height=720, fps=15.0, fourcc="YUYV")
+    errors, warnings = check_against_calibration(info, (640, 480), 1)
+    assert len(errors) == 1 and "camera 1 gives 1280x720 images but was calibrated at 640x480" in errors[0]
+    assert len(warnings) == 1 and "15 fps instead of 30" in warnings[0]
+    good = CameraInfo(name="usb", width=640, height=480, fps=30.0, fourcc="MJPG")
+    assert check_against_calibration(good, (640, 480), 0) == ([], [])
+    assert check_against_calibration(good, None, 0) == ([], [])
+
+
 def test_end_on_sway_is_flagged(lab_calibration):
     from core.lab import marker_positions
     from core.video_analysis import sway_visibility_px_per_deg

@@ -1,0 +1,26 @@
+"""The analysis worker process: results and our errors come back; a worker that dies is said and replaced."""
+
+import math
+import os
+
+import pytest
+
+from app.workers import AnalysisProcess
+from core.errors import AnalysisError, InputError
+from core.tables import read_angle_record
+
+
+def test_results_errors_and_a_dead_worker(tmp_path):
+    worker = AnalysisProcess()
+    worker.start()
+    try:
+        assert worker.call(math.hypot, 3.0, 4.0) == 5.0
+        with pytest.raises(InputError, match="does not exist"):  # our own error, message intact
+            worker.call(read_angle_record, tmp_path / "missing.csv")
+        if hasattr(os, "nice"):
+            assert worker.call(os.nice, 0) >= 10  # it runs below the GUI's priority
+        with pytest.raises(AnalysisError, match="stopped unexpectedly.*kept"):
+            worker.call(os._exit, 3)  # the worker dies, as if killed
+        assert worker.call(math.hypot, 6.0, 8.0) == 10.0  # a new one takes over
+    finally:
+        worker.shutdown()
