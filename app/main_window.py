@@ -80,7 +80,7 @@ class CameraView(QWidget):
         h, w = frame.image.shape[:2]
         # shown at half resolution (the view is about that size): a quarter of the painting, same geometry
         small = cv2.resize(frame.image, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
-        self.image.setImage(cv2.cvtColor(small, cv2.COLOR_BGR2RGB), autoLevels=False, levels=(0, 255))
+        self.image.setImage(cv2.cvtColor(small, cv2.COLOR_BGR2RGB), autoLevels=False)  # uint8 RGB: shown as is
         self.image.setRect(QRectF(-0.5, -0.5, w, h))
         pts = fix.positions[np.all(np.isfinite(fix.positions), axis=1)]
         self.markers.setData(pos=pts)

@@ -100,7 +100,7 @@ class CapturePage(QWizardPage):
             newest = self.wiz.main.newest[k]
             if newest is not None:
                 frame = newest[0]
-                img.setImage(frame.image[..., ::-1], autoLevels=False, levels=(0, 255))
+                img.setImage(frame.image[..., ::-1], autoLevels=False)  # uint8 RGB: shown as is
                 if self._capturing and (not self._frames[k] or self._frames[k][-1][0] != frame.index):
                     self._frames[k].append((frame.index, frame.image))
         if self._capturing and all(len(f) >= FRAMES_TO_AVERAGE for f in self._frames):

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import threading
+import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
@@ -62,10 +64,18 @@ class JobThread:
         return self.thread.wait(timeout_ms)
 
 
-ANALYSIS_NICENESS = 10
+ANALYSIS_NICENESS = 19  # the lowest: an analysis may take longer, the live view must not stutter
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    while True:
+        time.sleep(1.0)
+        if os.getppid() != parent_pid:
+            os._exit(0)  # the app is gone (crashed or killed): nobody will read the result
 
 
 def _lower_priority_and_warm_up() -> None:
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
     if hasattr(os, "nice"):
         os.nice(ANALYSIS_NICENESS)
     import core.rig_calibration  # noqa: F401  (imports paid once, at start-up, not by the first trial)

@@ -47,6 +47,7 @@ def main(minutes: float = 10.0) -> None:
         loop.exec()
         rss0, kids0 = rss_mb(), children_rss_mb()
         lost0 = [cam.worker.source.frames_lost for cam in window.cameras]
+        skipped0 = [cam.worker.source.simulator_skipped for cam in window.cameras]
         n0 = [len(s) for s in stamps]
         watch = EventLoopWatch(on_beat=keep_recording)
         loop = QEventLoop()
@@ -55,6 +56,7 @@ def main(minutes: float = 10.0) -> None:
         rss1, kids1 = rss_mb(), children_rss_mb()
         watch.stop()
         reader_lost = [cam.worker.source.frames_lost - lost0[k] for k, cam in enumerate(window.cameras)]
+        skipped = [cam.worker.source.simulator_skipped - skipped0[k] for k, cam in enumerate(window.cameras)]
         trials = study.trials("SOAK")
         rec_drops = sum(sum(t["drops"]) for t in trials)
         window.shutdown()
@@ -63,7 +65,8 @@ def main(minutes: float = 10.0) -> None:
         t = np.array(stamps[k][n0[k]:])  # the soak proper, after start-up
         gaps = int(np.sum(np.maximum(np.round(np.diff(t) * 30.0) - 1, 0)))
         print(f"camera {k}: {len(t)} frames; {reader_lost[k]} lost to processing (the reader fell behind the "
-              f"driver's buffer); {gaps} missing in the timestamps ({100 * gaps / (len(t) + gaps):.2f} %)")
+              f"driver's buffer), {skipped[k]} not rendered in time by the simulated camera; {gaps} missing in "
+              f"the timestamps ({100 * gaps / (len(t) + gaps):.2f} %)")
     print(f"{len(trials)} trials recorded and analysed ({sum(t['state'] == 'analysed' for t in trials)} with an "
           f"estimate); {rec_drops} frames dropped by the recording queues")
     print(f"memory: {rss0:.0f} MB after start-up, {rss1:.0f} MB at the end (growth {rss1 - rss0:+.0f} MB; target < 50)")

@@ -336,6 +336,7 @@ class VirtualLabCamera(LabCameraBase):
         self._sensor = Sensor(self.lab.sensor_model, self.lab.cameras[self.index].image_size, seed=self._seed)
         self._exposure = 0
         self._delivered = 0
+        self.exposures_skipped = 0  # realtime: exposures lost because the reader fell behind
         self._t0_wall = self.lab.wall_origin() if self.realtime else time.monotonic()
         if self.realtime:  # join the scene clock where it is now
             self._exposure = max(0, int((time.monotonic() - self._t0_wall - self.timing.phase_s) * self.timing.fps) + 1)
@@ -371,7 +372,9 @@ class VirtualLabCamera(LabCameraBase):
             elif wait < -BUFFERED_FRAMES / timing.fps:
                 # the reader fell further behind than the driver's buffers hold: those frames are lost, as
                 # with a real camera; carry on from now
-                self._exposure = int((time.monotonic() - self._t0_wall - timing.phase_s) * timing.fps) + 1
+                caught_up = int((time.monotonic() - self._t0_wall - timing.phase_s) * timing.fps) + 1
+                self.exposures_skipped += max(0, caught_up - self._exposure)
+                self._exposure = caught_up
                 t_exp = timing.phase_s + (self._exposure - 1) / timing.fps
                 due = self._t0_wall + t_exp + timing.latency_s + jitter
         image = self._sensor.expose(self.lab.render_radiance(self.index, t_exp))

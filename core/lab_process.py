@@ -64,7 +64,7 @@ def _serve(lab: VirtualLab, index: int, seed, max_frames, shm_name: str, frame_c
             header[slot] = -1  # being written
             images[slot] = frame.image
             header[slot] = seq
-            frame_conn.send(("frame", seq, frame.t_capture_s))
+            frame_conn.send(("frame", seq, frame.t_capture_s, camera.exposures_skipped))
             seq += 1
     except (BrokenPipeError, EOFError, ConnectionResetError):
         return  # the parent went away
@@ -77,7 +77,9 @@ class ProcessLabCamera(LabCameraBase):
     """A CameraSource: camera `index` of `lab`, rendered in real time by a child process (see module doc).
 
     max_frames: end of stream (read() gives None) after that many frames; None = forever.
-    frames_lost: frames the reader was too slow to take before the driver's buffer overflowed."""
+    frames_lost: frames the reader was too slow to take before the driver's buffer overflowed.
+    simulator_skipped: exposures the rendering process itself did not render in time (the simulation's own
+    shortfall, which a webcam's hardware does not have)."""
 
     def __init__(self, lab: VirtualLab, index: int, camera_id: int | None = None, *, seed: int | None = None,
                  max_frames: int | None = None, fail_after_frames: int | None = None):
@@ -85,6 +87,7 @@ class ProcessLabCamera(LabCameraBase):
         self.seed = seed
         self.max_frames = max_frames
         self.frames_lost = 0
+        self.simulator_skipped = 0
         self._process = None
         self._shm = None
 
@@ -117,6 +120,7 @@ class ProcessLabCamera(LabCameraBase):
         self._ended = False
         self._delivered = 0
         self.frames_lost = 0
+        self.simulator_skipped = 0
         return self.info
 
     def _forward(self, name: str, *args) -> None:
@@ -148,7 +152,7 @@ class ProcessLabCamera(LabCameraBase):
                 self.frames_lost += 1
             if not self._pending:
                 return None  # end of stream
-            _, seq, t_capture = self._pending.popleft()
+            _, seq, t_capture, self.simulator_skipped = self._pending.popleft()
             slot = seq % RING_SLOTS
             image = self._images[slot].copy()
             if self._header[slot] == seq:

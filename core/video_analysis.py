@@ -12,7 +12,7 @@ import csv
 import json
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +30,11 @@ from core.trial import TrialResult, analyse_markers
 MAX_RESIDUAL_PX = 3.0
 MAX_MISSING_FRACTION = 0.2
 MAX_DROPPED_FRACTION = 0.05
+# the cameras' clocks are taken to disagree when the markers say so clearly: an offset over half a frame that
+# lowers the moving COG marker's triangulation residual by a fifth (on the virtual lab the offset comes out
+# within 3 ms; a 100 ms offset raises the residual by 1.7x, a 200 ms one by 2.6x)
+CLOCK_OFFSET_FRAMES = 0.5
+CLOCK_RESIDUAL_RATIO = 1.2
 END_ON_PX_PER_DEG = 2.5  # a 1 m COG marker 2.5 m away, swaying across the view, moves about 4 px per degree
 
 
@@ -161,6 +166,53 @@ def triangulate_tracks(calibration: Calibration, tracks: list[MarkerTrack], *,
     return ref.t_s, points_2d, out3d[0], out3d[1], resid
 
 
+def estimate_clock_offset(calibration: Calibration, tracks: list[MarkerTrack], *, search_s: float = 0.5
+                          ) -> tuple[float, float, float]:
+    """How far camera 1's timestamps are off camera 0's, from the markers themselves: (offset_s to add to
+    camera 1's times, RMS residual px of the moving COG marker with it, the same without).
+
+    When the two clocks disagree, the moving COG marker is paired with itself at another moment, and its
+    two rays miss each other by about its image speed times the offset; the RMS residual of a linear
+    triangulation over the frames where it moves fastest is smallest at the true offset. Searched a frame
+    apart over +-search_s, then a quarter-frame apart around the best, then refined by a parabola."""
+    ref, other = tracks[0], tracks[1]
+    if ref.frames < 10 or other.frames < 10:
+        return 0.0, float("nan"), float("nan")
+    period = float(np.median(np.diff(ref.t_s)))
+    cams = calibration.cameras[:2]
+
+    # only the frames where the COG marker moves tell the offset: the fastest quarter in camera 0
+    cog = ref.positions[:, 1]
+    speed = np.full(ref.frames, np.nan)
+    speed[1:-1] = np.linalg.norm(cog[2:] - cog[:-2], axis=1)
+    if np.sum(np.isfinite(speed)) < 20:
+        return 0.0, float("nan"), float("nan")
+    moving = speed >= np.nanpercentile(speed, 75)
+
+    def residual(offset: float) -> float:
+        moved = MarkerTrack(other.camera_id, other.t_s + offset, other.index, other.positions, other.candidates)
+        pts = np.stack([cog, align_to(ref.t_s, moved, max_gap_s=1.5 * period)[:, 1]])[:, moving]
+        seen = np.all(np.isfinite(pts), axis=(0, 2))
+        if seen.sum() < 10:
+            return float("inf")
+        tri = dlt.triangulate(cams, pts[:, seen], refine=False)
+        return float(np.sqrt(np.nanmean(np.nanmax(tri.residuals_px, axis=1) ** 2)))
+
+    coarse = np.arange(-search_s, search_s + 1e-9, period)  # a frame apart first, then a quarter-frame
+    r = np.array([residual(d) for d in coarse])
+    if not np.any(np.isfinite(r)):
+        return 0.0, float("nan"), float("nan")
+    grid = coarse[int(np.nanargmin(r))] + np.arange(-4, 5) * period / 4
+    r = np.array([residual(d) for d in grid])
+    i = int(np.nanargmin(r))
+    best = float(grid[i])
+    if 0 < i < len(grid) - 1 and np.all(np.isfinite(r[i - 1:i + 2])):
+        denom = r[i - 1] - 2 * r[i] + r[i + 1]
+        if denom > 0:
+            best += 0.5 * (r[i - 1] - r[i + 1]) / denom * (grid[1] - grid[0])
+    return best, residual(best), residual(0.0)
+
+
 def sway_visibility_px_per_deg(cameras: list[dlt.DltCamera], ankle_mm: np.ndarray, cog_mm: np.ndarray,
                                direction_xy: np.ndarray) -> np.ndarray:
     """How far the COG marker moves in each image per degree of sway (C,) px, at its median position.
@@ -180,6 +232,15 @@ def sway_visibility_px_per_deg(cameras: list[dlt.DltCamera], ankle_mm: np.ndarra
 def analyse_tracks(calibration: Calibration, tracks: list[MarkerTrack], *, mass_kg: float,
                    method: str = "best") -> VideoAnalysis:
     t0 = time.perf_counter()
+    notes = []
+    if len(tracks) == 2:
+        offset, r_with, r_without = estimate_clock_offset(calibration, tracks)
+        period = float(np.median(np.diff(tracks[0].t_s))) if tracks[0].frames > 1 else 1 / 30
+        if abs(offset) > CLOCK_OFFSET_FRAMES * period and r_without > CLOCK_RESIDUAL_RATIO * r_with:
+            tracks = [tracks[0], replace(tracks[1], t_s=tracks[1].t_s + offset)]
+            notes.append(f"camera 1's timestamps were {-1000 * offset:+.0f} ms off camera 0's (the moving COG "
+                         f"marker's rays miss by {r_without:.3f} px RMS as stamped, {r_with:.3f} px corrected): "
+                         "corrected; stamp both cameras with one clock")
     t_s, points_2d, ankle, cog, resid = triangulate_tracks(calibration, tracks)
     pairing = pair_streams(tracks[0].t_s, tracks[1].t_s, index0=tracks[0].index, index1=tracks[1].index) \
         if len(tracks) >= 2 else None
@@ -197,7 +258,6 @@ def analyse_tracks(calibration: Calibration, tracks: list[MarkerTrack], *, mass_
         except EstimationError as exc:
             error = str(exc)
     t2 = time.perf_counter()
-    notes = []
     if pairing is not None:
         for k, stream in enumerate(pairing.streams):
             lost = stream.drops / max(stream.frames + stream.drops, 1)

@@ -129,6 +129,22 @@ def test_a_camera_format_other_than_calibrated_is_named():
     assert check_against_calibration(good, None, 0) == ([], [])
 
 
+def test_skewed_camera_clocks_are_found_corrected_and_said(lab_calibration, tmp_path):
+    from core.camera import read_timestamps, timestamps_path, write_timestamps
+    _, calib = lab_calibration
+    lab = VirtualLab(subject=SubjectSpec(duration_s=9.0, zeta=0.3), seed=12)
+    videos, truth = record_trial(lab, tmp_path)
+    good = analyse_videos(calib.calibration, videos, mass_kg=75.0)
+    assert not any("timestamps" in w for w in good.summary()["warnings"])
+    sidecar = timestamps_path(videos[1])
+    idx, t = read_timestamps(sidecar)
+    write_timestamps(sidecar, idx, t + 0.200)  # camera 1 stamped by a clock 200 ms ahead
+    skewed = analyse_videos(calib.calibration, videos, mass_kg=75.0)
+    said = [w for w in skewed.summary()["warnings"] if "timestamps were" in w]
+    assert len(said) == 1 and __import__("re").search(r"\+(19[5-9]|20[0-5]) ms off", said[0]), said
+    assert skewed.result.k == pytest.approx(good.result.k, rel=0.01)
+
+
 def test_end_on_sway_is_flagged(lab_calibration):
     from core.lab import marker_positions
     from core.video_analysis import sway_visibility_px_per_deg
