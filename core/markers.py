@@ -96,6 +96,10 @@ _TO_YCC = np.array([[0.114, 0.587, 0.299],
                     [-0.081 * _CHROMA_WEIGHT, -0.419 * _CHROMA_WEIGHT, 0.5 * _CHROMA_WEIGHT]], np.float32).T
 
 
+_KERNEL_3 = np.ones((3, 3), np.uint8)
+_KERNEL_5 = np.ones((5, 5), np.uint8)
+
+
 def _subpixel_centroid(image: np.ndarray, labels: np.ndarray, label: int, bbox) -> tuple[float, float]:
     """Alpha-weighted centroid. Each pixel near the cluster is a mix alpha M + (1 - alpha) B of the marker's
     colour M (the cluster's core) and the background B behind it (inpainted from the surroundings, so a
@@ -106,8 +110,8 @@ def _subpixel_centroid(image: np.ndarray, labels: np.ndarray, label: int, bbox) 
     x0, y0, x1, y1 = max(x - m, 0), max(y - m, 0), min(x + w + m, W), min(y + h + m, H)
     inside = (labels[y0:y1, x0:x1] == label).astype(np.uint8)
     patch = image[y0:y1, x0:x1]
-    near = cv2.dilate(inside, np.ones((5, 5), np.uint8))
-    core = cv2.erode(inside, np.ones((3, 3), np.uint8)).astype(bool)
+    near = cv2.dilate(inside, _KERNEL_5)
+    core = cv2.erode(inside, _KERNEL_3).astype(bool)
     if not core.any():
         core = inside.astype(bool)
     background = cv2.inpaint(patch, near, 2, cv2.INPAINT_TELEA).astype(np.float32) @ _TO_YCC
@@ -119,11 +123,10 @@ def _subpixel_centroid(image: np.ndarray, labels: np.ndarray, label: int, bbox) 
         alpha = np.where(denom > 25.0, np.sum((pix - background) * diff, axis=2) / denom, inside)
     wts = np.clip(alpha, 0.0, 1.0) * near
     total = float(wts.sum())
-    ys, xs = np.mgrid[y0:y1, x0:x1]
     if total <= 0:
-        sel = inside.astype(bool)
-        return float(xs[sel].mean()), float(ys[sel].mean())
-    return float((wts * xs).sum() / total), float((wts * ys).sum() / total)
+        wts, total = inside.astype(np.float64), float(inside.sum())
+    cols, rows = np.arange(x0, x1, dtype=np.float64), np.arange(y0, y1, dtype=np.float64)
+    return float(wts.sum(axis=0) @ cols / total), float(wts.sum(axis=1) @ rows / total)
 
 
 def detect_markers(image: np.ndarray, settings: DetectorSettings = DetectorSettings(), *,
