@@ -60,7 +60,7 @@ class CameraView(QWidget):
         self.markers = pg.ScatterPlotItem(size=16, pen=pg.mkPen("m", width=2), brush=None, symbol="o")
         self.view.addItem(self.markers)
         self.title = QLabel(f"<b>{title}</b>")
-        self.stats = steady_label("waiting for frames")
+        self.stats = SteadyLabel("waiting for frames", "30.0 fps, 999 unpaired, 9999 dropped while recording")
         lay = QVBoxLayout(self)
         lay.setContentsMargins(0, 0, 0, 0)
         lay.addWidget(self.title)
@@ -86,13 +86,20 @@ class CameraView(QWidget):
         self.markers.setData(pos=pts)
 
 
-def steady_label(text: str) -> QLabel:
-    """A label for text that changes many times a second: its width never asks the layout for room, so a new
-    text repaints the label alone instead of laying out the whole window again."""
-    label = QLabel(text)
-    label.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
-    label.setMinimumWidth(120)
-    return label
+class SteadyLabel(QLabel):
+    """A label for text that changes many times a second. It asks the layout for the room of `template`,
+    whatever it shows, so a new text repaints the label alone and never moves its neighbours."""
+
+    def __init__(self, text: str, template: str):
+        super().__init__(text)
+        self._hint = QLabel(template).sizeHint()
+        self.setSizePolicy(QSizePolicy.Preferred, QSizePolicy.Fixed)
+
+    def sizeHint(self):
+        return self._hint
+
+    def minimumSizeHint(self):
+        return self._hint
 
 
 def set_text(label: QLabel, text: str) -> None:
@@ -241,11 +248,11 @@ class MainWindow(QMainWindow):
         self.quality_light = QLabel()
         self.quality_light.setFixedSize(18, 18)
         row.addWidget(self.quality_light)
-        self.live_label = steady_label("no markers yet")
+        self.live_label = SteadyLabel("no markers yet", "theta +10.00 deg, h 1.000 m, residual 0.00 px")
         row.addWidget(self.live_label, 1)
-        self.sync_label = steady_label("")
-        row.addWidget(self.sync_label)
         live_lay.addLayout(row)
+        self.sync_label = SteadyLabel("", "sync skew +99.9 ms")  # own line: the one above fills the width
+        live_lay.addWidget(self.sync_label)
         grid.addWidget(live_box, 0, 2)
         grid.setColumnStretch(0, 3)
         grid.setColumnStretch(1, 3)
@@ -542,7 +549,8 @@ class MainWindow(QMainWindow):
             self.study.set_trial_state(self.trial["id"], "interrupted", frames=min(written),
                                        drops=[s.dropped for s in self.sinks], reason=message)
             c.interrupt(message)
-        self.message.setText(f"camera {slot}: {message}. Every frame recorded so far was kept.")
+        named = message if message.startswith(f"camera {slot}") else f"camera {slot}: {message}"
+        self.message.setText(f"{named}. Every frame recorded so far was kept.")
         self.reconnect_button.setVisible(True)
         self.notice("Camera stopped", f"Camera {slot} stopped:\n{message}\n\nThe frames recorded so far are kept. "
                                       "Check the cable, then press Reconnect cameras.")

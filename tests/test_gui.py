@@ -143,6 +143,8 @@ def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, n
     study.add_subject("S01", 70.0, 1.7)
     window = MainWindow(cams, study, lab=lab)
     qtbot.addWidget(window)
+    window.resize(1500, 950)  # as the app opens it
+    window.show()
     window._refresh_subjects(select="S01")
     qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=10000)
     window.arm()
