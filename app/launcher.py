@@ -50,6 +50,7 @@ def run_gui(args) -> int:
     sys.setswitchinterval(0.001)
     app = QApplication.instance() or QApplication(sys.argv[:1])
     qt_messages.install()
+    _quit_on_termination_signals(app)
     try:
         study = Study(args.study)
     except AnkleCamError as exc:
@@ -108,6 +109,21 @@ def show_startup_error(title: str, exc: Exception) -> None:
     box = QMessageBox(QMessageBox.Critical, "AnkleCam", f"{title}.\n\n{exc}", QMessageBox.Ok)
     box.setObjectName("startupError")
     box.exec()
+
+
+def _quit_on_termination_signals(app) -> None:
+    """Ctrl+C in the terminal, or a logout's SIGTERM, closes the app the orderly way (a recording in progress
+    is stopped and kept as interrupted, threads and processes are stopped) instead of killing it."""
+    import signal
+
+    from PySide6.QtCore import QTimer
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: app.quit())
+    # Python runs signal handlers only between bytecodes; a timer lets it in while Qt's loop waits
+    tick = QTimer(app)
+    tick.timeout.connect(lambda: None)
+    tick.start(200)
 
 
 def settle_garbage_collector() -> None:

@@ -3,6 +3,7 @@ record a trial, get a result within tolerance of the truth, export the report; n
 Screenshots of each main screen go to docs/screenshots/ (looked at when the GUI changes)."""
 
 import csv
+import os
 import time
 from pathlib import Path
 
@@ -231,3 +232,48 @@ def test_a_camera_of_another_size_than_calibrated_is_said_and_blocks_recording(q
     assert "calibrated at 1280x720" in window.message.text()
     window.shutdown()
     study.close()
+
+
+def test_sigterm_closes_the_app_in_order(tmp_path):
+    """A logout's SIGTERM: the app quits the orderly way, its camera and analysis processes end with it and
+    no shared memory is left behind."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    env = dict(os.environ, QT_QPA_PLATFORM="offscreen")
+    proc = subprocess.Popen([sys.executable, "-m", "app.launcher", "gui", "--simulate", "--study",
+                             str(tmp_path / "study")], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=Path(__file__).resolve().parents[1])
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not list((tmp_path / "study").glob("*.sqlite")):
+            time.sleep(0.2)
+        time.sleep(6)  # the camera processes are up and delivering
+        assert proc.poll() is None, proc.communicate()
+        children = _children(proc.pid)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "leaked" not in err and "Traceback" not in err, err
+    if sys.platform.startswith("linux"):
+        assert len(children) >= 3  # two cameras and the analysis worker (and multiprocessing's tracker)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and any(Path(f"/proc/{pid}").exists() for pid in children):
+            time.sleep(0.2)
+        assert not [pid for pid in children if Path(f"/proc/{pid}").exists()]
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
