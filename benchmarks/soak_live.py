@@ -69,6 +69,9 @@ def main(minutes: float = 10.0) -> None:
               f"the timestamps ({100 * gaps / (len(t) + gaps):.2f} %)")
     print(f"{len(trials)} trials recorded and analysed ({sum(t['state'] == 'analysed' for t in trials)} with an "
           f"estimate); {rec_drops} frames dropped by the recording queues")
+    for t in trials:
+        if t["state"] != "analysed":
+            print(f"  trial {t['number']}: {t['state']} ({t.get('error') or t.get('reason') or 'no reason stored'})")
     print(f"memory: {rss0:.0f} MB after start-up, {rss1:.0f} MB at the end (growth {rss1 - rss0:+.0f} MB; target < 50)")
     for name in kids1:
         print(f"  child {name}: {kids0.get(name, float('nan')):.0f} -> {kids1[name]:.0f} MB")
