@@ -17,34 +17,44 @@ from PySide6.QtCore import QObject, Qt, QThread, Signal, Slot
 
 from core.camera import VideoRecorder
 from core.errors import AnkleCamError
+from core.video_analysis import MarkerLog, marker_log_path
 
 
 class RecordingSink:
-    """A bounded queue and a writer thread for one camera's recording."""
+    """A bounded queue and a writer thread for one camera's recording: each frame goes into the video and its
+    live marker fix into the marker log beside it (so the analysis need not decode the video again)."""
 
     def __init__(self, path, size, fps, capacity: int = 90):
         self.recorder = VideoRecorder(path, size=size, fps=fps)
+        try:
+            self.markers = MarkerLog(marker_log_path(path))
+        except AnkleCamError:
+            self.recorder.close()
+            raise
         self.queue: queue.Queue = queue.Queue(maxsize=capacity)
         self.dropped = 0
         self.error = ""
         self._thread = threading.Thread(target=self._drain, name=f"writer {path}", daemon=True)
         self._thread.start()
 
-    def put(self, frame) -> None:
+    def put(self, frame, fix=None) -> None:
         try:
-            self.queue.put_nowait(frame)
+            self.queue.put_nowait((frame, fix))
         except queue.Full:
             self.dropped += 1
 
     def _drain(self) -> None:
         while True:
-            frame = self.queue.get()
-            if frame is None:
+            item = self.queue.get()
+            if item is None:
                 break
             if self.error:
                 continue
+            frame, fix = item
             try:
                 self.recorder.write(frame)
+                if fix is not None:
+                    self.markers.write(frame.index, frame.t_capture_s, fix)
             except (AnkleCamError, OSError) as exc:  # disk full, unplugged drive: stop writing, keep what is there
                 self.error = str(exc)
 
@@ -52,6 +62,7 @@ class RecordingSink:
         self.queue.put(None)
         self._thread.join()
         self.recorder.close()
+        self.markers.close()
         return self.recorder.frames_written
 
 
@@ -91,10 +102,10 @@ class CaptureWorker(QObject):
                 if frame is None:
                     time.sleep(0.005)
                     continue
+                fix = self.detect(self.slot, frame.image)
                 with self._sink_lock:
                     if self._sink is not None:
-                        self._sink.put(frame)
-                fix = self.detect(self.slot, frame.image)
+                        self._sink.put(frame, fix)
                 self.frames += 1
                 if self._t_last is not None:
                     dt = frame.t_capture_s - self._t_last

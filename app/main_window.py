@@ -492,8 +492,8 @@ class MainWindow(QMainWindow):
         cal, settings = self.calibration, self.processor.settings
         self.progress.setRange(0, 0)
         job = JobThread(lambda: self.analysis_process.call(analyse_videos, cal, videos, mass_kg=mass,
-                                                           out_dir=folder / "result", settings=settings),
-                        "analysis")
+                                                           out_dir=folder / "result", settings=settings,
+                                                           live_markers=True), "analysis")
         job.job.job_finished.connect(self._on_analysed)
         job.job.job_failed.connect(self._on_analysis_failed)
         self.jobs = [j for j in self.jobs if j.thread.isRunning()]  # finished jobs need no keeping

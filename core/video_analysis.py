@@ -71,6 +71,75 @@ def track_frames(frames, camera_id: int = 0, settings: DetectorSettings = Detect
                        source=source)
 
 
+MARKER_LOG_COLUMNS = ["index", "t_capture_s", "ankle_x", "ankle_y", "cog_x", "cog_y", "candidates"]
+
+
+def marker_log_path(video_path: str | Path) -> Path:
+    """Beside a recorded video: the markers the live view found in each of its frames."""
+    return Path(str(video_path) + ".markers.csv")
+
+
+class MarkerLog:
+    """Writes the live detection of each recorded frame (the same frames, in the same order, as the video),
+    flushed row by row like the timestamp sidecar. Those centroids come from the camera's own frames, before
+    the recording's JPEG compression, and save the analysis decoding the video again."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        try:
+            self._fh = open(self.path, "w", newline="", encoding="utf-8")
+        except OSError as exc:
+            raise InputError(f"cannot write {self.path}: {exc.strerror or exc}") from exc
+        self._fh.write(",".join(MARKER_LOG_COLUMNS) + "\n")
+
+    def write(self, frame_index: int, t_capture_s: float, fix) -> None:
+        """fix: a MarkerFix (positions (2, 2) px, NaN = not seen; candidates)."""
+        cells = ["" if not np.isfinite(v) else f"{v:.4f}" for v in np.asarray(fix.positions, float).ravel()]
+        self._fh.write(f"{frame_index},{t_capture_s:.6f},{','.join(cells)},{int(fix.candidates)}\n")
+        self._fh.flush()
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.close()
+
+
+def read_marker_log(path: str | Path, camera_id: int = 0) -> MarkerTrack:
+    """A MarkerLog back as a MarkerTrack; InputError naming the file and line when it is not one."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{path} does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"cannot read {path}: {exc}") from None
+    rows = list(csv.reader(text.splitlines()))
+    if not rows or rows[0] != MARKER_LOG_COLUMNS:
+        raise InputError(f"{path} is not a marker log: the header must be {','.join(MARKER_LOG_COLUMNS)}")
+    t, idx, pos, cand = [], [], [], []
+    for n, row in enumerate(rows[1:], start=2):
+        if len(row) != len(MARKER_LOG_COLUMNS):
+            if n == len(rows) and t:
+                break  # the last row of a recording cut off mid-write
+            raise InputError(f"{path} line {n}: {len(row)} cells, expected {len(MARKER_LOG_COLUMNS)}")
+        try:
+            i, ti = int(row[0]), float(row[1])
+            xy = [float(v) if v else float("nan") for v in row[2:6]]
+            c = int(row[6])
+        except ValueError:
+            raise InputError(f"{path} line {n}: not a number where one is expected") from None
+        if not np.isfinite(ti) or any(np.isinf(xy)) or (t and ti <= t[-1]):
+            raise InputError(f"{path} line {n}: the time is not finite or does not increase")
+        t.append(ti)
+        idx.append(i)
+        pos.append(xy)
+        cand.append(c)
+    if not t:
+        raise InputError(f"{path} holds no frames")
+    return MarkerTrack(camera_id=camera_id, t_s=np.array(t), index=np.array(idx, int),
+                       positions=np.array(pos, float).reshape(-1, 2, 2), candidates=np.array(cand, int),
+                       source=str(path))
+
+
 def track_video(path: str | Path, camera_id: int = 0, settings: DetectorSettings = DetectorSettings(), *,
                 expected_size=None) -> MarkerTrack:
     """expected_size: (width, height) px the video must have (its camera's calibrated size), or None."""
@@ -128,6 +197,7 @@ class VideoAnalysis:
     timings_s: dict = field(default_factory=dict)
     files: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
+    marker_source: str = "video"  # "video": tracked in the decoded videos; "live": the live view's detection
 
     @property
     def frames_missing(self) -> int:
@@ -137,6 +207,7 @@ class VideoAnalysis:
         out = self.result.as_dict() if self.result is not None else {}
         out.update({"frames": int(len(self.t_s)), "frames_missing": self.frames_missing,
                     "sync": self.pairing.as_dict(), "error": self.error or None, "timings_s": self.timings_s,
+                    "marker_source": self.marker_source,
                     "warnings": list(self.notes)})
         return out
 
@@ -277,18 +348,31 @@ def analyse_tracks(calibration: Calibration, tracks: list[MarkerTrack], *, mass_
 
 def analyse_videos(calibration: Calibration, videos: list[str | Path], *, mass_kg: float,
                    out_dir: str | Path | None = None, method: str = "best",
-                   settings: DetectorSettings = DetectorSettings(), plots: bool = True) -> VideoAnalysis:
-    """Track both videos (in parallel: decoding and colour conversion release the GIL), then analyse."""
+                   settings: DetectorSettings = DetectorSettings(), plots: bool = True,
+                   live_markers: bool = False) -> VideoAnalysis:
+    """Track both videos (in parallel: decoding and colour conversion release the GIL), then analyse.
+    live_markers: take the markers from each video's MarkerLog (written while recording) when there is one
+    for every video, instead of decoding the videos again."""
     if len(videos) != len(calibration.cameras):
         raise InputError(f"the calibration has {len(calibration.cameras)} cameras but {len(videos)} videos were "
                          "given; give one --video per calibrated camera, in the calibration's order")
     t0 = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=len(videos)) as pool:
-        tracks = list(pool.map(lambda cv: track_video(cv[1], cv[0], settings,
-                                                      expected_size=calibration.cameras[cv[0]].image_size),
-                               enumerate(videos)))
+    tracks, note, source = None, "", "video"
+    if live_markers:
+        try:
+            tracks = [read_marker_log(marker_log_path(v), k) for k, v in enumerate(videos)]
+            source = "live"
+        except InputError as exc:
+            note = f"the live markers could not be used ({exc}); the videos were tracked again"
+    if tracks is None:
+        with ThreadPoolExecutor(max_workers=len(videos)) as pool:
+            tracks = list(pool.map(lambda cv: track_video(cv[1], cv[0], settings,
+                                                          expected_size=calibration.cameras[cv[0]].image_size),
+                                   enumerate(videos)))
     t_track = time.perf_counter() - t0
-    analysis = analyse_tracks(calibration, tracks, mass_kg=mass_kg, method=method)
+    analysis = replace(analyse_tracks(calibration, tracks, mass_kg=mass_kg, method=method), marker_source=source)
+    if note:
+        analysis.notes.insert(0, note)
     analysis.timings_s["track"] = t_track
     analysis.timings_s["frames_per_s"] = sum(tr.frames for tr in tracks) / len(tracks) / max(t_track, 1e-9)
     if out_dir is not None:

@@ -11,6 +11,7 @@ from core import calibration_io, tables
 from core.camera import read_timestamps
 from core.errors import AnkleCamError
 from core.rig import load_rig, rig_from_dict
+from core.video_analysis import read_marker_log
 
 FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
@@ -37,18 +38,19 @@ def test_table_readers(tmp_path, text):
     path = tmp_path / "f.csv"
     path.write_text(text, encoding="utf-8", errors="surrogateescape")
     for reader in (tables.read_angle_record, tables.read_calibration_points, tables.read_image_points,
-                   read_timestamps, calibration_io.read_dlt_csv):
+                   read_timestamps, calibration_io.read_dlt_csv, read_marker_log):
         _only_our_errors(reader, path)
 
 
 @FUZZ
 @given(header=st.sampled_from(["t_s,theta_rad", "t_s,theta_rad,omega_rad_s", "point,X,Y,Z,x,y", "point,x,y",
-                               "index,t_capture_s"]), body=csv_like)
+                               "index,t_capture_s", "index,t_capture_s,ankle_x,ankle_y,cog_x,cog_y,candidates"]),
+       body=csv_like)
 def test_table_readers_with_a_valid_header(tmp_path, header, body):
     path = tmp_path / "g.csv"
     path.write_text(header + "\n" + body, encoding="utf-8")
     for reader in (tables.read_angle_record, tables.read_calibration_points, tables.read_image_points,
-                   read_timestamps):
+                   read_timestamps, read_marker_log):
         _only_our_errors(reader, path)
 
 
@@ -75,7 +77,7 @@ def test_rig_files(tmp_path, doc, boards):
 @given(data=st.binary(max_size=300))
 def test_binary_garbage(tmp_path, data):
     for name, reader in (("a.csv", tables.read_angle_record), ("c.json", calibration_io.load_calibration),
-                         ("r.json", load_rig), ("t.csv", read_timestamps)):
+                         ("r.json", load_rig), ("t.csv", read_timestamps), ("m.csv", read_marker_log)):
         path = tmp_path / name
         path.write_bytes(data)
         _only_our_errors(reader, path)

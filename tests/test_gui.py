@@ -102,6 +102,12 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path):
             f"{est['frames']}, missing {est['frames_missing']}, sync {est['sync']}, recoil {est['t_recoil_s']}")
     assert abs(est["k"] / truth.k - 1) < 0.03, diag
     assert abs(est["b"] / truth.b - 1) < 0.15, diag
+    assert est["marker_source"] == "live"  # the recorded live detection, no second pass over the videos
+    from core.video_analysis import analyse_videos
+    folder = Path(study.trials("S01")[0]["path"])
+    tracked = analyse_videos(window.calibration, [folder / "cam0.avi", folder / "cam1.avi"], mass_kg=75.0)
+    assert tracked.marker_source == "video"
+    assert tracked.result.k == pytest.approx(est["k"], rel=0.01), (tracked.result.k, est["k"])
     qtbot.wait(300)
     _shot(window, "main-result")
     window.note_edit.setText("=cmd|' /C calc'!A0")  # a note that a spreadsheet would run

@@ -145,6 +145,30 @@ def test_skewed_camera_clocks_are_found_corrected_and_said(lab_calibration, tmp_
     assert skewed.result.k == pytest.approx(good.result.k, rel=0.01)
 
 
+def test_marker_log_round_trip_and_bad_logs(tmp_path):
+    from core.markers import MarkerFix
+    from core.video_analysis import MarkerLog, read_marker_log
+    path = tmp_path / "cam0.avi.markers.csv"
+    log = MarkerLog(path)
+    fixes = [np.array([[100.25, 400.5], [110.0, 200.125]]), np.array([[np.nan, np.nan], [111.0, 201.0]])]
+    for i, pos in enumerate(fixes):
+        log.write(i, 12.0 + i / 30, MarkerFix(positions=pos, seen=(i == 0, True), candidates=2 - i))
+    log.close()
+    track = read_marker_log(path, 1)
+    assert track.camera_id == 1 and track.frames == 2 and list(track.candidates) == [2, 1]
+    np.testing.assert_allclose(track.positions, np.stack(fixes), atol=1e-4)
+    path.write_text(path.read_text() + "2,12.1,5,")  # cut off mid-row by a power loss: the rest is read
+    assert read_marker_log(path).frames == 2
+    bad = tmp_path / "bad.csv"
+    bad.write_text("index,t_capture_s,ankle_x,ankle_y,cog_x,cog_y,candidates\n0,1.0,1,2,3,4,2\n1,0.5,1,2,3,4,2\n"
+                   "2,2.0,1,2,3,4,2\n")
+    with pytest.raises(InputError, match="bad.csv line 3: the time"):
+        read_marker_log(bad)
+    bad.write_text("t,x\n")
+    with pytest.raises(InputError, match="not a marker log"):
+        read_marker_log(bad)
+
+
 def test_end_on_sway_is_flagged(lab_calibration):
     from core.lab import marker_positions
     from core.video_analysis import sway_visibility_px_per_deg
