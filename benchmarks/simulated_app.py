@@ -49,7 +49,7 @@ class EventLoopWatch:
 
     gaps_s: the timer's intervals; stalls: [['file:line function', innermost first]] per block."""
 
-    def __init__(self, report_ms: float = 40.0, on_beat=None):
+    def __init__(self, report_ms: float = 40.0, on_beat=None, context=None):
         import threading
         import traceback
 
@@ -59,6 +59,8 @@ class EventLoopWatch:
         self.stalls: list[list[str]] = []
         self._last = time.perf_counter()
         self._on_beat = on_beat
+        self._context = context  # () -> str: what the app was doing, recorded with each block
+        self.block_contexts: list[str] = []
         self._stop = threading.Event()
         self._main = threading.main_thread().ident
         self._report_s = report_ms / 1000.0
@@ -89,6 +91,8 @@ class EventLoopWatch:
         if gap > self._report_s:
             # Linux: how the GUI thread spent the block - on a CPU, waiting for one, or asleep (the GIL)
             self.blocks.append((1000 * gap, ran - self._ran, queued - self._queued))
+            if self._context is not None:
+                self.block_contexts.append(self._context())
         self._ran, self._queued = ran, queued
         if self._on_beat:
             self._on_beat()
@@ -135,6 +139,12 @@ class EventLoopWatch:
                 f"waited for a CPU {100 * queued / total:.0f} %, slept {100 * (total - ran - queued) / total:.0f} % "
                 f"(asleep = waiting for the interpreter lock or the timer); its own CPU time in any one block: "
                 f"max {b[:, 1].max():.0f} ms")
+
+    def context_report(self) -> str:
+        from collections import Counter
+
+        counts = Counter(self.block_contexts)
+        return ", ".join(f"{n} while {c}" for c, n in counts.most_common())
 
     def max_ran_ms(self) -> float:
         return float(max((b[1] for b in self.blocks), default=0.0))

@@ -49,7 +49,8 @@ def main(minutes: float = 10.0) -> None:
         lost0 = [cam.worker.source.frames_lost for cam in window.cameras]
         skipped0 = [cam.worker.source.simulator_skipped for cam in window.cameras]
         n0 = [len(s) for s in stamps]
-        watch = EventLoopWatch(on_beat=keep_recording)
+        watch = EventLoopWatch(on_beat=keep_recording,
+                               context=lambda: window.session.controller.state.name.lower())
         loop = QEventLoop()
         QTimer.singleShot(int(60000 * minutes), loop.quit)
         loop.exec()
@@ -80,6 +81,7 @@ def main(minutes: float = 10.0) -> None:
           f"(target: never over 50 ms)")
     print("longest blocks (ms, at s):", watch.longest_blocks(8, skip_s=0))
     print(watch.block_report())
+    print("blocks over 40 ms by what the app was doing:", watch.context_report())
     print("the same measure on an idle Qt event loop, right after:", idle_event_loop_baseline())
     if watch.stalls:
         print("where the GUI thread was during blocks over 40 ms:\n" + watch.stall_report(10))
