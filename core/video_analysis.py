@@ -25,6 +25,7 @@ from core.files import ensure_dir
 from core.jsonutil import jsonable
 from core.markers import DetectorSettings, MarkerTracker, detect_and_track
 from core.sync import Pairing, pair_streams
+from core.tables import parse_float, read_csv_rows
 from core.trial import TrialResult, analyse_markers
 
 MAX_RESIDUAL_PX = 3.0
@@ -105,36 +106,18 @@ class MarkerLog:
 
 def read_marker_log(path: str | Path, camera_id: int = 0) -> MarkerTrack:
     """A MarkerLog back as a MarkerTrack; InputError naming the file and line when it is not one."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{path} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read {path}: {exc}") from None
-    rows = list(csv.reader(text.splitlines()))
-    if not rows or rows[0] != MARKER_LOG_COLUMNS:
-        raise InputError(f"{path} is not a marker log: the header must be {','.join(MARKER_LOG_COLUMNS)}")
+    rows, _ = read_csv_rows(path, MARKER_LOG_COLUMNS)
+    if rows[-1]["candidates"] == "" and len(rows) > 1:
+        rows = rows[:-1]  # the last row of a recording cut off mid-write
     t, idx, pos, cand = [], [], [], []
-    for n, row in enumerate(rows[1:], start=2):
-        if len(row) != len(MARKER_LOG_COLUMNS):
-            if n == len(rows) and t:
-                break  # the last row of a recording cut off mid-write
-            raise InputError(f"{path} line {n}: {len(row)} cells, expected {len(MARKER_LOG_COLUMNS)}")
-        try:
-            i, ti = int(row[0]), float(row[1])
-            xy = [float(v) if v else float("nan") for v in row[2:6]]
-            c = int(row[6])
-        except ValueError:
-            raise InputError(f"{path} line {n}: not a number where one is expected") from None
-        if not np.isfinite(ti) or any(np.isinf(xy)) or (t and ti <= t[-1]):
-            raise InputError(f"{path} line {n}: the time is not finite or does not increase")
+    for row in rows:
+        ti = parse_float(row["t_capture_s"], path, row, "t_capture_s")
+        if t and ti <= t[-1]:
+            raise InputError(f"{path} line {row['__line__']}: the time does not increase")
+        idx.append(int(parse_float(row["index"], path, row, "index")))
+        pos.append([parse_float(row[c], path, row, c, allow_missing=True) for c in MARKER_LOG_COLUMNS[2:6]])
+        cand.append(int(parse_float(row["candidates"], path, row, "candidates")))
         t.append(ti)
-        idx.append(i)
-        pos.append(xy)
-        cand.append(c)
-    if not t:
-        raise InputError(f"{path} holds no frames")
     return MarkerTrack(camera_id=camera_id, t_s=np.array(t), index=np.array(idx, int),
                        positions=np.array(pos, float).reshape(-1, 2, 2), candidates=np.array(cand, int),
                        source=str(path))

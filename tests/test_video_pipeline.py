@@ -164,8 +164,8 @@ def test_marker_log_round_trip_and_bad_logs(tmp_path):
                    "2,2.0,1,2,3,4,2\n")
     with pytest.raises(InputError, match="bad.csv line 3: the time"):
         read_marker_log(bad)
-    bad.write_text("t,x\n")
-    with pytest.raises(InputError, match="not a marker log"):
+    bad.write_text("t,x\n0,1\n")
+    with pytest.raises(InputError, match="bad.csv: the header lacks index"):
         read_marker_log(bad)
 
 
