@@ -156,17 +156,35 @@ class EventLoopWatch:
         return "\n".join(f"  {n} x {where}" for where, n in counts.most_common(top))
 
 
-def idle_event_loop_baseline(seconds: float = 15.0) -> str:
-    """The same watch on a bare Qt event loop in a fresh process, nothing else running: what this machine's
-    scheduler alone does to a 10 ms timer (on a busy or virtual machine, far from nothing)."""
-    import subprocess
-
+def _probe_command(seconds: float) -> list[str]:
     code = ("import os, sys; os.environ.setdefault('QT_QPA_PLATFORM', 'offscreen'); "
             f"sys.path.insert(0, {str(Path(__file__).parent)!r}); "
             "from PySide6.QtCore import QEventLoop, QTimer; from PySide6.QtWidgets import QApplication; "
             "app = QApplication([]); from simulated_app import EventLoopWatch; w = EventLoopWatch(); "
             f"loop = QEventLoop(); QTimer.singleShot({int(seconds * 1000)}, loop.quit); loop.exec(); w.stop(); "
             "print(f'longest block {w.longest_block_ms(1):.0f} ms, 99.9th percentile "
-            "{w.percentile_block_ms(99.9, 1):.0f} ms; ' + w.block_report())")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=seconds + 60)
+            "{w.percentile_block_ms(99.9, 1):.0f} ms, 99th {w.percentile_block_ms(99, 1):.0f} ms; ' + w.block_report())")
+    return [sys.executable, "-c", code]
+
+
+def idle_event_loop_baseline(seconds: float = 15.0) -> str:
+    """The same watch on a bare Qt event loop in a fresh process, nothing else running: what this machine's
+    scheduler alone does to a 10 ms timer (on a busy or virtual machine, far from nothing)."""
+    import subprocess
+
+    out = subprocess.run(_probe_command(seconds), capture_output=True, text=True, timeout=seconds + 60)
     return out.stdout.strip() or out.stderr.strip()[-300:]
+
+
+def start_scheduling_probe(seconds: float):
+    """A bare Qt event loop with the same watch, in its own process, running beside the app for `seconds`:
+    it needs no CPU to speak of, so its blocks are what the machine's load and scheduler alone do to a 10 ms
+    timer at that time. Returns a function that waits for it and gives its figures."""
+    import subprocess
+
+    proc = subprocess.Popen(_probe_command(seconds), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def result() -> str:
+        out, err = proc.communicate(timeout=seconds + 120)
+        return out.strip() or err.strip()[-300:]
+    return result
