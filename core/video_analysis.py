@@ -244,7 +244,7 @@ def estimate_clock_offset(calibration: Calibration, tracks: list[MarkerTrack], *
     moving = speed >= np.nanpercentile(speed, 75)
 
     def residual(offset: float) -> float:
-        moved = MarkerTrack(other.camera_id, other.t_s + offset, other.index, other.positions, other.candidates)
+        moved = replace(other, t_s=other.t_s + offset)
         pts = np.stack([cog, align_to(ref.t_s, moved, max_gap_s=1.5 * period)[:, 1]])[:, moving]
         seen = np.all(np.isfinite(pts), axis=(0, 2))
         if seen.sum() < 10:
