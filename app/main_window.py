@@ -11,18 +11,18 @@ import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import QObject, QRectF, Qt, QTimer, Signal
 from PySide6.QtGui import QKeySequence, QShortcut
-from PySide6.QtWidgets import (QCheckBox, QSizePolicy, QComboBox, QDialog, QDialogButtonBox, QDoubleSpinBox, QFileDialog,
+from PySide6.QtWidgets import (QCheckBox, QComboBox, QDialog, QDialogButtonBox, QDoubleSpinBox, QFileDialog,
                                QFormLayout, QGridLayout, QGroupBox, QHBoxLayout, QLabel, QLineEdit, QMainWindow,
-                               QMessageBox, QProgressBar, QPushButton, QVBoxLayout, QWidget)
+                               QMessageBox, QProgressBar, QPushButton, QSizePolicy, QVBoxLayout, QWidget)
 
 from app.capture import CameraThread, RecordingSink
 from app.workers import AnalysisProcess, JobThread
+from core.camera import check_against_calibration
 from core.errors import AnkleCamError, SessionError
 from core.live import LiveProcessor
 from core.markers import DetectorSettings, tune_from_click
 from core.report import write_subject_report
 from core.session import SessionController, State
-from core.camera import check_against_calibration
 from core.video_analysis import analyse_videos
 
 pg.setConfigOptions(imageAxisOrder="row-major", antialias=False)  # software painting: keep it cheap
@@ -162,7 +162,8 @@ class MainWindow(QMainWindow):
         self.trial = None
         self.analysis = None
         self.jobs: list[JobThread] = []
-        self.camera_info: dict = {}
+        self.camera_info: dict = {}  # slot -> CameraInfo, as each camera last opened
+        self.format_errors: dict[int, list[str]] = {}  # slot -> why it cannot be measured with
         self._formats_said: set[str] = set()
         self.analysis_process = AnalysisProcess()
         self.analysis_process.start()
@@ -179,7 +180,6 @@ class MainWindow(QMainWindow):
 
     def _start_cameras(self) -> None:
         self.cameras = [CameraThread(src, k, self.processor.detect) for k, src in enumerate(self.sources)]
-        self.format_errors: dict[int, list[str]] = {}
         for cam in self.cameras:
             cam.worker.frame_captured.connect(self._on_frame)
             cam.worker.camera_opened.connect(self._on_camera_opened)
