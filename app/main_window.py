@@ -6,16 +6,16 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtCore import QObject, QRectF, Qt, QTimer, Signal
+from PySide6.QtCore import QObject, Qt, QTimer, Signal
 from PySide6.QtGui import QKeySequence, QShortcut
 from PySide6.QtWidgets import (QCheckBox, QComboBox, QDialog, QDialogButtonBox, QDoubleSpinBox, QFileDialog,
                                QFormLayout, QGridLayout, QGroupBox, QHBoxLayout, QLabel, QLineEdit, QMainWindow,
                                QMessageBox, QProgressBar, QPushButton, QSizePolicy, QVBoxLayout, QWidget)
 
 from app.capture import CameraThread, RecordingSink
+from app.frame_view import FrameView
 from app.workers import AnalysisProcess, JobThread
 from core.camera import check_against_calibration
 from core.errors import AnkleCamError, SessionError
@@ -46,44 +46,25 @@ class QtSession(QObject):
 class CameraView(QWidget):
     """One camera: the newest frame, its markers, and its live figures. A click reports image pixels."""
 
-    clicked = Signal(float, float)
-
     def __init__(self, title: str):
         super().__init__()
-        self.graphics = pg.GraphicsLayoutWidget()
-        self.graphics.setMinimumSize(400, 300)
-        self.view = self.graphics.addViewBox(lockAspect=True, invertY=True)
-        self.view.setMouseEnabled(False, False)
-        self.view.setDefaultPadding(0.0)
-        self.image = pg.ImageItem()
-        self.view.addItem(self.image)
-        self.markers = pg.ScatterPlotItem(size=16, pen=pg.mkPen("m", width=2), brush=None, symbol="o")
-        self.view.addItem(self.markers)
+        self.frame = FrameView(minimum_size=(400, 300), point_diameter_px=16.0, colour="#e040fb")
+        self.clicked = self.frame.clicked
         self.title = QLabel(f"<b>{title}</b>")
         self.stats = SteadyLabel("waiting for frames", "30.0 fps, 999 unpaired, 9999 dropped while recording")
         lay = QVBoxLayout(self)
         lay.setContentsMargins(0, 0, 0, 0)
         lay.addWidget(self.title)
-        lay.addWidget(self.graphics, 1)
+        lay.addWidget(self.frame, 1)
         lay.addWidget(self.stats)
         self._shown_index = -1
-        self.graphics.scene().sigMouseClicked.connect(self._on_click)
-
-    def _on_click(self, event) -> None:
-        p = self.view.mapSceneToView(event.scenePos())
-        self.clicked.emit(float(p.x()), float(p.y()))
 
     def show_frame(self, frame, fix) -> None:
         if frame.index == self._shown_index:
             return
         self._shown_index = frame.index
-        h, w = frame.image.shape[:2]
-        # shown at half resolution (the view is about that size): a quarter of the painting, same geometry
-        small = cv2.resize(frame.image, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
-        self.image.setImage(cv2.cvtColor(small, cv2.COLOR_BGR2RGB), autoLevels=False)  # uint8 RGB: shown as is
-        self.image.setRect(QRectF(-0.5, -0.5, w, h))
-        pts = fix.positions[np.all(np.isfinite(fix.positions), axis=1)]
-        self.markers.setData(pos=pts)
+        self.frame.show_image(frame.image)
+        self.frame.set_points(fix.positions)
 
 
 class SteadyLabel(QLabel):
@@ -100,6 +81,20 @@ class SteadyLabel(QLabel):
 
     def minimumSizeHint(self):
         return self._hint
+
+
+def steady_range(lo: float, hi: float, current: tuple[float, float] | None,
+                 min_span: float = 1.0) -> tuple[float, float]:
+    """The y range of a live plot showing data in [lo, hi]: `current` while it holds the data and they fill
+    over a quarter of it, else a new range on a round step with a step's margin. A plot whose range holds
+    still is read at a glance and repaints only its curve, not its axes."""
+    span = max(hi - lo, min_span)
+    if current is not None and current[0] <= lo and hi <= current[1] and current[1] - current[0] <= 4 * span:
+        return current
+    raw = span / 3
+    magnitude = 10 ** np.floor(np.log10(raw))
+    step = next(m * magnitude for m in (1, 2, 5, 10) if m * magnitude >= raw)
+    return (float(np.floor(lo / step) * step - step), float(np.ceil(hi / step) * step + step))
 
 
 def set_text(label: QLabel, text: str) -> None:
@@ -243,6 +238,11 @@ class MainWindow(QMainWindow):
         self.live_plot.setLabel("left", "theta", units="deg")
         self.live_plot.setLabel("bottom", "time", units="s")
         self.live_curve = self.live_plot.plot(pen=pg.mkPen("#1565c0", width=2))
+        self.live_plot.setMouseEnabled(False, False)
+        self.live_plot.hideButtons()
+        self.live_plot.setXRange(-LIVE_WINDOW_S, 0.0, padding=0.0)
+        self.live_plot.disableAutoRange()
+        self._live_range = None
         live_lay.addWidget(self.live_plot, 1)
         row = QHBoxLayout()
         self.quality_light = QLabel()
@@ -368,7 +368,12 @@ class MainWindow(QMainWindow):
                 self.live_t.pop(0)
                 self.live_theta.pop(0)
             t = np.array(self.live_t) - t_end
-            self.live_curve.setData(t, np.degrees(self.live_theta))
+            deg = np.degrees(self.live_theta)
+            self.live_curve.setData(t, deg, skipFiniteCheck=True)  # only finite theta is kept
+            y_range = steady_range(float(deg.min()), float(deg.max()), self._live_range)
+            if y_range != self._live_range:
+                self._live_range = y_range
+                self.live_plot.setYRange(*y_range, padding=0.0)
         point = getattr(self, "_last_point", None)
         if point is not None:
             colour = {"good": "#2e7d32", "poor": "#f9a825", "lost": "#c62828"}[point.quality]

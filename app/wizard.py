@@ -12,6 +12,7 @@ from PySide6.QtCore import QTimer
 from PySide6.QtWidgets import (QFileDialog, QHBoxLayout, QLabel, QLineEdit, QPushButton, QVBoxLayout, QWizard,
                                QWizardPage)
 
+from app.frame_view import FrameView
 from app.workers import JobThread
 from core.errors import AnkleCamError
 from core.rig import PAPER_RIG_PATH, load_rig
@@ -72,15 +73,9 @@ class CapturePage(QWizardPage):
         self.views = []
         row = QHBoxLayout()
         for k in range(2):
-            w = pg.GraphicsLayoutWidget()
-            w.setMinimumSize(320, 240)
-            vb = w.addViewBox(lockAspect=True, invertY=True)
-            img = pg.ImageItem()
-            vb.addItem(img)
-            dots = pg.ScatterPlotItem(size=5, pen=None, brush=pg.mkBrush(0, 200, 0, 200))
-            vb.addItem(dots)
-            self.views.append((img, dots))
-            row.addWidget(w)
+            view = FrameView(minimum_size=(320, 240), point_diameter_px=5.0, colour="#00c853", filled=True)
+            self.views.append(view)
+            row.addWidget(view)
         self.capture_button = QPushButton("Capture and fit")
         self.capture_button.clicked.connect(self.capture)
         self.status = QLabel("")
@@ -96,11 +91,11 @@ class CapturePage(QWizardPage):
         self._capturing = False
 
     def _tick(self) -> None:
-        for k, (img, _) in enumerate(self.views):
+        for k, view in enumerate(self.views):
             newest = self.wiz.main.newest[k]
             if newest is not None:
                 frame = newest[0]
-                img.setImage(frame.image[..., ::-1], autoLevels=False)  # uint8 RGB: shown as is
+                view.show_image(frame.image)
                 if self._capturing and (not self._frames[k] or self._frames[k][-1][0] != frame.index):
                     self._frames[k].append((frame.index, frame.image))
         if self._capturing and all(len(f) >= FRAMES_TO_AVERAGE for f in self._frames):
@@ -129,8 +124,8 @@ class CapturePage(QWizardPage):
 
     def _fitted(self, result) -> None:
         self.wiz.result = result
-        for (img, dots), det in zip(self.views, result.detections):
-            dots.setData(pos=det.points_2d)
+        for view, det in zip(self.views, result.detections):
+            view.set_points(det.points_2d)
         found = [f"camera {k}: {len(d.boards_found)} boards" + (f" (missing {', '.join(d.boards_missing)})"
                                                                  if d.boards_missing else "")
                  for k, d in enumerate(result.detections)]

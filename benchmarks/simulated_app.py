@@ -16,7 +16,9 @@ def open_simulated_window(study_dir: str, *, auto_stop_s: float | None = None, s
     """(window, study, lab): two realtime virtual cameras, the lab's true cameras as the calibration."""
     from PySide6.QtWidgets import QApplication
 
-    sys.setswitchinterval(float(os.environ.get("BENCH_SWITCH", "0.001")))  # as app.launcher sets it
+    from app.launcher import settle_garbage_collector, tune_live_process
+
+    tune_live_process()  # as `anklecam gui` does
     QApplication.instance() or QApplication([])
     from app import qt_messages
     from app.main_window import MainWindow
@@ -35,8 +37,6 @@ def open_simulated_window(study_dir: str, *, auto_stop_s: float | None = None, s
                         auto_stop_s=auto_stop_s)
     window.resize(1500, 950)
     window.show()
-    from app.launcher import settle_garbage_collector
-
     settle_garbage_collector()  # as app.launcher does
     if subject:
         window._refresh_subjects(select=subject)
@@ -188,3 +188,55 @@ def start_scheduling_probe(seconds: float):
         out, err = proc.communicate(timeout=seconds + 120)
         return out.strip() or err.strip()[-300:]
     return result
+
+
+def _cpu_s(stat_path: str) -> float:
+    """utime + stime of one /proc stat file, in seconds (0 if it is gone)."""
+    try:
+        with open(stat_path) as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+class CpuMeter:
+    """Where the machine's CPU goes: each thread of this process (named as Python or Qt knows it) and each
+    child process, as a share of one core between start() and report()."""
+
+    def __init__(self):
+        self._t0 = time.monotonic()
+        self._start = self._sample()
+
+    @staticmethod
+    def _names() -> dict:
+        import threading
+
+        names = {t.native_id: t.name for t in threading.enumerate()}
+        names[threading.main_thread().native_id] = "GUI"
+        return names
+
+    def _sample(self) -> dict:
+        import multiprocessing
+
+        names = self._names()
+        out = {}
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                with open(f"/proc/self/task/{tid}/comm") as fh:
+                    comm = fh.read().strip()
+            except OSError:
+                continue
+            name = names.get(int(tid), comm)
+            out[f"thread {name}"] = out.get(f"thread {name}", 0.0) + _cpu_s(f"/proc/self/task/{tid}/stat")
+        for child in multiprocessing.active_children():
+            out[f"process {child.name}"] = _cpu_s(f"/proc/{child.pid}/stat")
+        return out
+
+    def report(self, min_percent: float = 1.0) -> str:
+        elapsed = time.monotonic() - self._t0
+        now = self._sample()
+        shares = {k: 100 * (v - self._start.get(k, 0.0)) / elapsed for k, v in now.items()}
+        total = sum(shares.values())
+        rows = [f"{v:5.1f} % {k}" for k, v in sorted(shares.items(), key=lambda kv: -kv[1]) if v >= min_percent]
+        return f"CPU, % of one core (all: {total:.0f} % of the 2 cores' 200 %):\n  " + "\n  ".join(rows)

@@ -31,7 +31,8 @@ def children_rss_mb() -> dict:
 
 def main(minutes: float = 10.0) -> None:
     from core.session import State
-    from simulated_app import EventLoopWatch, idle_event_loop_baseline, open_simulated_window, start_scheduling_probe
+    from simulated_app import (CpuMeter, EventLoopWatch, idle_event_loop_baseline, open_simulated_window,
+                               start_scheduling_probe)
 
     with tempfile.TemporaryDirectory() as d:
         window, study, lab = open_simulated_window(d, auto_stop_s=15.0, subject="SOAK")
@@ -50,12 +51,14 @@ def main(minutes: float = 10.0) -> None:
         skipped0 = [cam.worker.source.simulator_skipped for cam in window.cameras]
         n0 = [len(s) for s in stamps]
         probe = start_scheduling_probe(60.0 * minutes)
+        cpu = CpuMeter()
         watch = EventLoopWatch(on_beat=keep_recording,
                                context=lambda: window.session.controller.state.name.lower())
         loop = QEventLoop()
         QTimer.singleShot(int(60000 * minutes), loop.quit)
         loop.exec()
         rss1, kids1 = rss_mb(), children_rss_mb()
+        cpu_figures = cpu.report()
         watch.stop()
         reader_lost = [cam.worker.source.frames_lost - lost0[k] for k, cam in enumerate(window.cameras)]
         probe_figures = probe()
@@ -84,6 +87,7 @@ def main(minutes: float = 10.0) -> None:
     print("longest blocks (ms, at s):", watch.longest_blocks(8, skip_s=0))
     print(watch.block_report())
     print("blocks over 40 ms by what the app was doing:", watch.context_report())
+    print(cpu_figures)
     print("a bare Qt event loop in its own process beside the app, same minutes:", probe_figures)
     print("the same measure on an idle Qt event loop, right after:", idle_event_loop_baseline())
     if watch.stalls:

@@ -387,7 +387,7 @@ def _refine_points(cameras, obs, seen, X, iterations):
         JtJ += np.eye(3) * 1e-9
         delta = np.linalg.solve(JtJ, Jtr[..., None])[..., 0]
         X = X - delta
-        if np.nanmax(np.abs(delta)) < 1e-9:
+        if np.nanmax(np.abs(delta)) < 1e-3 * step:  # a thousandth of the differencing step: converged
             break
     return X
 
