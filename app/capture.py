@@ -22,9 +22,12 @@ from core.video_analysis import MarkerLog, marker_log_path
 
 class RecordingSink:
     """A bounded queue and a writer thread for one camera's recording: each frame goes into the video and its
-    live marker fix into the marker log beside it (so the analysis need not decode the video again)."""
+    live marker fix into the marker log beside it (so the analysis need not decode the video again).
+    start_s: monotonic s; frames stamped earlier (still in the driver's buffers when Record was pressed) are
+    not part of the trial."""
 
-    def __init__(self, path, size, fps, capacity: int = 90):
+    def __init__(self, path, size, fps, capacity: int = 90, start_s: float = float("-inf")):
+        self.start_s = start_s
         self.recorder = VideoRecorder(path, size=size, fps=fps)
         try:
             self.markers = MarkerLog(marker_log_path(path))
@@ -38,6 +41,8 @@ class RecordingSink:
         self._thread.start()
 
     def put(self, frame, fix=None) -> None:
+        if frame.t_capture_s < self.start_s:
+            return
         try:
             self.queue.put_nowait((frame, fix))
         except queue.Full:

@@ -30,6 +30,7 @@ pg.setConfigOptions(imageAxisOrder="row-major", antialias=False)  # software pai
 LIVE_WINDOW_S = 12.0
 AUTO_STOP_MIN_S = 8.0
 AUTO_STOP_STILL_RAD = 0.003
+SIMULATED_TRIAL_LEAD_S = 0.1
 
 
 class QtSession(QObject):
@@ -455,14 +456,19 @@ class MainWindow(QMainWindow):
             self.trial = self.study.new_trial(self._subject_id(), calibration_id=self.calibration_id,
                                               simulated=self.simulated)
             folder = Path(self.trial["path"])
+            start_s = time.monotonic()
+            if self.lab is not None:
+                # the virtual experimenter pushes, holds, lets go, starting a moment from now: by then every
+                # camera process has heard of it, so each recorded frame shows the new trial
+                origin = self.lab.scene_now() + SIMULATED_TRIAL_LEAD_S
+                self.lab.start_trial(origin)
+                start_s = self.lab.wall_origin() + origin
             self.sinks = []
             for k, cam in enumerate(self.cameras):
                 info = cam.worker.source.info
                 size = (info.width, info.height) if info else (640, 480)
                 fps = info.fps if info and info.fps else 30.0
-                self.sinks.append(RecordingSink(folder / f"cam{k}.avi", size, fps))
-            if self.lab is not None:
-                self.lab.start_trial(self.lab.scene_now())  # the virtual experimenter pushes, holds, lets go
+                self.sinks.append(RecordingSink(folder / f"cam{k}.avi", size, fps, start_s=start_s))
             for sink, cam in zip(self.sinks, self.cameras):
                 cam.worker.attach_sink(sink)
             self._record_started = time.monotonic()

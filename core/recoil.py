@@ -12,7 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import savgol_filter
+from scipy.ndimage import median_filter
+from scipy.signal import savgol_coeffs, savgol_filter
 
 from core.errors import EstimationError
 
@@ -30,6 +31,10 @@ class RecoilPhase:
 
 
 REACTION_ALLOWANCE_S = 0.2
+SPIKE_S = 0.2  # median filter before differentiating: removes glitches of up to three frames at 30 Hz
+SETTLED_WINDOW_S = 0.5
+STILL_MOVING_FRACTION = 0.3  # of the release's peak velocity, over the record's last SETTLED_WINDOW_S
+MIN_AFTER_RELEASE_S = 1.0
 
 
 def _fill(t: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -49,17 +54,22 @@ def find_recoil(t_s: np.ndarray, theta: np.ndarray, *, max_duration_s: float = 3
     th = np.interp(grid, t_s, _fill(t_s, theta))
     win = max(5, int(round(0.25 / dt)) | 1)
     win = min(win, (len(th) // 2) * 2 - 1)
-    om = savgol_filter(th, win, 2, deriv=1, delta=dt)
+    # a glitch of a frame or two (a mistracked marker, the record's first frame) is no release
+    despiked = median_filter(th, size=max(3, int(round(SPIKE_S / dt)) | 1), mode="mirror")
+    om = savgol_filter(despiked, win, 2, deriv=1, delta=dt)
     i_peak = int(np.argmax(om))
     peak = om[i_peak]
-    noise = np.median(np.abs(om - np.median(om))) * 1.4826
+    # the velocity's noise from the angle's own: second differences of a smooth motion are nearly nothing,
+    # so they measure the noise even in a record that moves most of the time
+    theta_noise = np.median(np.abs(np.diff(th, 2))) * 1.4826 / np.sqrt(6.0)
+    noise = theta_noise * float(np.linalg.norm(savgol_coeffs(win, 2, deriv=1, delta=dt)))
     if peak <= max(5 * noise, 1e-4):
         raise EstimationError("no release found: the angle never moves forward faster than its noise; "
                               "record a hold-and-release trial (push, hold, then let go)")
     # back from the fastest forward motion to where it began: the velocity's zero crossing (the held
     # body is at rest) or, for a body still drifting, where it fell to a small fraction of the peak
     i_rel = i_peak
-    while i_rel > 0 and om[i_rel - 1] > 0.02 * peak:
+    while i_rel > 0 and om[i_rel - 1] > max(0.02 * peak, 3 * noise):  # until at rest, within the noise
         i_rel -= 1
     i_start = None
     for i in range(i_peak, len(om) - 1):
@@ -77,6 +87,11 @@ def find_recoil(t_s: np.ndarray, theta: np.ndarray, *, max_duration_s: float = 3
         # No extreme to start from. Past the fastest forward motion the subject's own reaction to the release
         # is over and the motion is a free response (from a non-zero velocity, which the fit estimates).
         i_start = min(i_peak + int(round(REACTION_ALLOWANCE_S / dt)), len(th) - 1)
+    tail = om[grid > grid[-1] - SETTLED_WINDOW_S]
+    if grid[-1] - grid[i_peak] < MIN_AFTER_RELEASE_S or np.max(np.abs(tail)) > STILL_MOVING_FRACTION * peak:
+        raise EstimationError(f"the recording ends {grid[-1] - grid[i_rel]:.1f} s after the release, with the "
+                              "subject still moving: the recoil is cut short; keep recording until the subject "
+                              "has settled (about 5 s after the release), then analyse again")
     t_rel, t_start = grid[i_rel], grid[i_start]
     i_release = int(np.searchsorted(t_s, t_rel))
     j_start = int(np.searchsorted(t_s, t_start))

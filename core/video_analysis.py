@@ -318,6 +318,10 @@ def analyse_tracks(calibration: Calibration, tracks: list[MarkerTrack], *, mass_
             if lost > MAX_DROPPED_FRACTION:
                 notes.append(f"camera {k} lost {stream.drops} frames ({100 * lost:.0f} %): check the USB bandwidth "
                              "(one camera per USB controller) and the lighting (long exposures lower the frame rate)")
+    if result is not None and result.fit.b < 0:
+        notes.append(f"the fitted damping is negative (b = {result.fit.b:.1f} N m s/rad), which a standing body "
+                     "does not have: the recoil phase is probably not a free recoil; look at the theta plot "
+                     "and record the trial again")
     if result is not None:
         vis = sway_visibility_px_per_deg(calibration.cameras, ankle, cog, result.sway.direction)
         result.extra["sway_visibility_px_per_deg"] = vis.tolist()

@@ -31,6 +31,34 @@ def test_over_damped_recoil_starts_after_the_fastest_forward_motion():
     assert truth.t_release_s + 0.2 < rec.t_start_s < truth.t_release_s + 1.5
 
 
+def _trial(duration_s: float, zeta: float = 0.4):
+    t = np.arange(0, duration_s, 1 / 30)
+    states, truth = simulate_hold_release(t, mass_kg=70, h_m=0.95, k=900, b=damping_for_ratio(zeta, 900, 70, 0.95))
+    noise = np.random.default_rng(7).normal(0.0, 0.0005, t.size)  # rad: a marker's pixel noise, about
+    return t, states[:, 0] + noise, truth
+
+
+def test_a_glitch_at_the_start_of_the_record_is_no_release():
+    t, theta, truth = _trial(15.0)
+    theta[:2] -= 0.08  # the first two frames from the scene before the trial (or mistracked): a jump forward
+    rec = find_recoil(t, theta)
+    assert rec.t_release_s == pytest.approx(truth.t_release_s, abs=0.15)
+    assert rec.t_start_s == pytest.approx(truth.t_recoil_s, abs=0.07)
+
+
+def test_a_short_record_that_moves_most_of_the_time_still_shows_its_release():
+    t, theta, truth = _trial(7.5)
+    rec = find_recoil(t, theta)  # the velocity's noise is not taken from a record that is mostly motion
+    assert rec.t_release_s == pytest.approx(truth.t_release_s, abs=0.15)
+
+
+def test_a_recording_stopped_during_the_recoil_is_refused_not_fitted():
+    t, theta, truth = _trial(6.0)
+    assert truth.t_release_s + 1.0 < t[-1] < truth.t_release_s + 2.0  # 1.5 s into the recoil
+    with pytest.raises(EstimationError, match="still moving.*keep recording until the subject has settled"):
+        find_recoil(t, theta)
+
+
 def test_errors_name_the_problem():
     t = np.arange(0, 10, 0.1)
     with pytest.raises(EstimationError, match="no release"):

@@ -34,6 +34,18 @@ def test_disk_full_while_recording_keeps_the_frames_written(tmp_path, monkeypatc
     assert n == 20
 
 
+def test_frames_stamped_before_record_was_pressed_are_not_part_of_the_trial(tmp_path):
+    with VirtualLabCamera(VirtualLab(seed=1), 0) as cam:
+        frames = [cam.read() for _ in range(10)]
+    sink = RecordingSink(tmp_path / "c.avi", (640, 480), 30.0, start_s=frames[4].t_capture_s)
+    for f in frames:
+        sink.put(f)
+    assert sink.close() == 6 and sink.dropped == 0
+    with VideoFileCamera(tmp_path / "c.avi") as cam:
+        first = cam.read()
+    assert first.t_capture_s == pytest.approx(frames[4].t_capture_s, abs=1e-6)
+
+
 def test_a_full_queue_drops_and_counts(tmp_path, monkeypatch):
     import threading
     gate = threading.Event()

@@ -200,3 +200,28 @@ def test_a_camera_losing_many_frames_is_flagged(lab_calibration, tmp_path):
     warnings = analysis.summary()["warnings"]
     assert any("camera 0 lost" in w for w in warnings)
     assert not any("camera 1 lost" in w for w in warnings)
+
+
+def test_a_trial_stopped_during_the_recoil_gives_no_estimate_and_says_why(lab_calibration, tmp_path):
+    _, calib = lab_calibration
+    lab = VirtualLab(subject=SubjectSpec(duration_s=6.0), seed=9)  # stopped 1.5 s after the release
+    videos, _ = record_trial(lab, tmp_path)
+    analysis = analyse_videos(calib.calibration, videos, mass_kg=75.0)
+    assert analysis.result is None
+    assert "still moving" in analysis.error and "keep recording" in analysis.error
+
+
+def test_a_negative_damping_is_flagged(lab_calibration, tmp_path, monkeypatch):
+    from dataclasses import replace
+
+    import core.video_analysis as va
+
+    _, calib = lab_calibration
+    videos, _ = record_trial(VirtualLab(subject=SubjectSpec(duration_s=9.0), seed=10), tmp_path)
+    good = analyse_videos(calib.calibration, videos, mass_kg=75.0)
+    assert good.result.fit.b > 0 and not any("negative" in w for w in good.summary()["warnings"])
+    real = va.analyse_markers
+    monkeypatch.setattr(va, "analyse_markers", lambda *a, **kw: (lambda r: replace(r, fit=replace(r.fit, b=-20.0)))(
+        real(*a, **kw)))
+    bad = analyse_videos(calib.calibration, videos, mass_kg=75.0)
+    assert any("damping is negative (b = -20.0" in w for w in bad.summary()["warnings"])
