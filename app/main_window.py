@@ -594,11 +594,21 @@ class MainWindow(QMainWindow):
     # ---- results -----------------------------------------------------------------------------------------
     def _show_result(self, analysis) -> None:
         res = analysis.result
-        if res is None:
-            self.result_label.setText(f"<b>No estimate</b><br>{analysis.error}")
+        theta = analysis.measured_theta_rad()
+        if theta is None:
+            self.theta_measured.setData([], [])
+        else:
+            self.theta_measured.setData(analysis.t_s, np.degrees(theta))
+        d = analysis.summary()
+        warn = "".join(f"<br><span style='color:#e65100'>{w}</span>" for w in d.get("warnings", []))
+        if res is None:  # nothing of the last trial's estimate may stay beside this one's record
+            self.theta_estimated.setData([], [])
+            self.recoil_region.setVisible(False)
+            self.passes_b.setData([], [])
+            self.passes_k.setData([], [])
+            self.result_label.setText(f"<b>No estimate</b><br>{analysis.error}{warn}")
             return
         f = res.fit
-        self.theta_measured.setData(analysis.t_s, np.degrees(res.sway.theta_rad))
         self.theta_estimated.setData(f.t_s, np.degrees(f.theta_est))
         self.recoil_region.setRegion((res.recoil.t_start_s, f.t_s[-1]))
         self.recoil_region.setVisible(True)
@@ -606,10 +616,8 @@ class MainWindow(QMainWindow):
         passes = np.arange(1, len(hist) + 1)
         self.passes_b.setData(passes, hist[:, 0])
         self.passes_k.setData(passes, hist[:, 1])
-        d = analysis.summary()
         kf = d["k_freq"]
         kf_text = f"{kf:.0f} N m/rad" if kf is not None and np.isfinite(kf) else f"none ({d['k_freq_reason']})"
-        warn = "".join(f"<br><span style='color:#e65100'>{w}</span>" for w in d.get("warnings", []))
         self.result_label.setText(
             f"<b>k</b> = {d['k']:.0f} &plusmn; {d['k_se']:.0f} N m/rad<br>"
             f"<b>k<sub>s</sub></b> = {d['k_s']:.0f} &plusmn; {d['k_s_se']:.0f} N m/rad<br>"

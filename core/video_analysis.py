@@ -23,6 +23,7 @@ from core.camera import VideoFileCamera
 from core.errors import EstimationError, InputError
 from core.files import ensure_dir
 from core.jsonutil import jsonable
+from core.kinematics import sway_angle
 from core.markers import DetectorSettings, MarkerTracker, detect_and_track
 from core.sync import Pairing, pair_streams
 from core.tables import parse_float, read_csv_rows
@@ -181,6 +182,16 @@ class VideoAnalysis:
     files: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
     marker_source: str = "video"  # "video": tracked in the decoded videos; "live": the live view's detection
+
+    def measured_theta_rad(self) -> np.ndarray | None:
+        """(N,) rad at t_s, NaN where not measured: the sway angle, also when there is no estimate (for the
+        plot that shows why); None when the markers do not give one."""
+        if self.result is not None:
+            return self.result.sway.theta_rad
+        try:
+            return sway_angle(self.ankle_mm, self.cog_mm).theta_rad
+        except EstimationError:
+            return None
 
     @property
     def frames_missing(self) -> int:

@@ -283,3 +283,29 @@ def _children(pid: int) -> list[int]:
         if int(fields[1]) == pid:
             out.append(int(stat.parent.name))
     return out
+
+
+def test_a_trial_without_an_estimate_shows_its_record_and_nothing_of_the_last_estimate(app_window, lab_calibration,
+                                                                                       tmp_path):
+    from core.lab import SubjectSpec, record_trial
+    from core.video_analysis import analyse_videos
+
+    window, _, _ = app_window
+    _, calib = lab_calibration
+    analyses = []
+    for duration_s, seed in ((9.0, 31), (6.0, 32)):  # a good trial, then one stopped during the recoil
+        videos, _ = record_trial(VirtualLab(subject=SubjectSpec(duration_s=duration_s), seed=seed),
+                                 tmp_path / f"t{seed}")
+        analyses.append(analyse_videos(calib.calibration, videos, mass_kg=75.0))
+    good, cut = analyses
+    assert good.result is not None and cut.result is None
+    window._show_result(good)
+    assert len(window.theta_estimated.getData()[0]) > 0 and window.recoil_region.isVisible()
+    window._show_result(cut)
+    x, y = window.theta_measured.getData()
+    assert len(x) == len(cut.t_s) and np.nanmax(np.abs(y)) > 3.0  # the record, in degrees
+    assert window.theta_estimated.getData()[0] is None or len(window.theta_estimated.getData()[0]) == 0
+    assert window.passes_b.getData()[0] is None or len(window.passes_b.getData()[0]) == 0
+    assert not window.recoil_region.isVisible()
+    assert "No estimate" in window.result_label.text() and "still moving" in window.result_label.text()
+    _shot(window, "main-no-estimate")
