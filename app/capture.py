@@ -8,7 +8,9 @@ capture never stalls behind a slow disk.
 
 from __future__ import annotations
 
+import os
 import queue
+import sys
 import threading
 import time
 import weakref
@@ -18,6 +20,23 @@ from PySide6.QtCore import QObject, Qt, QThread, Signal, Slot
 from core.camera import VideoRecorder
 from core.errors import AnkleCamError
 from core.video_analysis import MarkerLog, marker_log_path
+
+
+# Encoding can fall behind for a while (the queue holds 3 s); the GUI and the capture threads cannot. So the
+# writers yield the CPU to them when the cores are busy.
+WRITER_NICENESS = 10
+
+
+def lower_this_threads_priority(niceness: int) -> None:
+    """Make the calling thread nicer by `niceness`. Linux only, where the nice value is per thread (elsewhere
+    setpriority would slow the whole app down, so nothing is done)."""
+    if sys.platform != "linux":
+        return
+    tid = threading.get_native_id()
+    try:
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + niceness))
+    except OSError:
+        pass  # not permitted here: the writer runs at the app's priority, as it did before
 
 
 class RecordingSink:
@@ -49,6 +68,7 @@ class RecordingSink:
             self.dropped += 1
 
     def _drain(self) -> None:
+        lower_this_threads_priority(WRITER_NICENESS)
         while True:
             item = self.queue.get()
             if item is None:

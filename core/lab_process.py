@@ -30,7 +30,7 @@ START_TIMEOUT_S = 60.0  # the child imports numpy and OpenCV and renders the lab
 FRAME_TIMEOUT_S = 5.0
 # A webcam's frames cost the host no CPU; the simulated camera standing in for one must not take the CPU from
 # the app it feeds, so its process yields to the app's threads (it still has most of a core to itself).
-RENDER_NICENESS = 5
+RENDER_NICENESS = 10
 
 
 def _serve(lab: VirtualLab, index: int, seed, max_frames, shm_name: str, frame_conn, command_conn) -> None:

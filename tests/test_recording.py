@@ -1,6 +1,10 @@
 """Recording under faults: a full disk stops writing cleanly and keeps what was written."""
 
 import errno
+import os
+import sys
+import threading
+import time
 
 import pytest
 
@@ -65,3 +69,22 @@ def test_unwritable_recording_folder_is_refused(tmp_path):
     blocker.write_text("x")
     with pytest.raises(InputError, match="cannot create the folder"):
         RecordingSink(blocker / "cam0.avi", (640, 480), 30.0)
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="per-thread nice values are Linux's")
+def test_the_writer_thread_alone_yields_the_cpu(tmp_path):
+    from app.capture import WRITER_NICENESS
+
+    def niceness(tid):
+        return os.getpriority(os.PRIO_PROCESS, tid)
+
+    main_before = niceness(threading.get_native_id())
+    sink = RecordingSink(tmp_path / "c.avi", (640, 480), 30.0)
+    wanted = min(19, main_before + WRITER_NICENESS)
+    deadline = time.monotonic() + 5.0
+    while niceness(sink._thread.native_id) != wanted and time.monotonic() < deadline:
+        time.sleep(0.01)
+    writer = niceness(sink._thread.native_id)
+    sink.close()
+    assert writer == wanted
+    assert niceness(threading.get_native_id()) == main_before
