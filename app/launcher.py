@@ -37,13 +37,11 @@ def _gui_arguments(p) -> None:
 
 def tune_live_process() -> None:
     """The GUI process runs the GUI, two capture threads and two video writers on a few cores. A short GIL
-    switch interval keeps the GUI responsive beside the capture threads; OpenCV working single-threaded
-    within each of them spares a second layer of threads that wake for every call and contend for the same
-    cores (measured: 10 % less CPU in all while recording, and the GUI waits less)."""
-    import cv2
+    switch interval keeps the GUI responsive beside the capture threads; OpenCV runs on the calling threads."""
+    from core.markers import one_opencv_thread_per_caller
 
     sys.setswitchinterval(0.001)
-    cv2.setNumThreads(1)
+    one_opencv_thread_per_caller()
 
 
 def run_gui(args) -> int:

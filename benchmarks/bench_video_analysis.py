@@ -41,7 +41,11 @@ def main() -> None:
         pairs = len(analysis.t_s)
         print(f"offline: {pairs} frame pairs in {best:.2f} s = {pairs / best:.0f} pairs/s "
               f"({pairs / best / 30:.1f}x real time; target 10x); decode alone {1000 * decode_s:.2f} ms/frame")
-        # live: per pair, detect + track in both images, triangulate both markers, theta
+        # live: per pair, detect + track in both images, triangulate both markers, theta; OpenCV configured as
+        # in the app's GUI process (the offline analysis above ran with OpenCV's defaults, as the CLI does)
+        from core.markers import one_opencv_thread_per_caller
+
+        one_opencv_thread_per_caller()
         frames1 = []
         with VideoFileCamera(videos[1]) as cam:
             while (f := cam.read()) is not None:

@@ -73,6 +73,16 @@ class Blob:
                 "aspect": self.aspect}
 
 
+
+def one_opencv_thread_per_caller() -> None:
+    """Let OpenCV run each call on the calling thread, without its own worker threads. The app's GUI process
+    already runs its OpenCV work on four threads (two capture threads, two writers), and on 640x480 images a
+    second layer of threads costs more in waking and waiting than it gains: measured 2.0-2.1 ms against
+    2.3-2.8 ms per live frame pair, and 10 % less CPU for the whole app while recording. (The calibration
+    fit, one image at a time, is 15 % faster with OpenCV's threads, so the analysis process keeps them.)
+    Process-wide: call it in the process's start-up, not from library code."""
+    cv2.setNumThreads(1)
+
 def _check_image(image) -> np.ndarray:
     img = np.asarray(image)
     if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:

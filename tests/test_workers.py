@@ -24,3 +24,13 @@ def test_results_errors_and_a_dead_worker(tmp_path):
         assert worker.call(math.hypot, 6.0, 8.0) == 10.0  # a new one takes over
     finally:
         worker.shutdown()
+
+
+def test_the_gui_process_runs_opencv_on_its_own_threads_and_switches_the_gil_often():
+    import subprocess
+    import sys
+
+    code = ("import sys, cv2; from app.launcher import tune_live_process; tune_live_process(); "
+            "print(cv2.getNumThreads(), sys.getswitchinterval())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.split() == ["1", "0.001"], out.stderr
