@@ -43,6 +43,8 @@ def main(minutes: float = 10.0) -> None:
             if window.session.controller.state in (State.IDLE, State.DONE, State.FAILED):
                 window.arm()
                 window.start_recording()
+        # the probe's own start-up (an interpreter and Qt) must not fall into the measured minutes either
+        probe = start_scheduling_probe(60.0 * minutes + 5.0)
         loop = QEventLoop()
         QTimer.singleShot(5000, loop.quit)  # start-up: the camera and analysis processes come up
         loop.exec()
@@ -50,7 +52,6 @@ def main(minutes: float = 10.0) -> None:
         lost0 = [cam.worker.source.frames_lost for cam in window.cameras]
         skipped0 = [cam.worker.source.simulator_skipped for cam in window.cameras]
         n0 = [len(s) for s in stamps]
-        probe = start_scheduling_probe(60.0 * minutes)
         cpu = CpuMeter()
         watch = EventLoopWatch(on_beat=keep_recording,
                                context=lambda: window.session.controller.state.name.lower())

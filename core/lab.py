@@ -31,6 +31,7 @@ FACING_CAMERAS_DEG = 225.0  # both paper cameras stand towards -x, -y of the rig
 SIDE_ON_DEG = 135.0  # sagittal sway seen from the side by both cameras, as a lab sets them up
 SIM_RATE_HZ = 500.0
 CLOCK_BASE_S = 1000.0  # simulated monotonic clock at scene time 0
+RECENT_TRIALS = 8
 BUFFERED_FRAMES = 4  # a UVC driver queues a few frames for a reader that is briefly late
 
 
@@ -159,6 +160,7 @@ class VirtualLab:
         to_cams = np.mean([c.center_mm for c in self.cameras], axis=0) - np.asarray(self.subject.ankle_mm, float)
         self.midline_mm = -MIDLINE_FROM_ANKLE_MARKER_MM if to_cams @ lateral > 0 else MIDLINE_FROM_ANKLE_MARKER_MM
         self.trial_origin_s = 0.0  # scene time at which the subject's timeline starts
+        self._recent_origins = [0.0]  # the latest trials' origins: the scene before a new one is the old one's
         self._wall_origin = None
         self._listeners: list = []
         self.set_scene(scene)
@@ -208,6 +210,9 @@ class VirtualLab:
     def start_trial(self, scene_time_s: float) -> None:
         """The virtual experimenter starts a new hold-and-release at scene_time_s (quiet stance first)."""
         self.trial_origin_s = float(scene_time_s)
+        # a new start replaces any trial that would start at or after it
+        kept = [o for o in self._recent_origins if o < self.trial_origin_s]
+        self._recent_origins = (kept + [self.trial_origin_s])[-RECENT_TRIALS:]
         self._notify("start_trial", self.trial_origin_s)
 
     @property
@@ -215,7 +220,11 @@ class VirtualLab:
         return self.motion.truth
 
     def theta_at(self, t_scene_s) -> np.ndarray:
-        t = np.asarray(t_scene_s, float) - self.trial_origin_s
+        t_scene = np.asarray(t_scene_s, float)
+        # the trial under way at each time: a frame exposed before a new trial's origin shows the old one, so
+        # every camera shows the same scene at the same time whenever it heard of the new trial
+        origins = np.asarray(self._recent_origins)
+        t = t_scene - origins[np.maximum(np.searchsorted(origins, t_scene, side="right") - 1, 0)]
         return self.motion.theta_at(np.clip(t, 0.0, self.subject.duration_s))
 
     def markers_at(self, t_scene_s) -> tuple[np.ndarray, np.ndarray]:

@@ -178,3 +178,18 @@ def test_process_camera_whose_renderer_dies_is_a_camera_error():
     finally:
         cam.close()
     assert cam.info is None
+
+
+def test_a_new_virtual_trial_starts_at_its_origin_in_every_copy_of_the_lab():
+    import pickle
+
+    lab = VirtualLab(seed=2)
+    before = lab.theta_at([9.0, 9.9])
+    copy = pickle.loads(pickle.dumps(lab))  # as a rendering process holds it
+    lab.start_trial(10.0)
+    copy.start_trial(10.0)  # forwarded late: the copy heard of it only now, yet shows the same scene
+    for view in (lab, copy):
+        np.testing.assert_array_equal(view.theta_at([9.0, 9.9]), before)  # the old trial, up to the origin
+        np.testing.assert_array_equal(view.theta_at([10.0, 13.0]), lab.motion.theta_at([0.0, 3.0]))
+    lab.start_trial(5.0)  # a start before a scheduled one replaces it
+    np.testing.assert_array_equal(lab.theta_at([13.0]), lab.motion.theta_at([8.0]))
