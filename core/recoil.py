@@ -35,6 +35,7 @@ SPIKE_S = 0.2  # median filter before differentiating: removes glitches of up to
 SETTLED_WINDOW_S = 0.5
 STILL_MOVING_FRACTION = 0.3  # of the release's peak velocity, over the record's last SETTLED_WINDOW_S
 MIN_AFTER_RELEASE_S = 1.0
+SETTLING_S = 4.0  # after the release, long enough for the first overshoot and most of the return
 
 
 def _fill(t: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -54,7 +55,7 @@ def find_recoil(t_s: np.ndarray, theta: np.ndarray, *, max_duration_s: float = 3
     th = np.interp(grid, t_s, _fill(t_s, theta))
     win = max(5, int(round(0.25 / dt)) | 1)
     win = min(win, (len(th) // 2) * 2 - 1)
-    # a glitch of a frame or two (a mistracked marker, the record's first frame) is no release
+    # a glitch of up to three frames (a mistracked marker, the record's first frame) is no release
     despiked = median_filter(th, size=max(3, int(round(SPIKE_S / dt)) | 1), mode="mirror")
     om = savgol_filter(despiked, win, 2, deriv=1, delta=dt)
     i_peak = int(np.argmax(om))
@@ -87,9 +88,13 @@ def find_recoil(t_s: np.ndarray, theta: np.ndarray, *, max_duration_s: float = 3
         # No extreme to start from. Past the fastest forward motion the subject's own reaction to the release
         # is over and the motion is a free response (from a non-zero velocity, which the fit estimates).
         i_start = min(i_peak + int(round(REACTION_ALLOWANCE_S / dt)), len(th) - 1)
+    # a record stopped while the recoil was under way: too little of the free response to fit. (Motion at
+    # the end of a long record is the subject's own, after the recoil, and does not matter.)
     tail = om[grid > grid[-1] - SETTLED_WINDOW_S]
-    if grid[-1] - grid[i_peak] < MIN_AFTER_RELEASE_S or np.max(np.abs(tail)) > STILL_MOVING_FRACTION * peak:
-        raise EstimationError(f"the recording ends {grid[-1] - grid[i_rel]:.1f} s after the release, with the "
+    since_release = grid[-1] - grid[i_rel]
+    still_moving = np.max(np.abs(tail)) > STILL_MOVING_FRACTION * peak
+    if grid[-1] - grid[i_peak] < MIN_AFTER_RELEASE_S or (since_release < SETTLING_S and still_moving):
+        raise EstimationError(f"the recording ends {since_release:.1f} s after the release, with the "
                               "subject still moving: the recoil is cut short; keep recording until the subject "
                               "has settled (about 5 s after the release), then analyse again")
     t_rel, t_start = grid[i_rel], grid[i_start]

@@ -59,6 +59,15 @@ def test_a_recording_stopped_during_the_recoil_is_refused_not_fitted():
         find_recoil(t, theta)
 
 
+def test_the_subjects_own_motion_at_the_end_of_a_long_record_does_not_matter():
+    t, theta, truth = _trial(15.0)
+    moving = t > 14.0
+    theta[moving] += 0.05 * (t[moving] - 14.0)  # a slow lean of their own in the last second, 0.05 rad/s
+    rec = find_recoil(t, theta)  # not refused as "still moving": the recoil was long over
+    assert rec.t_release_s == pytest.approx(truth.t_release_s, abs=0.15)
+    assert truth.t_release_s < rec.t_start_s <= truth.t_recoil_s + 0.07
+
+
 def test_errors_name_the_problem():
     t = np.arange(0, 10, 0.1)
     with pytest.raises(EstimationError, match="no release"):
