@@ -1,6 +1,6 @@
 """A camera image on screen, with points drawn over it: the cheapest way Qt has to show 2 x 30 frames a
-second. The frame is resized once (OpenCV, area averaging) to the size it is shown at and then blitted
-unscaled, so a repaint is one copy of the shown pixels and a few circles: no scene graph, no auto-range."""
+second. The frame is resized once (OpenCV) to the size it is shown at and then blitted unscaled, so a
+repaint is one copy of the shown pixels and a few circles: no scene graph, no auto-range."""
 
 from __future__ import annotations
 

@@ -202,7 +202,9 @@ def _cpu_s(stat_path: str) -> float:
 
 class CpuMeter:
     """Where the machine's CPU goes: each thread of this process (named as Python or Qt knows it) and each
-    child process, as a share of one core between start() and report()."""
+    child process, as a share of one core between its creation and report()."""
+
+    WHOLE_APP = "app process, all threads (ended ones too: a finished trial's writers)"
 
     def __init__(self):
         self._t0 = time.monotonic()
@@ -231,14 +233,13 @@ class CpuMeter:
             out[f"thread {name}"] = out.get(f"thread {name}", 0.0) + _cpu_s(f"/proc/self/task/{tid}/stat")
         for child in multiprocessing.active_children():
             out[f"process {child.name}"] = _cpu_s(f"/proc/{child.pid}/stat")
-        out["app process, all threads (ended ones too: a finished trial's writers)"] = _cpu_s("/proc/self/stat")
+        out[CpuMeter.WHOLE_APP] = _cpu_s("/proc/self/stat")
         return out
 
     def report(self, min_percent: float = 1.0) -> str:
         elapsed = time.monotonic() - self._t0
         now = self._sample()
         shares = {k: 100 * (v - self._start.get(k, 0.0)) / elapsed for k, v in now.items()}
-        total = sum(v for k, v in shares.items() if not k.startswith(("thread ", "app process")))
-        total += shares["app process, all threads (ended ones too: a finished trial's writers)"]
+        total = shares[self.WHOLE_APP] + sum(v for k, v in shares.items() if k.startswith("process "))
         rows = [f"{v:5.1f} % {k}" for k, v in sorted(shares.items(), key=lambda kv: -kv[1]) if v >= min_percent]
         return f"CPU, % of one core (all: {total:.0f} % of the 2 cores' 200 %):\n  " + "\n  ".join(rows)
