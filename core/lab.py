@@ -159,7 +159,6 @@ class VirtualLab:
         forward, lateral = _body_frame(self.subject)
         to_cams = np.mean([c.center_mm for c in self.cameras], axis=0) - np.asarray(self.subject.ankle_mm, float)
         self.midline_mm = -MIDLINE_FROM_ANKLE_MARKER_MM if to_cams @ lateral > 0 else MIDLINE_FROM_ANKLE_MARKER_MM
-        self.trial_origin_s = 0.0  # scene time at which the subject's timeline starts
         self._recent_origins = [0.0]  # the latest trials' origins: the scene before a new one is the old one's
         self._wall_origin = None
         self._listeners: list = []
@@ -209,11 +208,15 @@ class VirtualLab:
 
     def start_trial(self, scene_time_s: float) -> None:
         """The virtual experimenter starts a new hold-and-release at scene_time_s (quiet stance first)."""
-        self.trial_origin_s = float(scene_time_s)
+        origin = float(scene_time_s)
         # a new start replaces any trial that would start at or after it
-        kept = [o for o in self._recent_origins if o < self.trial_origin_s]
-        self._recent_origins = (kept + [self.trial_origin_s])[-RECENT_TRIALS:]
-        self._notify("start_trial", self.trial_origin_s)
+        self._recent_origins = ([o for o in self._recent_origins if o < origin] + [origin])[-RECENT_TRIALS:]
+        self._notify("start_trial", origin)
+
+    @property
+    def trial_origin_s(self) -> float:
+        """Scene time at which the latest trial's timeline starts."""
+        return self._recent_origins[-1]
 
     @property
     def truth(self) -> HoldReleaseTruth:

@@ -73,7 +73,6 @@ class Blob:
                 "aspect": self.aspect}
 
 
-
 def one_opencv_thread_per_caller() -> None:
     """Let OpenCV run each call on the calling thread, without its own worker threads. The app's GUI process
     already runs its OpenCV work on four threads (two capture threads, two writers), and on 640x480 images a
@@ -82,6 +81,7 @@ def one_opencv_thread_per_caller() -> None:
     fit, one image at a time, is 15 % faster with OpenCV's threads, so the analysis process keeps them.)
     Process-wide: call it in the process's start-up, not from library code."""
     cv2.setNumThreads(1)
+
 
 def _check_image(image) -> np.ndarray:
     img = np.asarray(image)
