@@ -12,7 +12,7 @@ $(BIN)/python:
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
-	$(BIN)/python -c "from core.ekf import warm_up; warm_up()"  # compile the EKF kernels once, into numba's cache
+	$(BIN)/python -c "from core.analysis.ekf import warm_up; warm_up()"  # compile the EKF kernels once, into numba's cache
 	touch $(STAMP)
 
 # The app on the virtual lab (SIMULATED cameras). Linux needs Qt's xcb libraries: `anklecam gui` names them.

@@ -1,94 +1,20 @@
 """Capture workers: one per camera, each moved to its own QThread.
 
 The worker grabs frames, finds the markers (core), and emits frame_captured(frame, fix). The display keeps
-only the newest frame. While recording, frames also go into a bounded queue that a writer thread drains
-to the video file; when the queue is full the frame is dropped and counted (the report shows it), so
-capture never stalls behind a slow disk.
+only the newest frame. While recording, frames also go into the trial's RecordingSink (core.study.recording):
+a bounded queue that a writer thread drains, dropping and counting frames when full.
 """
 
 from __future__ import annotations
 
-import os
-import queue
-import sys
 import threading
 import time
 import weakref
 
 from PySide6.QtCore import QObject, Qt, QThread, Signal, Slot
 
-from core.camera import VideoRecorder
 from core.errors import AnkleCamError
-from core.video_analysis import MarkerLog, marker_log_path
-
-
-# Encoding can fall behind for a while (the queue holds 3 s); the GUI and the capture threads cannot. So the
-# writers yield the CPU to them when the cores are busy.
-WRITER_NICENESS = 10
-
-
-def lower_this_threads_priority(niceness: int) -> None:
-    """Make the calling thread nicer by `niceness`. Linux only, where the nice value is per thread (elsewhere
-    setpriority would slow the whole app down, so nothing is done)."""
-    if sys.platform != "linux":
-        return
-    tid = threading.get_native_id()
-    try:
-        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + niceness))
-    except OSError:
-        pass  # not permitted here: the writer runs at the app's priority, as it did before
-
-
-class RecordingSink:
-    """A bounded queue and a writer thread for one camera's recording: each frame goes into the video and its
-    live marker fix into the marker log beside it (so the analysis need not decode the video again).
-    start_s: monotonic s; frames stamped earlier (still in the driver's buffers when Record was pressed) are
-    not part of the trial."""
-
-    def __init__(self, path, size, fps, capacity: int = 90, start_s: float = float("-inf")):
-        self.start_s = start_s
-        self.recorder = VideoRecorder(path, size=size, fps=fps)
-        try:
-            self.markers = MarkerLog(marker_log_path(path))
-        except AnkleCamError:
-            self.recorder.close()
-            raise
-        self.queue: queue.Queue = queue.Queue(maxsize=capacity)
-        self.dropped = 0
-        self.error = ""
-        self._thread = threading.Thread(target=self._drain, name=f"writer {path}", daemon=True)
-        self._thread.start()
-
-    def put(self, frame, fix=None) -> None:
-        if frame.t_capture_s < self.start_s:
-            return
-        try:
-            self.queue.put_nowait((frame, fix))
-        except queue.Full:
-            self.dropped += 1
-
-    def _drain(self) -> None:
-        lower_this_threads_priority(WRITER_NICENESS)
-        while True:
-            item = self.queue.get()
-            if item is None:
-                break
-            if self.error:
-                continue
-            frame, fix = item
-            try:
-                self.recorder.write(frame)
-                if fix is not None:
-                    self.markers.write(frame.index, frame.t_capture_s, fix)
-            except (AnkleCamError, OSError) as exc:  # disk full, unplugged drive: stop writing, keep what is there
-                self.error = str(exc)
-
-    def close(self) -> int:
-        self.queue.put(None)
-        self._thread.join()
-        self.recorder.close()
-        self.markers.close()
-        return self.recorder.frames_written
+from core.study.recording import RecordingSink
 
 
 class CaptureWorker(QObject):

@@ -1,4 +1,5 @@
-"""The `anklecam` entry point: core's CLI plus the `gui` command (Qt is imported only when it runs)."""
+"""Starting the desktop app (`anklecam gui`, see app.cli): system libraries checked, Qt started, the study and the
+cameras opened, start-up failures shown in a dialog, termination signals handled."""
 
 from __future__ import annotations
 
@@ -8,7 +9,6 @@ import platform
 import sys
 from pathlib import Path
 
-from core.cli import main as core_main
 from core.errors import AnkleCamError, CameraError, InputError
 
 XCB_LIBS = ("xcb-cursor", "xcb-icccm", "xkbcommon-x11", "xcb-keysyms", "xcb-image", "xcb-render-util",
@@ -26,19 +26,10 @@ def missing_system_libraries() -> list[str]:
     return [lib for lib in XCB_LIBS if ctypes.util.find_library(lib) is None]
 
 
-def _gui_arguments(p) -> None:
-    p.add_argument("--simulate", action="store_true",
-                   help="use the virtual lab (two simulated cameras and a subject) instead of webcams")
-    p.add_argument("--study", type=Path, default=Path("anklecam-study"), metavar="DIR",
-                   help="study folder (created if absent; default ./anklecam-study)")
-    p.add_argument("--camera", type=int, action="append", metavar="INDEX",
-                   help="webcam device index, twice (default 0 and 1); see `anklecam cameras`")
-
-
 def tune_live_process() -> None:
     """The GUI process runs the GUI, two capture threads and two video writers on a few cores. A short GIL
     switch interval keeps the GUI responsive beside the capture threads; OpenCV runs on the calling threads."""
-    from core.markers import one_opencv_thread_per_caller
+    from core.markers.detection import one_opencv_thread_per_caller
 
     sys.setswitchinterval(0.001)
     one_opencv_thread_per_caller()
@@ -53,7 +44,7 @@ def run_gui(args) -> int:
 
     from app import qt_messages
     from app.main_window import MainWindow
-    from core.study import Study
+    from core.study.store import Study
 
     tune_live_process()
     app = QApplication.instance() or QApplication(sys.argv[:1])
@@ -86,9 +77,9 @@ def run_gui(args) -> int:
 
 def _open_sources(args):
     """(sources, lab): the two virtual lab cameras (--simulate) or the chosen webcams, checked to open."""
-    from core.camera import OpenCvCamera
-    from core.lab import VirtualLab
-    from core.lab_process import ProcessLabCamera
+    from core.capture.camera import OpenCvCamera
+    from core.sim.lab import VirtualLab
+    from core.sim.lab_process import ProcessLabCamera
 
     if args.simulate:
         lab = VirtualLab()
@@ -142,29 +133,3 @@ def settle_garbage_collector() -> None:
 
     gc.collect()
     gc.freeze()
-
-
-def cmd_cameras(args) -> int:
-    from core.camera import list_cameras
-    from core.cli import emit
-
-    cams = list_cameras()
-    emit({"cameras": [c.__dict__ for c in cams]}, args.json,
-         "\n".join(f"{c.name}: {c.width}x{c.height} at {c.fps:g} fps ({c.fourcc})" for c in cams) or
-         "no camera found")
-    return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    import multiprocessing
-
-    multiprocessing.freeze_support()  # the camera and analysis processes, should the app ever be frozen
-    return core_main(argv, extra_commands={
-        "gui": ("the desktop app (--simulate: the virtual lab)", _gui_arguments, run_gui),
-        "cameras": ("list the webcams OpenCV can open", lambda p: p.add_argument("--json", action="store_true"),
-                    cmd_cameras),
-    })
-
-
-if __name__ == "__main__":
-    sys.exit(main())

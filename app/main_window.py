@@ -3,8 +3,6 @@ the result of the last trial. Composes widgets and threads; the science is in co
 
 from __future__ import annotations
 
-import time
-from pathlib import Path
 
 import numpy as np
 import pyqtgraph as pg
@@ -14,34 +12,40 @@ from PySide6.QtWidgets import (QCheckBox, QComboBox, QDialog, QDialogButtonBox, 
                                QFormLayout, QGridLayout, QGroupBox, QHBoxLayout, QLabel, QLineEdit, QMainWindow,
                                QMessageBox, QProgressBar, QPushButton, QSizePolicy, QVBoxLayout, QWidget)
 
-from app.capture import CameraThread, RecordingSink
+from app.capture import CameraThread
 from app.frame_view import FrameView
 from app.workers import AnalysisProcess, JobThread
-from core.camera import check_against_calibration
 from core.errors import AnkleCamError, SessionError
-from core.live import LiveProcessor
-from core.markers import DetectorSettings, tune_from_click
-from core.report import write_subject_report
-from core.session import SessionController, State
-from core.video_analysis import analyse_videos
+from core.markers.detection import tune_from_click, with_hsv
+from core.study.report import write_subject_report
+from core.study.session import State
+from core.study.trials import LIVE_WINDOW_S, AnalysisRequest, AnalysisRequested, StateChanged, TrialFiled, TrialService
 
 pg.setConfigOptions(imageAxisOrder="row-major", antialias=False)  # software painting: keep it cheap
 
-LIVE_WINDOW_S = 12.0
-AUTO_STOP_MIN_S = 8.0
-AUTO_STOP_STILL_RAD = 0.003
 SIMULATED_TRIAL_LEAD_S = 0.1
 
 
-class QtSession(QObject):
-    """The thin Qt adapter over core's SessionController."""
+class QtTrialService(QObject):
+    """The thin Qt adapter over core's TrialService: its events as signals (emitted on the GUI thread, which
+    is where the service is driven)."""
 
-    state_changed = Signal(str, str)
+    state_changed = Signal(object)  # core.study.trials.StateChanged
+    analysis_requested = Signal(object)  # AnalysisRequested
+    trial_filed = Signal(object)  # TrialFiled
 
-    def __init__(self):
+    def __init__(self, service: TrialService):
         super().__init__()
-        self.controller = SessionController()
-        self.controller.add_listener(lambda old, new, s: self.state_changed.emit(old.value, new.value))
+        self.service = service
+        service.add_listener(self._relay)
+
+    def _relay(self, event) -> None:
+        if isinstance(event, StateChanged):
+            self.state_changed.emit(event)
+        elif isinstance(event, AnalysisRequested):
+            self.analysis_requested.emit(event)
+        elif isinstance(event, TrialFiled):
+            self.trial_filed.emit(event)
 
 
 class CameraView(QWidget):
@@ -104,7 +108,7 @@ def set_text(label: QLabel, text: str) -> None:
 
 
 class SubjectDialog(QDialog):
-    """Add a subject: pseudonymous ID, mass, height, notes (validated by core.study)."""
+    """Add a subject: pseudonymous ID, mass, height, notes (validated by core.study.store)."""
 
     def __init__(self, parent=None):
         super().__init__(parent)
@@ -145,25 +149,19 @@ class MainWindow(QMainWindow):
         self.study = study
         self.lab = lab
         self.simulated = lab is not None
-        self.auto_stop_s = auto_stop_s
         self.setWindowTitle("AnkleCam" + (" - SIMULATED" if self.simulated else ""))
-        latest = study.latest_calibration()
-        self.calibration_id, self.calibration = latest if latest else (None, None)
-        self.processor = LiveProcessor(self.calibration)
-        self.session = QtSession()
-        self.session.state_changed.connect(self._on_state_changed)
+        self.service = TrialService(study, simulated=self.simulated)
+        self.service.max_record_s = auto_stop_s
+        self.events = QtTrialService(self.service)
+        self.events.state_changed.connect(self._on_state_changed)
+        self.events.analysis_requested.connect(self._analyse)
+        self.events.trial_filed.connect(self._on_trial_filed)
         self.newest = [None, None]
-        self.live_t, self.live_theta = [], []
-        self.sinks: list[RecordingSink] = []
-        self.trial = None
-        self.analysis = None
         self.jobs: list[JobThread] = []
         self.camera_info: dict = {}  # slot -> CameraInfo, as each camera last opened
-        self.format_errors: dict[int, list[str]] = {}  # slot -> why it cannot be measured with
         self._formats_said: set[str] = set()
         self.analysis_process = AnalysisProcess()
         self.analysis_process.start()
-        self._record_started = None
         self._build()
         self.cameras = []
         self._start_cameras()
@@ -174,8 +172,16 @@ class MainWindow(QMainWindow):
         self._refresh_subjects()
         self._show_calibration()
 
+    @property
+    def calibration(self):
+        return self.service.calibration
+
+    @property
+    def calibration_id(self):
+        return self.service.calibration_id
+
     def _start_cameras(self) -> None:
-        self.cameras = [CameraThread(src, k, self.processor.detect) for k, src in enumerate(self.sources)]
+        self.cameras = [CameraThread(src, k, self.service.live.detect) for k, src in enumerate(self.sources)]
         for cam in self.cameras:
             cam.worker.frame_captured.connect(self._on_frame)
             cam.worker.camera_opened.connect(self._on_camera_opened)
@@ -185,12 +191,12 @@ class MainWindow(QMainWindow):
 
     def reconnect(self) -> None:
         """Stop both capture threads and open the cameras again (after one was unplugged and plugged back)."""
-        if self.session.controller.state == State.RECORDING:
+        if self.service.state == State.RECORDING:
             self.message.setText("stop the recording before reconnecting the cameras")
             return
         for cam in self.cameras:
             cam.stop()
-        for tracker in self.processor.trackers:
+        for tracker in self.service.live.trackers:
             tracker.reset()
         self.newest = [None, None]
         self._start_cameras()
@@ -218,7 +224,7 @@ class MainWindow(QMainWindow):
         self.subject_button.clicked.connect(self.add_subject)
         top.addWidget(self.subject_button)
         self.report_button = QPushButton("Export report...")
-        self.report_button.clicked.connect(self.export_report)
+        self.report_button.clicked.connect(lambda: self.export_report())  # clicked(bool) is no path
         top.addWidget(self.report_button)
         self.reconnect_button = QPushButton("Reconnect cameras")
         self.reconnect_button.setStyleSheet("background: #c62828; color: white; font-weight: bold;")
@@ -281,6 +287,7 @@ class MainWindow(QMainWindow):
         s.addRow(buttons)
         self.auto_stop = QCheckBox("Stop by itself once the subject has settled")
         self.auto_stop.setChecked(True)
+        self.auto_stop.toggled.connect(lambda on: setattr(self.service, "auto_stop", on))
         s.addRow(self.auto_stop)
         s.addRow(QLabel("Space: arm / record / stop"))
         self.progress = QProgressBar()
@@ -346,11 +353,7 @@ class MainWindow(QMainWindow):
     def _on_frame(self, frame, fix) -> None:
         slot = frame.camera_id if frame.camera_id in (0, 1) else 0
         self.newest[slot] = (frame, fix)
-        for point in self.processor.add_fix(slot, fix, frame.t_capture_s):
-            if np.isfinite(point.theta_rad):
-                self.live_t.append(point.t_s)
-                self.live_theta.append(point.theta_rad)
-            self._last_point = point
+        self.service.add_fix(slot, fix, frame.t_capture_s)
 
     def _refresh(self) -> None:
         for k, view in enumerate(self.views):
@@ -358,24 +361,23 @@ class MainWindow(QMainWindow):
                 frame, fix = self.newest[k]
                 view.show_frame(frame, fix)
                 w = self.cameras[k].worker
-                dropped = self.sinks[k].dropped if len(self.sinks) > k else 0
+                sinks = self.service.sinks
+                dropped = sinks[k].dropped if len(sinks) > k else 0
                 info = w.source.info
                 notes = f" - {'; '.join(info.notes)}" if info is not None and info.notes and not info.simulated else ""
-                set_text(view.stats, f"{w.fps:5.1f} fps, {self.processor.pairer.unpaired[k]} unpaired, "
+                set_text(view.stats, f"{w.fps:5.1f} fps, {self.service.live.pairer.unpaired[k]} unpaired, "
                                      f"{dropped} dropped while recording{notes}")
-        if self.live_t:
-            t_end = self.live_t[-1]
-            while self.live_t and self.live_t[0] < t_end - LIVE_WINDOW_S:
-                self.live_t.pop(0)
-                self.live_theta.pop(0)
-            t = np.array(self.live_t) - t_end
-            deg = np.degrees(self.live_theta)
+        live_t, live_theta = self.service.live_t, self.service.live_theta
+        if live_t:
+            t = np.fromiter(live_t, float)
+            t -= t[-1]
+            deg = np.degrees(np.fromiter(live_theta, float))
             self.live_curve.setData(t, deg, skipFiniteCheck=True)  # only finite theta is kept
             y_range = steady_range(float(deg.min()), float(deg.max()), self._live_range)
             if y_range != self._live_range:
                 self._live_range = y_range
                 self.live_plot.setYRange(*y_range, padding=0.0)
-        point = getattr(self, "_last_point", None)
+        point = self.service.last_point
         if point is not None:
             colour = {"good": "#2e7d32", "poor": "#f9a825", "lost": "#c62828"}[point.quality]
             if self.quality_light.property("colour") != colour:  # a new style sheet re-polishes the widget
@@ -384,27 +386,13 @@ class MainWindow(QMainWindow):
             if np.isfinite(point.theta_rad):
                 set_text(self.live_label, f"theta {np.degrees(point.theta_rad):+.2f} deg, h {point.h_m:.3f} m, "
                                           f"residual {point.residual_px:.2f} px")
+            elif point.quality == "lost":
+                set_text(self.live_label, "markers not seen in both cameras")
+            elif self.service.calibration is None:
+                set_text(self.live_label, "no calibration: run the calibration wizard")
             else:
-                set_text(self.live_label, "markers not seen in both cameras" if point.quality == "lost" else
-                         "no calibration: run the calibration wizard")
+                set_text(self.live_label, "theta shows once the subject sways (plane of sway not yet seen)")
             set_text(self.sync_label, f"sync skew {1000 * point.skew_s:+.1f} ms")
-        if self.session.controller.state == State.RECORDING:
-            self._maybe_auto_stop()
-
-    def _maybe_auto_stop(self) -> None:
-        elapsed = time.monotonic() - self._record_started
-        if self.auto_stop_s is not None and elapsed >= self.auto_stop_s:
-            self.stop_recording()
-            return
-        if not self.auto_stop.isChecked() or elapsed < AUTO_STOP_MIN_S or self.auto_stop_s is not None:
-            return
-        t = np.array(self.live_t)
-        th = np.array(self.live_theta)
-        recent = th[t > t[-1] - 3.0] if t.size else th
-        moved = th[t > t[-1] - elapsed] if t.size else th
-        if recent.size > 30 and np.ptp(recent) < AUTO_STOP_STILL_RAD and np.ptp(moved) > 10 * AUTO_STOP_STILL_RAD:
-            self.stop_recording()
-
     def tune_marker_colour(self, slot: int, x: float, y: float) -> None:
         """A click on a marker sets the colour range both cameras look for."""
         if self.newest[slot] is None:
@@ -414,9 +402,7 @@ class MainWindow(QMainWindow):
         except AnkleCamError as exc:
             self.message.setText(str(exc))
             return
-        self.processor.settings = DetectorSettings(hsv=hsv)
-        for tracker in self.processor.trackers:
-            tracker.reset()
+        self.service.set_detector_settings(with_hsv(self.service.live.settings, hsv))
         self.message.setText(f"marker colour set from camera {slot}: H {hsv.h_lo}-{hsv.h_hi}, S >= {hsv.s_lo}, "
                              f"V >= {hsv.v_lo}")
 
@@ -425,7 +411,7 @@ class MainWindow(QMainWindow):
         return self.subject_combo.currentText()
 
     def toggle_session(self) -> None:
-        state = self.session.controller.state
+        state = self.service.state
         if state in (State.IDLE, State.DONE, State.FAILED, State.INTERRUPTED):
             self.arm()
         elif state == State.ARMED:
@@ -435,102 +421,62 @@ class MainWindow(QMainWindow):
 
     def arm(self) -> None:
         try:
-            if self.calibration is None:
-                raise SessionError("calibrate the cameras first (Calibrate...)")
-            if self.format_errors:
-                raise SessionError(next(iter(self.format_errors.values()))[0])
-            c = self.session.controller
-            if c.state in (State.DONE, State.FAILED, State.INTERRUPTED):
-                c.next_trial()
-            subject = self._subject_id()
-            c.arm(subject, self.study.next_trial_number(subject) if subject else 0)
+            self.service.arm(self._subject_id())
             self.message.setText("armed: press Space or Record to start")
         except AnkleCamError as exc:
             self.message.setText(str(exc))
 
     def start_recording(self) -> None:
         try:
-            c = self.session.controller
-            if c.state != State.ARMED:
+            if self.service.state != State.ARMED:
                 raise SessionError("arm the trial first")
-            self.trial = self.study.new_trial(self._subject_id(), calibration_id=self.calibration_id,
-                                              simulated=self.simulated)
-            folder = Path(self.trial["path"])
-            start_s = time.monotonic()
+            start_s = None
             if self.lab is not None:
                 # the virtual experimenter pushes, holds, lets go, starting a moment from now: by then every
                 # camera process has heard of it, so each recorded frame shows the new trial
                 origin = self.lab.scene_now() + SIMULATED_TRIAL_LEAD_S
                 self.lab.start_trial(origin)
                 start_s = self.lab.wall_origin() + origin
-            self.sinks = []
-            for k, cam in enumerate(self.cameras):
+            formats = []
+            for cam in self.cameras:
                 info = cam.worker.source.info
-                size = (info.width, info.height) if info else (640, 480)
-                fps = info.fps if info and info.fps else 30.0
-                self.sinks.append(RecordingSink(folder / f"cam{k}.avi", size, fps, start_s=start_s))
-            for sink, cam in zip(self.sinks, self.cameras):
+                formats.append(((info.width, info.height) if info else (640, 480), info.fps if info else 30.0))
+            sinks = self.service.start_recording(formats, start_s=start_s)
+            for sink, cam in zip(sinks, self.cameras):
                 cam.worker.attach_sink(sink)
-            self._record_started = time.monotonic()
-            c.start_recording()
-            self.message.setText(f"recording trial {self.trial['number']} of {self.trial['subject_id']}")
+            trial = self.service.trial
+            self.message.setText(f"recording trial {trial['number']} of {trial['subject_id']}")
         except AnkleCamError as exc:
             self.message.setText(str(exc))
 
-    def _close_sinks(self) -> list[int]:
-        for cam in self.cameras:
-            cam.worker.attach_sink(None)
-        written = [s.close() for s in self.sinks]
-        return written
-
     def stop_recording(self) -> None:
-        c = self.session.controller
-        if c.state != State.RECORDING:
-            return
-        written = self._close_sinks()
-        drops = [s.dropped for s in self.sinks]
-        errors = [s.error for s in self.sinks if s.error]
-        self.study.set_trial_state(self.trial["id"], "recorded", frames=min(written), drops=drops)
-        c.stop_recording()
-        if errors:
-            self.message.setText("recording stopped early: " + "; ".join(errors))
-        self._analyse(self.trial)
+        if self.service.state == State.RECORDING:
+            self.service.stop_recording()
 
-    def _analyse(self, trial) -> None:
-        folder = Path(trial["path"])
-        videos = [folder / f"cam{k}.avi" for k in range(len(self.cameras))]
-        mass = self.study.subject(trial["subject_id"]).mass_kg
-        cal, settings = self.calibration, self.processor.settings
+    def _analyse(self, event) -> None:
+        request = event.request
         self.progress.setRange(0, 0)
-        job = JobThread(lambda: self.analysis_process.call(analyse_videos, cal, videos, mass_kg=mass,
-                                                           out_dir=folder / "result", settings=settings,
-                                                           live_markers=True), "analysis")
-        job.job.job_finished.connect(self._on_analysed)
-        job.job.job_failed.connect(self._on_analysis_failed)
+        job = JobThread(lambda: self.analysis_process.call(AnalysisRequest.run, request), "analysis")
+        job.job.job_finished.connect(lambda analysis: self.service.analysis_finished(request, analysis))
+        job.job.job_failed.connect(lambda message: self.service.analysis_failed(request, message))
         self.jobs = [j for j in self.jobs if j.thread.isRunning()]  # finished jobs need no keeping
         self.jobs.append(job)
         job.start()
 
-    def _on_analysed(self, analysis) -> None:
+    def _on_trial_filed(self, event) -> None:
         self.progress.setRange(0, 1)
+        trial, analysis = event.trial, event.analysis
+        if analysis is None:
+            self.progress.setValue(0)
+            self.message.setText(f"analysis failed: {event.reason}")
+            self.trial_finished.emit(None)
+            return
         self.progress.setValue(1)
         self.analysis = analysis
-        summary = analysis.summary()
-        self.study.add_result(self.trial["id"], summary, calibration_id=self.calibration_id)
-        ok = analysis.result is not None
-        self.session.controller.analysis_finished(ok, analysis.error)
-        self.message.setText(f"trial {self.trial['number']} analysed: accept or reject it (a note helps)" if ok else
-                             f"trial {self.trial['number']}: no estimate ({analysis.error})")
+        self.message.setText(f"trial {trial['number']} analysed: accept or reject it (a note helps)"
+                             if analysis.result is not None else f"trial {trial['number']}: no estimate ({analysis.error})")
         self._show_result(analysis)
         self.trial_finished.emit(analysis)
-
-    def _on_analysis_failed(self, message: str) -> None:
-        self.progress.setRange(0, 1)
-        self.progress.setValue(0)
-        self.study.set_trial_state(self.trial["id"], "failed", reason=message)
-        self.session.controller.analysis_finished(False, message)
-        self.message.setText(f"analysis failed: {message}")
-        self.trial_finished.emit(None)
 
     def _on_camera_opened(self, slot: int, info) -> None:
         """A camera that delivers another size than it was calibrated at cannot be measured with; another
@@ -539,27 +485,14 @@ class MainWindow(QMainWindow):
         self._check_camera_formats()
 
     def _check_camera_formats(self) -> None:
-        problems = []
-        self.format_errors = {}
-        for slot, info in self.camera_info.items():
-            cam = self.calibration.cameras[slot] if self.calibration and slot < len(self.calibration.cameras) else None
-            errors, warnings = check_against_calibration(info, cam.image_size if cam else None, slot)
-            if errors:
-                self.format_errors[slot] = errors
-            problems += errors + warnings
-        new = [p for p in problems if p not in self._formats_said]
+        new = [p for p in self.service.check_cameras(self.camera_info) if p not in self._formats_said]
         if new:
             self._formats_said.update(new)
             self.message.setText(new[0])
             self.notice("Camera format", "\n\n".join(new))
 
     def _on_camera_failed(self, slot: int, message: str) -> None:
-        c = self.session.controller
-        if c.state == State.RECORDING:
-            written = self._close_sinks()
-            self.study.set_trial_state(self.trial["id"], "interrupted", frames=min(written),
-                                       drops=[s.dropped for s in self.sinks], reason=message)
-            c.interrupt(message)
+        self.service.interrupt(message)
         named = message if message.startswith(f"camera {slot}") else f"camera {slot}: {message}"
         self.message.setText(f"{named}. Every frame recorded so far was kept.")
         self.reconnect_button.setVisible(True)
@@ -574,14 +507,23 @@ class MainWindow(QMainWindow):
         self.last_notice = box
 
     def review(self, accepted: bool) -> None:
-        if self.trial is None:
+        try:
+            self.service.review(accepted, self.note_edit.text())
+        except AnkleCamError as exc:
+            self.message.setText(str(exc))
             return
-        self.study.review_trial(self.trial["id"], accepted=accepted, note=self.note_edit.text())
-        self.message.setText(f"trial {self.trial['number']} {'accepted' if accepted else 'rejected'}")
+        self.note_edit.clear()  # a note belongs to its trial
+        trial = self.service.trial
+        self.message.setText(f"trial {trial['number']} {'accepted' if accepted else 'rejected'}")
 
-    def _on_state_changed(self, old: str, new: str) -> None:
-        self.state_label.setText(new)
-        self._update_buttons(new)
+    def _on_state_changed(self, event) -> None:
+        if event.old == State.RECORDING:  # the service closed the sinks; the capture threads let go of them
+            for cam in self.cameras:
+                cam.worker.attach_sink(None)
+        if event.new == State.ARMED:
+            self.note_edit.clear()
+        self.state_label.setText(event.new.value)
+        self._update_buttons(event.new.value)
 
     def _update_buttons(self, state: str) -> None:
         self.arm_button.setEnabled(state in ("idle", "done", "failed", "interrupted"))
@@ -659,9 +601,13 @@ class MainWindow(QMainWindow):
                 f"LOO {loo['mean']:.2f} mm" if loo else f"Calibration #{self.calibration_id}")
 
     def set_calibration(self, cal) -> None:
-        self.calibration_id = self.study.add_calibration(cal)
-        self.calibration = cal
-        self.processor.calibration = cal
+        try:
+            self.service.set_calibration(cal)
+        except AnkleCamError as exc:
+            self.message.setText(str(exc))
+            return
+        if self.message.text().startswith("calibrate the cameras first"):
+            self.message.setText("calibrated: add a subject, then arm a trial")
         self._show_calibration()
         self._check_camera_formats()
 
@@ -693,11 +639,7 @@ class MainWindow(QMainWindow):
         if getattr(self, "_shut_down", False):
             return
         self._shut_down = True
-        if self.session.controller.state == State.RECORDING:
-            written = self._close_sinks()
-            self.study.set_trial_state(self.trial["id"], "interrupted", frames=min(written),
-                                       reason="the app was closed while recording")
-            self.session.controller.interrupt("the app was closed while recording")
+        self.service.close()  # a recording in progress is kept as interrupted
         self.timer.stop()
         for cam in self.cameras:
             cam.stop()

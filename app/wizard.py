@@ -15,8 +15,8 @@ from PySide6.QtWidgets import (QFileDialog, QHBoxLayout, QLabel, QLineEdit, QPus
 from app.frame_view import FrameView
 from app.workers import JobThread
 from core.errors import AnkleCamError
-from core.rig import PAPER_RIG_PATH, load_rig
-from core.rig_calibration import calibrate_from_images
+from core.geometry.rig import PAPER_RIG_PATH, load_rig
+from core.geometry.rig_calibration import calibrate_from_images
 
 FRAMES_TO_AVERAGE = 4
 

@@ -78,9 +78,9 @@ def _lower_priority_and_warm_up() -> None:
     threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
     if hasattr(os, "nice"):
         os.nice(ANALYSIS_NICENESS)
-    import core.rig_calibration  # noqa: F401  (imports paid once, at start-up, not by the first trial)
-    import core.video_analysis  # noqa: F401
-    from core.ekf import warm_up
+    import core.geometry.rig_calibration  # noqa: F401  (imports paid once, at start-up, not by the first trial)
+    import core.analysis.video_analysis  # noqa: F401
+    from core.analysis.ekf import warm_up
 
     warm_up()
 

@@ -18,8 +18,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from core.estimation import fit_record, output_error_fit  # noqa: E402
-from core.pendulum import paper_synthetic_record  # noqa: E402
+from core.analysis.estimation import fit_record, output_error_fit  # noqa: E402
+from core.analysis.pendulum import paper_synthetic_record  # noqa: E402
 
 SCENARIOS = [
     # name, noise SD, zeta (None = paper's 0.5), measure, theta_f offset

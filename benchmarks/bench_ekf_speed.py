@@ -21,9 +21,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from core import ekf  # noqa: E402
-from core.estimation import fit_record  # noqa: E402
-from core.pendulum import paper_synthetic_record  # noqa: E402
+from core.analysis import ekf  # noqa: E402
+from core.analysis.estimation import fit_record  # noqa: E402
+from core.analysis.pendulum import paper_synthetic_record  # noqa: E402
 
 
 def timed(fn, repeat=1):

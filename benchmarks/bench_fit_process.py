@@ -21,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from core.pendulum import paper_synthetic_record  # noqa: E402
+from core.analysis.pendulum import paper_synthetic_record  # noqa: E402
 
 
 def wall_s(cmd: list[str]) -> float:

@@ -11,9 +11,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-from core.lab import Faults, Hidden, SubjectSpec, VirtualLab, VirtualLabCamera, record_trial
-from core.rig_calibration import calibrate_from_images
-from core.video_analysis import analyse_videos
+from core.sim.lab import Faults, Hidden, SubjectSpec, VirtualLab, VirtualLabCamera, record_trial
+from core.geometry.rig_calibration import calibrate_from_images
+from core.analysis.video_analysis import analyse_videos
 
 CASES = [(0.3, 135), (0.4, 160), (0.5, 200), (0.4, 225), (0.3, 250), (0.5, 290), (0.4, 315),
          (1.2, 135), (1.2, 225), (1.5, 290)]

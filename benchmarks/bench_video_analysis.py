@@ -12,17 +12,17 @@ from pathlib import Path
 
 import numpy as np
 
-from core import dlt
-from core.camera import VideoFileCamera
-from core.lab import SubjectSpec, VirtualLab, record_trial
-from core.markers import MarkerTracker, detect_and_track
-from core.video_analysis import analyse_videos
+from core.geometry import dlt
+from core.capture.camera import VideoFileCamera
+from core.sim.lab import SubjectSpec, VirtualLab, record_trial
+from core.markers.detection import MarkerTracker, detect_and_track
+from core.analysis.video_analysis import analyse_videos
 
 
 def main() -> None:
     lab = VirtualLab(subject=SubjectSpec(duration_s=20.0), seed=1)
     cams = [c.as_dlt_camera() for c in lab.cameras]
-    from core.calibration_io import Calibration
+    from core.geometry.calibration_io import Calibration
     cal = Calibration(cameras=cams)
     with tempfile.TemporaryDirectory() as d:
         videos, _ = record_trial(lab, Path(d))
@@ -43,7 +43,7 @@ def main() -> None:
               f"({pairs / best / 30:.1f}x real time; target 10x); decode alone {1000 * decode_s:.2f} ms/frame")
         # live: per pair, detect + track in both images, triangulate both markers, theta; OpenCV configured as
         # in the app's GUI process (the offline analysis above ran with OpenCV's defaults, as the CLI does)
-        from core.markers import one_opencv_thread_per_caller
+        from core.markers.detection import one_opencv_thread_per_caller
 
         one_opencv_thread_per_caller()
         frames1 = []

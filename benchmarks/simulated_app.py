@@ -22,10 +22,10 @@ def open_simulated_window(study_dir: str, *, auto_stop_s: float | None = None, s
     QApplication.instance() or QApplication([])
     from app import qt_messages
     from app.main_window import MainWindow
-    from core.calibration_io import Calibration
-    from core.lab import VirtualLab
-    from core.lab_process import ProcessLabCamera
-    from core.study import Study
+    from core.geometry.calibration_io import Calibration
+    from core.sim.lab import VirtualLab
+    from core.sim.lab_process import ProcessLabCamera
+    from core.study.store import Study
 
     qt_messages.install()
     study = Study(study_dir)

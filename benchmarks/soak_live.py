@@ -30,7 +30,7 @@ def children_rss_mb() -> dict:
 
 
 def main(minutes: float = 10.0) -> None:
-    from core.session import State
+    from core.study.session import State
     from simulated_app import (CpuMeter, EventLoopWatch, idle_event_loop_baseline, open_simulated_window,
                                start_scheduling_probe)
 
@@ -40,7 +40,7 @@ def main(minutes: float = 10.0) -> None:
         for cam in window.cameras:
             cam.worker.frame_captured.connect(lambda f, fix: stamps[f.camera_id].append(f.t_capture_s))
         def keep_recording():
-            if window.session.controller.state in (State.IDLE, State.DONE, State.FAILED):
+            if window.service.state in (State.IDLE, State.DONE, State.FAILED):
                 window.arm()
                 window.start_recording()
         # the probe's own start-up (an interpreter and Qt) must not fall into the measured minutes either
@@ -54,7 +54,7 @@ def main(minutes: float = 10.0) -> None:
         n0 = [len(s) for s in stamps]
         cpu = CpuMeter()
         watch = EventLoopWatch(on_beat=keep_recording,
-                               context=lambda: window.session.controller.state.name.lower())
+                               context=lambda: window.service.state.name.lower())
         loop = QEventLoop()
         QTimer.singleShot(int(60000 * minutes), loop.quit)
         loop.exec()
@@ -74,10 +74,10 @@ def main(minutes: float = 10.0) -> None:
         print(f"camera {k}: {len(t)} frames; {reader_lost[k]} lost to processing (the reader fell behind the "
               f"driver's buffer), {skipped[k]} not rendered in time by the simulated camera; {gaps} missing in "
               f"the timestamps ({100 * gaps / (len(t) + gaps):.2f} %)")
-    print(f"{len(trials)} trials recorded and analysed ({sum(t['state'] == 'analysed' for t in trials)} with an "
+    print(f"{len(trials)} trials recorded and analysed ({sum(t['state'] == 'done' for t in trials)} with an "
           f"estimate); {rec_drops} frames dropped by the recording queues")
     for t in trials:
-        if t["state"] != "analysed":
+        if t["state"] != "done":
             print(f"  trial {t['number']}: {t['state']} ({t.get('error') or t.get('reason') or 'no reason stored'})")
     print(f"memory: {rss0:.0f} MB after start-up, {rss1:.0f} MB at the end (growth {rss1 - rss0:+.0f} MB; target < 50)")
     for name in kids1:

@@ -27,7 +27,7 @@ def rng():
 @pytest.fixture(scope="session")
 def rig_views():
     """Four still frames of the rig from each paper camera of the virtual lab (rendered pixels)."""
-    from core.lab import VirtualLab, VirtualLabCamera
+    from core.sim.lab import VirtualLab, VirtualLabCamera
 
     lab = VirtualLab(scene="rig", seed=3)
     views = []
@@ -40,7 +40,7 @@ def rig_views():
 @pytest.fixture(scope="session")
 def lab_calibration(rig_views):
     """The virtual lab calibrated from its rendered rig images (as the wizard does)."""
-    from core.rig_calibration import calibrate_from_images
+    from core.geometry.rig_calibration import calibrate_from_images
 
     lab, views = rig_views
     return lab, calibrate_from_images(views, lab.rig)

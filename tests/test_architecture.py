@@ -1,4 +1,5 @@
-"""core/ is pure: no Qt, no pyqtgraph, no app (import-linter contract in pyproject.toml)."""
+"""core/ is pure (no Qt, no pyqtgraph, no app), its stages import one way and never the simulator (import-linter
+contracts in pyproject.toml); the CLI starts without numpy, Qt or OpenCV."""
 
 import subprocess
 import sys
@@ -12,9 +13,37 @@ def test_import_contract_holds():
     proc = subprocess.run([str(exe), "--config", str(REPO / "pyproject.toml")], cwd=REPO, capture_output=True,
                           text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "core is pure" in proc.stdout
+    for contract in ("core is pure", "never imports the simulator", "data flows one way", "shared helpers"):
+        assert contract in proc.stdout
+    assert "4 kept, 0 broken" in proc.stdout
 
 
 def test_core_does_not_load_qt():
-    code = "import sys, core.cli, core.estimation, core.dlt; sys.exit(any(m.startswith(('PySide6','pyqtgraph')) for m in sys.modules))"
+    code = ("import sys, app.cli, core.analysis.estimation, core.geometry.dlt, core.study.store; "
+            "sys.exit(any(m.startswith(('PySide6','pyqtgraph')) for m in sys.modules))")
     assert subprocess.run([sys.executable, "-c", code], cwd=REPO).returncode == 0
+
+
+def test_cli_loads_only_the_standard_library_until_a_command_runs():
+    code = ("import sys, app.cli; app.cli.build_parser(); "
+            "heavy = [m for m in ('numpy', 'cv2', 'scipy', 'numba', 'PySide6', 'sqlite3') if m in sys.modules]; "
+            "print(heavy); sys.exit(bool(heavy))")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_parser_choices_are_the_cores():
+    import app.cli
+    from core.analysis.estimation import METHODS
+    from core.geometry.calibration_io import IMAGE_ORIGINS
+
+    assert app.cli.METHODS == METHODS and app.cli.IMAGE_ORIGINS == IMAGE_ORIGINS
+
+
+def test_every_stage_is_a_package_with_a_docstring():
+    stages = ["capture", "markers", "geometry", "sway", "analysis", "study", "sim"]
+    for stage in stages:
+        init = REPO / "core" / stage / "__init__.py"
+        assert init.is_file() and init.read_text().startswith('"""'), stage
+    loose = sorted(p.stem for p in (REPO / "core").glob("*.py") if p.stem != "__init__")
+    assert loose == ["errors", "files", "jsonutil", "tables"], loose

@@ -3,10 +3,10 @@ import json
 import numpy as np
 import pytest
 
-from core.calibration_io import (Calibration, flip_image_origin, load_calibration, load_calibration_json,
+from core.geometry.calibration_io import (Calibration, flip_image_origin, load_calibration, load_calibration_json,
                                  read_dlt_csv, save_calibration, write_dlt_csv)
 from core.errors import CalibrationError, InputError
-from core.virtual_lab import paper_cameras
+from core.sim.virtual_lab import paper_cameras
 
 
 @pytest.fixture

@@ -5,11 +5,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core.camera import (CameraSource, OpenCvCamera, VideoFileCamera, VideoRecorder, read_timestamps,
+from core.capture.camera import (CameraSource, OpenCvCamera, VideoFileCamera, VideoRecorder, read_timestamps,
                          timestamps_path)
 from core.errors import CameraError, InputError
-from core.lab import CameraTiming, VirtualLab, VirtualLabCamera
-from core.lab_process import ProcessLabCamera
+from core.sim.lab import CameraTiming, VirtualLab, VirtualLabCamera
+from core.sim.lab_process import ProcessLabCamera
 
 N_FRAMES = 12
 
@@ -107,7 +107,7 @@ def test_virtual_camera_failure_and_drops():
 
 
 def test_recorder_refuses_a_wrong_size(tmp_path):
-    from core.camera import Frame
+    from core.capture.camera import Frame
     with VideoRecorder(tmp_path / "r.avi") as rec:
         with pytest.raises(CameraError, match="320x240"):
             rec.write(Frame(0, 0, 0.0, np.zeros((240, 320, 3), np.uint8)))
@@ -124,8 +124,8 @@ def test_a_recording_cut_off_by_power_loss_is_readable(tmp_path):
     import subprocess
     import sys
     script = ("import os, sys\n"
-              "from core.lab import VirtualLab, VirtualLabCamera\n"
-              "from core.camera import VideoRecorder\n"
+              "from core.sim.lab import VirtualLab, VirtualLabCamera\n"
+              "from core.capture.camera import VideoRecorder\n"
               "with VirtualLabCamera(VirtualLab(seed=1), 0) as cam:\n"
               "    rec = VideoRecorder(sys.argv[1])\n"
               "    for i in range(40):\n"

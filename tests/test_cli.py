@@ -5,10 +5,10 @@ import sys
 import numpy as np
 import pytest
 
-from core.cli import main
-from core.pendulum import paper_synthetic_record
-from core.rig import load_rig
-from core.virtual_lab import paper_cameras
+from app.cli import main
+from core.analysis.pendulum import paper_synthetic_record
+from core.geometry.rig import load_rig
+from core.sim.virtual_lab import paper_cameras
 
 
 def run(capsys, *argv):
@@ -117,7 +117,7 @@ def test_errors_exit_2_with_one_line(tmp_path, capsys, argv, match):
 
 
 def test_console_script_runs_as_a_process(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "core.cli", "fit", str(tmp_path / "x.csv"), "--inertia", "1"],
+    proc = subprocess.run([sys.executable, "-m", "app.cli", "fit", str(tmp_path / "x.csv"), "--inertia", "1"],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stderr.startswith("anklecam: error:")
 
@@ -185,7 +185,7 @@ def test_analyze_error_paths(capsys, tmp_path, demo_run):
 
 def test_markers_command(capsys, tmp_path):
     import cv2
-    from core.lab import VirtualLab, VirtualLabCamera
+    from core.sim.lab import VirtualLab, VirtualLabCamera
     with VirtualLabCamera(VirtualLab(seed=2), 0) as cam:
         frame = cam.read()
     path = tmp_path / "frame one.png"
@@ -235,8 +235,8 @@ def test_boards_command(capsys, tmp_path):
 
 @pytest.mark.slow
 def test_study_from_the_cli(demo_run, capsys, tmp_path):
-    from core.c3d_export import read_c3d_points
-    from core.study import Study
+    from core.analysis.c3d_export import read_c3d_points
+    from core.study.store import Study
     out, rep = demo_run
     study = tmp_path / "my study"
     with Study(study) as st:

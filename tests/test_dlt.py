@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from core.dlt import DltCamera, decompose_projection, fit_dlt, leave_one_out, linear_dlt, triangulate
+from core.geometry.dlt import DltCamera, decompose_projection, fit_dlt, leave_one_out, linear_dlt, triangulate
 from core.errors import CalibrationError
-from core.rig import load_rig
-from core.virtual_lab import paper_cameras
+from core.geometry.rig import load_rig
+from core.sim.virtual_lab import paper_cameras
 
 
 @pytest.fixture

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
-from core import ekf
+from core.analysis import ekf
 from core.errors import EstimationError
-from core.pendulum import free_response, paper_synthetic_record
+from core.analysis.pendulum import free_response, paper_synthetic_record
 
 
 @pytest.mark.parametrize("dt", [1 / 30, 0.1, 0.5, 2.0])

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from core.errors import EstimationError, InputError
-from core.estimation import fit_record, output_error_fit, total_stiffness
-from core.pendulum import paper_synthetic_record
+from core.analysis.estimation import fit_record, output_error_fit, total_stiffness
+from core.analysis.pendulum import paper_synthetic_record
 
 
 def _errors(noise, n_seeds, **kw):

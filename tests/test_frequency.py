@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from core.frequency import frequency_check, spectral_peak_hz
-from core.pendulum import free_response
+from core.analysis.frequency import frequency_check, spectral_peak_hz
+from core.analysis.pendulum import free_response
 
 
 def test_peak_of_a_lightly_damped_record_is_the_natural_frequency():

@@ -7,11 +7,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from core import calibration_io, tables
-from core.camera import read_timestamps
+from core.geometry import calibration_io
+from core import tables
+from core.capture.camera import read_timestamps
 from core.errors import AnkleCamError
-from core.rig import load_rig, rig_from_dict
-from core.video_analysis import read_marker_log
+from core.geometry.rig import load_rig, rig_from_dict
+from core.analysis.video_analysis import read_marker_log
 
 FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
@@ -85,7 +86,7 @@ def test_binary_garbage(tmp_path, data):
 
 @pytest.mark.parametrize("content", [b"", b"SQLite format 3\x00" + b"\x00" * 200, b"garbage" * 50])
 def test_study_database_garbage(tmp_path, content):
-    from core.study import Study
+    from core.study.store import Study
     folder = tmp_path / "s"
     folder.mkdir()
     (folder / "study.sqlite").write_bytes(content)

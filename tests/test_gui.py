@@ -13,10 +13,10 @@ import pytest
 pytest.importorskip("PySide6")
 
 from app.main_window import MainWindow, SubjectDialog  # noqa: E402
-from core.lab import VirtualLab  # noqa: E402
-from core.lab_process import ProcessLabCamera  # noqa: E402
-from core.session import State  # noqa: E402
-from core.study import Study  # noqa: E402
+from core.sim.lab import VirtualLab  # noqa: E402
+from core.sim.lab_process import ProcessLabCamera  # noqa: E402
+from core.study.session import State  # noqa: E402
+from core.study.store import Study  # noqa: E402
 
 SHOTS = Path(__file__).resolve().parent.parent / "docs" / "screenshots"
 
@@ -48,7 +48,7 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path):
     assert window.findChild(type(window.state_label), "simulatedBanner").text().startswith("SIMULATED")
     assert "No calibration" in window.calibration_label.text()
     window.arm()  # refused: nothing is calibrated yet
-    assert window.session.controller.state == State.IDLE and "calibrate" in window.message.text()
+    assert window.service.state == State.IDLE and "calibrate" in window.message.text()
 
     # calibration wizard: rig page -> capture and fit -> results -> finish
     window.open_wizard()
@@ -86,14 +86,14 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path):
     done = []
     window.trial_finished.connect(done.append)
     window.toggle_session()  # Space: arm
-    assert window.session.controller.state == State.ARMED
+    assert window.service.state == State.ARMED
     window.toggle_session()  # Space: record
-    assert window.session.controller.state == State.RECORDING
+    assert window.service.state == State.RECORDING
     qtbot.wait(2500)
     _shot(window, "main-recording")
     qtbot.waitUntil(lambda: bool(done), timeout=60000)
     analysis = done[0]
-    assert window.session.controller.state == State.DONE, window.message.text()
+    assert window.service.state == State.DONE, window.message.text()
     truth = lab.truth
     est = analysis.summary()
     diag = (f"k {est['k']:.1f}+-{est['k_se']:.1f} (true {truth.k}), b {est['b']:.1f} (true {truth.b:.1f}), h "
@@ -103,7 +103,7 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path):
     assert abs(est["k"] / truth.k - 1) < 0.03, diag
     assert abs(est["b"] / truth.b - 1) < 0.15, diag
     assert est["marker_source"] == "live"  # the recorded live detection, no second pass over the videos
-    from core.video_analysis import analyse_videos
+    from core.analysis.video_analysis import analyse_videos
     folder = Path(study.trials("S01")[0]["path"])
     tracked = analyse_videos(window.calibration, [folder / "cam0.avi", folder / "cam1.avi"], mass_kg=75.0)
     assert tracked.marker_source == "video"
@@ -124,7 +124,7 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path):
     assert record["accepted"] == "yes"
     assert record["note"].startswith("'=")  # neutralised
     trials = study.trials("S01")
-    assert trials[0]["state"] == "analysed" and trials[0]["calibration_id"] == window.calibration_id
+    assert trials[0]["state"] == "done" and trials[0]["calibration_id"] == window.calibration_id
     assert (Path(trials[0]["path"]) / "cam0.avi").stat().st_size > 100000
 
 
@@ -140,11 +140,11 @@ def test_subject_dialog_and_validation(app_window, qtbot):
 
 def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, no_thread_left):
     import pickle
-    from core.rig_calibration import calibrate_from_images  # noqa: F401  (calibration from the session fixture)
+    from core.geometry.rig_calibration import calibrate_from_images  # noqa: F401  (calibration from the session fixture)
     study = Study(tmp_path / "s")
     lab = VirtualLab(seed=6)
     cams = [ProcessLabCamera(lab, 0, fail_after_frames=120), ProcessLabCamera(lab, 1)]
-    from core.calibration_io import Calibration
+    from core.geometry.calibration_io import Calibration
     study.add_calibration(Calibration(cameras=[c.as_dlt_camera() for c in lab.cameras],
                                       loo={"mean": 0.5, "sd": 0.1, "max": 1.0, "n": 10}))
     study.add_subject("S01", 70.0, 1.7)
@@ -156,7 +156,7 @@ def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, n
     qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=10000)
     window.arm()
     window.start_recording()
-    qtbot.waitUntil(lambda: window.session.controller.state == State.INTERRUPTED, timeout=20000)
+    qtbot.waitUntil(lambda: window.service.state == State.INTERRUPTED, timeout=20000)
     assert "camera 0" in window.message.text() and "kept" in window.message.text()
     _shot(window, "main-camera-failed")
     trial = study.trials("S01")[0]
@@ -168,7 +168,7 @@ def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, n
     qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=10000)
     assert "reconnected" in window.message.text()
     window.arm()
-    assert window.session.controller.state == State.ARMED
+    assert window.service.state == State.ARMED
     window.shutdown()
     study.close()
 
@@ -187,23 +187,25 @@ def test_click_a_marker_to_tune_its_colour(app_window, qtbot):
 
 def test_missing_xcb_libraries_are_named(monkeypatch, capsys):
     import app.launcher as launcher
+    import app.cli as cli
     monkeypatch.setattr(launcher.platform, "system", lambda: "Linux")
     monkeypatch.setenv("QT_QPA_PLATFORM", "xcb")
     monkeypatch.setenv("DISPLAY", ":0")
     monkeypatch.setattr(launcher.ctypes.util, "find_library", lambda name: None)
-    code = launcher.main(["gui", "--simulate"])
+    code = cli.main(["gui", "--simulate"])
     err = capsys.readouterr().err
     assert code == 2 and "apt-get install" in err and "libxcb-cursor0" in err
 
 
 def test_a_study_that_cannot_be_opened_is_a_dialog_and_one_line(tmp_path, monkeypatch, capsys, no_thread_left):
     import app.launcher as launcher
+    import app.cli as cli
     from PySide6.QtWidgets import QMessageBox
     shown = []
     monkeypatch.setattr(QMessageBox, "exec", lambda box: shown.append(box.text()) or 0)
     first = Study(tmp_path / "busy study")  # another instance has it open
     try:
-        code = launcher.main(["gui", "--simulate", "--study", str(tmp_path / "busy study")])
+        code = cli.main(["gui", "--simulate", "--study", str(tmp_path / "busy study")])
     finally:
         first.close()
     err = capsys.readouterr().err
@@ -212,14 +214,14 @@ def test_a_study_that_cannot_be_opened_is_a_dialog_and_one_line(tmp_path, monkey
     broken = tmp_path / "broken"
     broken.mkdir()
     (broken / "study.sqlite").write_bytes(b"not a database at all" * 50)
-    code = launcher.main(["gui", "--simulate", "--study", str(broken)])
+    code = cli.main(["gui", "--simulate", "--study", str(broken)])
     assert code == 2 and len(shown) == 2 and "broken" in shown[1]
 
 
 def test_a_camera_of_another_size_than_calibrated_is_said_and_blocks_recording(qtbot, tmp_path, monkeypatch,
                                                                                no_thread_left):
     from dataclasses import replace
-    from core.calibration_io import Calibration
+    from core.geometry.calibration_io import Calibration
     said = []
     monkeypatch.setattr(MainWindow, "notice", lambda self, title, text: said.append((title, text)))
     study = Study(tmp_path / "s")
@@ -234,7 +236,7 @@ def test_a_camera_of_another_size_than_calibrated_is_said_and_blocks_recording(q
     assert said and said[0][0] == "Camera format"
     assert "gives 640x480 images but was calibrated at 1280x720" in said[-1][1]
     window.arm()
-    assert window.session.controller.state == State.IDLE
+    assert window.service.state == State.IDLE
     assert "calibrated at 1280x720" in window.message.text()
     window.shutdown()
     study.close()
@@ -248,7 +250,7 @@ def test_sigterm_closes_the_app_in_order(tmp_path):
     import sys
     import time
     env = dict(os.environ, QT_QPA_PLATFORM="offscreen")
-    proc = subprocess.Popen([sys.executable, "-m", "app.launcher", "gui", "--simulate", "--study",
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "gui", "--simulate", "--study",
                              str(tmp_path / "study")], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, cwd=Path(__file__).resolve().parents[1])
     try:
@@ -287,8 +289,8 @@ def _children(pid: int) -> list[int]:
 
 def test_a_trial_without_an_estimate_shows_its_record_and_nothing_of_the_last_estimate(app_window, lab_calibration,
                                                                                        tmp_path):
-    from core.lab import SubjectSpec, record_trial
-    from core.video_analysis import analyse_videos
+    from core.sim.lab import SubjectSpec, record_trial
+    from core.analysis.video_analysis import analyse_videos
 
     window, _, _ = app_window
     _, calib = lab_calibration

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from core.errors import CalibrationError
-from core.intrinsics import calibrate_intrinsics
+from core.geometry.intrinsics import calibrate_intrinsics
 
 PUBLISHED_FX = 535.91573396163199
 PUBLISHED_RMS = 0.39259098975581364

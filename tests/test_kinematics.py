@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from core.lab import SubjectSpec, marker_positions
+from core.sim.lab import SubjectSpec, marker_positions
 from core.errors import EstimationError
-from core.kinematics import sway_angle
-from core.pendulum import damping_for_ratio, simulate_hold_release
-from core.recoil import find_recoil
+from core.sway.angle import sway_angle
+from core.analysis.pendulum import damping_for_ratio, simulate_hold_release
+from core.analysis.recoil import find_recoil
 
 
 @pytest.mark.parametrize("sway_deg", [0.0, 30.0, 135.0, -60.0])

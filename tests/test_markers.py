@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from core.errors import InputError
-from core.lab import Faults, Hidden, SubjectSpec, VirtualLab, VirtualLabCamera
-from core.markers import (Blob, DetectorSettings, HsvRange, MarkerTracker, detect_markers, green_mask,
+from core.sim.lab import Faults, Hidden, SubjectSpec, VirtualLab, VirtualLabCamera
+from core.markers.detection import (Blob, DetectorSettings, HsvRange, MarkerTracker, detect_markers, green_mask,
                           tune_from_click)
 
 

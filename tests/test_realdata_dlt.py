@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from core.dlt import DltCamera, fit_dlt, triangulate
+from core.geometry.dlt import DltCamera, fit_dlt, triangulate
 
 pytestmark = pytest.mark.realdata
 

@@ -8,10 +8,10 @@ import time
 
 import pytest
 
-from app.capture import RecordingSink
-from core.camera import VideoFileCamera
+from core.study.recording import RecordingSink
+from core.capture.camera import VideoFileCamera
 from core.errors import InputError
-from core.lab import VirtualLab, VirtualLabCamera
+from core.sim.lab import VirtualLab, VirtualLabCamera
 
 
 def test_disk_full_while_recording_keeps_the_frames_written(tmp_path, monkeypatch):
@@ -73,7 +73,7 @@ def test_unwritable_recording_folder_is_refused(tmp_path):
 
 @pytest.mark.skipif(sys.platform != "linux", reason="per-thread nice values are Linux's")
 def test_the_writer_thread_alone_yields_the_cpu(tmp_path):
-    from app.capture import WRITER_NICENESS
+    from core.study.recording import WRITER_NICENESS
 
     def niceness(tid):
         return os.getpriority(os.PRIO_PROCESS, tid)

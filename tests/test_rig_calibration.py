@@ -4,11 +4,11 @@ import cv2
 import numpy as np
 import pytest
 
-from core import boards, dlt
+from core.geometry import boards, dlt
 from core.errors import CalibrationError
-from core.lab import VirtualLab, VirtualLabCamera
-from core.rig_calibration import calibrate_from_images
-from core.virtual_lab import paper_cameras
+from core.sim.lab import VirtualLab, VirtualLabCamera
+from core.geometry.rig_calibration import calibrate_from_images
+from core.sim.virtual_lab import paper_cameras
 
 
 def test_every_board_found_and_named(lab_calibration):
@@ -103,7 +103,7 @@ def test_frames_of_a_moving_view_are_refused(rig_views):
 
 
 def test_an_affine_fit_is_not_a_plausible_camera():
-    from core.dlt import DltCamera
+    from core.geometry.dlt import DltCamera
     cam = paper_cameras()[0]
     X = np.array([[0, 0, 0], [100, 0, 0], [0, 100, 0], [0, 0, 100], [100, 100, 100], [50, 0, 200.0]])
     assert boards.camera_is_plausible(cam.as_dlt_camera(), X)

@@ -1,4 +1,4 @@
-"""Session state machine, study database (subjects, trials, results, lock, crash recovery), reports."""
+"""Study database (subjects, trials, results, lock, crash recovery), reports."""
 
 import csv
 import sqlite3
@@ -6,38 +6,11 @@ import sqlite3
 import numpy as np
 import pytest
 
-from core.calibration_io import Calibration
+from core.geometry.calibration_io import Calibration
 from core.errors import InputError, SessionError
-from core.report import safe_cell, write_subject_report
-from core.session import SessionController, State
-from core.study import SCHEMA_VERSION, Study
-from core.virtual_lab import paper_cameras
-
-
-def test_session_walks_the_states_and_refuses_illegal_steps():
-    c = SessionController()
-    seen = []
-    c.add_listener(lambda old, new, s: seen.append(new.value))
-    with pytest.raises(SessionError, match="idle to recording"):
-        c.start_recording()
-    with pytest.raises(SessionError, match="choose a subject"):
-        c.arm("", 1)
-    assert c.toggle("S01", 1) == State.ARMED
-    assert c.toggle("S01", 1) == State.RECORDING
-    assert c.toggle("S01", 1) == State.ANALYSING
-    with pytest.raises(SessionError, match="busy"):
-        c.toggle("S01", 1)
-    c.analysis_finished(True)
-    assert c.toggle("S01", 2) == State.ARMED  # the next trial
-    c.start_recording()
-    c.interrupt("camera 1 unplugged")
-    assert c.state == State.INTERRUPTED and c.session.reason == "camera 1 unplugged"
-    c.reanalyse()
-    c.analysis_finished(False, "no release")
-    assert seen == ["armed", "recording", "analysing", "done", "idle", "armed", "recording", "interrupted",
-                    "analysing", "failed"]
-    with pytest.raises(SessionError):
-        c.stop_recording()
+from core.study.report import safe_cell, write_subject_report
+from core.study.store import SCHEMA_VERSION, Study
+from core.sim.virtual_lab import paper_cameras
 
 
 def _cal():
@@ -87,7 +60,7 @@ def test_trials_results_and_crash_recovery(tmp_path):
     with Study(folder) as st:
         assert st.recovered == [t2["id"]]
         trials = st.trials("S01")
-        assert [t["state"] for t in trials] == ["analysed", "interrupted"]
+        assert [t["state"] for t in trials] == ["done", "interrupted"]
         assert trials[0]["k"] == 1010.0 and trials[0]["k_freq"] is None
         assert len(st.results_history(t1["id"])) == 2
         out = tmp_path / "report S01.csv"

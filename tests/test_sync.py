@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from core.errors import InputError
-from core.sync import LivePairer, pair_streams, stream_stats
+from core.capture.sync import LivePairer, pair_streams, stream_stats
 
 
 def test_pairs_two_offset_streams():

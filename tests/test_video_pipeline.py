@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from core.errors import InputError
-from core.lab import CameraTiming, Faults, Hidden, SubjectSpec, VirtualLab, record_trial
-from core.video_analysis import FRAME_COLUMNS, align_to, analyse_videos, MarkerTrack
+from core.sim.lab import CameraTiming, Faults, Hidden, SubjectSpec, VirtualLab, record_trial
+from core.analysis.video_analysis import FRAME_COLUMNS, align_to, analyse_videos, MarkerTrack
 
 pytestmark = pytest.mark.slow
 
@@ -119,7 +119,7 @@ def test_videos_of_another_size_than_calibrated_are_refused(lab_calibration, tmp
 
 
 def test_a_camera_format_other_than_calibrated_is_named():
-    from core.camera import CameraInfo, check_against_calibration
+    from core.capture.camera import CameraInfo, check_against_calibration
     info = CameraInfo(name="usb", width=1280, height=720, fps=15.0, fourcc="YUYV")
     errors, warnings = check_against_calibration(info, (640, 480), 1)
     assert len(errors) == 1 and "camera 1 gives 1280x720 images but was calibrated at 640x480" in errors[0]
@@ -130,7 +130,7 @@ def test_a_camera_format_other_than_calibrated_is_named():
 
 
 def test_skewed_camera_clocks_are_found_corrected_and_said(lab_calibration, tmp_path):
-    from core.camera import read_timestamps, timestamps_path, write_timestamps
+    from core.capture.camera import read_timestamps, timestamps_path, write_timestamps
     _, calib = lab_calibration
     lab = VirtualLab(subject=SubjectSpec(duration_s=9.0, zeta=0.3), seed=12)
     videos, truth = record_trial(lab, tmp_path)
@@ -146,8 +146,8 @@ def test_skewed_camera_clocks_are_found_corrected_and_said(lab_calibration, tmp_
 
 
 def test_marker_log_round_trip_and_bad_logs(tmp_path):
-    from core.markers import MarkerFix
-    from core.video_analysis import MarkerLog, read_marker_log
+    from core.markers.detection import MarkerFix
+    from core.analysis.video_analysis import MarkerLog, read_marker_log
     path = tmp_path / "cam0.avi.markers.csv"
     log = MarkerLog(path)
     fixes = [np.array([[100.25, 400.5], [110.0, 200.125]]), np.array([[np.nan, np.nan], [111.0, 201.0]])]
@@ -170,8 +170,8 @@ def test_marker_log_round_trip_and_bad_logs(tmp_path):
 
 
 def test_end_on_sway_is_flagged(lab_calibration):
-    from core.lab import marker_positions
-    from core.video_analysis import sway_visibility_px_per_deg
+    from core.sim.lab import marker_positions
+    from core.analysis.video_analysis import sway_visibility_px_per_deg
     _, calib = lab_calibration
     cams = calib.calibration.cameras
     vis = {}
@@ -183,8 +183,8 @@ def test_end_on_sway_is_flagged(lab_calibration):
 
 
 def test_markers_behind_the_body_are_not_drawn():
-    from core.markers import detect_markers
-    from core.lab import VirtualLabCamera
+    from core.markers.detection import detect_markers
+    from core.sim.lab import VirtualLabCamera
     lab = VirtualLab(subject=SubjectSpec(sway_deg=45.0), seed=1)  # facing away from both cameras
     with VirtualLabCamera(lab, 0) as cam:
         blobs = detect_markers(cam.read().image)
@@ -214,7 +214,7 @@ def test_a_trial_stopped_during_the_recoil_gives_no_estimate_and_says_why(lab_ca
 def test_a_negative_damping_is_flagged(lab_calibration, tmp_path, monkeypatch):
     from dataclasses import replace
 
-    import core.video_analysis as va
+    import core.analysis.video_analysis as va
 
     _, calib = lab_calibration
     videos, _ = record_trial(VirtualLab(subject=SubjectSpec(duration_s=9.0), seed=10), tmp_path)

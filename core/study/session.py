@@ -1,9 +1,13 @@
-"""The trial session controller: a plain state machine (the Qt adapter lives in app/).
+"""The trial's state machine: one set of states for the session in hand and for every trial the study stores
+(a stored trial is recording, interrupted, analysing, done or failed; idle and armed come before its row).
 
     idle -> armed -> recording -> analysing -> done
                   \\-> idle (disarm)   \\-> failed (the analysis gave no estimate)
     recording -> interrupted (a camera failed or the app stopped: every frame so far is kept)
     done | failed | interrupted -> idle (next trial)
+    idle | done | failed | interrupted -> analysing (a stored trial analysed again)
+
+core.study.trials drives it; the Qt adapter lives in app/.
 
 An illegal transition raises SessionError, so a double click or a stray key can never skip a state.
 """
@@ -28,14 +32,16 @@ class State(str, Enum):
 
 
 TRANSITIONS = {
-    State.IDLE: {State.ARMED},
+    State.IDLE: {State.ARMED, State.ANALYSING},
     State.ARMED: {State.RECORDING, State.IDLE},
     State.RECORDING: {State.ANALYSING, State.INTERRUPTED},
     State.ANALYSING: {State.DONE, State.FAILED},
-    State.DONE: {State.IDLE},
-    State.FAILED: {State.IDLE},
+    State.DONE: {State.IDLE, State.ANALYSING},
+    State.FAILED: {State.IDLE, State.ANALYSING},
     State.INTERRUPTED: {State.IDLE, State.ANALYSING},
 }
+
+STORED_STATES = (State.RECORDING, State.INTERRUPTED, State.ANALYSING, State.DONE, State.FAILED)
 
 
 @dataclass
@@ -89,6 +95,8 @@ class SessionController:
         self.session.started_monotonic_s = time.monotonic()
 
     def stop_recording(self) -> None:
+        if self.state != State.RECORDING:  # analysing is also reached by re-analysis, never by a stop
+            raise SessionError(f"cannot stop: nothing is recording ({self.state.value})")
         self.session.stopped_monotonic_s = time.monotonic()
         self._go(State.ANALYSING)
 
@@ -99,25 +107,14 @@ class SessionController:
     def analysis_finished(self, ok: bool, reason: str = "") -> None:
         self._go(State.DONE if ok else State.FAILED, reason)
 
-    def reanalyse(self) -> None:
-        """An interrupted recording can still be analysed (its frames were kept)."""
+    def reanalyse(self, subject_id: str, trial_number: int) -> None:
+        """A stored trial analysed again (an interrupted recording too: its frames were kept)."""
+        if self.state == State.IDLE or self.session is None:
+            if self.state not in TRANSITIONS or State.ANALYSING not in TRANSITIONS[self.state]:
+                raise SessionError(f"cannot analyse while {self.state.value}")
+            self.session = TrialSession(subject_id=subject_id, trial_number=trial_number)
         self._go(State.ANALYSING)
 
     def next_trial(self) -> None:
         self._go(State.IDLE)
         self.session = None
-
-    def toggle(self, subject_id: str, trial_number: int) -> State:
-        """The Space key: idle -> armed -> recording -> analysing; from a finished trial, arm the next."""
-        if self.state == State.IDLE:
-            self.arm(subject_id, trial_number)
-        elif self.state == State.ARMED:
-            self.start_recording()
-        elif self.state == State.RECORDING:
-            self.stop_recording()
-        elif self.state in (State.DONE, State.FAILED, State.INTERRUPTED):
-            self.next_trial()
-            self.arm(subject_id, trial_number)
-        else:
-            raise SessionError(f"busy ({self.state.value}); wait for the analysis to finish")
-        return self.state

@@ -17,17 +17,17 @@ from pathlib import Path
 
 import numpy as np
 
-from core import dlt
-from core.calibration_io import Calibration
-from core.camera import VideoFileCamera
+from core.geometry import dlt
+from core.geometry.calibration_io import Calibration
+from core.capture.camera import VideoFileCamera
 from core.errors import EstimationError, InputError
 from core.files import ensure_dir
 from core.jsonutil import jsonable
-from core.kinematics import sway_angle
-from core.markers import DetectorSettings, MarkerTracker, detect_and_track
-from core.sync import Pairing, pair_streams
+from core.sway.angle import sway_angle
+from core.markers.detection import DetectorSettings, MarkerTracker, detect_and_track
+from core.capture.sync import Pairing, pair_streams
 from core.tables import parse_float, read_csv_rows
-from core.trial import TrialResult, analyse_markers
+from core.analysis.trial import TrialResult, analyse_markers
 
 MAX_RESIDUAL_PX = 3.0
 MAX_MISSING_FRACTION = 0.2
@@ -386,7 +386,7 @@ FRAME_COLUMNS = ["t_s", "cam0_ankle_x", "cam0_ankle_y", "cam0_cog_x", "cam0_cog_
 
 def write_trial(analysis: VideoAnalysis, out_dir: str | Path, *, plots: bool = True) -> dict:
     """The per-frame CSV, the result JSON and the PNG plots. Returns {name: path}."""
-    from core.plots import plot_passes, plot_theta
+    from core.analysis.plots import plot_passes, plot_theta
 
     out = ensure_dir(out_dir)
     files = {}
@@ -424,7 +424,7 @@ def write_trial(analysis: VideoAnalysis, out_dir: str | Path, *, plots: bool = T
                                                   f"b = {f.b:.1f} +- {f.b_se:.1f} N m s/rad"))
         files["passes_png"] = str(plot_passes(out / "passes.png", f.pass_history, b=f.b, k_s=f.k_s, b_se=f.b_se,
                                               k_s_se=f.k_s_se))
-    from core.c3d_export import write_c3d
+    from core.analysis.c3d_export import write_c3d
     if len(analysis.t_s) >= 2:
         files["c3d"] = str(write_c3d(out / "markers.c3d", analysis.t_s, analysis.ankle_mm, analysis.cog_mm,
                                      analysis.residual_px))

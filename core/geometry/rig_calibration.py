@@ -7,10 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core import boards, dlt
-from core.calibration_io import Calibration
+from core.geometry import boards, dlt
+from core.geometry.calibration_io import Calibration
 from core.errors import AnkleCamError, CalibrationError
-from core.rig import Rig
+from core.geometry.rig import Rig
 
 POOR_LOO_MM = 5.0
 

@@ -11,7 +11,7 @@ from xml.sax.saxutils import escape
 
 from core.errors import InputError
 from core.files import ensure_dir
-from core.rig import Board, Rig
+from core.geometry.rig import Board, Rig
 
 CHECK_BAR_MM = 100.0
 

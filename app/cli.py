@@ -1,7 +1,9 @@
 """The `anklecam` command line. Every command takes --json and then prints one JSON object on stdout.
 Errors: exit status 2 and one line on stderr naming the problem; never a traceback.
 
-The GUI command is registered by app.launcher (core never imports Qt); see `anklecam gui --help`.
+Start-up is part of the interface: this module imports only the standard library, and each command imports
+what it needs when it runs (`anklecam --help` loads no numpy; `anklecam fit` no OpenCV, Qt or the study).
+The `gui` command imports Qt only when it runs (app.launcher).
 """
 
 from __future__ import annotations
@@ -13,16 +15,12 @@ import sys
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
-
-from core import calibration_io, dlt, tables
 from core.errors import AnkleCamError, InputError
-from core.estimation import METHODS, fit_record, total_stiffness
-from core.frequency import frequency_check
-from core.jsonutil import jsonable
-from core.pendulum import inertia_from_mass
 
 EXIT_ERROR = 2
+# the parser's choices, without importing the modules that own them (tests hold them equal)
+IMAGE_ORIGINS = ("top-left", "bottom-left")  # core.geometry.calibration_io.IMAGE_ORIGINS
+METHODS = ("paper", "best")  # core.analysis.estimation.METHODS
 
 
 class _Parser(argparse.ArgumentParser):
@@ -32,6 +30,8 @@ class _Parser(argparse.ArgumentParser):
 
 def emit(result: dict, as_json: bool, text: str) -> None:
     if as_json:
+        from core.jsonutil import jsonable
+
         sys.stdout.write(json.dumps(jsonable(result)) + "\n")
     else:
         sys.stdout.write(text.rstrip("\n") + "\n")
@@ -58,6 +58,11 @@ INERTIA = positive("inertia (kg m^2)", 0.0, 2000.0)
 
 
 def cmd_calibrate(args) -> int:
+    import numpy as np
+
+    from core import tables
+    from core.geometry import calibration_io, dlt
+
     per_cam = [tables.read_calibration_points(p) for p in args.points]
     fits = []
     for (ids, X, x), path in zip(per_cam, args.points):
@@ -95,6 +100,11 @@ def cmd_calibrate(args) -> int:
 
 
 def cmd_triangulate(args) -> int:
+    import numpy as np
+
+    from core import tables
+    from core.geometry import calibration_io, dlt
+
     cal = calibration_io.load_calibration(args.calibration, image_origin=args.image_origin,
                                           image_height=args.image_height)
     if len(args.points2d) != len(cal.cameras):
@@ -131,6 +141,11 @@ def cmd_triangulate(args) -> int:
 
 
 def cmd_fit(args) -> int:
+    from core import tables
+    from core.analysis.estimation import fit_record, total_stiffness
+    from core.analysis.frequency import frequency_check
+    from core.analysis.pendulum import inertia_from_mass
+
     t, y, has_omega = tables.read_angle_record(args.angle_csv)
     if args.measure == "theta+omega" and not has_omega:
         raise InputError(f"{args.angle_csv} has no omega_rad_s column; use --measure theta")
@@ -176,7 +191,7 @@ def _read_image(path: Path):
 
 
 def _hsv_range(text: str):
-    from core.markers import HsvRange
+    from core.markers.detection import HsvRange
 
     parts = text.split(",")
     if len(parts) != 6:
@@ -189,13 +204,13 @@ def _hsv_range(text: str):
 
 
 def _detector_settings(args):
-    from core.markers import DetectorSettings
+    from core.markers.detection import DetectorSettings
 
     return DetectorSettings(hsv=_hsv_range(args.hsv)) if args.hsv else DetectorSettings()
 
 
 def cmd_markers(args) -> int:
-    from core.markers import detect_markers
+    from core.markers.detection import detect_markers
 
     image = _read_image(args.image)
     settings = _detector_settings(args)
@@ -209,39 +224,40 @@ def cmd_markers(args) -> int:
 
 
 def cmd_analyze(args) -> int:
-    from core.trial import check_mass
-    from core.video_analysis import analyse_videos
+    import numpy as np
+
+    from core.geometry import calibration_io
+    from core.analysis.trial import check_mass
+    from core.analysis.video_analysis import analyse_videos
 
     if (args.study is None) != (args.subject is None):
         raise InputError("--study and --subject go together (the trial is filed under that subject)")
     cal = calibration_io.load_calibration(args.calibration, image_origin=args.image_origin,
                                           image_height=args.image_height)
-    study = trial = cal_id = None
+    settings = _detector_settings(args)
+    trial = None
     if args.study is not None:
-        from core.study import Study
-        study = Study(args.study)
-    try:
-        if study is not None:
-            subject = study.subject(args.subject)
-            mass = subject.mass_kg if args.mass is None else args.mass
-            cal_id = study.add_calibration(cal)
-            trial = study.new_trial(args.subject, calibration_id=cal_id)
-            videos = _copy_recording(args.video, Path(trial["path"]))
-            out_dir = Path(trial["path"]) / "result"
-        else:
-            if args.mass is None:
-                raise InputError("give --mass KG (or --study and --subject, whose mass is on file)")
-            mass, videos, out_dir = args.mass, args.video, args.out
-        check_mass(mass)
-        analysis = analyse_videos(cal, videos, mass_kg=mass, out_dir=out_dir, method=args.method,
-                                  settings=_detector_settings(args))
-        if study is not None:
-            study.set_trial_state(trial["id"], "recorded", frames=len(analysis.t_s),
-                                  drops=[s.drops for s in analysis.pairing.streams])
-            study.add_result(trial["id"], analysis.summary(), calibration_id=cal_id, method=args.method)
-    finally:
-        if study is not None:
-            study.close()
+        from core.study.store import Study
+        from core.study.trials import TrialService
+
+        with Study(args.study) as study:  # filed as the app files a trial, through the trial service
+            service = TrialService(study)
+            request = service.import_recording(args.subject, args.video, cal, mass_kg=args.mass,
+                                               method=args.method, settings=settings)
+            try:
+                analysis = request.run()
+            except AnkleCamError as exc:
+                service.analysis_failed(request, str(exc))
+                raise
+            trial = service.analysis_finished(request, analysis)
+        out_dir = request.out_dir
+    else:
+        if args.mass is None:
+            raise InputError("give --mass KG (or --study and --subject, whose mass is on file)")
+        check_mass(args.mass)
+        out_dir = args.out
+        analysis = analyse_videos(cal, args.video, mass_kg=args.mass, out_dir=out_dir, method=args.method,
+                                  settings=settings)
     out = analysis.summary()
     out["files"] = analysis.files
     if trial is not None:
@@ -257,36 +273,14 @@ def cmd_analyze(args) -> int:
              f"recoil from t = {out['t_recoil_s']:.2f} s; {out['frames']} frames, {out['frames_missing']} missing; "
              f"camera drops {out['sync']['cameras'][0]['drops']} / {out['sync']['cameras'][1]['drops']}"]
     if analysis.files:
-        lines.append(f"files: {', '.join(Path(p).name for p in analysis.files.values())} in {args.out}")
+        lines.append(f"files: {', '.join(Path(p).name for p in analysis.files.values())} in {out_dir}")
     emit(out, args.json, "\n".join(lines))
     return 0
 
 
-def _copy_recording(videos, folder: Path) -> list[Path]:
-    """Copy each video (and its timestamp sidecar) into a trial folder as cam0.avi, cam1.avi, ..."""
-    import shutil
-
-    from core.camera import timestamps_path
-
-    out = []
-    for k, src in enumerate(videos):
-        src = Path(src)
-        if not src.is_file():
-            raise InputError(f"video {src} does not exist")
-        dst = folder / f"cam{k}{src.suffix or '.avi'}"
-        try:
-            shutil.copyfile(src, dst)
-            if timestamps_path(src).is_file():
-                shutil.copyfile(timestamps_path(src), timestamps_path(dst))
-        except OSError as exc:
-            raise InputError(f"cannot copy {src} into the study: {exc.strerror or exc}") from exc
-        out.append(dst)
-    return out
-
-
 def cmd_report(args) -> int:
-    from core.report import write_subject_report
-    from core.study import Study
+    from core.study.report import write_subject_report
+    from core.study.store import Study
 
     with Study(args.study, create=False) as study:
         summary = write_subject_report(study, args.subject, args.out)
@@ -299,9 +293,9 @@ def cmd_report(args) -> int:
 
 def _reanalyse_one(job: dict) -> dict:
     """One stored trial, in a worker process: returns its summary, or the error."""
-    from core.calibration_io import load_calibration_json
+    from core.geometry.calibration_io import load_calibration_json
     from core.errors import AnkleCamError
-    from core.video_analysis import analyse_videos
+    from core.analysis.video_analysis import analyse_videos
 
     try:
         cal = load_calibration_json(job["calibration"])
@@ -313,10 +307,11 @@ def _reanalyse_one(job: dict) -> dict:
 
 
 def cmd_reanalyze(args) -> int:
+    from core.geometry import calibration_io
     import concurrent.futures as cf
     import time as _time
 
-    from core.study import Study
+    from core.study.store import Study
 
     with Study(args.study, create=False) as study:
         if args.calibration is not None:
@@ -359,8 +354,9 @@ def cmd_reanalyze(args) -> int:
 
 
 def cmd_calibrate_rig(args) -> int:
-    from core.rig import load_rig
-    from core.rig_calibration import calibrate_from_images
+    from core.geometry import calibration_io
+    from core.geometry.rig import load_rig
+    from core.geometry.rig_calibration import calibrate_from_images
 
     rig = load_rig(args.rig) if args.rig else load_rig()
     views = [[_read_image(p) for p in paths] for paths in args.camera]
@@ -377,8 +373,8 @@ def cmd_calibrate_rig(args) -> int:
 
 
 def cmd_boards(args) -> int:
-    from core.printable import write_boards
-    from core.rig import load_rig
+    from core.geometry.printable import write_boards
+    from core.geometry.rig import load_rig
 
     rig = load_rig(args.rig) if args.rig else load_rig()
     paths = write_boards(rig, args.out)
@@ -391,7 +387,7 @@ def cmd_boards(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from core.demo import demo_text, run_demo
+    from core.sim.demo import demo_text, run_demo
 
     report = run_demo(args.out, seed=args.seed, zeta=args.zeta, sway_deg=args.sway_deg)
     emit(report, args.json, demo_text(report))
@@ -412,7 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, metavar="CAL.json", help="write the calibration file")
     p.add_argument("--dlt-csv", type=Path, metavar="COEFS.csv",
                    help="also write the 11-row DLT coefficient CSV that DLTdv and Argus read")
-    p.add_argument("--image-origin", choices=calibration_io.IMAGE_ORIGINS, default="top-left",
+    p.add_argument("--image-origin", choices=IMAGE_ORIGINS, default="top-left",
                    help="image origin of the --dlt-csv file (DLTdv8 and Argus: bottom-left)")
     p.add_argument("--image-height", type=positive("image height (px)", 0, 1e5),
                    help="image height in px, needed for a bottom-left --dlt-csv")
@@ -423,7 +419,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--calibration", required=True, type=Path, metavar="CAL",
                    help="AnkleCam calibration JSON or DLT coefficient CSV (11 rows x cameras)")
     p.add_argument("--points2d", action="append", required=True, type=Path, metavar="CAM.csv")
-    p.add_argument("--image-origin", choices=calibration_io.IMAGE_ORIGINS, default="top-left",
+    p.add_argument("--image-origin", choices=IMAGE_ORIGINS, default="top-left",
                    help="origin of a DLT CSV's image coordinates (DLTdv8 and Argus: bottom-left); the --points2d files "
                         "are always top-left")
     p.add_argument("--image-height", type=positive("image height (px)", 0, 1e5),
@@ -467,7 +463,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--subject", metavar="ID", help="the study's subject this trial belongs to")
     p.add_argument("--method", choices=METHODS, default="best")
     p.add_argument("--hsv", metavar="H1,H2,S1,S2,V1,V2", help="marker HSV range, OpenCV scale")
-    p.add_argument("--image-origin", choices=calibration_io.IMAGE_ORIGINS, default="top-left")
+    p.add_argument("--image-origin", choices=IMAGE_ORIGINS, default="top-left")
     p.add_argument("--image-height", type=positive("image height (px)", 0, 1e5))
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_analyze)
@@ -501,24 +497,47 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=Path, metavar="DIR")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_boards)
+
+    p = sub.add_parser("gui", help="the desktop app (--simulate: the virtual lab)")
+    p.add_argument("--simulate", action="store_true",
+                   help="use the virtual lab (two simulated cameras and a subject) instead of webcams")
+    p.add_argument("--study", type=Path, default=Path("anklecam-study"), metavar="DIR",
+                   help="study folder (created if absent; default ./anklecam-study)")
+    p.add_argument("--camera", type=int, action="append", metavar="INDEX",
+                   help="webcam device index, twice (default 0 and 1); see `anklecam cameras`")
+    p.set_defaults(func=cmd_gui)
+
+    p = sub.add_parser("cameras", help="list the webcams OpenCV can open")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_cameras)
     return parser
 
 
-def main(argv: list[str] | None = None, extra_commands: dict | None = None) -> int:
-    """Run the CLI. extra_commands: {name: (help, add_arguments(parser), handler(args) -> int)}, used by
-    app.launcher to add the GUI without core importing it."""
+def cmd_gui(args) -> int:
+    from app.launcher import run_gui
+
+    return run_gui(args)
+
+
+def cmd_cameras(args) -> int:
+    from core.capture.camera import list_cameras
+
+    cams = list_cameras()
+    emit({"cameras": [c.__dict__ for c in cams]}, args.json,
+         "\n".join(f"{c.name}: {c.width}x{c.height} at {c.fps:g} fps ({c.fourcc})" for c in cams) or
+         "no camera found")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    import multiprocessing
+
+    multiprocessing.freeze_support()  # the camera and analysis processes, should the app ever be frozen
     argv = sys.argv[1:] if argv is None else argv
     try:
-        parser = build_parser()
-        if extra_commands:
-            sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-            for name, (help_text, add_args, handler) in extra_commands.items():
-                p = sub.add_parser(name, help=help_text)
-                add_args(p)
-                p.set_defaults(func=handler)
-        args = parser.parse_args(argv)
+        args = build_parser().parse_args(argv)
         if getattr(args, "func", None) is None:
-            parser.print_help()
+            build_parser().print_help()
             return 0
         return int(args.func(args) or 0)
     except AnkleCamError as exc:

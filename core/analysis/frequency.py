@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.pendulum import G_M_S2
+from core.analysis.pendulum import G_M_S2
 
 MIN_PAD = 1 << 16
 

@@ -6,12 +6,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from core.estimation import FitResult, fit_record, total_stiffness
+from core.analysis.estimation import FitResult, fit_record, total_stiffness
 from core.errors import InputError
-from core.frequency import FrequencyCheck, frequency_check
-from core.kinematics import SwayAngle, sway_angle
-from core.pendulum import inertia_from_mass
-from core.recoil import RecoilPhase, find_recoil
+from core.analysis.frequency import FrequencyCheck, frequency_check
+from core.sway.angle import SwayAngle, sway_angle
+from core.analysis.pendulum import inertia_from_mass
+from core.analysis.recoil import RecoilPhase, find_recoil
 
 MASS_RANGE_KG = (20.0, 250.0)
 
@@ -34,7 +34,7 @@ class TrialResult:
     def as_dict(self) -> dict:
         f = self.fit
         return {"k": self.k, "k_se": self.k_se, "k_s": f.k_s, "k_s_se": f.k_s_se, "b": f.b, "b_se": f.b_se,
-                "h_m": self.sway.h_m, "inertia_kgm2": f.inertia_kgm2, "mass_kg": self.mass_kg,
+                "h_m": self.sway.h_m, "sway_direction_xy": self.sway.direction.tolist(), "inertia_kgm2": f.inertia_kgm2, "mass_kg": self.mass_kg,
                 "theta_f": f.theta_f, "zeta": f.zeta if np.isfinite(f.zeta) else None,
                 "omega_n": f.omega_n if np.isfinite(f.omega_n) else None, "k_over_mgh": self.k_over_mgh,
                 "k_freq": self.freq.k_freq, "k_freq_corrected": self.freq.k_freq_corrected,

@@ -18,9 +18,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import scipy.optimize
 
-from core import ekf as ekf_mod
+from core.analysis import ekf as ekf_mod
 from core.errors import EstimationError, InputError
-from core.pendulum import G_M_S2, damping_ratio, free_response, natural_frequency
+from core.analysis.pendulum import G_M_S2, damping_ratio, free_response, natural_frequency
 
 METHODS = ("paper", "best")
 

@@ -1,6 +1,6 @@
 """The virtual lab's scenes and cameras: the calibration rig, and a subject doing a hold-and-release trial
-with two green markers, seen by two simulated webcams (core.virtual_lab) and rendered to real frames
-(core.render). Ground truth is kept with every scene.
+with two green markers, seen by two simulated webcams (core.sim.virtual_lab) and rendered to real frames
+(core.sim.render). Ground truth is kept with every scene.
 
 World frame as in the rig file: mm, Z up, the rig (and later the subject) near (90, 90, 0).
 Timing: camera c exposes at t = phase_c + n / fps on the scene clock; its frame is stamped
@@ -15,13 +15,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from core.camera import CameraInfo, Frame, _SourceBase
+from core.capture.camera import CameraInfo, Frame, _SourceBase
 from core.errors import CameraError, InputError
-from core.pendulum import HoldReleaseTruth, damping_for_ratio, simulate_hold_release
-from core.render import (MARKER_BGR, Sensor, SensorModel, draw_capsule, draw_sphere, render_lab_background,
+from core.analysis.pendulum import HoldReleaseTruth, damping_for_ratio, simulate_hold_release
+from core.sim.render import (MARKER_BGR, Sensor, SensorModel, draw_capsule, draw_sphere, render_lab_background,
                          render_rig, to_uint8)
-from core.rig import Rig, load_rig
-from core.virtual_lab import TrueCamera, paper_cameras
+from core.geometry.rig import Rig, load_rig
+from core.sim.virtual_lab import TrueCamera, paper_cameras
 
 MARKER_RADIUS_MM = 20.0
 # A marker protrudes from the body: a camera sees it from up to 115 deg off its outward direction
@@ -164,7 +164,7 @@ class VirtualLab:
         self._listeners: list = []
         self.set_scene(scene)
 
-    # a lab crosses to a rendering process (core.lab_process) without its lock, caches or listeners
+    # a lab crosses to a rendering process (core.sim.lab_process) without its lock, caches or listeners
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         for key in ("_lock", "_backgrounds", "_rig_images", "_listeners"):
@@ -424,7 +424,7 @@ def record_trial(lab: VirtualLab, out_dir, *, duration_s: float | None = None, n
     import json
     from pathlib import Path
 
-    from core.camera import VideoRecorder
+    from core.capture.camera import VideoRecorder
     from core.jsonutil import jsonable
 
     out = Path(out_dir)

@@ -11,13 +11,13 @@ from pathlib import Path
 
 import numpy as np
 
-from core import calibration_io
+from core.geometry import calibration_io
 from core.errors import InputError
 from core.files import ensure_dir
 from core.jsonutil import jsonable
-from core.lab import SIDE_ON_DEG, Faults, Hidden, SubjectSpec, VirtualLab, VirtualLabCamera, record_trial
-from core.rig_calibration import calibrate_from_images
-from core.video_analysis import analyse_videos
+from core.sim.lab import SIDE_ON_DEG, Faults, Hidden, SubjectSpec, VirtualLab, VirtualLabCamera, record_trial
+from core.geometry.rig_calibration import calibrate_from_images
+from core.analysis.video_analysis import analyse_videos
 
 DEMO_SWAY_DEG = SIDE_ON_DEG
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import InputError
-from core.study import Study
+from core.study.store import Study
 
 FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
 

@@ -18,7 +18,7 @@ import numpy as np
 from core.errors import InputError
 
 RIG_FORMAT = "anklecam-rig"
-TARGETS_DIR = Path(__file__).resolve().parent.parent / "calibration_targets"
+TARGETS_DIR = Path(__file__).resolve().parents[2] / "calibration_targets"
 PAPER_RIG_PATH = TARGETS_DIR / "paper_rig.json"
 
 

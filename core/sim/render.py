@@ -13,8 +13,8 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from core.rig import Rig
-from core.virtual_lab import TrueCamera
+from core.geometry.rig import Rig
+from core.sim.virtual_lab import TrueCamera
 
 WALL_BGR = np.array([0.78, 0.80, 0.80])
 FLOOR_BGR = np.array([0.45, 0.47, 0.50])

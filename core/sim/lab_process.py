@@ -21,9 +21,9 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
-from core.camera import CameraInfo, Frame
+from core.capture.camera import CameraInfo, Frame
 from core.errors import CameraError
-from core.lab import BUFFERED_FRAMES, LabCameraBase, VirtualLab, VirtualLabCamera
+from core.sim.lab import BUFFERED_FRAMES, LabCameraBase, VirtualLab, VirtualLabCamera
 
 RING_SLOTS = 16
 START_TIMEOUT_S = 60.0  # the child imports numpy and OpenCV and renders the lab's background first

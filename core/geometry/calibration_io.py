@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from core.dlt import DltCamera
+from core.geometry.dlt import DltCamera
 from core.errors import CalibrationError, InputError
 
 FORMAT_NAME = "anklecam-calibration"

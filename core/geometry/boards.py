@@ -26,9 +26,9 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from core import dlt
+from core.geometry import dlt
 from core.errors import CalibrationError
-from core.rig import Board, Rig
+from core.geometry.rig import Board, Rig
 
 RECT_PX_PER_SQUARE = 12
 RECT_MARGIN_SQUARES = 0.5

@@ -1,5 +1,5 @@
 """The virtual lab: two simulated webcams with known geometry (the paper's layout), the ground truth for
-every end-to-end test and the demo. This module holds the camera models; rendering lives in core.render.
+every end-to-end test and the demo. This module holds the camera models; rendering lives in core.sim.render.
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from functools import cached_property
 
 import numpy as np
 
-from core.dlt import DltCamera
+from core.geometry.dlt import DltCamera
 
 IMAGE_SIZE = (640, 480)
 RIG_TARGET_MM = np.array([90.0, 90.0, 750.0])

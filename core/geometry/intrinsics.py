@@ -1,6 +1,6 @@
 """Lens intrinsics from several views of one flat checkerboard (Zhang's method, as OpenCV's calibrateCamera).
 
-The rig-based DLT can fit radial distortion itself (core.dlt.fit_dlt(distortion=True)); this is the other
+The rig-based DLT can fit radial distortion itself (core.geometry.dlt.fit_dlt(distortion=True)); this is the other
 route: wave one board in front of a camera, then use its focal length and distortion as a check or a prior.
 """
 

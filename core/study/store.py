@@ -19,17 +19,18 @@ import sqlite3
 from dataclasses import dataclass
 from pathlib import Path
 
-from core.calibration_io import Calibration, load_calibration_json, save_calibration, utc_now
+from core.geometry.calibration_io import Calibration, load_calibration_json, save_calibration, utc_now
 from core.errors import InputError, SessionError
 from core.jsonutil import jsonable
-from core.trial import MASS_RANGE_KG
+from core.analysis.trial import MASS_RANGE_KG
+from core.study.session import STORED_STATES, State
 
 DB_NAME = "study.sqlite"
 LOCK_NAME = "study.lock"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 HEIGHT_RANGE_M = (0.8, 2.3)
 SUBJECT_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\- ]{0,39}$")
-TRIAL_STATES = ("recording", "interrupted", "recorded", "analysed", "failed")
+TRIAL_STATES = tuple(s.value for s in STORED_STATES)  # the trial state machine's own (core.study.session)
 
 MIGRATIONS = {
     1: """
@@ -52,6 +53,11 @@ MIGRATIONS = {
         k REAL, k_se REAL, k_s REAL, k_s_se REAL, b REAL, b_se REAL, h_m REAL, zeta REAL, omega_n REAL,
         k_freq REAL, k_over_mgh REAL, t_recoil_s REAL, frames INTEGER, frames_missing INTEGER,
         error TEXT, summary TEXT NOT NULL);
+    """,
+    # one state machine: the study's trial states are the session's (recorded -> analysing, analysed -> done)
+    2: """
+    UPDATE trials SET state='analysing' WHERE state='recorded';
+    UPDATE trials SET state='done' WHERE state='analysed';
     """,
 }
 
@@ -185,6 +191,10 @@ class Study:
         if ids:
             self.db.execute("UPDATE trials SET state='interrupted', reason='the recording was cut off (the app "
                             "or the computer stopped); its frames were kept' WHERE state='recording'")
+        # an analysis cut off by the same stop: the recording is whole and can be analysed again
+        self.db.execute("UPDATE trials SET state='failed', reason='the analysis was cut off (the app or the "
+                        "computer stopped); the recording is complete: analyse it again' WHERE state='analysing' "
+                        "AND id NOT IN (SELECT trial_id FROM results WHERE current = 1)")
         return ids
 
     # ---- subjects ----------------------------------------------------------------------------------------
@@ -271,8 +281,9 @@ class Study:
         out["drops"] = json.loads(row["drops"])
         return out
 
-    def set_trial_state(self, trial_id: int, state: str, *, frames: int | None = None, drops=None,
+    def set_trial_state(self, trial_id: int, state: State | str, *, frames: int | None = None, drops=None,
                         reason: str | None = None) -> None:
+        state = state.value if isinstance(state, State) else state
         if state not in TRIAL_STATES:
             raise InputError(f"unknown trial state {state!r}")
         sets, args = ["state=?"], [state]
@@ -291,8 +302,12 @@ class Study:
         self.db.execute("UPDATE trials SET accepted=?, note=? WHERE id=?",
                         (None if accepted is None else int(accepted), note or "", trial_id))
 
-    def add_result(self, trial_id: int, summary: dict, *, calibration_id: int | None, method: str = "best") -> int:
-        """Store an analysis; earlier results of the trial are kept but no longer current."""
+    def add_result(self, trial_id: int, summary: dict, *, calibration_id: int | None, method: str = "best",
+                   state: State | None = None) -> int:
+        """Store an analysis; earlier results of the trial are kept but no longer current. The trial becomes
+        `state` (default: done with an estimate, failed without)."""
+        if state is None:
+            state = State.DONE if summary.get("k") is not None else State.FAILED
         keys = ("k", "k_se", "k_s", "k_s_se", "b", "b_se", "h_m", "zeta", "omega_n", "k_freq", "k_over_mgh",
                 "t_recoil_s", "frames", "frames_missing")
         values = [summary.get(k) for k in keys]
@@ -305,8 +320,7 @@ class Study:
                 f"error, summary) VALUES (?,?,?,?,1,{','.join('?' * len(keys))},?,?)",
                 (trial_id, utc_now(), calibration_id, method, *values, summary.get("error"),
                  json.dumps(jsonable(summary))))
-            self.db.execute("UPDATE trials SET state=? WHERE id=?",
-                            ("analysed" if summary.get("k") is not None else "failed", trial_id))
+            self.db.execute("UPDATE trials SET state=? WHERE id=?", (State(state).value, trial_id))
             self.db.execute("COMMIT")
         except BaseException:
             self.db.execute("ROLLBACK")
@@ -332,6 +346,21 @@ class Study:
             d["warnings"] = list(summary.get("warnings") or [])
             out.append(d)
         return out
+
+    def latest_sway_direction(self) -> list[float] | None:
+        """The plane and sign of sway (2,) world XY of the study's last trial with an estimate, or None."""
+        row = self.db.execute("SELECT r.summary FROM results r WHERE r.current = 1 AND r.k IS NOT NULL "
+                              "ORDER BY r.id DESC LIMIT 1").fetchone()
+        if row is None:
+            return None
+        try:
+            direction = json.loads(row["summary"]).get("sway_direction_xy")
+        except (ValueError, AttributeError):
+            return None
+        if not (isinstance(direction, list) and len(direction) == 2
+                and all(isinstance(v, (int, float)) for v in direction)):
+            return None
+        return [float(v) for v in direction]
 
     def results_history(self, trial_id: int) -> list[dict]:
         return [dict(r) for r in self.db.execute("SELECT * FROM results WHERE trial_id=? ORDER BY id", (trial_id,))]

@@ -1,0 +1,390 @@
+"""The trial service: the one owner of a trial, from arming to filing its result. Qt-free; the main window and
+the command line drive it and render what it says.
+
+It holds the trial's one state machine (core.study.session: the same states the study stores), the recording
+sinks (video, timestamps and marker log per camera), the live processing (markers -> 3D -> theta, the
+analysis's own angle), the auto-stop rule, the hand-off to the analysis (an `AnalysisRequest`, run by the
+caller wherever it likes: a worker process for the app, in-line for the CLI) and the filing of the result.
+
+Listeners get one event object per change: `StateChanged`, `AnalysisRequested`, `TrialFiled`. They are
+called on the thread that called the service (the GUI thread in the app).
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from core.analysis.trial import check_mass
+from core.analysis.video_analysis import VideoAnalysis, analyse_videos
+from core.capture.camera import check_against_calibration, timestamps_path
+from core.errors import AnkleCamError, InputError, SessionError
+from core.geometry.calibration_io import Calibration
+from core.markers.detection import DetectorSettings
+from core.study.recording import RecordingSink
+from core.study.session import SessionController, State
+from core.study.store import Study
+from core.sway.live import LivePoint, LiveProcessor
+
+# Auto-stop: once the subject has moved and then settled, the recording ends by itself.
+AUTO_STOP_MIN_S = 8.0  # never before: the release comes a few seconds in, the recoil takes seconds more
+AUTO_STOP_STILL_S = 3.0  # the subject has settled when theta stayed within AUTO_STOP_STILL_RAD for this long
+AUTO_STOP_STILL_RAD = 0.003
+AUTO_STOP_MOVED_RAD = 0.03  # ... after a trial that moved at least this much (a push and release)
+LIVE_WINDOW_S = 12.0  # the live trace kept for display
+
+
+@dataclass(frozen=True)
+class AnalysisRequest:
+    """Everything the analysis of one trial needs, picklable for a worker process."""
+
+    trial_id: int
+    calibration_id: int | None
+    calibration: Calibration
+    videos: tuple[Path, ...]
+    mass_kg: float
+    out_dir: Path
+    method: str = "best"
+    settings: DetectorSettings = DetectorSettings()
+    live_markers: bool = False
+
+    def run(self) -> VideoAnalysis:
+        return analyse_videos(self.calibration, list(self.videos), mass_kg=self.mass_kg, out_dir=self.out_dir,
+                              method=self.method, settings=self.settings, live_markers=self.live_markers)
+
+
+@dataclass(frozen=True)
+class StateChanged:
+    old: State
+    new: State
+    trial: dict | None
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class AnalysisRequested:
+    request: AnalysisRequest
+
+
+@dataclass(frozen=True)
+class TrialFiled:
+    """An analysis was filed: analysis is the VideoAnalysis, or None when it failed (reason says why)."""
+
+    trial: dict
+    analysis: VideoAnalysis | None
+    reason: str = ""
+
+
+@dataclass
+class _Recording:
+    sinks: list[RecordingSink]
+    started_s: float
+    theta_lo: float = np.inf
+    theta_hi: float = -np.inf
+    written: list[int] = field(default_factory=list)
+
+
+class TrialService:
+    """One trial after another for a study. calibration: the study's latest unless set_calibration is called."""
+
+    def __init__(self, study: Study, *, simulated: bool = False, clock=time.monotonic):
+        self.study = study
+        self.simulated = simulated
+        self.clock = clock
+        self.controller = SessionController()
+        self.controller.add_listener(self._on_transition)
+        latest = study.latest_calibration()
+        self.calibration_id, self.calibration = latest if latest else (None, None)
+        self.live = LiveProcessor(self.calibration)
+        self.live_t: deque = deque()
+        self.live_theta: deque = deque()
+        self.last_point: LivePoint | None = None
+        self.auto_stop = True
+        self.max_record_s: float | None = None  # stop after this long whatever the subject does (tests, soak)
+        self.trial: dict | None = None
+        self.camera_errors: dict[int, list[str]] = {}
+        self._recording: _Recording | None = None
+        self._listeners = []
+        self._adopt_latest_direction()
+
+    # ---- events ------------------------------------------------------------------------------------------
+    def add_listener(self, fn) -> None:
+        self._listeners.append(fn)
+
+    def _emit(self, event) -> None:
+        for fn in list(self._listeners):
+            fn(event)
+
+    def _on_transition(self, old: State, new: State, session) -> None:
+        self._emit(StateChanged(old, new, self.trial, session.reason if session else ""))
+
+    @property
+    def state(self) -> State:
+        return self.controller.state
+
+    # ---- calibration, cameras, markers -------------------------------------------------------------------
+    def set_calibration(self, calibration: Calibration) -> int:
+        """File a new calibration in the study and measure with it from now on."""
+        if self.state == State.RECORDING:
+            raise SessionError("stop the recording before changing the calibration")
+        self.calibration_id = self.study.add_calibration(calibration)
+        self.calibration = calibration
+        self.live.calibration = calibration
+        return self.calibration_id
+
+    def check_cameras(self, infos: dict) -> list[str]:
+        """infos: {slot: CameraInfo} as each camera last opened. Records what keeps each camera from being
+        measured with (another image size than calibrated) and returns every problem and warning, as messages."""
+        problems = []
+        self.camera_errors = {}
+        for slot, info in infos.items():
+            cams = self.calibration.cameras if self.calibration else []
+            errors, warnings = check_against_calibration(info, cams[slot].image_size if slot < len(cams) else None,
+                                                         slot)
+            if errors:
+                self.camera_errors[slot] = errors
+            problems += errors + warnings
+        return problems
+
+    def set_detector_settings(self, settings: DetectorSettings) -> None:
+        """The marker colour both cameras look for (from a click on a marker); the trackers start afresh."""
+        self.live.settings = settings
+        for tracker in self.live.trackers:
+            tracker.reset()
+
+    # ---- live --------------------------------------------------------------------------------------------
+    def add_fix(self, slot: int, fix, t_s: float) -> list[LivePoint]:
+        """A camera's marker fix (on the GUI thread, in capture order). Returns the frame pairs it completed;
+        may stop the recording by the auto-stop rule."""
+        points = self.live.add_fix(slot, fix, t_s)
+        for point in points:
+            self.last_point = point
+            if np.isfinite(point.theta_rad):
+                self.live_t.append(point.t_s)
+                self.live_theta.append(point.theta_rad)
+                if self._recording is not None and point.t_s >= self._recording.started_s:
+                    self._recording.theta_lo = min(self._recording.theta_lo, point.theta_rad)
+                    self._recording.theta_hi = max(self._recording.theta_hi, point.theta_rad)
+        while self.live_t and self.live_t[0] < self.live_t[-1] - LIVE_WINDOW_S:
+            self.live_t.popleft()
+            self.live_theta.popleft()
+        if self.state == State.RECORDING and self.should_stop():
+            self.stop_recording()
+        return points
+
+    def should_stop(self) -> bool:
+        """The auto-stop rule: after AUTO_STOP_MIN_S, once theta moved by AUTO_STOP_MOVED_RAD since Record
+        and then stayed within AUTO_STOP_STILL_RAD for AUTO_STOP_STILL_S (or max_record_s has passed)."""
+        rec = self._recording
+        if rec is None:
+            return False
+        elapsed = self.clock() - rec.started_s
+        if self.max_record_s is not None:
+            return elapsed >= self.max_record_s
+        if not self.auto_stop or elapsed < AUTO_STOP_MIN_S or not self.live_t:
+            return False
+        t = np.fromiter(self.live_t, float)
+        th = np.fromiter(self.live_theta, float)
+        recent = th[t > t[-1] - AUTO_STOP_STILL_S]
+        return (recent.size > 30 and np.ptp(recent) < AUTO_STOP_STILL_RAD
+                and rec.theta_hi - rec.theta_lo > AUTO_STOP_MOVED_RAD)
+
+    # ---- the trial ---------------------------------------------------------------------------------------
+    def arm(self, subject_id: str) -> None:
+        if self.calibration is None:
+            raise SessionError("calibrate the cameras first (Calibrate...)")
+        if self.camera_errors:
+            raise SessionError(next(iter(self.camera_errors.values()))[0])
+        if self.state in (State.DONE, State.FAILED, State.INTERRUPTED):
+            self.controller.next_trial()
+        self.trial = None
+        self.study.subject(subject_id) if subject_id else None
+        self.controller.arm(subject_id, self.study.next_trial_number(subject_id) if subject_id else 0)
+
+    def disarm(self) -> None:
+        self.controller.disarm()
+
+    def start_recording(self, formats: list[tuple[tuple[int, int], float]], *, start_s: float | None = None
+                        ) -> list[RecordingSink]:
+        """formats: per camera ((width, height) px, fps). start_s: monotonic s of the trial's first frame
+        (default now); frames stamped earlier are not recorded. Returns the sinks, one per camera, that the
+        capture threads put their frames into."""
+        if self.state != State.ARMED:
+            raise SessionError("arm the trial first")
+        session = self.controller.session
+        trial = self.study.new_trial(session.subject_id, calibration_id=self.calibration_id,
+                                     simulated=self.simulated)
+        start_s = self.clock() if start_s is None else start_s
+        sinks = []
+        try:
+            for k, (size, fps) in enumerate(formats):
+                sinks.append(RecordingSink(Path(trial["path"]) / f"cam{k}.avi", size, fps or 30.0, start_s=start_s))
+        except AnkleCamError as exc:
+            for sink in sinks:
+                sink.close()
+            self.study.set_trial_state(trial["id"], State.FAILED, reason=str(exc))
+            raise
+        self.trial = trial
+        self._recording = _Recording(sinks=sinks, started_s=start_s)
+        self.live.sway.hold_direction(True)
+        self.controller.start_recording()
+        return sinks
+
+    @property
+    def sinks(self) -> list[RecordingSink]:
+        return self._recording.sinks if self._recording else []
+
+    def _close_recording(self) -> tuple[int, list[int], list[str]]:
+        rec, self._recording = self._recording, None
+        self.live.sway.hold_direction(False)
+        written = [s.close() for s in rec.sinks]
+        return (min(written) if written else 0), [s.dropped for s in rec.sinks], [s.error for s in rec.sinks if s.error]
+
+    def stop_recording(self) -> AnalysisRequest:
+        """End the recording, keep it, and hand it to the analysis (AnalysisRequested)."""
+        if self.state != State.RECORDING:
+            raise SessionError(f"nothing is recording ({self.state.value})")
+        frames, drops, errors = self._close_recording()
+        reason = ("recording stopped early: " + "; ".join(errors)) if errors else ""
+        self.study.set_trial_state(self.trial["id"], State.ANALYSING, frames=frames, drops=drops,
+                                   reason=reason or None)
+        self.trial = self.study.trial(self.trial["id"])
+        self.controller.stop_recording()
+        return self._request_analysis(live_markers=True)
+
+    def interrupt(self, reason: str) -> None:
+        """A camera failed or the app is closing while recording: every frame so far is kept."""
+        if self.state != State.RECORDING:
+            return
+        frames, drops, _ = self._close_recording()
+        self.study.set_trial_state(self.trial["id"], State.INTERRUPTED, frames=frames, drops=drops, reason=reason)
+        self.trial = self.study.trial(self.trial["id"])
+        self.controller.interrupt(reason)
+
+    def close(self) -> None:
+        """The app is closing: a recording in progress is kept as interrupted."""
+        self.interrupt("the app was closed while recording")
+
+    def reanalyse(self, trial_id: int | None = None, *, calibration_id: int | None = None) -> AnalysisRequest:
+        """Analyse a stored trial again (the current one by default), with its own calibration or another of
+        the study's; the earlier results are kept."""
+        if self.state not in (State.IDLE, State.DONE, State.FAILED, State.INTERRUPTED):
+            raise SessionError(f"busy ({self.state.value}); wait for the trial in hand to finish")
+        if trial_id is None:
+            if self.trial is None:
+                raise SessionError("no trial to analyse again")
+            trial_id = self.trial["id"]
+        trial = self.study.trial(trial_id)
+        cal_id = calibration_id if calibration_id is not None else trial["calibration_id"]
+        if cal_id is None:
+            raise InputError(f"trial {trial['number']} of {trial['subject_id']} has no calibration; give one")
+        self.trial = trial
+        self.controller.reanalyse(trial["subject_id"], trial["number"])
+        return self._request_analysis(live_markers=False, calibration_id=cal_id)
+
+    def _request_analysis(self, *, live_markers: bool, calibration_id: int | None = None) -> AnalysisRequest:
+        trial = self.trial
+        cal_id = self.calibration_id if calibration_id is None else calibration_id
+        cal = self.calibration if cal_id == self.calibration_id else self.study.calibration(cal_id)
+        folder = Path(trial["path"])
+        videos = tuple(sorted(folder.glob("cam*.avi")))
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        out = folder / "result" if not (folder / "result").exists() else folder / f"result-{stamp}"
+        request = AnalysisRequest(trial_id=trial["id"], calibration_id=cal_id, calibration=cal, videos=videos,
+                                  mass_kg=self.study.subject(trial["subject_id"]).mass_kg, out_dir=out,
+                                  settings=self.live.settings, live_markers=live_markers)
+        self._emit(AnalysisRequested(request))
+        return request
+
+    def analysis_finished(self, request: AnalysisRequest, analysis: VideoAnalysis) -> dict:
+        """File an analysis's result; the state goes to done (an estimate) or failed (none, with the reason).
+        The live view takes the trial's plane and sign of sway from now on."""
+        ok = analysis.result is not None
+        self.study.add_result(request.trial_id, analysis.summary(), calibration_id=request.calibration_id,
+                              method=request.method, state=State.DONE if ok else State.FAILED)
+        if ok:
+            self.live.sway.adopt_direction(analysis.result.sway.direction)
+        self.trial = self.study.trial(request.trial_id)
+        self.controller.analysis_finished(ok, analysis.error or "")
+        self._emit(TrialFiled(self.trial, analysis, analysis.error or ""))
+        return self.trial
+
+    def analysis_failed(self, request: AnalysisRequest, message: str) -> dict:
+        """The analysis itself failed (a worker died, a file was unreadable): the recording is kept."""
+        self.study.set_trial_state(request.trial_id, State.FAILED, reason=message)
+        self.trial = self.study.trial(request.trial_id)
+        self.controller.analysis_finished(False, message)
+        self._emit(TrialFiled(self.trial, None, message))
+        return self.trial
+
+    def review(self, accepted: bool, note: str = "") -> None:
+        if self.trial is None or self.state not in (State.DONE, State.FAILED):
+            raise SessionError("no analysed trial to review")
+        if accepted and self.state != State.DONE:
+            raise SessionError("a trial without an estimate can be rejected, not accepted")
+        self.study.review_trial(self.trial["id"], accepted=accepted, note=note)
+        self.trial = self.study.trial(self.trial["id"])
+
+    def toggle(self, subject_id: str) -> State:
+        """The Space key: arm, record, stop, and from a finished trial arm the next."""
+        state = self.state
+        if state in (State.IDLE, State.DONE, State.FAILED, State.INTERRUPTED):
+            self.arm(subject_id)
+        elif state == State.RECORDING:
+            self.stop_recording()
+        elif state == State.ANALYSING:
+            raise SessionError("busy: the last trial is being analysed")
+        return self.state
+
+    # ---- a recording made elsewhere ----------------------------------------------------------------------
+    def import_recording(self, subject_id: str, videos: list[str | Path], calibration: Calibration, *,
+                         mass_kg: float | None = None, method: str = "best",
+                         settings: DetectorSettings = DetectorSettings()) -> AnalysisRequest:
+        """File videos recorded elsewhere (and their timestamp files) as the subject's next trial, ready to be
+        analysed (`anklecam analyze --study`). mass_kg: instead of the subject's (checked). Nothing is filed
+        when a video is missing."""
+        mass_kg = check_mass(self.study.subject(subject_id).mass_kg if mass_kg is None else mass_kg)
+        sources = [Path(v) for v in videos]
+        for src in sources:
+            if not src.is_file():
+                raise InputError(f"video {src} does not exist")
+        if self.state != State.IDLE:
+            raise SessionError(f"busy ({self.state.value})")
+        self.calibration_id = self.study.add_calibration(calibration)
+        self.calibration = calibration
+        self.live.calibration = calibration
+        self.controller.arm(subject_id, self.study.next_trial_number(subject_id))
+        trial = self.study.new_trial(subject_id, calibration_id=self.calibration_id)
+        self.trial = trial
+        self.controller.start_recording()
+        folder = Path(trial["path"])
+        try:
+            for k, src in enumerate(sources):
+                dst = folder / f"cam{k}{src.suffix or '.avi'}"
+                shutil.copyfile(src, dst)
+                if timestamps_path(src).is_file():
+                    shutil.copyfile(timestamps_path(src), timestamps_path(dst))
+        except OSError as exc:
+            self.interrupt(f"the videos could not be copied into the study: {exc.strerror or exc}")
+            raise InputError(f"cannot copy {src} into the study: {exc.strerror or exc}") from exc
+        self.study.set_trial_state(trial["id"], State.ANALYSING)
+        self.trial = self.study.trial(trial["id"])
+        self.controller.stop_recording()
+        folder_videos = tuple(folder / f"cam{k}{s.suffix or '.avi'}" for k, s in enumerate(sources))
+        request = AnalysisRequest(trial_id=trial["id"], calibration_id=self.calibration_id, calibration=calibration,
+                                  videos=folder_videos, mass_kg=mass_kg,
+                                  out_dir=folder / "result", method=method, settings=settings)
+        self._emit(AnalysisRequested(request))
+        return request
+
+    # ---- start-up ----------------------------------------------------------------------------------------
+    def _adopt_latest_direction(self) -> None:
+        """The live view reads theta as the study's last analysed trial did (its plane and sign)."""
+        direction = self.study.latest_sway_direction()
+        if direction is not None:
+            self.live.sway.adopt_direction(direction)
