@@ -332,14 +332,6 @@ class EkfPass:
         return float(self.states[-1, 3])
 
 
-def _h_theta(x):
-    return x[:1]
-
-
-def _h_theta_omega(x):
-    return x[:2]
-
-
 _H_FULL = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
 
 

@@ -76,24 +76,6 @@ def free_response(t_s, theta0: float, omega0: float, b: float, k_s: float, inert
     return theta, omega
 
 
-def simulate_nonlinear(t_s, theta0: float, omega0: float, *, b: float, k: float, mass_kg: float, h_m: float,
-                       inertia: float | None = None, theta_ref: float = 0.0, torque=None) -> np.ndarray:
-    """Integrate eq. 6 with an optional external torque torque(t) (N m). Returns (N, 2) [theta, omega]."""
-    inertia = inertia_from_mass(mass_kg, h_m) if inertia is None else inertia
-    mgh = mass_kg * G_M_S2 * h_m
-
-    def rhs(t, x):
-        u = torque(t) if torque is not None else 0.0
-        return [x[1], (mgh * np.sin(x[0]) - k * (x[0] - theta_ref) - b * x[1] + u) / inertia]
-
-    from scipy.integrate import solve_ivp
-
-    t_s = np.asarray(t_s, dtype=float)
-    sol = solve_ivp(rhs, (t_s[0], t_s[-1]), [theta0, omega0], t_eval=t_s, method="DOP853", rtol=1e-10,
-                    atol=1e-12, max_step=0.01)
-    return sol.y.T
-
-
 def equilibrium_angle(theta_ref: float, k: float, mass_kg: float, h_m: float) -> float:
     """The rest angle of eq. 6: k (th - th_ref) = m g h sin(th), solved by Newton iteration."""
     mgh = mass_kg * G_M_S2 * h_m

@@ -335,7 +335,7 @@ def analyse_tracks(calibration: Calibration, tracks: list[MarkerTrack], *, mass_
                      "and record the trial again")
     if result is not None:
         vis = sway_visibility_px_per_deg(calibration.cameras, ankle, cog, result.sway.direction)
-        result.extra["sway_visibility_px_per_deg"] = vis.tolist()
+        result = replace(result, extra={**result.extra, "sway_visibility_px_per_deg": vis.tolist()})
         if np.max(vis) < END_ON_PX_PER_DEG:
             notes.append(f"both cameras see the plane of sway nearly end-on ({', '.join(f'{v:.1f}' for v in vis)} "
                          "px per degree): theta is less precise; place the cameras to the subject's side")
@@ -368,13 +368,12 @@ def analyse_videos(calibration: Calibration, videos: list[str | Path], *, mass_k
                                                           expected_size=calibration.cameras[cv[0]].image_size),
                                    enumerate(videos)))
     t_track = time.perf_counter() - t0
-    analysis = replace(analyse_tracks(calibration, tracks, mass_kg=mass_kg, method=method), marker_source=source)
-    if note:
-        analysis.notes.insert(0, note)
-    analysis.timings_s["track"] = t_track
-    analysis.timings_s["frames_per_s"] = sum(tr.frames for tr in tracks) / len(tracks) / max(t_track, 1e-9)
+    analysis = analyse_tracks(calibration, tracks, mass_kg=mass_kg, method=method)
+    analysis = replace(analysis, marker_source=source, notes=([note] if note else []) + analysis.notes,
+                       timings_s={**analysis.timings_s, "track": t_track,
+                                  "frames_per_s": sum(tr.frames for tr in tracks) / len(tracks) / max(t_track, 1e-9)})
     if out_dir is not None:
-        analysis.files.update(write_trial(analysis, out_dir, plots=plots))
+        analysis = replace(analysis, files=write_trial(analysis, out_dir, plots=plots))
     return analysis
 
 

@@ -80,7 +80,7 @@ class CameraSource(Protocol):
     def __exit__(self, *exc) -> None: ...
 
 
-class _SourceBase:
+class CameraSourceBase:
     """Context manager plumbing shared by the sources."""
 
     camera_id: int = 0
@@ -115,7 +115,7 @@ def default_backend() -> int:
     return cv2.CAP_ANY
 
 
-class OpenCvCamera(_SourceBase):
+class OpenCvCamera(CameraSourceBase):
     """A UVC webcam through OpenCV (V4L2 / DirectShow / AVFoundation). Asks for 640x480 MJPG at 30 fps and
     reports what the camera really gives. `device` may also be a path or URL OpenCV can open (the contract
     tests use a video file)."""
@@ -244,7 +244,7 @@ def read_timestamps(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return np.array(idx, int), t
 
 
-class VideoFileCamera(_SourceBase):
+class VideoFileCamera(CameraSourceBase):
     """Frames from a recorded video. Timestamps come from the sidecar '<video>.timestamps.csv' (written when
     we record), else from the frame rate (t = index / fps)."""
 

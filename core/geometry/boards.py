@@ -42,16 +42,21 @@ class RigDetection:
     """Corners of the rig seen in one camera.
 
     points_2d: (N, 2) float pixels; points_3d: (N, 3) mm; ids: N corner ids ('board:i:j');
-    boards_found / boards_missing: board ids; camera: the DLT fitted to the corners (no distortion)."""
+    boards_found / boards_missing: board ids; fit: the DLT fitted to exactly these corners (with radial
+    distortion when asked for), the camera model the corners were refined through."""
 
     points_2d: np.ndarray
     points_3d: np.ndarray
     ids: list[str]
     boards_found: list[str]
     boards_missing: list[str]
-    camera: dlt.DltCamera
+    fit: dlt.DltFit
     free_detections: int
     notes: list[str] = field(default_factory=list)
+
+    @property
+    def camera(self) -> dlt.DltCamera:
+        return self.fit.camera
 
 
 def to_gray_float(image: np.ndarray) -> np.ndarray:
@@ -191,34 +196,6 @@ def _rms(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))))
 
 
-def _batched_linear_dlt(X: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Normalised linear DLT for one set of 3D points and B sets of image points at once.
-    X: (N, 3); x: (B, N, 2). Returns (B, 3, 4) projection matrices (any scale)."""
-    n = len(X)
-    c3 = X.mean(axis=0)
-    s3 = np.sqrt(3.0) / np.mean(np.linalg.norm(X - c3, axis=1))
-    Xn = np.column_stack([(X - c3) * s3, np.ones(n)])  # (N, 4)
-    c2 = x.mean(axis=1, keepdims=True)
-    s2 = np.sqrt(2.0) / np.mean(np.linalg.norm(x - c2, axis=2), axis=1)  # (B,)
-    xn = (x - c2) * s2[:, None, None]
-    B = x.shape[0]
-    A = np.zeros((B, 2 * n, 12))
-    A[:, 0::2, 0:4] = Xn
-    A[:, 0::2, 8:12] = -xn[:, :, [0]] * Xn
-    A[:, 1::2, 4:8] = Xn
-    A[:, 1::2, 8:12] = -xn[:, :, [1]] * Xn
-    _, _, vt = np.linalg.svd(A, full_matrices=False)
-    Pn = vt[:, -1].reshape(B, 3, 4)
-    T3 = np.eye(4)
-    T3[:3, :3] *= s3
-    T3[:3, 3] = -s3 * c3
-    T2inv = np.zeros((B, 3, 3))
-    T2inv[:, 0, 0] = T2inv[:, 1, 1] = 1.0 / s2
-    T2inv[:, :2, 2] = c2[:, 0, :]
-    T2inv[:, 2, 2] = 1.0
-    return T2inv @ Pn @ T3
-
-
 def _project_batch(P: np.ndarray, X: np.ndarray) -> np.ndarray:
     """(B, 3, 4), (N, 3) -> (B, N, 2)."""
     h = np.einsum("bij,nj->bni", P, np.column_stack([X, np.ones(len(X))]))
@@ -237,7 +214,7 @@ def _seed_hypotheses(detections, d1: int, d2: int, boards, grids3d) -> list[_Hyp
         X = np.vstack([grids3d[b1], grids3d[b2]])
         o1s, o2s = _orientations(boards[b1]), _orientations(boards[b2])
         x = np.stack([np.vstack([detections[d1][o1s[o1]], detections[d2][o2s[o2]]]) for o1, o2 in combos])
-        P = _batched_linear_dlt(X, x)
+        P = dlt.linear_projection(X, x)
         with np.errstate(divide="ignore", invalid="ignore"):
             err = np.sqrt(np.mean(np.sum((_project_batch(P, X) - x) ** 2, axis=2), axis=1))
         for c in np.flatnonzero(err < MATCH_TOLERANCE_PX):
@@ -361,10 +338,12 @@ def refine_board(gray: np.ndarray, camera: dlt.DltCamera, board: Board) -> tuple
 
 
 def _measure(gray: np.ndarray, camera: dlt.DltCamera, rig: Rig, distortion: bool, passes: int):
-    """Refine every board through the camera model and refit: (found {board index: (M, 2)}, camera, RMS px).
-    A board counts as found when its resampled image is a checkerboard and it lies inside the image."""
+    """Refine every board through the camera model and refit: (found {board index: (M, 2)}, camera, RMS px,
+    the last fit or None). A board counts as found when its resampled image is a checkerboard and it lies
+    inside the image."""
     found: dict[int, np.ndarray] = {}
     rms = float("inf")
+    fit = None
     for _ in range(passes):
         found = {}
         for k, board in enumerate(rig.boards):
@@ -372,17 +351,17 @@ def _measure(gray: np.ndarray, camera: dlt.DltCamera, rig: Rig, distortion: bool
             if score >= MIN_CHECKER_SCORE and _inside_image(corners, gray.shape):
                 found[k] = corners
         if len(found) < 2:
-            return found, camera, rms
+            return found, camera, rms, None
         X = np.vstack([rig.boards[k].inner_corners()[0] for k in sorted(found)])
         x = np.vstack([found[k] for k in sorted(found)])
         try:
             fit = dlt.fit_dlt(X, x, distortion=distortion and len(found) >= 3)
         except CalibrationError:  # e.g. every board found lies on one plane
-            return {}, camera, rms
+            return {}, camera, rms, None
         if not camera_is_plausible(fit.camera, X):
-            return {}, camera, rms  # a degenerate (e.g. affine) fit: this naming is not a view of the rig
+            return {}, camera, rms, None  # a degenerate (e.g. affine) fit: this naming is not a view of the rig
         camera, rms = fit.camera, fit.rms_px
-    return found, camera, rms
+    return found, camera, rms, fit
 
 
 def detect_rig(image_or_frames, rig: Rig, *, distortion: bool = False, passes: int = 3) -> RigDetection:
@@ -413,7 +392,7 @@ def detect_rig(image_or_frames, rig: Rig, *, distortion: bool = False, passes: i
             continue
         scored = []
         for hyp in candidates:
-            found, camera, rms = _measure(gray, hyp.camera, rig, distortion, passes=1)
+            found, camera, rms, _ = _measure(gray, hyp.camera, rig, distortion, passes=1)
             # boards the camera model puts well inside the image but that are not there count against it
             in_view = [k for k, b in enumerate(rig.boards)
                        if _inside_image(camera.project(b.inner_corners()[0]), gray.shape, margin=10.0)]
@@ -441,8 +420,8 @@ def detect_rig(image_or_frames, rig: Rig, *, distortion: bool = False, passes: i
             break
     if best is not None:
         n_best, miss_best, camera, hyp = best
-        found, camera, rms = _measure(gray, camera, rig, distortion, passes=passes)
-        if len(found) >= 3:
+        found, camera, rms, fit = _measure(gray, camera, rig, distortion, passes=passes)
+        if len(found) >= 3 and fit is not None:
             pts3d, pts2d, ids = [], [], []
             for k in sorted(found):
                 p3, names = rig.boards[k].inner_corners()
@@ -454,7 +433,7 @@ def detect_rig(image_or_frames, rig: Rig, *, distortion: bool = False, passes: i
             return RigDetection(points_2d=np.vstack(pts2d), points_3d=np.vstack(pts3d), ids=ids,
                                 boards_found=[rig.boards[k].id for k in sorted(found)],
                                 boards_missing=[b.id for k, b in enumerate(rig.boards) if k not in found],
-                                camera=camera, free_detections=len(free), notes=notes)
+                                fit=fit, free_detections=len(free), notes=notes)
     raise problem or CalibrationError("the rig could not be measured in this view")
 
 

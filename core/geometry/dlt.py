@@ -149,18 +149,6 @@ def decompose_projection(P: np.ndarray) -> Decomposition:
     return Decomposition(K=K / K[2, 2], R=R, center=center)
 
 
-def _hartley_transform(points: np.ndarray) -> np.ndarray:
-    """Similarity T that moves the centroid to 0 and the mean distance to sqrt(dim)."""
-    dim = points.shape[1]
-    centroid = points.mean(axis=0)
-    mean_dist = np.mean(np.linalg.norm(points - centroid, axis=1))
-    scale = np.sqrt(dim) / mean_dist
-    T = np.eye(dim + 1)
-    T[:dim, :dim] *= scale
-    T[:dim, dim] = -scale * centroid
-    return T
-
-
 def validate_correspondences(points_3d: np.ndarray, points_2d: np.ndarray, ids: list | None = None) -> None:
     """Refuse what cannot give a camera: shapes, NaN, too few, duplicated, coplanar or collinear points."""
     if points_3d.ndim != 2 or points_3d.shape[1] != 3:
@@ -202,21 +190,43 @@ def _names(rows, ids) -> str:
     return ", ".join(labels) + more
 
 
-def linear_dlt(points_3d: np.ndarray, points_2d: np.ndarray) -> np.ndarray:
-    """Normalised linear DLT (Hartley & Zisserman): returns the 11 coefficients (L12 = 1)."""
-    T3 = _hartley_transform(points_3d)
-    T2 = _hartley_transform(points_2d)
-    Xn = (np.column_stack([points_3d, np.ones(len(points_3d))]) @ T3.T)
-    xn = (np.column_stack([points_2d, np.ones(len(points_2d))]) @ T2.T)
-    n = len(points_3d)
-    A = np.zeros((2 * n, 12))
-    A[0::2, 0:4] = Xn
-    A[0::2, 8:12] = -xn[:, [0]] * Xn
-    A[1::2, 4:8] = Xn
-    A[1::2, 8:12] = -xn[:, [1]] * Xn
+def linear_projection(points_3d: np.ndarray, points_2d: np.ndarray) -> np.ndarray:
+    """Normalised linear DLT (Hartley & Zisserman) for one set of 3D points and one or B sets of their images
+    at once (the rig's board naming tries many). points_3d: (N, 3); points_2d: (N, 2) or (B, N, 2) px.
+    Returns the (3, 4) or (B, 3, 4) projection matrices, at any scale."""
+    X = np.asarray(points_3d, float)
+    x = np.asarray(points_2d, float)
+    single = x.ndim == 2
+    x = x[None] if single else x
+    n = len(X)
+    c3 = X.mean(axis=0)
+    s3 = np.sqrt(3.0) / np.mean(np.linalg.norm(X - c3, axis=1))
+    Xn = np.column_stack([(X - c3) * s3, np.ones(n)])  # (N, 4)
+    c2 = x.mean(axis=1, keepdims=True)
+    s2 = np.sqrt(2.0) / np.mean(np.linalg.norm(x - c2, axis=2), axis=1)  # (B,)
+    xn = (x - c2) * s2[:, None, None]
+    B = x.shape[0]
+    A = np.zeros((B, 2 * n, 12))
+    A[:, 0::2, 0:4] = Xn
+    A[:, 0::2, 8:12] = -xn[:, :, [0]] * Xn
+    A[:, 1::2, 4:8] = Xn
+    A[:, 1::2, 8:12] = -xn[:, :, [1]] * Xn
     _, _, vt = np.linalg.svd(A, full_matrices=False)
-    Pn = vt[-1].reshape(3, 4)
-    P = np.linalg.solve(T2, Pn @ T3)
+    Pn = vt[:, -1].reshape(B, 3, 4)
+    T3 = np.eye(4)
+    T3[:3, :3] *= s3
+    T3[:3, 3] = -s3 * c3
+    T2inv = np.zeros((B, 3, 3))
+    T2inv[:, 0, 0] = T2inv[:, 1, 1] = 1.0 / s2
+    T2inv[:, :2, 2] = c2[:, 0, :]
+    T2inv[:, 2, 2] = 1.0
+    P = T2inv @ Pn @ T3
+    return P[0] if single else P
+
+
+def linear_dlt(points_3d: np.ndarray, points_2d: np.ndarray) -> np.ndarray:
+    """Normalised linear DLT: returns the 11 coefficients (L12 = 1)."""
+    P = linear_projection(points_3d, points_2d)
     if abs(P[2, 3]) < 1e-12 * np.abs(P).max():
         raise CalibrationError(
             "the world origin lies on the camera's principal plane, so the 11-parameter form (L12 = 1) does "
@@ -429,8 +439,7 @@ class LooReport:
 
 
 def leave_one_out(points_3d_per_camera: list[np.ndarray], points_2d_per_camera: list[np.ndarray],
-                  ids_per_camera: list[list], *, distortion: bool = False,
-                  image_sizes: list | None = None) -> LooReport:
+                  ids_per_camera: list[list], *, distortion: bool = False) -> LooReport:
     """For every point seen by all cameras: refit each camera without it, triangulate it, 3D error.
 
     points_3d_per_camera[c]: (N_c, 3), points_2d_per_camera[c]: (N_c, 2), ids_per_camera[c]: N_c ids.

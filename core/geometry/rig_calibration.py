@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -55,8 +55,8 @@ def calibrate_from_images(views: list, rig: Rig, *, distortion: bool = False, so
     for c, view in enumerate(views):
         try:
             det = boards.detect_rig(view, rig, distortion=distortion)
-            fit = dlt.fit_dlt(det.points_3d, det.points_2d, distortion=distortion, ids=det.ids,
-                              image_size=_image_size(view))
+            # the detection's own fit (its corners were refined through it), with the image size it was taken at
+            fit = replace(det.fit, camera=replace(det.fit.camera, image_size=_image_size(view)))
             if not boards.camera_is_plausible(fit.camera, det.points_3d):
                 raise CalibrationError("the fit gives no real camera (its centre is not in front of the rig within "
                                        "50 m); capture again with the whole rig in view")

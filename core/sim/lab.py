@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from core.capture.camera import CameraInfo, Frame, _SourceBase
+from core.capture.camera import CameraInfo, Frame, CameraSourceBase
 from core.errors import CameraError, InputError
 from core.analysis.pendulum import HoldReleaseTruth, damping_for_ratio, simulate_hold_release
 from core.sim.render import (MARKER_BGR, Sensor, SensorModel, draw_capsule, draw_sphere, render_lab_background,
@@ -89,7 +89,6 @@ class Faults:
     hidden: tuple[Hidden, ...] = ()
     stray_green_mm: tuple[float, float, float] | None = None  # a second green object (a ball) in view
     stray_radius_mm: float = 30.0
-    swap_after_s: float | None = None  # unused by the renderer; tracking tests swap detections themselves
 
 
 class SubjectMotion:
@@ -214,11 +213,6 @@ class VirtualLab:
         self._notify("start_trial", origin)
 
     @property
-    def trial_origin_s(self) -> float:
-        """Scene time at which the latest trial's timeline starts."""
-        return self._recent_origins[-1]
-
-    @property
     def truth(self) -> HoldReleaseTruth:
         return self.motion.truth
 
@@ -309,7 +303,7 @@ class VirtualLab:
             draw_capsule(image, camera, a, b, r, colour)
 
 
-class LabCameraBase(_SourceBase):
+class LabCameraBase(CameraSourceBase):
     """What the in-process and the process-rendered virtual cameras share: which camera of which lab, and
     the injectable failure (fail_after_frames: a CameraError instead of frame number fail_after_frames)."""
 
