@@ -11,14 +11,13 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-import threading
-import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
 from PySide6.QtCore import QObject, Qt, QThread, Signal, Slot
 
 from app.capture import LIVE_THREADS
+from core.processes import exit_with_parent
 from core.errors import AnalysisError, AnkleCamError
 
 
@@ -67,15 +66,8 @@ class JobThread:
 ANALYSIS_NICENESS = 19  # the lowest: an analysis may take longer, the live view must not stutter
 
 
-def _exit_with_parent(parent_pid: int) -> None:
-    while True:
-        time.sleep(1.0)
-        if os.getppid() != parent_pid:
-            os._exit(0)  # the app is gone (crashed or killed): nobody will read the result
-
-
 def _lower_priority_and_warm_up() -> None:
-    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
+    exit_with_parent()
     if hasattr(os, "nice"):
         os.nice(ANALYSIS_NICENESS)
     import core.geometry.rig_calibration  # noqa: F401  (imports paid once, at start-up, not by the first trial)

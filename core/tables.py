@@ -60,6 +60,15 @@ def parse_float(value: str, path, row: dict, column: str, *, allow_missing: bool
     return v
 
 
+def parse_count(value: str, path, row: dict, column: str) -> int:
+    """A frame index or a count: a non-negative whole number, written as one (not 2.5, 1e3 or -1)."""
+    text = value.strip()
+    if not (text.isascii() and text.isdigit()) or len(text) > 18:
+        raise InputError(f"{path} line {row['__line__']}: '{column}' = {value!r} is not a whole number "
+                         "from 0 up")
+    return int(text)
+
+
 def read_calibration_points(path) -> tuple[list[str], np.ndarray, np.ndarray]:
     """`point,X,Y,Z,x,y` -> ids, points_3d (N, 3) mm, points_2d (N, 2) px."""
     rows, _ = read_csv_rows(path, ["point", "X", "Y", "Z", "x", "y"])

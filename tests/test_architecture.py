@@ -46,4 +46,4 @@ def test_every_stage_is_a_package_with_a_docstring():
         init = REPO / "core" / stage / "__init__.py"
         assert init.is_file() and init.read_text().startswith('"""'), stage
     loose = sorted(p.stem for p in (REPO / "core").glob("*.py") if p.stem != "__init__")
-    assert loose == ["errors", "files", "jsonutil", "tables"], loose
+    assert loose == ["errors", "files", "jsonutil", "processes", "tables"], loose

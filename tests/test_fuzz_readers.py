@@ -1,7 +1,14 @@
-"""Malformed content thrown at every reader: only our own errors may come out (never a traceback)."""
+"""Malformed content thrown at every reader. Garbage: only our own errors may come out (never a traceback).
+Tables built cell by cell: the reader either refuses with our error, or returns exactly what the cells say;
+an oracle written from the format's meaning (not from the reader) decides which, so a reader that silently
+accepts a bad cell, or reads a good one wrongly, fails."""
 
 import json
+import math
 import string
+from pathlib import Path
+
+import numpy as np
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -12,9 +19,9 @@ from core import tables
 from core.capture.camera import read_timestamps
 from core.errors import AnkleCamError
 from core.geometry.rig import load_rig, rig_from_dict
-from core.analysis.video_analysis import read_marker_log
+from core.analysis.video_analysis import MARKER_LOG_COLUMNS, read_marker_log
 
-FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FUZZ = settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 csv_text = st.text(alphabet=string.printable + "éß\x00", max_size=400)
 csv_like = st.lists(st.lists(st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr),
@@ -27,6 +34,7 @@ json_values = st.recursive(st.one_of(st.none(), st.booleans(), st.floats(), st.i
 
 
 def _only_our_errors(fn, *args, **kw):
+    """For garbage without a structure to check a parse against: a refusal must be ours."""
     try:
         fn(*args, **kw)
     except AnkleCamError:
@@ -43,16 +51,160 @@ def test_table_readers(tmp_path, text):
         _only_our_errors(reader, path)
 
 
+# ---- tables built cell by cell, against an oracle ------------------------------------------------------------
+
+cell = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.integers(-3, 40).map(str),
+                 st.sampled_from(["", " ", "nan", "NA", "2.5", "-1", "1e30", " 7 ", "1e400", "0x10"]),
+                 st.text(alphabet=string.ascii_letters, min_size=1, max_size=4))
+finite = st.floats(allow_nan=False, allow_infinity=False, width=32).map(repr)
+VALID = {  # a good cell of each kind for row i (times and indices increase, ids are unique)
+    "time": lambda i: st.just(f"{1000 + i / 30:.6f}"),
+    "index": lambda i: st.just(str(2 * i)),
+    "number": lambda i: finite,
+    "value": lambda i: st.one_of(finite, st.sampled_from(["", "nan", "NA"])),
+    "count": lambda i: st.integers(0, 9).map(str),
+    "id": lambda i: st.just(f"p{i}"),
+}
+
+
+@st.composite
+def table(draw, kinds: list[str]):
+    """Rows of cells, mostly good, with one cell in eight anything at all and now and then a short row."""
+    rows = []
+    for i in range(draw(st.integers(0, 8))):
+        row = [draw(cell) if draw(st.integers(0, 7)) == 0 else draw(VALID[kind](i)) for kind in kinds]
+        if draw(st.integers(0, 9)) == 0:
+            row = row[: draw(st.integers(1, len(row)))]
+        rows.append(row)
+    return rows
+
+
+def _number(text: str) -> float | None:
+    """The cell as a number, or None when it is none (empty, missing or not a number)."""
+    text = text.strip()
+    if text == "" or text.lower() in ("nan", "na"):
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        return None
+
+
+def _missing(text: str) -> bool:
+    return text.strip() == "" or text.strip().lower() in ("nan", "na")
+
+
+def _finite(text: str) -> bool:
+    v = _number(text)
+    return v is not None and math.isfinite(v)
+
+
+def _whole(text: str) -> bool:
+    """A frame index or a count: a non-negative whole number, written as one."""
+    t = text.strip()
+    return t.isdigit() and int(t) < 2 ** 62
+
+
+def _padded(rows, width):
+    return [(r + [""] * width)[:width] for r in rows]
+
+
+def _write(tmp_path, header: list[str], rows) -> Path:
+    path = tmp_path / "t.csv"
+    path.write_text("\n".join(",".join(r) for r in [header] + rows) + "\n", encoding="utf-8")
+    return path
+
+
+def _refused(reader, path) -> None:
+    with pytest.raises(AnkleCamError):
+        reader(path)
+
+
+def _increasing(values) -> bool:
+    return all(b > a for a, b in zip(values, values[1:]))
+
+
 @FUZZ
-@given(header=st.sampled_from(["t_s,theta_rad", "t_s,theta_rad,omega_rad_s", "point,X,Y,Z,x,y", "point,x,y",
-                               "index,t_capture_s", "index,t_capture_s,ankle_x,ankle_y,cog_x,cog_y,candidates"]),
-       body=csv_like)
-def test_table_readers_with_a_valid_header(tmp_path, header, body):
-    path = tmp_path / "g.csv"
-    path.write_text(header + "\n" + body, encoding="utf-8")
-    for reader in (tables.read_angle_record, tables.read_calibration_points, tables.read_image_points,
-                   read_timestamps, read_marker_log):
-        _only_our_errors(reader, path)
+@given(data=st.data(), omega=st.booleans())
+def test_angle_records_are_read_exactly_or_refused(tmp_path, data, omega):
+    header = ["t_s", "theta_rad"] + (["omega_rad_s"] if omega else [])
+    rows = data.draw(table(["time"] + ["value"] * (len(header) - 1)))
+    path = _write(tmp_path, header, rows)
+    cells = _padded([r for r in rows if "".join(r).strip()], len(header))
+    good = (bool(cells) and all(_finite(r[0]) for r in cells)
+            and all(_finite(c) or _missing(c) for r in cells for c in r[1:])
+            and _increasing([float(r[0]) for r in cells]))
+    if not good:
+        return _refused(tables.read_angle_record, path)
+    t, y, has_omega = tables.read_angle_record(path)
+    assert has_omega == omega
+    np.testing.assert_array_equal(t, [float(r[0]) for r in cells])
+    expected = [[float(c) if _finite(c) else np.nan for c in r[1:]] for r in cells]
+    np.testing.assert_array_equal(y, np.array(expected).reshape(len(cells), len(header) - 1))
+
+
+@FUZZ
+@given(rows=table(["id", "number", "number", "number", "number", "number"]))
+def test_calibration_points_are_read_exactly_or_refused(tmp_path, rows):
+    path = _write(tmp_path, ["point", "X", "Y", "Z", "x", "y"], rows)
+    cells = _padded([r for r in rows if "".join(r).strip()], 6)
+    names = [r[0].strip() for r in cells]
+    good = (bool(cells) and all(names) and len(set(names)) == len(names)
+            and all(_finite(c) for r in cells for c in r[1:]))
+    if not good:
+        return _refused(tables.read_calibration_points, path)
+    got_ids, X, x = tables.read_calibration_points(path)
+    assert got_ids == names
+    np.testing.assert_array_equal(np.column_stack([X, x]), [[float(c) for c in r[1:]] for r in cells])
+
+
+@FUZZ
+@given(rows=table(["id", "value", "value"]))
+def test_image_points_are_read_exactly_or_refused(tmp_path, rows):
+    path = _write(tmp_path, ["point", "x", "y"], rows)
+    cells = _padded([r for r in rows if "".join(r).strip()], 3)
+    names = [r[0].strip() for r in cells]
+    good = (bool(cells) and all(names) and len(set(names)) == len(names)
+            and all(_finite(c) or _missing(c) for r in cells for c in r[1:]))
+    if not good:
+        return _refused(tables.read_image_points, path)
+    got_ids, x = tables.read_image_points(path)
+    assert got_ids == names
+    np.testing.assert_array_equal(x, [[float(c) if _finite(c) else np.nan for c in r[1:]] for r in cells])
+
+
+@FUZZ
+@given(rows=table(["index", "time"]))
+def test_timestamp_files_are_read_exactly_or_refused(tmp_path, rows):
+    path = _write(tmp_path, ["index", "t_capture_s"], rows)
+    cells = [r for r in rows if "".join(r).strip()]
+    good = (all(len(r) >= 2 and _whole(r[0]) and _finite(r[1]) for r in cells)
+            and _increasing([int(r[0]) for r in cells]) and _increasing([float(r[1]) for r in cells]))
+    if not good:
+        return _refused(read_timestamps, path)
+    idx, t = read_timestamps(path)
+    np.testing.assert_array_equal(idx, [int(r[0]) for r in cells])
+    np.testing.assert_array_equal(t, [float(r[1]) for r in cells])
+
+
+@FUZZ
+@given(rows=table(["index", "time", "value", "value", "value", "value", "count"]))
+def test_marker_logs_are_read_exactly_or_refused(tmp_path, rows):
+    path = _write(tmp_path, MARKER_LOG_COLUMNS, rows)
+    cells = _padded([r for r in rows if "".join(r).strip()], 7)
+    if len(cells) > 1 and cells[-1][6].strip() == "":
+        cells = cells[:-1]  # the last row of a recording cut off mid-write is not part of it
+    good = (bool(cells) and all(_whole(r[0]) and _finite(r[1]) and _whole(r[6]) for r in cells)
+            and all(_finite(c) or _missing(c) for r in cells for c in r[2:6])
+            and _increasing([float(r[1]) for r in cells]) and _increasing([int(r[0]) for r in cells]))
+    if not good:
+        return _refused(read_marker_log, path)
+    track = read_marker_log(path)
+    np.testing.assert_array_equal(track.index, [int(r[0]) for r in cells])
+    np.testing.assert_array_equal(track.t_s, [float(r[1]) for r in cells])
+    np.testing.assert_array_equal(track.candidates, [int(r[6]) for r in cells])
+    np.testing.assert_array_equal(track.positions.reshape(-1, 4),
+                                  [[float(c) if _finite(c) else np.nan for c in r[2:6]] for r in cells])
 
 
 @FUZZ

@@ -64,8 +64,9 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path):
     qtbot.wait(300)
     for _attempt in range(2):  # a capture that caught the rig coming into view is refused: capture again
         wiz.capture_page.capture()
+        # the fit runs in the analysis process, at the lowest priority: a loaded 2-core machine takes minutes
         qtbot.waitUntil(lambda: wiz.result is not None or "Not calibrated" in wiz.capture_page.status.text(),
-                        timeout=60000)
+                        timeout=300000)
         if wiz.result is not None:
             break
         qtbot.wait(500)

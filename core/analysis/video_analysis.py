@@ -26,7 +26,7 @@ from core.jsonutil import jsonable
 from core.sway.angle import sway_angle
 from core.markers.detection import DetectorSettings, MarkerTracker, detect_and_track
 from core.capture.sync import Pairing, pair_streams
-from core.tables import parse_float, read_csv_rows
+from core.tables import parse_count, parse_float, read_csv_rows
 from core.analysis.trial import TrialResult, analyse_markers
 
 MAX_RESIDUAL_PX = 3.0
@@ -115,9 +115,11 @@ def read_marker_log(path: str | Path, camera_id: int = 0) -> MarkerTrack:
         ti = parse_float(row["t_capture_s"], path, row, "t_capture_s")
         if t and ti <= t[-1]:
             raise InputError(f"{path} line {row['__line__']}: the time does not increase")
-        idx.append(int(parse_float(row["index"], path, row, "index")))
+        idx.append(parse_count(row["index"], path, row, "index"))
+        if len(idx) > 1 and idx[-1] <= idx[-2]:
+            raise InputError(f"{path} line {row['__line__']}: the frame index does not increase")
         pos.append([parse_float(row[c], path, row, c, allow_missing=True) for c in MARKER_LOG_COLUMNS[2:6]])
-        cand.append(int(parse_float(row["candidates"], path, row, "candidates")))
+        cand.append(parse_count(row["candidates"], path, row, "candidates"))
         t.append(ti)
     return MarkerTrack(camera_id=camera_id, t_s=np.array(t), index=np.array(idx, int),
                        positions=np.array(pos, float).reshape(-1, 2, 2), candidates=np.array(cand, int),

@@ -234,13 +234,19 @@ def read_timestamps(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         if not row or not "".join(row).strip():
             continue
         try:
+            if not (row[0].strip().isascii() and row[0].strip().isdigit()):
+                raise ValueError(row[0])
             idx.append(int(row[0]))
             ts.append(float(row[1]))
         except (ValueError, IndexError) as exc:
-            raise InputError(f"{path}, line {n}: expected 'index,t_capture_s' numbers, got {row!r}") from exc
+            raise InputError(f"{path}, line {n}: expected 'index,t_capture_s' (a whole frame index from 0, a "
+                             f"time in s), got {row!r}") from exc
     t = np.array(ts, float)
     if t.size and (not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0)):
         raise InputError(f"{path}: the timestamps must be finite and increase from frame to frame")
+    if np.any(np.diff(np.array(idx, dtype=np.int64)) <= 0):
+        raise InputError(f"{path}: the frame indices must increase from row to row (a repeated index is a "
+                         "damaged file)")
     return np.array(idx, int), t
 
 

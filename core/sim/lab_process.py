@@ -22,6 +22,7 @@ from multiprocessing import shared_memory
 import numpy as np
 
 from core.capture.camera import CameraInfo, Frame
+from core.processes import exit_with_parent
 from core.errors import CameraError
 from core.sim.lab import BUFFERED_FRAMES, LabCameraBase, VirtualLab, VirtualLabCamera
 
@@ -46,7 +47,7 @@ def _serve(lab: VirtualLab, index: int, seed, max_frames, shm_name: str, frame_c
         header = np.ndarray((RING_SLOTS,), dtype=np.int64, buffer=shm.buf)
         images = np.ndarray((RING_SLOTS, h, w, 3), dtype=np.uint8, buffer=shm.buf, offset=8 * RING_SLOTS)
         frame_conn.send(("ready", info))
-        parent = os.getppid()
+        exit_with_parent(poll_s=0.5)  # the app died: do not render for nobody
         seq = 0
         while True:
             while command_conn.poll():
@@ -54,8 +55,6 @@ def _serve(lab: VirtualLab, index: int, seed, max_frames, shm_name: str, frame_c
                 if name == "stop":
                     return
                 getattr(lab, name)(*args)
-            if os.getppid() != parent:
-                return  # the app died: do not render for nobody
             if max_frames is not None and seq >= max_frames:
                 frame_conn.send(("end",))
                 return

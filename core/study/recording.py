@@ -3,30 +3,17 @@ disk. When the queue is full a frame is dropped and counted (the study and the r
 
 from __future__ import annotations
 
-import os
 import queue
-import sys
 import threading
 
 from core.analysis.video_analysis import MarkerLog, marker_log_path
 from core.capture.camera import VideoRecorder
 from core.errors import AnkleCamError
+from core.processes import lower_this_threads_priority
 
 # Encoding can fall behind for a while (the queue holds 3 s); the GUI and the capture threads cannot. So the
 # writers yield the CPU to them when the cores are busy.
 WRITER_NICENESS = 10
-
-
-def lower_this_threads_priority(niceness: int) -> None:
-    """Make the calling thread nicer by `niceness`. Linux only, where the nice value is per thread (elsewhere
-    setpriority would slow the whole app down, so nothing is done)."""
-    if sys.platform != "linux":
-        return
-    tid = threading.get_native_id()
-    try:
-        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + niceness))
-    except OSError:
-        pass  # not permitted here: the writer runs at the app's priority, as it did before
 
 
 class RecordingSink:
