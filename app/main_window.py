@@ -24,6 +24,7 @@ from core.study.trials import LIVE_WINDOW_S, AnalysisRequest, AnalysisRequested,
 pg.setConfigOptions(imageAxisOrder="row-major", antialias=False)  # software painting: keep it cheap
 
 SIMULATED_TRIAL_LEAD_S = 0.1
+STALE_PAIR_S = 1.0  # the last frame pair is this much older than the newest frame: the live figures are stale
 
 
 class QtTrialService(QObject):
@@ -356,6 +357,7 @@ class MainWindow(QMainWindow):
         self.service.add_fix(slot, fix, frame.t_capture_s)
 
     def _refresh(self) -> None:
+        self._update_calibrate_button()
         for k, view in enumerate(self.views):
             if self.newest[k] is not None:
                 frame, fix = self.newest[k]
@@ -378,11 +380,13 @@ class MainWindow(QMainWindow):
                 self._live_range = y_range
                 self.live_plot.setYRange(*y_range, padding=0.0)
         point = self.service.last_point
+        newest_t = max((n[0].t_capture_s for n in self.newest if n is not None), default=None)
+        if point is not None and newest_t is not None and newest_t - point.t_s > STALE_PAIR_S:
+            self._show_quality("#c62828")
+            set_text(self.live_label, "no frame pairs: the two cameras' frames do not come together")
+            point = None
         if point is not None:
-            colour = {"good": "#2e7d32", "poor": "#f9a825", "lost": "#c62828"}[point.quality]
-            if self.quality_light.property("colour") != colour:  # a new style sheet re-polishes the widget
-                self.quality_light.setProperty("colour", colour)
-                self.quality_light.setStyleSheet(f"background: {colour}; border-radius: 9px;")
+            self._show_quality({"good": "#2e7d32", "poor": "#f9a825", "lost": "#c62828"}[point.quality])
             if np.isfinite(point.theta_rad):
                 set_text(self.live_label, f"theta {np.degrees(point.theta_rad):+.2f} deg, h {point.h_m:.3f} m, "
                                           f"residual {point.residual_px:.2f} px")
@@ -393,6 +397,11 @@ class MainWindow(QMainWindow):
             else:
                 set_text(self.live_label, "theta shows once the subject sways (plane of sway not yet seen)")
             set_text(self.sync_label, f"sync skew {1000 * point.skew_s:+.1f} ms")
+    def _show_quality(self, colour: str) -> None:
+        if self.quality_light.property("colour") != colour:  # a new style sheet re-polishes the widget
+            self.quality_light.setProperty("colour", colour)
+            self.quality_light.setStyleSheet(f"background: {colour}; border-radius: 9px;")
+
     def tune_marker_colour(self, slot: int, x: float, y: float) -> None:
         """A click on a marker sets the colour range both cameras look for."""
         if self.newest[slot] is None:
@@ -456,12 +465,21 @@ class MainWindow(QMainWindow):
     def _analyse(self, event) -> None:
         request = event.request
         self.progress.setRange(0, 0)
+        self._analysing = request  # one at a time: the state machine has one trial analysing
         job = JobThread(lambda: self.analysis_process.call(AnalysisRequest.run, request), "analysis")
-        job.job.job_finished.connect(lambda analysis: self.service.analysis_finished(request, analysis))
-        job.job.job_failed.connect(lambda message: self.service.analysis_failed(request, message))
+        # bound methods of this window, so the results are filed on the GUI thread (the study's connection lives
+        # there), not on the job's thread
+        job.job.job_finished.connect(self._on_analysed)
+        job.job.job_failed.connect(self._on_analysis_failed)
         self.jobs = [j for j in self.jobs if j.thread.isRunning()]  # finished jobs need no keeping
         self.jobs.append(job)
         job.start()
+
+    def _on_analysed(self, analysis) -> None:
+        self.service.analysis_finished(self._analysing, analysis)
+
+    def _on_analysis_failed(self, message: str) -> None:
+        self.service.analysis_failed(self._analysing, message)
 
     def _on_trial_filed(self, event) -> None:
         self.progress.setRange(0, 1)
@@ -531,7 +549,17 @@ class MainWindow(QMainWindow):
         self.stop_button.setEnabled(state == "recording")
         self.accept_button.setEnabled(state == "done")
         self.reject_button.setEnabled(state in ("done", "failed"))
-        self.calibrate_button.setEnabled(state in ("idle", "done", "failed", "interrupted"))
+        self._update_calibrate_button()
+
+    def _update_calibrate_button(self) -> None:
+        """The wizard captures the rig from the live frames: it opens once both cameras deliver them."""
+        cameras_ready = all(n is not None for n in self.newest)
+        enabled = cameras_ready and self.service.state in (State.IDLE, State.DONE, State.FAILED, State.INTERRUPTED)
+        if self.calibrate_button.isEnabled() != enabled:
+            self.calibrate_button.setEnabled(enabled)
+        tip = "" if cameras_ready else "waiting for both cameras to deliver frames"
+        if self.calibrate_button.toolTip() != tip:
+            self.calibrate_button.setToolTip(tip)
 
     # ---- results -----------------------------------------------------------------------------------------
     def _show_result(self, analysis) -> None:

@@ -118,3 +118,4 @@ def test_missing_theta_samples_are_said_not_silent():
     fit = fit_record(t, theta, 100.0)
     assert any("5 of 300 theta samples are missing" in n for n in fit.notes)
     assert np.isfinite(fit.b) and np.isfinite(fit.k_s)
+

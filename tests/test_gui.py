@@ -5,6 +5,7 @@ Screenshots of each main screen go to docs/screenshots/ (looked at when the GUI 
 import csv
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,8 +13,11 @@ import pytest
 
 pytest.importorskip("PySide6")
 
+from PySide6.QtCore import Qt  # noqa: E402
+from PySide6.QtWidgets import QFileDialog  # noqa: E402
+
 from app.main_window import MainWindow, SubjectDialog  # noqa: E402
-from core.sim.lab import VirtualLab  # noqa: E402
+from core.sim.lab import DEFAULT_TIMING, VirtualLab  # noqa: E402
 from core.sim.lab_process import ProcessLabCamera  # noqa: E402
 from core.study.session import State  # noqa: E402
 from core.study.store import Study  # noqa: E402
@@ -21,6 +25,10 @@ from core.study.store import Study  # noqa: E402
 SHOTS = Path(__file__).resolve().parent.parent / "docs" / "screenshots"
 
 pytestmark = pytest.mark.slow
+# The virtual cameras at 15 fps: two renderers at 30 fps beside the app overload a busy 2-core machine and their
+# missed exposures would fail the trials for a reason that is the simulator's, not the app's. The 30 fps load
+# is measured by benchmarks/soak_live.py.
+GUI_TEST_TIMING = tuple(replace(t, fps=15.0) for t in DEFAULT_TIMING)
 
 
 def _shot(widget, name):
@@ -31,7 +39,7 @@ def _shot(widget, name):
 @pytest.fixture
 def app_window(qtbot, tmp_path, no_thread_left):
     study = Study(tmp_path / "study with spaces")
-    lab = VirtualLab(seed=5)
+    lab = VirtualLab(seed=5, timing=GUI_TEST_TIMING)
     window = MainWindow([ProcessLabCamera(lab, k) for k in range(2)], study, lab=lab,
                         auto_stop_s=13.0)
     qtbot.addWidget(window)
@@ -42,7 +50,7 @@ def app_window(qtbot, tmp_path, no_thread_left):
     study.close()
 
 
-def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path):
+def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch):
     window, study, lab = app_window
     qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=10000)
     assert window.findChild(type(window.state_label), "simulatedBanner").text().startswith("SIMULATED")
@@ -51,7 +59,8 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path):
     assert window.service.state == State.IDLE and "calibrate" in window.message.text()
 
     # calibration wizard: rig page -> capture and fit -> results -> finish
-    window.open_wizard()
+    qtbot.waitUntil(window.calibrate_button.isEnabled, timeout=3000)
+    qtbot.mouseClick(window.calibrate_button, Qt.LeftButton)
     wiz = window.wizard
     qtbot.waitUntil(lambda: wiz.isVisible(), timeout=3000)
     assert wiz.rig is not None
@@ -86,9 +95,9 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path):
     _shot(window, "main-live")
     done = []
     window.trial_finished.connect(done.append)
-    window.toggle_session()  # Space: arm
+    qtbot.mouseClick(window.arm_button, Qt.LeftButton)
     assert window.service.state == State.ARMED
-    window.toggle_session()  # Space: record
+    qtbot.mouseClick(window.record_button, Qt.LeftButton)
     assert window.service.state == State.RECORDING
     qtbot.wait(2500)
     _shot(window, "main-recording")
@@ -111,12 +120,19 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path):
     assert tracked.result.k == pytest.approx(est["k"], rel=0.01), (tracked.result.k, est["k"])
     qtbot.wait(300)
     _shot(window, "main-result")
-    window.note_edit.setText("=cmd|' /C calc'!A0")  # a note that a spreadsheet would run
-    window.review(True)
+    qtbot.keyClicks(window.note_edit, "=cmd|' /C calc'!A0")  # a note that a spreadsheet would run
+    qtbot.mouseClick(window.accept_button, Qt.LeftButton)
+    assert window.note_edit.text() == "", "a note belongs to its trial (issue 11, bug 2)"
+    assert study.trials("S01")[0]["note"] == "=cmd|' /C calc'!A0"
 
+    # Export report... opens the save dialog and writes what the clinician named (issue 11, bug 1)
     report = tmp_path / "réport S01.csv"
-    summary = window.export_report(str(report))
-    assert summary["accepted"] == 1
+    asked = []
+    monkeypatch.setattr(QFileDialog, "getSaveFileName",
+                        staticmethod(lambda *a, **k: (asked.append(a) or str(report), "CSV (*.csv)")))
+    qtbot.mouseClick(window.report_button, Qt.LeftButton)
+    assert asked and report.is_file(), window.message.text()
+    assert "report written" in window.message.text()
     rows = list(csv.reader(open(report, encoding="utf-8-sig")))
     header = next(r for r in rows if r and r[0] == "subject" and len(r) > 5)
     trial_row = rows[rows.index(header) + 1]
@@ -127,6 +143,20 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path):
     trials = study.trials("S01")
     assert trials[0]["state"] == "done" and trials[0]["calibration_id"] == window.calibration_id
     assert (Path(trials[0]["path"]) / "cam0.avi").stat().st_size > 100000
+
+
+def test_calibrate_waits_for_both_cameras(app_window, qtbot):
+    """Calibrate... clicked before the cameras deliver would capture nothing (issue 11, bug 5): it opens once
+    both cameras show frames, and says why until then."""
+    window, _, _ = app_window
+    assert window.newest == [None, None]  # no event has been processed yet: no frame has reached the window
+    assert not window.calibrate_button.isEnabled()
+    assert "waiting for both cameras" in window.calibrate_button.toolTip()
+    qtbot.mouseClick(window.calibrate_button, Qt.LeftButton)
+    assert getattr(window, "wizard", None) is None
+    qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=20000)
+    qtbot.waitUntil(window.calibrate_button.isEnabled, timeout=2000)
+    assert window.calibrate_button.toolTip() == ""
 
 
 def test_subject_dialog_and_validation(app_window, qtbot):
@@ -143,7 +173,7 @@ def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, n
     import pickle
     from core.geometry.rig_calibration import calibrate_from_images  # noqa: F401  (calibration from the session fixture)
     study = Study(tmp_path / "s")
-    lab = VirtualLab(seed=6)
+    lab = VirtualLab(seed=6, timing=GUI_TEST_TIMING)
     cams = [ProcessLabCamera(lab, 0, fail_after_frames=120), ProcessLabCamera(lab, 1)]
     from core.geometry.calibration_io import Calibration
     study.add_calibration(Calibration(cameras=[c.as_dlt_camera() for c in lab.cameras],
@@ -226,7 +256,7 @@ def test_a_camera_of_another_size_than_calibrated_is_said_and_blocks_recording(q
     said = []
     monkeypatch.setattr(MainWindow, "notice", lambda self, title, text: said.append((title, text)))
     study = Study(tmp_path / "s")
-    lab = VirtualLab(seed=6)
+    lab = VirtualLab(seed=6, timing=GUI_TEST_TIMING)
     study.add_calibration(Calibration(cameras=[replace(c.as_dlt_camera(), image_size=(1280, 720))
                                                for c in lab.cameras]))
     study.add_subject("S01", 70.0, 1.7)

@@ -142,6 +142,9 @@ class TrialService:
         measured with (another image size than calibrated) and returns every problem and warning, as messages."""
         problems = []
         self.camera_errors = {}
+        rates = [info.fps for info in infos.values() if info.fps and info.fps > 0]
+        if rates:  # frames pair live within half the slower camera's period (a webcam may slow down in dim light)
+            self.live.pairer.max_skew_s = 0.5 / min(rates)
         for slot, info in infos.items():
             cams = self.calibration.cameras if self.calibration else []
             errors, warnings = check_against_calibration(info, cams[slot].image_size if slot < len(cams) else None,
