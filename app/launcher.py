@@ -7,7 +7,6 @@ import ctypes.util
 import os
 import platform
 import sys
-from pathlib import Path
 
 from core.errors import AnkleCamError, CameraError, InputError
 

@@ -109,9 +109,9 @@ class SessionController:
 
     def reanalyse(self, subject_id: str, trial_number: int) -> None:
         """A stored trial analysed again (an interrupted recording too: its frames were kept)."""
-        if self.state == State.IDLE or self.session is None:
-            if self.state not in TRANSITIONS or State.ANALYSING not in TRANSITIONS[self.state]:
-                raise SessionError(f"cannot analyse while {self.state.value}")
+        if State.ANALYSING not in TRANSITIONS[self.state]:
+            raise SessionError(f"cannot analyse while {self.state.value}")
+        if self.session is None or self.state == State.IDLE:
             self.session = TrialSession(subject_id=subject_id, trial_number=trial_number)
         self._go(State.ANALYSING)
 
