@@ -272,6 +272,7 @@ def cmd_analyze(args) -> int:
               else f"k_freq: none ({out['k_freq_reason']})"),
              f"recoil from t = {out['t_recoil_s']:.2f} s; {out['frames']} frames, {out['frames_missing']} missing; "
              f"camera drops {out['sync']['cameras'][0]['drops']} / {out['sync']['cameras'][1]['drops']}"]
+    lines += [f"warning: {w}" for w in out.get("warnings") or []]  # the text says what the JSON says
     if analysis.files:
         lines.append(f"files: {', '.join(Path(p).name for p in analysis.files.values())} in {out_dir}")
     emit(out, args.json, "\n".join(lines))
@@ -291,65 +292,54 @@ def cmd_report(args) -> int:
     return 0
 
 
-def _reanalyse_one(job: dict) -> dict:
-    """One stored trial, in a worker process: returns its summary, or the error."""
-    from core.geometry.calibration_io import load_calibration_json
-    from core.errors import AnkleCamError
-    from core.analysis.video_analysis import analyse_videos
-
+def _reanalyse_one(request):
+    """One stored trial, in a worker process: (trial_id, VideoAnalysis or None, error)."""
     try:
-        cal = load_calibration_json(job["calibration"])
-        analysis = analyse_videos(cal, job["videos"], mass_kg=job["mass_kg"], out_dir=job["out"],
-                                  method=job["method"])
-        return {"trial_id": job["trial_id"], "summary": analysis.summary()}
+        return request.trial_id, request.run(), ""
     except AnkleCamError as exc:
-        return {"trial_id": job["trial_id"], "error": str(exc)}
+        return request.trial_id, None, str(exc)
 
 
 def cmd_reanalyze(args) -> int:
-    from core.geometry import calibration_io
     import concurrent.futures as cf
-    import time as _time
 
+    from core.geometry import calibration_io
     from core.study.store import Study
+    from core.study.trials import TrialService
 
     with Study(args.study, create=False) as study:
+        service = TrialService(study)
+        cal_id = None
         if args.calibration is not None:
             cal_id = study.add_calibration(calibration_io.load_calibration(args.calibration))
-        jobs = []
-        for t in study.trials():
-            folder = Path(t["path"])
-            videos = sorted(folder.glob("cam*.avi"))
-            use_cal = cal_id if args.calibration is not None else t["calibration_id"]
-            if len(videos) < 2 or use_cal is None:
-                continue
-            row = study.db.execute("SELECT path FROM calibrations WHERE id=?", (use_cal,)).fetchone()
-            stamp = _time.strftime("%Y%m%d-%H%M%S")
-            jobs.append({"trial_id": t["id"], "videos": [str(v) for v in videos], "calibration_id": use_cal,
-                         "calibration": str(study.folder / row["path"]), "method": args.method,
-                         "mass_kg": study.subject(t["subject_id"]).mass_kg, "out": str(folder / f"result-{stamp}")})
+        requests, skipped = service.stored_requests(calibration_id=cal_id, method=args.method)
+        by_id = {r.trial_id: r for r in requests}
         done, failed = 0, []
-        workers = max(1, min(args.jobs, len(jobs) or 1))
+        workers = max(1, min(args.jobs, len(requests) or 1))
         with cf.ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = {pool.submit(_reanalyse_one, j): j for j in jobs}
-            for fut in cf.as_completed(futures):
-                j = futures[fut]
-                res = fut.result()
-                if "error" in res:
-                    failed.append({"trial_id": j["trial_id"], "error": res["error"]})
+            for fut in cf.as_completed([pool.submit(_reanalyse_one, r) for r in requests]):
+                trial_id, analysis, error = fut.result()
+                if analysis is None:
+                    failed.append({"trial_id": trial_id, "error": error})
                 else:
-                    study.add_result(j["trial_id"], res["summary"], calibration_id=j["calibration_id"],
-                                     method=j["method"])
+                    service.file_result(by_id[trial_id], analysis)
                 done += 1
                 if not args.json:
-                    bar = "#" * int(30 * done / len(jobs))
-                    sys.stderr.write(f"\r[{bar:<30s}] {done}/{len(jobs)} trials")
+                    bar = "#" * int(30 * done / len(requests))
+                    sys.stderr.write(f"\r[{bar:<30s}] {done}/{len(requests)} trials")
                     sys.stderr.flush()
-        if not args.json and jobs:
+        if not args.json and requests:
             sys.stderr.write("\n")
-    emit({"trials": len(jobs), "reanalysed": done - len(failed), "failed": failed}, args.json,
-         f"re-analysed {done - len(failed)} of {len(jobs)} trials (earlier results kept)" +
-         "".join(f"\n  trial {f['trial_id']}: {f['error']}" for f in failed))
+    out = {"trials": len(requests) + len(skipped), "reanalysed": done - len(failed), "failed": failed,
+           "skipped": skipped}
+    emit(out, args.json,
+         f"re-analysed {done - len(failed)} of {len(requests) + len(skipped)} trials (earlier results kept)" +
+         "".join(f"\n  trial {f['trial_id']}: failed: {f['error']}" for f in failed) +
+         "".join(f"\n  trial {s['number']} of {s['subject']}: skipped: {s['reason']}" for s in skipped))
+    if failed or skipped:
+        sys.stderr.write(f"anklecam: error: {len(failed) + len(skipped)} trial(s) were not re-analysed (listed "
+                         "above, with the reason)\n")
+        return EXIT_ERROR
     return 0
 
 

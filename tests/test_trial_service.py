@@ -3,6 +3,7 @@ processing as the app), stop, analysis, filing, review, interruption by a camera
 app, re-analysis, and the one state machine that the study stores."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -230,3 +231,25 @@ def test_the_state_machine_refuses_illegal_steps():
                     "analysing", "failed"]
     with pytest.raises(SessionError):
         c.stop_recording()
+
+
+def test_a_batch_reanalysis_lists_the_trials_it_cannot_do(tmp_path):
+    from core.geometry.calibration_io import Calibration
+    from core.sim.virtual_lab import paper_cameras
+
+    cal = Calibration(cameras=[c.as_dlt_camera() for c in paper_cameras()],
+                      loo={"mean": 0.6, "sd": 0.3, "max": 1.7, "n": 280}, source="test")
+    study, service, _ = _service(tmp_path, cal)
+    for _ in range(2):
+        service.arm("S01")
+        service.start_recording([((640, 480), 30.0)] * 2)
+        service.analysis_failed(service.stop_recording(), "not analysed in this test")
+    first, second = study.trials("S01")
+    for video in Path(second["path"]).glob("cam*.avi"):
+        video.unlink()  # the videos of a trial lost (a disk restored without them)
+    requests, skipped = service.stored_requests()
+    assert [r.trial_id for r in requests] == [first["id"]]
+    assert requests[0].out_dir.name.startswith("result-") and not requests[0].live_markers
+    assert skipped == [{"trial_id": second["id"], "subject": "S01", "number": 2,
+                        "reason": f"its videos are not in {second['path']}"}]
+    study.close()

@@ -304,15 +304,45 @@ class TrialService:
         self._emit(AnalysisRequested(request))
         return request
 
-    def analysis_finished(self, request: AnalysisRequest, analysis: VideoAnalysis) -> dict:
-        """File an analysis's result; the state goes to done (an estimate) or failed (none, with the reason).
-        The live view takes the trial's plane and sign of sway from now on."""
+    def file_result(self, request: AnalysisRequest, analysis: VideoAnalysis) -> dict:
+        """File an analysis's result in the study (the trial becomes done with an estimate, failed without);
+        earlier results are kept. The live view takes the trial's plane and sign of sway from now on. Returns
+        the trial's row."""
         ok = analysis.result is not None
         self.study.add_result(request.trial_id, analysis.summary(), calibration_id=request.calibration_id,
                               method=request.method, state=State.DONE if ok else State.FAILED)
         if ok:
             self.live.sway.adopt_direction(analysis.result.sway.direction)
-        self.trial = self.study.trial(request.trial_id)
+        return self.study.trial(request.trial_id)
+
+    def stored_requests(self, *, calibration_id: int | None = None, method: str = "best"
+                        ) -> tuple[list[AnalysisRequest], list[dict]]:
+        """Every stored trial of the study, to analyse again in a batch (`anklecam reanalyze`), each with its
+        own calibration or calibration_id's: (requests, skipped), skipped = [{trial_id, subject, number,
+        reason}] for the trials that cannot be (no videos, no calibration)."""
+        requests, skipped = [], []
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        for t in self.study.trials():
+            folder = Path(t["path"])
+            videos = tuple(sorted(folder.glob("cam*.avi")))
+            cal_id = calibration_id if calibration_id is not None else t["calibration_id"]
+            reason = ("its videos are not in " + str(folder) if len(videos) < 2 else
+                      "it has no calibration (give --calibration)" if cal_id is None else "")
+            if reason:
+                skipped.append({"trial_id": t["id"], "subject": t["subject_id"], "number": t["number"],
+                                "reason": reason})
+                continue
+            requests.append(AnalysisRequest(
+                trial_id=t["id"], calibration_id=cal_id, calibration=self.study.calibration(cal_id), videos=videos,
+                mass_kg=self.study.subject(t["subject_id"]).mass_kg, out_dir=folder / f"result-{stamp}",
+                method=method))
+        return requests, skipped
+
+    def analysis_finished(self, request: AnalysisRequest, analysis: VideoAnalysis) -> dict:
+        """File the analysis of the trial in hand; its state goes to done (an estimate) or failed (none, with
+        the reason)."""
+        ok = analysis.result is not None
+        self.trial = self.file_result(request, analysis)
         self.controller.analysis_finished(ok, analysis.error or "")
         self._emit(TrialFiled(self.trial, analysis, analysis.error or ""))
         return self.trial
