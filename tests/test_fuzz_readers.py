@@ -21,7 +21,7 @@ from core.errors import AnkleCamError
 from core.geometry.rig import load_rig, rig_from_dict
 from core.analysis.video_analysis import MARKER_LOG_COLUMNS, read_marker_log
 
-FUZZ = settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FUZZ = settings(max_examples=80, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 csv_text = st.text(alphabet=string.printable + "éß\x00", max_size=400)
 csv_like = st.lists(st.lists(st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr),
@@ -105,6 +105,8 @@ def _whole(text: str) -> bool:
     return t.isdigit() and int(t) < 2 ** 62
 
 
+# The headed tables skip blank lines (a line of only commas is a row of empty cells); the timestamp sidecar skips
+# rows whose cells are all blank.
 def _padded(rows, width):
     return [(r + [""] * width)[:width] for r in rows]
 
@@ -130,7 +132,7 @@ def test_angle_records_are_read_exactly_or_refused(tmp_path, data, omega):
     header = ["t_s", "theta_rad"] + (["omega_rad_s"] if omega else [])
     rows = data.draw(table(["time"] + ["value"] * (len(header) - 1)))
     path = _write(tmp_path, header, rows)
-    cells = _padded([r for r in rows if "".join(r).strip()], len(header))
+    cells = _padded([r for r in rows if ",".join(r).strip()], len(header))
     good = (bool(cells) and all(_finite(r[0]) for r in cells)
             and all(_finite(c) or _missing(c) for r in cells for c in r[1:])
             and _increasing([float(r[0]) for r in cells]))
@@ -147,7 +149,7 @@ def test_angle_records_are_read_exactly_or_refused(tmp_path, data, omega):
 @given(rows=table(["id", "number", "number", "number", "number", "number"]))
 def test_calibration_points_are_read_exactly_or_refused(tmp_path, rows):
     path = _write(tmp_path, ["point", "X", "Y", "Z", "x", "y"], rows)
-    cells = _padded([r for r in rows if "".join(r).strip()], 6)
+    cells = _padded([r for r in rows if ",".join(r).strip()], 6)
     names = [r[0].strip() for r in cells]
     good = (bool(cells) and all(names) and len(set(names)) == len(names)
             and all(_finite(c) for r in cells for c in r[1:]))
@@ -162,7 +164,7 @@ def test_calibration_points_are_read_exactly_or_refused(tmp_path, rows):
 @given(rows=table(["id", "value", "value"]))
 def test_image_points_are_read_exactly_or_refused(tmp_path, rows):
     path = _write(tmp_path, ["point", "x", "y"], rows)
-    cells = _padded([r for r in rows if "".join(r).strip()], 3)
+    cells = _padded([r for r in rows if ",".join(r).strip()], 3)
     names = [r[0].strip() for r in cells]
     good = (bool(cells) and all(names) and len(set(names)) == len(names)
             and all(_finite(c) or _missing(c) for r in cells for c in r[1:]))
@@ -191,7 +193,7 @@ def test_timestamp_files_are_read_exactly_or_refused(tmp_path, rows):
 @given(rows=table(["index", "time", "value", "value", "value", "value", "count"]))
 def test_marker_logs_are_read_exactly_or_refused(tmp_path, rows):
     path = _write(tmp_path, MARKER_LOG_COLUMNS, rows)
-    cells = _padded([r for r in rows if "".join(r).strip()], 7)
+    cells = _padded([r for r in rows if ",".join(r).strip()], 7)
     if len(cells) > 1 and cells[-1][6].strip() == "":
         cells = cells[:-1]  # the last row of a recording cut off mid-write is not part of it
     good = (bool(cells) and all(_whole(r[0]) and _finite(r[1]) and _whole(r[6]) for r in cells)

@@ -13,7 +13,7 @@ import numpy as np
 from core.errors import InputError
 from core.study.store import Study
 
-FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r", "\uff1d", "\uff0b", "\uff0d", "\uff20")  # and full-width =+-@
 
 TRIAL_COLUMNS = ["subject", "trial", "started_utc", "state", "accepted", "k_Nm_per_rad", "k_se", "k_s_Nm_per_rad",
                  "k_s_se", "b_Nms_per_rad", "b_se", "zeta", "omega_n_rad_s", "k_freq_Nm_per_rad",
@@ -32,7 +32,9 @@ def safe_cell(value):
     if isinstance(value, (float, np.floating)):
         return "" if not math.isfinite(value) else float(value)
     text = str(value)
-    if text.startswith(FORMULA_STARTS):
+    # spreadsheets skip leading blanks and control characters before they look for a formula
+    if text.startswith(FORMULA_STARTS) or text.lstrip("".join(map(chr, range(33))) + "\u3000").startswith(
+            FORMULA_STARTS):
         return "'" + text
     return text
 
@@ -82,9 +84,22 @@ def subject_report(study: Study, subject_id: str) -> tuple[list[list], dict]:
     return rows, summary
 
 
+def _refuse_study_file(study: Study, path: Path) -> None:
+    """A report never replaces a file of the study: its database, lock, calibrations or recordings."""
+    target = path.resolve()
+    root = study.folder.resolve()
+    if target == root or not target.is_relative_to(root):
+        return
+    first = target.relative_to(root).parts[0]
+    if first in ("trials", "calibrations") or first.startswith(("study.sqlite", "study.lock")):
+        raise InputError(f"{path} is a file of the study itself; write the report elsewhere (for example "
+                         f"{root / 'reports'} or your documents folder)")
+
+
 def write_subject_report(study: Study, subject_id: str, path: str | Path) -> dict:
-    rows, summary = subject_report(study, subject_id)
     path = Path(path)
+    _refuse_study_file(study, path)
+    rows, summary = subject_report(study, subject_id)
     tmp = path.with_name(path.name + ".part")
     try:
         with open(tmp, "w", newline="", encoding="utf-8-sig") as fh:  # BOM: spreadsheets then read UTF-8

@@ -58,6 +58,7 @@ MIGRATIONS = {
     2: """
     UPDATE trials SET state='analysing' WHERE state='recorded';
     UPDATE trials SET state='done' WHERE state='analysed';
+    INSERT OR REPLACE INTO meta (key, value) VALUES ('format', 'anklecam-study');
     """,
 }
 
@@ -68,6 +69,18 @@ class Subject:
     mass_kg: float
     height_m: float
     notes: str = ""
+
+
+def _drops(text) -> list:
+    """A trial's stored drop counts, refusing what a damaged row holds instead."""
+    try:
+        drops = json.loads(text)
+    except (TypeError, ValueError):
+        drops = None
+    if not (isinstance(drops, list) and all(isinstance(d, int) and d >= 0 for d in drops)):
+        raise InputError(f"a trial's stored drop counts read {text!r}: the database is damaged; restore it from a "
+                         "backup")
+    return drops
 
 
 def validate_subject(subject_id: str, mass_kg: float, height_m: float) -> None:
@@ -90,8 +103,12 @@ class _Lock:
         self._fh = None
 
     def acquire(self) -> None:
-        try:
-            fh = open(self.path, "a+", encoding="utf-8")
+        if self.path.is_symlink():
+            raise InputError(f"the study lock {self.path} is a symbolic link; a study's files are never links: "
+                             "remove the link (AnkleCam makes a new lock)")
+        try:  # O_NOFOLLOW: a link put there between the check and the open is refused too
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
+            fh = os.fdopen(fd, "r+", encoding="utf-8")
         except OSError as exc:
             raise InputError(f"cannot open the study lock {self.path}: {exc.strerror or exc}") from exc
         try:
@@ -132,17 +149,31 @@ class Study:
         elif not self.folder.is_dir():
             raise InputError(f"{self.folder} is a file, not a study folder")
         db_path = self.folder / DB_NAME
-        if not create and not db_path.exists():
+        if db_path.is_symlink():
+            raise InputError(f"{db_path} is a symbolic link; a study's files are never links: put the database "
+                             "itself in the study folder")
+        new = not db_path.exists()
+        if not create and new:
             raise InputError(f"{self.folder} is not an AnkleCam study (no {DB_NAME})")
+        if not new and db_path.stat().st_size == 0:
+            raise InputError(f"{db_path} is empty (0 bytes): it holds no study. Restore it from a backup; to start a "
+                             "new study, choose a new folder")
         self._lock = _Lock(self.folder / LOCK_NAME)
         self._lock.acquire()
         try:
             self.db = sqlite3.connect(db_path, timeout=5.0, isolation_level=None)
             self.db.row_factory = sqlite3.Row
+            if not new and self._version() == 0:
+                raise InputError(f"{db_path} is an SQLite database but not an AnkleCam study (it has no study "
+                                 "schema); it was left as it is. Open the right folder, or choose a new one")
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.execute("PRAGMA foreign_keys=ON")
             self._migrate()
             self.recovered = self._recover_interrupted()
+        except InputError:
+            self.db.close()
+            self._lock.release()
+            raise
         except sqlite3.DatabaseError as exc:
             self._lock.release()
             raise InputError(f"{db_path} is not a readable study database ({exc}); restore it from a backup or "
@@ -166,7 +197,13 @@ class Study:
         if not has_meta:
             return 0
         row = self.db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
-        return int(row["value"]) if row else 0
+        if row is None:
+            return 0
+        try:
+            return int(row["value"])
+        except (TypeError, ValueError):
+            raise InputError(f"the study's schema version reads {row['value']!r}, not a number: the database is "
+                             "damaged; restore it from a backup") from None
 
     def _migrate(self) -> None:
         version = self._version()
@@ -196,6 +233,28 @@ class Study:
                         "computer stopped); the recording is complete: analyse it again' WHERE state='analysing' "
                         "AND id NOT IN (SELECT trial_id FROM results WHERE current = 1)")
         return ids
+
+    # ---- paths -------------------------------------------------------------------------------------------
+    def inside(self, relative: str, what: str) -> Path:
+        """A path read from the database, checked: relative, inside the study folder, and reached through no
+        symbolic link. Raises InputError naming it otherwise (the database was edited or damaged)."""
+        rel = Path(str(relative))
+        if rel.is_absolute() or ".." in rel.parts or not rel.parts:
+            raise InputError(f"the study's {what} path {str(relative)!r} leads outside the study {self.folder}; "
+                             "the database was edited or damaged: restore it from a backup")
+        path = self.folder
+        for part in rel.parts:
+            path = path / part
+            if path.is_symlink():
+                raise InputError(f"the study's {what} {path} is a symbolic link; a study's files are never links: "
+                                 "replace the link by the folder or file itself")
+        return path
+
+    def _checked_subject(self, subject_id) -> str:
+        if not isinstance(subject_id, str) or not SUBJECT_ID_RE.match(subject_id):
+            raise InputError(f"the study holds a subject ID {subject_id!r} that is not a valid ID (it could lead "
+                             "outside the study); the database was edited or damaged: restore it from a backup")
+        return subject_id
 
     # ---- subjects ----------------------------------------------------------------------------------------
     def add_subject(self, subject_id: str, mass_kg: float, height_m: float, notes: str = "") -> Subject:
@@ -227,7 +286,7 @@ class Study:
 
     # ---- calibrations ------------------------------------------------------------------------------------
     def add_calibration(self, cal: Calibration) -> int:
-        folder = self.folder / "calibrations"
+        folder = self.inside("calibrations", "calibrations folder")
         folder.mkdir(exist_ok=True)
         self.db.execute("BEGIN IMMEDIATE")
         try:
@@ -235,7 +294,7 @@ class Study:
                                   "(?,?,?,'')", (cal.created_utc, cal.source, (cal.loo or {}).get("mean")))
             cal_id = int(cur.lastrowid)
             rel = f"calibrations/cal-{cal_id:04d}.json"
-            save_calibration(cal, self.folder / rel)
+            save_calibration(cal, self.inside(rel, "calibration file"))
             self.db.execute("UPDATE calibrations SET path=? WHERE id=?", (rel, cal_id))
             self.db.execute("COMMIT")
         except BaseException:
@@ -247,7 +306,7 @@ class Study:
         row = self.db.execute("SELECT path FROM calibrations WHERE id=?", (cal_id,)).fetchone()
         if row is None:
             raise InputError(f"no calibration {cal_id} in this study")
-        return load_calibration_json(self.folder / row["path"])
+        return load_calibration_json(self.inside(row["path"], f"calibration {cal_id}"))
 
     def latest_calibration(self) -> tuple[int, Calibration] | None:
         row = self.db.execute("SELECT id FROM calibrations ORDER BY id DESC LIMIT 1").fetchone()
@@ -260,13 +319,23 @@ class Study:
 
     def new_trial(self, subject_id: str, *, calibration_id: int | None, simulated: bool = False) -> dict:
         self.subject(subject_id)
+        self._checked_subject(subject_id)
         number = self.next_trial_number(subject_id)
-        rel = f"trials/{subject_id}/trial-{number:03d}"
-        folder = self.folder / rel
         try:
-            folder.mkdir(parents=True, exist_ok=True)
+            parent = self.inside(f"trials/{subject_id}", "subject folder")
+            parent.mkdir(parents=True, exist_ok=True)
+            self.inside(f"trials/{subject_id}", "subject folder")  # not a link made meanwhile either
+            while True:  # a folder left by a trial the database no longer lists (a restored backup) is kept
+                rel = f"trials/{subject_id}/trial-{number:03d}"
+                folder = self.folder / rel
+                try:
+                    folder.mkdir()
+                    break
+                except FileExistsError:
+                    number += 1
         except OSError as exc:
-            raise InputError(f"cannot create the trial folder {folder}: {exc.strerror or exc}") from exc
+            raise InputError(f"cannot create the trial folder in {self.folder / 'trials' / subject_id}: "
+                             f"{exc.strerror or exc}") from exc
         cur = self.db.execute("INSERT INTO trials (subject_id, number, state, folder, calibration_id, started_utc, "
                               "simulated) VALUES (?,?,?,?,?,?,?)",
                               (subject_id, number, "recording", rel, calibration_id, utc_now(), int(simulated)))
@@ -277,8 +346,9 @@ class Study:
         if row is None:
             raise InputError(f"no trial {trial_id} in this study")
         out = dict(row)
-        out["path"] = str(self.folder / row["folder"])
-        out["drops"] = json.loads(row["drops"])
+        self._checked_subject(row["subject_id"])
+        out["path"] = str(self.inside(row["folder"], f"trial {trial_id} folder"))
+        out["drops"] = _drops(row["drops"])
         return out
 
     def set_trial_state(self, trial_id: int, state: State | str, *, frames: int | None = None, drops=None,
@@ -340,8 +410,9 @@ class Study:
         out = []
         for row in self.db.execute(sql, args):
             d = dict(row)
-            d["path"] = str(self.folder / row["folder"])
-            d["drops"] = json.loads(row["drops"])
+            self._checked_subject(row["subject_id"])
+            d["path"] = str(self.inside(row["folder"], f"trial {row['id']} folder"))
+            d["drops"] = _drops(row["drops"])
             summary = json.loads(d.pop("result_summary") or "{}")
             d["warnings"] = list(summary.get("warnings") or [])
             out.append(d)
