@@ -21,7 +21,8 @@ from core.errors import AnkleCamError
 from core.geometry.rig import load_rig, rig_from_dict
 from core.analysis.video_analysis import MARKER_LOG_COLUMNS, read_marker_log
 
-FUZZ = settings(max_examples=80, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FUZZ = settings(max_examples=80, deadline=None, derandomize=True,
+                suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 csv_text = st.text(alphabet=string.printable + "éß\x00", max_size=400)
 csv_like = st.lists(st.lists(st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr),

@@ -34,7 +34,8 @@ class TrialResult:
     def as_dict(self) -> dict:
         f = self.fit
         return {"k": self.k, "k_se": self.k_se, "k_s": f.k_s, "k_s_se": f.k_s_se, "b": f.b, "b_se": f.b_se,
-                "h_m": self.sway.h_m, "sway_direction_xy": self.sway.direction.tolist(), "inertia_kgm2": f.inertia_kgm2, "mass_kg": self.mass_kg,
+                "h_m": self.sway.h_m, "sway_direction_xy": self.sway.direction.tolist(),
+                "inertia_kgm2": f.inertia_kgm2, "mass_kg": self.mass_kg,
                 "theta_f": f.theta_f, "zeta": f.zeta if np.isfinite(f.zeta) else None,
                 "omega_n": f.omega_n if np.isfinite(f.omega_n) else None, "k_over_mgh": self.k_over_mgh,
                 "k_freq": self.freq.k_freq, "k_freq_corrected": self.freq.k_freq_corrected,

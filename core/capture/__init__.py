@@ -1,1 +1,2 @@
-"""Stage 1, the cameras: one CameraSource protocol (OpenCV webcam, video file), frames timestamped at grab, two streams paired by timestamp."""
+"""Stage 1, the cameras: one CameraSource protocol (OpenCV webcam, video file), frames timestamped at grab, two
+streams paired by timestamp."""

@@ -1,1 +1,2 @@
-"""Stage 2, the markers: the two green markers found by colour in each frame, sub-pixel centroids, and the per-frame marker log kept beside a recording."""
+"""Stage 2, the markers: the two green markers found by colour in each frame, sub-pixel centroids, and the per-
+frame marker log kept beside a recording."""
