@@ -246,8 +246,8 @@ def cmd_analyze(args) -> int:
                                                method=args.method, settings=settings)
             try:
                 analysis = request.run()
-            except AnkleCamError as exc:
-                service.analysis_failed(request, str(exc))
+            except AnkleCamError as exc:  # nothing of a refused import stays in the study
+                service.discard_import(request, str(exc))
                 raise
             trial = service.analysis_finished(request, analysis)
         out_dir = request.out_dir

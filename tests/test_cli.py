@@ -264,3 +264,28 @@ def test_study_from_the_cli(demo_run, capsys, tmp_path):
     code, text, err = run(capsys, "analyze", "--calibration", str(out / "calibration.json"), "--video",
                           str(out / "cam0.avi"), "--video", str(out / "cam1.avi"), "--study", str(study))
     assert code == 2 and "go together" in err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("bad", ["empty", "image", "missing", "folder"])
+def test_a_refused_analyze_into_a_study_leaves_no_trial(demo_run, capsys, tmp_path, bad):
+    from core.study.store import Study
+    out, _ = demo_run
+    study = tmp_path / "st"
+    with Study(study) as st:
+        st.add_subject("S01", 75.0, 1.75)
+    video = tmp_path / "cam1.avi"
+    if bad == "empty":
+        video.write_bytes(b"")
+    elif bad == "image":
+        import cv2
+        cv2.imwrite(str(tmp_path / "x.png"), np.zeros((48, 64, 3), np.uint8))
+        (tmp_path / "x.png").rename(video)
+    elif bad == "folder":
+        video.mkdir()
+    code, text, err = run(capsys, "analyze", "--calibration", str(out / "calibration.json"), "--video",
+                          str(out / "cam0.avi"), "--video", str(video), "--study", str(study), "--subject", "S01")
+    assert code == 2 and err.count("\n") == 1 and "error" in err, err
+    with Study(study) as st:
+        assert st.trials() == []
+    assert not (study / "trials" / "S01" / "trial-001").exists()

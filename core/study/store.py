@@ -368,6 +368,24 @@ class Study:
             args.append(reason)
         self.db.execute(f"UPDATE trials SET {', '.join(sets)} WHERE id=?", (*args, trial_id))
 
+    def discard_import(self, trial_id: int) -> None:
+        """Undo the filing of a recording imported from elsewhere that could not be analysed: its row, results
+        and the copies in its folder go (the videos it was copied from are untouched). Recordings made by the
+        app are never discarded."""
+        trial = self.trial(trial_id)
+        folder = Path(trial["path"])
+        self.db.execute("BEGIN IMMEDIATE")
+        try:
+            self.db.execute("DELETE FROM results WHERE trial_id=?", (trial_id,))
+            self.db.execute("DELETE FROM trials WHERE id=?", (trial_id,))
+            self.db.execute("COMMIT")
+        except BaseException:
+            self.db.execute("ROLLBACK")
+            raise
+        import shutil
+
+        shutil.rmtree(folder, ignore_errors=True)
+
     def review_trial(self, trial_id: int, *, accepted: bool | None, note: str = "") -> None:
         self.db.execute("UPDATE trials SET accepted=?, note=? WHERE id=?",
                         (None if accepted is None else int(accepted), note or "", trial_id))

@@ -385,7 +385,9 @@ class TrialService:
         sources = [Path(v) for v in videos]
         for src in sources:
             if not src.is_file():
-                raise InputError(f"video {src} does not exist")
+                raise InputError(f"video {src} does not exist" + (" (it is a folder)" if src.is_dir() else ""))
+            if src.stat().st_size == 0:
+                raise InputError(f"video {src} is empty (0 bytes); give the recorded video")
         if self.state != State.IDLE:
             raise SessionError(f"busy ({self.state.value})")
         self.calibration_id = self.study.add_calibration(calibration)
@@ -414,6 +416,14 @@ class TrialService:
                                   out_dir=folder / "result", method=method, settings=settings)
         self._emit(AnalysisRequested(request))
         return request
+
+    def discard_import(self, request: AnalysisRequest, reason: str) -> None:
+        """An imported recording whose analysis could not run is taken out of the study again (its source videos
+        stay where they were), so a refused `analyze --study` leaves no trial behind."""
+        self.study.discard_import(request.trial_id)
+        self.trial = None
+        self.controller.analysis_finished(False, reason)
+        self.controller.next_trial()
 
     # ---- start-up ----------------------------------------------------------------------------------------
     def _adopt_latest_direction(self) -> None:
