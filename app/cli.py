@@ -51,7 +51,7 @@ def positive(name: str, lo: float = 0.0, hi: float = math.inf) -> Callable[[str]
 
 MASS = positive("mass (kg)", 0.0, 400.0)
 HEIGHT_M = positive("h (m)", 0.0, 3.0)
-INERTIA = positive("inertia (kg m^2)", 0.0, 2000.0)
+INERTIA = positive("inertia (kg m^2)", 1.0, 2000.0)  # a standing adult: about 10-200 kg m^2
 
 
 # --- calibrate ---------------------------------------------------------------------------------------------

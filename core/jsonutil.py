@@ -2,10 +2,24 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
 import numpy as np
+
+from core.errors import InputError
+
+
+def parse_json(text: str, what: str):
+    """JSON text as Python values, or InputError naming `what`: not JSON, a number too long to be one (more
+    than 4300 digits), or nesting too deep to be a real file."""
+    try:
+        return json.loads(text)
+    except RecursionError:
+        raise InputError(f"{what} nests too deeply to be a real file") from None
+    except ValueError as exc:  # JSONDecodeError, and the integer length limit
+        raise InputError(f"{what} is not valid JSON ({exc})") from None
 
 
 def jsonable(obj):

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import InputError
+from core.files import MAX_TEXT_FILE_BYTES
 
 
 def read_csv_rows(path: str | Path, required: list[str], optional: list[str] = ()) -> tuple[list[dict], list[str]]:
@@ -19,6 +20,10 @@ def read_csv_rows(path: str | Path, required: list[str], optional: list[str] = (
     if path.is_dir():
         raise InputError(f"{path} is a folder, not a CSV file")
     try:
+        if path.stat().st_size > MAX_TEXT_FILE_BYTES:
+            raise InputError(f"{path} is {path.stat().st_size / 1e6:.0f} MB, more than the "
+                             f"{MAX_TEXT_FILE_BYTES / 1e6:.0f} MB a table of one trial can be; check that it is the "
+                             "right file")
         text = path.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError as exc:
         raise InputError(f"{path} is not a text CSV file ({exc.reason})") from exc
@@ -29,6 +34,13 @@ def read_csv_rows(path: str | Path, required: list[str], optional: list[str] = (
     lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise InputError(f"{path} is empty; expected a header {','.join(required)} and data rows")
+    try:
+        return _rows(path, lines, required, optional)
+    except csv.Error as exc:  # a quote left open, a field over the csv module's limit
+        raise InputError(f"{path} is not a CSV table the way it is written ({exc}); check the quoting") from None
+
+
+def _rows(path: Path, lines: list[str], required: list[str], optional) -> tuple[list[dict], list[str]]:
     reader = csv.reader(lines)
     header = [h.strip() for h in next(reader)]
     missing = [c for c in required if c not in header]

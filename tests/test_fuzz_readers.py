@@ -249,3 +249,66 @@ def test_study_database_garbage(tmp_path, content):
         Study(folder).close()
     except AnkleCamError:
         pass
+
+
+# ---- hostile inputs that once crashed, hung or gave a meaningless number (issue 15) ------------------------------
+
+def _fit(tmp_path, capsys, text: str, *extra):
+    from app.cli import main
+    path = tmp_path / "rec.csv"
+    path.write_text(text, encoding="utf-8")
+    code = main(["fit", str(path), *(extra or ("--inertia", "100"))])
+    return code, capsys.readouterr().err
+
+
+def _record(times, theta):
+    return "t_s,theta_rad\n" + "".join(f"{float(t)!r},{float(th)!r}\n" for t, th in zip(times, theta))
+
+
+@pytest.mark.parametrize("case, match", [
+    ("milliseconds", "must be in seconds"),
+    ("mistyped_end", "mistyped time"),
+    ("gap", "a gap of"),
+    ("constant", "no motion to fit"),
+    ("zeros", "no motion to fit"),
+])
+def test_meaningless_records_are_refused_at_once(tmp_path, capsys, case, match):
+    t = np.arange(0, 9, 0.1)
+    theta = 0.1 * np.exp(-t / 3) * np.cos(2 * t)
+    if case == "milliseconds":
+        t = t * 1000
+    elif case == "mistyped_end":
+        t = np.append(t[:-1], 1e6)
+    elif case == "gap":
+        t = np.concatenate([t[:40], t[40:] + 30])
+    elif case == "constant":
+        theta = np.full_like(t, 0.05)
+    elif case == "zeros":
+        theta = np.zeros_like(t)
+    code, err = _fit(tmp_path, capsys, _record(t, theta))
+    assert code == 2 and match in err and err.count("\n") == 1, err
+
+
+def test_an_absurd_inertia_is_refused(tmp_path, capsys):
+    t = np.arange(0, 9, 0.1)
+    code, err = _fit(tmp_path, capsys, _record(t, 0.1 * np.exp(-t / 3) * np.cos(2 * t)), "--inertia", "1e-300")
+    assert code == 2 and "inertia" in err
+
+
+@pytest.mark.parametrize("doc", ["[" * 100000 + "]" * 100000, '{"format": ' + "9" * 5000 + "}"])
+def test_json_that_no_real_file_holds_is_refused(tmp_path, doc):
+    path = tmp_path / "c.json"
+    path.write_text(doc, encoding="utf-8")
+    for reader in (calibration_io.load_calibration, load_rig):
+        with pytest.raises(AnkleCamError, match="JSON|nests too deeply"):
+            reader(path)
+
+
+def test_a_csv_field_over_the_limit_is_refused(tmp_path):
+    path = tmp_path / "big.csv"
+    path.write_text("t_s,theta_rad\n0," + "1" * 200_000 + "\n", encoding="utf-8")
+    with pytest.raises(AnkleCamError, match="not a CSV table"):
+        tables.read_angle_record(path)
+    quoted = tmp_path / "quoted.csv"
+    quoted.write_text('t_s,theta_rad\n0,"0.1\n', encoding="utf-8")
+    _only_our_errors(tables.read_angle_record, quoted)

@@ -99,7 +99,36 @@ def validate_record(t_s, y, measure: str) -> tuple[np.ndarray, np.ndarray]:
                               "(record a longer recoil)")
     if t_s[-1] - t_s[0] <= 0:
         raise EstimationError("the record has no duration")
+    _check_bounds(t_s, y)
     return t_s, y
+
+
+# Bounds of a hold-and-release record: far beyond any real trial, so that one mistyped time or a wrong file is
+# refused at once instead of running for minutes.
+MAX_RECORD_SAMPLES = 200_000
+MAX_RECORD_S = 600.0
+MAX_GAP_S = 2.0
+
+
+def _check_bounds(t_s: np.ndarray, y: np.ndarray) -> None:
+    dt = np.diff(t_s)
+    if np.median(dt) >= 1.0:
+        raise InputError(f"the samples are {np.median(dt):g} s apart: t_s must be in seconds (times in milliseconds "
+                         "would look like this); convert the time column to seconds")
+    if t_s.size > MAX_RECORD_SAMPLES:
+        raise InputError(f"the record has {t_s.size} samples, more than the {MAX_RECORD_SAMPLES} a trial can have; "
+                         "give one trial's recoil")
+    if t_s[-1] - t_s[0] > MAX_RECORD_S:
+        raise InputError(f"the record lasts {t_s[-1] - t_s[0]:g} s, more than the {MAX_RECORD_S:g} s a trial can; "
+                         f"check for a mistyped time (the last one is {t_s[-1]:g} s)")
+    if dt.max() > MAX_GAP_S:
+        i = int(np.argmax(dt))
+        raise InputError(f"the record has a gap of {dt[i]:g} s (t = {t_s[i]:g} then {t_s[i + 1]:g} s), more than "
+                         f"the {MAX_GAP_S:g} s a recording can lose; check the times there")
+    theta = y[np.isfinite(y[:, 0]), 0]
+    if np.ptp(theta) < 1e-9:
+        raise EstimationError(f"theta stays at {theta[0]:g} rad throughout: the record shows no motion to fit "
+                              "(check the angle column)")
 
 
 def _tail_mean(t_s: np.ndarray, theta: np.ndarray) -> float:

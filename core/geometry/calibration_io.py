@@ -24,6 +24,8 @@ import numpy as np
 
 from core.geometry.dlt import DltCamera
 from core.errors import CalibrationError, InputError
+from core.files import read_text_file
+from core.jsonutil import parse_json
 
 FORMAT_NAME = "anklecam-calibration"
 FORMAT_VERSION = 1
@@ -121,17 +123,7 @@ def _atomic_write_text(path: Path, text: str) -> None:
 
 
 def _read_text(path: Path, what: str) -> str:
-    if not path.exists():
-        raise InputError(f"{what} {path} does not exist; check the path")
-    if path.is_dir():
-        raise InputError(f"{what} {path} is a folder, not a file")
-    try:
-        return path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{what} {path} is not a text file ({exc.reason}); give the calibration JSON or "
-                         "DLT CSV") from exc
-    except OSError as exc:
-        raise InputError(f"cannot read {what} {path}: {exc.strerror or exc}") from exc
+    return read_text_file(path, what)
 
 
 def _number(value, where: str) -> float:
@@ -204,10 +196,9 @@ def load_calibration_json(path: str | Path) -> Calibration:
     path = Path(path)
     text = _read_text(path, "calibration file")
     try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise CalibrationError(f"calibration file {path} is not valid JSON (line {exc.lineno}: {exc.msg}); "
-                               "re-export it or recalibrate") from exc
+        data = parse_json(text, f"calibration file {path}")
+    except InputError as exc:
+        raise CalibrationError(f"{exc}; re-export it or recalibrate") from None
     return calibration_from_json(data, source=str(path))
 
 
@@ -220,7 +211,11 @@ def read_dlt_csv(path: str | Path, *, image_origin: str = "top-left", image_heig
     if image_origin == "bottom-left" and image_height is None:
         raise InputError("a bottom-left DLT CSV needs the image height to convert (give --image-height)")
     text = _read_text(path, "DLT coefficient file")
-    rows = [r for r in csv.reader(text.splitlines()) if any(c.strip() for c in r)]
+    try:
+        rows = [r for r in csv.reader(text.splitlines()) if any(c.strip() for c in r)]
+    except csv.Error as exc:  # a quote left open, a field over the csv module's limit
+        raise CalibrationError(f"DLT coefficient file {path} is not a CSV table ({exc}); give the calibration JSON "
+                               "or the 11-row DLT CSV") from None
     if len(rows) != 11:
         raise CalibrationError(f"DLT coefficient file {path} has {len(rows)} rows; it must have exactly 11 "
                                "(L1..L11), one column per camera, no header")

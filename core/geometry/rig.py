@@ -9,13 +9,14 @@ Corner (i, j), i = 0..cols, j = 0..rows, lies at origin + square_mm (i col_axis 
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from core.errors import InputError
+from core.files import read_text_file
+from core.jsonutil import parse_json
 
 RIG_FORMAT = "anklecam-rig"
 TARGETS_DIR = Path(__file__).resolve().parents[2] / "calibration_targets"
@@ -134,10 +135,5 @@ def load_rig(path: str | Path = PAPER_RIG_PATH) -> Rig:
     path = Path(path)
     if not path.exists():
         raise InputError(f"rig file {path} does not exist; the paper's rig is {PAPER_RIG_PATH}")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"rig file {path} is not valid JSON ({exc})") from exc
-    except OSError as exc:
-        raise InputError(f"cannot read rig file {path}: {exc.strerror or exc}") from exc
+    data = parse_json(read_text_file(path, "rig file"), f"rig file {path}")
     return rig_from_dict(data, source=str(path))
