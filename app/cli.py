@@ -64,6 +64,11 @@ def cmd_calibrate(args) -> int:
     from core.geometry import calibration_io, dlt
 
     per_cam = [tables.read_calibration_points(p) for p in args.points]
+    for a in range(len(per_cam)):
+        for b in range(a + 1, len(per_cam)):
+            if np.array_equal(per_cam[a][2], per_cam[b][2]):
+                raise InputError(f"{args.points[a]} and {args.points[b]} hold the same image points: one camera's "
+                                 "file given twice? Give each camera's own points")
     fits = []
     for (ids, X, x), path in zip(per_cam, args.points):
         try:
@@ -503,6 +508,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def quiet_libraries() -> None:
+    """The CLI's promise of one line on stderr: OpenCV's and FFmpeg's own log lines (a damaged video, a missing
+    camera) and numpy's RuntimeWarnings never reach the terminal; what matters comes back as our errors. Set
+    before cv2 is imported (the variables are read then); a user's own settings win."""
+    import os
+    import warnings
+
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "OFF")
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # AV_LOG_QUIET
+    os.environ.setdefault("OPENCV_VIDEOIO_DEBUG", "0")
+    warnings.filterwarnings("ignore", category=RuntimeWarning, module="numpy")
+
+
 def cmd_gui(args) -> int:
     from app.launcher import run_gui
 
@@ -523,6 +541,7 @@ def main(argv: list[str] | None = None) -> int:
     import multiprocessing
 
     multiprocessing.freeze_support()  # the camera and analysis processes, should the app ever be frozen
+    quiet_libraries()
     argv = sys.argv[1:] if argv is None else argv
     try:
         args = build_parser().parse_args(argv)

@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 import subprocess
 import sys
 
@@ -6,6 +7,7 @@ import numpy as np
 import pytest
 
 from app.cli import main
+from core.errors import InputError
 from core.analysis.pendulum import paper_synthetic_record
 from core.geometry.rig import load_rig
 from core.sim.virtual_lab import paper_cameras
@@ -289,3 +291,28 @@ def test_a_refused_analyze_into_a_study_leaves_no_trial(demo_run, capsys, tmp_pa
     with Study(study) as st:
         assert st.trials() == []
     assert not (study / "trials" / "S01" / "trial-001").exists()
+
+
+def test_the_same_input_twice_is_refused(points_csvs, capsys, tmp_path):
+    first = points_csvs[0][0]
+    code, text, err = run(capsys, "calibrate", "--points", str(first), "--points", str(first))
+    assert code == 2 and "the same image points" in err and err.count("\n") == 1, err
+    from core.analysis.video_analysis import analyse_videos
+    from core.geometry.calibration_io import Calibration
+    from core.sim.virtual_lab import paper_cameras
+    cal = Calibration(cameras=[c.as_dlt_camera() for c in paper_cameras()])
+    video = tmp_path / "cam0.avi"
+    video.write_bytes(b"x")
+    with pytest.raises(InputError, match="same video was given for two cameras"):
+        analyse_videos(cal, [video, tmp_path / "." / "cam0.avi"], mass_kg=75.0)
+
+
+def test_library_noise_stays_off_the_terminal():
+    """`anklecam cameras` probes devices that are not there; OpenCV's own WARN lines (16 of them without a webcam)
+    must not reach the terminal, whatever the answer."""
+    import os
+    env = {k: v for k, v in os.environ.items() if not k.startswith("OPENCV_")}
+    proc = subprocess.run([sys.executable, "-m", "app.cli", "cameras"], capture_output=True, text=True, env=env,
+                          cwd=Path(__file__).resolve().parents[1], timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "WARN" not in proc.stdout + proc.stderr and proc.stderr == "", proc.stderr

@@ -312,3 +312,31 @@ def test_a_csv_field_over_the_limit_is_refused(tmp_path):
     quoted = tmp_path / "quoted.csv"
     quoted.write_text('t_s,theta_rad\n0,"0.1\n', encoding="utf-8")
     _only_our_errors(tables.read_angle_record, quoted)
+
+
+def _dlt_csv(tmp_path, columns):
+    path = tmp_path / "coefs.csv"
+    path.write_text("\n".join(",".join(repr(float(c[i])) for c in columns) for i in range(11)) + "\n")
+    return path
+
+
+def test_dlt_files_that_describe_no_camera_pair_are_refused(tmp_path):
+    from core.sim.virtual_lab import paper_cameras
+    good = [c.as_dlt_camera().dlt for c in paper_cameras()]
+    with pytest.raises(AnkleCamError, match="singular matrix"):
+        calibration_io.load_calibration(_dlt_csv(tmp_path, [np.zeros(11), good[1]]))
+    with pytest.raises(AnkleCamError, match="are the same camera"):
+        calibration_io.load_calibration(_dlt_csv(tmp_path, [good[0], good[0]]))
+    assert len(calibration_io.load_calibration(_dlt_csv(tmp_path, good)).cameras) == 2
+
+
+def test_a_calibration_whose_loo_figures_are_not_numbers_loads_without_them(tmp_path):
+    from core.sim.virtual_lab import paper_cameras
+    cal = calibration_io.Calibration(cameras=[c.as_dlt_camera() for c in paper_cameras()],
+                                     loo={"mean": 0.6, "sd": 0.3, "max": 1.7, "n": 280}, source="test")
+    doc = calibration_io.calibration_to_json(cal)
+    doc["loo"]["mean"] = None
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps(doc), encoding="utf-8")
+    loaded = calibration_io.load_calibration(path)
+    assert loaded.loo is None and "no LOO figure" in loaded.summary()

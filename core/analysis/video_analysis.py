@@ -356,6 +356,10 @@ def analyse_videos(calibration: Calibration, videos: list[str | Path], *, mass_k
     if len(videos) != len(calibration.cameras):
         raise InputError(f"the calibration has {len(calibration.cameras)} cameras but {len(videos)} videos were "
                          "given; give one --video per calibrated camera, in the calibration's order")
+    resolved = [Path(v).resolve() for v in videos]
+    if len(set(resolved)) < len(resolved):
+        raise InputError("the same video was given for two cameras; give each camera's own video, in the "
+                         "calibration's order")
     t0 = time.perf_counter()
     tracks, note, source = None, "", "video"
     if live_markers:

@@ -57,6 +57,20 @@ class Calibration:
             object.__setattr__(self, "n_points", [0] * len(self.cameras))
         if not self.created_utc:
             object.__setattr__(self, "created_utc", utc_now())
+        centres = []
+        for k, cam in enumerate(self.cameras):
+            M = cam.matrix[:, :3]
+            with np.errstate(all="ignore"):
+                cond = np.linalg.cond(M) if np.all(np.isfinite(M)) else np.inf
+            if not np.isfinite(cond) or cond > 1e15:
+                raise CalibrationError(f"camera {k}: the DLT coefficients do not describe a camera (singular matrix); "
+                                       "check the calibration file, or calibrate again")
+            centres.append(cam.decompose().center)
+        for a in range(len(centres)):
+            for b in range(a + 1, len(centres)):
+                if np.linalg.norm(centres[a] - centres[b]) < 1.0:
+                    raise CalibrationError(f"cameras {a} and {b} are the same camera (centres under 1 mm apart): "
+                                           "two views of one place cannot triangulate; check the calibration file")
 
     def summary(self) -> str:
         loo = f"LOO mean {self.loo['mean']:.2f} mm" if self.loo else "no LOO figure"
@@ -174,11 +188,7 @@ def calibration_from_json(data, source: str = "") -> Calibration:
                 raise CalibrationError(f"{w}: unknown distortion model; expected 'radial-k1k2' or null")
             k1 = _number(dist.get("k1"), f"{w} distortion k1")
             k2 = _number(dist.get("k2"), f"{w} distortion k2")
-        cam = DltCamera(dlt=np.array(dlt), image_size=size, k1=k1, k2=k2)
-        M = cam.matrix[:, :3]
-        if abs(np.linalg.det(M)) < 1e-300 or not np.isfinite(np.linalg.cond(M)) or np.linalg.cond(M) > 1e15:
-            raise CalibrationError(f"{w}: the DLT coefficients do not describe a camera (singular matrix)")
-        cameras.append(cam)
+        cameras.append(DltCamera(dlt=np.array(dlt), image_size=size, k1=k1, k2=k2))
         r = cj.get("rms_px")
         rms.append(math.nan if r is None else _number(r, f"{w} rms_px"))
         n = cj.get("n_points", 0)
@@ -186,6 +196,9 @@ def calibration_from_json(data, source: str = "") -> Calibration:
     loo = data.get("loo")
     if loo is not None and not (isinstance(loo, dict) and all(k in loo for k in ("mean", "sd", "max", "n"))):
         raise CalibrationError(f"{where}: 'loo' must hold mean, sd, max and n")
+    if loo is not None and not all(isinstance(loo[k], (int, float)) and not isinstance(loo[k], bool)
+                                   and math.isfinite(loo[k]) for k in ("mean", "sd", "max")):
+        loo = None  # figures that are not numbers are no figures: the calibration is shown without its LOO
     rig = data.get("rig") if isinstance(data.get("rig"), dict) else None
     created = data.get("created_utc") if isinstance(data.get("created_utc"), str) else ""
     return Calibration(cameras=cameras, rms_px=rms, n_points=npts, loo=loo, rig=rig, created_utc=created,
