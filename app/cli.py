@@ -510,7 +510,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def quiet_libraries() -> None:
     """The CLI's promise of one line on stderr: OpenCV's and FFmpeg's own log lines (a damaged video, a missing
-    camera) and numpy's RuntimeWarnings never reach the terminal; what matters comes back as our errors. Set
+    camera) and numpy's RuntimeWarnings (from any module) never reach the terminal; what matters comes back as our errors. Set
     before cv2 is imported (the variables are read then); a user's own settings win."""
     import os
     import warnings
@@ -518,7 +518,7 @@ def quiet_libraries() -> None:
     os.environ.setdefault("OPENCV_LOG_LEVEL", "OFF")
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # AV_LOG_QUIET
     os.environ.setdefault("OPENCV_VIDEOIO_DEBUG", "0")
-    warnings.filterwarnings("ignore", category=RuntimeWarning, module="numpy")
+    warnings.simplefilter("ignore", RuntimeWarning)  # numpy's; a result they touch is checked, and said
 
 
 def cmd_gui(args) -> int:

@@ -340,3 +340,15 @@ def test_a_calibration_whose_loo_figures_are_not_numbers_loads_without_them(tmp_
     path.write_text(json.dumps(doc), encoding="utf-8")
     loaded = calibration_io.load_calibration(path)
     assert loaded.loo is None and "no LOO figure" in loaded.summary()
+
+
+def test_images_and_points_that_show_no_rig_are_refused(tmp_path):
+    from core.geometry import dlt
+    from core.geometry.rig_calibration import calibrate_from_images
+    tiny = np.zeros((2, 2, 3), np.uint8)
+    with pytest.raises(AnkleCamError, match="too small to show a rig"):
+        calibrate_from_images([tiny, tiny], load_rig())
+    X = np.random.default_rng(4).uniform(0, 1000, (20, 3))
+    for x in (np.full((20, 2), 5.0), np.column_stack([np.linspace(0, 600, 20), np.full(20, 7.0)])):
+        with pytest.raises(AnkleCamError, match="image points lie on one"):
+            dlt.fit_dlt(X, x)

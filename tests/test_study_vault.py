@@ -41,6 +41,7 @@ def _sql(folder, statement, *args):
     ("UPDATE calibrations SET path='/etc/passwd'", "leads outside the study"),
     ("UPDATE trials SET drops='not json'", "drop counts"),
     ("UPDATE meta SET value='abc' WHERE key='schema_version'", "schema version reads 'abc'"),
+    ("UPDATE trials SET accepted=5", "accepted = 5"),
 ])
 def test_paths_and_rows_read_back_are_checked(study_dir, statement, match):
     _sql(study_dir, statement)

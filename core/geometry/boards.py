@@ -59,6 +59,9 @@ class RigDetection:
         return self.fit.camera
 
 
+MIN_IMAGE_SIDE_PX = 120
+
+
 def to_gray_float(image: np.ndarray) -> np.ndarray:
     img = np.asarray(image)
     if img.ndim == 3:
@@ -371,6 +374,9 @@ def detect_rig(image_or_frames, rig: Rig, *, distortion: bool = False, passes: i
     change, when it cannot."""
     gray = average_frames(image_or_frames) if isinstance(image_or_frames, (list, tuple)) else \
         to_gray_float(image_or_frames)
+    if min(gray.shape[:2]) < MIN_IMAGE_SIDE_PX:
+        raise CalibrationError(f"the image is {gray.shape[1]}x{gray.shape[0]} px, too small to show a rig (at least "
+                               f"{MIN_IMAGE_SIDE_PX} px a side); give the camera's own frames (640x480)")
     patterns = {(b.cols - 1, b.rows - 1) for b in rig.boards}
     if len(patterns) != 1:
         raise CalibrationError("rigs whose boards differ in pattern are not supported yet; use one board design")

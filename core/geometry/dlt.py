@@ -181,6 +181,11 @@ def validate_correspondences(points_3d: np.ndarray, points_2d: np.ndarray, ids: 
         raise CalibrationError(
             "the calibration points are (nearly) coplanar; the 11-parameter DLT needs points off one plane: "
             "use boards on both faces of the rig, or at least two planes")
+    spread = np.linalg.svd(points_2d - points_2d.mean(axis=0), compute_uv=False) / np.sqrt(n)
+    if spread[1] < 1.0:  # px: every image point on one spot or one line
+        raise CalibrationError(
+            f"the image points lie {'on one spot' if spread[0] < 1.0 else 'on one line'} (spread {spread[0]:.2f} x "
+            f"{spread[1]:.2f} px): they cannot be views of points spread in 3D; check the x and y columns")
 
 
 def _names(rows, ids) -> str:

@@ -429,6 +429,9 @@ class Study:
         for row in self.db.execute(sql, args):
             d = dict(row)
             self._checked_subject(row["subject_id"])
+            if row["accepted"] not in (None, 0, 1):
+                raise InputError(f"trial {row['id']} is stored as accepted = {row['accepted']!r}, neither yes nor no: "
+                                 "the database is damaged; restore it from a backup")
             d["path"] = str(self.inside(row["folder"], f"trial {row['id']} folder"))
             d["drops"] = _drops(row["drops"])
             summary = json.loads(d.pop("result_summary") or "{}")
