@@ -3,6 +3,8 @@ the result of the last trial. Composes widgets and threads; the science is in co
 
 from __future__ import annotations
 
+import time
+
 
 import numpy as np
 import pyqtgraph as pg
@@ -24,6 +26,8 @@ from core.study.trials import LIVE_WINDOW_S, AnalysisRequest, AnalysisRequested,
 pg.setConfigOptions(imageAxisOrder="row-major", antialias=False)  # software painting: keep it cheap
 
 SIMULATED_TRIAL_LEAD_S = 0.1
+SPACE_REPEAT_S = 0.4
+MIN_SPACE_RECORDING_S = 2.0
 STALE_PAIR_S = 1.0  # the last frame pair is this much older than the newest frame: the live figures are stale
 
 
@@ -170,6 +174,8 @@ class MainWindow(QMainWindow):
         self.timer.timeout.connect(self._refresh)
         self.timer.start(33)
         QShortcut(QKeySequence(Qt.Key_Space), self, activated=self.toggle_session)
+        self._last_space_s = -1e9
+        self._build_menu()
         self._refresh_subjects()
         self._show_calibration()
 
@@ -419,8 +425,31 @@ class MainWindow(QMainWindow):
     def _subject_id(self) -> str:
         return self.subject_combo.currentText()
 
+    def _build_menu(self) -> None:
+        menu = self.menuBar().addMenu("&File")
+        export = menu.addAction("&Export report...")
+        export.triggered.connect(lambda: self.export_report())
+        menu.addSeparator()
+        quit_action = menu.addAction("&Quit")
+        # the platform's own Quit keys, and Ctrl+Q wherever the platform has none (Cmd+Q on a Mac)
+        keys = [k for k in QKeySequence.keyBindings(QKeySequence.Quit) if not k.isEmpty()]
+        quit_action.setShortcuts(keys or [QKeySequence("Ctrl+Q")])
+        quit_action.setShortcutContext(Qt.ApplicationShortcut)
+        quit_action.triggered.connect(self.close)
+        self.quit_action = quit_action
+
     def toggle_session(self) -> None:
+        """The Space key: arm, record, stop. Presses closer than SPACE_REPEAT_S are one press (a held or bounced
+        key), and a stop within MIN_SPACE_RECORDING_S of the start is not taken: a trial is never ended by the
+        same burst of presses that started it."""
+        now = time.monotonic()
+        if now - self._last_space_s < SPACE_REPEAT_S:
+            return
+        self._last_space_s = now
         state = self.service.state
+        if state == State.RECORDING and self.service.recording_s() < MIN_SPACE_RECORDING_S:
+            self.message.setText(f"recording: Space stops it after {MIN_SPACE_RECORDING_S:g} s (or press Stop)")
+            return
         if state in (State.IDLE, State.DONE, State.FAILED, State.INTERRUPTED):
             self.arm()
         elif state == State.ARMED:

@@ -342,3 +342,29 @@ def test_a_trial_without_an_estimate_shows_its_record_and_nothing_of_the_last_es
     assert not window.recoil_region.isVisible()
     assert "No estimate" in window.result_label.text() and "still moving" in window.result_label.text()
     _shot(window, "main-no-estimate")
+
+
+def test_space_presses_in_a_burst_never_make_an_empty_trial_and_ctrl_q_quits(app_window, qtbot):
+    """Eight quick presses of Space once gave a failed trial with 0 frames and used up a trial number (issue 11,
+    bugs 7 and 9): a burst arms and records one trial; Ctrl+Q closes the app, keeping that trial as interrupted."""
+    from core.geometry.calibration_io import Calibration
+    from core.sim.virtual_lab import paper_cameras
+
+    window, study, lab = app_window
+    study.add_subject("S01", 75.0, 1.75)
+    window.service.set_calibration(Calibration(cameras=[c.as_dlt_camera() for c in lab.cameras],
+                                               loo={"mean": 0.5, "sd": 0.2, "max": 1.0, "n": 100}, source="test"))
+    window._refresh_subjects(select="S01")
+    qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=20000)
+    window.activateWindow()
+    qtbot.waitExposed(window)
+    for _ in range(8):
+        qtbot.keyClick(window, Qt.Key_Space)
+        qtbot.wait(130)
+    assert window.service.state == State.RECORDING, window.message.text()  # not stopped by the same burst
+    qtbot.wait(1500)
+    qtbot.keyClick(window, Qt.Key_Q, Qt.ControlModifier)
+    qtbot.waitUntil(lambda: not window.isVisible(), timeout=10000)
+    trials = study.trials("S01")
+    assert len(trials) == 1 and trials[0]["number"] == 1
+    assert trials[0]["state"] == "interrupted" and trials[0]["frames"] > 10, trials[0]

@@ -238,6 +238,10 @@ class TrialService:
         self.controller.start_recording()
         return sinks
 
+    def recording_s(self) -> float:
+        """How long the recording in hand has run (0 when none is)."""
+        return max(0.0, self.clock() - self._recording.started_s) if self._recording else 0.0
+
     @property
     def sinks(self) -> list[RecordingSink]:
         return self._recording.sinks if self._recording else []
