@@ -203,10 +203,11 @@ class TrialService:
             raise SessionError("calibrate the cameras first (Calibrate...)")
         if self.camera_errors:
             raise SessionError(next(iter(self.camera_errors.values()))[0])
+        if subject_id:
+            self.study.subject(subject_id)  # an unknown subject is refused before anything changes
         if self.state in (State.DONE, State.FAILED, State.INTERRUPTED):
             self.controller.next_trial()
         self.trial = None
-        self.study.subject(subject_id) if subject_id else None
         self.controller.arm(subject_id, self.study.next_trial_number(subject_id) if subject_id else 0)
 
     def disarm(self) -> None:
