@@ -9,26 +9,13 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import InputError
-from core.files import MAX_TEXT_FILE_BYTES
+from core.files import read_text_file
 
 
 def read_csv_rows(path: str | Path, required: list[str], optional: list[str] = ()) -> tuple[list[dict], list[str]]:
     """Rows of a headed CSV as dicts of the stripped strings; checks the header has `required`."""
     path = Path(path)
-    if not path.exists():
-        raise InputError(f"{path} does not exist; check the path")
-    if path.is_dir():
-        raise InputError(f"{path} is a folder, not a CSV file")
-    try:
-        if path.stat().st_size > MAX_TEXT_FILE_BYTES:
-            raise InputError(f"{path} is {path.stat().st_size / 1e6:.0f} MB, more than the "
-                             f"{MAX_TEXT_FILE_BYTES / 1e6:.0f} MB a table of one trial can be; check that it is the "
-                             "right file")
-        text = path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{path} is not a text CSV file ({exc.reason})") from exc
-    except OSError as exc:
-        raise InputError(f"cannot read {path}: {exc.strerror or exc}") from exc
+    text = read_text_file(path, "the table")
     if "\x00" in text:
         raise InputError(f"{path} is not a text CSV file (it holds NUL bytes)")
     lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]

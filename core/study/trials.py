@@ -296,18 +296,25 @@ class TrialService:
         return self._request_analysis(live_markers=False, calibration_id=cal_id)
 
     def _request_analysis(self, *, live_markers: bool, calibration_id: int | None = None) -> AnalysisRequest:
-        trial = self.trial
         cal_id = self.calibration_id if calibration_id is None else calibration_id
-        cal = self.calibration if cal_id == self.calibration_id else self.study.calibration(cal_id)
-        folder = Path(trial["path"])
-        videos = tuple(sorted(folder.glob("cam*.avi")))
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        out = folder / "result" if not (folder / "result").exists() else folder / f"result-{stamp}"
-        request = AnalysisRequest(trial_id=trial["id"], calibration_id=cal_id, calibration=cal, videos=videos,
-                                  mass_kg=self.study.subject(trial["subject_id"]).mass_kg, out_dir=out,
-                                  settings=self.live.settings, live_markers=live_markers)
+        request = self._request_for(self.trial, cal_id, live_markers=live_markers,
+                                    calibration=self.calibration if cal_id == self.calibration_id else None)
         self._emit(AnalysisRequested(request))
         return request
+
+    def _request_for(self, trial: dict, calibration_id: int, *, live_markers: bool = False, method: str = "best",
+                     calibration: Calibration | None = None, dated: bool = False) -> AnalysisRequest:
+        """The analysis of a stored trial: its videos, its subject's mass, a new result folder (`result/`
+        first, then `result-<time>`, always dated when `dated`), so an earlier result is never overwritten."""
+        folder = Path(trial["path"])
+        out = folder / "result"
+        if dated or out.exists():
+            out = folder / f"result-{time.strftime('%Y%m%d-%H%M%S')}"
+        return AnalysisRequest(trial_id=trial["id"], calibration_id=calibration_id,
+                               calibration=calibration or self.study.calibration(calibration_id),
+                               videos=tuple(sorted(folder.glob("cam*.avi"))),
+                               mass_kg=self.study.subject(trial["subject_id"]).mass_kg, out_dir=out, method=method,
+                               settings=self.live.settings, live_markers=live_markers)
 
     def file_result(self, request: AnalysisRequest, analysis: VideoAnalysis) -> dict:
         """File an analysis's result in the study (the trial becomes done with an estimate, failed without);
@@ -326,21 +333,16 @@ class TrialService:
         own calibration or calibration_id's: (requests, skipped), skipped = [{trial_id, subject, number,
         reason}] for the trials that cannot be (no videos, no calibration)."""
         requests, skipped = [], []
-        stamp = time.strftime("%Y%m%d-%H%M%S")
         for t in self.study.trials():
-            folder = Path(t["path"])
-            videos = tuple(sorted(folder.glob("cam*.avi")))
             cal_id = calibration_id if calibration_id is not None else t["calibration_id"]
-            reason = ("its videos are not in " + str(folder) if len(videos) < 2 else
-                      "it has no calibration (give --calibration)" if cal_id is None else "")
+            request = self._request_for(t, cal_id, method=method, dated=True) if cal_id is not None else None
+            reason = ("it has no calibration (give --calibration)" if request is None else
+                      f"its videos are not in {t['path']}" if len(request.videos) < 2 else "")
             if reason:
                 skipped.append({"trial_id": t["id"], "subject": t["subject_id"], "number": t["number"],
                                 "reason": reason})
-                continue
-            requests.append(AnalysisRequest(
-                trial_id=t["id"], calibration_id=cal_id, calibration=self.study.calibration(cal_id), videos=videos,
-                mass_kg=self.study.subject(t["subject_id"]).mass_kg, out_dir=folder / f"result-{stamp}",
-                method=method))
+            else:
+                requests.append(request)
         return requests, skipped
 
     def analysis_finished(self, request: AnalysisRequest, analysis: VideoAnalysis) -> dict:
