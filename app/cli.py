@@ -185,14 +185,9 @@ def cmd_fit(args) -> int:
 
 
 def _read_image(path: Path):
-    import cv2
+    from core.capture.images import read_image
 
-    if not path.is_file():
-        raise InputError(f"image {path} does not exist")
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise InputError(f"{path} is not an image OpenCV can read (PNG, JPEG, BMP, ...)")
-    return image
+    return read_image(path)
 
 
 def _hsv_range(text: str):
@@ -278,6 +273,8 @@ def cmd_analyze(args) -> int:
              f"recoil from t = {out['t_recoil_s']:.2f} s; {out['frames']} frames, {out['frames_missing']} missing; "
              f"camera drops {out['sync']['cameras'][0]['drops']} / {out['sync']['cameras'][1]['drops']}"]
     lines += [f"warning: {w}" for w in out.get("warnings") or []]  # the text says what the JSON says
+    if trial is not None:
+        lines.append(f"filed as trial {trial['number']} of subject {trial['subject_id']} in the study {args.study}")
     if analysis.files:
         lines.append(f"files: {', '.join(Path(p).name for p in analysis.files.values())} in {out_dir}")
     emit(out, args.json, "\n".join(lines))
@@ -288,7 +285,7 @@ def cmd_report(args) -> int:
     from core.study.report import write_subject_report
     from core.study.store import Study
 
-    with Study(args.study, create=False) as study:
+    with Study(args.study, read_only=True) as study:  # an archived, read-only study can be reported
         summary = write_subject_report(study, args.subject, args.out)
     k = summary["k"]
     emit(summary, args.json, f"{summary['trials']} trials, {summary['accepted']} accepted; k over accepted: "
@@ -309,6 +306,7 @@ def cmd_reanalyze(args) -> int:
     import concurrent.futures as cf
 
     from core.geometry import calibration_io
+    from core.processes import children_ignore_interrupts, ignore_interrupts
     from core.study.store import Study
     from core.study.trials import TrialService
 
@@ -321,18 +319,27 @@ def cmd_reanalyze(args) -> int:
         by_id = {r.trial_id: r for r in requests}
         done, failed = 0, []
         workers = max(1, min(args.jobs, len(requests) or 1))
-        with cf.ProcessPoolExecutor(max_workers=workers) as pool:
-            for fut in cf.as_completed([pool.submit(_reanalyse_one, r) for r in requests]):
-                trial_id, analysis, error = fut.result()
-                if analysis is None:
-                    failed.append({"trial_id": trial_id, "error": error})
-                else:
-                    service.file_result(by_id[trial_id], analysis)
-                done += 1
-                if not args.json:
-                    bar = "#" * int(30 * done / len(requests))
-                    sys.stderr.write(f"\r[{bar:<30s}] {done}/{len(requests)} trials")
-                    sys.stderr.flush()
+
+        with cf.ProcessPoolExecutor(max_workers=workers, initializer=ignore_interrupts) as pool:
+            with children_ignore_interrupts():  # Ctrl+C stops the batch here, without a traceback per worker
+                futures = [pool.submit(_reanalyse_one, r) for r in requests]
+            try:  # each result is filed as it comes, so an interrupted batch keeps what it finished
+                for fut in cf.as_completed(futures):
+                    trial_id, analysis, error = fut.result()
+                    if analysis is None:
+                        failed.append({"trial_id": trial_id, "error": error})
+                    else:
+                        service.file_result(by_id[trial_id], analysis)
+                    done += 1
+                    if not args.json:
+                        bar = "#" * int(30 * done / len(requests))
+                        sys.stderr.write(f"\r[{bar:<30s}] {done}/{len(requests)} trials")
+                        sys.stderr.flush()
+            except KeyboardInterrupt:  # the trials not yet started are not started
+                pool.shutdown(wait=False, cancel_futures=True)
+                sys.stderr.write(f"\n{done} of {len(requests)} trials were re-analysed and filed before the "
+                                 "interruption\n")
+                raise
         if not args.json and requests:
             sys.stderr.write("\n")
     out = {"trials": len(requests) + len(skipped), "reanalysed": done - len(failed), "failed": failed,
@@ -518,6 +525,8 @@ def quiet_libraries() -> None:
     os.environ.setdefault("OPENCV_LOG_LEVEL", "OFF")
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # AV_LOG_QUIET
     os.environ.setdefault("OPENCV_VIDEOIO_DEBUG", "0")
+    # OpenCV's bound on any image it decodes (read as cv2 loads): the same as core.capture.images'
+    os.environ.setdefault("OPENCV_IO_MAX_IMAGE_PIXELS", "50000000")
     warnings.simplefilter("ignore", RuntimeWarning)  # numpy's; a result they touch is checked, and said
 
 

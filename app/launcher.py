@@ -110,14 +110,30 @@ def show_startup_error(title: str, exc: Exception) -> None:
 
 
 def _quit_on_termination_signals(app) -> None:
-    """Ctrl+C in the terminal, or a logout's SIGTERM, closes the app the orderly way (a recording in progress
-    is stopped and kept as interrupted, threads and processes are stopped) instead of killing it."""
+    """Ctrl+C in the terminal, or a logout's SIGTERM, closes the app the orderly way (open dialogs, the start-up
+    error included, are dismissed; a recording in progress is stopped and kept as interrupted; threads and
+    processes are stopped) instead of killing it. A second signal, should the orderly way hang, ends the
+    process at once (a recording cut off so is still kept, as interrupted, on the next start)."""
     import signal
 
     from PySide6.QtCore import QTimer
+    from PySide6.QtWidgets import QDialog
+
+    received = []
+
+    def on_signal(signum, _frame) -> None:
+        if received:
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
+        received.append(signum)
+        for widget in app.topLevelWidgets():  # a modal dialog runs its own loop, which quit() alone leaves
+            if isinstance(widget, QDialog) and widget.isVisible():
+                widget.reject()
+        app.quit()
 
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: app.quit())
+        signal.signal(sig, on_signal)
     # Python runs signal handlers only between bytecodes; a timer lets it in while Qt's loop waits
     tick = QTimer(app)
     tick.timeout.connect(lambda: None)

@@ -17,7 +17,7 @@ from concurrent.futures.process import BrokenProcessPool
 from PySide6.QtCore import QObject, Qt, QThread, Signal, Slot
 
 from app.capture import LIVE_THREADS
-from core.processes import exit_with_parent
+from core.processes import children_ignore_interrupts, exit_with_parent, ignore_interrupts
 from core.errors import AnalysisError, AnkleCamError
 
 
@@ -67,6 +67,7 @@ ANALYSIS_NICENESS = 19  # the lowest: an analysis may take longer, the live view
 
 
 def _lower_priority_and_warm_up() -> None:
+    ignore_interrupts()
     exit_with_parent()
     if hasattr(os, "nice"):
         os.nice(ANALYSIS_NICENESS)
@@ -95,7 +96,8 @@ class AnalysisProcess:
         if self._pool is None:
             self._pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"),
                                              initializer=_lower_priority_and_warm_up)
-            self._pool.submit(_ready)  # start the worker now
+            with children_ignore_interrupts():
+                self._pool.submit(_ready)  # start the worker now
 
     def call(self, fn, *args, **kwargs):
         self.start()

@@ -4,9 +4,11 @@ yield the CPU to the live view."""
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import threading
 import time
+from contextlib import contextmanager
 
 
 def exit_with_parent(poll_s: float = 1.0) -> None:
@@ -21,6 +23,28 @@ def exit_with_parent(poll_s: float = 1.0) -> None:
                 os._exit(0)
 
     threading.Thread(target=watch, name="exit with parent", daemon=True).start()
+
+
+def ignore_interrupts() -> None:
+    """In a child process: Ctrl+C belongs to the app (or the CLI), which stops its children in order; a child
+    that took it too would print a KeyboardInterrupt traceback and die mid-frame."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@contextmanager
+def children_ignore_interrupts():
+    """Around starting child processes: they are born ignoring Ctrl+C (an ignored signal stays ignored across
+    exec, and Python keeps it so), so none prints a traceback even while it is still importing. The parent's
+    own handler is back as soon as they are started. Only the main thread may touch signal handlers, so off it
+    this does nothing (the children's ignore_interrupts() still applies once they run)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def lower_this_threads_priority(niceness: int) -> None:

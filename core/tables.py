@@ -18,24 +18,42 @@ def read_csv_rows(path: str | Path, required: list[str], optional: list[str] = (
     text = read_text_file(path, "the table")
     if "\x00" in text:
         raise InputError(f"{path} is not a text CSV file (it holds NUL bytes)")
-    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    # (line number in the file, text): blank lines and '#' comments are skipped, yet errors name the true line
+    lines = [(n, ln) for n, ln in enumerate(text.splitlines(), start=1)
+             if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise InputError(f"{path} is empty; expected a header {','.join(required)} and data rows")
+    _refuse_commented_rows(path, text, lines[0])
     try:
         return _rows(path, lines, required, optional)
     except csv.Error as exc:  # a quote left open, a field over the csv module's limit
         raise InputError(f"{path} is not a CSV table the way it is written ({exc}); check the quoting") from None
 
 
-def _rows(path: Path, lines: list[str], required: list[str], optional) -> tuple[list[dict], list[str]]:
-    reader = csv.reader(lines)
+def _refuse_commented_rows(path: Path, text: str, header_line: tuple[int, str]) -> None:
+    """A '#' line after the header with as many fields as the header is a data row whose first field starts
+    with '#' (a point id such as '#5'), not a comment: it is refused instead of silently dropped."""
+    header_n, header_text = header_line
+    fields = len(next(csv.reader([header_text])))
+    for n, ln in enumerate(text.splitlines(), start=1):
+        if n > header_n and ln.lstrip().startswith("#") and fields > 1 and ln.count(",") >= fields - 1:
+            raise InputError(f"{path} line {n} starts with '#' but holds a whole row ({ln.strip()[:40]!r}); lines "
+                             "starting with '#' are comments, so a point id cannot start with '#': rename the "
+                             "point, or delete the line")
+
+
+def _rows(path: Path, lines: list[tuple[int, str]], required: list[str], optional
+          ) -> tuple[list[dict], list[str]]:
+    numbers = [n for n, _ in lines]
+    reader = csv.reader([ln for _, ln in lines])
     header = [h.strip() for h in next(reader)]
     missing = [c for c in required if c not in header]
     if missing:
         raise InputError(f"{path}: the header lacks {', '.join(missing)}; expected {','.join(required)}"
                          f"{(' [,' + ','.join(optional) + ']') if optional else ''} (got {','.join(header)})")
     rows = []
-    for lineno, cells in enumerate(reader, start=2):
+    for cells in reader:
+        lineno = numbers[reader.line_num - 1]  # a quoted field may span lines: the record's last line
         if len(cells) < len(header):
             cells = cells + [""] * (len(header) - len(cells))
         rows.append({"__line__": lineno, **{h: c.strip() for h, c in zip(header, cells)}})

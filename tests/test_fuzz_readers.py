@@ -180,9 +180,11 @@ def test_image_points_are_read_exactly_or_refused(tmp_path, rows):
 @given(rows=table(["index", "time"]))
 def test_timestamp_files_are_read_exactly_or_refused(tmp_path, rows):
     path = _write(tmp_path, ["index", "t_capture_s"], rows)
-    cells = [r for r in rows if "".join(r).strip()]
-    good = (all(len(r) >= 2 and _whole(r[0]) and _finite(r[1]) for r in cells)
+    cells = [r for r in _padded(rows, 2) if "".join(r).strip()]
+    good = (bool(cells) and all(_whole(r[0]) and _finite(r[1]) for r in cells)
             and _increasing([int(r[0]) for r in cells]) and _increasing([float(r[1]) for r in cells]))
+    # frames more than 1 s apart (median) are times in ms, not a webcam's
+    good = good and (len(cells) < 3 or np.median(np.diff([float(r[1]) for r in cells])) <= 1.0)
     if not good:
         return _refused(read_timestamps, path)
     idx, t = read_timestamps(path)

@@ -19,12 +19,51 @@ own `ExtendedKalmanFilter.update`; the tests hold the two to the same numbers.
 from __future__ import annotations
 
 import math
+import os
+import stat
+import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import config as numba_config
 from numba import njit
 
 from core.errors import EstimationError
+
+
+def _private_cache_dir() -> str | None:
+    """A cache folder of this user's own in the temporary folder: made with mode 0700, and refused when it
+    is a link or someone else's (numba's cache files are code, so nobody else's may be loaded)."""
+    path = os.path.join(tempfile.gettempdir(), f"anklecam-numba-{os.getuid() if hasattr(os, 'getuid') else 0}")
+    try:
+        os.makedirs(path, mode=0o700, exist_ok=True)
+        info = os.lstat(path)
+    except OSError:
+        return None
+    if stat.S_ISLNK(info.st_mode) or not stat.S_ISDIR(info.st_mode) or \
+            (hasattr(os, "getuid") and info.st_uid != os.getuid()) or info.st_mode & 0o022:
+        return None
+    return path if os.access(path, os.W_OK) else None
+
+
+def _kernel(fn):
+    """njit with numba's on-disk cache, so only the first run waits for the compiler. numba keeps it beside
+    this module or in the user's cache folder; where neither can be written (a read-only install, an
+    unwritable HOME) it goes to a private temporary folder, and without even that it is compiled each run."""
+    try:
+        return njit(cache=True)(fn)
+    except RuntimeError:  # numba found no cache location it can write
+        pass
+    if not numba_config.CACHE_DIR:
+        folder = _private_cache_dir()
+        if folder is not None:
+            numba_config.CACHE_DIR = folder
+            try:
+                return njit(cache=True)(fn)
+            except RuntimeError:
+                numba_config.CACHE_DIR = ""
+    return njit(fn)
+
 
 MEASURES = ("theta", "theta+omega")
 # Keep ||A h|| small so the Taylor series below converges to machine precision in few terms.
@@ -50,7 +89,7 @@ def paper_tuning(measure: str = "theta+omega") -> EkfTuning:
                      Q=0.1 * np.eye(3), R=0.001 * np.eye(m))
 
 
-@njit(cache=True)
+@_kernel
 def _series(h: float, a: float, c: float, inv_i: float):
     """e^{M h} for the block-triangular system of (theta, omega) and its sensitivities to b and k_s.
 
@@ -84,28 +123,28 @@ def _series(h: float, a: float, c: float, inv_i: float):
     return (e00, e01, e10, e11), (gb00, gb01, gb10, gb11), (gk00, gk01, gk10, gk11)
 
 
-@njit(cache=True)
+@_kernel
 def _mm(A, B):
     """2x2 product of row-major 4-tuples."""
     return (A[0] * B[0] + A[1] * B[2], A[0] * B[1] + A[1] * B[3],
             A[2] * B[0] + A[3] * B[2], A[2] * B[1] + A[3] * B[3])
 
 
-@njit(cache=True)
+@_kernel
 def _mmt(A, B):
     """A B^T for row-major 2x2 4-tuples."""
     return (A[0] * B[0] + A[1] * B[1], A[0] * B[2] + A[1] * B[3],
             A[2] * B[0] + A[3] * B[1], A[2] * B[2] + A[3] * B[3])
 
 
-@njit(cache=True)
+@_kernel
 def _sensitivity(Gb, Gk, th, om):
     """d x12(h) / d (b, k_s) for start state (th, om): a 2x2 block, columns b and k_s."""
     return (Gb[0] * th + Gb[1] * om, Gk[0] * th + Gk[1] * om,
             Gb[2] * th + Gb[3] * om, Gk[2] * th + Gk[3] * om)
 
 
-@njit(cache=True)
+@_kernel
 def _congruence(A, g, Pxx, Pxp, Ppp):
     """Phi P Phi^T for Phi = [[A, g], [0, I]] on the blocks of a symmetric 4x4 P (2x2 row-major tuples)."""
     APxp = _mm(A, Pxp)
@@ -121,7 +160,7 @@ def _congruence(A, g, Pxx, Pxp, Ppp):
     return Pxx_new, Pxp_new
 
 
-@njit(cache=True)
+@_kernel
 def _noise_xx(A, g, qs, qb, qk):
     """The theta-omega block of Phi Lq Phi^T with Lq = diag(0, qs, qb, qk)."""
     return (A[1] * A[1] * qs + g[0] * g[0] * qb + g[1] * g[1] * qk,
@@ -139,7 +178,7 @@ def noise_intensity(Q: np.ndarray, inertia: float) -> np.ndarray:
     return L @ Q @ L.T
 
 
-@njit(cache=True)
+@_kernel
 def _propagate_blocks(th, om, b, k_s, Pxx, Pxp, Ppp, dt, inv_i, qs, qb, qk):
     """The exact propagation on scalars: theta, omega and the three 2x2 blocks of P (row-major tuples)."""
     a, c = k_s * inv_i, b * inv_i
@@ -172,7 +211,7 @@ def _propagate_blocks(th, om, b, k_s, Pxx, Pxp, Ppp, dt, inv_i, qs, qb, qk):
     return th, om, Pxx, Pxp, Ppp
 
 
-@njit(cache=True)
+@_kernel
 def _propagate_inplace(x, P, dt, inv_i, qs, qb, qk):
     """x: (4,), P: (4, 4) symmetric, both overwritten with the propagated values."""
     Pxx = (P[0, 0], P[0, 1], P[1, 0], P[1, 1])
@@ -197,7 +236,7 @@ def _propagate_inplace(x, P, dt, inv_i, qs, qb, qk):
     P[3, 3] = Ppp[3]
 
 
-@njit(cache=True)
+@_kernel
 def _joseph_update(x, P, z, seen, R):
     """filterpy's ExtendedKalmanFilter.update for H = the rows of I4 where `seen` (theta, omega), in place:
     S = H P H^T + R, K = P H^T S^-1, x += K (z - H x), P = (I - K H) P (I - K H)^T + K R K^T.
@@ -253,7 +292,7 @@ def _joseph_update(x, P, z, seen, R):
             P[r, c] = acc
 
 
-@njit(cache=True)
+@_kernel
 def _pass_kernel(t_s, y, inv_i, x0, P0, qs, qb, qk, R):
     """A whole pass: y (N, m) with NaN = missing. Returns states (N, 4), P_diag (N, 4), P_final (4, 4)."""
     n, m = y.shape

@@ -37,6 +37,9 @@ MAX_DROPPED_FRACTION = 0.05
 # within 3 ms; a 100 ms offset raises the residual by 1.7x, a 200 ms one by 2.6x)
 CLOCK_OFFSET_FRAMES = 0.5
 CLOCK_RESIDUAL_RATIO = 1.2
+# a recorder killed mid-write may list a frame or two its video never got; more is a file cut short
+MAX_UNREAD_FRAMES = 3
+MIN_LENGTH_RATIO = 0.8  # videos of one trial span the same time; a camera stopped 20 % early is another record
 END_ON_PX_PER_DEG = 2.5  # a 1 m COG marker 2.5 m away, swaying across the view, moves about 4 px per degree
 
 
@@ -140,9 +143,36 @@ def track_video(path: str | Path, camera_id: int = 0, settings: DetectorSettings
             while (f := cam.read()) is not None:
                 yield f
         track = track_frames(frames(), camera_id, settings, source=str(path))
+        listed, read = cam.frames_listed, cam.frames_read
+        # a container's frame count can be an estimate (duration x rate); the sidecar's is exact
+        allowed = MAX_UNREAD_FRAMES if cam.has_timestamps else max(MAX_UNREAD_FRAMES, 0.02 * (listed or 0))
     if track.frames == 0:
         raise InputError(f"{path} holds no frames that can be decoded")
+    if listed is not None and listed - read > allowed:
+        raise InputError(f"{path} is cut short after {read} frames: its timestamp file or header lists {listed}; "
+                         "the file was truncated or is damaged there (an interrupted copy, a full disk). Copy it "
+                         "again from the original")
     return track
+
+
+def check_tracks_cover_one_trial(tracks: list[MarkerTrack]) -> None:
+    """Refuse videos that cannot be one trial seen by all cameras: clocks that do not overlap, or videos of
+    clearly different lengths (a second video cut short, or of another trial)."""
+    spans = [(float(tr.t_s[0]), float(tr.t_s[-1])) for tr in tracks if tr.frames > 1]
+    if len(spans) < 2:
+        return
+    describe = "; ".join(f"camera {k} {a:.2f}-{b:.2f} s ({tr.frames} frames)"
+                         for k, ((a, b), tr) in enumerate(zip(spans, tracks)))
+    overlap = min(b for _, b in spans) - max(a for a, _ in spans)
+    shortest = min(b - a for a, b in spans)
+    if overlap <= 0:
+        raise InputError(f"the cameras' clocks do not overlap ({describe}): the timestamp files were not stamped "
+                         "by one clock, or the videos are of different trials; record with AnkleCam, which stamps "
+                         "both cameras with one clock")
+    longest = max(b - a for a, b in spans)
+    if shortest < MIN_LENGTH_RATIO * longest or overlap < MIN_LENGTH_RATIO * longest:
+        raise InputError(f"the videos cover different lengths of time ({describe}): one is cut short or belongs "
+                         "to another trial; give every camera's whole video of the same trial")
 
 
 def align_to(reference_t_s: np.ndarray, track: MarkerTrack, max_gap_s: float) -> np.ndarray:
@@ -308,6 +338,7 @@ def analyse_tracks(calibration: Calibration, tracks: list[MarkerTrack], *, mass_
             notes.append(f"camera 1's timestamps were {-1000 * offset:+.0f} ms off camera 0's (the moving COG "
                          f"marker's rays miss by {r_without:.3f} px RMS as stamped, {r_with:.3f} px corrected): "
                          "corrected; stamp both cameras with one clock")
+    check_tracks_cover_one_trial(tracks)
     t_s, points_2d, ankle, cog, resid = triangulate_tracks(calibration, tracks)
     pairing = pair_streams(tracks[0].t_s, tracks[1].t_s, index0=tracks[0].index, index1=tracks[1].index) \
         if len(tracks) >= 2 else None

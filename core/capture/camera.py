@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from core.errors import CameraError, InputError
+from core.tables import parse_count, parse_float, read_csv_rows
 
 REQUESTED_SIZE = (640, 480)
 REQUESTED_FPS = 30.0
@@ -219,35 +220,52 @@ def write_timestamps(path: str | Path, indices, t_capture_s) -> None:
             w.writerow([int(i), f"{float(t):.6f}"])
 
 
+MAX_FRAME_PERIOD_S = 1.0  # no webcam runs below 1 fps: frames further apart are times in the wrong unit
+
+
 def read_timestamps(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """A sidecar timestamp CSV (index, t_capture_s): ((N,) int, (N,) float s). Raises InputError."""
-    path = Path(path)
+    rows, _ = read_csv_rows(path, ["index", "t_capture_s"])
+    rows = [r for r in rows if r["index"] or r["t_capture_s"]]  # a row of blank cells holds nothing
+    if not rows:
+        raise InputError(f"{path} lists no frames; it belongs to a recording that holds none")
+    idx = np.array([parse_count(r["index"], path, r, "index") for r in rows], dtype=np.int64)
+    t = np.array([parse_float(r["t_capture_s"], path, r, "t_capture_s") for r in rows])
+    for values, what in ((t, "time"), (idx, "frame index")):
+        back = np.flatnonzero(np.diff(values) <= 0)
+        if back.size:
+            r = rows[int(back[0]) + 1]
+            raise InputError(f"{path} line {r['__line__']}: the {what} does not increase from the row before (a "
+                             "repeated or earlier row is a damaged file)")
+    if t.size > 2 and np.median(np.diff(t)) > MAX_FRAME_PERIOD_S:
+        raise InputError(f"{path}: the frames are a median {np.median(np.diff(t)):g} apart in t_capture_s, so the "
+                         "times look like milliseconds; t_capture_s is in seconds (divide the column by 1000)")
+    return idx.astype(int), t
+
+
+# the first bytes of the image files a video path is most often mistaken for
+_IMAGE_MAGIC = {b"\x89PNG": "a PNG image", b"\xff\xd8\xff": "a JPEG image", b"BM": "a BMP image",
+                b"II*\x00": "a TIFF image", b"MM\x00*": "a TIFF image", b"GIF8": "a GIF image"}
+
+
+def _check_video_file(path: Path) -> None:
+    """Refuse, by name, what is not a video file: missing, a folder, a device, an image, empty."""
+    if not path.exists():
+        raise InputError(f"video {path} does not exist; check the path")
+    if path.is_dir():
+        raise InputError(f"video {path} is a folder; give the video file inside it (e.g. cam0.avi)")
+    if not path.is_file():
+        raise InputError(f"video {path} is not a regular file (a device or a pipe); give a recorded video file")
     try:
-        with open(path, newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(fh))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read the timestamp file {path}: {exc}") from exc
-    if not rows or [c.strip() for c in rows[0][:2]] != ["index", "t_capture_s"]:
-        raise InputError(f"{path}: a timestamp file starts with the header 'index,t_capture_s'")
-    idx, ts = [], []
-    for n, row in enumerate(rows[1:], start=2):
-        if not row or not "".join(row).strip():
-            continue
-        try:
-            if not (row[0].strip().isascii() and row[0].strip().isdigit()):
-                raise ValueError(row[0])
-            idx.append(int(row[0]))
-            ts.append(float(row[1]))
-        except (ValueError, IndexError) as exc:
-            raise InputError(f"{path}, line {n}: expected 'index,t_capture_s' (a whole frame index from 0, a "
-                             f"time in s), got {row!r}") from exc
-    t = np.array(ts, float)
-    if t.size and (not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0)):
-        raise InputError(f"{path}: the timestamps must be finite and increase from frame to frame")
-    if np.any(np.diff(np.array(idx, dtype=np.int64)) <= 0):
-        raise InputError(f"{path}: the frame indices must increase from row to row (a repeated index is a "
-                         "damaged file)")
-    return np.array(idx, int), t
+        with open(path, "rb") as fh:
+            head = fh.read(16)
+    except OSError as exc:
+        raise InputError(f"cannot read the video {path}: {exc.strerror or exc}") from exc
+    if not head:
+        raise InputError(f"video {path} is empty (0 bytes); the recording holds nothing")
+    for magic, what in _IMAGE_MAGIC.items():
+        if head.startswith(magic):
+            raise InputError(f"{path} is {what}, not a video (whatever its name says); give the trial's video")
 
 
 class VideoFileCamera(CameraSourceBase):
@@ -262,11 +280,11 @@ class VideoFileCamera(CameraSourceBase):
         self._t = None
         self._source_index = None
         self._n = 0
+        self._header_frames = 0
         self.info = None
 
     def open(self) -> CameraInfo:
-        if not self.path.is_file():
-            raise InputError(f"video {self.path} does not exist")
+        _check_video_file(self.path)
         cap = cv2.VideoCapture(str(self.path), cv2.CAP_ANY)
         if not cap.isOpened():
             cap.release()
@@ -285,9 +303,27 @@ class VideoFileCamera(CameraSourceBase):
             notes.append(f"no timestamp file: times from the frame rate ({fps:g} fps)")
         self._cap = cap
         self._n = 0
+        count = float(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0.0)
+        self._header_frames = int(count) if 0 < count < 1e9 else 0
         self.info = CameraInfo(name=self.path.name, width=w, height=h, fps=fps,
                                fourcc=_fourcc_text(cap.get(cv2.CAP_PROP_FOURCC)), notes=tuple(notes))
         return self.info
+
+    @property
+    def frames_listed(self) -> int | None:
+        """How many frames the timestamp sidecar lists, else the container's header (None when neither says):
+        more than were decoded means the video file was cut short."""
+        if self._t is not None:
+            return len(self._t)
+        return self._header_frames or None
+
+    @property
+    def has_timestamps(self) -> bool:
+        return self._t is not None
+
+    @property
+    def frames_read(self) -> int:
+        return self._n
 
     def read(self) -> Frame | None:
         self._require_open()

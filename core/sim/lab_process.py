@@ -22,7 +22,7 @@ from multiprocessing import shared_memory
 import numpy as np
 
 from core.capture.camera import CameraInfo, Frame
-from core.processes import exit_with_parent
+from core.processes import children_ignore_interrupts, exit_with_parent, ignore_interrupts
 from core.errors import CameraError
 from core.sim.lab import BUFFERED_FRAMES, LabCameraBase, VirtualLab, VirtualLabCamera
 
@@ -36,6 +36,7 @@ RENDER_NICENESS = 10
 
 def _serve(lab: VirtualLab, index: int, seed, max_frames, shm_name: str, frame_conn, command_conn) -> None:
     """The child: render camera `index` in real time into the ring until told to stop or orphaned."""
+    ignore_interrupts()
     if hasattr(os, "nice"):
         os.nice(RENDER_NICENESS)
     shm = shared_memory.SharedMemory(name=shm_name)
@@ -105,7 +106,8 @@ class ProcessLabCamera(LabCameraBase):
         self._process = ctx.Process(target=_serve, name=f"virtual-camera-{self.index}", daemon=True,
                                     args=(self.lab, self.index, self.seed, self.max_frames, self._shm.name, child_frames,
                                           child_commands))
-        self._process.start()
+        with children_ignore_interrupts():
+            self._process.start()
         child_frames.close()
         child_commands.close()
         self.lab.add_listener(self._forward)

@@ -12,6 +12,7 @@ next opened was cut off (a crash or power loss) and becomes 'interrupted', its f
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import re
@@ -95,6 +96,13 @@ def validate_subject(subject_id: str, mass_kg: float, height_m: float) -> None:
         raise InputError(f"height {height_m} m is outside {lo:g}-{hi:g} m; enter the subject's height in metres")
 
 
+def _not_writable(folder: Path, what: str) -> InputError:
+    return InputError(f"{what}: the study folder {folder} is read-only for you (its permissions, or a read-only "
+                      "disk). Nothing is damaged, so do not restore a backup: give your user write access to the "
+                      "folder, or copy the study to a writable disk; a report can be made from it as it is "
+                      "(anklecam report reads without writing)")
+
+
 class _Lock:
     """An exclusive lock on the study folder for this process's lifetime with it open."""
 
@@ -110,6 +118,9 @@ class _Lock:
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
             fh = os.fdopen(fd, "r+", encoding="utf-8")
         except OSError as exc:
+            if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+                raise _not_writable(self.path.parent, f"cannot make the study lock {self.path} "
+                                                      f"({exc.strerror})") from exc
             raise InputError(f"cannot open the study lock {self.path}: {exc.strerror or exc}") from exc
         try:
             if os.name == "nt":
@@ -137,8 +148,12 @@ class _Lock:
 class Study:
     """An open study. Use as a context manager, or call close()."""
 
-    def __init__(self, folder: str | Path, *, create: bool = True):
+    def __init__(self, folder: str | Path, *, create: bool = True, read_only: bool = False):
+        """read_only: only read (reports): no lock, no migration, no recovery, and a study on a read-only
+        disk or folder (an archive) opens too."""
         self.folder = Path(folder)
+        self.read_only = read_only
+        create = create and not read_only
         if not self.folder.exists():
             if not create:
                 raise InputError(f"study folder {self.folder} does not exist")
@@ -158,6 +173,12 @@ class Study:
         if not new and db_path.stat().st_size == 0:
             raise InputError(f"{db_path} is empty (0 bytes): it holds no study. Restore it from a backup; to start a "
                              "new study, choose a new folder")
+        if read_only:
+            self._lock = None
+            self._open_read_only(db_path)
+            return
+        if not new and not os.access(db_path, os.R_OK | os.W_OK):
+            raise _not_writable(self.folder, f"the database {db_path} cannot be written")
         self._lock = _Lock(self.folder / LOCK_NAME)
         self._lock.acquire()
         try:
@@ -176,8 +197,38 @@ class Study:
             raise
         except sqlite3.DatabaseError as exc:
             self._lock.release()
+            if isinstance(exc, sqlite3.OperationalError) and ("readonly" in str(exc) or "unable to open" in str(exc)):
+                raise _not_writable(self.folder, f"the database {db_path} cannot be written ({exc})") from exc
             raise InputError(f"{db_path} is not a readable study database ({exc}); restore it from a backup or "
                              "start a new study folder") from exc
+
+    def _open_read_only(self, db_path: Path) -> None:
+        if not os.access(db_path, os.R_OK):
+            raise InputError(f"the study database {db_path} cannot be read (permission denied); ask for read "
+                             "access to the study folder")
+        uri = "file:" + db_path.resolve().as_posix().replace("?", "%3f").replace("#", "%23")
+        self.db = None
+        try:  # immutable: on a read-only disk the WAL's shared-memory file cannot be made, and nothing writes
+            mode = "?mode=ro" if os.access(self.folder, os.W_OK) else "?mode=ro&immutable=1"
+            self.db = sqlite3.connect(uri + mode, uri=True, timeout=5.0)
+            self.db.row_factory = sqlite3.Row
+            version = self._version()
+            if version == 0:
+                raise InputError(f"{db_path} is an SQLite database but not an AnkleCam study (it has no study "
+                                 "schema); it was left as it is. Open the right folder")
+            if version != SCHEMA_VERSION:
+                raise InputError(f"the study is in schema {version} and this AnkleCam reads schema "
+                                 f"{SCHEMA_VERSION}; open it once where it can be written (the app upgrades it), or "
+                                 "use the AnkleCam that wrote it")
+        except sqlite3.DatabaseError as exc:
+            if self.db is not None:
+                self.db.close()
+            raise InputError(f"{db_path} is not a readable study database ({exc}); restore it from a backup "
+                             "(copy it from the archive again)") from exc
+        except InputError:
+            self.db.close()
+            raise
+        self.recovered = []
 
     def __enter__(self):
         return self
@@ -189,7 +240,8 @@ class Study:
         if getattr(self, "db", None) is not None:
             self.db.close()
             self.db = None
-        self._lock.release()
+        if self._lock is not None:
+            self._lock.release()
 
     # ---- schema ------------------------------------------------------------------------------------------
     def _version(self) -> int:
