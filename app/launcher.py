@@ -100,10 +100,15 @@ def _open_sources(args):
     return sources, None
 
 
+TERMINATION_SIGNALS_RECEIVED: list[int] = []
+
+
 def show_startup_error(title: str, exc: Exception) -> None:
     """A dialog for a start-up failure: someone who started the app from a menu never sees the terminal."""
     from PySide6.QtWidgets import QMessageBox
 
+    if TERMINATION_SIGNALS_RECEIVED:  # told to quit already: nobody is there to read it
+        return
     box = QMessageBox(QMessageBox.Critical, "AnkleCam", f"{title}.\n\n{exc}", QMessageBox.Ok)
     box.setObjectName("startupError")
     box.exec()
@@ -119,7 +124,7 @@ def _quit_on_termination_signals(app) -> None:
     from PySide6.QtCore import QTimer
     from PySide6.QtWidgets import QDialog
 
-    received = []
+    received = TERMINATION_SIGNALS_RECEIVED
 
     def on_signal(signum, _frame) -> None:
         if received:

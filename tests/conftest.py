@@ -59,3 +59,34 @@ def no_thread_left():
     from app.capture import LIVE_THREADS
     running = [t.objectName() for t in list(LIVE_THREADS) if t.isRunning()]
     assert not running, f"threads left running: {running}"
+
+
+def _read_only_mounts_work() -> bool:
+    import shutil
+    import subprocess
+    import tempfile
+    if shutil.which("unshare") is None:
+        return False
+    with tempfile.TemporaryDirectory() as d:
+        probe = subprocess.run(["unshare", "-rm", "sh", "-c", f"mount --bind {d} {d} && mount -o remount,bind,ro "
+                                f"{d} {d} && ! touch {d}/x 2>/dev/null"], capture_output=True, timeout=60)
+        return probe.returncode == 0
+
+
+@pytest.fixture(scope="session")
+def run_read_only():
+    """run(read_only_paths, argv, **subprocess_kw): argv in a private mount namespace where those folders are
+    read-only (a read-only disk, an archive, an unwritable HOME; file modes do not stop root, a read-only
+    mount stops everyone). Skips, saying why, where such namespaces cannot be made."""
+    import shlex
+    import subprocess
+    if not _read_only_mounts_work():
+        pytest.skip("this machine cannot make a private mount namespace (unshare -rm), so no folder can be "
+                    "made read-only for the test")
+
+    def run(paths, argv, **kw):
+        mounts = " && ".join(f"mount --bind {shlex.quote(str(p))} {shlex.quote(str(p))} && "
+                             f"mount -o remount,bind,ro {shlex.quote(str(p))}" for p in paths)
+        script = f"{mounts} && exec {' '.join(shlex.quote(str(a)) for a in argv)}"
+        return subprocess.run(["unshare", "-rm", "sh", "-c", script], capture_output=True, text=True, **kw)
+    return run

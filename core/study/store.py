@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import errno
 import json
+import math
 import os
 import re
 import sqlite3
@@ -22,7 +23,7 @@ from pathlib import Path
 
 from core.geometry.calibration_io import Calibration, load_calibration_json, save_calibration, utc_now
 from core.errors import InputError, SessionError
-from core.jsonutil import jsonable
+from core.jsonutil import jsonable, parse_json
 from core.analysis.trial import MASS_RANGE_KG
 from core.study.session import STORED_STATES, State
 
@@ -62,6 +63,60 @@ MIGRATIONS = {
     INSERT OR REPLACE INTO meta (key, value) VALUES ('format', 'anklecam-study');
     """,
 }
+
+
+# What each column read back must hold (SQLite stores whatever it is given, so an edited or damaged row can hold
+# bytes where a name belongs, text where a number does): (kind, may be NULL)
+_SUBJECT_COLUMNS = {"id": ("text", False), "mass_kg": ("number", False), "height_m": ("number", False),
+                    "notes": ("text", False)}
+_TRIAL_COLUMNS = {"subject_id": ("text", False), "number": ("whole", False), "state": ("text", False),
+                  "folder": ("text", False), "calibration_id": ("whole", True), "started_utc": ("text", False),
+                  "frames": ("whole", False), "drops": ("text", False), "simulated": ("whole", False),
+                  "accepted": ("whole", True), "note": ("text", False), "reason": ("text", False)}
+_RESULT_COLUMNS = {**{c: ("number", True) for c in ("k", "k_se", "k_s", "k_s_se", "b", "b_se", "h_m", "zeta",
+                                                      "omega_n", "k_freq", "k_over_mgh", "t_recoil_s")},
+                   "frames_missing": ("whole", True), "error": ("text", True), "method": ("text", True),
+                   "result_cal": ("whole", True), "result_summary": ("text", True)}
+_KIND_TEXT = {"text": "text", "number": "a finite number", "whole": "a whole number"}
+
+
+def _holds(value, kind: str) -> bool:
+    if kind == "text":
+        return isinstance(value, str)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    return math.isfinite(value) and (kind == "number" or isinstance(value, int))
+
+
+def _checked_row(row, columns: dict, what: str) -> dict:
+    """The row as a dict, each column of `columns` holding its kind; else InputError naming the first that does
+    not (the database was edited or damaged)."""
+    out = dict(row)
+    for column, (kind, nullable) in columns.items():
+        value = out.get(column)
+        if value is None and nullable:
+            continue
+        if not _holds(value, kind):
+            shown = repr(value)
+            raise InputError(f"{what}'s stored {column} reads {shown[:40]}{'...' if len(shown) > 40 else ''}, not "
+                             f"{_KIND_TEXT[kind]}: the database was edited or damaged; restore it from a backup")
+    return out
+
+
+def _summary(text, what: str) -> dict:
+    """A result's stored JSON summary as a dict (empty when there is none)."""
+    if text is None:
+        return {}
+    summary = None
+    if isinstance(text, str):  # not bytes or a number where JSON text belongs
+        try:
+            summary = parse_json(text, what)
+        except InputError:
+            pass
+    if not isinstance(summary, dict):
+        raise InputError(f"{what} is not a stored result summary: the database was edited or damaged; restore it "
+                         "from a backup")
+    return summary
 
 
 @dataclass(frozen=True)
@@ -251,11 +306,12 @@ class Study:
         row = self.db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
         if row is None:
             return 0
-        try:
-            return int(row["value"])
-        except (TypeError, ValueError):
-            raise InputError(f"the study's schema version reads {row['value']!r}, not a number: the database is "
-                             "damaged; restore it from a backup") from None
+        value = row["value"]
+        if not (isinstance(value, (str, int)) and not isinstance(value, bool) and str(value).isascii()
+                and str(value).isdigit() and 0 < int(value) < 10_000):
+            raise InputError(f"the study's schema version reads {str(value)[:40]!r}, not a number: the database is "
+                             "damaged; restore it from a backup")
+        return int(value)
 
     def _migrate(self) -> None:
         version = self._version()
@@ -330,11 +386,15 @@ class Study:
         row = self.db.execute("SELECT * FROM subjects WHERE id=?", (subject_id,)).fetchone()
         if row is None:
             raise InputError(f"no subject {subject_id!r} in the study {self.folder}")
-        return Subject(row["id"], row["mass_kg"], row["height_m"], row["notes"])
+        return self._subject_from(row)
 
     def subjects(self) -> list[Subject]:
-        return [Subject(r["id"], r["mass_kg"], r["height_m"], r["notes"])
-                for r in self.db.execute("SELECT * FROM subjects ORDER BY id")]
+        return [self._subject_from(r) for r in self.db.execute("SELECT * FROM subjects ORDER BY id")]
+
+    def _subject_from(self, row) -> Subject:
+        self._checked_subject(row["id"])
+        r = _checked_row(row, _SUBJECT_COLUMNS, f"subject {row['id']}")
+        return Subject(r["id"], float(r["mass_kg"]), float(r["height_m"]), r["notes"])
 
     # ---- calibrations ------------------------------------------------------------------------------------
     def add_calibration(self, cal: Calibration) -> int:
@@ -367,6 +427,9 @@ class Study:
     # ---- trials ------------------------------------------------------------------------------------------
     def next_trial_number(self, subject_id: str) -> int:
         row = self.db.execute("SELECT MAX(number) AS n FROM trials WHERE subject_id=?", (subject_id,)).fetchone()
+        if row["n"] is not None and not _holds(row["n"], "whole"):
+            raise InputError(f"a trial of {subject_id} is stored with the number {str(row['n'])[:40]!r}: the "
+                             "database was edited or damaged; restore it from a backup")
         return int(row["n"] or 0) + 1
 
     def new_trial(self, subject_id: str, *, calibration_id: int | None, simulated: bool = False) -> dict:
@@ -397,10 +460,21 @@ class Study:
         row = self.db.execute("SELECT * FROM trials WHERE id=?", (trial_id,)).fetchone()
         if row is None:
             raise InputError(f"no trial {trial_id} in this study")
-        out = dict(row)
-        self._checked_subject(row["subject_id"])
-        out["path"] = str(self.inside(row["folder"], f"trial {trial_id} folder"))
-        out["drops"] = _drops(row["drops"])
+        return self._trial_from(row)
+
+    def _trial_from(self, row, columns: dict = _TRIAL_COLUMNS) -> dict:
+        """A trial row read back, checked: its columns' kinds, its subject ID, its state, its folder inside
+        the study, its drop counts."""
+        out = _checked_row(row, columns, f"trial {row['id']}")
+        self._checked_subject(out["subject_id"])
+        if out["state"] not in TRIAL_STATES:
+            raise InputError(f"trial {row['id']} is stored in the state {out['state'][:40]!r}, which AnkleCam does not "
+                             "have: the database was edited or damaged; restore it from a backup")
+        if out["accepted"] not in (None, 0, 1):
+            raise InputError(f"trial {row['id']} is stored as accepted = {out['accepted']!r}, neither yes nor no: "
+                             "the database is damaged; restore it from a backup")
+        out["path"] = str(self.inside(out["folder"], f"trial {row['id']} folder"))
+        out["drops"] = _drops(out["drops"])
         return out
 
     def set_trial_state(self, trial_id: int, state: State | str, *, frames: int | None = None, drops=None,
@@ -479,15 +553,10 @@ class Study:
         sql += " ORDER BY t.subject_id, t.number"
         out = []
         for row in self.db.execute(sql, args):
-            d = dict(row)
-            self._checked_subject(row["subject_id"])
-            if row["accepted"] not in (None, 0, 1):
-                raise InputError(f"trial {row['id']} is stored as accepted = {row['accepted']!r}, neither yes nor no: "
-                                 "the database is damaged; restore it from a backup")
-            d["path"] = str(self.inside(row["folder"], f"trial {row['id']} folder"))
-            d["drops"] = _drops(row["drops"])
-            summary = json.loads(d.pop("result_summary") or "{}")
-            d["warnings"] = list(summary.get("warnings") or [])
+            d = self._trial_from(row, {**_TRIAL_COLUMNS, **_RESULT_COLUMNS})
+            summary = _summary(d.pop("result_summary"), f"trial {row['id']}'s result")
+            warnings = summary.get("warnings") or []
+            d["warnings"] = [w for w in warnings if isinstance(w, str)] if isinstance(warnings, list) else []
             out.append(d)
         return out
 
@@ -498,8 +567,8 @@ class Study:
         if row is None:
             return None
         try:
-            direction = json.loads(row["summary"]).get("sway_direction_xy")
-        except (ValueError, AttributeError):
+            direction = _summary(row["summary"], "the last result").get("sway_direction_xy")
+        except InputError:  # a damaged summary holds no direction; the live view finds the plane itself
             return None
         if not (isinstance(direction, list) and len(direction) == 2
                 and all(isinstance(v, (int, float)) for v in direction)):
