@@ -316,3 +316,27 @@ def test_library_noise_stays_off_the_terminal():
                           cwd=Path(__file__).resolve().parents[1], timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "WARN" not in proc.stdout + proc.stderr and proc.stderr == "", proc.stderr
+
+
+def test_a_damaged_video_gives_one_line_not_the_decoders_noise(tmp_path):
+    """FFmpeg's decoder prints a line per damaged frame (67 for one corrupted trial) unless it is quietened;
+    the CLI's answer is one line of its own."""
+    from core.capture.camera import Frame, VideoRecorder
+    from core.geometry.calibration_io import Calibration, save_calibration
+    rng = np.random.default_rng(8)
+    for k in range(2):
+        rec = VideoRecorder(tmp_path / f"cam{k}.avi")
+        for i in range(60):
+            rec.write(Frame(k, i, 5 + i / 30, rng.integers(0, 255, (480, 640, 3), dtype=np.uint8)))
+        rec.close()
+    data = bytearray((tmp_path / "cam0.avi").read_bytes())
+    for i in rng.integers(20_000, len(data), 4000):
+        data[i] = rng.integers(0, 256)
+    (tmp_path / "cam0.avi").write_bytes(bytes(data))
+    save_calibration(Calibration(cameras=[c.as_dlt_camera() for c in paper_cameras()]), tmp_path / "cal.json")
+    env = {k: v for k, v in __import__("os").environ.items() if not k.startswith("OPENCV_")}
+    proc = subprocess.run([sys.executable, "-m", "app.cli", "analyze", "--calibration", str(tmp_path / "cal.json"),
+                           "--mass", "75", "--video", str(tmp_path / "cam0.avi"), "--video", str(tmp_path / "cam1.avi")],
+                          capture_output=True, text=True, env=env, cwd=Path(__file__).resolve().parents[1], timeout=300)
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("anklecam: error: ") and proc.stderr.count("\n") == 1, proc.stderr
