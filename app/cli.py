@@ -151,9 +151,13 @@ def cmd_fit(args) -> int:
     from core.analysis.frequency import frequency_check
     from core.analysis.pendulum import inertia_from_mass
 
+    from core.analysis.release import interval_text, log_interval
+
     t, y, has_omega = tables.read_angle_record(args.angle_csv)
     if args.measure == "theta+omega" and not has_omega:
         raise InputError(f"{args.angle_csv} has no omega_rad_s column; use --measure theta")
+    if args.measure == "auto":  # what the file has: a measured omega is information, never ignored
+        args.measure = "theta+omega" if has_omega else "theta"
     if args.inertia is None and (args.mass is None or args.h_m is None):
         raise InputError("give --inertia KGM2, or --mass KG with --h-m M (then I = m h^2)")
     if (args.mass is None) != (args.h_m is None):
@@ -162,14 +166,19 @@ def cmd_fit(args) -> int:
     yy = y if args.measure == "theta+omega" else y[:, 0]
     fit = fit_record(t, yy, inertia, method=args.method, measure=args.measure)
     out = fit.as_dict()
-    lines = [f"b   = {fit.b:.2f} +- {fit.b_se:.2f} N m s/rad", f"k_s = {fit.k_s:.2f} +- {fit.k_s_se:.2f} N m/rad",
+    b_ci, k_s_ci = log_interval(fit.b, fit.b_se), log_interval(fit.k_s, fit.k_s_se)
+    out.update({"b_ci95": list(b_ci), "k_s_ci95": list(k_s_ci)})
+    lines = [f"b   = {fit.b:.2f} +- {fit.b_se:.2f} N m s/rad (95 % CI {interval_text(b_ci, 2)})",
+             f"k_s = {fit.k_s:.2f} +- {fit.k_s_se:.2f} N m/rad (95 % CI {interval_text(k_s_ci, 2)})",
              f"theta_f = {fit.theta_f:.4f} rad, zeta = {fit.zeta:.3f}, omega_n = {fit.omega_n:.3f} rad/s",
-             f"{fit.method} method, {fit.iterations} EKF passes, converged: {fit.converged}"]
+             f"{fit.method} method, {fit.iterations} EKF passes, converged: {fit.converged}; measured "
+             f"{'theta and omega' if fit.measure == 'theta+omega' else 'theta only'}"]
     if args.mass is not None:
         stiff = total_stiffness(fit, args.mass, args.h_m)
         fc = frequency_check(t, y[:, 0], mass_kg=args.mass, h_m=args.h_m, zeta=fit.zeta, inertia_kgm2=inertia,
                              model_theta=fit.theta_est, model_omega_n=fit.omega_n)
-        out.update({"k": stiff.k, "k_se": stiff.k_se, "k_over_mgh": stiff.k_over_mgh, "k_freq": fc.k_freq,
+        out.update({"k": stiff.k, "k_se": stiff.k_se, "k_ci95": [v + stiff.mgh for v in k_s_ci],
+                    "k_over_mgh": stiff.k_over_mgh, "k_freq": fc.k_freq,
                     "k_freq_corrected": fc.k_freq_corrected, "freq_peak_hz": fc.peak_hz,
                     "k_freq_reason": fc.reason or None})
         lines.append(f"k   = {stiff.k:.1f} +- {stiff.k_se:.1f} N m/rad (k/mgh {stiff.k_over_mgh:.3f})")
@@ -264,9 +273,17 @@ def cmd_analyze(args) -> int:
         out["trial"] = {"subject": trial["subject_id"], "number": trial["number"], "folder": trial["path"]}
     if analysis.result is None:
         raise InputError(f"no estimate from these videos: {analysis.error}")
-    lines = [f"k   = {out['k']:.1f} +- {out['k_se']:.1f} N m/rad (k/mgh {out['k_over_mgh']:.3f})",
-             f"k_s = {out['k_s']:.1f} +- {out['k_s_se']:.1f} N m/rad",
-             f"b   = {out['b']:.1f} +- {out['b_se']:.1f} N m s/rad",
+    from core.analysis.release import interval_text
+
+    def ci(name):
+        lo_hi = out.get(f"{name}_ci95")
+        return f" (95 % CI {interval_text(lo_hi)})" if lo_hi else ""
+
+    lines = [f"effective stiffness from hold-and-release, {out.get('release_amplitude_deg') or 0:.1f} deg release, "
+             f"peak velocity {out.get('peak_velocity_deg_s') or 0:.1f} deg/s:",
+             f"k   = {out['k']:.1f} +- {out['k_se']:.1f} N m/rad{ci('k')} (k/mgh {out['k_over_mgh']:.3f})",
+             f"k_s = {out['k_s']:.1f} +- {out['k_s_se']:.1f} N m/rad{ci('k_s')}",
+             f"b   = {out['b']:.1f} +- {out['b_se']:.1f} N m s/rad{ci('b')}",
              f"h = {out['h_m']:.3f} m, I = {out['inertia_kgm2']:.1f} kg m^2, theta_f = {out['theta_f']:.4f} rad",
              (f"k_freq = {out['k_freq']:.1f} N m/rad" if out["k_freq"] is not None and np.isfinite(out["k_freq"])
               else f"k_freq: none ({out['k_freq_reason']})"),
@@ -435,7 +452,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mass", type=MASS, metavar="KG")
     p.add_argument("--h-m", type=HEIGHT_M, metavar="M", help="ankle to COG marker distance in m")
     p.add_argument("--method", choices=METHODS, default="best")
-    p.add_argument("--measure", choices=("theta", "theta+omega"), default="theta")
+    p.add_argument("--measure", choices=("auto", "theta", "theta+omega"), default="auto",
+                   help="auto (default): theta and omega when the file has an omega_rad_s column, else theta")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_fit)
 

@@ -18,6 +18,7 @@ from app.capture import CameraThread
 from app.frame_view import FrameView
 from app.workers import AnalysisProcess, JobThread
 from core.errors import AnkleCamError, SessionError
+from core.analysis.release import interval_text
 from core.markers.detection import tune_from_click, with_hsv
 from core.study.report import write_subject_report
 from core.study.session import State
@@ -617,10 +618,20 @@ class MainWindow(QMainWindow):
         self.passes_k.setData(passes, hist[:, 1])
         kf = d["k_freq"]
         kf_text = f"{kf:.0f} N m/rad" if kf is not None and np.isfinite(kf) else f"none ({d['k_freq_reason']})"
+        def ci(name, digits):
+            lo_hi = d.get(f"{name}_ci95")
+            return (f" <span style='color:#555'>(95 % CI {interval_text(lo_hi, digits)})</span>" if lo_hi else "")
+
+        poorly = d.get("poorly_determined")
+        verdict = (f"<b style='color:#c62828'>Poorly determined</b> ({' and '.join(poorly)})<br>" if poorly else
+                   "<b style='color:#2e7d32'>Well determined</b><br>")
+        amplitude = d.get("release_amplitude_deg")
         self.result_label.setText(
-            f"<b>k</b> = {d['k']:.0f} &plusmn; {d['k_se']:.0f} N m/rad<br>"
-            f"<b>k<sub>s</sub></b> = {d['k_s']:.0f} &plusmn; {d['k_s_se']:.0f} N m/rad<br>"
-            f"<b>b</b> = {d['b']:.1f} &plusmn; {d['b_se']:.1f} N m s/rad<br>"
+            f"{verdict}<i>effective stiffness from hold-and-release"
+            + (f", {amplitude:.1f}&deg; release" if amplitude is not None else "") + "</i><br>"
+            f"<b>k</b> = {d['k']:.0f} &plusmn; {d['k_se']:.0f} N m/rad{ci('k', 0)}<br>"
+            f"<b>k<sub>s</sub></b> = {d['k_s']:.0f} &plusmn; {d['k_s_se']:.0f} N m/rad{ci('k_s', 0)}<br>"
+            f"<b>b</b> = {d['b']:.1f} &plusmn; {d['b_se']:.1f} N m s/rad{ci('b', 1)}<br>"
             f"&zeta; = {d['zeta']:.2f}, &omega;<sub>n</sub> = {d['omega_n']:.2f} rad/s<br>"
             f"k/mgh = {d['k_over_mgh']:.2f}, h = {d['h_m']:.3f} m<br>"
             f"k<sub>freq</sub> = {kf_text}<br>"

@@ -340,3 +340,19 @@ def test_a_damaged_video_gives_one_line_not_the_decoders_noise(tmp_path):
                           capture_output=True, text=True, env=env, cwd=Path(__file__).resolve().parents[1], timeout=300)
     assert proc.returncode == 2
     assert proc.stderr.startswith("anklecam: error: ") and proc.stderr.count("\n") == 1, proc.stderr
+
+
+def test_fit_uses_the_omega_column_when_the_record_has_one(tmp_path, capsys):
+    """--measure auto (the default) takes theta and omega when the file has both, and says so; the result is
+    the one --measure theta+omega gives, not the theta-only one."""
+    t, y, _ = paper_synthetic_record(3, 0.02)
+    path = tmp_path / "angle.csv"
+    path.write_text("t_s,theta_rad,omega_rad_s\n" + "".join(f"{a},{b},{c}\n" for a, (b, c) in zip(t, y)))
+    code, out, err = run(capsys, "fit", str(path), "--inertia", "100")
+    assert code == 0, err
+    assert "measured theta and omega" in out
+    auto = json.loads(run(capsys, "fit", str(path), "--inertia", "100", "--json")[1])
+    both = json.loads(run(capsys, "fit", str(path), "--inertia", "100", "--measure", "theta+omega", "--json")[1])
+    alone = json.loads(run(capsys, "fit", str(path), "--inertia", "100", "--measure", "theta", "--json")[1])
+    assert auto["measure"] == "theta+omega" and auto["b"] == both["b"] and auto["b"] != alone["b"]
+    assert auto["b_ci95"][0] < auto["b"] < auto["b_ci95"][1]

@@ -276,30 +276,57 @@ def output_error_fit(t_rel, y, inertia, *, starts, theta_f=None, weights=(1.0, 1
     return params, cov, tuple(sds)
 
 
+def hac_covariance(J: np.ndarray, r: np.ndarray, *, t_s: np.ndarray, n_channels: int = 1,
+                   window_s: float = 1.0, pseudo_inverse: bool = False, prewhiten: bool = False) -> np.ndarray:
+    """(k, k) covariance of least-squares parameters from the Jacobian J (n_channels * N, k) of the residuals
+    r at the optimum: the white-noise s^2 (J^T J)^-1, each SE widened (never narrowed) to its Newey-West value
+    for residuals correlated over window_s. pseudo_inverse: for a model with parameters the data cannot tell
+    (they get no variance instead of making every other one undefined)."""
+    n, k = J.shape
+    s2 = float(r @ r) / max(n - k, 1)
+    try:
+        inverse = np.linalg.pinv(J.T @ J, rcond=1e-12) if pseudo_inverse else np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        return np.full((k, k), np.nan)
+    return _widen_for_correlation(inverse * s2, np.ones(k, dtype=bool), J, r, n_channels=n_channels, t_s=t_s,
+                                  window_s=window_s, pseudo_inverse=pseudo_inverse, prewhiten=prewhiten)
+
+
 def _widen_for_correlation(cov: np.ndarray, free: np.ndarray, J: np.ndarray, r: np.ndarray, *, n_channels: int,
-                           t_s: np.ndarray, window_s: float = 1.0) -> np.ndarray:
-    """cov: (5, 5) white-noise covariance; J: (n_channels * N, k) Jacobian of the weighted residuals r."""
+                           t_s: np.ndarray, window_s: float = 1.0, pseudo_inverse: bool = False,
+                           prewhiten: bool = False) -> np.ndarray:
+    """cov: (5, 5) white-noise covariance; J: (n_channels * N, k) Jacobian of the weighted residuals r.
+    prewhiten: Andrews & Monahan (1992): the scores are whitened by the residuals' AR(1) before the kernel
+    estimate and recoloured after, which a persistent (slowly varying) error needs."""
     N = len(t_s)
     if N < 10 or not np.all(np.isfinite(cov[np.ix_(free, free)])):
         return cov
     dt = float(np.median(np.diff(t_s)))
     lags = int(min(max(2, round(window_s / dt)), N // 4))
     try:
-        bread = np.linalg.inv(J.T @ J)
+        bread = np.linalg.pinv(J.T @ J, rcond=1e-12) if pseudo_inverse else np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
         return cov
     k = J.shape[1]
     meat = np.zeros((k, k))
     for c in range(n_channels):
-        g = J[c * N:(c + 1) * N] * r[c * N:(c + 1) * N, None]  # per-sample scores (N, k)
-        meat += g.T @ g
+        rc = r[c * N:(c + 1) * N]
+        g = J[c * N:(c + 1) * N] * rc[:, None]  # per-sample scores (N, k)
+        recolour = 1.0
+        if prewhiten:
+            rho = float(np.clip((rc[1:] @ rc[:-1]) / max(rc @ rc, 1e-300), 0.0, 0.97))
+            g = g[1:] - rho * g[:-1]
+            recolour = 1.0 / (1.0 - rho) ** 2
+        part = g.T @ g
         for lag in range(1, lags + 1):
             w = 1.0 - lag / (lags + 1.0)
             gamma = g[lag:].T @ g[:-lag]
-            meat += w * (gamma + gamma.T)
+            part += w * (gamma + gamma.T)
+        meat += part * recolour
     hac = bread @ meat @ bread * N / max(N - k, 1)
     white = cov[np.ix_(free, free)]
-    factor = np.sqrt(np.maximum(1.0, np.diag(hac) / np.diag(white)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        factor = np.sqrt(np.maximum(1.0, np.nan_to_num(np.diag(hac) / np.diag(white), nan=1.0, posinf=1.0)))
     out = cov.copy()
     out[np.ix_(free, free)] = white * np.outer(factor, factor)
     return out

@@ -31,6 +31,8 @@ class RecoilPhase:
 
 
 REACTION_ALLOWANCE_S = 0.2
+# velocity smoothing windows tried in turn: a noisy record needs a longer one for its release to stand out
+VELOCITY_WINDOWS_S = (0.25, 0.5, 1.0)
 SPIKE_S = 0.2  # median filter before differentiating: removes glitches of up to three frames at 30 Hz
 SETTLED_WINDOW_S = 0.5
 STILL_MOVING_FRACTION = 0.3  # of the release's peak velocity, over the record's last SETTLED_WINDOW_S
@@ -53,17 +55,20 @@ def find_recoil(t_s: np.ndarray, theta: np.ndarray, *, max_duration_s: float = 3
     dt = float(np.median(np.diff(t_s)))
     grid = np.arange(t_s[0], t_s[-1] + 0.5 * dt, dt)
     th = np.interp(grid, t_s, _fill(t_s, theta))
-    win = max(5, int(round(0.25 / dt)) | 1)
-    win = min(win, (len(th) // 2) * 2 - 1)
     # a glitch of up to three frames (a mistracked marker, the record's first frame) is no release
     despiked = median_filter(th, size=max(3, int(round(SPIKE_S / dt)) | 1), mode="mirror")
-    om = savgol_filter(despiked, win, 2, deriv=1, delta=dt)
-    i_peak = int(np.argmax(om))
-    peak = om[i_peak]
     # the velocity's noise from the angle's own: second differences of a smooth motion are nearly nothing,
     # so they measure the noise even in a record that moves most of the time
     theta_noise = np.median(np.abs(np.diff(th, 2))) * 1.4826 / np.sqrt(6.0)
-    noise = theta_noise * float(np.linalg.norm(savgol_coeffs(win, 2, deriv=1, delta=dt)))
+    for smooth_s in VELOCITY_WINDOWS_S:  # the shortest window in which the release stands out of the noise
+        win = max(5, int(round(smooth_s / dt)) | 1)
+        win = min(win, (len(th) // 2) * 2 - 1)
+        om = savgol_filter(despiked, win, 2, deriv=1, delta=dt)
+        i_peak = int(np.argmax(om))
+        peak = om[i_peak]
+        noise = theta_noise * float(np.linalg.norm(savgol_coeffs(win, 2, deriv=1, delta=dt)))
+        if peak > max(5 * noise, 1e-4):
+            break
     if peak <= max(5 * noise, 1e-4):
         raise EstimationError("no release found: the angle never moves forward faster than its noise; "
                               "record a hold-and-release trial (push, hold, then let go)")

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -10,7 +10,8 @@ from core.analysis.estimation import FitResult, fit_record, total_stiffness
 from core.errors import InputError
 from core.analysis.frequency import FrequencyCheck, frequency_check
 from core.sway.angle import SwayAngle, sway_angle
-from core.analysis.pendulum import inertia_from_mass
+from core.analysis.pendulum import G_M_S2, damping_ratio, inertia_from_mass
+from core.analysis.release import RELEASE_SEARCH_S, ReleaseEstimate, fit_from_release
 from core.analysis.recoil import RecoilPhase, find_recoil
 
 MASS_RANGE_KG = (20.0, 250.0)
@@ -62,10 +63,70 @@ def analyse_markers(t_s: np.ndarray, ankle_mm: np.ndarray, cog_mm: np.ndarray, *
     t_rec, th_rec = t_s[sl], sway.theta_rad[sl]
     inertia = inertia_from_mass(mass_kg, sway.h_m)
     fit = fit_record(t_rec, th_rec, inertia, method=method, measure="theta")
+    extra = {}
+    model_on_recoil = fit.theta_est
+    if method == "best":  # the release modelled: b and k_s from the release on (core.analysis.release)
+        window = fit
+        # from a little before the release the velocity shows: the fit places the release itself
+        i_from = int(np.searchsorted(t_s, recoil.t_release_s - RELEASE_SEARCH_S))
+        release = fit_from_release(t_s[i_from:recoil.i_end], sway.theta_rad[i_from:recoil.i_end], inertia,
+                                   t_release_s=recoil.t_release_s)
+        fit = _release_fit_result(window, release)
+        model_on_recoil = release.theta_model[recoil.i_start - i_from:]
+        mgh = mass_kg * G_M_S2 * sway.h_m
+        extra = {**release.as_dict(), "k_ci95": [v + mgh for v in release.ci95["k_s"]],
+                 "poorly_determined_advice": poorly_determined_advice(release) if release.poorly_determined else None,
+                 "recoil_window_fit": {"b": window.b, "b_se": window.b_se, "k_s": window.k_s,
+                                       "k_s_se": window.k_s_se, "t_start_s": recoil.t_start_s}}
     stiff = total_stiffness(fit, mass_kg, sway.h_m)
     freq = frequency_check(t_rec, th_rec, mass_kg=mass_kg, h_m=sway.h_m, zeta=fit.zeta, inertia_kgm2=inertia,
-                           model_theta=fit.theta_est, model_omega_n=fit.omega_n)
+                           model_theta=model_on_recoil, model_omega_n=fit.omega_n)
     missing = int(np.sum(~np.isfinite(sway.theta_rad)))
+    extra.update(release_amplitude(t_s, sway.theta_rad, recoil, fit.theta_f))
     return TrialResult(fit=fit, sway=sway, recoil=recoil, freq=freq, mass_kg=mass_kg, k=stiff.k,
                        k_se=stiff.k_se, k_over_mgh=stiff.k_over_mgh, frames=len(t_s), frames_missing=missing,
-                       t_s=np.asarray(t_s, float))
+                       t_s=np.asarray(t_s, float), extra=extra)
+
+
+def _release_fit_result(window: FitResult, release: ReleaseEstimate) -> FitResult:
+    """The reported fit: b, k_s and theta_f from the release models, the EKF's passes (over the recoil) kept
+    for the convergence plot."""
+    good = np.isfinite(release.theta_model)
+    t, theta = release.t_s[good], release.theta_model[good]
+    chosen = release.chosen
+    notes = list(window.notes) + [
+        f"b and k_s from the release on, {chosen.model} model (Akaike weight {release.weights[chosen.model]:.2f}); "
+        "SEs model-averaged, widened for correlated residuals"]
+    return replace(window, b=release.b, b_se=release.se["b"], k_s=release.k_s, k_s_se=release.se["k_s"],
+                   theta_f=release.theta_f, theta_f_se=release.se["theta_f"],
+                   converged=all(f.converged for f in release.fits.values()), t_s=t, theta_est=theta,
+                   omega_est=np.gradient(theta, t), notes=tuple(notes))
+
+
+def poorly_determined_advice(release: ReleaseEstimate) -> str:
+    """Why a trial's b or k_s is poorly determined, and what helps."""
+    what = " and ".join(release.poorly_determined)
+    zeta = damping_ratio(release.b, release.k_s, release.inertia_kgm2)
+    if np.isfinite(zeta) and zeta >= 0.9:
+        reason = (f"over-damped (zeta {zeta:.2f}): the motion after the release dies out without a swing back, so "
+                  "little of it tells damping from stiffness")
+    else:
+        reason = "the motion after the release is small or short against the noise"
+    return (f"poorly determined: the 95 % interval of {what} is wider than +-25 % of the value; {reason}. A "
+            "larger push, a longer hold (the subject relaxed into it) and recording until the subject has settled "
+            "help")
+
+
+def release_amplitude(t_s, theta, recoil: RecoilPhase, theta_f: float) -> dict:
+    """The release's size (deg from the final equilibrium) and the peak forward velocity after it (deg/s):
+    stiffness depends on sway amplitude, so a result is read with them."""
+    theta = np.asarray(theta, float)
+    i = recoil.i_release
+    held = theta[max(0, i - 3):i + 1]
+    held = held[np.isfinite(held)]
+    after = slice(i, recoil.i_end)
+    tt, th = np.asarray(t_s, float)[after], theta[after]
+    ok = np.isfinite(th)
+    velocity = np.gradient(th[ok], tt[ok]) if ok.sum() > 2 else np.array([np.nan])
+    return {"release_amplitude_deg": float(np.degrees(abs(np.mean(held) - theta_f))) if held.size else None,
+            "peak_velocity_deg_s": float(np.degrees(np.nanmax(np.abs(velocity))))}

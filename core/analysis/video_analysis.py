@@ -366,6 +366,8 @@ def analyse_tracks(calibration: Calibration, tracks: list[MarkerTrack], *, mass_
         notes.append(f"the fitted damping is negative (b = {result.fit.b:.1f} N m s/rad), which a standing body "
                      "does not have: the recoil phase is probably not a free recoil; look at the theta plot "
                      "and record the trial again")
+    if result is not None and result.extra.get("poorly_determined_advice"):
+        notes.append(result.extra["poorly_determined_advice"])
     if result is not None:
         vis = sway_visibility_px_per_deg(calibration.cameras, ankle, cog, result.sway.direction)
         result = replace(result, extra={**result.extra, "sway_visibility_px_per_deg": vis.tolist()})

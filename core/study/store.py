@@ -119,6 +119,28 @@ def _summary(text, what: str) -> dict:
     return summary
 
 
+RESULT_INTERVALS = ("k_ci95", "k_s_ci95", "b_ci95")
+RESULT_DETAILS = ("release_amplitude_deg", "peak_velocity_deg_s")
+
+
+def _result_details(summary: dict) -> dict:
+    """The result's intervals, release size and model from its stored summary; what is not well formed is left
+    out (None), never trusted."""
+    out = {}
+    for key in RESULT_INTERVALS:
+        v = summary.get(key)  # JSON has no infinity: an open upper end is stored as null
+        ok = isinstance(v, list) and len(v) == 2 and _holds(v[0], "number") and (v[1] is None or _holds(v[1], "number"))
+        out[key] = [float(v[0]), math.inf if v[1] is None else float(v[1])] if ok else None
+    for key in RESULT_DETAILS:
+        v = summary.get(key)
+        out[key] = float(v) if _holds(v, "number") else None
+    model = summary.get("release_model")
+    out["release_model"] = model if model in ("free", "reaction") else None
+    poorly = summary.get("poorly_determined")
+    out["poorly_determined"] = [p for p in poorly if isinstance(p, str)] if isinstance(poorly, list) else []
+    return out
+
+
 @dataclass(frozen=True)
 class Subject:
     id: str
@@ -557,6 +579,7 @@ class Study:
             summary = _summary(d.pop("result_summary"), f"trial {row['id']}'s result")
             warnings = summary.get("warnings") or []
             d["warnings"] = [w for w in warnings if isinstance(w, str)] if isinstance(warnings, list) else []
+            d.update(_result_details(summary))
             out.append(d)
         return out
 

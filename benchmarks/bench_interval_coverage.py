@@ -1,0 +1,150 @@
+"""Do the 95 % intervals of k, k_s and b hold on trials we did not write? (issue 13)
+
+An independent trial generator, not the virtual lab: the nonlinear inverted pendulum of eq. 6 (with sin theta)
+integrated by scipy from a held posture that is prescribed, not simulated (quiet stance, a smooth push back, a
+perfectly still hold), a reaction torque after the release of a shape the estimator does not assume (none; a
+step then a linear ramp; an exponential decay), reaction times 0-0.3 s and sizes 0-30 N m, zeta 0.2-1.6,
+subjects of 50-110 kg and 0.85-1.15 m, sway in any direction, and white marker noise at the paper's level
+(0.02 rad) and 10x less; one more world has half of the noise varying slowly (AR(1), 0.3 s), as video errors do. Markers are given as 3D points,
+so the plane and sign of sway are found by the pipeline itself (core.analysis.trial.analyse_markers).
+
+Prints, per world, how often each interval covers the truth (target 90-98 %), how many trials were marked
+poorly determined, and the coverage among those that were not.
+
+    .venv/bin/python benchmarks/bench_interval_coverage.py [--trials 50] [--jobs 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+G = 9.81
+RATE_HZ = 30.0
+WORLDS = {  # name: (reaction shape, marker noise rad, fraction of its variance that varies slowly)
+    "no reaction, paper noise": ("none", 0.02, 0.0),
+    "step then ramp, paper noise": ("step_ramp", 0.02, 0.0),
+    "exponential, paper noise": ("exponential", 0.02, 0.0),
+    "no reaction, noise / 10": ("none", 0.002, 0.0),
+    "step then ramp, noise / 10": ("step_ramp", 0.002, 0.0),
+    "exponential, noise / 10": ("exponential", 0.002, 0.0),
+    "step then ramp, noise / 10, half slowly varying": ("step_ramp", 0.002, 0.5),
+}
+
+
+def reaction_torque(shape: str, size_nm: float, time_s: float, ramp_s: float):
+    if shape == "none" or size_nm == 0:
+        return lambda t: 0.0
+    if shape == "step_ramp":
+        return lambda t: size_nm if t < time_s else size_nm * max(0.0, 1.0 - (t - time_s) / ramp_s)
+    tau = max(time_s, 0.02)
+    return lambda t: size_nm * np.exp(-t / tau)
+
+
+def make_trial(world: str, seed: int):
+    """(t_s (N,), ankle_mm (N, 3), cog_mm (N, 3), mass_kg, truth dict)."""
+    from scipy.integrate import solve_ivp
+
+    shape, noise_rad, slow_fraction = WORLDS[world]
+    rng = np.random.default_rng(seed)
+    mass = rng.uniform(50, 110)
+    h = rng.uniform(0.85, 1.15)
+    inertia = mass * h * h
+    mgh = mass * G * h
+    k_s = rng.uniform(150, 450)
+    k = k_s + mgh
+    zeta = rng.uniform(0.2, 1.6)
+    b = 2 * zeta * np.sqrt(inertia * k_s)
+    lean = rng.uniform(0.0, 0.03)
+    push = rng.uniform(0.05, 0.10)
+    size = rng.uniform(0, 30) if shape != "none" else 0.0
+    react_s = rng.uniform(0.0, 0.3)
+    torque = reaction_torque(shape, size, react_s, rng.uniform(0.08, 0.2))
+    theta_ref = lean - mgh * np.sin(lean) / k  # the set-point that makes the lean an equilibrium
+    t_quiet, t_push, t_release, t_end = 1.0, 1.0, 1.5 + rng.uniform(0, 1), 8.0 + rng.uniform(0, 4)
+    t_rel = t_quiet + t_push + t_release
+    t = np.arange(0, t_rel + t_end, 1 / RATE_HZ) + rng.uniform(0, 1 / RATE_HZ)
+    theta = np.empty_like(t)
+    hold = lean - push
+    before = t < t_rel
+    s = np.clip((t[before] - t_quiet) / t_push, 0, 1)
+    theta[before] = lean - push * (s * s * (3 - 2 * s))  # smooth push back, then still
+
+    def rhs(tt, x):
+        return [x[1], (-b * x[1] - k * (x[0] - theta_ref) + mgh * np.sin(x[0]) + torque(tt - t_rel)) / inertia]
+
+    after = ~before
+    sol = solve_ivp(rhs, (t_rel, t[-1] + 1e-9), [hold, 0.0], t_eval=t[after], rtol=1e-9, atol=1e-12,
+                    max_step=0.01)
+    theta[after] = sol.y[0]
+    # marker noise: half white, half slowly varying, per coordinate (mm at the COG marker)
+    sd_mm = noise_rad * h * 1000.0
+    white = rng.normal(0, sd_mm * np.sqrt(1 - slow_fraction), (len(t), 3))
+    phi = np.exp(-1 / (RATE_HZ * 0.3))
+    slow = np.zeros((len(t), 3))
+    e = rng.normal(0, sd_mm * np.sqrt(slow_fraction) * np.sqrt(1 - phi * phi), (len(t), 3))
+    for i in range(1, len(t)):
+        slow[i] = phi * slow[i - 1] + e[i]
+    direction = rng.uniform(0, 2 * np.pi)
+    fwd = np.array([np.cos(direction), np.sin(direction), 0.0])
+    ankle = np.tile([rng.uniform(-200, 200), rng.uniform(-200, 200), 80.0], (len(t), 1))
+    cog = ankle + h * 1000.0 * (np.sin(theta)[:, None] * fwd + np.cos(theta)[:, None] * [0, 0, 1])
+    cog = cog + white + slow
+    ankle = ankle + rng.normal(0, 0.3, ankle.shape)
+    return t, ankle, cog, mass, {"k": k, "k_s": k_s, "b": b, "zeta": zeta}
+
+
+def run_one(job):
+    from core.analysis.trial import analyse_markers
+    from core.errors import AnkleCamError
+
+    world, seed = job
+    t, ankle, cog, mass, truth = make_trial(world, seed)
+    try:
+        d = analyse_markers(t, ankle, cog, mass_kg=mass).as_dict()
+    except AnkleCamError as exc:
+        return world, truth, None, str(exc)
+    return world, truth, {key: d.get(key) for key in ("k", "k_s", "b", "k_ci95", "k_s_ci95", "b_ci95",
+                                                      "poorly_determined")}, ""
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--trials", type=int, default=50)
+    parser.add_argument("--jobs", type=int, default=2)
+    args = parser.parse_args()
+    jobs = [(w, 1000 * i + n) for i, w in enumerate(WORLDS) for n in range(args.trials)]
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(args.jobs) as pool:
+        results = list(pool.map(run_one, jobs, chunksize=4))
+    print(f"{len(jobs)} trials in {time.perf_counter() - t0:.0f} s\n")
+    print("| world | trials | k covered | k_s covered | b covered | poorly determined | well determined: k, k_s, b "
+          "covered | median error k, k_s, b |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for world in WORLDS:
+        rows = [r for r in results if r[0] == world]
+        ok = [r for r in rows if r[2] is not None]
+
+        def covered(items, key):
+            hits = [r[2][f"{key}_ci95"][0] <= r[1][key] <= r[2][f"{key}_ci95"][1] for r in items]
+            return f"{100 * np.mean(hits):.0f} %" if hits else "-"
+
+        well = [r for r in ok if not r[2]["poorly_determined"]]
+        errors = [f"{100 * np.median([abs(r[2][key] / r[1][key] - 1) for r in ok]):.1f} %" for key in ("k", "k_s", "b")]
+        print(f"| {world} | {len(ok)}{f' (+{len(rows) - len(ok)} refused)' if len(ok) < len(rows) else ''} | "
+              f"{covered(ok, 'k')} | {covered(ok, 'k_s')} | {covered(ok, 'b')} | {len(ok) - len(well)} | "
+              f"{covered(well, 'k')}, {covered(well, 'k_s')}, {covered(well, 'b')} | {', '.join(errors)} |")
+    refused = [r[3] for r in results if r[2] is None]
+    for reason in sorted(set(refused)):
+        print(f"refused ({refused.count(reason)}): {reason}")
+
+
+if __name__ == "__main__":
+    main()

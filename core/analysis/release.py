@@ -1,0 +1,378 @@
+"""The release modelled instead of skipped: b and k_s from the release on, with the subject's own reaction.
+
+At the release the experimenter's hold is gone at once, but the subject's own torque against it fades over a
+reaction time. From the release on (eq. 7 with an input):
+
+    I theta'' + b theta' + k_s (theta - theta_f) = u(t),   u(t) = a            for t - t0 <  d
+                                                           u(t) = a e^-(t-t0-d)/T  after,
+
+a held-then-fading reaction torque: a step of size a (N m) held for d s, then fading with time constant T s.
+T -> 0 is a step that ends at d (a reaction time), d = 0 an exponential fade, a = 0 no reaction at all (the
+"free" model, eq. 7 from the release). Both models are fitted to the same samples, from the release to the end
+of the recoil, by variable projection: for given (b, k_s, d, T) the response is linear in (theta0 - theta_f,
+omega0, theta_f, a), solved exactly, and a bounded least-squares search runs over the nonlinear four (two for
+the free model), from a grid of starts.
+
+Which model: AICc with the effective number of samples (n over the residuals' long-run variance factor, so
+correlated video errors do not make a tiny improvement look decisive). The reported b and k_s are the
+Akaike-weighted average over the two models, and their standard errors Buckland's model-averaged ones: each
+model's own (Jacobian at the optimum, widened by a Newey-West estimate for the residuals' autocorrelation over
+1 s) with the spread between the models added. 95 % intervals are taken on the log scale for b and k_s (both
+positive, and far from symmetric when poorly determined), exp(log x +- 1.96 se / x).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import scipy.optimize
+from scipy.signal import fftconvolve
+
+from core.analysis.estimation import hac_covariance
+from core.analysis.pendulum import free_response
+from core.errors import EstimationError
+
+MODELS = ("free", "reaction")
+FINE_RATE_HZ = 500.0  # the reaction's forced response is computed on this grid (then interpolated)
+MAX_HOLD_S = 0.6  # a reaction held longer than this is no reaction to a release
+FADE_RANGE_S = (0.01, 1.5)
+MIN_OMEGA_N = 0.15  # rad/s: a natural period over 40 s is no standing subject's (and no record tells it)
+Z95 = 1.959963984540054
+POORLY_DETERMINED_HALF_WIDTH = 0.25
+MODEL_DELTA_KEPT = 10.0
+HAC_WINDOW_S = 2.0  # of the value: a 95 % interval wider than +-25 %
+
+
+def reaction_response(t_s: np.ndarray, b: float, k_s: float, inertia: float, hold_s: float, fade_s: float
+                      ) -> np.ndarray:
+    """theta (N,) rad at t_s (s from the release) driven by 1 N m of held-then-fading reaction torque, from
+    rest at the equilibrium: the convolution of the impulse response with u, on a fine grid."""
+    t_end = float(np.max(t_s)) if len(t_s) else 0.0
+    n = int(math.ceil(t_end * FINE_RATE_HZ)) + 2
+    dt = 1.0 / FINE_RATE_HZ
+    grid = np.arange(n) * dt
+    u = np.where(grid < hold_s, 1.0, np.exp(-np.maximum(grid - hold_s, 0.0) / max(fade_s, 1e-6)))
+    impulse, _ = free_response(grid, 0.0, 1.0 / inertia, b, k_s, inertia)  # theta after a unit torque impulse
+    forced = fftconvolve(u, impulse)[:n] * dt
+    return np.interp(t_s, grid, forced)
+
+
+@dataclass(frozen=True)
+class ModelFit:
+    """One release model fitted. params: theta0, b, k_s, theta_f, t_release_s[, reaction_nm, hold_s, fade_s];
+    cov: (p, p) in the same order (HAC-widened); theta_model: (N,) at the fitted samples."""
+
+    model: str
+    params: dict
+    cov: np.ndarray = field(repr=False)
+    rss: float = 0.0
+    n: int = 0
+    n_eff: float = 0.0
+    aicc: float = 0.0
+    theta_model: np.ndarray = field(default=None, repr=False)
+    converged: bool = True
+    widening: dict = field(default_factory=dict)  # per parameter: HAC variance over white-noise variance
+
+    def se(self, name: str) -> float:
+        i = list(self.params).index(name)
+        v = self.cov[i, i]
+        return float(math.sqrt(v)) if np.isfinite(v) and v >= 0 else float("nan")
+
+
+def _design(t, inertia, b, k_s, hold_s=None, fade_s=None):
+    """Columns of the linear part: theta0 - theta_f, theta_f[, a]. The held body is still when it is let go,
+    and a velocity cannot jump, so the motion starts from rest: omega0 = 0 (a free initial velocity would
+    mimic the reaction's push and confound it with b and k_s)."""
+    th_a, _ = free_response(t, 1.0, 0.0, b, k_s, inertia)
+    cols = [th_a, np.ones_like(t)]
+    if hold_s is not None:
+        cols.append(reaction_response(t, b, k_s, inertia, hold_s, fade_s))
+    return np.column_stack(cols)
+
+
+def _solve(t, theta, inertia, q, model):
+    """q: (b, k_s, t_release[, hold_s, fade_s]); before the release the body is held at theta0."""
+    b, k_s = q[0], q[1]
+    since = np.maximum(t - q[2], 0.0)
+    if model == "reaction":
+        A = _design(since, inertia, b, k_s, q[3], q[4])
+    else:
+        A = _design(since, inertia, b, k_s)
+    coef, *_ = np.linalg.lstsq(A, theta, rcond=None)
+    return coef, A @ coef - theta
+
+
+def _full_params(q, coef, model) -> dict:
+    p = {"theta0": coef[0] + coef[1], "b": q[0], "k_s": q[1], "theta_f": coef[1], "t_release_s": q[2]}
+    if model == "reaction":
+        p.update({"reaction_nm": coef[2], "hold_s": q[3], "fade_s": q[4]})
+    return {k: float(v) for k, v in p.items()}
+
+
+def _model_theta(t, inertia, p: dict) -> np.ndarray:
+    since = np.maximum(t - p["t_release_s"], 0.0)
+    theta, _ = free_response(since, p["theta0"], 0.0, p["b"], p["k_s"], inertia, p["theta_f"])
+    if "reaction_nm" in p:
+        theta = theta + p["reaction_nm"] * reaction_response(since, p["b"], p["k_s"], inertia, p["hold_s"],
+                                                             p["fade_s"])
+    return theta
+
+
+def _long_run_factor(r: np.ndarray, lags: int) -> float:
+    """Long-run variance over variance of the residuals (Bartlett weights): 1 for white noise."""
+    r = r - r.mean()
+    var = float(r @ r) / len(r)
+    if var <= 0:
+        return 1.0
+    total = 1.0
+    for lag in range(1, lags + 1):
+        total += 2.0 * (1.0 - lag / (lags + 1.0)) * float(r[lag:] @ r[:-lag]) / len(r) / var
+    return max(1.0, total)
+
+
+def _aicc(rss: float, n: int, n_eff: float, k: int) -> float:
+    """AICc of a least-squares fit with Gaussian errors, counting n_eff independent samples."""
+    return float(n_eff * math.log(max(rss / n, 1e-300)) + 2 * k + 2 * k * (k + 1) / max(n_eff - k - 1, 1.0))
+
+
+def _bounds(inertia: float, model: str, release_range_s) -> tuple[list, list]:
+    """Bounds of the nonlinear parameters (b, k_s, t_release[, hold_s, fade_s])."""
+    k_min = MIN_OMEGA_N ** 2 * inertia  # below it k_s trades against theta_f without bound
+    if model == "reaction":
+        return ([-np.inf, k_min, release_range_s[0], 0.0, FADE_RANGE_S[0]],
+                [np.inf, np.inf, release_range_s[1], MAX_HOLD_S, FADE_RANGE_S[1]])
+    return [-np.inf, k_min, release_range_s[0]], [np.inf, np.inf, release_range_s[1]]
+
+
+def _nonlinear(fit: "ModelFit") -> np.ndarray:
+    p = fit.params
+    q = [p["b"], p["k_s"], p["t_release_s"]]
+    if fit.model == "reaction":
+        q += [p["hold_s"], p["fade_s"]]
+    return np.array(q, float)
+
+
+CHI2_1_95 = 3.841458820694124
+PROFILE_REACH = 30.0  # an interval that reaches 30x (or 1/30) of the estimate is open on that side
+
+
+def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_range_s) -> tuple[float, float]:
+    """95 % profile-likelihood interval of b or k_s in one model: where the deviance (RSS - RSS_min) / (s^2 c),
+    with every other parameter re-fitted, stays under the chi-square(1) 95 % point. s^2 is the residual
+    variance and c the parameter's own HAC widening (its sandwich variance over the white-noise one), so the
+    profile's curvature matches the variance that allows for correlated residuals (a curvature-adjusted
+    profile, as Chandler & Bate 2007 adjust composite likelihoods). Stepped out on the log scale from the
+    estimate; a side that never reaches it within PROFILE_REACH is open (0 or infinity)."""
+    index = {"b": 0, "k_s": 1}[name]
+    q_hat = _nonlinear(fit)
+    value = q_hat[index]
+    if not value > 0:
+        se = fit.se(name)
+        return (value - Z95 * se, value + Z95 * se)
+    lo_all, hi_all = _bounds(inertia, fit.model, release_range_s)
+    lo_o = [v for i, v in enumerate(lo_all) if i != index]
+    hi_o = [v for i, v in enumerate(hi_all) if i != index]
+    rss_min = fit.rss
+    scale = rss_min / max(fit.n - len(fit.params), 1) * fit.widening.get(name, 1.0)
+
+    def rss_at(v, q_start):
+        others = np.clip(np.delete(q_start, index), np.array(lo_o) + 1e-9, np.array(hi_o) - 1e-9)
+        res = scipy.optimize.least_squares(
+            lambda o: _solve(t, theta, inertia, np.insert(o, index, v), fit.model)[1], others,
+            bounds=(lo_o, hi_o), method="trf", x_scale="jac", max_nfev=80)
+        return 2.0 * float(res.cost), np.insert(res.x, index, v)
+
+    ends = []
+    for direction in (-1.0, 1.0):
+        q, step, log_v, prev = q_hat, 0.01, math.log(value), (math.log(value), 0.0)
+        end = 0.0 if direction < 0 else math.inf
+        while abs(log_v - math.log(value)) < math.log(PROFILE_REACH):
+            log_v += direction * step
+            v = math.exp(log_v)
+            if index == 1 and v < lo_all[1]:
+                break
+            rss, q = rss_at(v, q)
+            deviance = (rss - rss_min) / scale
+            if deviance >= CHI2_1_95:  # crossed: the signed root of the deviance is nearly linear in the value
+                root, prev_root = math.sqrt(deviance), math.sqrt(prev[1])
+                frac = (math.sqrt(CHI2_1_95) - prev_root) / max(root - prev_root, 1e-12)
+                end = math.exp(prev[0] + frac * (log_v - prev[0]))
+                break
+            prev = (log_v, max(deviance, 0.0))
+            step *= 1.5
+        ends.append(end)
+    return (float(ends[0]), float(ends[1]))
+
+
+def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[float, float]) -> ModelFit:
+    """t: (N,) s (0 near the detected release); theta: (N,) rad, no NaN. starts: [(b, k_s, t_release[, hold_s,
+    fade_s])]; release_range_s: where the release may lie."""
+    lo, hi = _bounds(inertia, model, release_range_s)
+    best = None
+    for q0 in starts:
+        q0 = np.clip(np.asarray(q0, float), np.array(lo) + 1e-9, np.array(hi) - 1e-9)
+        cost = float(np.sum(_solve(t, theta, inertia, q0, model)[1] ** 2))
+        if best is None or cost < best[0]:
+            best = (cost, q0)
+    if best is None:
+        raise EstimationError("no usable start for the release-model fit")
+    res = scipy.optimize.least_squares(lambda q: _solve(t, theta, inertia, q, model)[1], best[1],
+                                       bounds=(lo, hi), method="trf", x_scale="jac")
+    coef, resid = _solve(t, theta, inertia, res.x, model)
+    params = _full_params(res.x, coef, model)
+    # the full Jacobian (linear and nonlinear parameters together) for the covariance
+    names = list(params)
+    base = _model_theta(t, inertia, params)
+    J = np.empty((len(t), len(names)))
+    for j, name in enumerate(names):
+        h = 1e-6 * max(abs(params[name]), 1e-3)
+        if (name == "hold_s" and params[name] + h > MAX_HOLD_S) or \
+                (name == "t_release_s" and params[name] + h > release_range_s[1]):
+            h = -h
+        bumped = dict(params, **{name: params[name] + h})
+        J[:, j] = (_model_theta(t, inertia, bumped) - base) / h
+    r = base - theta
+    dt = float(np.median(np.diff(t)))
+    # d and T say nothing when a = 0 (pseudo-inverse); video errors vary slowly (prewhitened kernel)
+    cov = hac_covariance(J, r, t_s=t, pseudo_inverse=True, prewhiten=True, window_s=HAC_WINDOW_S)
+    n = len(t)
+    white = np.linalg.pinv(J.T @ J, rcond=1e-12) * float(r @ r) / max(n - len(names), 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        widening = np.nan_to_num(np.diag(cov) / np.diag(white), nan=1.0, posinf=1.0)
+    lags = int(min(max(2, round(1.0 / dt)), n // 4))
+    n_eff = n / _long_run_factor(r, lags)
+    rss = float(r @ r)
+    aicc = _aicc(rss, n, n_eff, len(names))
+    return ModelFit(model=model, params=params, cov=cov, rss=rss, n=n, n_eff=float(n_eff), aicc=float(aicc),
+                    theta_model=base, converged=bool(res.success),
+                    widening={name: float(max(w, 1.0)) for name, w in zip(names, widening)})
+
+
+@dataclass(frozen=True)
+class ReleaseEstimate:
+    """b (N m s/rad) and k_s (N m/rad) from the release on, averaged over the release models.
+
+    se: Buckland's model-averaged SEs; ci95: (lo, hi) per quantity; weights: Akaike weight per model;
+    fits: the models; t_s: (N,) absolute s of the fitted samples; theta_model: (N,) rad, averaged."""
+
+    b: float
+    k_s: float
+    theta_f: float
+    se: dict
+    ci95: dict
+    weights: dict
+    fits: dict
+    t_s: np.ndarray = field(repr=False)
+    theta_model: np.ndarray = field(repr=False)
+    inertia_kgm2: float = 0.0
+    t_release_s: float = float("nan")  # absolute, as the chosen model places it
+    poorly_determined: tuple = ()
+
+    @property
+    def chosen(self) -> ModelFit:
+        return self.fits[max(self.weights, key=self.weights.get)]
+
+    def as_dict(self) -> dict:
+        chosen = self.chosen.params
+        return {"t_release_s": self.t_release_s, "release_model": self.chosen.model,
+                "release_model_weights": dict(self.weights),
+                "reaction_nm": chosen.get("reaction_nm"), "reaction_hold_s": chosen.get("hold_s"),
+                "reaction_fade_s": chosen.get("fade_s"),
+                "b_ci95": list(self.ci95["b"]), "k_s_ci95": list(self.ci95["k_s"]),
+                "poorly_determined": list(self.poorly_determined) or None}
+
+
+def interval_text(lo_hi, digits: int = 1) -> str:
+    """'12.3 to 45.6' for an interval; an open side (None, 0 from a log-scale profile, or infinite) is said."""
+    if not lo_hi:
+        return "none"
+    lo, hi = lo_hi
+    low = "0" if lo is None or lo <= 0 else f"{lo:.{digits}f}"
+    high = "no upper bound" if hi is None or not math.isfinite(hi) else f"{hi:.{digits}f}"
+    return f"{low} to {high}"
+
+
+def log_interval(value: float, se: float) -> tuple[float, float]:
+    """95 % interval of a positive quantity on the log scale; a symmetric one when it is not positive."""
+    if not (np.isfinite(value) and np.isfinite(se)):
+        return (float("nan"), float("nan"))
+    if value <= 0:
+        return (value - Z95 * se, value + Z95 * se)
+    f = math.exp(min(Z95 * se / value, 700.0))  # an SE hundreds of times the value: an interval of (0, inf)
+    return (value / f, value * f)
+
+
+def _starts(inertia, duration_s, dt_s, model, t_release):
+    out = []
+    for wn in np.geomspace(max(2 * np.pi / max(duration_s, 1.0) * 0.5, 0.3), min(np.pi / dt_s, 30.0), 14):
+        for zeta in (0.05, 0.15, 0.3, 0.5, 0.8, 1.2, 1.8, 3.0):
+            b, k = 2 * zeta * inertia * wn, inertia * wn * wn
+            if model == "reaction":
+                out += [(b, k, t_release, d, T) for d in (0.0, 0.15, 0.3) for T in (0.05, 0.2)]
+            else:
+                out.append((b, k, t_release))
+    return out
+
+
+RELEASE_SEARCH_S = 0.35  # the fit finds the release within this of where the velocity says it is
+
+
+def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float) -> ReleaseEstimate:
+    """t_s: (N,) s; theta: (N,) rad (NaN = missing), from a little before the release to the end of the
+    recoil. t_release_s: the release as the velocity shows it; the fit places it within RELEASE_SEARCH_S
+    (the held body is still, so before it the model is the held angle)."""
+    t_s = np.asarray(t_s, float)
+    theta = np.asarray(theta, float)
+    good = np.isfinite(theta)
+    if good.sum() < 20:
+        raise EstimationError(f"only {int(good.sum())} angle samples after the release; an estimate needs 20")
+    t, th = t_s[good] - t_release_s, theta[good]
+    dt = float(np.median(np.diff(t)))
+    window = (max(-RELEASE_SEARCH_S, float(t[0])), min(RELEASE_SEARCH_S, float(t[-1]) - 1.0))
+    duration = float(t[-1])
+    free = fit_model(t, th, inertia, "free", _starts(inertia, duration, dt, "free", 0.0), release_range_s=window)
+    # the reaction model starts from the free fit as well as from its own grid
+    p = free.params
+    rstarts = [(p["b"], p["k_s"], r, d, T) for r in (p["t_release_s"], window[0] + 0.5 * (0.0 - window[0]))
+               for d in (0.0, 0.1, 0.2, 0.3, 0.45) for T in (0.03, 0.1, 0.3, 0.8)] + \
+        _starts(inertia, duration, dt, "reaction", 0.0)[::3]
+    reaction = fit_model(t, th, inertia, "reaction", rstarts, release_range_s=window)
+    # one noise model for both: the effective sample count from the larger model's residuals (a misfit's
+    # autocorrelation is evidence against that model, not noise to discount it by)
+    n_eff = reaction.n_eff
+    free, reaction = (replace(f, n_eff=n_eff, aicc=_aicc(f.rss, f.n, n_eff, len(f.params))) for f in (free, reaction))
+    fits = {"free": free, "reaction": reaction}
+    best = min(f.aicc for f in fits.values())
+    raw = {m: math.exp(-0.5 * (f.aicc - best)) for m, f in fits.items()}
+    total = sum(raw.values())
+    weights = {m: w / total for m, w in raw.items()}
+    est, se, ci = {}, {}, {}
+    for name in ("b", "k_s", "theta_f"):
+        mean = sum(weights[m] * fits[m].params[name] for m in fits)
+        # Buckland et al. (1997): each model's SE with its distance from the average
+        spread = sum(weights[m] * math.sqrt(max(fits[m].se(name), 0.0) ** 2 + (fits[m].params[name] - mean) ** 2)
+                     for m in fits)
+        est[name], se[name] = float(mean), float(spread)
+    # intervals: each model's profile likelihood; model uncertainty by their union over every model the data
+    # do not rule out (AICc within MODEL_DELTA_KEPT of the best: Burnham & Anderson's "essentially no support"
+    # begins beyond 10)
+    kept = [m for m in fits if fits[m].aicc - best <= MODEL_DELTA_KEPT]
+    for name in ("b", "k_s"):
+        ends = [profile_interval(t, th, inertia, fits[m], name, release_range_s=window) for m in kept]
+        ci[name] = (min(e[0] for e in ends), max(e[1] for e in ends))
+    theta_model = sum(weights[m] * fits[m].theta_model for m in fits)
+    poorly = []
+    for name, label in (("b", "damping b"), ("k_s", "net stiffness k_s")):
+        lo, hi = ci[name]
+        value = est[name]
+        if not (np.isfinite(lo) and np.isfinite(hi)) or value <= 0 or \
+                (hi - lo) / 2 > POORLY_DETERMINED_HALF_WIDTH * abs(value):
+            poorly.append(label)
+    full_theta = np.full(len(t_s), np.nan)
+    full_theta[good] = theta_model
+    return ReleaseEstimate(b=est["b"], k_s=est["k_s"], theta_f=est["theta_f"], se=se, ci95=ci, weights=weights,
+                           fits=fits, t_s=t_s, theta_model=full_theta, inertia_kgm2=float(inertia),
+                           t_release_s=float(t_release_s + fits[max(weights, key=weights.get)].params["t_release_s"]),
+                           poorly_determined=tuple(poorly))

@@ -1,0 +1,92 @@
+"""The release modelled, and intervals that hold (issue 13), on trials written here, not by the virtual lab: the
+nonlinear pendulum (sin theta) from a prescribed still hold, a reaction torque after the release that fades
+exponentially (a shape the estimator's held-then-fading model only approximates when it is not held), marker
+noise half white and half slowly varying."""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from core.analysis.release import interval_text
+from core.analysis.trial import analyse_markers
+
+G = 9.81
+
+
+def _trial(seed, *, zeta, reaction_nm, tau_s=0.12, noise_rad=0.002, direction_deg=30.0):
+    rng = np.random.default_rng(seed)
+    mass, h = 72.0, 0.97
+    inertia, mgh = mass * h * h, mass * G * h
+    k_s = 260.0
+    k, b = k_s + mgh, 2 * zeta * np.sqrt(inertia * k_s)
+    lean, push = 0.015, 0.08
+    theta_ref = lean - mgh * np.sin(lean) / k
+    t_rel = 3.3
+    t = np.arange(0, t_rel + 9.0, 1 / 30) + 0.011
+    theta = np.empty_like(t)
+    before = t < t_rel
+    s = np.clip((t[before] - 1.0) / 1.0, 0, 1)
+    theta[before] = lean - push * s * s * (3 - 2 * s)
+
+    def rhs(tt, x):
+        u = reaction_nm * np.exp(-(tt - t_rel) / tau_s)
+        return [x[1], (-b * x[1] - k * (x[0] - theta_ref) + mgh * np.sin(x[0]) + u) / inertia]
+
+    sol = solve_ivp(rhs, (t_rel, t[-1] + 1e-9), [lean - push, 0.0], t_eval=t[~before], rtol=1e-10, atol=1e-12,
+                    max_step=0.01)
+    theta[~before] = sol.y[0]
+    sd = noise_rad * h * 1000
+    phi = np.exp(-1 / 9.0)
+    slow = np.zeros((len(t), 3))
+    e = rng.normal(0, sd / np.sqrt(2) * np.sqrt(1 - phi ** 2), (len(t), 3))
+    for i in range(1, len(t)):
+        slow[i] = phi * slow[i - 1] + e[i]
+    fwd = np.array([np.cos(np.radians(direction_deg)), np.sin(np.radians(direction_deg)), 0.0])
+    ankle = np.tile([50.0, -30.0, 80.0], (len(t), 1))
+    cog = ankle + h * 1000 * (np.sin(theta)[:, None] * fwd + np.cos(theta)[:, None] * [0, 0, 1])
+    cog += rng.normal(0, sd / np.sqrt(2), cog.shape) + slow
+    return t, ankle, cog, mass, {"k": k, "k_s": k_s, "b": b}
+
+
+def _inside(d, truth, name):
+    lo, hi = d[f"{name}_ci95"]
+    return lo <= truth[name] <= hi
+
+
+@pytest.mark.parametrize("reaction_nm", [0.0, 20.0])
+def test_under_damped_trials_keep_k_within_one_percent_and_inside_the_interval(reaction_nm):
+    t, ankle, cog, mass, truth = _trial(1, zeta=0.35, reaction_nm=reaction_nm)
+    d = analyse_markers(t, ankle, cog, mass_kg=mass).as_dict()
+    assert abs(d["k"] / truth["k"] - 1) < 0.01
+    for name in ("k", "k_s", "b"):
+        assert _inside(d, truth, name), (name, d[f"{name}_ci95"], truth[name])
+    assert d["poorly_determined"] is None
+    # the model the data asked for: a reaction of 20 N m is seen, none is not invented
+    assert d["release_model"] == ("reaction" if reaction_nm else "free")
+
+
+def test_an_over_damped_subject_with_a_reaction_is_never_wrong_and_tight():
+    """Over-damped (zeta 1.3) with a reaction at the release: the old rule (start 0.2 s after the fastest
+    motion) gave k_s -73 % with a 5 % SE. Now each trial's interval contains the truth, or the trial is marked
+    poorly determined and says why."""
+    for seed in range(4):
+        t, ankle, cog, mass, truth = _trial(10 + seed, zeta=1.3, reaction_nm=15.0)
+        result = analyse_markers(t, ankle, cog, mass_kg=mass)
+        d = result.as_dict()
+        covered = all(_inside(d, truth, name) for name in ("k", "k_s", "b"))
+        assert covered or d["poorly_determined"], (seed, d["k_s"], d["k_s_ci95"], truth)
+        if d["poorly_determined"]:
+            assert "over-damped" in d["poorly_determined_advice"] and "larger push" in d["poorly_determined_advice"]
+
+
+def test_the_release_amplitude_and_peak_velocity_are_reported():
+    t, ankle, cog, mass, _ = _trial(3, zeta=0.4, reaction_nm=0.0)
+    d = analyse_markers(t, ankle, cog, mass_kg=mass).as_dict()
+    assert d["release_amplitude_deg"] == pytest.approx(np.degrees(0.08), rel=0.05)
+    assert 1.0 < d["peak_velocity_deg_s"] < 30.0
+    assert d["t_release_s"] == pytest.approx(3.3, abs=0.05)
+
+
+def test_an_open_interval_is_said():
+    assert interval_text((12.34, float("inf"))) == "12.3 to no upper bound"
+    assert interval_text((0.0, 5.0)) == "0 to 5.0"
