@@ -107,10 +107,12 @@ def run_one(job):
 
     world, seed = job
     t, ankle, cog, mass, truth = make_trial(world, seed)
+    t0 = time.perf_counter()
     try:
         d = analyse_markers(t, ankle, cog, mass_kg=mass).as_dict()
     except AnkleCamError as exc:
         return world, truth, None, str(exc)
+    print(f"{world} seed {seed}: {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
     return world, truth, {key: d.get(key) for key in ("k", "k_s", "b", "k_ci95", "k_s_ci95", "b_ci95",
                                                       "poorly_determined")}, ""
 

@@ -284,12 +284,18 @@ def hac_covariance(J: np.ndarray, r: np.ndarray, *, t_s: np.ndarray, n_channels:
     (they get no variance instead of making every other one undefined)."""
     n, k = J.shape
     s2 = float(r @ r) / max(n - k, 1)
+    # parameters of very different sizes (radians beside N m/rad): invert with unit columns, so that a
+    # pseudo-inverse drops only what the data cannot tell, not what is merely small in these units
+    scale = np.linalg.norm(J, axis=0)
+    scale[~(scale > 0)] = 1.0
+    Js = J / scale
     try:
-        inverse = np.linalg.pinv(J.T @ J, rcond=1e-12) if pseudo_inverse else np.linalg.inv(J.T @ J)
+        inverse = np.linalg.pinv(Js.T @ Js, rcond=1e-10) if pseudo_inverse else np.linalg.inv(Js.T @ Js)
     except np.linalg.LinAlgError:
         return np.full((k, k), np.nan)
-    return _widen_for_correlation(inverse * s2, np.ones(k, dtype=bool), J, r, n_channels=n_channels, t_s=t_s,
-                                  window_s=window_s, pseudo_inverse=pseudo_inverse, prewhiten=prewhiten)
+    cov = _widen_for_correlation(inverse * s2, np.ones(k, dtype=bool), Js, r, n_channels=n_channels, t_s=t_s,
+                                 window_s=window_s, pseudo_inverse=pseudo_inverse, prewhiten=prewhiten)
+    return cov / np.outer(scale, scale)
 
 
 def _widen_for_correlation(cov: np.ndarray, free: np.ndarray, J: np.ndarray, r: np.ndarray, *, n_channels: int,
@@ -304,7 +310,7 @@ def _widen_for_correlation(cov: np.ndarray, free: np.ndarray, J: np.ndarray, r: 
     dt = float(np.median(np.diff(t_s)))
     lags = int(min(max(2, round(window_s / dt)), N // 4))
     try:
-        bread = np.linalg.pinv(J.T @ J, rcond=1e-12) if pseudo_inverse else np.linalg.inv(J.T @ J)
+        bread = np.linalg.pinv(J.T @ J, rcond=1e-10) if pseudo_inverse else np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
         return cov
     k = J.shape[1]

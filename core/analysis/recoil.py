@@ -64,7 +64,12 @@ def find_recoil(t_s: np.ndarray, theta: np.ndarray, *, max_duration_s: float = 3
         win = max(5, int(round(smooth_s / dt)) | 1)
         win = min(win, (len(th) // 2) * 2 - 1)
         om = savgol_filter(despiked, win, 2, deriv=1, delta=dt)
-        i_peak = int(np.argmax(om))
+        # the filter's edges extrapolate a polynomial through noise: no release is looked for there
+        edge = win // 2
+        inner = om.copy()
+        if edge:
+            inner[:edge] = inner[-edge:] = -np.inf
+        i_peak = int(np.argmax(inner))
         peak = om[i_peak]
         noise = theta_noise * float(np.linalg.norm(savgol_coeffs(win, 2, deriv=1, delta=dt)))
         if peak > max(5 * noise, 1e-4):
@@ -95,7 +100,7 @@ def find_recoil(t_s: np.ndarray, theta: np.ndarray, *, max_duration_s: float = 3
         i_start = min(i_peak + int(round(REACTION_ALLOWANCE_S / dt)), len(th) - 1)
     # a record stopped while the recoil was under way: too little of the free response to fit. (Motion at
     # the end of a long record is the subject's own, after the recoil, and does not matter.)
-    tail = om[grid > grid[-1] - SETTLED_WINDOW_S]
+    tail = om[(grid > grid[-1] - SETTLED_WINDOW_S - edge * dt) & (np.arange(len(om)) < len(om) - edge)]
     since_release = grid[-1] - grid[i_rel]
     still_moving = np.max(np.abs(tail)) > STILL_MOVING_FRACTION * peak
     if grid[-1] - grid[i_peak] < MIN_AFTER_RELEASE_S or (since_release < SETTLING_S and still_moving):

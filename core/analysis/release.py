@@ -100,7 +100,12 @@ def _solve(t, theta, inertia, q, model):
         A = _design(since, inertia, b, k_s, q[3], q[4])
     else:
         A = _design(since, inertia, b, k_s)
-    coef, *_ = np.linalg.lstsq(A, theta, rcond=None)
+    if not np.all(np.isfinite(A)):  # a system so stiff its response overflows: far from any fit
+        return np.full(A.shape[1], np.nan), np.ones_like(theta)
+    try:
+        coef, *_ = np.linalg.lstsq(A, theta, rcond=None)
+    except np.linalg.LinAlgError:
+        return np.full(A.shape[1], np.nan), np.ones_like(theta)
     return coef, A @ coef - theta
 
 
@@ -181,12 +186,12 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
         others = np.clip(np.delete(q_start, index), np.array(lo_o) + 1e-9, np.array(hi_o) - 1e-9)
         res = scipy.optimize.least_squares(
             lambda o: _solve(t, theta, inertia, np.insert(o, index, v), fit.model)[1], others,
-            bounds=(lo_o, hi_o), method="trf", x_scale="jac", max_nfev=80)
+            bounds=(lo_o, hi_o), method="trf", x_scale="jac", max_nfev=25)
         return 2.0 * float(res.cost), np.insert(res.x, index, v)
 
     ends = []
     for direction in (-1.0, 1.0):
-        q, step, log_v, prev = q_hat, 0.01, math.log(value), (math.log(value), 0.0)
+        q, step, log_v, prev = q_hat, 0.015, math.log(value), (math.log(value), 0.0)
         end = 0.0 if direction < 0 else math.inf
         while abs(log_v - math.log(value)) < math.log(PROFILE_REACH):
             log_v += direction * step
@@ -201,7 +206,7 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
                 end = math.exp(prev[0] + frac * (log_v - prev[0]))
                 break
             prev = (log_v, max(deviance, 0.0))
-            step *= 1.5
+            step *= 1.6
         ends.append(end)
     return (float(ends[0]), float(ends[1]))
 
@@ -238,7 +243,10 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
     # d and T say nothing when a = 0 (pseudo-inverse); video errors vary slowly (prewhitened kernel)
     cov = hac_covariance(J, r, t_s=t, pseudo_inverse=True, prewhiten=True, window_s=HAC_WINDOW_S)
     n = len(t)
-    white = np.linalg.pinv(J.T @ J, rcond=1e-12) * float(r @ r) / max(n - len(names), 1)
+    scale = np.linalg.norm(J, axis=0)
+    scale[~(scale > 0)] = 1.0
+    Js = J / scale
+    white = np.linalg.pinv(Js.T @ Js, rcond=1e-10) / np.outer(scale, scale) * float(r @ r) / max(n - len(names), 1)
     with np.errstate(divide="ignore", invalid="ignore"):
         widening = np.nan_to_num(np.diag(cov) / np.diag(white), nan=1.0, posinf=1.0)
     lags = int(min(max(2, round(1.0 / dt)), n // 4))

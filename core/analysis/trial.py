@@ -7,7 +7,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from core.analysis.estimation import FitResult, fit_record, total_stiffness
-from core.errors import InputError
+from core.errors import EstimationError, InputError
 from core.analysis.frequency import FrequencyCheck, frequency_check
 from core.sway.angle import SwayAngle, sway_angle
 from core.analysis.pendulum import G_M_S2, damping_ratio, inertia_from_mass
@@ -71,6 +71,10 @@ def analyse_markers(t_s: np.ndarray, ankle_mm: np.ndarray, cog_mm: np.ndarray, *
         i_from = int(np.searchsorted(t_s, recoil.t_release_s - RELEASE_SEARCH_S))
         release = fit_from_release(t_s[i_from:recoil.i_end], sway.theta_rad[i_from:recoil.i_end], inertia,
                                    t_release_s=recoil.t_release_s)
+        if not release.chosen.converged:  # "converged" means the reported numbers did: else none is reported
+            raise EstimationError(f"the fit of the {release.chosen.model} release model did not converge, so it "
+                                  "gives no estimate; look at the theta plot (a clean release, a still hold?) and "
+                                  "record the trial again")
         fit = _release_fit_result(window, release)
         model_on_recoil = release.theta_model[recoil.i_start - i_from:]
         mgh = mass_kg * G_M_S2 * sway.h_m
