@@ -266,6 +266,15 @@ def test_study_from_the_cli(demo_run, capsys, tmp_path):
     code, text, err = run(capsys, "analyze", "--calibration", str(out / "calibration.json"), "--video",
                           str(out / "cam0.avi"), "--video", str(out / "cam1.avi"), "--study", str(study))
     assert code == 2 and "go together" in err
+    # the text says where the trial went (it once said "in None") and gives the intervals
+    code, text, err = run(capsys, "analyze", "--calibration", str(out / "calibration.json"), "--video",
+                          str(out / "cam0.avi"), "--video", str(out / "cam1.avi"), "--study", str(study),
+                          "--subject", "S01")
+    assert code == 0, err
+    assert f"filed as trial 2 of subject S01 in the study {study}" in text and "None" not in text
+    assert "95 % CI" in text and text.startswith("effective stiffness from hold-and-release")
+    report = (tmp_path / "r.csv").read_text(encoding="utf-8-sig")
+    assert "k_ci95_low,k_ci95_high" in report and "determined" in report
 
 
 @pytest.mark.slow
