@@ -179,6 +179,21 @@ class MainWindow(QMainWindow):
         self._build_menu()
         self._refresh_subjects()
         self._show_calibration()
+        self._say_what_was_cut_off()
+
+    def _say_what_was_cut_off(self) -> None:
+        """Trials the study found still recording when it opened: AnkleCam or the computer stopped during them
+        (a crash, a power cut, a window closed mid-trial). Their frames are kept; the clinician is told."""
+        names = []
+        for trial_id in getattr(self.study, "recovered", []):
+            try:
+                trial = self.study.trial(trial_id)
+            except AnkleCamError:
+                continue
+            names.append(f"trial {trial['number']} of {trial['subject_id']}")
+        if names:
+            self.message.setText(f"AnkleCam stopped during {', '.join(names)} last time: the frames recorded are "
+                                 "kept and the trial is listed as interrupted (it can be analysed from its videos)")
 
     @property
     def calibration(self):

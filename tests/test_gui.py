@@ -368,3 +368,24 @@ def test_space_presses_in_a_burst_never_make_an_empty_trial_and_ctrl_q_quits(app
     trials = study.trials("S01")
     assert len(trials) == 1 and trials[0]["number"] == 1
     assert trials[0]["state"] == "interrupted" and trials[0]["frames"] > 10, trials[0]
+
+
+def test_a_trial_cut_off_last_time_is_said_at_start(qtbot, tmp_path, no_thread_left):
+    """The app closed (or the computer stopped) mid-recording: at the next start the clinician is told which
+    trial was cut off and that its frames are kept (issue 11, bug 9)."""
+    with Study(tmp_path / "s") as study:
+        study.add_subject("S01", 70.0, 1.7)
+        study.new_trial("S01", calibration_id=None)  # recording when everything stopped
+    study = Study(tmp_path / "s")
+    lab = VirtualLab(seed=7, timing=GUI_TEST_TIMING)
+    window = MainWindow([ProcessLabCamera(lab, k) for k in range(2)], study, lab=lab)
+    qtbot.addWidget(window)
+    try:
+        text = window.message.text()
+        assert "AnkleCam stopped during trial 1 of S01 last time" in text and "interrupted" in text
+        assert study.trial(1)["state"] == "interrupted"
+        window.resize(1500, 950)
+        _shot(window, "main-interrupted-last-time")
+    finally:
+        window.shutdown()
+        study.close()
