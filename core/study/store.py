@@ -24,6 +24,7 @@ from pathlib import Path
 from core.geometry.calibration_io import Calibration, load_calibration_json, save_calibration, utc_now
 from core.errors import InputError, SessionError
 from core.jsonutil import jsonable, parse_json
+from core.analysis.release import MODELS as RELEASE_MODELS
 from core.analysis.trial import MASS_RANGE_KG
 from core.study.session import STORED_STATES, State
 
@@ -135,7 +136,7 @@ def _result_details(summary: dict) -> dict:
         v = summary.get(key)
         out[key] = float(v) if _holds(v, "number") else None
     model = summary.get("release_model")
-    out["release_model"] = model if model in ("free", "reaction") else None
+    out["release_model"] = model if model in RELEASE_MODELS else None
     poorly = summary.get("poorly_determined")
     out["poorly_determined"] = [p for p in poorly if isinstance(p, str)] if isinstance(poorly, list) else []
     return out
