@@ -8,17 +8,19 @@ reaction time. From the release on (eq. 7 with an input):
 
 a held-then-fading reaction torque: a step of size a (N m) held for d s, then fading with time constant T s.
 T -> 0 is a step that ends at d (a reaction time), d = 0 an exponential fade, a = 0 no reaction at all (the
-"free" model, eq. 7 from the release). Both models are fitted to the same samples, from the release to the end
-of the recoil, by variable projection: for given (b, k_s, d, T) the response is linear in (theta0 - theta_f,
-omega0, theta_f, a), solved exactly, and a bounded least-squares search runs over the nonlinear four (two for
-the free model), from a grid of starts.
+"free" model, eq. 7 from the release). The held body is still and a velocity cannot jump, so the motion
+starts from rest (omega0 = 0); before the release the model is the held angle, and the release time t0 is a
+parameter too. Both models are fitted to the same samples, from a little before the release to the end of the
+recoil, by variable projection: for given (b, k_s, t0, d, T) the response is linear in (theta0 - theta_f,
+theta_f, a), solved exactly, and a bounded least-squares search runs over the nonlinear five (three for the
+free model), from a grid of starts.
 
-Which model: AICc with the effective number of samples (n over the residuals' long-run variance factor, so
-correlated video errors do not make a tiny improvement look decisive). The reported b and k_s are the
-Akaike-weighted average over the two models, and their standard errors Buckland's model-averaged ones: each
-model's own (Jacobian at the optimum, widened by a Newey-West estimate for the residuals' autocorrelation over
-1 s) with the spread between the models added. 95 % intervals are taken on the log scale for b and k_s (both
-positive, and far from symmetric when poorly determined), exp(log x +- 1.96 se / x).
+Which model: AICc with one effective number of samples for both (n over the larger model's residual long-run
+variance factor, so correlated video errors do not make a tiny improvement look decisive). The reported b and
+k_s are the Akaike-weighted average over the two models, and their standard errors Buckland's model-averaged
+ones: each model's own (Jacobian at the optimum, widened by a prewhitened Newey-West estimate over 2 s) with the
+spread between the models added. The 95 % intervals are profile likelihoods (profile_interval), united over
+every model within 10 AICc of the best.
 """
 
 from __future__ import annotations
@@ -343,7 +345,7 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float) -> Relea
     free = fit_model(t, th, inertia, "free", _starts(inertia, duration, dt, "free", 0.0), release_range_s=window)
     # the reaction model starts from the free fit as well as from its own grid
     p = free.params
-    rstarts = [(p["b"], p["k_s"], r, d, T) for r in (p["t_release_s"], window[0] + 0.5 * (0.0 - window[0]))
+    rstarts = [(p["b"], p["k_s"], r, d, T) for r in (p["t_release_s"], 0.5 * window[0])
                for d in (0.0, 0.1, 0.2, 0.3, 0.45) for T in (0.03, 0.1, 0.3, 0.8)] + \
         _starts(inertia, duration, dt, "reaction", 0.0)[::3]
     reaction = fit_model(t, th, inertia, "reaction", rstarts, release_range_s=window)
