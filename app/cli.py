@@ -298,16 +298,82 @@ def cmd_analyze(args) -> int:
     return 0
 
 
+def _interval(d: dict, key: str, digits: int = 0) -> str:
+    from core.analysis.release import interval_text
+
+    return f"{d[key]:.{digits}f} (95 % CI {interval_text(d[f'{key}_ci95'], digits)})"
+
+
 def cmd_report(args) -> int:
     from core.study.report import write_subject_report
     from core.study.store import Study
 
+    if args.out is None and args.pdf is None:
+        raise InputError("give --out FILE.csv, --pdf FILE.pdf or both: where the report goes")
     with Study(args.study, read_only=True) as study:  # an archived, read-only study can be reported
-        summary = write_subject_report(study, args.subject, args.out)
+        if args.out is not None:
+            summary = write_subject_report(study, args.subject, args.out)
+        if args.pdf is not None:
+            from core.study.report_pdf import write_subject_pdf
+
+            summary = write_subject_pdf(study, args.subject, args.pdf)
+    summary["out"] = [str(p) for p in (args.out, args.pdf) if p is not None]
     k = summary["k"]
-    emit(summary, args.json, f"{summary['trials']} trials, {summary['accepted']} accepted; k over accepted: "
-         + (f"{k['mean']:.1f}" + (f" +- {k['sd']:.1f}" if k['sd'] is not None else "") if k["mean"] is not None
-            else "none") + f" N m/rad; written {args.out}")
+    lines = [f"{summary['trials']} trials, {summary['accepted']} accepted; k over accepted: "
+             + (f"{k['mean']:.1f}" + (f" +- {k['sd']:.1f} (CV {k['cv_percent']:.1f} %)" if k['sd'] is not None
+                                      else "") if k["mean"] is not None else "none") + " N m/rad"]
+    pooled = summary.get("pooled")
+    lines.append("pooled over accepted trials: " + (
+        f"k {_interval(pooled, 'k')} N m/rad, k_s {_interval(pooled, 'k_s')} N m/rad, "
+        f"b {_interval(pooled, 'b', 1)} N m s/rad" if pooled else summary.get("pooled_note") or "none"))
+    retest = summary.get("retest")
+    lines.append("test-retest: " + (
+        f"ICC(3,1) of k {retest['k']['icc']:.2f} ({retest['k']['icc_ci95'][0]:.2f} to "
+        f"{retest['k']['icc_ci95'][1]:.2f}), SEM {retest['k']['sem']:.1f}, MDC95 {retest['k']['mdc95']:.1f} N m/rad "
+        f"over {retest['k']['n_subjects']} subjects" if retest else summary.get("retest_note") or "none"))
+    lines.append("written " + ", ".join(summary["out"]))
+    emit(summary, args.json, "\n".join(lines))
+    return 0
+
+
+def _subject_text(s) -> str:
+    return f"{s.id}: {s.mass_kg:g} kg, {s.height_m:g} m" + (f", {s.notes}" if s.notes else "")
+
+
+def cmd_subject(args) -> int:
+    """subject add|list|edit: build and script a study's subjects without the GUI."""
+    from core.study.store import Study
+
+    if args.action != "list" and not args.id:
+        raise InputError(f"subject {args.action} needs --id: the subject's pseudonymous ID")
+    with Study(args.study, create=args.action == "add") as study:
+        if args.action == "list":
+            subjects = study.subjects()
+            counts = {}
+            for t in study.trials():
+                n = counts.setdefault(t["subject_id"], [0, 0])
+                n[0] += 1
+                n[1] += t["accepted"] == 1
+            emit({"subjects": [{**s.__dict__, "trials": counts.get(s.id, [0, 0])[0],
+                                "accepted": counts.get(s.id, [0, 0])[1]} for s in subjects]}, args.json,
+                 "\n".join(f"{_subject_text(s)}; {counts.get(s.id, [0, 0])[0]} trials, "
+                           f"{counts.get(s.id, [0, 0])[1]} accepted" for s in subjects)
+                 or f"no subjects in {study.folder} yet; add one with `anklecam subject add`")
+            return 0
+        if args.action == "add":
+            if args.mass_kg is None or args.height_m is None:
+                raise InputError("a new subject needs --mass-kg and --height-m (they set the inertia and m g h: "
+                                 "there is no default)")
+            subject = study.add_subject(args.id, args.mass_kg, args.height_m, args.notes or "")
+            verb = "added"
+        else:
+            old = study.subject(args.id)
+            subject = study.update_subject(args.id, args.mass_kg if args.mass_kg is not None else old.mass_kg,
+                                           args.height_m if args.height_m is not None else old.height_m,
+                                           args.notes if args.notes is not None else old.notes)
+            verb = "updated (trials analysed before keep their results; `anklecam reanalyze` uses the new " \
+                   "values)" if (subject.mass_kg, subject.height_m) != (old.mass_kg, old.height_m) else "updated"
+    emit({"subject": subject.__dict__, "study": str(args.study)}, args.json, f"{_subject_text(subject)} {verb}")
     return 0
 
 
@@ -497,12 +563,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_calibrate_rig)
 
-    p = sub.add_parser("report", help="per-subject CSV report of a study (all trials, mean and SD of accepted)")
+    p = sub.add_parser("report", help="per-subject CSV and PDF report (every trial, mean, SD, CV, pooled estimate, "
+                                      "test-retest)")
     p.add_argument("--study", required=True, type=Path, metavar="DIR")
     p.add_argument("--subject", required=True, metavar="ID")
-    p.add_argument("--out", required=True, type=Path, metavar="FILE.csv")
+    p.add_argument("--out", type=Path, metavar="FILE.csv", help="the CSV report")
+    p.add_argument("--pdf", type=Path, metavar="FILE.pdf", help="the printable PDF report")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("subject", help="add, list or edit a study's subjects (ID, mass, height, notes)")
+    p.add_argument("action", choices=("add", "list", "edit"))
+    p.add_argument("--study", required=True, type=Path, metavar="DIR")
+    p.add_argument("--id", metavar="ID", help="the subject's pseudonymous ID (add, edit)")
+    p.add_argument("--mass-kg", type=MASS, metavar="KG")
+    p.add_argument("--height-m", type=positive("height (m)", 0.0, 3.0), metavar="M")
+    p.add_argument("--notes", metavar="TEXT")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_subject)
 
     p = sub.add_parser("reanalyze", help="re-run every stored trial of a study (earlier results are kept)")
     p.add_argument("--study", required=True, type=Path, metavar="DIR")

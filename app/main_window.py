@@ -8,19 +8,24 @@ import time
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtCore import QObject, Qt, QTimer, Signal
-from PySide6.QtGui import QKeySequence, QShortcut
+from PySide6.QtCore import QObject, QRect, Qt, QTimer, Signal
+from PySide6.QtGui import QImage, QKeySequence, QPageSize, QPainter, QShortcut
+from PySide6.QtPrintSupport import QPrintDialog, QPrinter
 from PySide6.QtWidgets import (QCheckBox, QComboBox, QDialog, QDialogButtonBox, QDoubleSpinBox, QFileDialog,
                                QFormLayout, QGridLayout, QGroupBox, QHBoxLayout, QLabel, QLineEdit, QMainWindow,
-                               QMessageBox, QProgressBar, QPushButton, QSizePolicy, QVBoxLayout, QWidget)
+                               QMessageBox, QProgressBar, QPushButton, QSizePolicy, QTabWidget, QVBoxLayout,
+                               QWidget)
 
 from app.capture import CameraThread
 from app.frame_view import FrameView
+from app.history import TrialHistory
+from app.result_view import ResultView
 from app.workers import AnalysisProcess, JobThread
 from core.errors import AnkleCamError, SessionError
-from core.analysis.release import interval_text
 from core.markers.detection import tune_from_click, with_hsv
-from core.study.report import write_subject_report
+from core.analysis.video_analysis import fitted_columns
+from core.study.report_pdf import report_page_images, write_report_of_study
+from core.study.subject_stats import pooled_estimate, read_fitted_record, subject_records
 from core.study.session import State
 from core.study.trials import LIVE_WINDOW_S, AnalysisRequest, AnalysisRequested, StateChanged, TrialFiled, TrialService
 
@@ -246,9 +251,6 @@ class MainWindow(QMainWindow):
         self.subject_button = QPushButton("Add subject...")
         self.subject_button.clicked.connect(self.add_subject)
         top.addWidget(self.subject_button)
-        self.report_button = QPushButton("Export report...")
-        self.report_button.clicked.connect(lambda: self.export_report())  # clicked(bool) is no path
-        top.addWidget(self.report_button)
         self.reconnect_button = QPushButton("Reconnect cameras")
         self.reconnect_button.setStyleSheet("background: #c62828; color: white; font-weight: bold;")
         self.reconnect_button.clicked.connect(self.reconnect)
@@ -334,39 +336,17 @@ class MainWindow(QMainWindow):
         s.addRow(self.message)
         bottom.addWidget(session_box, 2)
 
-        result_box = QGroupBox("Result of the last trial")
-        r = QGridLayout(result_box)
-        self.theta_plot = pg.PlotWidget()
-        self.theta_plot.setLabel("left", "theta", units="deg")
-        self.theta_plot.setLabel("bottom", "time", units="s")
-        self.theta_plot.addLegend(offset=(10, 10))
-        self.theta_measured = self.theta_plot.plot(pen=None, symbol="o", symbolSize=3, symbolBrush="#757575",
-                                                   symbolPen=None, name="measured")
-        self.theta_estimated = self.theta_plot.plot(pen=pg.mkPen("#c62828", width=2), name="estimated")
-        self.recoil_region = pg.LinearRegionItem(movable=False, brush=pg.mkBrush(255, 152, 0, 40))
-        self.recoil_region.setVisible(False)
-        self.theta_plot.addItem(self.recoil_region)
-        r.addWidget(self.theta_plot, 0, 0)
-        self.passes_plot = pg.PlotWidget()
-        self.passes_plot.setLabel("bottom", "filter pass")
-        self.passes_plot.addLegend(offset=(10, 10))
-        self.passes_b = self.passes_plot.plot(pen=pg.mkPen("#2e7d32", width=2), symbol="o", symbolSize=4,
-                                              name="b (N m s/rad)")
-        self.passes_k = self.passes_plot.plot(pen=pg.mkPen("#6a1b9a", width=2), symbol="t", symbolSize=4,
-                                              name="k_s (N m/rad)")
-        r.addWidget(self.passes_plot, 0, 1)
-        self.result_label = QLabel("no trial analysed yet")
-        self.result_label.setObjectName("resultLabel")
-        self.result_label.setTextFormat(Qt.RichText)
-        self.result_label.setWordWrap(True)
-        self.result_label.setMinimumWidth(260)
-        self.result_label.setMaximumWidth(360)
-        self.result_label.setAlignment(Qt.AlignTop | Qt.AlignLeft)
-        r.addWidget(self.result_label, 0, 2)
-        r.setColumnStretch(0, 4)
-        r.setColumnStretch(1, 3)
-        r.setColumnStretch(2, 0)
-        bottom.addWidget(result_box, 5)
+        self.result_view = ResultView()
+        self.history = TrialHistory(self.study)
+        self.history.trial_chosen.connect(self.show_past_trial)
+        self.history.reanalyse_requested.connect(self.reanalyse)
+        self.history.report_requested.connect(self.export_report)
+        self.history.reviewed.connect(self._update_pooled)
+        self.tabs = QTabWidget()
+        self.tabs.addTab(self.result_view, "Result")
+        self.tabs.addTab(self.history, "Subject's trials")
+        self.subject_combo.currentTextChanged.connect(self._on_subject_changed)
+        bottom.addWidget(self.tabs, 5)
         root.addLayout(bottom, 2)
         self.setCentralWidget(central)
         self.statusBar().showMessage(f"study: {self.study.folder}")
@@ -443,8 +423,10 @@ class MainWindow(QMainWindow):
 
     def _build_menu(self) -> None:
         menu = self.menuBar().addMenu("&File")
-        export = menu.addAction("&Export report...")
-        export.triggered.connect(lambda: self.export_report())
+        for kind, text in (("csv", "&Export CSV report..."), ("pdf", "Export &PDF report..."),
+                           ("print", "P&rint report...")):
+            action = menu.addAction(text)
+            action.triggered.connect(lambda _=False, kind=kind: self.export_report(kind))
         menu.addSeparator()
         quit_action = menu.addAction("&Quit")
         # the platform's own Quit keys, and Ctrl+Q wherever the platform has none (Cmd+Q on a Mac)
@@ -516,9 +498,7 @@ class MainWindow(QMainWindow):
         # there), not on the job's thread
         job.job.job_finished.connect(self._on_analysed)
         job.job.job_failed.connect(self._on_analysis_failed)
-        self.jobs = [j for j in self.jobs if j.thread.isRunning()]  # finished jobs need no keeping
-        self.jobs.append(job)
-        job.start()
+        self._start_job(job)
 
     def _on_analysed(self, analysis) -> None:
         self.service.analysis_finished(self._analysing, analysis)
@@ -539,6 +519,10 @@ class MainWindow(QMainWindow):
         self.message.setText(f"trial {trial['number']} analysed: accept or reject it (a note helps)"
                              if analysis.result is not None else f"trial {trial['number']}: no estimate ({analysis.error})")
         self._show_result(analysis)
+        self.tabs.setCurrentWidget(self.result_view)
+        self.history.refresh()
+        self.history.message.setText("")
+        self._update_pooled()
         self.trial_finished.emit(analysis)
 
     def _on_camera_opened(self, slot: int, info) -> None:
@@ -578,6 +562,8 @@ class MainWindow(QMainWindow):
         self.note_edit.clear()  # a note belongs to its trial
         trial = self.service.trial
         self.message.setText(f"trial {trial['number']} {'accepted' if accepted else 'rejected'}")
+        self.history.refresh()
+        self._update_pooled()
 
     def _on_state_changed(self, event) -> None:
         if event.old == State.RECORDING:  # the service closed the sinks; the capture threads let go of them
@@ -608,50 +594,63 @@ class MainWindow(QMainWindow):
 
     # ---- results -----------------------------------------------------------------------------------------
     def _show_result(self, analysis) -> None:
-        res = analysis.result
-        theta = analysis.measured_theta_rad()
-        if theta is None:
-            self.theta_measured.setData([], [])
-        else:
-            self.theta_measured.setData(analysis.t_s, np.degrees(theta))
-        d = analysis.summary()
-        warn = "".join(f"<br><span style='color:#e65100'>{w}</span>" for w in d.get("warnings", []))
-        if res is None:  # nothing of the last trial's estimate may stay beside this one's record
-            self.theta_estimated.setData([], [])
-            self.recoil_region.setVisible(False)
-            self.passes_b.setData([], [])
-            self.passes_k.setData([], [])
-            self.result_label.setText(f"<b>No estimate</b><br>{analysis.error}{warn}")
-            return
-        f = res.fit
-        self.theta_estimated.setData(f.t_s, np.degrees(f.theta_est))
-        self.recoil_region.setRegion((res.recoil.t_start_s, f.t_s[-1]))
-        self.recoil_region.setVisible(True)
-        hist = np.asarray(f.pass_history).reshape(-1, 2)
-        passes = np.arange(1, len(hist) + 1)
-        self.passes_b.setData(passes, hist[:, 0])
-        self.passes_k.setData(passes, hist[:, 1])
-        kf = d["k_freq"]
-        kf_text = f"{kf:.0f} N m/rad" if kf is not None and np.isfinite(kf) else f"none ({d['k_freq_reason']})"
-        def ci(name, digits):
-            lo_hi = d.get(f"{name}_ci95")
-            return (f" <span style='color:#555'>(95 % CI {interval_text(lo_hi, digits)})</span>" if lo_hi else "")
+        d = dict(analysis.summary())
+        d["drops"] = [c["drops"] for c in d["sync"]["cameras"]]
+        model, in_fit = fitted_columns(analysis.result, analysis.t_s)
+        trial = self.service.trial
+        self.result_view.show_trial(f"Result of trial {trial['number']} of {trial['subject_id']}" if trial else
+                                    "Result of the last trial", analysis.t_s, analysis.measured_theta_rad(), model,
+                                    in_fit, d)
 
-        poorly = d.get("poorly_determined")
-        verdict = (f"<b style='color:#c62828'>Poorly determined</b> ({' and '.join(poorly)})<br>" if poorly else
-                   "<b style='color:#2e7d32'>Well determined</b><br>")
-        amplitude = d.get("release_amplitude_deg")
-        self.result_label.setText(
-            f"{verdict}<i>effective stiffness from hold-and-release"
-            + (f", {amplitude:.1f}&deg; release" if amplitude is not None else "") + "</i><br>"
-            f"<b>k</b> = {d['k']:.0f} &plusmn; {d['k_se']:.0f} N m/rad{ci('k', 0)}<br>"
-            f"<b>k<sub>s</sub></b> = {d['k_s']:.0f} &plusmn; {d['k_s_se']:.0f} N m/rad{ci('k_s', 0)}<br>"
-            f"<b>b</b> = {d['b']:.1f} &plusmn; {d['b_se']:.1f} N m s/rad{ci('b', 1)}<br>"
-            f"&zeta; = {d['zeta']:.2f}, &omega;<sub>n</sub> = {d['omega_n']:.2f} rad/s<br>"
-            f"k/mgh = {d['k_over_mgh']:.2f}, h = {d['h_m']:.3f} m<br>"
-            f"k<sub>freq</sub> = {kf_text}<br>"
-            f"frames {d['frames']}, missing {d['frames_missing']}, dropped "
-            f"{d['sync']['cameras'][0]['drops']} / {d['sync']['cameras'][1]['drops']}{warn}")
+    def show_past_trial(self, trial: dict) -> None:
+        """A trial picked in the history, shown as after its recording (from its filed record)."""
+        title = f"Trial {trial['number']} of {trial['subject_id']}, {trial['started_utc'][:10]}"
+        try:
+            rec = read_fitted_record(self.study, trial)
+        except AnkleCamError as exc:
+            self.result_view.show_trial(title, [], None, None, [], trial)
+            self.history.message.setText(f"no plot for trial {trial['number']}: {exc}")
+        else:
+            self.result_view.show_trial(title, rec.t_s, rec.theta_rad, rec.theta_model_rad, rec.in_release_fit,
+                                        trial)
+        self.tabs.setCurrentWidget(self.result_view)
+
+    def reanalyse(self, trial_id: int) -> None:
+        try:
+            self.service.reanalyse(trial_id)
+        except AnkleCamError as exc:
+            self.history.message.setText(str(exc))
+            return
+        self.history.message.setText("analysing again (the earlier result is kept)...")
+
+    def _on_subject_changed(self, subject_id: str) -> None:
+        self.history.set_subject(subject_id)
+        self._update_pooled()
+
+    def _update_pooled(self) -> None:
+        """The subject's pooled estimate, fitted in the analysis process (records read here, on the study's
+        thread); shown when it comes back."""
+        subject = self._subject_id()
+        if not subject:
+            return
+        try:
+            data = subject_records(self.study, subject)
+        except AnkleCamError as exc:
+            self.history.set_pooled(subject, None, str(exc))
+            return
+        if len(data.records) < 2:
+            self.history.set_pooled(subject, *pooled_estimate(data))  # says why, without a fit
+            return
+        self.history.set_pooled(subject, None, "fitting...")
+        job = JobThread(lambda: self.analysis_process.call(pooled_estimate, data), "pooled")
+        job.job.job_finished.connect(lambda result, subject=subject: self.history.set_pooled(subject, *result))
+        job.job.job_failed.connect(lambda message, subject=subject: self.history.set_pooled(subject, None, message))
+        self._start_job(job)
+
+    def _start_job(self, job: JobThread) -> None:
+        self.jobs = [j for j in self.jobs if j.thread.isRunning()]  # finished jobs need no keeping
+        self.jobs.append(job)
+        job.start()
 
     # ---- subjects, calibration, report -------------------------------------------------------------------
     def _refresh_subjects(self, select: str | None = None) -> None:
@@ -700,22 +699,54 @@ class MainWindow(QMainWindow):
         self.wizard = CalibrationWizard(self)
         self.wizard.open()
 
-    def export_report(self, path: str | None = None) -> dict | None:
+    def export_report(self, kind: str = "csv") -> None:
+        """The subject's report: 'csv' or 'pdf' to a file the clinician names, or 'print'. Written in the
+        analysis process from a read-only view of the study (the pooled fit and the plots take seconds)."""
         subject = self._subject_id()
         if not subject:
             self.message.setText("add a subject first")
-            return None
-        if path is None:
-            path, _ = QFileDialog.getSaveFileName(self, "Export report", f"{subject}-report.csv", "CSV (*.csv)")
+            return
+        if kind == "print":
+            job = JobThread(lambda: self.analysis_process.call(report_page_images, self.study.folder, subject),
+                            "report")
+            job.job.job_finished.connect(self._print_pages)
+        else:
+            suffix, name = {"csv": ("csv", "CSV (*.csv)"), "pdf": ("pdf", "PDF (*.pdf)")}[kind]
+            path, _ = QFileDialog.getSaveFileName(self, f"Export the {suffix.upper()} report",
+                                                  f"{subject}-report.{suffix}", name)
             if not path:
-                return None
-        try:
-            summary = write_subject_report(self.study, subject, path)
-        except AnkleCamError as exc:
-            self.notice("Report not written", str(exc))
-            return None
-        self.message.setText(f"report written: {path}")
-        return summary
+                return
+            job = JobThread(lambda: self.analysis_process.call(write_report_of_study, self.study.folder, subject,
+                                                               path, kind), "report")
+            job.job.job_finished.connect(lambda summary: self._say_report(f"report written: {summary['out']}"))
+        job.job.job_failed.connect(lambda message: self.notice("Report not written", message))
+        self._say_report("making the report...")
+        self._start_job(job)
+
+    def _say_report(self, text: str) -> None:
+        self.message.setText(text)
+        self.history.message.setText(text)
+
+    def _print_pages(self, images: list) -> None:
+        printer = QPrinter(QPrinter.HighResolution)
+        printer.setPageSize(QPageSize(QPageSize.A4))
+        dialog = QPrintDialog(printer, self)
+        if dialog.exec() != QDialog.Accepted:
+            self._say_report("printing cancelled")
+            return
+        painter = QPainter()
+        if not painter.begin(printer):
+            self.notice("Not printed", "the printer could not be started; check it is on and chosen")
+            return
+        for i, data in enumerate(images):
+            if i:
+                printer.newPage()
+            image = QImage.fromData(data, "PNG")
+            page = painter.viewport()
+            size = image.size().scaled(page.size(), Qt.KeepAspectRatio)
+            painter.drawImage(QRect(page.x(), page.y(), size.width(), size.height()), image)
+        painter.end()
+        self._say_report(f"report sent to the printer ({len(images)} pages)")
 
     # ---- shutdown ----------------------------------------------------------------------------------------
     def shutdown(self) -> None:

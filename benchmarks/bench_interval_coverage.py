@@ -48,19 +48,25 @@ def reaction_torque(shape: str, size_nm: float, time_s: float, ramp_s: float):
     return lambda t: size_nm * np.exp(-t / tau)
 
 
-def make_trial(world: str, seed: int):
-    """(t_s (N,), ankle_mm (N, 3), cog_mm (N, 3), mass_kg, truth dict)."""
+def draw_subject(rng) -> dict:
+    """A subject's body and ankle: mass kg, h m, k_s N m/rad, zeta."""
+    return {"mass": rng.uniform(50, 110), "h": rng.uniform(0.85, 1.15), "k_s": rng.uniform(150, 450),
+            "zeta": rng.uniform(0.2, 1.6)}
+
+
+def make_trial(world: str, seed: int, subject: dict | None = None):
+    """(t_s (N,), ankle_mm (N, 3), cog_mm (N, 3), mass_kg, truth dict). subject: the body and ankle to use
+    (draw_subject), else one drawn from the seed."""
     from scipy.integrate import solve_ivp
 
     shape, noise_rad, slow_fraction = WORLDS[world]
     rng = np.random.default_rng(seed)
-    mass = rng.uniform(50, 110)
-    h = rng.uniform(0.85, 1.15)
+    drawn = draw_subject(rng)
+    mass, h, k_s, zeta = (subject or drawn)["mass"], (subject or drawn)["h"], (subject or drawn)["k_s"], \
+        (subject or drawn)["zeta"]
     inertia = mass * h * h
     mgh = mass * G * h
-    k_s = rng.uniform(150, 450)
     k = k_s + mgh
-    zeta = rng.uniform(0.2, 1.6)
     b = 2 * zeta * np.sqrt(inertia * k_s)
     lean = rng.uniform(0.0, 0.03)
     push = rng.uniform(0.05, 0.10)

@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 
-from core.geometry.calibration_io import (Calibration, flip_image_origin, load_calibration, load_calibration_json,
+from core.geometry.calibration_io import (Calibration, calibration_verdict, flip_image_origin, load_calibration, load_calibration_json,
                                  read_dlt_csv, save_calibration, write_dlt_csv)
 from core.errors import CalibrationError, InputError
 from core.sim.virtual_lab import paper_cameras
@@ -96,3 +96,18 @@ def test_missing_file_and_missing_height(tmp_path):
     path.write_text("\n".join(["1,2"] * 11))
     with pytest.raises(InputError, match="image height"):
         read_dlt_csv(path, image_origin="bottom-left")
+
+
+@pytest.mark.parametrize("loo, rms, level, said", [
+    ({"mean": 1.2, "sd": 0.5, "max": 3.9, "n": 96}, [0.3, 0.4], "good", "LOO mean 1.20 mm <= 2 mm"),
+    ({"mean": 3.1, "sd": 1.0, "max": 7.0, "n": 96}, [0.3, 0.4], "acceptable", "LOO worst point 7.00 mm <= 12 mm"),
+    ({"mean": 1.2, "sd": 0.5, "max": 3.9, "n": 96}, [0.3, 1.6], "redo", "camera 1 RMS 1.60 px > 1 px"),
+    ({"mean": 6.5, "sd": 2.0, "max": 20.0, "n": 96}, [0.3, 0.4], "redo", "LOO mean 6.50 mm > 4 mm"),
+    (None, [0.3, 0.4], "redo", "no leave-one-out 3D error"),
+])
+def test_a_calibration_gets_a_verdict_with_the_thresholds_it_used(loo, rms, level, said):
+    cal = Calibration(cameras=[c.as_dlt_camera() for c in paper_cameras()], rms_px=rms, loo=loo, source="test")
+    verdict = calibration_verdict(cal)
+    assert verdict.level == level
+    assert said in verdict.text()
+    assert (verdict.advice == "") == (level == "good")

@@ -258,6 +258,12 @@ def test_study_from_the_cli(demo_run, capsys, tmp_path):
                           str(tmp_path / "r.csv"), "--json")
     assert code == 0, err
     assert json.loads(text)["trials"] == 1
+    code, text, err = run(capsys, "report", "--study", str(study), "--subject", "S01", "--pdf",
+                          str(tmp_path / "r.pdf"))
+    assert code == 0, err
+    assert (tmp_path / "r.pdf").read_bytes().startswith(b"%PDF")
+    assert "pooled over accepted trials: a pooled estimate needs 2 or more accepted trials" in text
+    assert f"written {tmp_path / 'r.pdf'}" in text
     with Study(study) as st:
         assert len(st.results_history(1)) == 2
     code, text, err = run(capsys, "report", "--study", str(tmp_path / "none"), "--subject", "S01", "--out",
@@ -274,7 +280,7 @@ def test_study_from_the_cli(demo_run, capsys, tmp_path):
     assert f"filed as trial 2 of subject S01 in the study {study}" in text and "None" not in text
     assert "95 % CI" in text and text.startswith("effective stiffness from hold-and-release")
     report = (tmp_path / "r.csv").read_text(encoding="utf-8-sig")
-    assert "k_ci95_low,k_ci95_high" in report and "determined" in report
+    assert "k_ci95_low_Nm_per_rad,k_ci95_high_Nm_per_rad" in report and "determined" in report
 
 
 @pytest.mark.slow
@@ -365,3 +371,34 @@ def test_fit_uses_the_omega_column_when_the_record_has_one(tmp_path, capsys):
     alone = json.loads(run(capsys, "fit", str(path), "--inertia", "100", "--measure", "theta", "--json")[1])
     assert auto["measure"] == "theta+omega" and auto["b"] == both["b"] and auto["b"] != alone["b"]
     assert auto["b_ci95"][0] < auto["b"] < auto["b_ci95"][1]
+
+
+def test_subjects_are_added_listed_and_edited_from_the_command_line(tmp_path, capsys):
+    study = tmp_path / "clinic study"
+    code, text, err = run(capsys, "subject", "add", "--study", str(study), "--id", "S01", "--mass-kg", "72.5",
+                          "--height-m", "1.78", "--notes", "left ankle")
+    assert code == 0, err
+    assert text.strip() == "S01: 72.5 kg, 1.78 m, left ankle added"
+    code, text, err = run(capsys, "subject", "add", "--study", str(study), "--id", "S02", "--mass-kg", "80")
+    assert code == 2 and "needs --mass-kg and --height-m" in err and "no default" in err
+    code, text, err = run(capsys, "subject", "add", "--study", str(study), "--id", "S01", "--mass-kg", "80",
+                          "--height-m", "1.7")
+    assert code == 2 and "already exists" in err
+    code, text, err = run(capsys, "subject", "add", "--study", str(study), "--id", "../x", "--mass-kg", "80",
+                          "--height-m", "1.7")
+    assert code == 2 and "ID" in err
+    code, text, err = run(capsys, "subject", "edit", "--study", str(study), "--id", "S01", "--mass-kg", "74")
+    assert code == 0, err
+    assert "74 kg, 1.78 m, left ankle updated" in text and "reanalyze" in text
+    code, text, err = run(capsys, "subject", "edit", "--study", str(study), "--id", "S09", "--notes", "x")
+    assert code == 2 and "no subject 'S09'" in err
+    code, text, err = run(capsys, "subject", "edit", "--study", str(study), "--mass-kg", "70")
+    assert code == 2 and "needs --id" in err
+    code, text, err = run(capsys, "subject", "list", "--study", str(study), "--json")
+    assert code == 0, err
+    assert json.loads(text)["subjects"] == [{"id": "S01", "mass_kg": 74.0, "height_m": 1.78, "notes": "left ankle",
+                                             "trials": 0, "accepted": 0}]
+    code, text, err = run(capsys, "subject", "list", "--study", str(tmp_path / "absent"))
+    assert code == 2 and "does not exist" in err and not (tmp_path / "absent").exists()
+    code, text, err = run(capsys, "report", "--study", str(study), "--subject", "S01")
+    assert code == 2 and "give --out FILE.csv, --pdf FILE.pdf or both" in err

@@ -31,6 +31,19 @@ pytestmark = pytest.mark.slow
 GUI_TEST_TIMING = tuple(replace(t, fps=15.0) for t in DEFAULT_TIMING)
 
 
+def _click_tab(qtbot, tabs, title):
+    bar = tabs.tabBar()
+    index = next(i for i in range(tabs.count()) if tabs.tabText(i) == title)
+    qtbot.mouseClick(bar, Qt.LeftButton, pos=bar.tabRect(index).center())
+    assert tabs.currentIndex() == index
+
+
+def _click_row(qtbot, table, row):
+    rect = table.visualItemRect(table.item(row, 0))
+    qtbot.mouseClick(table.viewport(), Qt.LeftButton, pos=rect.center())
+    assert table.currentRow() == row
+
+
 def _shot(widget, name):
     SHOTS.mkdir(parents=True, exist_ok=True)
     widget.grab().save(str(SHOTS / f"{name}.png"))
@@ -125,14 +138,29 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     assert window.note_edit.text() == "", "a note belongs to its trial (issue 11, bug 2)"
     assert study.trials("S01")[0]["note"] == "=cmd|' /C calc'!A0"
 
-    # Export report... opens the save dialog and writes what the clinician named (issue 11, bug 1)
+    # the subject's trials: the one just accepted is listed with its note
+    _click_tab(qtbot, window.tabs, "Subject's trials")
+    history = window.history
+    assert history.table.rowCount() == 1 and history.table.item(0, 3).text() == "yes"
+    assert history.table.item(0, 8).text() == "=cmd|' /C calc'!A0"
+    # Analyse again, by clicks: the earlier result is kept, the new one shown
+    _click_row(qtbot, history.table, 0)
+    done.clear()
+    qtbot.mouseClick(history.reanalyse_button, Qt.LeftButton)
+    qtbot.waitUntil(lambda: bool(done), timeout=120000)
+    assert len(study.results_history(study.trials("S01")[0]["id"])) == 2
+    assert window.tabs.currentWidget() is window.result_view
+
+    # Export CSV... opens the save dialog and writes what the clinician named (issue 11, bug 1)
+    _click_tab(qtbot, window.tabs, "Subject's trials")
     report = tmp_path / "réport S01.csv"
     asked = []
     monkeypatch.setattr(QFileDialog, "getSaveFileName",
                         staticmethod(lambda *a, **k: (asked.append(a) or str(report), "CSV (*.csv)")))
-    qtbot.mouseClick(window.report_button, Qt.LeftButton)
-    assert asked and report.is_file(), window.message.text()
-    assert "report written" in window.message.text()
+    qtbot.mouseClick(history.csv_button, Qt.LeftButton)
+    qtbot.waitUntil(lambda: report.is_file(), timeout=60000)
+    qtbot.waitUntil(lambda: "report written" in window.message.text(), timeout=10000)
+    assert asked
     rows = list(csv.reader(open(report, encoding="utf-8-sig")))
     header = next(r for r in rows if r and r[0] == "subject" and len(r) > 5)
     trial_row = rows[rows.index(header) + 1]
@@ -332,15 +360,17 @@ def test_a_trial_without_an_estimate_shows_its_record_and_nothing_of_the_last_es
         analyses.append(analyse_videos(calib.calibration, videos, mass_kg=75.0))
     good, cut = analyses
     assert good.result is not None and cut.result is None
+    view = window.result_view
     window._show_result(good)
-    assert len(window.theta_estimated.getData()[0]) > 0 and window.recoil_region.isVisible()
+    assert len(view.theta_estimated.getData()[0]) > 0 and view.fitted_region.isVisible()
+    assert len(view.residual_curve.getData()[0]) > 0
     window._show_result(cut)
-    x, y = window.theta_measured.getData()
+    x, y = view.theta_measured.getData()
     assert len(x) == len(cut.t_s) and np.nanmax(np.abs(y)) > 3.0  # the record, in degrees
-    assert window.theta_estimated.getData()[0] is None or len(window.theta_estimated.getData()[0]) == 0
-    assert window.passes_b.getData()[0] is None or len(window.passes_b.getData()[0]) == 0
-    assert not window.recoil_region.isVisible()
-    assert "No estimate" in window.result_label.text() and "still moving" in window.result_label.text()
+    assert view.theta_estimated.getData()[0] is None or len(view.theta_estimated.getData()[0]) == 0
+    assert view.residual_curve.getData()[0] is None or len(view.residual_curve.getData()[0]) == 0
+    assert not view.fitted_region.isVisible()
+    assert "No estimate" in view.label.text() and "still moving" in view.label.text()
     _shot(window, "main-no-estimate")
 
 
@@ -389,3 +419,91 @@ def test_a_trial_cut_off_last_time_is_said_at_start(qtbot, tmp_path, no_thread_l
     finally:
         window.shutdown()
         study.close()
+
+
+@pytest.fixture
+def window_with_history(qtbot, tmp_path, no_thread_left):
+    """The app opened on a study that already holds a subject's three analysed trials (written by
+    tests/worlds.py and filed as the app files them): two accepted, one rejected."""
+    from core.analysis.trial import analyse_markers
+    from test_subject_stats import _file_trial
+    from worlds import hold_release_trial
+
+    study = Study(tmp_path / "study")
+    study.add_subject("P01", 72.0, 1.75, "left ankle")
+    for i, accepted in enumerate([True, True, False]):
+        t, ankle, cog, m, _ = hold_release_trial(90 + i, zeta=0.45, reaction_nm=0.0, push=0.06 + 0.01 * i)
+        _file_trial(study, "P01", analyse_markers(t, ankle, cog, mass_kg=m), t, accepted=accepted,
+                    day=f"2026-06-0{i + 1}")
+    lab = VirtualLab(seed=5, timing=GUI_TEST_TIMING)
+    window = MainWindow([ProcessLabCamera(lab, k) for k in range(2)], study, lab=lab)
+    qtbot.addWidget(window)
+    window.resize(1500, 950)
+    window.show()
+    yield window, study
+    window.shutdown()
+    study.close()
+
+
+def test_past_trials_are_looked_at_reviewed_reported_and_printed_by_clicks(window_with_history, qtbot, tmp_path,
+                                                                           monkeypatch):
+    import app.main_window as main_window_module
+    from PySide6.QtWidgets import QDialog
+
+    window, study = window_with_history
+    history = window.history
+    _click_tab(qtbot, window.tabs, "Subject's trials")
+    assert history.table.rowCount() == 3
+    assert [history.table.item(r, 3).text() for r in range(3)] == ["yes", "yes", "no"]
+    assert "95 % CI" not in history.table.item(0, 4).text() and " to " in history.table.item(0, 4).text()
+    # the subject's summary: n, mean +- SD, CV, and the pooled estimate once its fit comes back
+    qtbot.waitUntil(lambda: "pooled</b>" in history.summary.text(), timeout=60000)
+    assert "2</b> of 3 trials accepted" in history.summary.text() and "CV" in history.summary.text()
+    _shot(window, "main-subject-trials")
+
+    # restore the rejected trial, reject another with a note: nothing is deleted, the figures follow
+    _click_row(qtbot, history.table, 2)
+    assert history.accept_button.isEnabled() and not history.reject_button.isEnabled()
+    qtbot.mouseClick(history.accept_button, Qt.LeftButton)
+    _click_row(qtbot, history.table, 0)
+    history.note_edit.clear()
+    qtbot.keyClicks(history.note_edit, "subject stepped")
+    qtbot.mouseClick(history.reject_button, Qt.LeftButton)
+    trials = study.trials("P01")
+    assert [t["accepted"] for t in trials] == [0, 1, 1] and trials[0]["note"] == "subject stepped"
+    assert trials[0]["k"] is not None  # rejected, not deleted
+    qtbot.waitUntil(lambda: "pooled</b>" in history.summary.text(), timeout=60000)
+    assert "2</b> of 3 trials accepted" in history.summary.text()
+
+    # a past trial shown as after its recording
+    _click_row(qtbot, history.table, 1)
+    qtbot.mouseClick(history.show_button, Qt.LeftButton)
+    view = window.result_view
+    assert window.tabs.currentWidget() is view and view.title().startswith("Trial 2 of P01, 2026-06-02")
+    assert len(view.theta_estimated.getData()[0]) > 100 and len(view.residual_curve.getData()[0]) > 100
+    assert f"{trials[1]['k']:.0f}" in view.label.text() and "95 % CI" in view.label.text()
+    assert "residual RMS" in view.label.text() and "% from k" in view.label.text()
+    _shot(window, "main-past-trial")
+
+    # Export PDF... and Print... (the dialogs answered as a person would)
+    _click_tab(qtbot, window.tabs, "Subject's trials")
+    pdf = tmp_path / "P01 report.pdf"
+    monkeypatch.setattr(QFileDialog, "getSaveFileName", staticmethod(lambda *a, **k: (str(pdf), "PDF (*.pdf)")))
+    qtbot.mouseClick(history.pdf_button, Qt.LeftButton)
+    qtbot.waitUntil(lambda: "report written" in history.message.text(), timeout=60000)
+    assert pdf.read_bytes().startswith(b"%PDF")
+    printed = tmp_path / "printed.pdf"
+
+    class PrintDialog:  # the print dialog, answered OK with a printer that prints to a file
+        def __init__(self, printer, parent=None):
+            self.printer = printer
+
+        def exec(self):
+            self.printer.setOutputFormat(self.printer.OutputFormat.PdfFormat)
+            self.printer.setOutputFileName(str(printed))
+            return QDialog.Accepted
+
+    monkeypatch.setattr(main_window_module, "QPrintDialog", PrintDialog)
+    qtbot.mouseClick(history.print_button, Qt.LeftButton)
+    qtbot.waitUntil(lambda: "sent to the printer" in history.message.text(), timeout=60000)
+    assert printed.stat().st_size > 10000

@@ -70,9 +70,17 @@ def test_trials_results_and_crash_recovery(tmp_path):
     header = next(r for r in rows if r and r[0] == "subject" and len(r) > 5)
     first = dict(zip(header, rows[rows.index(header) + 1]))
     assert first["note"] == "'+SUM(A1)" and first["k_Nm_per_rad"] == "1010.0"
-    assert first["flags"] == "camera 1 lost 40 frames (9 %)"  # a trial with losses is flagged in the report
+    # a trial with losses is flagged in the report: a short code, the words beside it, the legend below
+    assert first["flags"] == "LOST SIM W" and first["flag_details"] == "camera 1 lost 40 frames (9 %)"
+    assert first["calibration"] == str(cal_id) and first["calibration_loo_mm"] == "0.6"
     second = dict(zip(header, rows[rows.index(header) + 2]))
-    assert second["state"] == "interrupted" and "cut off" in second["flags"]
+    assert second["state"] == "interrupted" and second["flags"] == "CUT" and "cut off" in second["flag_details"]
+    legend = {r[0]: r[1] for r in rows[rows.index(["flag", "meaning"]) + 1:]}
+    assert set(legend) >= {"LOST", "SIM", "W", "CUT", "PD", "NE"}
+    # one name per quantity: the summary rows use the trial columns' names
+    labels = [r[0] for r in rows if r]
+    assert "k_Nm_per_rad" in labels and "k_EKF_Nm_per_rad" not in labels
+    assert summary["pooled"] is None and "needs 2 or more" in summary["pooled_note"]
 
 
 def test_schema_version_and_newer_study_refused(tmp_path):

@@ -196,7 +196,8 @@ def _noise_sd(values: np.ndarray) -> float:
 
 def _model(params, t, inertia):
     th0, om0, b, k_s, th_f = params
-    return free_response(t, th0, om0, b, k_s, inertia, th_f)
+    with np.errstate(over="ignore", invalid="ignore"):  # a trial step far off overflows; its cost is then inf
+        return free_response(t, th0, om0, b, k_s, inertia, th_f)
 
 
 def _residuals(params, t, y, w, inertia, channels):
@@ -298,12 +299,28 @@ def hac_covariance(J: np.ndarray, r: np.ndarray, *, t_s: np.ndarray, n_channels:
     return cov / np.outer(scale, scale)
 
 
+def newey_west_meat(scores: np.ndarray, r: np.ndarray, *, lags: int, prewhiten: bool = True) -> np.ndarray:
+    """(k, k) long-run covariance of per-sample scores (N, k) (Jacobian rows times residuals r (N,)), Bartlett
+    weights over `lags`. prewhiten: Andrews & Monahan (1992): the scores are whitened by the residuals' AR(1)
+    before the kernel estimate and recoloured after, which a persistent (slowly varying) error needs."""
+    g = scores
+    recolour = 1.0
+    if prewhiten:
+        rho = float(np.clip((r[1:] @ r[:-1]) / max(r @ r, 1e-300), 0.0, 0.97))
+        g = g[1:] - rho * g[:-1]
+        recolour = 1.0 / (1.0 - rho) ** 2
+    part = g.T @ g
+    for lag in range(1, lags + 1):
+        gamma = g[lag:].T @ g[:-lag]
+        part += (1.0 - lag / (lags + 1.0)) * (gamma + gamma.T)
+    return part * recolour
+
+
 def _widen_for_correlation(cov: np.ndarray, free: np.ndarray, J: np.ndarray, r: np.ndarray, *, n_channels: int,
                            t_s: np.ndarray, window_s: float = 1.0, pseudo_inverse: bool = False,
                            prewhiten: bool = False) -> np.ndarray:
     """cov: (5, 5) white-noise covariance; J: (n_channels * N, k) Jacobian of the weighted residuals r.
-    prewhiten: Andrews & Monahan (1992): the scores are whitened by the residuals' AR(1) before the kernel
-    estimate and recoloured after, which a persistent (slowly varying) error needs."""
+    prewhiten: see newey_west_meat."""
     N = len(t_s)
     if N < 10 or not np.all(np.isfinite(cov[np.ix_(free, free)])):
         return cov
@@ -317,18 +334,7 @@ def _widen_for_correlation(cov: np.ndarray, free: np.ndarray, J: np.ndarray, r: 
     meat = np.zeros((k, k))
     for c in range(n_channels):
         rc = r[c * N:(c + 1) * N]
-        g = J[c * N:(c + 1) * N] * rc[:, None]  # per-sample scores (N, k)
-        recolour = 1.0
-        if prewhiten:
-            rho = float(np.clip((rc[1:] @ rc[:-1]) / max(rc @ rc, 1e-300), 0.0, 0.97))
-            g = g[1:] - rho * g[:-1]
-            recolour = 1.0 / (1.0 - rho) ** 2
-        part = g.T @ g
-        for lag in range(1, lags + 1):
-            w = 1.0 - lag / (lags + 1.0)
-            gamma = g[lag:].T @ g[:-lag]
-            part += w * (gamma + gamma.T)
-        meat += part * recolour
+        meat += newey_west_meat(J[c * N:(c + 1) * N] * rc[:, None], rc, lags=lags, prewhiten=prewhiten)
     hac = bread @ meat @ bread * N / max(N - k, 1)
     white = cov[np.ix_(free, free)]
     with np.errstate(divide="ignore", invalid="ignore"):

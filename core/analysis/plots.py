@@ -59,3 +59,20 @@ def plot_passes(path: str | Path, pass_history: np.ndarray, *, b: float, k_s: fl
         ax.legend(fontsize=8)
     fig.tight_layout()
     return _save(fig, Path(path))
+
+
+def plot_residuals(path: str | Path, t_s: np.ndarray, residual_rad: np.ndarray, *, rms_deg: float | None,
+                   autocorrelation_1s: float | None) -> Path:
+    """t_s, residual_rad: (N,) the fitted samples' measured minus model angle."""
+    fig = Figure(figsize=(8, 2.8))
+    ax = fig.add_subplot(111)
+    ax.plot(t_s, np.degrees(residual_rad), ".-", ms=2.5, lw=0.6, color="0.3")
+    ax.axhline(0.0, color="tab:red", lw=0.8)
+    said = [f"RMS {rms_deg:.3f} deg" if rms_deg is not None else None,
+            f"autocorrelation at 1 s {autocorrelation_1s:+.2f}" if autocorrelation_1s is not None else None]
+    ax.set_title("residual of the fit (measured - model): " + ", ".join(s for s in said if s), fontsize=9)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("residual (deg)")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return _save(fig, Path(path))

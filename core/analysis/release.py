@@ -98,10 +98,11 @@ def _solve(t, theta, inertia, q, model):
     """q: (b, k_s, t_release[, hold_s, fade_s]); before the release the body is held at theta0."""
     b, k_s = q[0], q[1]
     since = np.maximum(t - q[2], 0.0)
-    if model == "reaction":
-        A = _design(since, inertia, b, k_s, q[3], q[4])
-    else:
-        A = _design(since, inertia, b, k_s)
+    with np.errstate(over="ignore", invalid="ignore"):  # a search far from any fit may overflow: refused below
+        if model == "reaction":
+            A = _design(since, inertia, b, k_s, q[3], q[4])
+        else:
+            A = _design(since, inertia, b, k_s)
     if not np.all(np.isfinite(A)):  # a system so stiff its response overflows: far from any fit
         return np.full(A.shape[1], np.nan), np.ones_like(theta)
     try:

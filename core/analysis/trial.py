@@ -13,6 +13,7 @@ from core.sway.angle import SwayAngle, sway_angle
 from core.analysis.pendulum import G_M_S2, damping_ratio, inertia_from_mass
 from core.analysis.release import RELEASE_SEARCH_S, ReleaseEstimate, fit_from_release
 from core.analysis.recoil import RecoilPhase, find_recoil
+from core.analysis.residuals import residual_diagnostics
 
 MASS_RANGE_KG = (20.0, 250.0)
 
@@ -79,6 +80,7 @@ def analyse_markers(t_s: np.ndarray, ankle_mm: np.ndarray, cog_mm: np.ndarray, *
         model_on_recoil = release.theta_model[recoil.i_start - i_from:]
         mgh = mass_kg * G_M_S2 * sway.h_m
         extra = {**release.as_dict(), "k_ci95": [v + mgh for v in release.ci95["k_s"]],
+                 "release_fit_from_s": float(t_s[i_from]),
                  "poorly_determined_advice": poorly_determined_advice(release) if release.poorly_determined else None,
                  "recoil_window_fit": {"b": window.b, "b_se": window.b_se, "k_s": window.k_s,
                                        "k_s_se": window.k_s_se, "t_start_s": recoil.t_start_s}}
@@ -87,6 +89,8 @@ def analyse_markers(t_s: np.ndarray, ankle_mm: np.ndarray, cog_mm: np.ndarray, *
                            model_theta=model_on_recoil, model_omega_n=fit.omega_n)
     missing = int(np.sum(~np.isfinite(sway.theta_rad)))
     extra.update(release_amplitude(t_s, sway.theta_rad, recoil, fit.theta_f))
+    fitted = np.minimum(np.searchsorted(t_s, fit.t_s), len(t_s) - 1)  # the fit's samples are the trial's
+    extra.update(residual_diagnostics(fit.t_s, sway.theta_rad[fitted], fit.theta_est))
     return TrialResult(fit=fit, sway=sway, recoil=recoil, freq=freq, mass_kg=mass_kg, k=stiff.k,
                        k_se=stiff.k_se, k_over_mgh=stiff.k_over_mgh, frames=len(t_s), frames_missing=missing,
                        t_s=np.asarray(t_s, float), extra=extra)

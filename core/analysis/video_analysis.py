@@ -419,12 +419,27 @@ def analyse_videos(calibration: Calibration, videos: list[str | Path], *, mass_k
 FRAME_COLUMNS = ["t_s", "cam0_ankle_x", "cam0_ankle_y", "cam0_cog_x", "cam0_cog_y", "cam1_ankle_x",
                  "cam1_ankle_y", "cam1_cog_x", "cam1_cog_y", "ankle_X_mm", "ankle_Y_mm", "ankle_Z_mm", "cog_X_mm",
                  "cog_Y_mm", "cog_Z_mm", "theta_rad", "residual_ankle_px", "residual_cog_px", "in_recoil",
-                 "missing"]
+                 "missing", "theta_model_rad", "in_release_fit"]
+
+
+def fitted_columns(res: TrialResult | None, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame of t_s (N,) s: the fitted model's angle (N,) rad (NaN where it was not fitted) and whether
+    the frame is one the reported b and k_s were fitted to (N,) bool."""
+    theta_model = np.full(len(t_s), np.nan)
+    in_release_fit = np.zeros(len(t_s), bool)
+    if res is None or len(t_s) == 0:
+        return theta_model, in_release_fit
+    fit_from = res.extra.get("release_fit_from_s", res.recoil.t_start_s)
+    in_release_fit[:res.recoil.i_end] = t_s[:res.recoil.i_end] >= fit_from
+    at = np.minimum(np.searchsorted(t_s, res.fit.t_s), len(t_s) - 1)
+    same = np.isclose(t_s[at], res.fit.t_s, rtol=0.0, atol=1e-9)
+    theta_model[at[same]] = res.fit.theta_est[same]
+    return theta_model, in_release_fit
 
 
 def write_trial(analysis: VideoAnalysis, out_dir: str | Path, *, plots: bool = True) -> dict:
     """The per-frame CSV, the result JSON and the PNG plots. Returns {name: path}."""
-    from core.analysis.plots import plot_passes, plot_theta
+    from core.analysis.plots import plot_passes, plot_residuals, plot_theta
 
     out = ensure_dir(out_dir)
     files = {}
@@ -433,6 +448,7 @@ def write_trial(analysis: VideoAnalysis, out_dir: str | Path, *, plots: bool = T
     in_recoil = np.zeros(len(analysis.t_s), bool)
     if res is not None:
         in_recoil[res.recoil.i_start:res.recoil.i_end] = True
+    theta_model, in_release_fit = fitted_columns(res, analysis.t_s)
     missing = ~(np.all(np.isfinite(analysis.ankle_mm), axis=1) & np.all(np.isfinite(analysis.cog_mm), axis=1))
     path = out / "frames.csv"
     try:
@@ -444,7 +460,8 @@ def write_trial(analysis: VideoAnalysis, out_dir: str | Path, *, plots: bool = T
                 row = [analysis.t_s[i], *p[0, i].ravel(), *(p[1, i].ravel() if p.shape[0] > 1 else [np.nan] * 4),
                        *analysis.ankle_mm[i], *analysis.cog_mm[i], theta[i], *analysis.residual_px[i]]
                 w.writerow(["" if not np.isfinite(v) else f"{v:.6g}" for v in row] +
-                           [int(in_recoil[i]), int(missing[i])])
+                           [int(in_recoil[i]), int(missing[i]),
+                            "" if not np.isfinite(theta_model[i]) else f"{theta_model[i]:.6g}", int(in_release_fit[i])])
     except OSError as exc:
         raise InputError(f"cannot write {path}: {exc.strerror or exc}") from exc
     files["frames_csv"] = str(path)
@@ -460,6 +477,10 @@ def write_trial(analysis: VideoAnalysis, out_dir: str | Path, *, plots: bool = T
                                             t_recoil_s=res.recoil.t_start_s, t_release_s=res.recoil.t_release_s,
                                             title=f"k = {res.k:.0f} +- {res.k_se:.0f} N m/rad, "
                                                   f"b = {f.b:.1f} +- {f.b_se:.1f} N m s/rad"))
+        fitted = np.isfinite(theta_model)
+        files["residuals_png"] = str(plot_residuals(
+            out / "residuals.png", analysis.t_s[fitted], theta[fitted] - theta_model[fitted],
+            rms_deg=res.extra.get("residual_rms_deg"), autocorrelation_1s=res.extra.get("residual_autocorrelation_1s")))
         files["passes_png"] = str(plot_passes(out / "passes.png", f.pass_history, b=f.b, k_s=f.k_s, b_se=f.b_se,
                                               k_s_se=f.k_s_se))
     from core.analysis.c3d_export import write_c3d

@@ -77,6 +77,48 @@ class Calibration:
         return f"{len(self.cameras)} cameras, {loo}, {self.created_utc[:16].replace('T', ' ')} UTC"
 
 
+# What a calibration must reach, by level: (LOO mean mm, LOO worst point mm, per-camera RMS px). The paper's
+# webcams reached a LOO mean of 1.89 mm (SD 0.95) at 2.5 m; 1 mm at the marker is about 1 mrad of theta.
+CALIBRATION_LEVELS = {"good": (2.0, 6.0, 0.5), "acceptable": (4.0, 12.0, 1.0)}
+
+
+@dataclass(frozen=True)
+class CalibrationVerdict:
+    """level: 'good', 'acceptable' or 'redo'; reasons: what decided it (the figures against the thresholds);
+    advice: what to do (empty when good)."""
+
+    level: str
+    reasons: tuple[str, ...]
+    advice: str
+
+    def text(self) -> str:
+        return f"{self.level}: " + "; ".join(self.reasons) + (f". {self.advice}" if self.advice else "")
+
+
+def calibration_verdict(cal: Calibration) -> CalibrationVerdict:
+    """Good, acceptable or redo, from the LOO 3D error (mean and worst point) and each camera's RMS
+    reprojection error, against CALIBRATION_LEVELS."""
+    loo = cal.loo or {}
+    mean, worst = loo.get("mean"), loo.get("max")
+    if mean is None:
+        return CalibrationVerdict("redo", ("no leave-one-out 3D error (an imported calibration without one)",),
+                                  "calibrate from the rig with the wizard, which measures it")
+    figures = [("LOO mean", mean, 0, "mm"), ("LOO worst point", worst, 1, "mm")] + \
+        [(f"camera {i} RMS", r, 2, "px") for i, r in enumerate(cal.rms_px) if math.isfinite(r)]
+    for level, limits in CALIBRATION_LEVELS.items():
+        over = [f"{name} {v:.2f} {unit} > {limits[i]:g} {unit}" for name, v, i, unit in figures
+                if v is not None and v > limits[i]]
+        if not over:
+            reasons = tuple(f"{name} {v:.2f} {unit} <= {limits[i]:g} {unit}" for name, v, i, unit in figures
+                            if v is not None)
+            advice = "" if level == "good" else (
+                "usable; a recalibration with the rig filling more of each view and still, sharp images would "
+                "make it good")
+            return CalibrationVerdict(level, reasons, advice)
+    return CalibrationVerdict("redo", tuple(over), "calibrate again: keep the rig still and in focus, fill more of "
+                              "each view, and check the rig's corner coordinates (square size)")
+
+
 def utc_now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
 

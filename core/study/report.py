@@ -1,5 +1,6 @@
-"""Per-subject reports: every trial, and mean and SD over the accepted ones (like the paper's Table I: mass,
-height, k_freq, k_EKF, error %), as CSV that is safe to open in a spreadsheet."""
+"""Per-subject reports: every trial, and over the accepted ones mean, SD, CV and the pooled estimate (like the
+paper's Table I: mass, height, k_freq, k, error %), the study's test-retest reliability and a flag legend, as
+CSV that is safe to open in a spreadsheet. One column name per quantity, with its unit, everywhere."""
 
 from __future__ import annotations
 
@@ -12,15 +13,46 @@ import numpy as np
 
 from core.errors import InputError
 from core.study.store import Study
+from core.study.subject_stats import QUANTITIES, accepted_trials, describe, pooled_for_subject, retest_reliability
 
 FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r", "\uff1d", "\uff0b", "\uff0d", "\uff20")  # and full-width =+-@
 
-TRIAL_COLUMNS = ["subject", "trial", "started_utc", "state", "accepted", "k_Nm_per_rad", "k_se", "k_ci95_low",
-                 "k_ci95_high", "k_s_Nm_per_rad", "k_s_se", "k_s_ci95_low", "k_s_ci95_high", "b_Nms_per_rad", "b_se",
-                 "b_ci95_low", "b_ci95_high", "determined", "release_model", "release_amplitude_deg",
-                 "peak_velocity_deg_s", "zeta", "omega_n_rad_s", "k_freq_Nm_per_rad",
-                 "k_freq_vs_k_error_percent", "k_over_mgh", "h_m", "t_recoil_s", "frames", "frames_missing",
-                 "drops_cam0", "drops_cam1", "calibration", "method", "flags", "note"]
+# one name per quantity, with its unit, the same in the trial rows and the summary
+UNITS = {"k": "Nm_per_rad", "k_s": "Nm_per_rad", "b": "Nms_per_rad", "k_freq": "Nm_per_rad"}
+TRIAL_COLUMNS = ["subject", "trial", "started_utc", "state", "accepted",
+                 *[f"{q}{part}_{UNITS[q]}" for q in ("k", "k_s", "b")
+                   for part in ("", "_se", "_ci95_low", "_ci95_high")],
+                 "determined", "release_model", "release_amplitude_deg", "peak_velocity_deg_s", "zeta",
+                 "omega_n_rad_s", "k_freq_Nm_per_rad", "k_freq_vs_k_percent", "k_over_mgh", "h_m", "t_recoil_s",
+                 "residual_rms_deg", "residual_autocorrelation_1s",
+                 "frames", "frames_missing", "drops_cam0", "drops_cam1", "calibration", "calibration_loo_mm",
+                 "method", "flags", "flag_details", "note"]
+# decimals a column is rounded to: what the measurement resolves, not what the float holds
+DECIMALS = {"Nm_per_rad": 1, "Nms_per_rad": 1, "release_amplitude_deg": 2, "peak_velocity_deg_s": 1, "zeta": 3,
+            "omega_n_rad_s": 3, "k_freq_vs_k_percent": 1, "k_over_mgh": 3, "h_m": 3, "t_recoil_s": 3,
+            "calibration_loo_mm": 2, "residual_rms_deg": 3, "residual_autocorrelation_1s": 2, "mean": None,
+            "cv_percent": 1, "icc": 3, "percent": 1}
+FLAG_LEGEND = {
+    "NE": "no estimate: the analysis gave none (the reason is in flag_details)",
+    "PD": "poorly determined: the 95 % interval of b or k_s is wider than +-25 % of the value",
+    "LOST": "a camera lost frames while recording",
+    "GAP": "more than 5 % of the frames have no 3D marker position",
+    "KF": "the FFT natural-frequency cross-check (corrected for damping) differs from k by more than 10 %",
+    "CUT": "the recording was cut off (AnkleCam or the computer stopped); its frames are kept",
+    "SIM": "recorded on the simulated virtual lab, not on cameras",
+    "W": "the analysis warned (see flag_details)",
+}
+MISSING_FRACTION_FLAGGED = 0.05
+K_FREQ_DISAGREEMENT_FLAGGED = 10.0
+
+
+def _rounded(column: str, value):
+    if not isinstance(value, float) or not math.isfinite(value):
+        return value
+    for key, decimals in DECIMALS.items():
+        if decimals is not None and (column == key or column.endswith(key)):
+            return round(value, decimals)
+    return value
 
 
 def safe_cell(value):
@@ -47,18 +79,47 @@ def _error_percent(k_freq, k):
     return 100.0 * (k_freq - k) / k
 
 
-def _flags(trial: dict) -> str:
+def flag_codes(trial: dict) -> list[str]:
+    """The trial's short flag codes (FLAG_LEGEND)."""
+    codes = []
+    if trial["k"] is None and trial["state"] in ("done", "failed"):
+        codes.append("NE")
+    if trial.get("poorly_determined"):
+        codes.append("PD")
+    if any(trial["drops"]) or any("lost" in w for w in trial.get("warnings") or []):
+        codes.append("LOST")
+    if trial["frames"] and (trial.get("frames_missing") or 0) > MISSING_FRACTION_FLAGGED * trial["frames"]:
+        codes.append("GAP")
+    # against the damping-corrected frequency: the FFT peak is the damped one, low by design (READING-NOTES)
+    error = _error_percent(trial.get("k_freq_corrected"), trial["k"])
+    if error is not None and abs(error) > K_FREQ_DISAGREEMENT_FLAGGED:
+        codes.append("KF")
+    if trial["state"] == "interrupted":
+        codes.append("CUT")
+    if trial.get("simulated"):
+        codes.append("SIM")
+    if trial.get("warnings"):
+        codes.append("W")
+    return codes
+
+
+def _flag_details(trial: dict) -> str:
     """Why a trial has no estimate, or what to doubt about the one it has (drops, end-on views, ...)."""
     parts = [trial.get("error"), trial.get("reason")] + list(trial.get("warnings") or [])
     return "; ".join(dict.fromkeys(p for p in parts if p))
 
 
-def subject_report(study: Study, subject_id: str) -> tuple[list[list], dict]:
-    """(rows for the CSV, summary dict with mean/SD over accepted trials)."""
+def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tuple[list[list], dict]:
+    """(rows for the CSV, summary dict): every trial; over the accepted ones n, mean, SD, CV and the pooled
+    estimate (core.study.subject_stats) with its 95 % interval; the study's test-retest reliability; the flag
+    legend. pooled=False leaves the pooled fit out (it re-reads every accepted trial's record)."""
     subject = study.subject(subject_id)
     trials = study.trials(subject_id)
+    dates = sorted({t["started_utc"][:10] for t in trials})
     rows = [["AnkleCam subject report"], ["subject", subject.id], ["mass_kg", subject.mass_kg],
-            ["height_m", subject.height_m], ["notes", subject.notes], [], TRIAL_COLUMNS]
+            ["height_m", subject.height_m], ["notes", subject.notes],
+            ["trial_dates", " to ".join(dict.fromkeys([dates[0], dates[-1]])) if dates else ""], [], TRIAL_COLUMNS]
+    loo = {}
     for t in trials:
         drops = t["drops"] + [None, None]
         # an interval open upwards (the data set no upper bound) says so instead of leaving a blank
@@ -67,35 +128,57 @@ def subject_report(study: Study, subject_id: str) -> tuple[list[list], dict]:
               for key in ("k", "k_s", "b")}
         determined = "" if t["k"] is None else (
             "poorly: " + " and ".join(t["poorly_determined"]) if t.get("poorly_determined") else "well")
-        rows.append([subject.id, t["number"], t["started_utc"], t["state"],
-                     {None: "", 1: "yes", 0: "no"}[t["accepted"]], t["k"], t["k_se"], *ci["k"], t["k_s"],
-                     t["k_s_se"], *ci["k_s"], t["b"], t["b_se"], *ci["b"], determined, t.get("release_model"),
-                     t.get("release_amplitude_deg"), t.get("peak_velocity_deg_s"),
-                     t["zeta"], t["omega_n"], t["k_freq"], _error_percent(t["k_freq"], t["k"]),
-                     t["k_over_mgh"], t["h_m"], t["t_recoil_s"], t["frames"], t["frames_missing"], drops[0],
-                     drops[1], t["calibration_id"], t["method"], _flags(t), t["note"]])
-    accepted = [t for t in trials if t["accepted"] == 1 and t["k"] is not None]
+        cal = t.get("result_cal") if t.get("result_cal") is not None else t["calibration_id"]
+        if cal not in loo:
+            loo[cal] = study.calibration_loo_mm(cal)
+        values = [subject.id, t["number"], t["started_utc"], t["state"],
+                  {None: "", 1: "yes", 0: "no"}[t["accepted"]], t["k"], t["k_se"], *ci["k"], t["k_s"],
+                  t["k_s_se"], *ci["k_s"], t["b"], t["b_se"], *ci["b"], determined, t.get("release_model"),
+                  t.get("release_amplitude_deg"), t.get("peak_velocity_deg_s"),
+                  t["zeta"], t["omega_n"], t["k_freq"], _error_percent(t["k_freq"], t["k"]),
+                  t["k_over_mgh"], t["h_m"], t["t_recoil_s"], t.get("residual_rms_deg"),
+                  t.get("residual_autocorrelation_1s"), t["frames"], t["frames_missing"], drops[0],
+                  drops[1], cal, loo[cal], t["method"], " ".join(flag_codes(t)), _flag_details(t), t["note"]]
+        rows.append([_rounded(c, v) for c, v in zip(TRIAL_COLUMNS, values)])
+    accepted = accepted_trials(study, subject_id)
     summary = {"subject": subject.id, "mass_kg": subject.mass_kg, "height_m": subject.height_m,
-               "trials": len(trials), "accepted": len(accepted)}
-    rows.append([])
-    rows.append(["over accepted trials", "n", "mean", "sd", "cv_percent"])
-    for key, label in (("k", "k_EKF_Nm_per_rad"), ("k_s", "k_s_Nm_per_rad"), ("b", "b_Nms_per_rad"),
+               "trials": len(trials), "accepted": len(accepted), "dates": dates}
+    pooled_est, pooled_why = pooled_for_subject(study, subject_id) if pooled else (None, "not computed")
+    summary["pooled"], summary["pooled_note"] = pooled_est, pooled_why
+    rows += [[], ["over accepted trials", "n", "mean", "sd", "cv_percent", "pooled", "pooled_ci95_low",
+                  "pooled_ci95_high"]]
+    for key, label in (("k", "k_Nm_per_rad"), ("k_s", "k_s_Nm_per_rad"), ("b", "b_Nms_per_rad"),
                        ("k_freq", "k_freq_Nm_per_rad"), ("zeta", "zeta"), ("h_m", "h_m")):
-        vals = np.array([t[key] for t in accepted if t[key] is not None and math.isfinite(t[key])], float)
-        mean = float(vals.mean()) if vals.size else None
-        sd = float(vals.std(ddof=1)) if vals.size > 1 else None
-        cv = 100.0 * sd / abs(mean) if sd is not None and mean else None
-        summary[key] = {"n": int(vals.size), "mean": mean, "sd": sd, "cv_percent": cv}
-        rows.append([label, int(vals.size), mean, sd, cv])
+        d = describe(t[key] for t in accepted)
+        summary[key] = d
+        lo_hi = pooled_est[f"{key}_ci95"] if pooled_est and key in QUANTITIES else [None, None]
+        rows.append([label, d["n"]] + [_rounded(label, v) for v in (d["mean"], d["sd"])] +
+                    [_rounded("cv_percent", d["cv_percent"])] +
+                    [_rounded(label, v) for v in ((pooled_est or {}).get(key) if key in QUANTITIES else None,
+                                                  *lo_hi)])
+    if pooled_why:
+        rows.append(["pooled_note", pooled_why])
     errs = np.array([e for t in accepted if (e := _error_percent(t["k_freq"], t["k"])) is not None], float)
-    summary["k_freq_vs_k_error_percent"] = {"n": int(errs.size), "mean": float(np.mean(np.abs(errs))) if errs.size
-                                            else None}
-    rows.append(["abs_error_k_freq_vs_k_percent", int(errs.size),
-                 float(np.mean(np.abs(errs))) if errs.size else None, None])
+    summary["k_freq_vs_k_percent"] = {"n": int(errs.size), "mean_abs": float(np.mean(np.abs(errs))) if errs.size
+                                      else None}
+    rows.append(["abs_k_freq_vs_k_percent", int(errs.size),
+                 _rounded("percent", float(np.mean(np.abs(errs)))) if errs.size else None])
+    reliability, why = retest_reliability(study)
+    summary["retest"], summary["retest_note"] = reliability, why
+    rows += [[], ["test-retest over the study (first two days of each subject measured on two or more)", "icc_3_1",
+                  "icc_ci95_low", "icc_ci95_high", "sem", "mdc95", "n_subjects"]]
+    for key, label in (("k", "k_Nm_per_rad"), ("k_s", "k_s_Nm_per_rad"), ("b", "b_Nms_per_rad")):
+        r = reliability.get(key)
+        rows.append([label] + ([_rounded("icc", r["icc"]), *[_rounded("icc", v) for v in r["icc_ci95"]],
+                                _rounded(label, r["sem"]), _rounded(label, r["mdc95"]), r["n_subjects"]]
+                               if r else [None] * 6))
+    if why:
+        rows.append(["retest_note", why])
+    rows += [[], ["flag", "meaning"]] + [[code, text] for code, text in FLAG_LEGEND.items()]
     return rows, summary
 
 
-def _refuse_study_file(study: Study, path: Path) -> None:
+def refuse_study_file(study: Study, path: Path) -> None:
     """A report never replaces a file of the study: its database, lock, calibrations or recordings."""
     target = path.resolve()
     root = study.folder.resolve()
@@ -109,7 +192,7 @@ def _refuse_study_file(study: Study, path: Path) -> None:
 
 def write_subject_report(study: Study, subject_id: str, path: str | Path) -> dict:
     path = Path(path)
-    _refuse_study_file(study, path)
+    refuse_study_file(study, path)
     rows, summary = subject_report(study, subject_id)
     tmp = path.with_name(path.name + ".part")
     try:

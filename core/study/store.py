@@ -121,7 +121,10 @@ def _summary(text, what: str) -> dict:
 
 
 RESULT_INTERVALS = ("k_ci95", "k_s_ci95", "b_ci95")
-RESULT_DETAILS = ("release_amplitude_deg", "peak_velocity_deg_s")
+RESULT_DETAILS = ("release_amplitude_deg", "peak_velocity_deg_s", "inertia_kgm2", "t_release_s", "reaction_hold_s",
+                  "reaction_fade_s", "theta_f", "k_freq_corrected", "residual_rms_deg",
+                  "residual_autocorrelation_1s")
+RESULT_DIR_RE = re.compile(r"^result(-\d{8}-\d{6})?$")
 
 
 def _result_details(summary: dict) -> dict:
@@ -135,6 +138,8 @@ def _result_details(summary: dict) -> dict:
     for key in RESULT_DETAILS:
         v = summary.get(key)
         out[key] = float(v) if _holds(v, "number") else None
+    folder = summary.get("result_dir")
+    out["result_dir"] = folder if isinstance(folder, str) and RESULT_DIR_RE.match(folder) else None
     model = summary.get("release_model")
     out["release_model"] = model if model in RELEASE_MODELS else None
     poorly = summary.get("poorly_determined")
@@ -442,6 +447,14 @@ class Study:
         if row is None:
             raise InputError(f"no calibration {cal_id} in this study")
         return load_calibration_json(self.inside(row["path"], f"calibration {cal_id}"))
+
+    def calibration_loo_mm(self, cal_id: int | None) -> float | None:
+        """The calibration's leave-one-out mean 3D error (mm) as filed, None when unknown."""
+        if cal_id is None:
+            return None
+        row = self.db.execute("SELECT loo_mean_mm FROM calibrations WHERE id=?", (cal_id,)).fetchone()
+        value = None if row is None else row["loo_mean_mm"]
+        return float(value) if value is not None and _holds(value, "number") else None
 
     def latest_calibration(self) -> tuple[int, Calibration] | None:
         row = self.db.execute("SELECT id FROM calibrations ORDER BY id DESC LIMIT 1").fetchone()

@@ -321,7 +321,9 @@ class TrialService:
         earlier results are kept. The live view takes the trial's plane and sign of sway from now on. Returns
         the trial's row."""
         ok = analysis.result is not None
-        self.study.add_result(request.trial_id, analysis.summary(), calibration_id=request.calibration_id,
+        # where its frames.csv is, for the subject's pooled fit and the PDF report
+        summary = {**analysis.summary(), "result_dir": Path(request.out_dir).name}
+        self.study.add_result(request.trial_id, summary, calibration_id=request.calibration_id,
                               method=request.method, state=State.DONE if ok else State.FAILED)
         if ok:
             self.live.sway.adopt_direction(analysis.result.sway.direction)

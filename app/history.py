@@ -1,0 +1,199 @@
+"""The subject's trials: every trial with its date, k, k_s and b with their 95 % intervals, state, review and
+flags; the subject's summary (n, mean +- SD and CV over the accepted trials, the pooled estimate); and what a
+clinician does with a past trial: look at it, accept or reject it with a note (nothing is ever deleted),
+analyse it again, and export or print the subject's report."""
+
+from __future__ import annotations
+
+import math
+
+from PySide6.QtCore import Qt, Signal
+from PySide6.QtWidgets import (QAbstractItemView, QHBoxLayout, QHeaderView, QLabel, QLineEdit, QPushButton,
+                               QTableWidget, QTableWidgetItem, QVBoxLayout, QWidget)
+
+from core.analysis.release import interval_text
+from core.study.report import FLAG_LEGEND, flag_codes
+from core.study.subject_stats import describe
+
+COLUMNS = ["trial", "date", "state", "accepted", "k (N m/rad)", "k_s (N m/rad)", "b (N m s/rad)", "flags", "note"]
+FLAGS_TIP = "\n".join(f"{code}: {text}" for code, text in FLAG_LEGEND.items())
+
+
+def _value(t: dict, key: str, digits: int) -> str:
+    v = t.get(key)
+    if v is None or not math.isfinite(v):
+        return "-"
+    ci = t.get(f"{key}_ci95")
+    return f"{v:.{digits}f}" + (f" ({interval_text(ci, digits)})" if ci else "")
+
+
+def summary_html(trials: list[dict], pooled: dict | None, pooled_note: str) -> str:
+    """n, mean +- SD and CV of k, k_s and b over the accepted trials, and the pooled estimate (or why not)."""
+    accepted = [t for t in trials if t["accepted"] == 1 and t["k"] is not None]
+    parts = [f"<b>{len(accepted)}</b> of {len(trials)} trials accepted"]
+    for key, label, unit, digits in (("k", "k", "N m/rad", 0), ("k_s", "k<sub>s</sub>", "N m/rad", 0),
+                                     ("b", "b", "N m s/rad", 1)):
+        d = describe(t[key] for t in accepted)
+        if d["mean"] is None:
+            continue
+        text = f"{label} {d['mean']:.{digits}f}"
+        if d["sd"] is not None:
+            text += f" &plusmn; {d['sd']:.{digits}f} SD (CV {d['cv_percent']:.1f} %)"
+        parts.append(text + f" {unit}")
+    if pooled:
+        parts.append(f"<b>pooled</b>: k {pooled['k']:.0f} (95 % CI {interval_text(pooled['k_ci95'], 0)}), "
+                     f"k<sub>s</sub> {pooled['k_s']:.0f} ({interval_text(pooled['k_s_ci95'], 0)}), "
+                     f"b {pooled['b']:.1f} ({interval_text(pooled['b_ci95'], 1)})")
+    elif pooled_note:
+        parts.append(f"<span style='color:#555'>pooled: {pooled_note}</span>")
+    return "; ".join(parts[:4]) + ("<br>" + "<br>".join(parts[4:]) if parts[4:] else "")
+
+
+class TrialHistory(QWidget):
+    """The table of the subject's trials and what can be done with one. Emits trial_chosen(trial row) to show
+    it, reanalyse_requested(trial id), report_requested(kind: 'csv', 'pdf' or 'print'), reviewed()."""
+
+    trial_chosen = Signal(object)
+    reanalyse_requested = Signal(int)
+    report_requested = Signal(str)
+    reviewed = Signal()
+
+    def __init__(self, study):
+        super().__init__()
+        self.study = study
+        self.subject_id = ""
+        self.trials: list[dict] = []
+        self.pooled: tuple[dict | None, str] = (None, "")
+        lay = QVBoxLayout(self)
+        self.summary = QLabel("no subject")
+        self.summary.setObjectName("subjectSummary")
+        self.summary.setTextFormat(Qt.RichText)
+        self.summary.setWordWrap(True)
+        self.summary.setToolTip("Over the accepted trials. The pooled estimate fits one b and one k_s to all of "
+                                "them at once; its 95 % interval includes the spread between trials.")
+        lay.addWidget(self.summary)
+        self.table = QTableWidget(0, len(COLUMNS))
+        self.table.setObjectName("trialTable")
+        self.table.setHorizontalHeaderLabels(COLUMNS)
+        self.table.setEditTriggers(QAbstractItemView.NoEditTriggers)
+        self.table.setSelectionBehavior(QAbstractItemView.SelectRows)
+        self.table.setSelectionMode(QAbstractItemView.SingleSelection)
+        self.table.verticalHeader().setVisible(False)
+        header = self.table.horizontalHeader()
+        header.setSectionResizeMode(QHeaderView.ResizeToContents)
+        header.setStretchLastSection(True)
+        self.table.horizontalHeaderItem(COLUMNS.index("flags")).setToolTip(FLAGS_TIP)
+        self.table.itemSelectionChanged.connect(self._update_buttons)
+        self.table.cellDoubleClicked.connect(lambda row, _: self._show(row))
+        lay.addWidget(self.table, 1)
+        row = QHBoxLayout()
+        self.show_button = QPushButton("Show")
+        self.show_button.setToolTip("show the trial's plots and result (or double-click it)")
+        self.show_button.clicked.connect(lambda: self._show(self._row()))
+        self.note_edit = QLineEdit()
+        self.note_edit.setPlaceholderText("note on the selected trial")
+        self.accept_button = QPushButton("Accept")
+        self.accept_button.clicked.connect(lambda: self._review(True))
+        self.reject_button = QPushButton("Reject")
+        self.reject_button.setToolTip("leave the trial out of the subject's figures (its data is kept; Accept "
+                                      "brings it back)")
+        self.reject_button.clicked.connect(lambda: self._review(False))
+        self.reanalyse_button = QPushButton("Analyse again")
+        self.reanalyse_button.setToolTip("analyse the trial's videos again; the earlier result is kept")
+        self.reanalyse_button.clicked.connect(self._reanalyse)
+        for w in (self.show_button, self.note_edit, self.accept_button, self.reject_button, self.reanalyse_button):
+            row.addWidget(w, 1 if w is self.note_edit else 0)
+        lay.addLayout(row)
+        row = QHBoxLayout()
+        self.message = QLabel("")
+        self.message.setWordWrap(True)
+        row.addWidget(self.message, 1)
+        self.csv_button = QPushButton("Export CSV...")
+        self.pdf_button = QPushButton("Export PDF...")
+        self.print_button = QPushButton("Print...")
+        for kind, b in (("csv", self.csv_button), ("pdf", self.pdf_button), ("print", self.print_button)):
+            b.clicked.connect(lambda _=False, kind=kind: self.report_requested.emit(kind))
+            row.addWidget(b)
+        lay.addLayout(row)
+        self._update_buttons()
+
+    # ---- contents ----------------------------------------------------------------------------------------
+    def set_subject(self, subject_id: str) -> None:
+        if subject_id != self.subject_id:
+            self.pooled = (None, "")
+        self.subject_id = subject_id
+        self.refresh()
+
+    def set_pooled(self, subject_id: str, pooled: dict | None, note: str) -> None:
+        if subject_id == self.subject_id:
+            self.pooled = (pooled, note)
+            self._show_summary()
+
+    def refresh(self) -> None:
+        """Read the subject's trials again (after a trial was filed, reviewed or analysed again)."""
+        selected = self.selected_trial()
+        self.trials = self.study.trials(self.subject_id) if self.subject_id else []
+        self.table.setRowCount(len(self.trials))
+        for i, t in enumerate(self.trials):
+            cells = [str(t["number"]), t["started_utc"][:16].replace("T", " "), t["state"],
+                     {None: "", 1: "yes", 0: "no"}[t["accepted"]], _value(t, "k", 0), _value(t, "k_s", 0),
+                     _value(t, "b", 1), " ".join(flag_codes(t)), t["note"]]
+            for j, text in enumerate(cells):
+                item = QTableWidgetItem(text)
+                if COLUMNS[j] == "flags" and text:
+                    item.setToolTip("\n".join(f"{c}: {FLAG_LEGEND[c]}" for c in text.split()))
+                if t["accepted"] == 0:
+                    item.setForeground(Qt.gray)
+                self.table.setItem(i, j, item)
+        if selected is not None:
+            for i, t in enumerate(self.trials):
+                if t["id"] == selected["id"]:
+                    self.table.selectRow(i)
+        self._show_summary()
+        self._update_buttons()
+
+    def _show_summary(self) -> None:
+        if not self.subject_id:
+            self.summary.setText("no subject: add one with Add subject...")
+            return
+        pooled, note = self.pooled
+        self.summary.setText(f"<b>{self.subject_id}</b>: " + summary_html(self.trials, pooled, note))
+
+    # ---- actions -----------------------------------------------------------------------------------------
+    def _row(self) -> int:
+        rows = self.table.selectionModel().selectedRows()
+        return rows[0].row() if rows else -1
+
+    def selected_trial(self) -> dict | None:
+        row = self._row()
+        return self.trials[row] if 0 <= row < len(self.trials) else None
+
+    def _update_buttons(self) -> None:
+        t = self.selected_trial()
+        self.show_button.setEnabled(t is not None)
+        self.accept_button.setEnabled(t is not None and t["k"] is not None and t["accepted"] != 1)
+        self.reject_button.setEnabled(t is not None and t["accepted"] != 0 and t["state"] in ("done", "failed"))
+        self.reanalyse_button.setEnabled(t is not None and t["state"] in ("done", "failed", "interrupted"))
+        if t is not None:
+            self.note_edit.setText(t["note"])
+        for b in (self.csv_button, self.pdf_button, self.print_button):
+            b.setEnabled(bool(self.subject_id))
+
+    def _show(self, row: int) -> None:
+        if 0 <= row < len(self.trials):
+            self.trial_chosen.emit(self.trials[row])
+
+    def _review(self, accepted: bool) -> None:
+        t = self.selected_trial()
+        if t is None:
+            return
+        self.study.review_trial(t["id"], accepted=accepted, note=self.note_edit.text())
+        self.message.setText(f"trial {t['number']} {'accepted' if accepted else 'rejected (its data is kept)'}")
+        self.pooled = (None, "")
+        self.refresh()
+        self.reviewed.emit()
+
+    def _reanalyse(self) -> None:
+        t = self.selected_trial()
+        if t is not None:
+            self.reanalyse_requested.emit(t["id"])

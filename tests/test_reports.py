@@ -1,0 +1,100 @@
+"""Reports a clinic can file (issues 11 and 13): the CSV's one name per quantity with units, flag codes with a
+legend, the calibration's LOO beside its id, the subject's pooled estimate and the study's test-retest rows;
+the PDF's pages (identity, calibration verdict, trial table, each accepted trial's angle with the fitted model,
+flags in words). Trials from tests/worlds.py, filed as the app files them."""
+
+import csv
+
+import pytest
+from matplotlib.text import Text
+
+from core.errors import InputError
+from core.study.report import FLAG_LEGEND, write_subject_report
+from core.study.report_pdf import subject_report_pages, write_subject_pdf
+from core.study.store import Study
+from core.analysis.trial import analyse_markers
+
+from test_session_study import _cal
+from test_subject_stats import _file_trial
+from worlds import hold_release_trial
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    st = Study(tmp_path_factory.mktemp("reports") / "study")
+    cal_id = st.add_calibration(_cal())
+    st.add_subject("P07", 68.0, 1.70, "right ankle")
+    for i, accepted in enumerate([True, False, True]):
+        t, ankle, cog, m, _ = hold_release_trial(70 + i, zeta=0.5, reaction_nm=0.0, mass=68.0, h=0.93,
+                                                  push=0.06 + 0.01 * i)
+        trial = _file_trial(st, "P07", analyse_markers(t, ankle, cog, mass_kg=m), t, accepted=accepted,
+                            day="2026-05-04")
+        st.db.execute("UPDATE trials SET calibration_id=? WHERE id=?", (cal_id, trial["id"]))
+    yield st
+    st.close()
+
+
+def _texts(figures) -> str:
+    cells = [c.get_text().get_text() for f in figures for ax in f.axes for table in ax.tables
+             for c in table.get_celld().values()]
+    return "\n".join([t.get_text() for f in figures for t in f.findobj(Text)] + cells)
+
+
+def test_the_csv_names_each_quantity_once_with_its_unit_and_gives_the_pooled_estimate(study, tmp_path):
+    out = tmp_path / "P07.csv"
+    summary = write_subject_report(study, "P07", out)
+    rows = list(csv.reader(open(out, encoding="utf-8-sig")))
+    header = next(r for r in rows if r and r[0] == "subject" and len(r) > 5)
+    assert "k_se_Nm_per_rad" in header and "b_ci95_low_Nms_per_rad" in header and "k_se" not in header
+    trial = dict(zip(header, rows[rows.index(header) + 1]))
+    assert trial["calibration_loo_mm"] == "0.6"
+    assert len(trial["k_Nm_per_rad"].split(".")[-1]) <= 1  # rounded to 0.1 N m/rad
+    summary_header = rows.index(["over accepted trials", "n", "mean", "sd", "cv_percent", "pooled",
+                                 "pooled_ci95_low", "pooled_ci95_high"])
+    k_row = rows[summary_header + 1]
+    assert k_row[0] == "k_Nm_per_rad" and k_row[1] == "2"
+    pooled, lo, hi = (float(v) for v in k_row[5:8])
+    assert lo < pooled < hi and summary["pooled"]["n_trials"] == 2
+    assert any(r and r[0] == "retest_note" and "needs two or more subjects" in r[1] for r in rows)
+    legend = rows[rows.index(["flag", "meaning"]) + 1:]
+    assert {r[0] for r in legend} == set(FLAG_LEGEND)
+
+
+def test_the_pdf_has_identity_calibration_verdict_trials_plots_and_flags_in_words(study, tmp_path):
+    pages, summary = subject_report_pages(study, "P07")
+    text = _texts(pages)
+    for expected in ("P07", "68.0 kg", "1.70 m", "2026-05-04", "3 recorded, 2 accepted", "pooled (95 % CI)",
+                     "good", "k (95 % CI)", "Flags explained", "k is the number to report"):
+        assert expected in text, expected
+    assert f"{summary['pooled']['k']:.1f}" in text
+    plot_page = next(p for p in pages if "sway angle and the fitted model" in _texts([p]))
+    assert len(plot_page.axes) == 2  # one per accepted trial, measured and model drawn
+    assert all(len(ax.lines) == 2 for ax in plot_page.axes)
+    out = write_subject_pdf(study, "P07", tmp_path / "P07.pdf")["out"]
+    data = open(out, "rb").read()
+    assert data.startswith(b"%PDF") and data.count(b"/Type /Page\n") + data.count(b"/Type /Page ") >= len(pages)
+    assert not list(tmp_path.glob("*.part"))
+
+
+def test_a_pdf_over_a_study_file_or_into_an_unwritable_place_is_refused(study, tmp_path):
+    with pytest.raises(InputError, match="is a file of the study itself"):
+        write_subject_pdf(study, "P07", study.folder / "study.sqlite")
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(InputError, match="cannot write the report"):
+        write_subject_pdf(study, "P07", blocker / "r.pdf")
+    assert not list(tmp_path.glob("**/*.part"))
+
+
+def test_a_trial_whose_record_is_gone_is_said_in_the_pdf_not_dropped_silently(study, tmp_path):
+    first = next(t for t in study.trials("P07") if t["accepted"] == 1)
+    record = study.folder / first["folder"] / "result" / "frames.csv"
+    kept = record.read_bytes()
+    record.unlink()
+    try:
+        pages, summary = subject_report_pages(study, "P07")
+        text = _texts(pages)
+        assert f"no plot for trial {first['number']}" in text
+        assert summary["pooled"] is None and "1 of 2 accepted have one" in summary["pooled_note"]
+    finally:
+        record.write_bytes(kept)

@@ -1,0 +1,166 @@
+"""The subject, not only the trial (issue 13): the pooled b and k_s of a subject's accepted trials with an interval
+that holds, mean +- SD and CV, and test-retest reliability (ICC(3,1), SEM, MDC95) over a study's days. The
+trials are written by tests/worlds.py (the nonlinear pendulum, a fading reaction), not by the virtual lab, and
+analysed by the same code as a recording; their per-frame records are filed the way the app files them."""
+
+import csv
+import math
+
+import numpy as np
+import pytest
+
+from core.analysis.trial import analyse_markers
+from core.analysis.video_analysis import FRAME_COLUMNS, fitted_columns
+from core.errors import EstimationError
+from core.study.store import Study
+from core.study.subject_stats import describe, icc_3_1, pooled_for_subject, retest_reliability
+
+from worlds import hold_release_trial
+
+
+def _file_trial(study, subject, result, t_s, *, day=None, accepted=True, result_dir="result"):
+    """File an analysed trial as the app does: its frames.csv in the trial's result folder, its summary."""
+    trial = study.new_trial(subject, calibration_id=None)
+    out = study.folder / trial["folder"] / result_dir
+    out.mkdir()
+    model, in_fit = fitted_columns(result, t_s)
+    with open(out / "frames.csv", "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(FRAME_COLUMNS)
+        for i in range(len(t_s)):
+            row = {c: "" for c in FRAME_COLUMNS}
+            row.update(t_s=f"{t_s[i]:.6g}", theta_rad=f"{result.sway.theta_rad[i]:.6g}",
+                       theta_model_rad="" if not np.isfinite(model[i]) else f"{model[i]:.6g}",
+                       in_release_fit=int(in_fit[i]), in_recoil=0, missing=0)
+            w.writerow([row[c] for c in FRAME_COLUMNS])
+    study.add_result(trial["id"], {**result.as_dict(), "result_dir": result_dir}, calibration_id=None)
+    study.review_trial(trial["id"], accepted=accepted)
+    if day:
+        study.db.execute("UPDATE trials SET started_utc=? WHERE id=?", (f"{day}T10:00:00Z", trial["id"]))
+    return trial
+
+
+def _subject_with_trials(tmp_path, worlds, *, mass=72.0, h=0.97):
+    study = Study(tmp_path / "study")
+    study.add_subject("S01", mass, 1.75)
+    truths = []
+    for seed, kw in worlds:
+        t, ankle, cog, m, truth = hold_release_trial(seed, mass=mass, h=h, **kw)
+        result = analyse_markers(t, ankle, cog, mass_kg=m)
+        _file_trial(study, "S01", result, t)
+        truths.append(truth)
+    return study, truths
+
+
+def test_the_pooled_estimate_of_four_trials_holds_the_truth_and_is_tighter_than_one_trial(tmp_path):
+    # another stiffness, damping, push and sway direction than the virtual lab's; reactions that stop within
+    # 30 ms (a longer fading reaction biases each trial, and a pooled fit cannot undo a shared bias)
+    worlds = [(11 + i, dict(zeta=0.45, reaction_nm=r, tau_s=0.01, k_s=310.0, push=p, direction_deg=-20.0))
+              for i, (r, p) in enumerate([(0.0, 0.08), (10.0, 0.06), (0.0, 0.09), (5.0, 0.07)])]
+    study, truths = _subject_with_trials(tmp_path, worlds)
+    pooled, why = pooled_for_subject(study, "S01")
+    assert pooled is not None, why
+    assert pooled["n_trials"] == 4
+    single = [t for t in study.trials("S01")]
+    for name in ("k", "k_s", "b"):
+        lo, hi = pooled[f"{name}_ci95"]
+        # within 3 SE (the 95 % interval itself misses 1 in 20 by design: benchmarks/bench_pooled_coverage.py
+        # measures its coverage over many subjects)
+        assert abs(pooled[name] - truths[0][name]) < 3 * pooled[f"{name}_se"], (name, pooled[name], (lo, hi))
+        width = hi - lo
+        widths = [t[f"{name}_ci95"][1] - t[f"{name}_ci95"][0] for t in single]
+        assert width < np.median(widths), (name, width, widths)
+    assert abs(pooled["k"] - truths[0]["k"]) / truths[0]["k"] < 0.01
+
+
+def test_trials_that_truly_differ_widen_the_pooled_interval(tmp_path):
+    # the same subject stiffer on some trials than others (+-20 % k_s): the pooled interval is the subject's
+    worlds = [(31 + i, dict(zeta=0.4, reaction_nm=0.0, k_s=k_s, noise_rad=0.0005))
+              for i, k_s in enumerate([210.0, 310.0, 250.0, 290.0])]
+    study, truths = _subject_with_trials(tmp_path, worlds)
+    pooled, why = pooled_for_subject(study, "S01")
+    assert pooled is not None, why
+    assert pooled["heterogeneity"]["k_s"] > 4.0
+    lo, hi = pooled["k_s_ci95"]
+    mean_truth = np.mean([t["k_s"] for t in truths])
+    assert lo <= mean_truth <= hi
+    assert (hi - lo) / 2 > 0.05 * pooled["k_s"]
+
+
+def test_a_pooled_estimate_needs_two_trials_with_records_and_says_which_are_left_out(tmp_path):
+    study, _ = _subject_with_trials(tmp_path, [(41, dict(zeta=0.4, reaction_nm=0.0))])
+    pooled, why = pooled_for_subject(study, "S01")
+    assert pooled is None and "needs 2 or more accepted trials" in why
+    # a second accepted trial whose record is gone: left out, and said so
+    t, ankle, cog, m, _ = hold_release_trial(42, zeta=0.4, reaction_nm=0.0)
+    trial = _file_trial(study, "S01", analyse_markers(t, ankle, cog, mass_kg=m), t)
+    (study.folder / trial["folder"] / "result" / "frames.csv").unlink()
+    pooled, why = pooled_for_subject(study, "S01")
+    assert pooled is None
+    assert "1 of 2 accepted have one" in why and "frames.csv" in why and "does not exist" in why
+
+
+def test_a_record_edited_into_nonsense_or_replaced_by_a_link_is_refused_not_read(tmp_path):
+    study, _ = _subject_with_trials(tmp_path, [(51, dict(zeta=0.4, reaction_nm=0.0)),
+                                              (52, dict(zeta=0.4, reaction_nm=0.0))])
+    first, second = study.trials("S01")
+    path = study.folder / first["folder"] / "result" / "frames.csv"
+    text = path.read_text().splitlines()
+    text[5] = text[5].rsplit(",", 1)[0] + ",yes"
+    path.write_text("\n".join(text) + "\n")
+    pooled, why = pooled_for_subject(study, "S01")
+    assert pooled is None and "'in_release_fit' holds something other than 0 and 1" in why
+    other = study.folder / second["folder"] / "result" / "frames.csv"
+    path.unlink()
+    path.symlink_to(other)
+    pooled, why = pooled_for_subject(study, "S01")
+    assert pooled is None and "symbolic link" in why
+
+
+def test_describe_gives_mean_sd_and_cv_and_none_where_they_are_undefined():
+    d = describe([100.0, 110.0, 90.0, None, math.nan])
+    assert d["n"] == 3 and d["mean"] == pytest.approx(100.0) and d["sd"] == pytest.approx(10.0)
+    assert d["cv_percent"] == pytest.approx(10.0)
+    assert describe([5.0]) == {"n": 1, "mean": 5.0, "sd": None, "cv_percent": None}
+    assert describe([])["mean"] is None
+
+
+def test_icc_3_1_matches_shrout_and_fleiss_worked_example():
+    # Shrout & Fleiss (1979), Table 2: six targets rated by four judges; ICC(3,1) = 0.71
+    ratings = np.array([[9, 2, 5, 8], [6, 1, 3, 2], [8, 4, 6, 8], [7, 1, 2, 6], [10, 5, 6, 9], [6, 2, 4, 7]], float)
+    rel = icc_3_1(ratings)
+    assert rel.icc == pytest.approx(0.715, abs=0.005)
+    lo, hi = rel.icc_ci95
+    assert 0.2 < lo < rel.icc < hi < 1.0
+    assert rel.sem == pytest.approx(math.sqrt(1.019), abs=0.01)  # MS error of the example
+    assert rel.mdc95 == pytest.approx(1.96 * math.sqrt(2) * rel.sem, rel=1e-3)
+    with pytest.raises(EstimationError, match="two or more subjects"):
+        icc_3_1(ratings[:1])
+
+
+def test_retest_reliability_over_a_study_uses_each_subjects_first_two_days(tmp_path):
+    study = Study(tmp_path / "study")
+    rng = np.random.default_rng(7)
+    true_k = {s: k for s, k in zip("ABCDEFGHIJ", rng.uniform(700.0, 1000.0, 10))}
+    for sid, k in true_k.items():
+        study.add_subject(sid, 70.0, 1.7)
+        for day in ("2026-03-02", "2026-03-09"):
+            for _ in range(2):
+                trial = study.new_trial(sid, calibration_id=None)
+                kk = k + rng.normal(0, 15.0)
+                study.add_result(trial["id"], {"k": kk, "k_s": kk - 650.0, "b": 0.0 * kk + 150 + rng.normal(0, 30)},
+                                 calibration_id=None)
+                study.review_trial(trial["id"], accepted=True)
+                study.db.execute("UPDATE trials SET started_utc=? WHERE id=?", (f"{day}T10:00:00Z", trial["id"]))
+    rel, why = retest_reliability(study)
+    assert why == ""
+    assert rel["k"]["n_subjects"] == 10 and rel["k"]["n_sessions"] == 2
+    assert rel["k"]["icc"] > 0.9 and rel["k"]["icc_ci95"][0] > 0.5
+    # day means of two trials with SD 15: 10.6 N m/rad (99.8 % of such studies give 4-18.5)
+    assert 4.0 < rel["k"]["sem"] < 18.5
+    assert rel["b"]["icc"] < 0.6  # b differs between subjects only by noise here
+    # one subject measured on one day only is not enough
+    study2 = Study(tmp_path / "other")
+    study2.add_subject("A", 70.0, 1.7)
+    assert retest_reliability(study2) == ({}, "test-retest needs two or more subjects measured on two or more "
+                                               "days; 0 are")
