@@ -49,29 +49,35 @@ def run_gui(args) -> int:
     app = QApplication.instance() or QApplication(sys.argv[:1])
     qt_messages.install()
     _quit_on_termination_signals(app)
-    try:
-        study = Study(args.study)
-    except AnkleCamError as exc:
-        show_startup_error(f"The study {args.study} cannot be opened", exc)
-        raise
-    try:
-        sources, lab = _open_sources(args)
-    except AnkleCamError as exc:
-        study.close()
-        show_startup_error("The cameras cannot be used", exc)
-        raise
-    try:
-        window = MainWindow(sources, study, lab=lab)
+    folder = args.study
+    while True:  # File > Open study closes the window and asks for another folder: the app opens again on it
         try:
-            window.resize(1500, 950)
-            window.show()
-            settle_garbage_collector()
-            code = app.exec()
+            study = Study(folder)
+        except AnkleCamError as exc:
+            show_startup_error(f"The study {folder} cannot be opened", exc)
+            raise
+        try:
+            sources, lab = _open_sources(args)
+        except AnkleCamError as exc:
+            study.close()
+            show_startup_error("The cameras cannot be used", exc)
+            raise
+        switch_to: list[str] = []
+        try:
+            window = MainWindow(sources, study, lab=lab)
+            window.study_switch_requested.connect(switch_to.append)
+            try:
+                window.resize(1500, 950)
+                window.show()
+                settle_garbage_collector()
+                code = app.exec()
+            finally:
+                window.shutdown()  # idempotent: threads stopped and waited for whatever happened
         finally:
-            window.shutdown()  # idempotent: threads stopped and waited for whatever happened
-    finally:
-        study.close()
-    return int(code)
+            study.close()
+        if not switch_to or TERMINATION_SIGNALS_RECEIVED:
+            return int(code)
+        folder = switch_to[-1]
 
 
 def _open_sources(args):
@@ -91,6 +97,7 @@ def _open_sources(args):
             raise CameraError("no cameras chosen; connect two webcams, or run with --simulate")
         indices = picker.chosen()
         remember_cameras(indices)
+        args.camera = indices  # a study opened from the File menu reopens the app on the same cameras
     if len(indices) != 2:
         raise InputError("give --camera twice (two webcams), e.g. --camera 0 --camera 2")
     sources = [OpenCvCamera(i, k) for k, i in enumerate(indices)]

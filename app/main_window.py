@@ -4,11 +4,12 @@ the result of the last trial. Composes widgets and threads; the science is in co
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtCore import QObject, QRect, Qt, QTimer, Signal
+from PySide6.QtCore import QObject, QRect, QSettings, Qt, QTimer, Signal
 from PySide6.QtGui import QImage, QKeySequence, QPageSize, QPainter, QShortcut
 from PySide6.QtPrintSupport import QPrintDialog, QPrinter
 from PySide6.QtWidgets import (QCheckBox, QComboBox, QDialog, QDialogButtonBox, QDoubleSpinBox, QFileDialog,
@@ -16,17 +17,20 @@ from PySide6.QtWidgets import (QCheckBox, QComboBox, QDialog, QDialogButtonBox, 
                                QMessageBox, QProgressBar, QPushButton, QSizePolicy, QTabWidget, QVBoxLayout,
                                QWidget)
 
+from app.camera_picker import SETTINGS
 from app.capture import CameraThread
 from app.frame_view import FrameView
 from app.history import TrialHistory
-from app.result_view import ResultView
+from app.result_view import LEVEL_COLOURS, ResultView
 from app.workers import AnalysisProcess, JobThread
 from core.errors import AnkleCamError, SessionError
 from core.markers.detection import tune_from_click, with_hsv
 from core.analysis.video_analysis import fitted_columns
+from core.geometry.calibration_io import calibration_verdict
 from core.study.report_pdf import report_page_images, write_report_of_study
 from core.study.subject_stats import pooled_estimate, read_fitted_record, subject_records
 from core.study.session import State
+from core.study.store import Study
 from core.study.trials import LIVE_WINDOW_S, AnalysisRequest, AnalysisRequested, StateChanged, TrialFiled, TrialService
 
 pg.setConfigOptions(imageAxisOrder="row-major", antialias=False)  # software painting: keep it cheap
@@ -67,7 +71,11 @@ class CameraView(QWidget):
         self.frame = FrameView(minimum_size=(400, 300), point_diameter_px=16.0, colour="#e040fb")
         self.clicked = self.frame.clicked
         self.title = QLabel(f"<b>{title}</b>")
-        self.stats = SteadyLabel("waiting for frames", "30.0 fps, 999 unpaired, 9999 dropped while recording")
+        self.stats = SteadyLabel("waiting for frames", "30.0 fps, 999 unpaired, 9999 dropped by the recorder")
+        self.stats.setToolTip("fps: frames this camera delivers per second. unpaired: its frames with no frame of "
+                              "the other camera within the pairing limit (shown live, not measured). dropped by "
+                              "the recorder: frames of this trial the video writer could not take in time (they "
+                              "are missing from the recording and counted in the result and the report).")
         lay = QVBoxLayout(self)
         lay.setContentsMargins(0, 0, 0, 0)
         lay.addWidget(self.title)
@@ -151,8 +159,23 @@ class SubjectDialog(QDialog):
         form.addRow(buttons)
 
 
+RECENT_STUDIES = 6
+
+
+def recent_studies() -> list[str]:
+    value = QSettings(*SETTINGS).value("recent_studies", [])
+    values = [value] if isinstance(value, str) else list(value or [])
+    return [v for v in values if isinstance(v, str)][:RECENT_STUDIES]
+
+
+def remember_study(folder: str) -> None:
+    folder = str(Path(folder).resolve())
+    QSettings(*SETTINGS).setValue("recent_studies", [folder] + [v for v in recent_studies() if v != folder])
+
+
 class MainWindow(QMainWindow):
     trial_finished = Signal(object)  # the VideoAnalysis of the trial just analysed
+    study_switch_requested = Signal(str)  # the study folder to open instead (the launcher reopens the app on it)
 
     def __init__(self, sources, study, *, lab=None, auto_stop_s: float | None = None):
         super().__init__()
@@ -183,6 +206,7 @@ class MainWindow(QMainWindow):
         self._last_space_s = -1e9
         self._build_menu()
         self._refresh_subjects()
+        remember_study(str(self.study.folder))
         self._show_calibration()
         self._say_what_was_cut_off()
 
@@ -283,7 +307,14 @@ class MainWindow(QMainWindow):
         self.live_label = SteadyLabel("no markers yet", "theta +10.00 deg, h 1.000 m, residual 0.00 px")
         row.addWidget(self.live_label, 1)
         live_lay.addLayout(row)
+        self.live_label.setToolTip("theta: the sway angle (forward +), the same definition as the analysis. h: the "
+                                   "COG marker's height above the ankle axis. residual: how far the two cameras' "
+                                   "rays to a marker miss each other, in pixels (under 1 px with a good "
+                                   "calibration).")
         self.sync_label = SteadyLabel("", "sync skew +99.9 ms")  # own line: the one above fills the width
+        self.sync_label.setToolTip("sync skew: camera 1's frame time minus camera 0's in the newest pair. The "
+                                   "analysis interpolates camera 1 to camera 0's times, so a steady skew costs "
+                                   "nothing; one over half a frame period means the pairing is coarse.")
         live_lay.addWidget(self.sync_label)
         grid.addWidget(live_box, 0, 2)
         grid.setColumnStretch(0, 3)
@@ -370,7 +401,7 @@ class MainWindow(QMainWindow):
                 info = w.source.info
                 notes = f" - {'; '.join(info.notes)}" if info is not None and info.notes and not info.simulated else ""
                 set_text(view.stats, f"{w.fps:5.1f} fps, {self.service.live.pairer.unpaired[k]} unpaired, "
-                                     f"{dropped} dropped while recording{notes}")
+                                     f"{dropped} dropped by the recorder{notes}")
         live_t, live_theta = self.service.live_t, self.service.live_theta
         if live_t:
             t = np.fromiter(live_t, float)
@@ -423,6 +454,12 @@ class MainWindow(QMainWindow):
 
     def _build_menu(self) -> None:
         menu = self.menuBar().addMenu("&File")
+        open_action = menu.addAction("&Open study...")
+        open_action.setShortcut(QKeySequence.Open)
+        open_action.triggered.connect(lambda: self.open_study())
+        self.recent_menu = menu.addMenu("Recent studies")
+        self.recent_menu.aboutToShow.connect(self._fill_recent)
+        menu.addSeparator()
         for kind, text in (("csv", "&Export CSV report..."), ("pdf", "Export &PDF report..."),
                            ("print", "P&rint report...")):
             action = menu.addAction(text)
@@ -595,9 +632,10 @@ class MainWindow(QMainWindow):
     # ---- results -----------------------------------------------------------------------------------------
     def _show_result(self, analysis) -> None:
         d = dict(analysis.summary())
-        d["drops"] = [c["drops"] for c in d["sync"]["cameras"]]
-        model, in_fit = fitted_columns(analysis.result, analysis.t_s)
         trial = self.service.trial
+        d.update(frames_analysed=d["frames"], lost_frames=[c["drops"] for c in d["sync"]["cameras"]],
+                 recorder_drops=trial["drops"] if trial else None)  # the same counts as the study and report
+        model, in_fit = fitted_columns(analysis.result, analysis.t_s)
         self.result_view.show_trial(f"Result of trial {trial['number']} of {trial['subject_id']}" if trial else
                                     "Result of the last trial", analysis.t_s, analysis.measured_theta_rad(), model,
                                     in_fit, d)
@@ -605,6 +643,7 @@ class MainWindow(QMainWindow):
     def show_past_trial(self, trial: dict) -> None:
         """A trial picked in the history, shown as after its recording (from its filed record)."""
         title = f"Trial {trial['number']} of {trial['subject_id']}, {trial['started_utc'][:10]}"
+        trial = {**trial, "frames_analysed": trial.get("result_frames"), "recorder_drops": trial["drops"]}
         try:
             rec = read_fitted_record(self.study, trial)
         except AnkleCamError as exc:
@@ -678,9 +717,13 @@ class MainWindow(QMainWindow):
                                            "rig in view")
         else:
             loo = self.calibration.loo
+            verdict = calibration_verdict(self.calibration)
+            colour = LEVEL_COLOURS[verdict.level]
             self.calibration_label.setText(
                 f"Calibration #{self.calibration_id}, {self.calibration.created_utc[:16].replace('T', ' ')} UTC, "
-                f"LOO {loo['mean']:.2f} mm" if loo else f"Calibration #{self.calibration_id}")
+                + (f"LOO {loo['mean']:.2f} mm: " if loo else "")
+                + f"<b style='color:{colour}'>{verdict.level}</b>")
+            self.calibration_label.setToolTip(verdict.text())
 
     def set_calibration(self, cal) -> None:
         try:
@@ -747,6 +790,41 @@ class MainWindow(QMainWindow):
             painter.drawImage(QRect(page.x(), page.y(), size.width(), size.height()), image)
         painter.end()
         self._say_report(f"report sent to the printer ({len(images)} pages)")
+
+    # ---- studies -----------------------------------------------------------------------------------------
+    def _fill_recent(self) -> None:
+        self.recent_menu.clear()
+        here = str(self.study.folder.resolve())
+        for folder in recent_studies():
+            if folder != here:
+                action = self.recent_menu.addAction(folder)
+                action.triggered.connect(lambda _=False, folder=folder: self.open_study(folder))
+        if self.recent_menu.isEmpty():
+            self.recent_menu.addAction("(none yet)").setEnabled(False)
+
+    def open_study(self, folder: str | None = None) -> bool:
+        """Switch to another study folder (a new one is created): checked to open here first, then this window
+        closes and the app opens again on it. Refused while a trial is recording or analysing."""
+        if self.service.state in (State.ARMED, State.RECORDING, State.ANALYSING):
+            self.message.setText(f"a trial is {self.service.state.value}: finish it before opening another study")
+            return False
+        if folder is None:
+            folder = QFileDialog.getExistingDirectory(self, "Open or create a study folder",
+                                                      str(self.study.folder.parent))
+            if not folder:
+                return False
+        if Path(folder).resolve() == self.study.folder.resolve():
+            self.message.setText(f"{folder} is the study already open")
+            return False
+        try:
+            Study(folder).close()  # opens (or creates) it, and lets go at once: the new window takes it
+        except AnkleCamError as exc:
+            self.notice("Study not opened", f"{folder} cannot be opened as a study:\n{exc}")
+            return False
+        remember_study(folder)
+        self.study_switch_requested.emit(str(folder))
+        self.close()
+        return True
 
     # ---- shutdown ----------------------------------------------------------------------------------------
     def shutdown(self) -> None:

@@ -13,8 +13,13 @@ from PySide6.QtWidgets import QGridLayout, QGroupBox, QLabel
 
 from core.analysis.release import interval_text
 
+LEVEL_COLOURS = {"good": "#2e7d32", "acceptable": "#ef6c00", "redo": "#c62828"}  # a calibration's verdict
 K_FREQ_AGREEMENT_TIP = ("k_freq: the stiffness from the natural frequency of the sway (FFT), corrected for damping: "
                         "an independent cross-check of k. Agreement within 10 % is expected.")
+COUNTS_TIP = ("frames analysed: the frame pairs of the two cameras (paired by timestamp); without a 3D position: "
+              "a marker not seen by both cameras, or off its rays; lost: frames missing from each camera's "
+              "recording (gaps in its timestamps), of which the recorder dropped the part it could not write in "
+              "time.")
 RESIDUAL_TIP = ("residual: measured minus fitted angle. RMS near the marker noise and an autocorrelation at 1 s "
                 "near 0 mean the model describes the trial; a larger autocorrelation means it misses part of the "
                 "motion (look at the residual plot).")
@@ -29,9 +34,12 @@ def result_html(d: dict) -> str:
     """The result's text: verdict, label, k (the number to report) with its interval, k_s, b, the FFT
     cross-check with its agreement, the residual figures, frames and drops, warnings."""
     warn = "".join(f"<br><span style='color:#e65100'>{w}</span>" for w in d.get("warnings") or [])
-    drops = d.get("drops") or []
-    counts = (f"frames {d.get('frames')}, missing {d.get('frames_missing')}"
-              + (f", dropped {' / '.join(str(x) for x in drops)}" if drops else ""))
+    counts = f"frames {d.get('frames_analysed')} analysed, {d.get('frames_missing')} without a 3D position"
+    lost, dropped = d.get("lost_frames"), d.get("recorder_drops")
+    if lost and any(lost):
+        counts += f"; lost {' / '.join(str(x) for x in lost)}"
+        if dropped and any(dropped):
+            counts += f" (the recorder dropped {' / '.join(str(x) for x in dropped)} of them)"
     if d.get("k") is None:
         return f"<b>No estimate</b><br>{d.get('error') or d.get('reason') or ''}<br>{counts}{warn}"
     poorly = d.get("poorly_determined")
@@ -97,7 +105,7 @@ class ResultView(QGroupBox):
         self.label.setMinimumWidth(300)
         self.label.setMaximumWidth(400)
         self.label.setAlignment(Qt.AlignTop | Qt.AlignLeft)
-        self.label.setToolTip(K_FREQ_AGREEMENT_TIP + "\n\n" + RESIDUAL_TIP)
+        self.label.setToolTip(K_FREQ_AGREEMENT_TIP + "\n\n" + RESIDUAL_TIP + "\n\n" + COUNTS_TIP)
         r.addWidget(self.label, 0, 1, 2, 1)
         r.setColumnStretch(0, 1)
         r.setColumnStretch(1, 0)

@@ -14,6 +14,8 @@ from PySide6.QtWidgets import (QFileDialog, QHBoxLayout, QLabel, QLineEdit, QPus
 
 from app.frame_view import FrameView
 from app.workers import JobThread
+from app.result_view import LEVEL_COLOURS
+from core.geometry.calibration_io import calibration_verdict
 from core.errors import AnkleCamError
 from core.geometry.rig import PAPER_RIG_PATH, load_rig
 from core.geometry.rig_calibration import calibrate_from_images
@@ -158,7 +160,11 @@ class ResultsPage(QWizardPage):
 
     def initializePage(self) -> None:
         r = self.wiz.result
-        self.text.setText("<br>".join(r.summary_lines()))
+        verdict = calibration_verdict(r.calibration)
+        colour = LEVEL_COLOURS[verdict.level]
+        self.text.setText(f"<b style='color:{colour}'>{verdict.level.capitalize()}</b>: "
+                          + "; ".join(verdict.reasons) + (f".<br>{verdict.advice}" if verdict.advice else "")
+                          + "<br>" + "<br>".join(r.summary_lines()))
         self.plot.clear()
         for fit, det, colour in zip(r.fits, r.detections, ("#1565c0", "#c62828")):
             start = det.points_2d

@@ -1,9 +1,11 @@
 """The desktop app on the virtual lab, driven as a user would: calibrate through the wizard, add a subject,
 record a trial, get a result within tolerance of the truth, export the report; nothing left running.
-Screenshots of each main screen go to docs/screenshots/ (looked at when the GUI changes)."""
+Screenshots of each main screen go to a temporary folder; `make screenshots` writes them into docs/screenshots/
+on purpose (looked at when the GUI changes), so a test run never rewrites tracked files."""
 
 import csv
 import os
+import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -22,7 +24,7 @@ from core.sim.lab_process import ProcessLabCamera  # noqa: E402
 from core.study.session import State  # noqa: E402
 from core.study.store import Study  # noqa: E402
 
-SHOTS = Path(__file__).resolve().parent.parent / "docs" / "screenshots"
+SHOTS = Path(os.environ.get("ANKLECAM_SCREENSHOTS") or Path(tempfile.gettempdir()) / "anklecam-screenshots")
 
 pytestmark = pytest.mark.slow
 # The virtual cameras at 15 fps: two renderers at 30 fps beside the app overload a busy 2-core machine and their
@@ -96,9 +98,11 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     _shot(wiz, "wizard-2-capture")
     wiz.next()
     _shot(wiz, "wizard-3-results")
+    assert wiz.currentPage().text.text().startswith("<b style='color:#2e7d32'>Good</b>: LOO mean")
     wiz.accept()
     assert window.calibration is not None and window.calibration.loo["mean"] < 1.0
-    assert "LOO" in window.calibration_label.text()
+    assert "LOO" in window.calibration_label.text() and ">good</b>" in window.calibration_label.text()
+    assert "<= 2 mm" in window.calibration_label.toolTip()  # the thresholds it used
     assert lab.scene == "subject"
 
     # a subject, then a trial
@@ -165,9 +169,16 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     header = next(r for r in rows if r and r[0] == "subject" and len(r) > 5)
     trial_row = rows[rows.index(header) + 1]
     record = dict(zip(header, trial_row))
-    assert float(record["k_Nm_per_rad"]) == pytest.approx(est["k"], rel=1e-6)
+    # the current result (the second analysis, from the videos), rounded to 0.1 N m/rad
+    assert float(record["k_Nm_per_rad"]) == pytest.approx(study.trials("S01")[0]["k"], abs=0.051)
     assert record["accepted"] == "yes"
     assert record["note"].startswith("'=")  # neutralised
+    # the screen and the report count frames alike (issue 11, bug 6)
+    label = window.result_view.label.text()
+    assert f"frames {record['frames_analysed']} analysed, {record['frames_missing']} without a 3D position" in label
+    lost = [int(record["lost_cam0"]), int(record["lost_cam1"])]
+    assert (f"lost {lost[0]} / {lost[1]}" in label) == any(lost)
+    assert int(record["recorder_drops_cam0"]) <= lost[0] and int(record["recorder_drops_cam1"]) <= lost[1]
     trials = study.trials("S01")
     assert trials[0]["state"] == "done" and trials[0]["calibration_id"] == window.calibration_id
     assert (Path(trials[0]["path"]) / "cam0.avi").stat().st_size > 100000
@@ -507,3 +518,26 @@ def test_past_trials_are_looked_at_reviewed_reported_and_printed_by_clicks(windo
     qtbot.mouseClick(history.print_button, Qt.LeftButton)
     qtbot.waitUntil(lambda: "sent to the printer" in history.message.text(), timeout=60000)
     assert printed.stat().st_size > 10000
+
+
+def test_file_open_study_switches_to_another_folder_and_remembers_it(app_window, qtbot, tmp_path, monkeypatch):
+    from app.main_window import recent_studies
+
+    window, study, _ = app_window
+    assert str(study.folder.resolve()) in recent_studies()
+    not_a_folder = tmp_path / "notes.txt"
+    not_a_folder.write_text("x")
+    monkeypatch.setattr(QFileDialog, "getExistingDirectory", staticmethod(lambda *a, **k: str(not_a_folder)))
+    switched = []
+    window.study_switch_requested.connect(switched.append)
+    window.activateWindow()
+    qtbot.keyClick(window, Qt.Key_O, Qt.ControlModifier)
+    assert not switched and window.isVisible()
+    assert "cannot be opened as a study" in window.last_notice.text() and "is a file" in window.last_notice.text()
+    other = tmp_path / "other study"
+    monkeypatch.setattr(QFileDialog, "getExistingDirectory", staticmethod(lambda *a, **k: str(other)))
+    qtbot.keyClick(window, Qt.Key_O, Qt.ControlModifier)
+    assert switched == [str(other)] and not window.isVisible()
+    assert (other / "study.sqlite").is_file()
+    Study(other).close()  # made, and let go: the app's next window can take it
+    assert recent_studies()[0] == str(other.resolve())

@@ -25,7 +25,8 @@ TRIAL_COLUMNS = ["subject", "trial", "started_utc", "state", "accepted",
                  "determined", "release_model", "release_amplitude_deg", "peak_velocity_deg_s", "zeta",
                  "omega_n_rad_s", "k_freq_Nm_per_rad", "k_freq_vs_k_percent", "k_over_mgh", "h_m", "t_recoil_s",
                  "residual_rms_deg", "residual_autocorrelation_1s",
-                 "frames", "frames_missing", "drops_cam0", "drops_cam1", "calibration", "calibration_loo_mm",
+                 "frames_recorded", "frames_analysed", "frames_missing", "lost_cam0", "lost_cam1",
+                 "recorder_drops_cam0", "recorder_drops_cam1", "calibration", "calibration_loo_mm",
                  "method", "flags", "flag_details", "note"]
 # decimals a column is rounded to: what the measurement resolves, not what the float holds
 DECIMALS = {"Nm_per_rad": 1, "Nms_per_rad": 1, "release_amplitude_deg": 2, "peak_velocity_deg_s": 1, "zeta": 3,
@@ -35,7 +36,8 @@ DECIMALS = {"Nm_per_rad": 1, "Nms_per_rad": 1, "release_amplitude_deg": 2, "peak
 FLAG_LEGEND = {
     "NE": "no estimate: the analysis gave none (the reason is in flag_details)",
     "PD": "poorly determined: the 95 % interval of b or k_s is wider than +-25 % of the value",
-    "LOST": "a camera lost frames while recording",
+    "LOST": "frames are missing from a camera's recording (lost_cam*: gaps in its timestamps, whatever lost them; "
+            "recorder_drops_cam*: the part the recorder dropped when writing fell behind)",
     "GAP": "more than 5 % of the frames have no 3D marker position",
     "KF": "the FFT natural-frequency cross-check (corrected for damping) differs from k by more than 10 %",
     "CUT": "the recording was cut off (AnkleCam or the computer stopped); its frames are kept",
@@ -86,9 +88,11 @@ def flag_codes(trial: dict) -> list[str]:
         codes.append("NE")
     if trial.get("poorly_determined"):
         codes.append("PD")
-    if any(trial["drops"]) or any("lost" in w for w in trial.get("warnings") or []):
+    if any(trial["drops"]) or any(trial.get("lost_frames") or []) or \
+            any("lost" in w for w in trial.get("warnings") or []):
         codes.append("LOST")
-    if trial["frames"] and (trial.get("frames_missing") or 0) > MISSING_FRACTION_FLAGGED * trial["frames"]:
+    frames = trial.get("result_frames") or trial["frames"]
+    if frames and (trial.get("frames_missing") or 0) > MISSING_FRACTION_FLAGGED * frames:
         codes.append("GAP")
     # against the damping-corrected frequency: the FFT peak is the damped one, low by design (READING-NOTES)
     error = _error_percent(trial.get("k_freq_corrected"), trial["k"])
@@ -122,6 +126,7 @@ def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tup
     loo = {}
     for t in trials:
         drops = t["drops"] + [None, None]
+        lost = (t.get("lost_frames") or []) + [None, None]
         # an interval open upwards (the data set no upper bound) says so instead of leaving a blank
         ci = {key: [v if v is None or math.isfinite(v) else "no upper bound" for v in (t.get(f"{key}_ci95") or
                                                                                    [None, None])]
@@ -137,8 +142,8 @@ def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tup
                   t.get("release_amplitude_deg"), t.get("peak_velocity_deg_s"),
                   t["zeta"], t["omega_n"], t["k_freq"], _error_percent(t["k_freq"], t["k"]),
                   t["k_over_mgh"], t["h_m"], t["t_recoil_s"], t.get("residual_rms_deg"),
-                  t.get("residual_autocorrelation_1s"), t["frames"], t["frames_missing"], drops[0],
-                  drops[1], cal, loo[cal], t["method"], " ".join(flag_codes(t)), _flag_details(t), t["note"]]
+                  t.get("residual_autocorrelation_1s"), t["frames"], t.get("result_frames"), t["frames_missing"],
+                  *lost[:2], drops[0], drops[1], cal, loo[cal], t["method"], " ".join(flag_codes(t)), _flag_details(t), t["note"]]
         rows.append([_rounded(c, v) for c, v in zip(TRIAL_COLUMNS, values)])
     accepted = accepted_trials(study, subject_id)
     summary = {"subject": subject.id, "mass_kg": subject.mass_kg, "height_m": subject.height_m,

@@ -76,7 +76,7 @@ _TRIAL_COLUMNS = {"subject_id": ("text", False), "number": ("whole", False), "st
                   "accepted": ("whole", True), "note": ("text", False), "reason": ("text", False)}
 _RESULT_COLUMNS = {**{c: ("number", True) for c in ("k", "k_se", "k_s", "k_s_se", "b", "b_se", "h_m", "zeta",
                                                       "omega_n", "k_freq", "k_over_mgh", "t_recoil_s")},
-                   "frames_missing": ("whole", True), "error": ("text", True), "method": ("text", True),
+                   "frames_missing": ("whole", True), "result_frames": ("whole", True), "error": ("text", True), "method": ("text", True),
                    "result_cal": ("whole", True), "result_summary": ("text", True)}
 _KIND_TEXT = {"text": "text", "number": "a finite number", "whole": "a whole number"}
 
@@ -142,6 +142,13 @@ def _result_details(summary: dict) -> dict:
     out["result_dir"] = folder if isinstance(folder, str) and RESULT_DIR_RE.match(folder) else None
     model = summary.get("release_model")
     out["release_model"] = model if model in RELEASE_MODELS else None
+    # frames missing from each camera's recorded timestamps (whatever lost them: the camera, the capture, the
+    # recorder), as the analysis counted them
+    sync = summary.get("sync")
+    cameras = sync.get("cameras") if isinstance(sync, dict) else None
+    lost = [c.get("drops") for c in cameras if isinstance(c, dict)] if isinstance(cameras, list) else []
+    out["lost_frames"] = [int(v) for v in lost] if lost and all(_holds(v, "whole") and v >= 0 for v in lost) \
+        else None
     poorly = summary.get("poorly_determined")
     out["poorly_determined"] = [p for p in poorly if isinstance(p, str)] if isinstance(poorly, list) else []
     return out
@@ -580,7 +587,7 @@ class Study:
     def trials(self, subject_id: str | None = None) -> list[dict]:
         """Trials with their current result (result fields None when not analysed)."""
         sql = ("SELECT t.*, r.k, r.k_se, r.k_s, r.k_s_se, r.b, r.b_se, r.h_m, r.zeta, r.omega_n, r.k_freq, "
-               "r.k_over_mgh, r.t_recoil_s, r.frames_missing, r.error, r.method, r.calibration_id AS result_cal, "
+               "r.k_over_mgh, r.t_recoil_s, r.frames AS result_frames, r.frames_missing, r.error, r.method, r.calibration_id AS result_cal, "
                "r.id AS result_id, r.summary AS result_summary FROM trials t LEFT JOIN results r ON r.trial_id = t.id AND r.current = 1")
         args = ()
         if subject_id is not None:
