@@ -7,7 +7,7 @@ from PySide6.QtCore import QSettings, Qt
 from PySide6.QtGui import QImage, QPixmap
 from PySide6.QtWidgets import QComboBox, QDialog, QDialogButtonBox, QGridLayout, QLabel
 
-from core.capture.camera import OpenCvCamera, list_cameras
+from core.capture.webcam import OpenCvCamera, list_cameras
 from core.errors import CameraError
 
 SETTINGS = ("AnkleCam", "AnkleCam")

@@ -605,7 +605,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="webcam device index, twice (default 0 and 1); see `anklecam cameras`")
     p.set_defaults(func=cmd_gui)
 
-    p = sub.add_parser("cameras", help="list the webcams OpenCV can open")
+    p = sub.add_parser("cameras", help="list the webcams OpenCV can open (--check: what each really does)")
+    p.add_argument("--check", action="store_true",
+                   help="read each camera for a while: measured frame rate, lost frames, timestamp jitter, which "
+                        "settings could be locked, whether its own compressed frames can be recorded")
+    p.add_argument("--seconds", type=positive("seconds", 0.0, 600.0), default=10.0, metavar="S",
+                   help="how long --check reads each camera (default 10)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_cameras)
     return parser
@@ -621,6 +626,8 @@ def quiet_libraries() -> None:
     os.environ.setdefault("OPENCV_LOG_LEVEL", "OFF")
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # AV_LOG_QUIET
     os.environ.setdefault("OPENCV_VIDEOIO_DEBUG", "0")
+    # Windows: Media Foundation's hardware transforms make a webcam take many seconds to open
+    os.environ.setdefault("OPENCV_VIDEOIO_MSMF_ENABLE_HW_TRANSFORMS", "0")
     # OpenCV's bound on any image it decodes (read as cv2 loads): the same as core.capture.images'
     os.environ.setdefault("OPENCV_IO_MAX_IMAGE_PIXELS", "50000000")
     warnings.simplefilter("ignore", RuntimeWarning)  # numpy's; a result they touch is checked, and said
@@ -633,13 +640,25 @@ def cmd_gui(args) -> int:
 
 
 def cmd_cameras(args) -> int:
-    from core.capture.camera import list_cameras
+    from core.capture.webcam import list_cameras
 
     cams = list_cameras()
-    emit({"cameras": [c.__dict__ for c in cams]}, args.json,
-         "\n".join(f"{c.name}: {c.width}x{c.height} at {c.fps:g} fps ({c.fourcc})" for c in cams) or
-         "no camera found")
+    if not cams:
+        emit({"cameras": []}, args.json, NO_WEBCAM_TEXT)
+        return 0
+    if not args.check:
+        emit({"cameras": [c.__dict__ for c in cams]}, args.json,
+             "\n".join(f"{c.name}: {c.width}x{c.height} at {c.fps:g} fps ({c.fourcc})" for c in cams))
+        return 0
+    from core.capture.webcam import OpenCvCamera, check_camera
+
+    checks = [check_camera(OpenCvCamera(int(c.name.split()[-1]), k), args.seconds) for k, c in enumerate(cams)]
+    emit({"cameras": [c.as_dict() for c in checks]}, args.json, "\n".join(c.text() for c in checks))
     return 0
+
+
+NO_WEBCAM_TEXT = ("no webcam found: connect two UVC webcams by USB (each on its own USB controller if you can), "
+                  "see the README's \"Setting up two webcams\"; or run `anklecam gui --simulate`")
 
 
 def main(argv: list[str] | None = None) -> int:

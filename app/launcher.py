@@ -82,7 +82,7 @@ def run_gui(args) -> int:
 
 def _open_sources(args):
     """(sources, lab): the two virtual lab cameras (--simulate) or the chosen webcams, checked to open."""
-    from core.capture.camera import OpenCvCamera
+    from core.capture.webcam import OpenCvCamera
     from core.sim.lab import VirtualLab
     from core.sim.lab_process import ProcessLabCamera
 

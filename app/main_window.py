@@ -514,7 +514,8 @@ class MainWindow(QMainWindow):
             for cam in self.cameras:
                 info = cam.worker.source.info
                 formats.append(((info.width, info.height) if info else (640, 480), info.fps if info else 30.0))
-            sinks = self.service.start_recording(formats, start_s=start_s)
+            sinks = self.service.start_recording(formats, start_s=start_s,
+                                                 cameras=[cam.worker.source.info for cam in self.cameras])
             for sink, cam in zip(sinks, self.cameras):
                 cam.worker.attach_sink(sink)
             trial = self.service.trial

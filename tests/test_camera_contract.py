@@ -5,8 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core.capture.camera import (CameraSource, OpenCvCamera, VideoFileCamera, VideoRecorder, read_timestamps,
-                         timestamps_path)
+from core.capture.camera import CameraSource, VideoFileCamera, VideoRecorder, read_timestamps, timestamps_path
+from core.capture.webcam import OpenCvCamera
 from core.errors import CameraError, InputError
 from core.sim.lab import CameraTiming, VirtualLab, VirtualLabCamera
 from core.sim.lab_process import ProcessLabCamera

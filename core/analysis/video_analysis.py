@@ -21,8 +21,8 @@ from core.geometry import dlt
 from core.geometry.calibration_io import Calibration
 from core.capture.camera import VideoFileCamera
 from core.errors import EstimationError, InputError
-from core.files import ensure_dir
-from core.jsonutil import jsonable
+from core.files import ensure_dir, read_text_file
+from core.jsonutil import jsonable, parse_json
 from core.sway.angle import sway_angle
 from core.markers.detection import DetectorSettings, MarkerTracker, detect_and_track
 from core.capture.sync import Pairing, pair_streams
@@ -408,12 +408,48 @@ def analyse_videos(calibration: Calibration, videos: list[str | Path], *, mass_k
                                    enumerate(videos)))
     t_track = time.perf_counter() - t0
     analysis = analyse_tracks(calibration, tracks, mass_kg=mass_kg, method=method)
-    analysis = replace(analysis, marker_source=source, notes=([note] if note else []) + analysis.notes,
+    recorded = recording_notes(Path(videos[0]).parent)
+    analysis = replace(analysis, marker_source=source, notes=([note] if note else []) + recorded + analysis.notes,
                        timings_s={**analysis.timings_s, "track": t_track,
                                   "frames_per_s": sum(tr.frames for tr in tracks) / len(tracks) / max(t_track, 1e-9)})
     if out_dir is not None:
         analysis = replace(analysis, files=write_trial(analysis, out_dir, plots=plots))
     return analysis
+
+
+RECORDING_NOTES = "recording.json"  # written by the trial service beside the videos
+MAX_RECORDING_NOTES_BYTES = 1_000_000
+
+
+def recording_notes(folder: Path) -> list[str]:
+    """What the trial's notes must say about how it was recorded (recording.json beside the videos, untrusted:
+    bounded, and anything not well formed is left out): frames re-encoded because a camera could not hand
+    over its own, frames timed by the computer's clock, settings a camera would not lock."""
+    path = Path(folder) / RECORDING_NOTES
+    if not path.is_file() or path.is_symlink():
+        return []
+    try:
+        data = parse_json(read_text_file(path, "the recording notes", max_bytes=MAX_RECORDING_NOTES_BYTES),
+                          str(path))
+    except InputError:
+        return []
+    cameras = data.get("cameras") if isinstance(data, dict) else None
+    out = []
+    for cam in cameras if isinstance(cameras, list) else []:
+        if not isinstance(cam, dict) or cam.get("simulated") is not False:
+            continue
+        k = cam.get("camera")
+        reencoded, written = cam.get("frames_reencoded"), cam.get("frames_written")
+        if isinstance(reencoded, int) and isinstance(written, int) and reencoded > 0:
+            out.append(f"camera {k}: {reencoded} of {written} frames were re-encoded when recorded (the camera's "
+                       "own JPEG frames could not be taken as they are)")
+        if cam.get("clock") == "monotonic":
+            out.append(f"camera {k}: frames timed by the computer's clock when grabbed (the driver gave no usable "
+                       "timestamps), so frame times jitter by the grab's delay")
+        for note in cam.get("notes") or []:
+            if isinstance(note, str) and "locked" in note:
+                out.append(f"camera {k}: {note[:200]}")
+    return out
 
 
 FRAME_COLUMNS = ["t_s", "cam0_ankle_x", "cam0_ankle_y", "cam0_cog_x", "cam0_cog_y", "cam1_ankle_x",

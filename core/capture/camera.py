@@ -8,7 +8,6 @@ CameraError. Timestamps come from the monotonic clock, taken right after the gra
 from __future__ import annotations
 
 import csv
-import platform
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,13 +26,15 @@ TIMESTAMP_SUFFIX = ".timestamps.csv"
 
 @dataclass(frozen=True)
 class Frame:
-    """One grabbed image. image: (H, W, 3) uint8 BGR; t_capture_s: monotonic seconds at grab; index counts
-    the frames the source delivered (a gap in index means a frame lost by the source)."""
+    """One grabbed image. image: (H, W, 3) uint8 BGR; t_capture_s: monotonic seconds (the driver's stamp or the
+    grab); index counts the camera's frames (a gap in index means frames lost by the source); encoded: the
+    camera's own JPEG bytes of this frame when the source has them (recorded as they are), else None."""
 
     camera_id: int
     index: int
     t_capture_s: float
     image: np.ndarray = field(repr=False)
+    encoded: bytes | None = field(default=None, repr=False)
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,9 @@ class CameraInfo:
     fourcc: str
     simulated: bool = False
     notes: tuple[str, ...] = ()
+    clock: str = "monotonic"  # "driver": frame times are the driver's buffer stamps
+    compressed: bool = False  # the frames carry the camera's own JPEG bytes (recorded without re-encoding)
+    settings: dict = field(default_factory=dict)  # exposure, gain, focus, ... as read back from the camera
 
 
 def check_against_calibration(info: CameraInfo, calibrated_size, slot: int, *, fps: float = REQUESTED_FPS
@@ -99,112 +103,10 @@ class CameraSourceBase:
             raise CameraError(f"camera {self.camera_id} is not open; call open() first")
 
 
-def _fourcc_text(value: float) -> str:
+def fourcc_text(value: float) -> str:
     code = int(value)
     text = "".join(chr((code >> (8 * i)) & 0xFF) for i in range(4))
     return text if text.isprintable() and text.strip() else "?"
-
-
-def default_backend() -> int:
-    system = platform.system()
-    if system == "Linux":
-        return cv2.CAP_V4L2
-    if system == "Windows":
-        return cv2.CAP_DSHOW
-    if system == "Darwin":
-        return cv2.CAP_AVFOUNDATION
-    return cv2.CAP_ANY
-
-
-class OpenCvCamera(CameraSourceBase):
-    """A UVC webcam through OpenCV (V4L2 / DirectShow / AVFoundation). Asks for 640x480 MJPG at 30 fps and
-    reports what the camera really gives. `device` may also be a path or URL OpenCV can open (the contract
-    tests use a video file)."""
-
-    def __init__(self, device: int | str, camera_id: int = 0, *, size=REQUESTED_SIZE, fps: float = REQUESTED_FPS,
-                 fourcc: str = "MJPG", backend: int | None = None, lock_exposure: bool = True):
-        self.device = device
-        self.camera_id = camera_id
-        self.size = tuple(size)
-        self.fps = float(fps)
-        self.fourcc = fourcc
-        self.backend = backend
-        self.lock_exposure = lock_exposure
-        self._cap: cv2.VideoCapture | None = None
-        self._index = 0
-        self.info = None
-
-    def open(self) -> CameraInfo:
-        is_device = isinstance(self.device, int)
-        backend = self.backend if self.backend is not None else (default_backend() if is_device else cv2.CAP_ANY)
-        cap = cv2.VideoCapture(self.device, backend)
-        if not cap.isOpened():
-            cap.release()
-            what = f"camera {self.device}" if is_device else f"{self.device}"
-            raise CameraError(f"cannot open {what} (camera {self.camera_id}): is it plugged in and not used by "
-                              "another program? Run `anklecam cameras` to list the cameras")
-        notes = []
-        if is_device:
-            cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*self.fourcc))
-            cap.set(cv2.CAP_PROP_FRAME_WIDTH, self.size[0])
-            cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self.size[1])
-            cap.set(cv2.CAP_PROP_FPS, self.fps)
-            cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)
-            if self.lock_exposure:  # auto exposure makes fluorescent markers flicker
-                if not cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, 1 if backend == cv2.CAP_V4L2 else 0.25):
-                    notes.append("this camera does not let its exposure be locked")
-                if not cap.set(cv2.CAP_PROP_AUTO_WB, 0):
-                    notes.append("this camera does not let its white balance be locked")
-        w = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
-        h = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-        fps = float(cap.get(cv2.CAP_PROP_FPS)) or 0.0
-        fourcc = _fourcc_text(cap.get(cv2.CAP_PROP_FOURCC))
-        if is_device:
-            if (w, h) != self.size:
-                notes.append(f"asked for {self.size[0]}x{self.size[1]}, the camera gives {w}x{h}")
-            if fps and abs(fps - self.fps) > 0.5:
-                notes.append(f"asked for {self.fps:g} fps, the camera gives {fps:g} fps")
-        self._cap = cap
-        self._index = 0
-        name = f"camera {self.device}" if is_device else Path(str(self.device)).name
-        self.info = CameraInfo(name=name, width=w, height=h, fps=fps, fourcc=fourcc, notes=tuple(notes))
-        return self.info
-
-    def read(self) -> Frame | None:
-        self._require_open()
-        if not self._cap.grab():
-            if isinstance(self.device, int):
-                raise CameraError(f"camera {self.camera_id} ({self.info.name}) stopped delivering frames: "
-                                  "check its cable, then reconnect")
-            return None
-        t = time.monotonic()
-        ok, image = self._cap.retrieve()
-        if not ok or image is None:
-            raise CameraError(f"camera {self.camera_id} ({self.info.name}) delivered a frame that cannot be "
-                              "decoded")
-        frame = Frame(self.camera_id, self._index, t, image)
-        self._index += 1
-        return frame
-
-    def close(self) -> None:
-        if self._cap is not None:
-            self._cap.release()
-        self._cap = None
-        self.info = None
-
-
-def list_cameras(max_index: int = 8) -> list[CameraInfo]:
-    """Probe device indices 0..max_index-1 and describe the ones that open (slow on some systems)."""
-    found = []
-    for index in range(max_index):
-        cam = OpenCvCamera(index, index, lock_exposure=False)
-        try:
-            found.append(cam.open())
-        except CameraError:
-            continue
-        finally:
-            cam.close()
-    return found
 
 
 def timestamps_path(video_path: str | Path) -> Path:
@@ -272,7 +174,11 @@ class VideoFileCamera(CameraSourceBase):
     """Frames from a recorded video. Timestamps come from the sidecar '<video>.timestamps.csv' (written when
     we record), else from the frame rate (t = index / fps)."""
 
-    def __init__(self, path: str | Path, camera_id: int = 0, *, timestamps: str | Path | None = None):
+    def __init__(self, path: str | Path, camera_id: int = 0, *, timestamps: str | Path | None = None,
+                 compressed: bool = False):
+        """compressed: hand over each frame's own JPEG bytes too (an MJPG video), as a webcam that records
+        its compressed frames does."""
+        self.compressed = compressed
         self.path = Path(path)
         self.camera_id = camera_id
         self.timestamps_file = Path(timestamps) if timestamps else timestamps_path(self.path)
@@ -285,10 +191,14 @@ class VideoFileCamera(CameraSourceBase):
 
     def open(self) -> CameraInfo:
         _check_video_file(self.path)
-        cap = cv2.VideoCapture(str(self.path), cv2.CAP_ANY)
+        cap = cv2.VideoCapture(str(self.path), cv2.CAP_FFMPEG if self.compressed else cv2.CAP_ANY)
         if not cap.isOpened():
             cap.release()
             raise InputError(f"{self.path} is not a video OpenCV can read (truncated, or not a video file)")
+        if self.compressed and (fourcc_text(cap.get(cv2.CAP_PROP_FOURCC)) != "MJPG"
+                                or not cap.set(cv2.CAP_PROP_FORMAT, -1)):
+            cap.release()
+            raise InputError(f"{self.path} is not an MJPG video, so it has no JPEG frames to hand over")
         fps = float(cap.get(cv2.CAP_PROP_FPS)) or 0.0
         w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
         notes = []
@@ -306,7 +216,8 @@ class VideoFileCamera(CameraSourceBase):
         count = float(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0.0)
         self._header_frames = int(count) if 0 < count < 1e9 else 0
         self.info = CameraInfo(name=self.path.name, width=w, height=h, fps=fps,
-                               fourcc=_fourcc_text(cap.get(cv2.CAP_PROP_FOURCC)), notes=tuple(notes))
+                               fourcc=fourcc_text(cap.get(cv2.CAP_PROP_FOURCC)), notes=tuple(notes),
+                               compressed=self.compressed)
         return self.info
 
     @property
@@ -330,14 +241,20 @@ class VideoFileCamera(CameraSourceBase):
         ok, image = self._cap.read()
         if not ok or image is None:
             return None
+        encoded = None
+        if self.compressed:
+            encoded = image.tobytes()
+            image = cv2.imdecode(image.reshape(-1), cv2.IMREAD_COLOR)
+            if image is None:
+                raise InputError(f"{self.path}: frame {self._n} is not a JPEG image that decodes")
         n = self._n
         self._n += 1
         if self._t is not None:
             if n >= len(self._t):
                 raise InputError(f"{self.path} holds more frames than its timestamp file "
                                  f"{self.timestamps_file.name} ({len(self._t)})")
-            return Frame(self.camera_id, int(self._source_index[n]), float(self._t[n]), image)
-        return Frame(self.camera_id, n, n / self.info.fps, image)
+            return Frame(self.camera_id, int(self._source_index[n]), float(self._t[n]), image, encoded=encoded)
+        return Frame(self.camera_id, n, n / self.info.fps, image, encoded=encoded)
 
     def close(self) -> None:
         if self._cap is not None:
@@ -347,43 +264,49 @@ class VideoFileCamera(CameraSourceBase):
 
 
 class VideoRecorder:
-    """Writes frames to an MJPG AVI plus its timestamp sidecar, flushing the sidecar as it goes, so a
-    recording cut short is still readable up to the last frame written."""
+    """Writes frames to an MJPG AVI plus its timestamp sidecar, flushing both as it goes, so a recording cut
+    short is still readable up to the last frame written. A frame with the camera's own JPEG bytes is stored
+    as it came (byte for byte); one without is encoded once at high quality (re-encoding a webcam's MJPG costs
+    centroid accuracy). frames_reencoded counts the latter."""
 
     def __init__(self, path: str | Path, size=REQUESTED_SIZE, fps: float = REQUESTED_FPS, quality: int = 95):
+        from core.capture.avi import MjpegAviWriter
+
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise InputError(f"cannot create the folder for {self.path}: {exc.strerror or exc}") from exc
-        # OpenCV's own MJPEG writer honours the quality setting (the FFmpeg one ignores it); re-encoding
-        # webcam MJPG costs centroid accuracy, so record at high quality
-        self._writer = cv2.VideoWriter(str(self.path), cv2.CAP_OPENCV_MJPEG, cv2.VideoWriter_fourcc(*"MJPG"),
-                                       float(fps), tuple(size))
-        if not self._writer.isOpened():
-            raise InputError(f"cannot write the video {self.path}: is the folder writable?")
-        self._writer.set(cv2.VIDEOWRITER_PROP_QUALITY, quality)
+        self.quality = int(quality)
+        self._writer = MjpegAviWriter(self.path, tuple(size), float(fps))
         self.size = tuple(size)
         try:
             self._ts = open(timestamps_path(self.path), "w", newline="", encoding="utf-8")
         except OSError as exc:
-            self._writer.release()
+            self._writer.close()
             raise InputError(f"cannot write {timestamps_path(self.path)}: {exc.strerror or exc}") from exc
         self._ts.write("index,t_capture_s\n")
         self.frames_written = 0
+        self.frames_reencoded = 0
 
     def write(self, frame: Frame) -> None:
+        from core.capture.avi import encode_jpeg
+
         h, w = frame.image.shape[:2]
         if (w, h) != self.size:
             raise CameraError(f"frame of {w}x{h} cannot go into a {self.size[0]}x{self.size[1]} recording")
-        self._writer.write(frame.image)
+        if frame.encoded is not None:
+            self._writer.write(frame.encoded)
+        else:
+            self._writer.write(encode_jpeg(frame.image, self.quality))
+            self.frames_reencoded += 1
         self._ts.write(f"{frame.index},{frame.t_capture_s:.6f}\n")
         self._ts.flush()
         self.frames_written += 1
 
     def close(self) -> None:
         if self._writer is not None:
-            self._writer.release()
+            self._writer.close()
             self._writer = None
         if not self._ts.closed:
             self._ts.close()

@@ -12,6 +12,7 @@ called on the thread that called the service (the GUI thread in the app).
 
 from __future__ import annotations
 
+import json
 import shutil
 import time
 from collections import deque
@@ -21,10 +22,11 @@ from pathlib import Path
 import numpy as np
 
 from core.analysis.trial import check_mass
-from core.analysis.video_analysis import VideoAnalysis, analyse_videos
+from core.analysis.video_analysis import RECORDING_NOTES, VideoAnalysis, analyse_videos
 from core.capture.camera import check_against_calibration, timestamps_path
 from core.errors import AnkleCamError, InputError, SessionError
 from core.geometry.calibration_io import Calibration
+from core.jsonutil import jsonable
 from core.markers.detection import DetectorSettings
 from core.study.recording import RecordingSink
 from core.study.session import SessionController, State
@@ -84,6 +86,7 @@ class TrialFiled:
 class _Recording:
     sinks: list[RecordingSink]
     started_s: float
+    cameras: list = field(default_factory=list)  # CameraInfo per camera, as each opened
     theta_lo: float = np.inf
     theta_hi: float = -np.inf
     written: list[int] = field(default_factory=list)
@@ -213,10 +216,11 @@ class TrialService:
     def disarm(self) -> None:
         self.controller.disarm()
 
-    def start_recording(self, formats: list[tuple[tuple[int, int], float]], *, start_s: float | None = None
-                        ) -> list[RecordingSink]:
+    def start_recording(self, formats: list[tuple[tuple[int, int], float]], *, start_s: float | None = None,
+                        cameras: list | None = None) -> list[RecordingSink]:
         """formats: per camera ((width, height) px, fps). start_s: monotonic s of the trial's first frame
-        (default now); frames stamped earlier are not recorded. Returns the sinks, one per camera, that the
+        (default now); frames stamped earlier are not recorded. cameras: each camera's CameraInfo (what it
+        delivers, its clock, its settings), kept with the recording. Returns the sinks, one per camera, that the
         capture threads put their frames into."""
         if self.state != State.ARMED:
             raise SessionError("arm the trial first")
@@ -234,7 +238,7 @@ class TrialService:
             self.study.set_trial_state(trial["id"], State.FAILED, reason=str(exc))
             raise
         self.trial = trial
-        self._recording = _Recording(sinks=sinks, started_s=start_s)
+        self._recording = _Recording(sinks=sinks, started_s=start_s, cameras=list(cameras or []))
         self.live.sway.hold_direction(True)
         self.controller.start_recording()
         return sinks
@@ -251,7 +255,27 @@ class TrialService:
         rec, self._recording = self._recording, None
         self.live.sway.hold_direction(False)
         written = [s.close() for s in rec.sinks]
+        self._write_recording_notes(rec)
         return (min(written) if written else 0), [s.dropped for s in rec.sinks], [s.error for s in rec.sinks if s.error]
+
+    def _write_recording_notes(self, rec: _Recording) -> None:
+        """recording.json beside the videos: per camera what it delivered, its clock and settings, the frames
+        written, re-encoded and dropped (the analysis says what matters of it in the trial's notes)."""
+        cameras = []
+        for k, sink in enumerate(rec.sinks):
+            info = rec.cameras[k] if k < len(rec.cameras) else None
+            cameras.append({"camera": k, "name": getattr(info, "name", None), "fourcc": getattr(info, "fourcc", None),
+                            "clock": getattr(info, "clock", None), "compressed": getattr(info, "compressed", None),
+                            "simulated": getattr(info, "simulated", None),
+                            "settings": dict(getattr(info, "settings", {}) or {}),
+                            "notes": list(getattr(info, "notes", ()) or ()),
+                            "frames_written": sink.recorder.frames_written,
+                            "frames_reencoded": sink.recorder.frames_reencoded, "recorder_drops": sink.dropped})
+        path = Path(self.trial["path"]) / RECORDING_NOTES
+        try:
+            path.write_text(json.dumps(jsonable({"cameras": cameras}), indent=2), encoding="utf-8")
+        except OSError:  # the frames and timestamps are kept either way; these notes only explain them
+            pass
 
     def stop_recording(self) -> AnalysisRequest:
         """End the recording, keep it, and hand it to the analysis (AnalysisRequested)."""
