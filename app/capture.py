@@ -24,6 +24,7 @@ class CaptureWorker(QObject):
     camera_opened = Signal(int, object)  # slot, CameraInfo: what the camera really delivers
     camera_failed = Signal(int, str)
     capture_stopped = Signal(int)
+    settings_applied = Signal(int, object, object)  # slot, {setting: value read back}, [what it would not take]
 
     def __init__(self, source, slot: int, detect):
         super().__init__()
@@ -32,6 +33,7 @@ class CaptureWorker(QObject):
         self.detect = detect
         self._stop = threading.Event()
         self._sink: RecordingSink | None = None
+        self._settings = None
         self._sink_lock = threading.Lock()
         self.frames = 0
         self.fps = 0.0
@@ -39,6 +41,12 @@ class CaptureWorker(QObject):
 
     def request_stop(self) -> None:
         self._stop.set()
+
+    def request_settings(self, settings) -> None:
+        """New exposure, gain or focus for the camera: applied on the capture thread before its next frame
+        (OpenCV's capture is not to be touched from two threads); settings_applied says what it took."""
+        with self._sink_lock:
+            self._settings = settings
 
     def attach_sink(self, sink: RecordingSink | None) -> None:
         with self._sink_lock:
@@ -49,6 +57,10 @@ class CaptureWorker(QObject):
         try:
             self.camera_opened.emit(self.slot, self.source.open())
             while not self._stop.is_set():
+                with self._sink_lock:
+                    settings, self._settings = self._settings, None
+                if settings is not None and hasattr(self.source, "apply_settings"):
+                    self.settings_applied.emit(self.slot, *self.source.apply_settings(settings))
                 frame = self.source.read()
                 if frame is None:
                     time.sleep(0.005)

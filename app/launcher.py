@@ -100,7 +100,12 @@ def _open_sources(args):
         args.camera = indices  # a study opened from the File menu reopens the app on the same cameras
     if len(indices) != 2:
         raise InputError("give --camera twice (two webcams), e.g. --camera 0 --camera 2")
-    sources = [OpenCvCamera(i, k) for k, i in enumerate(indices)]
+    from app.camera_settings import remembered_settings
+    from core.capture.view_check import usb_path
+
+    # each camera with the exposure and gain remembered for it (by its USB port), locked
+    sources = [OpenCvCamera(i, k, settings=remembered_settings(f"camera {i}", usb_path(i))) for k, i in
+               enumerate(indices)]
     for src in sources:  # a camera missing at start: say so now, not a black view
         src.open()
         src.close()

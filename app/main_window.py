@@ -26,6 +26,7 @@ from app.workers import AnalysisProcess, JobThread
 from core.errors import AnkleCamError, SessionError
 from core.markers.detection import tune_from_click, with_hsv
 from core.analysis.video_analysis import fitted_columns
+from core.capture.view_check import camera_record
 from core.geometry.calibration_io import calibration_verdict
 from core.study.report_pdf import report_page_images, write_report_of_study
 from core.study.subject_stats import pooled_estimate, read_fitted_record, subject_records
@@ -193,6 +194,7 @@ class MainWindow(QMainWindow):
         self.newest = [None, None]
         self.jobs: list[JobThread] = []
         self.camera_info: dict = {}  # slot -> CameraInfo, as each camera last opened
+        self._views_checked: set = set()  # (calibration id, slot) whose view was compared with the calibration
         self._formats_said: set[str] = set()
         self.analysis_process = AnalysisProcess()
         self.analysis_process.start()
@@ -251,6 +253,7 @@ class MainWindow(QMainWindow):
         for tracker in self.service.live.trackers:
             tracker.reset()
         self.newest = [None, None]
+        self._views_checked.clear()  # a camera plugged back in may have been moved meanwhile
         self._start_cameras()
         self.reconnect_button.setVisible(False)
         self.message.setText("cameras reconnected")
@@ -391,6 +394,7 @@ class MainWindow(QMainWindow):
 
     def _refresh(self) -> None:
         self._update_calibrate_button()
+        self._check_views()
         for k, view in enumerate(self.views):
             if self.newest[k] is not None:
                 frame, fix = self.newest[k]
@@ -466,12 +470,32 @@ class MainWindow(QMainWindow):
             action.triggered.connect(lambda _=False, kind=kind: self.export_report(kind))
         menu.addSeparator()
         quit_action = menu.addAction("&Quit")
+        self._build_camera_menu()
         # the platform's own Quit keys, and Ctrl+Q wherever the platform has none (Cmd+Q on a Mac)
         keys = [k for k in QKeySequence.keyBindings(QKeySequence.Quit) if not k.isEmpty()]
         quit_action.setShortcuts(keys or [QKeySequence("Ctrl+Q")])
         quit_action.setShortcutContext(Qt.ApplicationShortcut)
         quit_action.triggered.connect(self.close)
         self.quit_action = quit_action
+
+    def _build_camera_menu(self) -> None:
+        menu = self.menuBar().addMenu("&Cameras")
+        self.camera_settings_actions = []
+        for slot, cam in enumerate(self.cameras):
+            action = menu.addAction(f"Camera {slot} settings...")
+            action.setShortcut(QKeySequence(f"Ctrl+Shift+{slot + 1}"))
+            adjustable = hasattr(cam.worker.source, "apply_settings")
+            action.setEnabled(adjustable)
+            if not adjustable:
+                action.setToolTip("a simulated camera has no exposure or gain to set")
+            action.triggered.connect(lambda _=False, slot=slot: self.open_camera_settings(slot))
+            self.camera_settings_actions.append(action)
+
+    def open_camera_settings(self, slot: int) -> None:
+        from app.camera_settings import CameraSettingsDialog
+
+        self.camera_settings = CameraSettingsDialog(self, slot)
+        self.camera_settings.open()
 
     def toggle_session(self) -> None:
         """The Space key: arm, record, stop. Presses closer than SPACE_REPEAT_S are one press (a held or bounced
@@ -725,6 +749,27 @@ class MainWindow(QMainWindow):
                 + (f"LOO {loo['mean']:.2f} mm: " if loo else "")
                 + f"<b style='color:{colour}'>{verdict.level}</b>")
             self.calibration_label.setToolTip(verdict.text())
+
+    def camera_records(self) -> tuple:
+        """What to keep of each camera with a new calibration (its info, USB port and a frame of its view)."""
+        records = []
+        for slot, cam in enumerate(self.cameras):
+            info, newest = self.camera_info.get(slot), self.newest[slot]
+            records.append(camera_record(info, newest[0].image, getattr(cam.worker.source, "usb_path", ""))
+                           if info is not None and newest is not None else None)
+        return tuple(records)
+
+    def _check_views(self) -> None:
+        """Once per camera and calibration, as its first frame arrives: is it as it was calibrated?"""
+        for slot, newest in enumerate(self.newest):
+            key = (self.calibration_id, slot)
+            if newest is None or key in self._views_checked or slot not in self.camera_info:
+                continue
+            self._views_checked.add(key)
+            problems = self.service.check_camera_view(slot, self.camera_info[slot], newest[0].image)
+            if problems:
+                self.message.setText(problems[0])
+                self.notice("Camera changed since calibration", "\n\n".join(problems))
 
     def set_calibration(self, cal) -> None:
         try:

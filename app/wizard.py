@@ -4,11 +4,13 @@ accept and save, or go back. The fit runs on a worker thread; core refuses poor 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from pathlib import Path
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtCore import QTimer
+from PySide6.QtCore import Qt, QTimer
 from PySide6.QtWidgets import (QFileDialog, QHBoxLayout, QLabel, QLineEdit, QPushButton, QVBoxLayout, QWizard,
                                QWizardPage)
 
@@ -23,11 +25,32 @@ from core.geometry.rig_calibration import calibrate_from_images
 FRAMES_TO_AVERAGE = 4
 
 
+def camera_check_text(slot: int, worker, info) -> str:
+    """One camera's live check: format, measured rate, lost frames, jitter, clock, whether its own frames are
+    recorded, and what it would not lock."""
+    if info is None:
+        return f"camera {slot}: not delivering yet"
+    if info.simulated:
+        return f"camera {slot}: simulated ({info.width}x{info.height}, {worker.fps:.1f} fps)"
+    source = worker.source
+    lost = getattr(source, "lost_frames", 0)
+    jitter = getattr(source, "jitter_ms", float("nan"))
+    parts = [f"{info.width}x{info.height} {info.fourcc}", f"{worker.fps:.1f} fps measured (asked 30)",
+             f"{lost} frames lost", f"jitter {jitter:.1f} ms" if jitter == jitter else "jitter not yet measured",
+             "timed by the driver" if info.clock == "driver" else "timed by the computer's clock",
+             "records its own JPEG frames" if info.compressed else "re-encodes its frames"]
+    warn = [n for n in info.notes if "locked" in n or "asked for" in n]
+    bad = lost > 0 or (worker.fps and abs(worker.fps - 30.0) > 2.0) or warn
+    colour = "#e65100" if bad else "#2e7d32"
+    return (f"<span style='color:{colour}'><b>camera {slot}</b>: " + ", ".join(parts) + "</span>"
+            + "".join(f"<br>&nbsp;&nbsp;{n}" for n in warn))
+
+
 class RigPage(QWizardPage):
     def __init__(self, wizard):
         super().__init__()
         self.wiz = wizard
-        self.setTitle("1. The calibration rig")
+        self.setTitle("1. The cameras and the rig")
         self.setSubTitle("Place the rig where the subject will stand, so that both cameras see both of its faces.")
         self.path = QLineEdit(str(PAPER_RIG_PATH))
         browse = QPushButton("Browse...")
@@ -41,8 +64,23 @@ class RigPage(QWizardPage):
         lay.addWidget(QLabel("Rig file (calibration_targets/README.md explains the format):"))
         lay.addLayout(row)
         lay.addWidget(self.info)
+        self.check = QLabel()
+        self.check.setObjectName("cameraCheck")
+        self.check.setWordWrap(True)
+        self.check.setTextFormat(Qt.RichText)
+        lay.addWidget(QLabel("<b>Camera check</b> (what each camera really delivers, live):"))
+        lay.addWidget(self.check)
+        lay.addStretch(1)
         self.path.textChanged.connect(self._describe)
         self._describe()
+        self.check_timer = QTimer(self)
+        self.check_timer.timeout.connect(self._show_check)
+        self.check_timer.start(500)
+        self._show_check()
+
+    def _show_check(self) -> None:
+        self.check.setText("<br>".join(camera_check_text(slot, cam.worker, self.wiz.main.camera_info.get(slot))
+                                       for slot, cam in enumerate(self.wiz.main.cameras)))
 
     def _browse(self) -> None:
         path, _ = QFileDialog.getOpenFileName(self, "Rig file", str(Path(self.path.text()).parent), "Rig (*.json)")
@@ -184,18 +222,20 @@ class CalibrationWizard(QWizard):
         self.resize(900, 640)
         if main.lab is not None:
             main.lab.set_scene("rig")  # the virtual experimenter brings the rig in
-        self.addPage(RigPage(self))
+        self.rig_page = RigPage(self)
+        self.addPage(self.rig_page)
         self.capture_page = CapturePage(self)
         self.addPage(self.capture_page)
         self.addPage(ResultsPage(self))
         self.finished.connect(self._done)
 
     def accept(self) -> None:
-        if self.result is not None:
-            self.main.set_calibration(self.result.calibration)
+        if self.result is not None:  # kept with it: each camera's name, USB port, settings and view now
+            self.main.set_calibration(replace(self.result.calibration, hardware=self.main.camera_records()))
         super().accept()
 
     def _done(self, _code: int) -> None:
         self.capture_page.timer.stop()
+        self.rig_page.check_timer.stop()
         if self.main.lab is not None:
             self.main.lab.set_scene("subject")

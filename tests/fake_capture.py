@@ -4,13 +4,15 @@ a clock the test owns (so a 2 s stall takes no time), with the quirks real webca
 quirks: ignore_set (set() says yes and changes nothing), size (the camera delivers another size), rate_divisor
 (it delivers every n-th frame period: half rate in dim light), open_errno (the device cannot be opened: ENOSPC,
 EBUSY), no_stream (it opens but its stream never starts), repeat_timestamp_at (the driver stamps frame k like
-the one before), stall_at / stall_s (nothing for a while), vanish_after (unplugged after n frames), reported_fps.
+the one before), stall_at / stall_s (nothing for a while), vanish_after (unplugged after n frames), reported_fps; realtime: each
+grab takes a frame period of real time too (for the app's threads).
 """
 
 from __future__ import annotations
 
 import errno
 import os
+import time
 
 import cv2
 import numpy as np
@@ -48,7 +50,7 @@ class FakeCapture:
                  fps: float = 30.0, ignore_set: bool = False, size=None, rate_divisor: int = 1,
                  open_errno: int | None = None, no_stream: bool = False, repeat_timestamp_at: int | None = None,
                  stall_at: int | None = None, stall_s: float = 0.0, vanish_after: int | None = None,
-                 reported_fps: float | None = None):
+                 reported_fps: float | None = None, realtime: bool = False):
         if open_errno is not None:
             raise OSError(open_errno, os.strerror(open_errno))
         if isinstance(device, str):
@@ -70,6 +72,7 @@ class FakeCapture:
         self.repeat_timestamp_at = repeat_timestamp_at
         self.stall_at, self.stall_s = stall_at, stall_s
         self.vanish_after = vanish_after
+        self.realtime = realtime  # each grab waits a frame period, as a webcam does (for the app's threads)
         self.opened = bool(self.frames)
         self.delivered = 0
         self._current = None
@@ -114,6 +117,8 @@ class FakeCapture:
             self.opened = False
             return False
         step = self.rate_divisor / self.fps
+        if self.realtime:
+            time.sleep(step)
         if self.stall_at is not None and self.delivered == self.stall_at:
             step += self.stall_s
         self.clock.t += step

@@ -80,6 +80,8 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     qtbot.waitUntil(lambda: wiz.isVisible(), timeout=3000)
     assert wiz.rig is not None
     _shot(wiz, "wizard-1-rig")
+    check = wiz.rig_page.check.text()  # the camera check, before the first calibration
+    assert "camera 0</b>" not in check and "camera 0: simulated (640x480" in check and "camera 1: simulated" in check
     rig_views = [lab._rig_image(k).astype(np.float32) for k in range(2)]  # what the cameras will show
     wiz.next()
     # the rig comes into the virtual cameras' view (rendered in their processes, first one takes a moment)
@@ -541,3 +543,86 @@ def test_file_open_study_switches_to_another_folder_and_remembers_it(app_window,
     assert (other / "study.sqlite").is_file()
     Study(other).close()  # made, and let go: the app's next window can take it
     assert recent_studies()[0] == str(other.resolve())
+
+
+def test_a_camera_moved_since_its_calibration_is_said_at_start(qtbot, tmp_path, no_thread_left, lab_calibration):
+    import cv2
+
+    from core.capture.camera import CameraInfo
+    from core.capture.view_check import camera_record
+    from core.sim.lab import VirtualLabCamera
+
+    _, calib = lab_calibration
+    with VirtualLabCamera(VirtualLab(seed=5), 0) as cam:  # what camera 0 showed when it was calibrated...
+        view = cam.read().image
+    knocked = cv2.warpAffine(view, np.float32([[1, 0, 10], [0, 1, 0]]), (640, 480), borderMode=cv2.BORDER_REPLICATE)
+    info = CameraInfo(name="virtual camera 0", width=640, height=480, fps=15.0, fourcc="MJPG")
+    study = Study(tmp_path / "study")
+    study.add_calibration(replace(calib.calibration, hardware=(camera_record(info, knocked), None)))
+    lab = VirtualLab(seed=5, timing=GUI_TEST_TIMING)  # ...and 10 px to the left of where it looks now
+    window = MainWindow([ProcessLabCamera(lab, k) for k in range(2)], study, lab=lab)
+    qtbot.addWidget(window)
+    window.show()
+    try:
+        qtbot.waitUntil(lambda: "view has moved" in window.message.text(), timeout=30000)
+        text = window.message.text()
+        assert text.startswith("camera 0's view has moved by 10 px") and text.endswith("calibrate again")
+        assert window.last_notice.windowTitle() == "Camera changed since calibration"
+        assert "camera 1" not in window.last_notice.text()  # no record of camera 1: nothing claimed
+    finally:
+        window.shutdown()
+        study.close()
+
+
+def test_camera_settings_are_set_live_read_back_and_remembered(qtbot, tmp_path, no_thread_left):
+    from app.camera_settings import remembered_settings
+    from core.capture.camera import VideoRecorder
+    from core.capture.webcam import OpenCvCamera
+    from core.sim.lab import VirtualLabCamera
+    from fake_capture import FakeClock, device, jpeg_frames
+
+    video = tmp_path / "webcam.avi"
+    with VirtualLabCamera(VirtualLab(seed=6), 0) as cam, VideoRecorder(video) as rec:
+        for _ in range(10):
+            rec.write(cam.read())
+    frames = jpeg_frames(video)
+    sources = []
+    for k in range(2):  # two "webcams": OpenCvCamera on fake V4L2 devices that run in real time
+        clock = FakeClock()
+        sources.append(OpenCvCamera(k, k, capture=device(frames=frames, clock=clock, realtime=True), clock=clock,
+                                    warm_up_s=0.1))
+    study = Study(tmp_path / "study")
+    window = MainWindow(sources, study)
+    qtbot.addWidget(window)
+    window.show()
+    try:
+        qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=20000)
+        assert all(a.isEnabled() for a in window.camera_settings_actions)
+        window.activateWindow()
+        qtbot.keyClick(window, Qt.Key_1, Qt.ControlModifier | Qt.ShiftModifier)
+        dialog = window.camera_settings
+        qtbot.waitUntil(dialog.isVisible, timeout=5000)
+        qtbot.waitUntil(lambda: dialog.mask_count.text().startswith("marker pixels: "), timeout=5000)
+        assert int(dialog.mask_count.text().split(": ")[1]) > 20  # the markers light up in the mask
+        start = dialog.exposure.value()
+        dialog.exposure.setFocus()
+        qtbot.keyClick(dialog.exposure, Qt.Key_PageUp)
+        assert dialog.exposure.value() == start + 99
+        qtbot.waitUntil(lambda: f"exposure {start + 99}" in dialog.read_back.text(), timeout=5000)
+        qtbot.mouseClick(dialog.remember_button, Qt.LeftButton)
+        assert remembered_settings("camera 0", "").exposure == start + 99
+        _shot(dialog, "camera-settings")
+        dialog.reject()
+        # the wizard's first page checks each webcam live before the calibration
+        qtbot.waitUntil(window.calibrate_button.isEnabled, timeout=5000)
+        qtbot.mouseClick(window.calibrate_button, Qt.LeftButton)
+        wizard = window.wizard
+        qtbot.waitUntil(lambda: "jitter" in wizard.rig_page.check.text(), timeout=5000)
+        check = wizard.rig_page.check.text()
+        assert "<b>camera 0</b>: 640x480 MJPG" in check and "records its own JPEG frames" in check
+        assert "timed by the driver" in check and "0 frames lost" in check
+        _shot(wizard, "wizard-1-camera-check")
+        wizard.reject()
+    finally:
+        window.shutdown()
+        study.close()

@@ -25,13 +25,14 @@ import errno
 import platform
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 
 from core.capture.camera import (REQUESTED_FPS, REQUESTED_SIZE, CameraInfo, CameraSourceBase, Frame,
                                  fourcc_text)
+from core.capture.view_check import usb_path
 from core.errors import CameraError
 
 WARM_UP_S = 0.5  # exposure and white balance settle; these frames are not used
@@ -150,6 +151,11 @@ class OpenCvCamera(CameraSourceBase):
         return isinstance(self.device, int)
 
     @property
+    def usb_path(self) -> str:
+        """The USB port the camera hangs off (Linux), '' when unknown: a camera is remembered by it."""
+        return usb_path(self.device) if self.is_device else ""
+
+    @property
     def lost_frames(self) -> int:
         """Frames the camera lost since it was opened (gaps in its timestamps)."""
         return self._timing.lost if self._timing else 0
@@ -229,6 +235,17 @@ class OpenCvCamera(CameraSourceBase):
         read = {name: float(cap.get(prop)) for name, prop, _, _ in _LOCKS}
         read.update({name: float(cap.get(prop)) for name, prop in _VALUES})
         return read
+
+    def apply_settings(self, settings: CameraSettings) -> tuple[dict, list[str]]:
+        """Change exposure, gain or focus while the camera runs (from the thread that reads it): (values read
+        back, what the camera would not take)."""
+        self._require_open()
+        self.settings = settings
+        notes: list[str] = []
+        backend = self.backend if self.backend is not None else default_backend()
+        read = self._lock_and_read_back(self._cap, backend, notes) if self.is_device else {}
+        self.info = replace(self.info, settings=read)
+        return read, notes
 
     def _warm_up(self, notes: list) -> None:
         """Frames while the exposure settles are thrown away; the first grab tells whether the stream
@@ -333,6 +350,13 @@ class OpenCvCamera(CameraSourceBase):
         if self._timing is None or len(self._timing.intervals) < 5:
             return 0.0
         return 1.0 / self._timing.period()
+
+    @property
+    def jitter_ms(self) -> float:
+        """SD of the recent frame intervals (ms), NaN before there are any."""
+        if self._timing is None or len(self._timing.intervals) < 5:
+            return float("nan")
+        return float(np.std(self._timing.intervals) * 1000.0)
 
     @property
     def timing_notes(self) -> list[str]:

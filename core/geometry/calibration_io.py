@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from core.capture.view_check import CameraRecord
 from core.geometry.dlt import DltCamera
 from core.errors import CalibrationError, InputError
 from core.files import read_text_file
@@ -47,6 +48,7 @@ class Calibration:
     rig: dict | None = None
     created_utc: str = ""
     source: str = ""
+    hardware: tuple = ()  # per camera, the CameraRecord (core.capture.view_check) it was calibrated as, or None
 
     def __post_init__(self) -> None:
         if len(self.cameras) < 1:
@@ -159,6 +161,7 @@ def calibration_to_json(cal: Calibration) -> dict:
         "cameras": [_camera_json(c, r, n, i) for i, (c, r, n) in
                     enumerate(zip(cal.cameras, cal.rms_px, cal.n_points))],
         "loo": cal.loo,
+        "hardware": [r.as_json() if r is not None else None for r in cal.hardware],
     }
 
 
@@ -243,8 +246,11 @@ def calibration_from_json(data, source: str = "") -> Calibration:
         loo = None  # figures that are not numbers are no figures: the calibration is shown without its LOO
     rig = data.get("rig") if isinstance(data.get("rig"), dict) else None
     created = data.get("created_utc") if isinstance(data.get("created_utc"), str) else ""
+    # what each camera was when calibrated; an entry not well formed is not compared (never trusted)
+    hardware = data.get("hardware") if isinstance(data.get("hardware"), list) else []
+    records = tuple(CameraRecord.from_json(h) for h in hardware[:len(cameras)])
     return Calibration(cameras=cameras, rms_px=rms, n_points=npts, loo=loo, rig=rig, created_utc=created,
-                       source=str(source))
+                       source=str(source), hardware=records)
 
 
 def load_calibration_json(path: str | Path) -> Calibration:

@@ -24,6 +24,7 @@ import numpy as np
 from core.analysis.trial import check_mass
 from core.analysis.video_analysis import RECORDING_NOTES, VideoAnalysis, analyse_videos
 from core.capture.camera import check_against_calibration, timestamps_path
+from core.capture.view_check import compare_with_calibration
 from core.errors import AnkleCamError, InputError, SessionError
 from core.geometry.calibration_io import Calibration
 from core.jsonutil import jsonable
@@ -156,6 +157,14 @@ class TrialService:
                 self.camera_errors[slot] = errors
             problems += errors + warnings
         return problems
+
+    def check_camera_view(self, slot: int, info, image: np.ndarray) -> list[str]:
+        """Whether camera `slot` (its CameraInfo, a frame of its view now) is as it was calibrated: size,
+        focus, position (core.capture.view_check). Messages, each saying to calibrate again; [] when it is, or
+        when the calibration keeps no record of the camera."""
+        hardware = self.calibration.hardware if self.calibration is not None else ()
+        record = hardware[slot] if slot < len(hardware) else None
+        return compare_with_calibration(slot, record, info, image) if record is not None else []
 
     def set_detector_settings(self, settings: DetectorSettings) -> None:
         """The marker colour both cameras look for (from a click on a marker); the trackers start afresh."""

@@ -1,0 +1,133 @@
+"""A camera's settings while it runs: exposure and gain sliders with the live marker mask beside the view, so the
+clinician sees the markers light up (white in the mask) and the background stay dark; the values the camera
+took are read back and shown. "Remember for this camera" keeps them for the camera (by its USB port, else its
+name), and they are set whenever it opens."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from PySide6.QtCore import QSettings, Qt, QTimer
+from PySide6.QtWidgets import (QDialog, QDialogButtonBox, QFormLayout, QHBoxLayout, QLabel, QPushButton, QSlider,
+                               QVBoxLayout)
+
+from app.camera_picker import SETTINGS
+from app.frame_view import FrameView
+from core.capture.webcam import CameraSettings
+from core.markers.detection import green_mask
+
+EXPOSURE_RANGE = (1, 2000)  # V4L2 exposure_absolute, in 100 us: 0.1 ms to 200 ms
+GAIN_RANGE = (0, 255)
+
+
+def camera_key(name: str, usb_path: str = "") -> str:
+    return (usb_path or name).replace("/", "_")
+
+
+def remembered_settings(name: str, usb_path: str = "") -> CameraSettings | None:
+    s = QSettings(*SETTINGS)
+    s.beginGroup(f"camera_settings/{camera_key(name, usb_path)}")
+    try:
+        values = {k: s.value(k) for k in ("exposure", "gain")}
+    finally:
+        s.endGroup()
+    try:
+        values = {k: float(v) for k, v in values.items() if v is not None}
+    except (TypeError, ValueError):
+        return None
+    return CameraSettings(**values) if values else None
+
+
+def remember_settings(name: str, usb_path: str, settings: CameraSettings) -> None:
+    s = QSettings(*SETTINGS)
+    s.beginGroup(f"camera_settings/{camera_key(name, usb_path)}")
+    for k in ("exposure", "gain"):
+        value = getattr(settings, k)
+        if value is not None:
+            s.setValue(k, float(value))
+    s.endGroup()
+
+
+class CameraSettingsDialog(QDialog):
+    """slot: which of the main window's cameras. Applied through the capture worker (its own thread)."""
+
+    def __init__(self, main, slot: int):
+        super().__init__(main)
+        self.main, self.slot = main, slot
+        self.worker = main.cameras[slot].worker
+        info = main.camera_info.get(slot)
+        self.setWindowTitle(f"Camera {slot} settings")
+        read = dict(info.settings) if info is not None else {}
+        lay = QVBoxLayout(self)
+        views = QHBoxLayout()
+        self.view = FrameView(minimum_size=(320, 240))
+        self.mask_view = FrameView(minimum_size=(320, 240))
+        self.mask_view.setObjectName("markerMask")
+        self.mask_view.setToolTip("the marker colour the app looks for: the two markers should be white, the rest "
+                                  "black")
+        views.addWidget(self.view)
+        views.addWidget(self.mask_view)
+        lay.addLayout(views)
+        form = QFormLayout()
+        self.exposure = self._slider(EXPOSURE_RANGE, read.get("exposure", 166.0))
+        self.gain = self._slider(GAIN_RANGE, read.get("gain", 0.0))
+        form.addRow("Exposure (x 0.1 ms)", self.exposure)
+        form.addRow("Gain", self.gain)
+        lay.addLayout(form)
+        self.read_back = QLabel(self._read_text(read, []))
+        self.read_back.setObjectName("readBack")
+        self.read_back.setWordWrap(True)
+        lay.addWidget(self.read_back)
+        self.mask_count = QLabel("")
+        lay.addWidget(self.mask_count)
+        buttons = QDialogButtonBox(QDialogButtonBox.Close)
+        self.remember_button = QPushButton("Remember for this camera")
+        self.remember_button.setToolTip("set these values whenever this camera opens (kept for its USB port)")
+        buttons.addButton(self.remember_button, QDialogButtonBox.ActionRole)
+        self.remember_button.clicked.connect(self._remember)
+        buttons.rejected.connect(self.reject)
+        lay.addWidget(buttons)
+        self.worker.settings_applied.connect(self._on_applied)
+        self.timer = QTimer(self)
+        self.timer.timeout.connect(self._refresh)
+        self.timer.start(150)
+        self.finished.connect(lambda _code: self.timer.stop())
+
+    def _slider(self, value_range, value) -> QSlider:
+        slider = QSlider(Qt.Horizontal)
+        slider.setRange(*value_range)
+        slider.setValue(int(round(value)))
+        slider.setPageStep(max(1, (value_range[1] - value_range[0]) // 20))
+        slider.valueChanged.connect(self._apply)
+        return slider
+
+    def settings(self) -> CameraSettings:
+        return CameraSettings(exposure=float(self.exposure.value()), gain=float(self.gain.value()))
+
+    def _apply(self) -> None:
+        self.worker.request_settings(self.settings())
+
+    @staticmethod
+    def _read_text(read: dict, refused: list) -> str:
+        values = ", ".join(f"{k} {v:g}" for k, v in read.items()) or "none read back yet"
+        return f"the camera has: {values}" + "".join(f"<br><span style='color:#e65100'>{n}</span>" for n in refused)
+
+    def _on_applied(self, slot: int, read: dict, refused: list) -> None:
+        if slot == self.slot:
+            self.read_back.setText(self._read_text(read, refused))
+
+    def _remember(self) -> None:
+        source = self.worker.source
+        name = self.main.camera_info[self.slot].name if self.slot in self.main.camera_info else f"camera {self.slot}"
+        remember_settings(name, getattr(source, "usb_path", ""), self.settings())
+        self.read_back.setText(self.read_back.text() + "<br>remembered for this camera")
+
+    def _refresh(self) -> None:
+        newest = self.main.newest[self.slot]
+        if newest is None:
+            return
+        image = newest[0].image
+        mask = green_mask(image, self.main.service.live.settings.hsv)
+        self.view.show_image(image)
+        self.mask_view.show_image(cv2.cvtColor(mask, cv2.COLOR_GRAY2BGR))
+        self.mask_count.setText(f"marker pixels: {int(np.count_nonzero(mask))}")
