@@ -23,7 +23,7 @@ from app.frame_view import FrameView
 from app.history import TrialHistory
 from app.result_view import LEVEL_COLOURS, ResultView
 from app.workers import AnalysisProcess, JobThread
-from core.errors import AnkleCamError, SessionError
+from core.errors import AnkleCamError, InputError, SessionError
 from core.markers.detection import tune_from_click, with_hsv
 from core.analysis.video_analysis import fitted_columns
 from core.capture.view_check import camera_record
@@ -72,9 +72,11 @@ class CameraView(QWidget):
         self.frame = FrameView(minimum_size=(400, 300), point_diameter_px=16.0, colour="#e040fb")
         self.clicked = self.frame.clicked
         self.title = QLabel(f"<b>{title}</b>")
-        self.stats = SteadyLabel("waiting for frames", "30.0 fps, 999 unpaired, 9999 dropped by the recorder")
+        self.stats = SteadyLabel("waiting for frames",
+                                 "30.0 fps, 999 unpaired, 999 lost by the camera, 9999 dropped by the recorder")
         self.stats.setToolTip("fps: frames this camera delivers per second. unpaired: its frames with no frame of "
-                              "the other camera within the pairing limit (shown live, not measured). dropped by "
+                              "the other camera within the pairing limit (shown live, not measured). lost by the "
+                              "camera: gaps in a webcam's timestamps (frames it never delivered). dropped by "
                               "the recorder: frames of this trial the video writer could not take in time (they "
                               "are missing from the recording and counted in the result and the report).")
         lay = QVBoxLayout(self)
@@ -128,36 +130,54 @@ def set_text(label: QLabel, text: str) -> None:
 
 
 class SubjectDialog(QDialog):
-    """Add a subject: pseudonymous ID, mass, height, notes (validated by core.study.store)."""
+    """Add or edit a subject: pseudonymous ID, mass, height, notes. Mass and height start empty (never a default:
+    they set the inertia and m g h); OK calls save(id, mass_kg, height_m, notes), which files it (validated by
+    core.study.store) or raises, and then the reason is shown here and the dialog stays open."""
 
-    def __init__(self, parent=None):
+    def __init__(self, parent, save, subject=None):
         super().__init__(parent)
-        self.setWindowTitle("Add subject")
-        self.id_edit = QLineEdit()
+        self.save = save
+        self.setWindowTitle("Edit subject" if subject else "Add subject")
+        self.id_edit = QLineEdit(subject.id if subject else "")
         self.id_edit.setPlaceholderText("a code such as S01, not a name")
-        self.mass = QDoubleSpinBox()
-        self.mass.setRange(0, 400)
-        self.mass.setValue(70)
-        self.mass.setSuffix(" kg")
-        self.height = QDoubleSpinBox()
-        self.height.setRange(0, 3)
-        self.height.setDecimals(2)
-        self.height.setSingleStep(0.01)
-        self.height.setValue(1.70)
-        self.height.setSuffix(" m")
-        self.notes = QLineEdit()
+        self.id_edit.setReadOnly(subject is not None)  # trials are filed under it
+        self.mass = QLineEdit(f"{subject.mass_kg:g}" if subject else "")
+        self.mass.setPlaceholderText("kg, e.g. 72.5")
+        self.height = QLineEdit(f"{subject.height_m:g}" if subject else "")
+        self.height.setPlaceholderText("m, e.g. 1.78")
+        self.notes = QLineEdit(subject.notes if subject else "")
         form = QFormLayout(self)
         form.addRow("Subject ID", self.id_edit)
-        form.addRow("Mass", self.mass)
-        form.addRow("Height", self.height)
+        form.addRow("Mass (kg)", self.mass)
+        form.addRow("Height (m)", self.height)
         form.addRow("Notes", self.notes)
         self.error = QLabel("")
+        self.error.setObjectName("subjectError")
+        self.error.setWordWrap(True)
         self.error.setStyleSheet("color: #b00020")
         form.addRow(self.error)
         buttons = QDialogButtonBox(QDialogButtonBox.Ok | QDialogButtonBox.Cancel)
+        self.ok_button = buttons.button(QDialogButtonBox.Ok)
         buttons.accepted.connect(self.accept)
         buttons.rejected.connect(self.reject)
         form.addRow(buttons)
+
+    @staticmethod
+    def _number(text: str, what: str) -> float:
+        try:
+            return float(text.strip().replace(",", "."))
+        except ValueError:
+            raise InputError(f"enter the subject's {what}" if not text.strip() else
+                             f"the {what} {text.strip()!r} is not a number") from None
+
+    def accept(self) -> None:
+        try:
+            self.saved = self.save(self.id_edit.text().strip(), self._number(self.mass.text(), "mass in kg"),
+                                   self._number(self.height.text(), "height in m"), self.notes.text())
+        except AnkleCamError as exc:
+            self.error.setText(str(exc))
+            return
+        super().accept()
 
 
 RECENT_STUDIES = 6
@@ -278,6 +298,10 @@ class MainWindow(QMainWindow):
         self.subject_button = QPushButton("Add subject...")
         self.subject_button.clicked.connect(self.add_subject)
         top.addWidget(self.subject_button)
+        self.edit_subject_button = QPushButton("Edit subject...")
+        self.edit_subject_button.setToolTip("change the selected subject's mass, height or notes")
+        self.edit_subject_button.clicked.connect(self.edit_subject)
+        top.addWidget(self.edit_subject_button)
         self.reconnect_button = QPushButton("Reconnect cameras")
         self.reconnect_button.setStyleSheet("background: #c62828; color: white; font-weight: bold;")
         self.reconnect_button.clicked.connect(self.reconnect)
@@ -404,8 +428,10 @@ class MainWindow(QMainWindow):
                 dropped = sinks[k].dropped if len(sinks) > k else 0
                 info = w.source.info
                 notes = f" - {'; '.join(info.notes)}" if info is not None and info.notes and not info.simulated else ""
+                lost = getattr(w.source, "lost_frames", None)  # a webcam's gaps in its driver's timestamps
                 set_text(view.stats, f"{w.fps:5.1f} fps, {self.service.live.pairer.unpaired[k]} unpaired, "
-                                     f"{dropped} dropped by the recorder{notes}")
+                                     + (f"{lost} lost by the camera, " if lost is not None else "")
+                                     + f"{dropped} dropped by the recorder{notes}")
         live_t, live_theta = self.service.live_t, self.service.live_theta
         if live_t:
             t = np.fromiter(live_t, float)
@@ -725,16 +751,24 @@ class MainWindow(QMainWindow):
             self.subject_combo.setCurrentText(select)
 
     def add_subject(self) -> None:
-        dlg = SubjectDialog(self)
-        while dlg.exec() == QDialog.Accepted:
-            try:
-                s = self.study.add_subject(dlg.id_edit.text().strip(), dlg.mass.value(), dlg.height.value(),
-                                           dlg.notes.text())
-            except AnkleCamError as exc:
-                dlg.error.setText(str(exc))
-                continue
-            self._refresh_subjects(select=s.id)
+        self.subject_dialog = SubjectDialog(self, self.study.add_subject)
+        self.subject_dialog.accepted.connect(lambda: self._refresh_subjects(select=self.subject_dialog.saved.id))
+        self.subject_dialog.open()
+
+    def edit_subject(self) -> None:
+        subject_id = self._subject_id()
+        if not subject_id:
+            self.message.setText("add a subject first")
             return
+        self.subject_dialog = SubjectDialog(self, self.study.update_subject, self.study.subject(subject_id))
+        self.subject_dialog.accepted.connect(self._subject_edited)
+        self.subject_dialog.open()
+
+    def _subject_edited(self) -> None:
+        s = self.subject_dialog.saved
+        self.message.setText(f"{s.id}: {s.mass_kg:g} kg, {s.height_m:g} m saved; trials analysed before keep their "
+                             "results (Analyse again uses the new values)")
+        self.history.refresh()
 
     def _show_calibration(self) -> None:
         if self.calibration is None:
@@ -886,5 +920,22 @@ class MainWindow(QMainWindow):
         self.analysis_process.shutdown()
 
     def closeEvent(self, event) -> None:
+        """Closing while a trial records asks first (its frames are kept either way, as interrupted); a quit
+        by SIGTERM or Ctrl+C in the terminal does not ask: nobody may be there to answer."""
+        from app.launcher import TERMINATION_SIGNALS_RECEIVED
+
+        if self.service.state == State.RECORDING and not TERMINATION_SIGNALS_RECEIVED:
+            trial = self.service.trial
+            box = QMessageBox(QMessageBox.Question, "A trial is recording",
+                              f"Trial {trial['number']} of {trial['subject_id']} is recording. Close AnkleCam "
+                              "anyway? The frames recorded so far are kept and the trial is listed as "
+                              "interrupted.", QMessageBox.Yes | QMessageBox.No, self)
+            box.setObjectName("closeWhileRecording")
+            box.setDefaultButton(QMessageBox.No)
+            self.close_question = box
+            box.exec()
+            if box.standardButton(box.clickedButton()) != QMessageBox.Yes:
+                event.ignore()
+                return
         self.shutdown()
         super().closeEvent(event)

@@ -18,7 +18,7 @@ pytest.importorskip("PySide6")
 from PySide6.QtCore import Qt  # noqa: E402
 from PySide6.QtWidgets import QFileDialog  # noqa: E402
 
-from app.main_window import MainWindow, SubjectDialog  # noqa: E402
+from app.main_window import MainWindow  # noqa: E402
 from core.sim.lab import DEFAULT_TIMING, VirtualLab  # noqa: E402
 from core.sim.lab_process import ProcessLabCamera  # noqa: E402
 from core.study.session import State  # noqa: E402
@@ -200,14 +200,33 @@ def test_calibrate_waits_for_both_cameras(app_window, qtbot):
     assert window.calibrate_button.toolTip() == ""
 
 
-def test_subject_dialog_and_validation(app_window, qtbot):
+def test_subjects_are_added_and_edited_by_clicks_and_mass_and_height_are_never_defaulted(app_window, qtbot):
     window, study, _ = app_window
-    dlg = SubjectDialog(window)
-    dlg.id_edit.setText("S02")
-    dlg.mass.setValue(300)
-    with pytest.raises(Exception, match="outside 20-250 kg"):
-        study.add_subject(dlg.id_edit.text(), dlg.mass.value(), dlg.height.value())
-    assert study.subjects() == []
+    qtbot.mouseClick(window.subject_button, Qt.LeftButton)
+    dlg = window.subject_dialog
+    qtbot.waitUntil(dlg.isVisible, timeout=3000)
+    assert dlg.mass.text() == "" and dlg.height.text() == ""  # nothing filled in for the clinician
+    qtbot.keyClicks(dlg.id_edit, "S02")
+    qtbot.mouseClick(dlg.ok_button, Qt.LeftButton)
+    assert dlg.isVisible() and dlg.error.text() == "enter the subject's mass in kg" and study.subjects() == []
+    qtbot.keyClicks(dlg.mass, "300")
+    qtbot.keyClicks(dlg.height, "1.8")
+    qtbot.mouseClick(dlg.ok_button, Qt.LeftButton)
+    assert dlg.isVisible() and "outside 20-250 kg" in dlg.error.text() and study.subjects() == []
+    dlg.mass.clear()
+    qtbot.keyClicks(dlg.mass, "72,5")  # a decimal comma is read too
+    qtbot.mouseClick(dlg.ok_button, Qt.LeftButton)
+    assert not dlg.isVisible() and window.subject_combo.currentText() == "S02"
+    assert study.subject("S02").mass_kg == 72.5
+    qtbot.mouseClick(window.edit_subject_button, Qt.LeftButton)
+    edit = window.subject_dialog
+    assert edit.id_edit.isReadOnly() and edit.mass.text() == "72.5" and edit.height.text() == "1.8"
+    edit.mass.clear()
+    qtbot.keyClicks(edit.mass, "74")
+    qtbot.keyClicks(edit.notes, "left ankle")
+    qtbot.mouseClick(edit.ok_button, Qt.LeftButton)
+    assert not edit.isVisible() and study.subject("S02").mass_kg == 74.0
+    assert study.subject("S02").notes == "left ankle" and "74 kg, 1.8 m saved" in window.message.text()
 
 
 def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, no_thread_left):
@@ -406,7 +425,23 @@ def test_space_presses_in_a_burst_never_make_an_empty_trial_and_ctrl_q_quits(app
         qtbot.wait(130)
     assert window.service.state == State.RECORDING, window.message.text()  # not stopped by the same burst
     qtbot.wait(1500)
+    # closing mid-recording asks first: No keeps recording, Yes closes and keeps the trial as interrupted
+    from PySide6.QtCore import QTimer
+    from PySide6.QtWidgets import QApplication, QMessageBox
+
+    def answer(button):
+        QTimer.singleShot(400, lambda: qtbot.mouseClick(window.close_question.button(button), Qt.LeftButton))
+
+    answer(QMessageBox.No)
     qtbot.keyClick(window, Qt.Key_Q, Qt.ControlModifier)
+    assert "is recording. Close AnkleCam anyway?" in window.close_question.text()
+    assert window.isVisible() and window.service.state == State.RECORDING
+    first_question = window.close_question
+    answer(QMessageBox.Yes)
+    window.activateWindow()  # the question had the focus
+    qtbot.waitUntil(lambda: QApplication.activeWindow() is window, timeout=5000)
+    qtbot.keyClick(window, Qt.Key_Q, Qt.ControlModifier)
+    assert window.close_question is not first_question
     qtbot.waitUntil(lambda: not window.isVisible(), timeout=10000)
     trials = study.trials("S01")
     assert len(trials) == 1 and trials[0]["number"] == 1
@@ -598,6 +633,7 @@ def test_camera_settings_are_set_live_read_back_and_remembered(qtbot, tmp_path, 
     try:
         qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=20000)
         assert all(a.isEnabled() for a in window.camera_settings_actions)
+        qtbot.waitUntil(lambda: "0 lost by the camera" in window.views[0].stats.text(), timeout=5000)
         window.activateWindow()
         qtbot.keyClick(window, Qt.Key_1, Qt.ControlModifier | Qt.ShiftModifier)
         dialog = window.camera_settings
