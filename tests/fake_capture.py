@@ -4,8 +4,8 @@ a clock the test owns (so a 2 s stall takes no time), with the quirks real webca
 quirks: ignore_set (set() says yes and changes nothing), size (the camera delivers another size), rate_divisor
 (it delivers every n-th frame period: half rate in dim light), open_errno (the device cannot be opened: ENOSPC,
 EBUSY), no_stream (it opens but its stream never starts), repeat_timestamp_at (the driver stamps frame k like
-the one before), stall_at / stall_s (nothing for a while), vanish_after (unplugged after n frames), reported_fps; realtime: each
-grab takes a frame period of real time too (for the app's threads).
+the one before), stall_at / stall_s (nothing for a while), vanish_after (unplugged after n frames), reported_fps;
+realtime: each grab takes a frame period of real time too (for the app's threads).
 """
 
 from __future__ import annotations

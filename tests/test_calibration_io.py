@@ -3,8 +3,8 @@ import json
 import numpy as np
 import pytest
 
-from core.geometry.calibration_io import (Calibration, calibration_verdict, flip_image_origin, load_calibration, load_calibration_json,
-                                 read_dlt_csv, save_calibration, write_dlt_csv)
+from core.geometry.calibration_io import (Calibration, calibration_verdict, flip_image_origin, load_calibration,
+                                         load_calibration_json, read_dlt_csv, save_calibration, write_dlt_csv)
 from core.errors import CalibrationError, InputError
 from core.sim.virtual_lab import paper_cameras
 

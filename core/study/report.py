@@ -143,7 +143,8 @@ def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tup
                   t["zeta"], t["omega_n"], t["k_freq"], _error_percent(t["k_freq"], t["k"]),
                   t["k_over_mgh"], t["h_m"], t["t_recoil_s"], t.get("residual_rms_deg"),
                   t.get("residual_autocorrelation_1s"), t["frames"], t.get("result_frames"), t["frames_missing"],
-                  *lost[:2], drops[0], drops[1], cal, loo[cal], t["method"], " ".join(flag_codes(t)), _flag_details(t), t["note"]]
+                  *lost[:2], drops[0], drops[1], cal, loo[cal], t["method"], " ".join(flag_codes(t)),
+                  _flag_details(t), t["note"]]
         rows.append([_rounded(c, v) for c, v in zip(TRIAL_COLUMNS, values)])
     accepted = accepted_trials(study, subject_id)
     summary = {"subject": subject.id, "mass_kg": subject.mass_kg, "height_m": subject.height_m,

@@ -76,7 +76,8 @@ _TRIAL_COLUMNS = {"subject_id": ("text", False), "number": ("whole", False), "st
                   "accepted": ("whole", True), "note": ("text", False), "reason": ("text", False)}
 _RESULT_COLUMNS = {**{c: ("number", True) for c in ("k", "k_se", "k_s", "k_s_se", "b", "b_se", "h_m", "zeta",
                                                       "omega_n", "k_freq", "k_over_mgh", "t_recoil_s")},
-                   "frames_missing": ("whole", True), "result_frames": ("whole", True), "error": ("text", True), "method": ("text", True),
+                   "frames_missing": ("whole", True), "result_frames": ("whole", True), "error": ("text", True),
+                   "method": ("text", True),
                    "result_cal": ("whole", True), "result_summary": ("text", True)}
 _KIND_TEXT = {"text": "text", "number": "a finite number", "whole": "a whole number"}
 
@@ -587,7 +588,8 @@ class Study:
     def trials(self, subject_id: str | None = None) -> list[dict]:
         """Trials with their current result (result fields None when not analysed)."""
         sql = ("SELECT t.*, r.k, r.k_se, r.k_s, r.k_s_se, r.b, r.b_se, r.h_m, r.zeta, r.omega_n, r.k_freq, "
-               "r.k_over_mgh, r.t_recoil_s, r.frames AS result_frames, r.frames_missing, r.error, r.method, r.calibration_id AS result_cal, "
+               "r.k_over_mgh, r.t_recoil_s, r.frames AS result_frames, r.frames_missing, r.error, r.method, "
+               "r.calibration_id AS result_cal, "
                "r.id AS result_id, r.summary AS result_summary FROM trials t LEFT JOIN results r ON r.trial_id = t.id AND r.current = 1")
         args = ()
         if subject_id is not None:
