@@ -58,3 +58,20 @@ def test_live_pairer_matches_the_offline_pairing():
     offline = pair_streams(t0, t1)
     assert got == [tuple(p) for p in offline.pairs.tolist()]
     assert live.unpaired == list(offline.unpaired)
+
+
+def test_real_frame_rates_and_the_drift_between_two_cameras_are_measured():
+    rng = np.random.default_rng(2)
+    n = 1800  # a minute at 30 fps
+    t0 = 5.0 + np.arange(n) / 30.0 + rng.normal(0, 0.002, n)
+    t1 = 5.01 + np.arange(n) / (30.0 * (1 + 1e-4)) + rng.normal(0, 0.002, n)  # 100 ppm faster
+    keep = np.ones(n, bool)
+    keep[[100, 101, 900]] = False  # three frames lost by camera 1: counted, not taken for a slower rate
+    p = pair_streams(t0, t1[keep], index0=np.arange(n), index1=np.arange(n)[keep])
+    assert p.streams[0].real_fps == pytest.approx(30.0, rel=1e-5)
+    assert p.streams[1].real_fps == pytest.approx(30.003, rel=1e-5)
+    assert p.drift_ms_per_min == pytest.approx(6.0, abs=1.2)  # 2 ms of jitter: about 0.35 ms/min of SE
+    assert p.as_dict()["drift_ms_per_min"] == p.drift_ms_per_min
+    # without frame numbers the lost frames are found from the gaps
+    q = pair_streams(t0, t1[keep])
+    assert q.streams[1].real_fps == pytest.approx(30.003, rel=1e-5)

@@ -68,8 +68,12 @@ def test_faults_are_counted(trial):
 def test_trial_files(trial):
     _, analysis, _, out = trial
     files = analysis.files
-    for key in ("frames_csv", "result_json", "theta_png", "passes_png"):
+    for key in ("frames_csv", "result_json", "theta_png", "passes_png", "residuals_png", "timestamps_png"):
         assert key in files
+    sync = analysis.summary()["sync"]
+    # each virtual camera's real rate over the recording, and the drift between them
+    assert all(abs(c["real_fps"] - 30.0) < 0.5 for c in sync["cameras"])
+    assert np.isfinite(sync["drift_ms_per_min"])
     with open(files["frames_csv"], newline="", encoding="utf-8") as fh:
         rows = list(csv.reader(fh))
     assert rows[0] == FRAME_COLUMNS

@@ -239,3 +239,28 @@ def test_a_trial_recorded_from_webcams_says_how_it_was_recorded(frames, tmp_path
     assert len(recorded) == 8 and all(f in frames for f in recorded)  # the camera's own bytes
     (folder / "recording.json").write_text("{not json")  # damaged notes are left out, not trusted
     assert recording_notes(folder) == []
+
+
+def test_a_video_file_source_hands_over_its_own_jpeg_frames_and_they_are_recorded_unchanged(mjpg_video, frames,
+                                                                                           tmp_path):
+    with VideoFileCamera(mjpg_video, compressed=True) as source, VideoRecorder(tmp_path / "copy.avi") as rec:
+        assert source.info.compressed
+        while (frame := source.read()) is not None:
+            assert frame.image.shape == (480, 640, 3)
+            rec.write(frame)
+    assert rec.frames_reencoded == 0
+    assert jpeg_frames(tmp_path / "copy.avi") == frames  # byte for byte
+
+
+def test_a_video_that_is_not_mjpg_has_no_frames_of_its_own_to_hand_over(tmp_path):
+    from core.errors import InputError
+
+    path = tmp_path / "x.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"XVID"), 30.0, (64, 48))
+    for _ in range(3):
+        writer.write(np.zeros((48, 64, 3), np.uint8))
+    writer.release()
+    if not path.exists() or path.stat().st_size == 0:
+        pytest.skip("this OpenCV cannot write XVID")
+    with pytest.raises(InputError, match="not an MJPG video"):
+        VideoFileCamera(path, compressed=True).open()

@@ -76,3 +76,28 @@ def plot_residuals(path: str | Path, t_s: np.ndarray, residual_rad: np.ndarray, 
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return _save(fig, Path(path))
+
+
+def plot_timestamps(path: str | Path, times_s: list[np.ndarray], pair_t_s: np.ndarray, skew_s: np.ndarray, *,
+                    drift_ms_per_min: float) -> Path:
+    """The recording's timing: each camera's frame intervals (ms) over time, and the skew (ms) of the frame
+    pairs, with the drift between the cameras' real frame rates. times_s: per camera (N_c,) s; pair_t_s,
+    skew_s: (P,) s."""
+    fig = Figure(figsize=(8, 4.6))
+    ax = fig.add_subplot(2, 1, 1)
+    t0 = min(float(t[0]) for t in times_s if len(t)) if any(len(t) for t in times_s) else 0.0
+    for k, t in enumerate(times_s):
+        if len(t) > 1:
+            ax.plot(np.asarray(t[1:]) - t0, 1000.0 * np.diff(t), ".", ms=2.5, label=f"camera {k}")
+    ax.set_ylabel("frame interval (ms)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.set_title("frame timing" + (f": camera 1 drifts {drift_ms_per_min:+.1f} ms per minute against camera 0"
+                                   if np.isfinite(drift_ms_per_min) else ""), fontsize=9)
+    ax = fig.add_subplot(2, 1, 2)
+    ax.plot(np.asarray(pair_t_s) - t0, 1000.0 * np.asarray(skew_s), ".", ms=2.5, color="tab:purple")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("pair skew (ms)")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return _save(fig, Path(path))

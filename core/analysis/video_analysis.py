@@ -475,7 +475,7 @@ def fitted_columns(res: TrialResult | None, t_s: np.ndarray) -> tuple[np.ndarray
 
 def write_trial(analysis: VideoAnalysis, out_dir: str | Path, *, plots: bool = True) -> dict:
     """The per-frame CSV, the result JSON and the PNG plots. Returns {name: path}."""
-    from core.analysis.plots import plot_passes, plot_residuals, plot_theta
+    from core.analysis.plots import plot_passes, plot_residuals, plot_theta, plot_timestamps
 
     out = ensure_dir(out_dir)
     files = {}
@@ -514,6 +514,11 @@ def write_trial(analysis: VideoAnalysis, out_dir: str | Path, *, plots: bool = T
                                             title=f"k = {res.k:.0f} +- {res.k_se:.0f} N m/rad, "
                                                   f"b = {f.b:.1f} +- {f.b_se:.1f} N m s/rad"))
         fitted = np.isfinite(theta_model)
+        pairing = analysis.pairing
+        files["timestamps_png"] = str(plot_timestamps(
+            out / "timestamps.png", [tr.t_s for tr in analysis.tracks],
+            analysis.tracks[0].t_s[pairing.pairs[:, 0]] if len(pairing.pairs) else np.zeros(0), pairing.skew_s,
+            drift_ms_per_min=pairing.drift_ms_per_min))
         files["residuals_png"] = str(plot_residuals(
             out / "residuals.png", analysis.t_s[fitted], theta[fitted] - theta_model[fitted],
             rms_deg=res.extra.get("residual_rms_deg"), autocorrelation_1s=res.extra.get("residual_autocorrelation_1s")))

@@ -17,18 +17,20 @@ from core.errors import InputError
 
 @dataclass(frozen=True)
 class StreamStats:
-    """One camera's stream: frames, estimated drops, median period and real frame rate, jitter (SD of the
-    period, s)."""
+    """One camera's stream: frames, estimated drops, median period and frame rate, jitter (SD of the period,
+    s), and its real frame rate over the whole recording (the slope of time on frame index, lost frames
+    counted: a camera's crystal is not the nominal 30 fps)."""
 
     frames: int
     drops: int
     period_s: float
     fps: float
     jitter_s: float
+    real_fps: float = float("nan")
 
     def as_dict(self) -> dict:
         return {"frames": self.frames, "drops": self.drops, "period_s": self.period_s, "fps": self.fps,
-                "jitter_s": self.jitter_s}
+                "jitter_s": self.jitter_s, "real_fps": self.real_fps}
 
 
 @dataclass(frozen=True)
@@ -41,9 +43,20 @@ class Pairing:
     streams: tuple[StreamStats, StreamStats]
     max_skew_s: float
 
+    @property
+    def drift_ms_per_min(self) -> float:
+        """How far camera 1's frames run ahead of camera 0's per minute of recording (ms), from their real
+        frame rates: two webcams never keep exactly the same rate, so the pairs' skew saws through a frame
+        period and back at this rate."""
+        f0, f1 = self.streams[0].real_fps, self.streams[1].real_fps
+        if not (np.isfinite(f0) and np.isfinite(f1) and f0 > 0 and f1 > 0):
+            return float("nan")
+        return float((f1 / f0 - 1.0) * 60_000.0)
+
     def as_dict(self) -> dict:
         s = self.skew_s
         return {"pairs": int(len(self.pairs)), "unpaired": list(self.unpaired), "max_skew_s": self.max_skew_s,
+                "drift_ms_per_min": self.drift_ms_per_min,
                 "skew_median_s": float(np.median(s)) if s.size else None,
                 "skew_max_abs_s": float(np.max(np.abs(s))) if s.size else None,
                 "cameras": [st.as_dict() for st in self.streams]}
@@ -60,8 +73,15 @@ def stream_stats(t_s: np.ndarray, index: np.ndarray | None = None) -> StreamStat
     if index is not None and len(index) == len(t):
         drops = max(drops, int(np.sum(np.maximum(np.diff(np.asarray(index)) - 1, 0))))
     regular = dt[dt < 1.5 * period]
+    if index is not None and len(index) == len(t) and np.ptp(np.asarray(index, float)) > 0:
+        frame_number = np.asarray(index, float)
+    else:  # no frame numbers: a gap of whole periods counts its lost frames
+        frame_number = np.concatenate([[0.0], np.cumsum(np.maximum(np.round(dt / period), 1.0))]) if period > 0 \
+            else np.arange(len(t), dtype=float)
+    slope = float(np.polyfit(frame_number, t, 1)[0])
     return StreamStats(frames=int(t.size), drops=drops, period_s=period, fps=1.0 / period if period > 0 else 0.0,
-                       jitter_s=float(np.std(regular)) if regular.size > 1 else 0.0)
+                       jitter_s=float(np.std(regular)) if regular.size > 1 else 0.0,
+                       real_fps=1.0 / slope if slope > 0 else float("nan"))
 
 
 def pair_streams(t0_s, t1_s, *, max_skew_s: float | None = None, index0=None, index1=None) -> Pairing:
