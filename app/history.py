@@ -55,6 +55,7 @@ class TrialHistory(QWidget):
 
     trial_chosen = Signal(object)
     reanalyse_requested = Signal(int)
+    reanalyse_all_requested = Signal(str)  # the subject
     report_requested = Signal(str)
     reviewed = Signal()
 
@@ -101,7 +102,13 @@ class TrialHistory(QWidget):
         self.reanalyse_button = QPushButton("Analyse again")
         self.reanalyse_button.setToolTip("analyse the trial's videos again; the earlier result is kept")
         self.reanalyse_button.clicked.connect(self._reanalyse)
-        for w in (self.show_button, self.note_edit, self.accept_button, self.reject_button, self.reanalyse_button):
+        self.reanalyse_all_button = QPushButton("Analyse all again")
+        self.reanalyse_all_button.setToolTip("analyse every recorded trial of this subject again, one after the "
+                                             "other (after a change of mass or calibration); earlier results are "
+                                             "kept")
+        self.reanalyse_all_button.clicked.connect(lambda: self.reanalyse_all_requested.emit(self.subject_id))
+        for w in (self.show_button, self.note_edit, self.accept_button, self.reject_button, self.reanalyse_button,
+                  self.reanalyse_all_button):
             row.addWidget(w, 1 if w is self.note_edit else 0)
         lay.addLayout(row)
         row = QHBoxLayout()
@@ -178,6 +185,8 @@ class TrialHistory(QWidget):
             self.note_edit.setText(t["note"])
         for b in (self.csv_button, self.pdf_button, self.print_button):
             b.setEnabled(bool(self.subject_id))
+        self.reanalyse_all_button.setEnabled(any(t["state"] in ("done", "failed", "interrupted")
+                                                 for t in self.trials))
 
     def _show(self, row: int) -> None:
         if 0 <= row < len(self.trials):

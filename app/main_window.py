@@ -12,7 +12,7 @@ import pyqtgraph as pg
 from PySide6.QtCore import QObject, QRect, QSettings, Qt, QTimer, Signal
 from PySide6.QtGui import QImage, QKeySequence, QPageSize, QPainter, QShortcut
 from PySide6.QtPrintSupport import QPrintDialog, QPrinter
-from PySide6.QtWidgets import (QCheckBox, QComboBox, QDialog, QDialogButtonBox, QDoubleSpinBox, QFileDialog,
+from PySide6.QtWidgets import (QCheckBox, QComboBox, QDialog, QDialogButtonBox, QFileDialog,
                                QFormLayout, QGridLayout, QGroupBox, QHBoxLayout, QLabel, QLineEdit, QMainWindow,
                                QMessageBox, QProgressBar, QPushButton, QSizePolicy, QTabWidget, QVBoxLayout,
                                QWidget)
@@ -215,6 +215,8 @@ class MainWindow(QMainWindow):
         self.jobs: list[JobThread] = []
         self.camera_info: dict = {}  # slot -> CameraInfo, as each camera last opened
         self._views_checked: set = set()  # (calibration id, slot) whose view was compared with the calibration
+        self._reanalysis_queue: list[int] | None = None  # trials still to analyse again in a batch
+        self._reanalysis_total = 0
         self._formats_said: set[str] = set()
         self.analysis_process = AnalysisProcess()
         self.analysis_process.start()
@@ -398,6 +400,7 @@ class MainWindow(QMainWindow):
         self.history = TrialHistory(self.study)
         self.history.trial_chosen.connect(self.show_past_trial)
         self.history.reanalyse_requested.connect(self.reanalyse)
+        self.history.reanalyse_all_requested.connect(self.reanalyse_subject)
         self.history.report_requested.connect(self.export_report)
         self.history.reviewed.connect(self._update_pooled)
         self.tabs = QTabWidget()
@@ -600,6 +603,9 @@ class MainWindow(QMainWindow):
         if analysis is None:
             self.progress.setValue(0)
             self.message.setText(f"analysis failed: {event.reason}")
+            self.history.refresh()
+            if self._reanalysis_queue is not None:  # the batch goes on; this trial keeps its earlier results
+                QTimer.singleShot(0, self._next_reanalysis)
             self.trial_finished.emit(None)
             return
         self.progress.setValue(1)
@@ -607,9 +613,12 @@ class MainWindow(QMainWindow):
         self.message.setText(f"trial {trial['number']} analysed: accept or reject it (a note helps)"
                              if analysis.result is not None else f"trial {trial['number']}: no estimate ({analysis.error})")
         self._show_result(analysis)
-        self.tabs.setCurrentWidget(self.result_view)
         self.history.refresh()
-        self.history.message.setText("")
+        if self._reanalysis_queue is not None:  # a batch: stay on the list, go on with the next
+            QTimer.singleShot(0, self._next_reanalysis)
+        else:
+            self.tabs.setCurrentWidget(self.result_view)
+            self.history.message.setText("")
         self._update_pooled()
         self.trial_finished.emit(analysis)
 
@@ -712,6 +721,33 @@ class MainWindow(QMainWindow):
             self.history.message.setText(str(exc))
             return
         self.history.message.setText("analysing again (the earlier result is kept)...")
+
+    def reanalyse_subject(self, subject_id: str) -> None:
+        """Every recorded trial of the subject analysed again, one after the other, with progress."""
+        self._reanalysis_queue = [t["id"] for t in self.study.trials(subject_id)
+                                  if t["state"] in ("done", "failed", "interrupted")]
+        self._reanalysis_total = len(self._reanalysis_queue)
+        self._next_reanalysis()
+
+    def _next_reanalysis(self) -> None:
+        queue = self._reanalysis_queue
+        if queue is None:
+            return
+        if not queue:
+            self._reanalysis_queue = None
+            n = self._reanalysis_total
+            self.history.message.setText(f"{n} trial{'s' if n != 1 else ''} analysed again (the earlier results are "
+                                         "kept)")
+            return
+        trial_id = queue.pop(0)
+        done = self._reanalysis_total - len(queue)
+        try:
+            self.service.reanalyse(trial_id)
+        except AnkleCamError as exc:
+            self.history.message.setText(f"trial {done} of {self._reanalysis_total} not analysed again: {exc}")
+            QTimer.singleShot(0, self._next_reanalysis)
+            return
+        self.history.message.setText(f"analysing again: {done} of {self._reanalysis_total}...")
 
     def _on_subject_changed(self, subject_id: str) -> None:
         self.history.set_subject(subject_id)

@@ -4,6 +4,7 @@ accept and save, or go back. The fit runs on a worker thread; core refuses poor 
 
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 
 from pathlib import Path
@@ -15,12 +16,11 @@ from PySide6.QtWidgets import (QFileDialog, QHBoxLayout, QLabel, QLineEdit, QPus
                                QWizardPage)
 
 from app.frame_view import FrameView
-from app.workers import JobThread
+from app.workers import JobThread, calibrate_with_progress
 from app.result_view import LEVEL_COLOURS
 from core.geometry.calibration_io import calibration_verdict
 from core.errors import AnkleCamError
 from core.geometry.rig import PAPER_RIG_PATH, load_rig
-from core.geometry.rig_calibration import calibrate_from_images
 
 FRAMES_TO_AVERAGE = 4
 
@@ -129,6 +129,9 @@ class CapturePage(QWizardPage):
         self.timer.timeout.connect(self._tick)
         self.timer.start(40)
         self._capturing = False
+        self._fitting = False
+        self._started = None
+        self._stage = ""
 
     def _tick(self) -> None:
         for k, view in enumerate(self.views):
@@ -141,6 +144,13 @@ class CapturePage(QWizardPage):
         if self._capturing and all(len(f) >= FRAMES_TO_AVERAGE for f in self._frames):
             self._capturing = False
             self._fit()
+        if self._fitting:  # the stage the fit is at, with the time it has taken so far
+            self._stage = self.wiz.main.analysis_process.progress_text() or self._stage
+            if self._stage:
+                self._started = self._started or time.monotonic()
+                text = f"{self._stage}... ({time.monotonic() - self._started:.0f} s)"
+                if self.status.text() != text:
+                    self.status.setText(text)
 
     def capture(self) -> None:
         self.wiz.result = None
@@ -153,9 +163,10 @@ class CapturePage(QWizardPage):
     def _fit(self) -> None:
         views = [[img for _, img in frames[:FRAMES_TO_AVERAGE]] for frames in self._frames]
         rig = self.wiz.rig
-        self.status.setText("finding the boards and fitting (a few seconds)...")
+        self.status.setText("finding the boards and fitting...")
         analysis_process = self.wiz.main.analysis_process
-        self.job = JobThread(lambda: analysis_process.call(calibrate_from_images, views, rig,
+        self._fitting, self._started, self._stage = True, None, ""
+        self.job = JobThread(lambda: analysis_process.call(calibrate_with_progress, views, rig,
                                                            source="calibration wizard"), "calibration")
         self.job.job.job_finished.connect(self._fitted)
         self.job.job.job_failed.connect(self._failed)
@@ -163,6 +174,7 @@ class CapturePage(QWizardPage):
         self.job.start()
 
     def _fitted(self, result) -> None:
+        self._fitting = False
         self.wiz.result = result
         for view, det in zip(self.views, result.detections):
             view.set_points(det.points_2d)
@@ -174,6 +186,7 @@ class CapturePage(QWizardPage):
         self.completeChanged.emit()
 
     def _failed(self, message: str) -> None:
+        self._fitting = False
         self.status.setText(f"<span style='color:#c62828'><b>Not calibrated.</b> {message}</span>")
         self.capture_button.setEnabled(True)
 

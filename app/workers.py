@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import queue
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
@@ -66,7 +67,28 @@ class JobThread:
 ANALYSIS_NICENESS = 19  # the lowest: an analysis may take longer, the live view must not stutter
 
 
-def _lower_priority_and_warm_up() -> None:
+_PROGRESS = None  # in the worker process: where report_progress puts what it is doing
+
+
+def report_progress(text: str) -> None:
+    """From a job in the worker process: tell the GUI which stage it is at (AnalysisProcess.progress_text)."""
+    if _PROGRESS is not None:
+        try:
+            _PROGRESS.put_nowait(text)
+        except (OSError, ValueError):  # the GUI went away: nobody to tell
+            pass
+
+
+def calibrate_with_progress(views, rig, **kwargs):
+    """core.geometry.rig_calibration.calibrate_from_images in the worker, saying each stage."""
+    from core.geometry.rig_calibration import calibrate_from_images
+
+    return calibrate_from_images(views, rig, progress=report_progress, **kwargs)
+
+
+def _lower_priority_and_warm_up(progress=None) -> None:
+    global _PROGRESS
+    _PROGRESS = progress
     ignore_interrupts()
     exit_with_parent()
     if hasattr(os, "nice"):
@@ -91,11 +113,14 @@ class AnalysisProcess:
 
     def __init__(self):
         self._pool: ProcessPoolExecutor | None = None
+        self._progress = None
 
     def start(self) -> None:
         if self._pool is None:
-            self._pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"),
-                                             initializer=_lower_priority_and_warm_up)
+            context = mp.get_context("spawn")
+            self._progress = context.Queue()
+            self._pool = ProcessPoolExecutor(max_workers=1, mp_context=context,
+                                             initializer=_lower_priority_and_warm_up, initargs=(self._progress,))
             with children_ignore_interrupts():
                 self._pool.submit(_ready)  # start the worker now
 
@@ -108,7 +133,20 @@ class AnalysisProcess:
             raise AnalysisError("the analysis process stopped unexpectedly; the recorded videos are kept, "
                                 "re-analyse the trial (anklecam reanalyze --study DIR)") from exc
 
+    def progress_text(self) -> str | None:
+        """The latest stage a job reported (report_progress), or None when none came since the last call."""
+        text = None
+        while self._progress is not None:
+            try:
+                text = self._progress.get_nowait()
+            except (queue.Empty, OSError, ValueError):
+                break
+        return text
+
     def shutdown(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
+        if self._progress is not None:
+            self._progress.close()
+            self._progress = None

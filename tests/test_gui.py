@@ -88,15 +88,24 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     qtbot.waitUntil(lambda: all(np.abs(n[0].image - rig_views[k]).mean() < 8 for k, n in enumerate(window.newest)),
                     timeout=30000)
     qtbot.wait(300)
+    stages = []
+
+    def fitted_or_refused():  # and note each stage the fit says it is at (issue 11: the fit shows progress)
+        text = wiz.capture_page.status.text()
+        if "finding and naming" in text or "leave-one-out" in text:
+            stages.append(text.split("...")[0])
+        return wiz.result is not None or "Not calibrated" in text
+
     for _attempt in range(2):  # a capture that caught the rig coming into view is refused: capture again
         wiz.capture_page.capture()
         # the fit runs in the analysis process, at the lowest priority: a loaded 2-core machine takes minutes
-        qtbot.waitUntil(lambda: wiz.result is not None or "Not calibrated" in wiz.capture_page.status.text(),
-                        timeout=300000)
+        qtbot.waitUntil(fitted_or_refused, timeout=300000)
         if wiz.result is not None:
             break
         qtbot.wait(500)
     assert wiz.result is not None, wiz.capture_page.status.text()
+    assert {"camera 0 of 2: finding and naming the 8 boards",
+            "camera 1 of 2: finding and naming the 8 boards"} <= set(stages), stages
     _shot(wiz, "wizard-2-capture")
     wiz.next()
     _shot(wiz, "wizard-3-results")
@@ -156,6 +165,13 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     qtbot.waitUntil(lambda: bool(done), timeout=120000)
     assert len(study.results_history(study.trials("S01")[0]["id"])) == 2
     assert window.tabs.currentWidget() is window.result_view
+    # and all of the subject's trials, one after the other, with progress
+    _click_tab(qtbot, window.tabs, "Subject's trials")
+    done.clear()
+    qtbot.mouseClick(history.reanalyse_all_button, Qt.LeftButton)
+    assert history.message.text() == "analysing again: 1 of 1..."
+    qtbot.waitUntil(lambda: history.message.text().startswith("1 trial analysed again"), timeout=120000)
+    assert len(study.results_history(study.trials("S01")[0]["id"])) == 3
 
     # Export CSV... opens the save dialog and writes what the clinician named (issue 11, bug 1)
     _click_tab(qtbot, window.tabs, "Subject's trials")

@@ -8,7 +8,6 @@ CameraError. Timestamps come from the monotonic clock, taken right after the gra
 from __future__ import annotations
 
 import csv
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol, runtime_checkable

@@ -73,12 +73,12 @@ def stream_stats(t_s: np.ndarray, index: np.ndarray | None = None) -> StreamStat
     if index is not None and len(index) == len(t):
         drops = max(drops, int(np.sum(np.maximum(np.diff(np.asarray(index)) - 1, 0))))
     regular = dt[dt < 1.5 * period]
-    if index is not None and len(index) == len(t) and np.ptp(np.asarray(index, float)) > 0:
-        frame_number = np.asarray(index, float)
-    else:  # no frame numbers: a gap of whole periods counts its lost frames
-        frame_number = np.concatenate([[0.0], np.cumsum(np.maximum(np.round(dt / period), 1.0))]) if period > 0 \
-            else np.arange(len(t), dtype=float)
-    slope = float(np.polyfit(frame_number, t, 1)[0])
+    # each frame's number in the camera's own count: a gap of whole periods counts its lost frames, and so does a
+    # skip in the frame index (a source that numbers only what it delivered shows its losses in time alone)
+    steps = np.maximum(np.round(dt / period), 1.0) if period > 0 else np.ones_like(dt)
+    if index is not None and len(index) == len(t):
+        steps = np.maximum(steps, np.diff(np.asarray(index, float)))
+    slope = float(np.polyfit(np.concatenate([[0.0], np.cumsum(steps)]), t, 1)[0])
     return StreamStats(frames=int(t.size), drops=drops, period_s=period, fps=1.0 / period if period > 0 else 0.0,
                        jitter_s=float(np.std(regular)) if regular.size > 1 else 0.0,
                        real_fps=1.0 / slope if slope > 0 else float("nan"))

@@ -44,15 +44,18 @@ class RigCalibration:
 
 
 def calibrate_from_images(views: list, rig: Rig, *, distortion: bool = False, source: str = "",
-                          max_loo_mm: float | None = POOR_LOO_MM) -> RigCalibration:
-    """views[c]: camera c's image of the rig, or a list of still frames of it (averaged).
+                          max_loo_mm: float | None = POOR_LOO_MM, progress=None) -> RigCalibration:
+    """views[c]: camera c's image of the rig, or a list of still frames of it (averaged). progress(text), when
+    given, hears each stage as it starts (which camera's boards are being found, the leave-one-out check).
 
     Raises CalibrationError naming the camera and what to change when a camera does not see the rig well
     enough, or when the result is poor (LOO mean over max_loo_mm; None = accept anything)."""
     if len(views) < 2:
         raise CalibrationError("calibration needs the rig seen by two cameras")
+    say = progress or (lambda _text: None)
     detections, fits = [], []
     for c, view in enumerate(views):
+        say(f"camera {c} of {len(views)}: finding and naming the {len(rig.boards)} boards")
         try:
             det = boards.detect_rig(view, rig, distortion=distortion)
             # the detection's own fit (its corners were refined through it), with the image size it was taken at
@@ -64,6 +67,7 @@ def calibrate_from_images(views: list, rig: Rig, *, distortion: bool = False, so
             raise CalibrationError(f"camera {c}: {exc}") from exc
         detections.append(det)
         fits.append(fit)
+    say(f"leave-one-out check over {sum(len(d.ids) for d in detections)} corners")
     loo = dlt.leave_one_out([d.points_3d for d in detections], [d.points_2d for d in detections],
                             [d.ids for d in detections], distortion=distortion)
     cal = Calibration(cameras=[f.camera for f in fits], rms_px=[f.rms_px for f in fits],
