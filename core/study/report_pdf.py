@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import math
 import os
+import textwrap
 from pathlib import Path
 
 import numpy as np
 from matplotlib.backends.backend_pdf import PdfPages
 from matplotlib.figure import Figure
 
+from core.analysis.release import interval_text
 from core.errors import InputError
 from core.geometry.calibration_io import calibration_verdict, utc_now
 from core.study.report import FLAG_LEGEND, refuse_study_file, flag_codes, subject_report
@@ -29,12 +31,8 @@ def _num(v, digits=1) -> str:
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{digits}f}"
 
 
-def _ci(lo_hi, digits=0) -> str:
-    if not lo_hi or lo_hi[0] is None:
-        return "-"
-    lo, hi = lo_hi
-    high = "no upper bound" if hi is None or not math.isfinite(hi) else f"{hi:.{digits}f}"
-    return f"{max(lo, 0):.{digits}f} to {high}"
+def _interval(lo_hi, digits: int = 0) -> str:
+    return interval_text(lo_hi, digits) if lo_hi and lo_hi[0] is not None else "-"
 
 
 def _page(title: str, subject_id: str, number: int) -> Figure:
@@ -88,7 +86,7 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
         name, unit = LABELS[key]
         mean_sd = "-" if d["mean"] is None else _num(d["mean"]) + (f" +- {_num(d['sd'])}" if d["sd"] is not None
                                                                    else "")
-        pooled_text = (f"{_num(pooled[key])} ({_ci(pooled[f'{key}_ci95'])})" if key in pooled else "-")
+        pooled_text = (f"{_num(pooled[key])} ({_interval(pooled[f'{key}_ci95'])})" if key in pooled else "-")
         cells.append([f"{name} ({unit})", str(d["n"]), mean_sd, _num(d["cv_percent"]), pooled_text])
     _table(fig, [0.07, y - 0.125, 0.86, 0.115], cells,
            ["quantity", "n", "mean +- SD", "CV %", "pooled (95 % CI)"], col_widths=[0.22, 0.06, 0.22, 0.1, 0.4])
@@ -103,7 +101,7 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
     if summary.get("pooled_note"):
         lines.append("Pooled estimate: " + summary["pooled_note"][:160])
     for line in lines:
-        for chunk in _wrap(line, 130):
+        for chunk in textwrap.wrap(line, 130):
             fig.text(0.07, y, chunk, fontsize=7.5)
             y -= 0.016
         y -= 0.006
@@ -117,9 +115,10 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
         _table(fig, [0.07, y - 0.1, 0.86, 0.09], cells, ["quantity", "ICC(3,1)", "95 % CI", "SEM", "MDC95",
                                                          "subjects"])
         y -= 0.115
-        for chunk in _wrap("ICC(3,1) over the day means of each subject's first two days; SEM = sqrt(MS error), "
-                           "in the quantity's units; MDC95 = 1.96 x sqrt(2) x SEM: a change in one subject smaller "
-                           "than MDC95 is within measurement error.", 130):
+        explained = ("ICC(3,1) over the day means of each subject's first two days; SEM = sqrt(MS error), in the "
+                     "quantity's units; MDC95 = 1.96 x sqrt(2) x SEM: a change in one subject smaller than MDC95 is "
+                     "within measurement error.")
+        for chunk in textwrap.wrap(explained, 130):
             fig.text(0.07, y, chunk, fontsize=7.5)
             y -= 0.016
         y -= 0.01
@@ -154,7 +153,7 @@ def _trial_pages(pages: list, subject_id: str, trials: list[dict], first_page: i
         for t in trials[start:start + TRIALS_PER_TABLE_PAGE]:
             cells.append([str(t["number"]), t["started_utc"][:10], t["state"],
                           {None: "-", 1: "yes", 0: "no"}[t["accepted"]],
-                          "-" if t["k"] is None else f"{_num(t['k'], 0)} ({_ci(t.get('k_ci95'))})",
+                          "-" if t["k"] is None else f"{_num(t['k'], 0)} ({_interval(t.get('k_ci95'))})",
                           _num(t["k_s"], 0), _num(t["b"], 1), _num(t["zeta"], 2),
                           " ".join(flag_codes(t)) or "-"])
         _table(fig, [0.05, 0.1, 0.9, 0.84], cells, ["trial", "date", "state", "accepted", "k (95 % CI)",
@@ -186,7 +185,7 @@ def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict]
             residual = (f"; residual RMS {t['residual_rms_deg']:.3f} deg" if t.get("residual_rms_deg") is not None
                         else "")
             ax.set_title(f"trial {t['number']} ({t['started_utc'][:10]}): k {_num(t['k'], 0)} N m/rad "
-                         f"(95 % CI {_ci(t.get('k_ci95'))}), b {_num(t['b'])} N m s/rad{residual}", fontsize=8.5)
+                         f"(95 % CI {_interval(t.get('k_ci95'))}), b {_num(t['b'])} N m s/rad{residual}", fontsize=8.5)
             ax.set_xlabel("time (s)", fontsize=8)
             ax.set_ylabel("theta (deg, forward +)", fontsize=8)
             ax.tick_params(labelsize=7)
@@ -220,7 +219,7 @@ def _flags_page(pages: list, subject_id: str, trials: list[dict], page: int, mis
             continue
         flagged += 1
         words = f"trial {t['number']} [{' '.join(codes)}]: {words or FLAG_LEGEND[codes[0]]}"
-        for k, chunk in enumerate(_wrap(words, 120)):
+        for k, chunk in enumerate(textwrap.wrap(words, 120)):
             fig.text(0.07 if k == 0 else 0.1, y, chunk, fontsize=7.5)
             y -= 0.018
             if y < 0.06:
@@ -237,17 +236,6 @@ def _flags_page(pages: list, subject_id: str, trials: list[dict], page: int, mis
         fig.text(0.07, y, ("no plot for " + line)[:140], fontsize=7.5)
         y -= 0.018
     pages.append(fig)
-
-
-def _wrap(text: str, width: int) -> list[str]:
-    words, lines, line = text.split(), [], ""
-    for w in words:
-        if len(line) + len(w) + 1 > width and line:
-            lines.append(line)
-            line = w
-        else:
-            line = f"{line} {w}".strip()
-    return lines + ([line] if line else [])
 
 
 def subject_report_pages(study: Study, subject_id: str) -> tuple[list[Figure], dict]:
