@@ -4,7 +4,6 @@ shows the trial just recorded and any past trial picked in the subject's history
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pyqtgraph as pg
@@ -12,6 +11,7 @@ from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QGridLayout, QGroupBox, QLabel
 
 from core.analysis.release import interval_text
+from core.study.report import k_freq_vs_k_percent
 
 LEVEL_COLOURS = {"good": "#2e7d32", "acceptable": "#ef6c00", "redo": "#c62828"}  # a calibration's verdict
 K_FREQ_AGREEMENT_TIP = ("k_freq: the stiffness from the natural frequency of the sway (FFT), corrected for damping: "
@@ -47,8 +47,8 @@ def result_html(d: dict) -> str:
                if poorly else "<b style='color:#2e7d32'>Well determined</b>")
     amplitude = d.get("release_amplitude_deg")
     kf = d.get("k_freq_corrected")
-    if kf is not None and math.isfinite(kf):
-        agreement = 100.0 * (kf - d["k"]) / d["k"]
+    agreement = k_freq_vs_k_percent(kf, d["k"])
+    if agreement is not None:
         kf_text = f"{kf:.0f} N m/rad ({agreement:+.1f} % from k)"
     else:
         kf_text = f"none ({d.get('k_freq_reason') or 'no clear peak'})"

@@ -75,7 +75,8 @@ def safe_cell(value):
     return text
 
 
-def _error_percent(k_freq, k):
+def k_freq_vs_k_percent(k_freq, k):
+    """How far the FFT cross-check is from k, in % of k (None when either is missing)."""
     if k_freq is None or k is None or not math.isfinite(k_freq) or not k:
         return None
     return 100.0 * (k_freq - k) / k
@@ -95,7 +96,7 @@ def flag_codes(trial: dict) -> list[str]:
     if frames and (trial.get("frames_missing") or 0) > MISSING_FRACTION_FLAGGED * frames:
         codes.append("GAP")
     # against the damping-corrected frequency: the FFT peak is the damped one, low by design (READING-NOTES)
-    error = _error_percent(trial.get("k_freq_corrected"), trial["k"])
+    error = k_freq_vs_k_percent(trial.get("k_freq_corrected"), trial["k"])
     if error is not None and abs(error) > K_FREQ_DISAGREEMENT_FLAGGED:
         codes.append("KF")
     if trial["state"] == "interrupted":
@@ -140,7 +141,7 @@ def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tup
                   {None: "", 1: "yes", 0: "no"}[t["accepted"]], t["k"], t["k_se"], *ci["k"], t["k_s"],
                   t["k_s_se"], *ci["k_s"], t["b"], t["b_se"], *ci["b"], determined, t.get("release_model"),
                   t.get("release_amplitude_deg"), t.get("peak_velocity_deg_s"),
-                  t["zeta"], t["omega_n"], t["k_freq"], _error_percent(t["k_freq"], t["k"]),
+                  t["zeta"], t["omega_n"], t["k_freq"], k_freq_vs_k_percent(t["k_freq"], t["k"]),
                   t["k_over_mgh"], t["h_m"], t["t_recoil_s"], t.get("residual_rms_deg"),
                   t.get("residual_autocorrelation_1s"), t["frames"], t.get("result_frames"), t["frames_missing"],
                   *lost[:2], drops[0], drops[1], cal, loo[cal], t["method"], " ".join(flag_codes(t)),
@@ -164,7 +165,7 @@ def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tup
                                                   *lo_hi)])
     if pooled_why:
         rows.append(["pooled_note", pooled_why])
-    errs = np.array([e for t in accepted if (e := _error_percent(t["k_freq"], t["k"])) is not None], float)
+    errs = np.array([e for t in accepted if (e := k_freq_vs_k_percent(t["k_freq"], t["k"])) is not None], float)
     summary["k_freq_vs_k_percent"] = {"n": int(errs.size), "mean_abs": float(np.mean(np.abs(errs))) if errs.size
                                       else None}
     rows.append(["abs_k_freq_vs_k_percent", int(errs.size),
