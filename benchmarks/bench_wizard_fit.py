@@ -1,8 +1,8 @@
 """The calibration wizard's fit (issue 11: at most 8 s on this 2-core machine), stage by stage, on the virtual
 lab's rendered rig (4 still frames per camera, as the wizard averages): finding and naming the boards of each
-camera, then the leave-one-out check. The stages are timed by the progress the fit reports, as the wizard shows
-it; the total is given beside the time of one numpy matrix product loop from the same run (a loaded machine
-slows both).
+camera (the cameras side by side), then the leave-one-out check. The stages are timed by the progress the fit
+reports, as the wizard shows it; the total is given beside the time of one numpy matrix product loop from the
+same run (a loaded machine slows both).
 
     .venv/bin/python benchmarks/bench_wizard_fit.py [--runs 3]
 """
@@ -49,8 +49,10 @@ def main() -> None:
         calibrate_from_images(views, lab.rig, progress=lambda text: marks.append((time.perf_counter(), text)))
         end = time.perf_counter()
         totals.append(end - t0)
-        for (t, text), (t_next, _) in zip(marks, marks[1:] + [(end, "")]):
-            stage_times.setdefault(text, []).append(t_next - t)
+        # the cameras' boards are found side by side, so that stage runs from the start to the check
+        t_loo = next(t for t, text in marks if "leave-one-out" in text)
+        stage_times.setdefault("boards of both cameras, side by side", []).append(t_loo - t0)
+        stage_times.setdefault("leave-one-out check", []).append(end - t_loo)
     print(f"wizard fit: median {statistics.median(totals):.1f} s over {args.runs} runs (target {TARGET_S:g} s); "
           f"reference numpy loop {reference_s():.2f} s")
     for text, times in stage_times.items():

@@ -121,6 +121,28 @@ def test_leave_one_out_at_paper_geometry_under_1mm():
     assert len(loo.worst(3)) == 3 and loo.worst(1)[0][1] == pytest.approx(loo.max)
 
 
+def test_leave_one_out_is_the_refit_without_each_point():
+    """The batched leave-one-out gives, point by point, what refitting each camera without the point and
+    triangulating it gives; here the cameras see different subsets, listed in different orders."""
+    rng = np.random.default_rng(11)
+    cams = paper_cameras()
+    X, ids = load_rig().corners()
+    order = rng.permutation(len(X))[: len(X) - 40]  # camera 1 misses 40 corners and lists the rest shuffled
+    X1, ids1 = X[order], [ids[i] for i in order]
+    obs = [cams[0].project(X) + rng.normal(0, 0.3, (len(X), 2)), cams[1].project(X1) + rng.normal(0, 0.3, (len(X1), 2))]
+    loo = leave_one_out([X, X1], obs, [ids, ids1])
+    assert loo.n == len(X1)
+    full = [fit_dlt(X, obs[0]).camera, fit_dlt(X1, obs[1]).camera]
+    for pid in [loo.point_ids[k] for k in rng.choice(loo.n, 12, replace=False)]:
+        i0, i1 = ids.index(pid), ids1.index(pid)
+        keep0, keep1 = np.arange(len(X)) != i0, np.arange(len(X1)) != i1
+        refit = [fit_dlt(X[keep0], obs[0][keep0], initial=full[0]).camera,
+                 fit_dlt(X1[keep1], obs[1][keep1], initial=full[1]).camera]
+        point = triangulate(refit, np.stack([obs[0][[i0]], obs[1][[i1]]])).points_3d[0]
+        expected = np.linalg.norm(point - X[i0])
+        assert loo.errors_mm[loo.point_ids.index(pid)] == pytest.approx(expected, abs=1e-5)
+
+
 def test_leave_one_out_needs_common_points(scene):
     cams, X, ids = scene
     obs = [c.project(X) for c in cams]

@@ -94,22 +94,26 @@ def _board_grid(board: Board) -> np.ndarray:
     return np.column_stack([ii.ravel(), jj.ravel()]).astype(np.float64)
 
 
-FREE_ATTEMPTS = (  # (detector, x scale, y scale): cheap first; stretching x helps oblique boards
-    ("classic", 2.0, 2.0),
-    ("classic", 3.0, 2.0),
-    ("sector", 2.0, 2.0),
+# (detector, x scale, y scale, most new boards), cheap first; stretching x helps oblique boards. The sector
+# detector is slow, and its last search, the one that finds nothing more, costs the most: so first one board
+# at a time, as a single board on the rig's other face is often all the naming needs.
+FREE_ATTEMPTS = (
+    ("classic", 2.0, 2.0, None),
+    ("classic", 3.0, 2.0, None),
+    ("sector", 2.0, 2.0, 1),
+    ("sector", 2.0, 2.0, None),
 )
 
 
 def detect_free(gray: np.ndarray, pattern: tuple[int, int], max_boards: int = 16, *,
-                detector: str = "classic", scale=(2.0, 2.0), known: list[np.ndarray] | None = None
-                ) -> list[np.ndarray]:
+                detector: str = "classic", scale=(2.0, 2.0), known: list[np.ndarray] | None = None,
+                max_new: int | None = None) -> list[np.ndarray]:
     """Boards of inner-corner pattern (cols-1, rows-1) found without the rig's help: list of (M, 2) px.
 
     Each board found is painted over (white, a quiet zone for its neighbours) and the search repeats.
     detector: 'classic' (fast) or 'sector' (OpenCV's sector-based one: slower, finds some the classic
     misses); scale: the upsampling (x, y) used for the search; known: boards found before, painted over
-    first, so only new ones are returned."""
+    first, so only new ones are returned; max_new: stop after this many new boards (None: until no more)."""
     sx, sy = scale
     img8 = np.clip(gray, 0, 255).astype(np.uint8)
     work = cv2.resize(img8, None, fx=sx, fy=sy, interpolation=cv2.INTER_CUBIC)
@@ -141,7 +145,7 @@ def detect_free(gray: np.ndarray, pattern: tuple[int, int], max_boards: int = 16
     else:
         raise ValueError(f"unknown detector {detector!r}")
     found = []
-    while len(found) + len(known or []) < max_boards:
+    while len(found) + len(known or []) < max_boards and (max_new is None or len(found) < max_new):
         ok, corners = find(work)
         if not ok:
             break
@@ -200,8 +204,9 @@ def _rms(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _project_batch(P: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """(B, 3, 4), (N, 3) -> (B, N, 2)."""
-    h = np.einsum("bij,nj->bni", P, np.column_stack([X, np.ones(len(X))]))
+    """(B, 3, 4), (N, 3) or (B, N, 3) -> (B, N, 2)."""
+    Xh = np.concatenate([X, np.ones(X.shape[:-1] + (1,))], axis=-1)
+    h = np.einsum("bij,nj->bni", P, Xh) if X.ndim == 2 else np.einsum("bij,bnj->bni", P, Xh)
     return h[..., :2] / h[..., 2:3]
 
 
@@ -211,48 +216,54 @@ def _seed_hypotheses(detections, d1: int, d2: int, boards, grids3d) -> list[_Hyp
     out = []
     nb = len(boards)
     combos = list(itertools.product(range(4), range(4)))
-    for b1, b2 in itertools.permutations(range(nb), 2):
-        if abs(abs(boards[b1].normal @ boards[b2].normal) - 1.0) < 1e-6:
-            continue  # coplanar boards cannot fix a DLT
-        X = np.vstack([grids3d[b1], grids3d[b2]])
+    pairs = [(b1, b2) for b1, b2 in itertools.permutations(range(nb), 2)
+             if abs(abs(boards[b1].normal @ boards[b2].normal) - 1.0) >= 1e-6]  # coplanar boards fix no DLT
+    if not pairs:
+        return out
+    # every (board pair, orientation pair) in one batched linear DLT: the Python loop, not the SVDs, was the cost
+    X_all = np.stack([np.vstack([grids3d[b1], grids3d[b2]]) for b1, b2 in pairs for _ in combos])
+    x_all = []
+    for b1, b2 in pairs:
         o1s, o2s = _orientations(boards[b1]), _orientations(boards[b2])
-        x = np.stack([np.vstack([detections[d1][o1s[o1]], detections[d2][o2s[o2]]]) for o1, o2 in combos])
-        P = dlt.linear_projection(X, x)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            err = np.sqrt(np.mean(np.sum((_project_batch(P, X) - x) ** 2, axis=2), axis=1))
-        for c in np.flatnonzero(err < MATCH_TOLERANCE_PX):
-            Pc = P[c]
-            if abs(Pc[2, 3]) < 1e-12 * np.abs(Pc).max():
+        x_all.extend(np.vstack([detections[d1][o1s[o1]], detections[d2][o2s[o2]]]) for o1, o2 in combos)
+    x_all = np.stack(x_all)
+    P_all = dlt.linear_projection(X_all, x_all)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        err_all = np.sqrt(np.mean(np.sum((_project_batch(P_all, X_all) - x_all) ** 2, axis=2), axis=1))
+    for flat in np.flatnonzero(err_all < MATCH_TOLERANCE_PX):
+        (b1, b2), c = pairs[flat // len(combos)], flat % len(combos)
+        X, Pc = X_all[flat], P_all[flat]
+        if abs(Pc[2, 3]) < 1e-12 * np.abs(Pc).max():
+            continue
+        cam = dlt.DltCamera((Pc / Pc[2, 3]).reshape(-1)[:11])
+        if not _camera_is_sane(cam.matrix, X):
+            continue
+        o1, o2 = combos[c]
+        names = {d1: (b1, o1), d2: (b2, o2)}
+        used = {b1, b2}
+        for d in range(len(detections)):
+            if d in names:
                 continue
-            cam = dlt.DltCamera((Pc / Pc[2, 3]).reshape(-1)[:11])
-            if not _camera_is_sane(cam.matrix, X):
-                continue
-            o1, o2 = combos[c]
-            names = {d1: (b1, o1), d2: (b2, o2)}
-            used = {b1, b2}
-            for d in range(len(detections)):
-                if d in names:
+            best = None
+            for b in range(nb):
+                if b in used:
                     continue
-                best = None
-                for b in range(nb):
-                    if b in used:
-                        continue
-                    proj = cam.project(grids3d[b])
-                    for o, perm in enumerate(_orientations(boards[b])):
-                        e = _rms(proj, detections[d][perm])
-                        if best is None or e < best[0]:
-                            best = (e, b, o)
-                if best is not None and best[0] < MATCH_TOLERANCE_PX * 2:
-                    names[d] = (best[1], best[2])
-                    used.add(best[1])
-            items = sorted(names.items())
-            Xa = np.vstack([grids3d[b] for d, (b, o) in items])
-            xa = np.vstack([detections[d][_orientations(boards[b])[o]] for d, (b, o) in items])
-            try:
-                cam_a = dlt.DltCamera(dlt.linear_dlt(Xa, xa))
-            except (np.linalg.LinAlgError, CalibrationError):
-                continue
-            out.append(_Hypothesis(names=names, camera=cam_a, rms_px=_rms(cam_a.project(Xa), xa)))
+                proj = cam.project(grids3d[b])
+                for o, perm in enumerate(_orientations(boards[b])):
+                    e = _rms(proj, detections[d][perm])
+                    if best is None or e < best[0]:
+                        best = (e, b, o)
+            if best is not None and best[0] < MATCH_TOLERANCE_PX * 2:
+                names[d] = (best[1], best[2])
+                used.add(best[1])
+        items = sorted(names.items())
+        Xa = np.vstack([grids3d[b] for d, (b, o) in items])
+        xa = np.vstack([detections[d][_orientations(boards[b])[o]] for d, (b, o) in items])
+        try:
+            cam_a = dlt.DltCamera(dlt.linear_dlt(Xa, xa))
+        except (np.linalg.LinAlgError, CalibrationError):
+            continue
+        out.append(_Hypothesis(names=names, camera=cam_a, rms_px=_rms(cam_a.project(Xa), xa)))
     return out
 
 
@@ -385,9 +396,9 @@ def detect_rig(image_or_frames, rig: Rig, *, distortion: bool = False, passes: i
     free: list[np.ndarray] = []
     corners_3d = np.vstack([b.inner_corners()[0] for b in rig.boards])
     best = None  # (found, missing in view, camera, hypothesis)
-    for attempt, (detector, sx, sy) in enumerate(FREE_ATTEMPTS):
+    for attempt, (detector, sx, sy, max_new) in enumerate(FREE_ATTEMPTS):
         new = detect_free(gray, pattern, max_boards=len(rig.boards) + 2, detector=detector, scale=(sx, sy),
-                          known=free)
+                          known=free, max_new=max_new)
         if not new and attempt > 0:
             continue
         free = free + new

@@ -196,31 +196,37 @@ def _names(rows, ids) -> str:
 
 
 def linear_projection(points_3d: np.ndarray, points_2d: np.ndarray) -> np.ndarray:
-    """Normalised linear DLT (Hartley & Zisserman) for one set of 3D points and one or B sets of their images
-    at once (the rig's board naming tries many). points_3d: (N, 3); points_2d: (N, 2) or (B, N, 2) px.
+    """Normalised linear DLT (Hartley & Zisserman) for one or B problems at once (the rig's board naming tries
+    many). points_3d: (N, 3) shared by every problem, or (B, N, 3); points_2d: (N, 2) or (B, N, 2) px.
     Returns the (3, 4) or (B, 3, 4) projection matrices, at any scale."""
     X = np.asarray(points_3d, float)
     x = np.asarray(points_2d, float)
-    single = x.ndim == 2
-    x = x[None] if single else x
-    n = len(X)
-    c3 = X.mean(axis=0)
-    s3 = np.sqrt(3.0) / np.mean(np.linalg.norm(X - c3, axis=1))
-    Xn = np.column_stack([(X - c3) * s3, np.ones(n)])  # (N, 4)
+    single = x.ndim == 2 and X.ndim == 2
+    x = x[None] if x.ndim == 2 else x
+    X = X[None] if X.ndim == 2 else X
+    B = max(x.shape[0], X.shape[0])
+    x = np.broadcast_to(x, (B,) + x.shape[1:])
+    X = np.broadcast_to(X, (B,) + X.shape[1:])
+    n = X.shape[1]
+    c3 = X.mean(axis=1, keepdims=True)
+    s3 = np.sqrt(3.0) / np.mean(np.linalg.norm(X - c3, axis=2), axis=1)  # (B,)
+    Xn = np.concatenate([(X - c3) * s3[:, None, None], np.ones((B, n, 1))], axis=2)  # (B, N, 4)
     c2 = x.mean(axis=1, keepdims=True)
     s2 = np.sqrt(2.0) / np.mean(np.linalg.norm(x - c2, axis=2), axis=1)  # (B,)
     xn = (x - c2) * s2[:, None, None]
-    B = x.shape[0]
     A = np.zeros((B, 2 * n, 12))
     A[:, 0::2, 0:4] = Xn
     A[:, 0::2, 8:12] = -xn[:, :, [0]] * Xn
     A[:, 1::2, 4:8] = Xn
     A[:, 1::2, 8:12] = -xn[:, :, [1]] * Xn
-    _, _, vt = np.linalg.svd(A, full_matrices=False)
-    Pn = vt[:, -1].reshape(B, 3, 4)
-    T3 = np.eye(4)
-    T3[:3, :3] *= s3
-    T3[:3, 3] = -s3 * c3
+    # the null vector from the 12x12 normal matrix: on normalised coordinates as exact as the SVD of A, and
+    # twice as fast for the thousands of small problems the board naming solves
+    _, vecs = np.linalg.eigh(np.matmul(A.transpose(0, 2, 1), A))
+    Pn = vecs[:, :, 0].reshape(B, 3, 4)
+    T3 = np.zeros((B, 4, 4))
+    T3[:, [0, 1, 2], [0, 1, 2]] = s3[:, None]
+    T3[:, :3, 3] = -s3[:, None] * c3[:, 0, :]
+    T3[:, 3, 3] = 1.0
     T2inv = np.zeros((B, 3, 3))
     T2inv[:, 0, 0] = T2inv[:, 1, 1] = 1.0 / s2
     T2inv[:, :2, 2] = c2[:, 0, :]
@@ -460,18 +466,96 @@ def leave_one_out(points_3d_per_camera: list[np.ndarray], points_2d_per_camera: 
             f"{MIN_POINTS + 1}: make sure both cameras see the rig")
     full = [fit_dlt(points_3d_per_camera[c], points_2d_per_camera[c], distortion=distortion,
                     ids=ids_per_camera[c]).camera for c in range(C)]
+    rows = [np.array([index[c][pid] for pid in common]) for c in range(C)]
+    truth = points_3d_per_camera[0][rows[0]]
+    if not distortion:  # every refit at once: the same least-squares optimum, without a solver call per point
+        L = np.stack([_refits_without_each(points_3d_per_camera[c], points_2d_per_camera[c], full[c].dlt, rows[c])
+                      for c in range(C)], axis=1)  # (M, C, 11)
+        obs = np.stack([points_2d_per_camera[c][rows[c]] for c in range(C)], axis=1)  # (M, C, 2)
+        errors = np.linalg.norm(_triangulate_each(L, obs) - truth, axis=1)
+        return LooReport(errors_mm=errors, point_ids=common)
     errors = np.empty(len(common))
-    for k, pid in enumerate(common):
+    for k in range(len(common)):
         cams = []
         obs = np.empty((C, 1, 2))
         for c in range(C):
-            i = index[c][pid]
+            i = rows[c][k]
             keep = np.ones(len(ids_per_camera[c]), dtype=bool)
             keep[i] = False
             fit = fit_dlt(points_3d_per_camera[c][keep], points_2d_per_camera[c][keep], distortion=distortion,
                           initial=full[c], max_rms_px=np.inf)
             cams.append(fit.camera)
             obs[c, 0] = points_2d_per_camera[c][i]
-        X = triangulate(cams, obs).points_3d[0]
-        errors[k] = np.linalg.norm(X - points_3d_per_camera[0][index[0][pid]])
+        errors[k] = np.linalg.norm(triangulate(cams, obs).points_3d[0] - truth[k])
     return LooReport(errors_mm=errors, point_ids=common)
+
+
+def _project_each(L: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Projections through many cameras at once, no distortion. L: (M, 11); X: (M, N, 3) or (M, 3).
+    Returns (uv (..., 2) px, w (...,) the homogeneous depth)."""
+    Xm = X if X.ndim == 3 else X[:, None, :]
+    w = np.einsum("mnk,mk->mn", Xm, L[:, 8:11]) + 1.0
+    u = (np.einsum("mnk,mk->mn", Xm, L[:, 0:3]) + L[:, None, 3]) / w
+    v = (np.einsum("mnk,mk->mn", Xm, L[:, 4:7]) + L[:, None, 7]) / w
+    uv = np.stack([u, v], axis=-1)
+    return (uv, w) if X.ndim == 3 else (uv[:, 0], w[:, 0])
+
+
+def _refits_without_each(X: np.ndarray, x: np.ndarray, dlt_full: np.ndarray, leave: np.ndarray,
+                         iterations: int = 8) -> np.ndarray:
+    """(M, 11) DLT coefficients refitted (reprojection least squares) without point leave[m], for each m, by
+    Gauss-Newton from the fit to all points: leaving one point out of hundreds moves the optimum so little
+    that a few steps reach it to machine precision. X: (N, 3) mm, x: (N, 2) px, leave: (M,) row indices."""
+    chunk = max(1, 2_000_000 // (22 * len(X)))  # Jacobians of about 16 MB at a time, whatever the rig's size
+    if len(leave) > chunk:
+        return np.vstack([_refits_without_each(X, x, dlt_full, leave[i:i + chunk], iterations)
+                          for i in range(0, len(leave), chunk)])
+    M, N = len(leave), len(X)
+    keep = np.ones((M, N))
+    keep[np.arange(M), leave] = 0.0
+    L = np.tile(dlt_full, (M, 1))
+    Xb = np.broadcast_to(X, (M, N, 3))
+    Xh = np.concatenate([Xb, np.ones((M, N, 1))], axis=2)
+    for _ in range(iterations):
+        uv, w = _project_each(L, Xb)
+        r = (uv - x) * keep[..., None]  # (M, N, 2)
+        J = np.zeros((M, N, 2, 11))
+        J[:, :, 0, 0:4] = Xh / w[..., None]
+        J[:, :, 1, 4:8] = Xh / w[..., None]
+        J[:, :, 0, 8:11] = -uv[..., [0]] * Xb / w[..., None]
+        J[:, :, 1, 8:11] = -uv[..., [1]] * Xb / w[..., None]
+        J *= keep[..., None, None]
+        J = J.reshape(M, 2 * N, 11)
+        JtJ = np.matmul(J.transpose(0, 2, 1), J)
+        Jtr = np.matmul(J.transpose(0, 2, 1), r.reshape(M, 2 * N, 1))[..., 0]
+        delta = np.linalg.solve(JtJ, Jtr[..., None])[..., 0]
+        L = L - delta
+        if np.max(np.abs(delta) / (np.abs(L) + 1e-12)) < 1e-12:
+            break
+    return L
+
+
+def _triangulate_each(L: np.ndarray, obs: np.ndarray, iterations: int = 8) -> np.ndarray:
+    """(M, 3) points, each seen through its own cameras (no distortion). L: (M, C, 11); obs: (M, C, 2) px.
+    The linear solution of eq. 5, then Gauss-Newton on the reprojection error, as triangulate does."""
+    xs, ys = obs[..., 0], obs[..., 1]
+    A = np.concatenate([L[..., 0:3] - xs[..., None] * L[..., 8:11],
+                        L[..., 4:7] - ys[..., None] * L[..., 8:11]], axis=1)  # (M, 2C, 3)
+    rhs = np.concatenate([xs - L[..., 3], ys - L[..., 7]], axis=1)  # (M, 2C)
+    X = np.linalg.solve(np.einsum("mri,mrj->mij", A, A), np.einsum("mri,mr->mi", A, rhs)[..., None])[..., 0]
+    C = L.shape[1]
+    for _ in range(iterations):
+        J = np.zeros((len(X), C, 2, 3))
+        r = np.zeros((len(X), C, 2))
+        for c in range(C):
+            uv, w = _project_each(L[:, c], X)
+            r[:, c] = uv - obs[:, c]
+            J[:, c, 0] = (L[:, c, 0:3] - uv[:, [0]] * L[:, c, 8:11]) / w[:, None]
+            J[:, c, 1] = (L[:, c, 4:7] - uv[:, [1]] * L[:, c, 8:11]) / w[:, None]
+        J = J.reshape(len(X), 2 * C, 3)
+        delta = np.linalg.solve(np.einsum("mri,mrj->mij", J, J),
+                                np.einsum("mri,mr->mi", J, r.reshape(len(X), 2 * C))[..., None])[..., 0]
+        X = X - delta
+        if np.max(np.abs(delta)) < 1e-9 * max(1.0, float(np.max(np.abs(X)))):
+            break
+    return X

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -53,9 +55,10 @@ def calibrate_from_images(views: list, rig: Rig, *, distortion: bool = False, so
     if len(views) < 2:
         raise CalibrationError("calibration needs the rig seen by two cameras")
     say = progress or (lambda _text: None)
-    detections, fits = [], []
-    for c, view in enumerate(views):
+
+    def measure(c: int):
         say(f"camera {c} of {len(views)}: finding and naming the {len(rig.boards)} boards")
+        view = views[c]
         try:
             det = boards.detect_rig(view, rig, distortion=distortion)
             # the detection's own fit (its corners were refined through it), with the image size it was taken at
@@ -65,8 +68,15 @@ def calibrate_from_images(views: list, rig: Rig, *, distortion: bool = False, so
                                        "50 m); capture again with the whole rig in view")
         except AnkleCamError as exc:
             raise CalibrationError(f"camera {c}: {exc}") from exc
-        detections.append(det)
-        fits.append(fit)
+        return det, fit
+
+    # the cameras side by side: OpenCV's board detectors and numpy's solvers let go of the GIL, and the
+    # board search is most of the wizard's wait
+    with ThreadPoolExecutor(max_workers=max(1, min(len(views), os.cpu_count() or 1))) as pool:
+        futures = [pool.submit(measure, c) for c in range(len(views))]
+        results = [f.result() for f in futures]  # the first camera's refusal first, as the cameras are numbered
+    detections = [det for det, _ in results]
+    fits = [fit for _, fit in results]
     say(f"leave-one-out check over {sum(len(d.ids) for d in detections)} corners")
     loo = dlt.leave_one_out([d.points_3d for d in detections], [d.points_2d for d in detections],
                             [d.ids for d in detections], distortion=distortion)
