@@ -406,6 +406,9 @@ class MainWindow(QMainWindow):
         self.tabs = QTabWidget()
         self.tabs.addTab(self.result_view, "Result")
         self.tabs.addTab(self.history, "Subject's trials")
+        # read again when looked at: a trial filed meanwhile (anklecam analyze --study) is listed too
+        self.tabs.currentChanged.connect(lambda i: self.history.refresh() if self.tabs.widget(i) is self.history
+                                         else None)
         self.subject_combo.currentTextChanged.connect(self._on_subject_changed)
         bottom.addWidget(self.tabs, 5)
         root.addLayout(bottom, 2)

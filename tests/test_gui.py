@@ -16,7 +16,7 @@ import pytest
 pytest.importorskip("PySide6")
 
 from PySide6.QtCore import Qt  # noqa: E402
-from PySide6.QtWidgets import QFileDialog  # noqa: E402
+from PySide6.QtWidgets import QFileDialog, QWizard  # noqa: E402
 
 from app.main_window import MainWindow  # noqa: E402
 from core.sim.lab import DEFAULT_TIMING, VirtualLab  # noqa: E402
@@ -51,6 +51,17 @@ def _shot(widget, name):
     widget.grab().save(str(SHOTS / f"{name}.png"))
 
 
+def _add_subject(qtbot, window, subject_id, mass_kg, height_m):
+    """Add subject..., typed into the dialog and OK clicked, as a clinician does."""
+    qtbot.mouseClick(window.subject_button, Qt.LeftButton)
+    qtbot.waitUntil(window.subject_dialog.isVisible, timeout=3000)
+    qtbot.keyClicks(window.subject_dialog.id_edit, subject_id)
+    qtbot.keyClicks(window.subject_dialog.mass, mass_kg)
+    qtbot.keyClicks(window.subject_dialog.height, height_m)
+    qtbot.mouseClick(window.subject_dialog.ok_button, Qt.LeftButton)
+    assert window.subject_combo.currentText() == subject_id, window.subject_dialog.error.text()
+
+
 @pytest.fixture
 def app_window(qtbot, tmp_path, no_thread_left):
     study = Study(tmp_path / "study with spaces")
@@ -70,7 +81,7 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=10000)
     assert window.findChild(type(window.state_label), "simulatedBanner").text().startswith("SIMULATED")
     assert "No calibration" in window.calibration_label.text()
-    window.arm()  # refused: nothing is calibrated yet
+    qtbot.mouseClick(window.arm_button, Qt.LeftButton)  # refused: nothing is calibrated yet
     assert window.service.state == State.IDLE and "calibrate" in window.message.text()
 
     # calibration wizard: rig page -> capture and fit -> results -> finish
@@ -83,7 +94,7 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     check = wiz.rig_page.check.text()  # the camera check, before the first calibration
     assert "camera 0</b>" not in check and "camera 0: simulated (640x480" in check and "camera 1: simulated" in check
     rig_views = [lab._rig_image(k).astype(np.float32) for k in range(2)]  # what the cameras will show
-    wiz.next()
+    qtbot.mouseClick(wiz.button(QWizard.NextButton), Qt.LeftButton)
     # the rig comes into the virtual cameras' view (rendered in their processes, first one takes a moment)
     qtbot.waitUntil(lambda: all(np.abs(n[0].image - rig_views[k]).mean() < 8 for k, n in enumerate(window.newest)),
                     timeout=30000)
@@ -92,33 +103,33 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
 
     def fitted_or_refused():  # and note each stage the fit says it is at (issue 11: the fit shows progress)
         text = wiz.capture_page.status.text()
-        if "finding and naming" in text or "leave-one-out" in text:
+        if "finding and naming" in text or "boards measured" in text or "leave-one-out" in text:
             stages.append(text.split("...")[0])
         return wiz.result is not None or "Not calibrated" in text
 
     for _attempt in range(2):  # a capture that caught the rig coming into view is refused: capture again
-        wiz.capture_page.capture()
+        qtbot.mouseClick(wiz.capture_page.capture_button, Qt.LeftButton)
         # the fit runs in the analysis process, at the lowest priority: a loaded 2-core machine takes minutes
         qtbot.waitUntil(fitted_or_refused, timeout=300000)
         if wiz.result is not None:
             break
         qtbot.wait(500)
     assert wiz.result is not None, wiz.capture_page.status.text()
-    assert {"camera 0 of 2: finding and naming the 8 boards",
-            "camera 1 of 2: finding and naming the 8 boards"} <= set(stages), stages
+    assert "both cameras: finding and naming the 8 boards" in stages, stages
+    assert any(s.startswith("leave-one-out check") for s in stages), stages
     _shot(wiz, "wizard-2-capture")
-    wiz.next()
+    qtbot.mouseClick(wiz.button(QWizard.NextButton), Qt.LeftButton)
     _shot(wiz, "wizard-3-results")
     assert wiz.currentPage().text.text().startswith("<b style='color:#2e7d32'>Good</b>: LOO mean")
-    wiz.accept()
+    qtbot.mouseClick(wiz.button(QWizard.FinishButton), Qt.LeftButton)
     assert window.calibration is not None and window.calibration.loo["mean"] < 1.0
     assert "LOO" in window.calibration_label.text() and ">good</b>" in window.calibration_label.text()
     assert "<= 2 mm" in window.calibration_label.toolTip()  # the thresholds it used
     assert lab.scene == "subject"
 
     # a subject, then a trial
-    study.add_subject("S01", 75.0, 1.75, "virtual")
-    window._refresh_subjects(select="S01")
+    _add_subject(qtbot, window, "S01", "75", "1.75")
+    assert study.subject("S01").mass_kg == 75.0
     qtbot.wait(1500)
     _shot(window, "main-live")
     done = []
@@ -259,10 +270,10 @@ def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, n
     qtbot.addWidget(window)
     window.resize(1500, 950)  # as the app opens it
     window.show()
-    window._refresh_subjects(select="S01")
+    assert window.subject_combo.currentText() == "S01"  # the study's subject, listed at start
     qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=10000)
-    window.arm()
-    window.start_recording()
+    qtbot.mouseClick(window.arm_button, Qt.LeftButton)
+    qtbot.mouseClick(window.record_button, Qt.LeftButton)
     qtbot.waitUntil(lambda: window.service.state == State.INTERRUPTED, timeout=20000)
     assert "camera 0" in window.message.text() and "kept" in window.message.text()
     _shot(window, "main-camera-failed")
@@ -271,10 +282,10 @@ def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, n
     assert (Path(trial["path"]) / "cam0.avi.timestamps.csv").read_text().count("\n") > 10
     # plugged back in: reconnect, and frames flow again
     assert window.reconnect_button.isVisibleTo(window)
-    window.reconnect()
+    qtbot.mouseClick(window.reconnect_button, Qt.LeftButton)
     qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=10000)
     assert "reconnected" in window.message.text()
-    window.arm()
+    qtbot.mouseClick(window.arm_button, Qt.LeftButton)
     assert window.service.state == State.ARMED
     window.shutdown()
     study.close()
@@ -283,11 +294,14 @@ def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, n
 def test_click_a_marker_to_tune_its_colour(app_window, qtbot):
     window, _, lab = app_window
     qtbot.waitUntil(lambda: window.newest[0] is not None, timeout=10000)
+    view = window.views[0].frame
+    qtbot.waitExposed(view)
+    qtbot.wait(500)  # a few frames on screen
     frame = window.newest[0][0]
-    x, y = lab.true_marker_pixels(0, lab.scene_now())[1]
-    window.tune_marker_colour(0, x, y)
+    x, y = lab.true_marker_pixels(0, frame.t_capture_s - lab.wall_origin())[1]
+    qtbot.mouseClick(view, Qt.LeftButton, pos=view.to_widget(x, y).toPoint())
     assert "marker colour set" in window.message.text()
-    window.tune_marker_colour(0, 20.0, 20.0)  # the wall
+    qtbot.mouseClick(view, Qt.LeftButton, pos=view.to_widget(20.0, 20.0).toPoint())  # the wall
     assert "not a coloured marker" in window.message.text()
     assert frame.image.shape == (480, 640, 3)
 
@@ -338,11 +352,11 @@ def test_a_camera_of_another_size_than_calibrated_is_said_and_blocks_recording(q
     study.add_subject("S01", 70.0, 1.7)
     window = MainWindow([ProcessLabCamera(lab, k) for k in range(2)], study, lab=lab)
     qtbot.addWidget(window)
-    window._refresh_subjects(select="S01")
+    assert window.subject_combo.currentText() == "S01"
     qtbot.waitUntil(lambda: len(window.camera_info) == 2, timeout=20000)
     assert said and said[0][0] == "Camera format"
     assert "gives 640x480 images but was calibrated at 1280x720" in said[-1][1]
-    window.arm()
+    qtbot.mouseClick(window.arm_button, Qt.LeftButton)
     assert window.service.state == State.IDLE
     assert "calibrated at 1280x720" in window.message.text()
     window.shutdown()
@@ -395,24 +409,37 @@ def _children(pid: int) -> list[int]:
 
 
 def test_a_trial_without_an_estimate_shows_its_record_and_nothing_of_the_last_estimate(app_window, lab_calibration,
-                                                                                       tmp_path):
+                                                                                       tmp_path, qtbot):
     from core.sim.lab import SubjectSpec, record_trial
-    from core.analysis.video_analysis import analyse_videos
+    from core.study.trials import TrialService
 
-    window, _, _ = app_window
+    window, study, _ = app_window
     _, calib = lab_calibration
+    _add_subject(qtbot, window, "S01", "75", "1.75")
     analyses = []
     for duration_s, seed in ((9.0, 31), (6.0, 32)):  # a good trial, then one stopped during the recoil
         videos, _ = record_trial(VirtualLab(subject=SubjectSpec(duration_s=duration_s), seed=seed),
                                  tmp_path / f"t{seed}")
-        analyses.append(analyse_videos(calib.calibration, videos, mass_kg=75.0))
+        service = TrialService(study)  # filed as anklecam analyze --study files one, behind the window's back
+        request = service.import_recording("S01", videos, calib.calibration)
+        analysis = request.run()
+        service.analysis_finished(request, analysis)
+        analyses.append(analysis)
     good, cut = analyses
     assert good.result is not None and cut.result is None
     view = window.result_view
-    window._show_result(good)
+    _click_tab(qtbot, window.tabs, "Subject's trials")  # lists what was filed meanwhile
+    history = window.history
+    assert history.table.rowCount() == 2
+    _click_row(qtbot, history.table, 0)
+    qtbot.mouseClick(history.show_button, Qt.LeftButton)
+    qtbot.waitUntil(lambda: window.tabs.currentWidget() is view, timeout=10000)
     assert len(view.theta_estimated.getData()[0]) > 0 and view.fitted_region.isVisible()
     assert len(view.residual_curve.getData()[0]) > 0
-    window._show_result(cut)
+    _click_tab(qtbot, window.tabs, "Subject's trials")
+    _click_row(qtbot, history.table, 1)
+    qtbot.mouseClick(history.show_button, Qt.LeftButton)
+    qtbot.waitUntil(lambda: window.tabs.currentWidget() is view, timeout=10000)
     x, y = view.theta_measured.getData()
     assert len(x) == len(cut.t_s) and np.nanmax(np.abs(y)) > 3.0  # the record, in degrees
     assert view.theta_estimated.getData()[0] is None or len(view.theta_estimated.getData()[0]) == 0
@@ -429,10 +456,9 @@ def test_space_presses_in_a_burst_never_make_an_empty_trial_and_ctrl_q_quits(app
     from core.sim.virtual_lab import paper_cameras
 
     window, study, lab = app_window
-    study.add_subject("S01", 75.0, 1.75)
+    _add_subject(qtbot, window, "S01", "75", "1.75")
     window.service.set_calibration(Calibration(cameras=[c.as_dlt_camera() for c in lab.cameras],
                                                loo={"mean": 0.5, "sd": 0.2, "max": 1.0, "n": 100}, source="test"))
-    window._refresh_subjects(select="S01")
     qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=20000)
     window.activateWindow()
     qtbot.waitExposed(window)

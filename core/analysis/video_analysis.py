@@ -480,7 +480,8 @@ def write_trial(analysis: VideoAnalysis, out_dir: str | Path, *, plots: bool = T
     out = ensure_dir(out_dir)
     files = {}
     res = analysis.result
-    theta = res.sway.theta_rad if res is not None else np.full(len(analysis.t_s), np.nan)
+    measured = analysis.measured_theta_rad()  # kept without an estimate too: the record shows why there is none
+    theta = measured if measured is not None else np.full(len(analysis.t_s), np.nan)
     in_recoil = np.zeros(len(analysis.t_s), bool)
     if res is not None:
         in_recoil[res.recoil.i_start:res.recoil.i_end] = True

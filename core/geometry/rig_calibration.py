@@ -48,7 +48,8 @@ class RigCalibration:
 def calibrate_from_images(views: list, rig: Rig, *, distortion: bool = False, source: str = "",
                           max_loo_mm: float | None = POOR_LOO_MM, progress=None) -> RigCalibration:
     """views[c]: camera c's image of the rig, or a list of still frames of it (averaged). progress(text), when
-    given, hears each stage as it starts (which camera's boards are being found, the leave-one-out check).
+    given, hears each stage as it starts or ends (the boards being found, each camera's boards measured, the
+    leave-one-out check); it may be called from the threads that measure the cameras.
 
     Raises CalibrationError naming the camera and what to change when a camera does not see the rig well
     enough, or when the result is poor (LOO mean over max_loo_mm; None = accept anything)."""
@@ -57,7 +58,6 @@ def calibrate_from_images(views: list, rig: Rig, *, distortion: bool = False, so
     say = progress or (lambda _text: None)
 
     def measure(c: int):
-        say(f"camera {c} of {len(views)}: finding and naming the {len(rig.boards)} boards")
         view = views[c]
         try:
             det = boards.detect_rig(view, rig, distortion=distortion)
@@ -68,10 +68,12 @@ def calibrate_from_images(views: list, rig: Rig, *, distortion: bool = False, so
                                        "50 m); capture again with the whole rig in view")
         except AnkleCamError as exc:
             raise CalibrationError(f"camera {c}: {exc}") from exc
+        say(f"camera {c} of {len(views)}: {len(det.boards_found)} boards measured (RMS {fit.rms_px:.2f} px)")
         return det, fit
 
     # the cameras side by side: OpenCV's board detectors and numpy's solvers let go of the GIL, and the
     # board search is most of the wizard's wait
+    say(f"{'both' if len(views) == 2 else len(views)} cameras: finding and naming the {len(rig.boards)} boards")
     with ThreadPoolExecutor(max_workers=max(1, min(len(views), os.cpu_count() or 1))) as pool:
         futures = [pool.submit(measure, c) for c in range(len(views))]
         results = [f.result() for f in futures]  # the first camera's refusal first, as the cameras are numbered
