@@ -54,3 +54,25 @@ def test_the_release_amplitude_and_peak_velocity_are_reported():
 def test_an_open_interval_is_said():
     assert interval_text((12.34, float("inf"))) == "12.3 to no upper bound"
     assert interval_text((0.0, 5.0)) == "0 to 5.0"
+
+
+@pytest.mark.parametrize("b, k_s, hold_s, fade_s", [(60.0, 300.0, 0.1, 0.2), (250.0, 120.0, 0.3, 0.05),
+                                                    (20.0, 600.0, 0.0, 1.4), (140.0, 45.0, 0.6, 0.4)])
+def test_reaction_response_is_the_whole_convolution(b, k_s, hold_s, fade_s):
+    """After the torque has faded the response continues as the free motion from the state reached, which
+    must be what convolving over the whole record gives (scipy's fftconvolve on the fine grid), to within that
+    grid's linear interpolation (1e-7 of the response here)."""
+    from scipy.signal import fftconvolve
+
+    from core.analysis.pendulum import free_response
+    from core.analysis.release import FINE_RATE_HZ, reaction_response
+
+    inertia = 70.0
+    t_s = np.sort(np.random.default_rng(1).uniform(0.0, 20.0, 400))
+    dt = 1.0 / FINE_RATE_HZ
+    grid = np.arange(int(np.ceil(t_s.max() * FINE_RATE_HZ)) + 2) * dt
+    u = np.where(grid < hold_s, 1.0, np.exp(-np.maximum(grid - hold_s, 0.0) / fade_s))
+    impulse, _ = free_response(grid, 0.0, 1.0 / inertia, b, k_s, inertia)
+    whole = np.interp(t_s, grid, fftconvolve(u, impulse)[:len(grid)] * dt)
+    np.testing.assert_allclose(reaction_response(t_s, b, k_s, inertia, hold_s, fade_s), whole,
+                               rtol=0, atol=1e-6 * np.max(np.abs(whole)))

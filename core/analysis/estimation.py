@@ -228,6 +228,45 @@ def _profile_start(t, y, w, inertia, channels, b, k_s, fixed_f):
     return cost, (coef[0] + th_f, coef[1], b, k_s, th_f)
 
 
+def _grid_costs(t, y, w, inertia, channels, starts, fixed_f) -> np.ndarray:
+    """(G,) the cost _profile_start gives each of G (b, k_s) starts, all at once: the free responses for every
+    start from complex exponentials e^{(mu +- r) t} on a (G, N) grid, the linear solve by normal equations.
+    For ranking a grid only (the chosen start is then solved exactly by _profile_start)."""
+    b = np.array([s[0] for s in starts], dtype=float)[:, None]
+    k_s = np.array([s[1] for s in starts], dtype=float)[:, None]
+    a, c = k_s / inertia, b / inertia
+    mu, delta = -0.5 * c, 0.25 * c * c - a
+    root = np.sqrt(delta.astype(complex))
+    tt = t[None, :]
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+        plus, minus = np.exp((mu + root) * tt), np.exp((mu - root) * tt)
+        ec = (0.5 * (plus + minus)).real
+        es = (0.5 * (plus - minus) / root).real
+        z = delta * tt * tt  # near critical damping r -> 0: the series, as _transition_terms does
+        small = np.abs(z) < 1e-4
+        e = np.exp(mu * tt)
+        ec = np.where(small, e * (1.0 + z / 2.0 + z * z / 24.0), ec)
+        es = np.where(small, e * tt * (1.0 + z / 6.0 + z * z / 120.0), es)
+    cols_th = [ec + 0.5 * c * es, es]  # responses to a unit displacement and to a unit velocity
+    cols_om = [-a * es, ec - 0.5 * c * es]
+    if fixed_f is None:
+        cols_th.append(np.ones_like(ec))
+        cols_om.append(np.zeros_like(ec))
+    A = np.stack(cols_th, axis=2) * w[0]  # (G, N, p)
+    rhs = np.broadcast_to((y[:, 0] - (0.0 if fixed_f is None else fixed_f)) * w[0], A.shape[:2])
+    if channels == 2:
+        A = np.concatenate([A, np.stack(cols_om, axis=2) * w[1]], axis=1)
+        rhs = np.concatenate([rhs, np.broadcast_to(y[:, 1] * w[1], (len(starts), len(t)))], axis=1)
+    with np.errstate(over="ignore", invalid="ignore"):
+        AtA = np.matmul(A.transpose(0, 2, 1), A)
+        Atb = np.matmul(A.transpose(0, 2, 1), rhs[..., None])
+        cost = np.full(len(starts), np.inf)
+        ok = np.all(np.isfinite(AtA), axis=(1, 2)) & (np.linalg.cond(np.nan_to_num(AtA)) < 1e12)
+        coef = np.linalg.solve(AtA[ok], Atb[ok])
+        cost[ok] = np.sum((np.matmul(A[ok], coef)[..., 0] - rhs[ok]) ** 2, axis=1)
+    return np.where(np.isfinite(cost), cost, np.inf)
+
+
 def output_error_fit(t_rel, y, inertia, *, starts, theta_f=None, weights=(1.0, 1.0)):
     """Weighted LS fit of the exact free response. y: (N, m) with no NaN rows. Returns (params, cov,
     residual SDs). params: (theta0, omega0, b, k_s, theta_f)."""
@@ -367,8 +406,9 @@ def _fit_best(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResult
         raise EstimationError("too few complete samples for an estimate (need 8 or more)")
     w = np.array([1.0 / sd[j] for j in range(channels)] + [1.0] * (2 - channels))
     # start the EKF from the best grid point so it does not wander from a far guess
-    _, p_grid = min((_profile_start(t_rel[good], y[good], w, inertia, channels, b0, k0, theta_f)
-                     for b0, k0 in grid), key=lambda r: r[0])
+    costs = _grid_costs(t_rel[good], y[good], w, inertia, channels, grid, theta_f)
+    b0, k0 = grid[int(np.argmin(costs))]
+    _, p_grid = _profile_start(t_rel[good], y[good], w, inertia, channels, b0, k0, theta_f)
     x0 = np.array([yy[np.flatnonzero(good)[0], 0], 0.0 if channels == 1 else yy[np.flatnonzero(good)[0], 1],
                    max(p_grid[2], 1e-3), max(p_grid[3], 1e-3)])
     scale_b, scale_k = max(abs(x0[2]), 1.0), max(abs(x0[3]), 1.0)

@@ -12,8 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import median_filter
-from scipy.signal import savgol_coeffs, savgol_filter
 
 from core.errors import EstimationError
 
@@ -40,6 +38,36 @@ MIN_AFTER_RELEASE_S = 1.0
 SETTLING_S = 4.0  # after the release, long enough for the first overshoot and most of the return
 
 
+# The two filters below are scipy.ndimage.median_filter(mode="mirror") and scipy.signal.savgol_filter(polyorder
+# 2, deriv 1, mode "interp"), written out (tests/test_recoil_filters.py holds them equal): importing
+# scipy.signal and scipy.ndimage for them was most of a command's start-up.
+
+
+def median_smooth(x: np.ndarray, size: int) -> np.ndarray:
+    """(N,) running median over an odd window of `size` samples, the ends mirrored (d c b | a b c d | c b a)."""
+    half = size // 2
+    padded = np.pad(x, half, mode="reflect")
+    return np.median(np.lib.stride_tricks.sliding_window_view(padded, size), axis=1)
+
+
+def savgol_velocity(x: np.ndarray, window: int, dt_s: float) -> tuple[np.ndarray, float]:
+    """Savitzky-Golay first derivative (local quadratic, odd `window` samples) of x (N,) sampled every dt_s:
+    (dx/dt (N,), the norm of the filter's weights, which turns a white noise SD into the derivative's). At
+    the ends, the derivative of the quadratic fitted to the first (last) window."""
+    half = window // 2
+    k = np.arange(-half, half + 1, dtype=float)
+    weights = k / (dt_s * float(k @ k))  # the quadratic term drops out of the centre's slope by symmetry
+    out = np.empty(len(x))
+    out[half:len(x) - half] = np.lib.stride_tricks.sliding_window_view(x, window) @ weights
+    if half:
+        offsets = np.arange(window, dtype=float)
+        head = np.polyder(np.polyfit(offsets, x[:window], 2))
+        tail = np.polyder(np.polyfit(offsets, x[-window:], 2))
+        out[:half] = np.polyval(head, offsets[:half]) / dt_s
+        out[len(x) - half:] = np.polyval(tail, offsets[window - half:]) / dt_s
+    return out, float(np.linalg.norm(weights))
+
+
 def _fill(t: np.ndarray, x: np.ndarray) -> np.ndarray:
     good = np.isfinite(x)
     return np.interp(t, t[good], x[good])
@@ -56,14 +84,14 @@ def find_recoil(t_s: np.ndarray, theta: np.ndarray, *, max_duration_s: float = 3
     grid = np.arange(t_s[0], t_s[-1] + 0.5 * dt, dt)
     th = np.interp(grid, t_s, _fill(t_s, theta))
     # a glitch of up to three frames (a mistracked marker, the record's first frame) is no release
-    despiked = median_filter(th, size=max(3, int(round(SPIKE_S / dt)) | 1), mode="mirror")
+    despiked = median_smooth(th, max(3, int(round(SPIKE_S / dt)) | 1))
     # the velocity's noise from the angle's own: second differences of a smooth motion are nearly nothing,
     # so they measure the noise even in a record that moves most of the time
     theta_noise = np.median(np.abs(np.diff(th, 2))) * 1.4826 / np.sqrt(6.0)
     for smooth_s in VELOCITY_WINDOWS_S:  # the shortest window in which the release stands out of the noise
         win = max(5, int(round(smooth_s / dt)) | 1)
         win = min(win, (len(th) // 2) * 2 - 1)
-        om = savgol_filter(despiked, win, 2, deriv=1, delta=dt)
+        om, weights_norm = savgol_velocity(despiked, win, dt)
         # the filter's edges extrapolate a polynomial through noise: no release is looked for there
         edge = win // 2
         inner = om.copy()
@@ -71,7 +99,7 @@ def find_recoil(t_s: np.ndarray, theta: np.ndarray, *, max_duration_s: float = 3
             inner[:edge] = inner[-edge:] = -np.inf
         i_peak = int(np.argmax(inner))
         peak = om[i_peak]
-        noise = theta_noise * float(np.linalg.norm(savgol_coeffs(win, 2, deriv=1, delta=dt)))
+        noise = theta_noise * weights_norm
         if peak > max(5 * noise, 1e-4):
             break
     if peak <= max(5 * noise, 1e-4):

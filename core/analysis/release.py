@@ -30,7 +30,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.optimize
-from scipy.signal import fftconvolve
+import scipy.fft
 
 from core.analysis.estimation import hac_covariance
 from core.analysis.pendulum import free_response
@@ -47,18 +47,33 @@ MODEL_DELTA_KEPT = 10.0
 HAC_WINDOW_S = 2.0  # of the value: a 95 % interval wider than +-25 %
 
 
+REACTION_GONE_FADES = 20.0  # e^-20 = 2e-9 of the reaction torque is left this many fade times after the hold
+
+
 def reaction_response(t_s: np.ndarray, b: float, k_s: float, inertia: float, hold_s: float, fade_s: float
                       ) -> np.ndarray:
     """theta (N,) rad at t_s (s from the release) driven by 1 N m of held-then-fading reaction torque, from
-    rest at the equilibrium: the convolution of the impulse response with u, on a fine grid."""
+    rest at the equilibrium: the convolution of the impulse response with u, on a fine grid, for as long as
+    the torque lasts; after that, the free response from the state the convolution reached (the same sum:
+    the system is linear), which spares the fit most of the grid."""
     t_end = float(np.max(t_s)) if len(t_s) else 0.0
-    n = int(math.ceil(t_end * FINE_RATE_HZ)) + 2
+    t_torque = min(t_end, hold_s + REACTION_GONE_FADES * max(fade_s, 1e-6))
+    n = int(math.ceil(t_torque * FINE_RATE_HZ)) + 2
     dt = 1.0 / FINE_RATE_HZ
     grid = np.arange(n) * dt
     u = np.where(grid < hold_s, 1.0, np.exp(-np.maximum(grid - hold_s, 0.0) / max(fade_s, 1e-6)))
-    impulse, _ = free_response(grid, 0.0, 1.0 / inertia, b, k_s, inertia)  # theta after a unit torque impulse
-    forced = fftconvolve(u, impulse)[:n] * dt
-    return np.interp(t_s, grid, forced)
+    # theta and omega after a unit torque impulse
+    impulse, impulse_omega = free_response(grid, 0.0, 1.0 / inertia, b, k_s, inertia)
+    # scipy.signal.fftconvolve's own steps, without importing scipy.signal (most of a command's start-up)
+    size = scipy.fft.next_fast_len(2 * n - 1, real=True)
+    spectrum = scipy.fft.rfft(u, size)
+    forced = scipy.fft.irfft(spectrum * scipy.fft.rfft(impulse, size), size)[:n] * dt
+    theta = np.interp(t_s, grid, forced)
+    later = t_s > grid[-1]
+    if np.any(later):
+        forced_omega = scipy.fft.irfft(spectrum * scipy.fft.rfft(impulse_omega, size), size)[:n] * dt
+        theta[later], _ = free_response(t_s[later] - grid[-1], forced[-1], forced_omega[-1], b, k_s, inertia)
+    return theta
 
 
 @dataclass(frozen=True)
