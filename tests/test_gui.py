@@ -257,8 +257,6 @@ def test_subjects_are_added_and_edited_by_clicks_and_mass_and_height_are_never_d
 
 
 def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, no_thread_left):
-    import pickle
-    from core.geometry.rig_calibration import calibrate_from_images  # noqa: F401  (calibration from the session fixture)
     study = Study(tmp_path / "s")
     lab = VirtualLab(seed=6, timing=GUI_TEST_TIMING)
     cams = [ProcessLabCamera(lab, 0, fail_after_frames=120), ProcessLabCamera(lab, 1)]
@@ -369,7 +367,6 @@ def test_sigterm_closes_the_app_in_order(tmp_path):
     import signal
     import subprocess
     import sys
-    import time
     env = dict(os.environ, QT_QPA_PLATFORM="offscreen")
     proc = subprocess.Popen([sys.executable, "-m", "app.cli", "gui", "--simulate", "--study",
                              str(tmp_path / "study")], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -453,7 +450,6 @@ def test_space_presses_in_a_burst_never_make_an_empty_trial_and_ctrl_q_quits(app
     """Eight quick presses of Space once gave a failed trial with 0 frames and used up a trial number (issue 11,
     bugs 7 and 9): a burst arms and records one trial; Ctrl+Q closes the app, keeping that trial as interrupted."""
     from core.geometry.calibration_io import Calibration
-    from core.sim.virtual_lab import paper_cameras
 
     window, study, lab = app_window
     _add_subject(qtbot, window, "S01", "75", "1.75")

@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from core.geometry import boards, dlt
+from core.geometry import boards
 from core.errors import CalibrationError
 from core.sim.lab import VirtualLab, VirtualLabCamera
 from core.geometry.rig_calibration import calibrate_from_images
