@@ -76,3 +76,15 @@ def test_reaction_response_is_the_whole_convolution(b, k_s, hold_s, fade_s):
     whole = np.interp(t_s, grid, fftconvolve(u, impulse)[:len(grid)] * dt)
     np.testing.assert_allclose(reaction_response(t_s, b, k_s, inertia, hold_s, fade_s), whole,
                                rtol=0, atol=1e-6 * np.max(np.abs(whole)))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("zeta, tau_s", [(0.8, 0.15), (1.0, 0.2)])
+def test_an_exponentially_fading_reaction_near_critical_damping_stays_inside_the_interval(seed, zeta, tau_s):
+    """A 28 N m reaction that fades over 0.15-0.2 s looks, near critical damping, much like a stiffer and more
+    damped subject: the reaction model has a second valley there. Fitted from one start and profiled along one
+    valley, 4 of these 6 trials had an interval miss the truth; now none does."""
+    t, ankle, cog, mass, truth = _trial(seed, zeta=zeta, reaction_nm=28.0, tau_s=tau_s)
+    d = analyse_markers(t, ankle, cog, mass_kg=mass).as_dict()
+    for name in ("k", "k_s", "b"):
+        assert _inside(d, truth, name), (name, d[name], d[f"{name}_ci95"], truth[name])

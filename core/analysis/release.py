@@ -178,6 +178,7 @@ def _nonlinear(fit: "ModelFit") -> np.ndarray:
 
 
 CHI2_1_95 = 3.841458820694124
+REFINED_STARTS = 3
 PROFILE_REACH = 30.0  # an interval that reaches 30x (or 1/30) of the estimate is open on that side
 
 
@@ -200,12 +201,25 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
     rss_min = fit.rss
     scale = rss_min / max(fit.n - len(fit.params), 1) * fit.widening.get(name, 1.0)
 
+    def residuals(o, v):
+        return _solve(t, theta, inertia, np.insert(o, index, v), fit.model)[1]
+
     def rss_at(v, q_start):
-        others = np.clip(np.delete(q_start, index), np.array(lo_o) + 1e-9, np.array(hi_o) - 1e-9)
-        res = scipy.optimize.least_squares(
-            lambda o: _solve(t, theta, inertia, np.insert(o, index, v), fit.model)[1], others,
-            bounds=(lo_o, hi_o), method="trf", x_scale="jac", max_nfev=25)
-        return 2.0 * float(res.cost), np.insert(res.x, index, v)
+        # a reaction's hold and fade trade against b, k_s and the release time: the profile has other
+        # valleys than the one it walks along, so each step also tries the reaction's other shapes
+        starts = [np.delete(q_start, index), np.delete(q_hat, index)]
+        if fit.model == "reaction":
+            starts += [np.concatenate([np.delete(q_start, index)[:-2], [d, T]])
+                       for d in (0.0, 0.15, 0.3) for T in (0.01, 0.05, 0.2)]
+        starts = [np.clip(o, np.array(lo_o) + 1e-9, np.array(hi_o) - 1e-9) for o in starts]
+        costs = [float(np.sum(residuals(o, v) ** 2)) for o in starts]
+        best = None
+        for i in np.argsort(costs)[:2]:  # the two lowest refined: the other valley, at twice the cost
+            res = scipy.optimize.least_squares(residuals, starts[i], args=(v,), bounds=(lo_o, hi_o),
+                                               method="trf", x_scale="jac", max_nfev=25)
+            if best is None or res.cost < best.cost:
+                best = res
+        return 2.0 * float(best.cost), np.insert(best.x, index, v)
 
     ends = []
     for direction in (-1.0, 1.0):
@@ -233,16 +247,23 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
     """t: (N,) s (0 near the detected release); theta: (N,) rad, no NaN. starts: [(b, k_s, t_release[, hold_s,
     fade_s])]; release_range_s: where the release may lie."""
     lo, hi = _bounds(inertia, model, release_range_s)
-    best = None
+    scored = []
     for q0 in starts:
         q0 = np.clip(np.asarray(q0, float), np.array(lo) + 1e-9, np.array(hi) - 1e-9)
         cost = float(np.sum(_solve(t, theta, inertia, q0, model)[1] ** 2))
-        if best is None or cost < best[0]:
-            best = (cost, q0)
-    if best is None:
+        if np.isfinite(cost):
+            scored.append((cost, q0))
+    if not scored:
         raise EstimationError("no usable start for the release-model fit")
-    res = scipy.optimize.least_squares(lambda q: _solve(t, theta, inertia, q, model)[1], best[1],
-                                       bounds=(lo, hi), method="trf", x_scale="jac")
+    scored.sort(key=lambda c: c[0])
+    res = None
+    # the reaction model has several valleys (its hold and fade trade against b, k_s and the release time):
+    # the best few starts are each refined and the lowest end kept
+    for _, q0 in scored[:REFINED_STARTS if model == "reaction" else 1]:
+        trial = scipy.optimize.least_squares(lambda q: _solve(t, theta, inertia, q, model)[1], q0,
+                                             bounds=(lo, hi), method="trf", x_scale="jac")
+        if res is None or trial.cost < res.cost:
+            res = trial
     coef, resid = _solve(t, theta, inertia, res.x, model)
     params = _full_params(res.x, coef, model)
     # the full Jacobian (linear and nonlinear parameters together) for the covariance
@@ -268,12 +289,17 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
     with np.errstate(divide="ignore", invalid="ignore"):
         widening = np.nan_to_num(np.diag(cov) / np.diag(white), nan=1.0, posinf=1.0)
     lags = int(min(max(2, round(1.0 / dt)), n // 4))
-    n_eff = n / _long_run_factor(r, lags)
+    long_run = _long_run_factor(r, lags)
+    n_eff = n / long_run
     rss = float(r @ r)
     aicc = _aicc(rss, n, n_eff, len(names))
+    # a flexible model absorbs the slow part of the error in the directions of its own parameters, so the
+    # sandwich can see no correlation there while the residuals still show it: b's and k_s's widening is at
+    # least the residuals' own long-run variance factor
+    floor = {name: long_run if name in ("b", "k_s") else 1.0 for name in names}
     return ModelFit(model=model, params=params, cov=cov, rss=rss, n=n, n_eff=float(n_eff), aicc=float(aicc),
                     theta_model=base, converged=bool(res.success),
-                    widening={name: float(max(w, 1.0)) for name, w in zip(names, widening)})
+                    widening={name: float(max(w, floor[name])) for name, w in zip(names, widening)})
 
 
 @dataclass(frozen=True)
