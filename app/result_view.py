@@ -125,7 +125,9 @@ class ResultView(QGroupBox):
             self.theta_estimated.setData([], [])
             self.residual_curve.setData([], [])
             self.fitted_region.setVisible(False)
+            self.residual_plot.setVisible(False)  # no fit, no residual: no empty axes either
         else:
+            self.residual_plot.setVisible(True)
             self.theta_estimated.setData(t_s[has_model], np.degrees(model[has_model]))
             both = has_model & np.isfinite(theta_rad)
             self.residual_curve.setData(t_s[both], np.degrees(np.asarray(theta_rad)[both] - model[both]))

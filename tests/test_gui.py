@@ -432,7 +432,7 @@ def test_a_trial_without_an_estimate_shows_its_record_and_nothing_of_the_last_es
     qtbot.mouseClick(history.show_button, Qt.LeftButton)
     qtbot.waitUntil(lambda: window.tabs.currentWidget() is view, timeout=10000)
     assert len(view.theta_estimated.getData()[0]) > 0 and view.fitted_region.isVisible()
-    assert len(view.residual_curve.getData()[0]) > 0
+    assert len(view.residual_curve.getData()[0]) > 0 and view.residual_plot.isVisible()
     _click_tab(qtbot, window.tabs, "Subject's trials")
     _click_row(qtbot, history.table, 1)
     qtbot.mouseClick(history.show_button, Qt.LeftButton)
@@ -441,7 +441,7 @@ def test_a_trial_without_an_estimate_shows_its_record_and_nothing_of_the_last_es
     assert len(x) == len(cut.t_s) and np.nanmax(np.abs(y)) > 3.0  # the record, in degrees
     assert view.theta_estimated.getData()[0] is None or len(view.theta_estimated.getData()[0]) == 0
     assert view.residual_curve.getData()[0] is None or len(view.residual_curve.getData()[0]) == 0
-    assert not view.fitted_region.isVisible()
+    assert not view.fitted_region.isVisible() and not view.residual_plot.isVisible()
     assert "No estimate" in view.label.text() and "still moving" in view.label.text()
     _shot(window, "main-no-estimate")
 
