@@ -11,6 +11,8 @@ from core.errors import CameraError, InputError
 from core.sim.lab import CameraTiming, VirtualLab, VirtualLabCamera
 from core.sim.lab_process import ProcessLabCamera
 
+from fake_capture import FakeClock, device
+
 N_FRAMES = 12
 
 
@@ -31,7 +33,10 @@ def _sources(kind, video):
         return ProcessLabCamera(VirtualLab(seed=7), 0, max_frames=N_FRAMES)
     if kind == "video":
         return VideoFileCamera(video, 0)
-    return OpenCvCamera(str(video), 0)  # the UVC class, fed a file: no webcam on this machine
+    # the UVC class on the fake V4L2 device fed the video's own JPEG frames (no webcam on this machine), on a
+    # clock the test owns: on the wall clock a loaded machine's pause between two reads would be a lost frame
+    clock = FakeClock()
+    return OpenCvCamera(str(video), 0, capture=device(clock=clock), clock=clock)
 
 
 @pytest.mark.parametrize("kind", ["virtual", "virtual-process", "video", "opencv"])
