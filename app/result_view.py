@@ -75,7 +75,7 @@ class ResultView(QGroupBox):
 
     def __init__(self):
         super().__init__("Result of the last trial")
-        r = QGridLayout(self)
+        r = self.grid = QGridLayout(self)
         self.theta_plot = pg.PlotWidget()
         self.theta_plot.setLabel("left", "theta", units="deg")
         self.theta_plot.setLabel("bottom", "time", units="s")
@@ -88,7 +88,9 @@ class ResultView(QGroupBox):
         self.theta_plot.addItem(self.fitted_region)
         r.addWidget(self.theta_plot, 0, 0)
         self.residual_plot = pg.PlotWidget()
-        self.residual_plot.setLabel("left", "residual (deg)")  # no SI prefix: "mdeg" is no unit anyone reads
+        self.residual_plot.setLabel("left", "residual (deg)")
+        # no SI scaling: "(x0.001)" beside +-400 reads as hundreds of degrees; tenths of a degree are plain
+        self.residual_plot.getAxis("left").enableAutoSIPrefix(False)
         self.residual_plot.setLabel("bottom", "time", units="s")
         self.residual_plot.setToolTip(RESIDUAL_TIP)
         self.residual_curve = self.residual_plot.plot(pen=pg.mkPen("#455a64", width=1), symbol="o", symbolSize=2,
@@ -125,9 +127,11 @@ class ResultView(QGroupBox):
             self.theta_estimated.setData([], [])
             self.residual_curve.setData([], [])
             self.fitted_region.setVisible(False)
-            self.residual_plot.setVisible(False)  # no fit, no residual: no empty axes either
+            self.residual_plot.setVisible(False)  # no fit, no residual: no empty axes, the record takes the room
+            self.grid.setRowStretch(1, 0)
         else:
             self.residual_plot.setVisible(True)
+            self.grid.setRowStretch(1, 1)
             self.theta_estimated.setData(t_s[has_model], np.degrees(model[has_model]))
             both = has_model & np.isfinite(theta_rad)
             self.residual_curve.setData(t_s[both], np.degrees(np.asarray(theta_rad)[both] - model[both]))
