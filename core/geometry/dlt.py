@@ -250,16 +250,21 @@ def _residuals_no_distortion(dlt: np.ndarray, X: np.ndarray, x: np.ndarray) -> n
 
 
 def _jacobian_no_distortion(dlt: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray:
-    n = len(X)
-    Xh = np.column_stack([X, np.ones(n)])
-    w = Xh[:, :3] @ dlt[8:11] + 1.0
-    uv = _project_dlt(dlt, X)
-    J = np.zeros((2 * n, 11))
-    J[0::2, 0:4] = Xh / w[:, None]
-    J[1::2, 4:8] = Xh / w[:, None]
-    J[0::2, 8:11] = -uv[:, [0]] * X / w[:, None]
-    J[1::2, 8:11] = -uv[:, [1]] * X / w[:, None]
-    return J
+    uv, w = _project_each(dlt[None], np.asarray(X, float)[None])
+    return _reprojection_jacobians(X, uv, w)[0]
+
+
+def _reprojection_jacobians(X: np.ndarray, uv: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """(M, 2N, 11) Jacobians of the reprojection (u, v interleaved) of X (N, 3) by M cameras with respect to
+    their 11 coefficients, given their projections uv (M, N, 2) and homogeneous depths w (M, N)."""
+    M, N = w.shape
+    Xh = np.concatenate([np.broadcast_to(X, (M, N, 3)), np.ones((M, N, 1))], axis=2)
+    J = np.zeros((M, N, 2, 11))
+    J[:, :, 0, 0:4] = Xh / w[..., None]
+    J[:, :, 1, 4:8] = Xh / w[..., None]
+    J[:, :, 0, 8:11] = -uv[..., [0]] * Xh[..., :3] / w[..., None]
+    J[:, :, 1, 8:11] = -uv[..., [1]] * Xh[..., :3] / w[..., None]
+    return J.reshape(M, 2 * N, 11)
 
 
 def _residuals_distortion(params: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -515,17 +520,11 @@ def _refits_without_each(X: np.ndarray, x: np.ndarray, dlt_full: np.ndarray, lea
     keep[np.arange(M), leave] = 0.0
     L = np.tile(dlt_full, (M, 1))
     Xb = np.broadcast_to(X, (M, N, 3))
-    Xh = np.concatenate([Xb, np.ones((M, N, 1))], axis=2)
+    dropped = np.repeat(keep, 2, axis=1)[..., None]  # (M, 2N, 1): both rows of the point left out are zero
     for _ in range(iterations):
         uv, w = _project_each(L, Xb)
         r = (uv - x) * keep[..., None]  # (M, N, 2)
-        J = np.zeros((M, N, 2, 11))
-        J[:, :, 0, 0:4] = Xh / w[..., None]
-        J[:, :, 1, 4:8] = Xh / w[..., None]
-        J[:, :, 0, 8:11] = -uv[..., [0]] * Xb / w[..., None]
-        J[:, :, 1, 8:11] = -uv[..., [1]] * Xb / w[..., None]
-        J *= keep[..., None, None]
-        J = J.reshape(M, 2 * N, 11)
+        J = _reprojection_jacobians(X, uv, w) * dropped
         JtJ = np.matmul(J.transpose(0, 2, 1), J)
         Jtr = np.matmul(J.transpose(0, 2, 1), r.reshape(M, 2 * N, 1))[..., 0]
         delta = np.linalg.solve(JtJ, Jtr[..., None])[..., 0]
