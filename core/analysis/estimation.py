@@ -20,7 +20,7 @@ import scipy.optimize
 
 from core.analysis import ekf as ekf_mod
 from core.errors import EstimationError, InputError
-from core.analysis.pendulum import G_M_S2, damping_ratio, free_response, natural_frequency
+from core.analysis.pendulum import G_M_S2, damping_ratio, free_response, natural_frequency, transition_terms_many
 
 METHODS = ("paper", "best")
 
@@ -230,23 +230,12 @@ def _profile_start(t, y, w, inertia, channels, b, k_s, fixed_f):
 
 def _grid_costs(t, y, w, inertia, channels, starts, fixed_f) -> np.ndarray:
     """(G,) the cost _profile_start gives each of G (b, k_s) starts, all at once: the free responses for every
-    start from complex exponentials e^{(mu +- r) t} on a (G, N) grid, the linear solve by normal equations.
+    start on a (G, N) grid (pendulum.transition_terms_many), the linear solve by normal equations.
     For ranking a grid only (the chosen start is then solved exactly by _profile_start)."""
     b = np.array([s[0] for s in starts], dtype=float)[:, None]
     k_s = np.array([s[1] for s in starts], dtype=float)[:, None]
     a, c = k_s / inertia, b / inertia
-    mu, delta = -0.5 * c, 0.25 * c * c - a
-    root = np.sqrt(delta.astype(complex))
-    tt = t[None, :]
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
-        plus, minus = np.exp((mu + root) * tt), np.exp((mu - root) * tt)
-        ec = (0.5 * (plus + minus)).real
-        es = (0.5 * (plus - minus) / root).real
-        z = delta * tt * tt  # near critical damping r -> 0: the series, as _transition_terms does
-        small = np.abs(z) < 1e-4
-        e = np.exp(mu * tt)
-        ec = np.where(small, e * (1.0 + z / 2.0 + z * z / 24.0), ec)
-        es = np.where(small, e * tt * (1.0 + z / 6.0 + z * z / 120.0), es)
+    ec, es = transition_terms_many(t, a[:, 0], c[:, 0])
     cols_th = [ec + 0.5 * c * es, es]  # responses to a unit displacement and to a unit velocity
     cols_om = [-a * es, ec - 0.5 * c * es]
     if fixed_f is None:

@@ -57,10 +57,30 @@ def _transition_terms(t: np.ndarray, a: float, c: float) -> tuple[np.ndarray, np
             e = np.exp(mu * t)
             ec = e * np.cos(root * t)
             es = e * (np.sin(root * t) / root if delta < 0 else t)
-        e = np.exp(mu * t)
-        ec = np.where(small, e * (1.0 + z / 2.0 + z * z / 24.0), ec)
-        es = np.where(small, e * t * (1.0 + z / 6.0 + z * z / 120.0), es)
+        ec, es = _near_critical(ec, es, mu, t, z, small)
     return ec, es
+
+
+def _near_critical(ec, es, mu, t, z, small):
+    """Where |delta t^2| is small (r -> 0), the series of ch and sh in z = delta t^2 replaces the closed forms."""
+    e = np.exp(mu * t)
+    return (np.where(small, e * (1.0 + z / 2.0 + z * z / 24.0), ec),
+            np.where(small, e * t * (1.0 + z / 6.0 + z * z / 120.0), es))
+
+
+def transition_terms_many(t: np.ndarray, a: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """_transition_terms for G systems at once: a, c (G,), t (N,) -> (G, N) each. Complex exponentials
+    e^{(mu +- r) t} cover the over- and under-damped cases in one expression (a grid of starts mixes both)."""
+    a, c = np.asarray(a, float)[:, None], np.asarray(c, float)[:, None]
+    t = np.asarray(t, float)[None, :]
+    mu, delta = -0.5 * c, 0.25 * c * c - a
+    root = np.sqrt(delta.astype(complex))
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+        plus, minus = np.exp((mu + root) * t), np.exp((mu - root) * t)
+        ec = (0.5 * (plus + minus)).real
+        es = (0.5 * (plus - minus) / root).real
+        z = delta * t * t
+        return _near_critical(ec, es, mu, t, z, np.abs(z) < 1e-4)
 
 
 def free_response(t_s, theta0: float, omega0: float, b: float, k_s: float, inertia: float,
