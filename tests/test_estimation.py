@@ -124,13 +124,13 @@ def test_missing_theta_samples_are_said_not_silent():
 def test_the_batched_transition_terms_are_the_single_systems():
     """The fit's start grid ranks hundreds of systems at once (under-, over- and critically damped): each row is
     what the one-system formula gives."""
-    from core.analysis.pendulum import _transition_terms, transition_terms_many
+    from core.analysis.pendulum import transition_terms, transition_terms_many
 
     t = np.linspace(0.0, 12.0, 361)
     a = np.array([4.0, 4.0, 1.0, 0.3, 9.0, 1e-4])
     c = np.array([0.5, 4.0 + 1e-7, 8.0, 40.0, 6.0, 0.0])  # under-damped, critical, over, far apart, ...
     ec, es = transition_terms_many(t, a, c)
     for g in range(len(a)):
-        one_ec, one_es = _transition_terms(t, a[g], c[g])
+        one_ec, one_es = transition_terms(t, a[g], c[g])
         np.testing.assert_allclose(ec[g], one_ec, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(es[g], one_es, rtol=1e-9, atol=1e-12)

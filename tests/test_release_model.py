@@ -56,26 +56,49 @@ def test_an_open_interval_is_said():
     assert interval_text((0.0, 5.0)) == "0 to 5.0"
 
 
-@pytest.mark.parametrize("b, k_s, hold_s, fade_s", [(60.0, 300.0, 0.1, 0.2), (250.0, 120.0, 0.3, 0.05),
-                                                    (20.0, 600.0, 0.0, 1.4), (140.0, 45.0, 0.6, 0.4)])
-def test_reaction_response_is_the_whole_convolution(b, k_s, hold_s, fade_s):
-    """After the torque has faded the response continues as the free motion from the state reached, which
-    must be what convolving over the whole record gives (scipy's fftconvolve on the fine grid), to within that
-    grid's linear interpolation (1e-7 of the response here)."""
-    from scipy.signal import fftconvolve
+def _resonant_cases():
+    """(b, k_s, hold_s, fade_s) where the fade rate 1/T equals a pole of the 70 kg m^2 system, where closed
+    forms divide 0 by 0: the slow and the fast pole of an over-damped one, the double pole of a critically
+    damped one (exactly and within 1e-3), and a near-critical system beside its double pole."""
+    inertia, b, k_s = 70.0, 300.0, 100.0
+    c, a = b / inertia, k_s / inertia
+    slow, fast = -c / 2 + np.sqrt(c * c / 4 - a), -c / 2 - np.sqrt(c * c / 4 - a)
+    critical = 2 * np.sqrt(inertia * 200.0)
+    return [(b, k_s, 0.1, -1 / slow), (b, k_s, 0.0, -1 / fast), (critical, 200.0, 0.2, 2 * inertia / critical),
+            (critical, 200.0, 0.05, 2 * inertia / critical * (1 + 1e-3)),
+            (critical * (1 + 1e-9), 200.0, 0.05, 2 * inertia / critical), (critical * 1.001, 200.0, 0.05, 0.3)]
 
-    from core.analysis.pendulum import free_response
-    from core.analysis.release import FINE_RATE_HZ, reaction_response
+
+@pytest.mark.parametrize("b, k_s, hold_s, fade_s", [(60.0, 300.0, 0.1, 0.2), (250.0, 120.0, 0.3, 0.05),
+                                                    (20.0, 600.0, 0.0, 1.4), (140.0, 45.0, 0.6, 0.4),
+                                                    (40.0, 200.0, 0.6, 0.01), *_resonant_cases()])
+def test_reaction_response_is_the_solution_of_the_forced_pendulum(b, k_s, hold_s, fade_s):
+    """The closed form against scipy's solve_ivp of I theta'' + b theta' + k_s theta = u(t) from rest (to
+    1e-10 of the response), integrated in two pieces so the integrator does not step across the end of the hold; also where
+    the fade rate meets a pole (1e-7 at the double pole,
+    where the closed forms are extrapolated from nearby rates)."""
+    from scipy.integrate import solve_ivp
+
+    from core.analysis.release import reaction_response
 
     inertia = 70.0
-    t_s = np.sort(np.random.default_rng(1).uniform(0.0, 20.0, 400))
-    dt = 1.0 / FINE_RATE_HZ
-    grid = np.arange(int(np.ceil(t_s.max() * FINE_RATE_HZ)) + 2) * dt
-    u = np.where(grid < hold_s, 1.0, np.exp(-np.maximum(grid - hold_s, 0.0) / fade_s))
-    impulse, _ = free_response(grid, 0.0, 1.0 / inertia, b, k_s, inertia)
-    whole = np.interp(t_s, grid, fftconvolve(u, impulse)[:len(grid)] * dt)
-    np.testing.assert_allclose(reaction_response(t_s, b, k_s, inertia, hold_s, fade_s), whole,
-                               rtol=0, atol=1e-6 * np.max(np.abs(whole)))
+    t_s = np.concatenate([[0.0, 1e-4], np.sort(np.random.default_rng(1).uniform(0.0, 12.0, 300))])
+
+    def rhs(t, x):
+        u = 1.0 if t < hold_s else np.exp(-(t - hold_s) / fade_s)
+        return [x[1], (u - b * x[1] - k_s * x[0]) / inertia]
+
+    truth = np.empty_like(t_s)
+    start = np.zeros(2)
+    if hold_s > 0:
+        held = solve_ivp(rhs, (0.0, hold_s), start, rtol=1e-12, atol=1e-15, dense_output=True)
+        start = held.y[:, -1]
+        truth[t_s < hold_s] = held.sol(t_s[t_s < hold_s])[0]
+    after = solve_ivp(rhs, (hold_s, t_s.max()), start, rtol=1e-12, atol=1e-15, dense_output=True)
+    truth[t_s >= hold_s] = after.sol(t_s[t_s >= hold_s])[0]
+    got = reaction_response(t_s, b, k_s, inertia, hold_s, fade_s)
+    double_pole = abs(b * b - 4 * inertia * k_s) < 1e-6 * b * b and abs(fade_s * b / (2 * inertia) - 1) < 2e-3
+    np.testing.assert_allclose(got, truth, rtol=0, atol=(1e-7 if double_pole else 1e-10) * np.max(np.abs(truth)))
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

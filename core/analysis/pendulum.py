@@ -36,7 +36,7 @@ def natural_frequency(k_s: float, inertia: float) -> float:
     return float(np.sqrt(k_s / inertia)) if k_s > 0 else float("nan")
 
 
-def _transition_terms(t: np.ndarray, a: float, c: float) -> tuple[np.ndarray, np.ndarray]:
+def transition_terms(t: np.ndarray, a: float, c: float) -> tuple[np.ndarray, np.ndarray]:
     """For A = [[0, 1], [-a, -c]]: e^{A t} = e^{mu t} (ch I + sh (A - mu I)), mu = -c/2, with
     ch = cosh(r t), sh = sinh(r t) / r, r = sqrt(c^2/4 - a) (cos/sin when complex).
     Returns (e^{mu t} ch, e^{mu t} sh), written so that neither overflows when the two real poles are far
@@ -57,19 +57,27 @@ def _transition_terms(t: np.ndarray, a: float, c: float) -> tuple[np.ndarray, np
             e = np.exp(mu * t)
             ec = e * np.cos(root * t)
             es = e * (np.sin(root * t) / root if delta < 0 else t)
-        ec, es = _near_critical(ec, es, mu, t, z, small)
+        if t.ndim == 0:
+            ec, es = _near_critical(ec, es, mu, t, z, small)
+        elif small.any():  # (the fit calls this thousands of times: the series only where it is needed)
+            ec[small], es[small] = _near_critical_series(mu, t[small], z[small])
     return ec, es
+
+
+def _near_critical_series(mu, t, z):
+    """e^{mu t} ch and e^{mu t} sh by their series in z = delta t^2 (for |z| small, r -> 0)."""
+    e = np.exp(mu * t)
+    return e * (1.0 + z / 2.0 + z * z / 24.0), e * t * (1.0 + z / 6.0 + z * z / 120.0)
 
 
 def _near_critical(ec, es, mu, t, z, small):
     """Where |delta t^2| is small (r -> 0), the series of ch and sh in z = delta t^2 replaces the closed forms."""
-    e = np.exp(mu * t)
-    return (np.where(small, e * (1.0 + z / 2.0 + z * z / 24.0), ec),
-            np.where(small, e * t * (1.0 + z / 6.0 + z * z / 120.0), es))
+    series_ec, series_es = _near_critical_series(mu, t, z)
+    return np.where(small, series_ec, ec), np.where(small, series_es, es)
 
 
 def transition_terms_many(t: np.ndarray, a: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """_transition_terms for G systems at once: a, c (G,), t (N,) -> (G, N) each. Complex exponentials
+    """transition_terms for G systems at once: a, c (G,), t (N,) -> (G, N) each. Complex exponentials
     e^{(mu +- r) t} cover the over- and under-damped cases in one expression (a grid of starts mixes both)."""
     a, c = np.asarray(a, float)[:, None], np.asarray(c, float)[:, None]
     t = np.asarray(t, float)[None, :]
@@ -89,7 +97,7 @@ def free_response(t_s, theta0: float, omega0: float, b: float, k_s: float, inert
 
     t_s: (N,) seconds from the start; returns theta (N,) rad and omega (N,) rad/s."""
     a, c = k_s / inertia, b / inertia
-    ec, es = _transition_terms(np.asarray(t_s, dtype=float), a, c)
+    ec, es = transition_terms(np.asarray(t_s, dtype=float), a, c)
     d0 = theta0 - theta_f
     theta = theta_f + ec * d0 + es * (0.5 * c * d0 + omega0)
     omega = ec * omega0 + es * (-a * d0 - 0.5 * c * omega0)

@@ -30,14 +30,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.optimize
-import scipy.fft
 
 from core.analysis.estimation import hac_covariance
-from core.analysis.pendulum import free_response
+from core.analysis.pendulum import transition_terms, free_response
 from core.errors import EstimationError
 
 MODELS = ("free", "reaction")
-FINE_RATE_HZ = 500.0  # the reaction's forced response is computed on this grid (then interpolated)
 MAX_HOLD_S = 0.6  # a reaction held longer than this is no reaction to a release
 FADE_RANGE_S = (0.01, 1.5)
 MIN_OMEGA_N = 0.15  # rad/s: a natural period over 40 s is no standing subject's (and no record tells it)
@@ -47,33 +45,82 @@ MODEL_DELTA_KEPT = 10.0
 HAC_WINDOW_S = 2.0  # of the value: a 95 % interval wider than +-25 %
 
 
-REACTION_GONE_FADES = 20.0  # e^-20 = 2e-9 of the reaction torque is left this many fade times after the hold
+RESONANCE_MARGIN = 1e-5  # |D| / (I l^2 + |b| l + k_s) below this the fade matches a double pole too closely
+
+
+def _pole_and_fade(pole: float, fade_rate: float, since_s: np.ndarray) -> np.ndarray:
+    """The convolution of e^{r s} with e^{-l s}: (e^{r s} - e^{-l s}) / (r + l), pole r, fade rate l, at
+    since_s (N,) >= 0, written as s e^{max(r, -l) s} (1 - e^{-|x|}) / |x|, x = (r + l) s, so that it neither
+    cancels as r -> -l (the fade meeting the pole) nor overflows."""
+    y = np.abs((pole + fade_rate) * since_s)
+    ratio = np.where(y > 1e-12, -np.expm1(-y) / np.where(y > 1e-12, y, 1.0), 1.0 - 0.5 * y)
+    return since_s * np.exp(max(pole, -fade_rate) * since_s) * ratio
 
 
 def reaction_response(t_s: np.ndarray, b: float, k_s: float, inertia: float, hold_s: float, fade_s: float
                       ) -> np.ndarray:
-    """theta (N,) rad at t_s (s from the release) driven by 1 N m of held-then-fading reaction torque, from
-    rest at the equilibrium: the convolution of the impulse response with u, on a fine grid, for as long as
-    the torque lasts; after that, the free response from the state the convolution reached (the same sum:
-    the system is linear), which spares the fit most of the grid."""
-    t_end = float(np.max(t_s)) if len(t_s) else 0.0
-    t_torque = min(t_end, hold_s + REACTION_GONE_FADES * max(fade_s, 1e-6))
-    n = int(math.ceil(t_torque * FINE_RATE_HZ)) + 2
-    dt = 1.0 / FINE_RATE_HZ
-    grid = np.arange(n) * dt
-    u = np.where(grid < hold_s, 1.0, np.exp(-np.maximum(grid - hold_s, 0.0) / max(fade_s, 1e-6)))
-    # theta and omega after a unit torque impulse
-    impulse, impulse_omega = free_response(grid, 0.0, 1.0 / inertia, b, k_s, inertia)
-    # scipy.signal.fftconvolve's own steps, without importing scipy.signal (most of a command's start-up)
-    size = scipy.fft.next_fast_len(2 * n - 1, real=True)
-    spectrum = scipy.fft.rfft(u, size)
-    forced = scipy.fft.irfft(spectrum * scipy.fft.rfft(impulse, size), size)[:n] * dt
-    theta = np.interp(t_s, grid, forced)
-    later = t_s > grid[-1]
-    if np.any(later):
-        forced_omega = scipy.fft.irfft(spectrum * scipy.fft.rfft(impulse_omega, size), size)[:n] * dt
-        theta[later], _ = free_response(t_s[later] - grid[-1], forced[-1], forced_omega[-1], b, k_s, inertia)
+    """theta (N,) rad at t_s (s from the release, >= 0) driven by 1 N m of held-then-fading reaction torque,
+    from rest at the equilibrium, in closed form (to 1e-10 of the response; the fine-grid convolution it
+    replaced was 1e-3 off). While the torque is held (s < d) it is the step response; after it, the free motion
+    from the state reached at d plus the fade's response from rest (_fade_response)."""
+    s = np.asarray(t_s, dtype=float)
+    return _reaction_from_terms(s, transition_terms(s, k_s / inertia, b / inertia), b, k_s, inertia, hold_s,
+                                fade_s)
+
+
+def _reaction_from_terms(s, terms, b, k_s, inertia, hold_s, fade_s) -> np.ndarray:
+    """reaction_response with the transition terms (ec, es) at s already known (the design needs them too)."""
+    a, c = k_s / inertia, b / inertia
+    rate = 1.0 / max(float(fade_s), 1e-6)
+    ec, es = terms
+    theta = np.empty_like(s)
+    held = s < hold_s
+    with np.errstate(over="ignore", invalid="ignore", under="ignore"):
+        theta[held] = (1.0 - ec[held] - 0.5 * c * es[held]) / k_s  # the step response
+        if np.all(held):
+            return theta
+        d = max(float(hold_s), 0.0)
+        ec_d, es_d = transition_terms(np.array([d]), a, c)
+        theta_d, omega_d = float(1.0 - ec_d[0] - 0.5 * c * es_d[0]) / k_s, float(es_d[0]) / inertia
+        sigma = s[~held] - d
+        ec_s, es_s = transition_terms(sigma, a, c)
+        free_part = ec_s * theta_d + es_s * (0.5 * c * theta_d + omega_d)
+        forced = _fade_response(sigma, (ec_s, es_s), b, k_s, inertia, rate)
+        if forced is None:
+            # the fade meets a double pole (0/0 in every closed form): the response is smooth in the fade rate,
+            # so the means of rates either side, at eps and 2 eps, extrapolated to eps = 0 (error ~ eps^4)
+            for eps in (3e-3, 1e-2, 3e-2):
+                sides = [_fade_response(sigma, (ec_s, es_s), b, k_s, inertia, rate * (1.0 + f * eps))
+                         for f in (-1, 1, -2, 2)]
+                if all(side is not None for side in sides):
+                    forced = (4.0 * (sides[0] + sides[1]) - (sides[2] + sides[3])) / 6.0
+                    break
+            else:
+                forced = np.full_like(sigma, np.nan)
+        theta[~held] = free_part + forced
     return theta
+
+
+def _fade_response(sigma: np.ndarray, terms, b: float, k_s: float, inertia: float, rate: float
+                   ) -> np.ndarray | None:
+    """theta (N,) rad at sigma (s >= 0) driven by e^{-rate sigma} N m from rest; terms: (ec, es) at sigma.
+    For two distinct real poles r1, r2 the modal sum (phi(r1) - phi(r2)) / (I (r1 - r2)) with phi the pole's
+    convolution with the fade (_pole_and_fade), exact also where the fade rate meets one pole; otherwise
+    (complex or nearly equal poles) the particular solution C e^{-rate sigma}, C = 1 / (I rate^2 - b rate +
+    k_s), plus the free motion that starts it from rest. None where C's denominator vanishes (the fade meeting
+    a double pole)."""
+    a, c = k_s / inertia, b / inertia
+    delta = 0.25 * c * c - a
+    root = math.sqrt(delta) if delta > 0 else 0.0
+    if root * max(float(sigma.max()), 1e-3) > 1e-2:
+        r1, r2 = -0.5 * c + root, -0.5 * c - root
+        return (_pole_and_fade(r1, rate, sigma) - _pole_and_fade(r2, rate, sigma)) / (inertia * (r1 - r2))
+    denom = inertia * rate * rate - b * rate + k_s
+    if abs(denom) < RESONANCE_MARGIN * (inertia * rate * rate + abs(b) * rate + abs(k_s)):
+        return None
+    C = 1.0 / denom
+    ec, es = terms
+    return C * (np.exp(-rate * sigma) - ec + es * (rate - 0.5 * c))  # particular + free from (-C, rate C)
 
 
 @dataclass(frozen=True)
@@ -102,10 +149,11 @@ def _design(t, inertia, b, k_s, hold_s=None, fade_s=None):
     """Columns of the linear part: theta0 - theta_f, theta_f[, a]. The held body is still when it is let go,
     and a velocity cannot jump, so the motion starts from rest: omega0 = 0 (a free initial velocity would
     mimic the reaction's push and confound it with b and k_s)."""
-    th_a, _ = free_response(t, 1.0, 0.0, b, k_s, inertia)
+    terms = transition_terms(t, k_s / inertia, b / inertia)
+    th_a = terms[0] + 0.5 * (b / inertia) * terms[1]  # the response to a unit displacement, from rest
     cols = [th_a, np.ones_like(t)]
     if hold_s is not None:
-        cols.append(reaction_response(t, b, k_s, inertia, hold_s, fade_s))
+        cols.append(_reaction_from_terms(t, terms, b, k_s, inertia, hold_s, fade_s))
     return np.column_stack(cols)
 
 
@@ -215,15 +263,20 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
         costs = [float(np.sum(residuals(o, v) ** 2)) for o in starts]
         best = None
         for i in np.argsort(costs)[:2]:  # the two lowest refined: the other valley, at twice the cost
+            # the deviance needs the RSS to a small part of s^2, about 1/n of it: 1e-6 is ample
             res = scipy.optimize.least_squares(residuals, starts[i], args=(v,), bounds=(lo_o, hi_o),
-                                               method="trf", x_scale="jac", max_nfev=25)
+                                               method="trf", x_scale="jac", max_nfev=25, ftol=1e-6, xtol=1e-6)
             if best is None or res.cost < best.cost:
                 best = res
         return 2.0 * float(best.cost), np.insert(best.x, index, v)
 
+    # the first step a part of the standard error (on the log scale), so that a wide profile is not walked
+    # out in steps made for a narrow one
+    relative_se = fit.se(name) / value
+    first_step = min(max(0.015, 0.25 * relative_se), 0.1) if math.isfinite(relative_se) else 0.015
     ends = []
     for direction in (-1.0, 1.0):
-        q, step, log_v, prev = q_hat, 0.015, math.log(value), (math.log(value), 0.0)
+        q, step, log_v, prev = q_hat, first_step, math.log(value), (math.log(value), 0.0)
         end = 0.0 if direction < 0 else math.inf
         while abs(log_v - math.log(value)) < math.log(PROFILE_REACH):
             log_v += direction * step
@@ -235,7 +288,9 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
             if deviance >= CHI2_1_95:  # crossed: the signed root of the deviance is nearly linear in the value
                 root, prev_root = math.sqrt(deviance), math.sqrt(prev[1])
                 frac = (math.sqrt(CHI2_1_95) - prev_root) / max(root - prev_root, 1e-12)
-                end = math.exp(prev[0] + frac * (log_v - prev[0]))
+                crossing = prev[0] + frac * (log_v - prev[0])
+                if abs(crossing - math.log(value)) < math.log(PROFILE_REACH):  # else open on that side
+                    end = math.exp(crossing)
                 break
             prev = (log_v, max(deviance, 0.0))
             step *= 1.6
