@@ -22,8 +22,12 @@ run: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/anklecam demo --out demo-output
 
+# On every core (pytest-xdist, each worker single-threaded so that the workers do not fight over the cores),
+# then the tests marked `alone` (the GUI's: its virtual cameras yield the CPU to anything busy beside them)
 test: $(STAMP)
-	QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q
+	QT_QPA_PLATFORM=offscreen OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
+		$(BIN)/python -m pytest -q -n auto --dist worksteal -m "not alone"
+	QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -m alone
 
 # The GUI tests, writing their screenshots into docs/screenshots/ (a plain `make test` writes them to a temp folder)
 screenshots: $(STAMP)

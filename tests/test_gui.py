@@ -26,7 +26,9 @@ from core.study.store import Study  # noqa: E402
 
 SHOTS = Path(os.environ.get("ANKLECAM_SCREENSHOTS") or Path(tempfile.gettempdir()) / "anklecam-screenshots")
 
-pytestmark = pytest.mark.slow
+# alone, not beside other tests: the virtual cameras render at a lower priority than the app (as a webcam
+# costs the host nothing), so a busy neighbour starves them and the app waits for frames that do not come
+pytestmark = [pytest.mark.slow, pytest.mark.alone]
 # The virtual cameras at 15 fps: two renderers at 30 fps beside the app overload a busy 2-core machine and their
 # missed exposures would fail the trials for a reason that is the simulator's, not the app's. The 30 fps load
 # is measured by benchmarks/soak_live.py.
@@ -78,7 +80,7 @@ def app_window(qtbot, tmp_path, no_thread_left):
 
 def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch):
     window, study, lab = app_window
-    qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=10000)
+    qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=30000)
     assert window.findChild(type(window.state_label), "simulatedBanner").text().startswith("SIMULATED")
     assert "No calibration" in window.calibration_label.text()
     qtbot.mouseClick(window.arm_button, Qt.LeftButton)  # refused: nothing is calibrated yet
@@ -97,7 +99,7 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     qtbot.mouseClick(wiz.button(QWizard.NextButton), Qt.LeftButton)
     # the rig comes into the virtual cameras' view (rendered in their processes, first one takes a moment)
     qtbot.waitUntil(lambda: all(np.abs(n[0].image - rig_views[k]).mean() < 8 for k, n in enumerate(window.newest)),
-                    timeout=30000)
+                    timeout=90000)  # a loaded machine (the suite runs on every core)
     qtbot.wait(300)
     stages = []
 
@@ -269,7 +271,7 @@ def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, n
     window.resize(1500, 950)  # as the app opens it
     window.show()
     assert window.subject_combo.currentText() == "S01"  # the study's subject, listed at start
-    qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=10000)
+    qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=30000)
     qtbot.mouseClick(window.arm_button, Qt.LeftButton)
     qtbot.mouseClick(window.record_button, Qt.LeftButton)
     qtbot.waitUntil(lambda: window.service.state == State.INTERRUPTED, timeout=20000)
@@ -281,7 +283,7 @@ def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, n
     # plugged back in: reconnect, and frames flow again
     assert window.reconnect_button.isVisibleTo(window)
     qtbot.mouseClick(window.reconnect_button, Qt.LeftButton)
-    qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=10000)
+    qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=30000)
     assert "reconnected" in window.message.text()
     qtbot.mouseClick(window.arm_button, Qt.LeftButton)
     assert window.service.state == State.ARMED
@@ -291,7 +293,7 @@ def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, n
 
 def test_click_a_marker_to_tune_its_colour(app_window, qtbot):
     window, _, lab = app_window
-    qtbot.waitUntil(lambda: window.newest[0] is not None, timeout=10000)
+    qtbot.waitUntil(lambda: window.newest[0] is not None, timeout=30000)
     view = window.views[0].frame
     qtbot.waitExposed(view)
     qtbot.wait(500)  # a few frames on screen

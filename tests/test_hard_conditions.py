@@ -82,8 +82,8 @@ camera.read()
 analysis = AnalysisProcess()
 analysis.start()
 analysis.call(int, 1)
-print("ready", flush=True)
-try:
+try:  # "ready" inside: the signal may come while print is still returning
+    print("ready", flush=True)
     time.sleep(120)
 except KeyboardInterrupt:
     camera.close()
@@ -104,7 +104,7 @@ def test_ctrl_c_reaches_only_the_app_not_its_children():
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    assert "stopped" in out
+    assert "stopped" in out, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
 
 
