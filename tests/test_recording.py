@@ -88,3 +88,30 @@ def test_the_writer_thread_alone_yields_the_cpu(tmp_path):
     sink.close()
     assert writer == wanted
     assert niceness(threading.get_native_id()) == main_before
+
+
+@pytest.mark.parametrize("in_a_process", [False, True])
+def test_the_virtual_cameras_hand_over_their_jpeg_and_the_recorder_keeps_it(tmp_path, in_a_process):
+    """Like an MJPG webcam, a virtual camera's frame carries the JPEG its image was decoded from, and the
+    recording holds those bytes as they came: nothing is encoded a second time (which cost the app a JPEG
+    encode per frame and camera while recording, and the recording a second generation of JPEG loss)."""
+    import cv2
+    import numpy as np
+
+    from core.capture.camera import VideoRecorder
+    from core.sim.lab_process import ProcessLabCamera
+
+    lab = VirtualLab(seed=1)
+    camera = ProcessLabCamera(lab, 0, max_frames=4) if in_a_process else VirtualLabCamera(lab, 0, duration_s=0.12)
+    frames = []
+    with camera as cam, VideoRecorder(tmp_path / "cam0.avi", fps=30.0) as rec:
+        while (frame := cam.read()) is not None:
+            frames.append(frame)
+            rec.write(frame)
+    assert len(frames) >= 3 and rec.frames_reencoded == 0 and rec.frames_written == len(frames)
+    for frame in frames:
+        decoded = cv2.imdecode(np.frombuffer(frame.encoded, np.uint8), cv2.IMREAD_COLOR)
+        assert np.array_equal(decoded, frame.image)
+    with VideoFileCamera(tmp_path / "cam0.avi", compressed=True) as video:
+        stored = [f.encoded for f in iter(video.read, None)]
+    assert stored == [f.encoded for f in frames]

@@ -383,10 +383,10 @@ class VirtualLabCamera(LabCameraBase):
                 self._exposure = caught_up
                 t_exp = timing.phase_s + (self._exposure - 1) / timing.fps
                 due = self._t0_wall + t_exp + timing.latency_s + jitter
-        image = self._sensor.expose(self.lab.render_radiance(self.index, t_exp))
+        image, encoded = self._sensor.expose(self.lab.render_radiance(self.index, t_exp))
         # a driver stamps the frame when it arrives, not when the program gets round to reading it
         t_capture = due if self.realtime else CLOCK_BASE_S + t_exp + timing.latency_s + jitter
-        frame = Frame(self.camera_id, self._delivered, t_capture, image)
+        frame = Frame(self.camera_id, self._delivered, t_capture, image, encoded=encoded)
         self._delivered += 1
         return frame
 

@@ -3,8 +3,8 @@
 Rendering a frame of the virtual lab costs milliseconds of Python and numpy. Done on the capture thread, that
 work would compete for the app's interpreter lock and count as the app's own processing; a real webcam costs
 the app only a copy. So `ProcessLabCamera` runs a realtime `VirtualLabCamera` in a child process that writes
-each frame into a ring of shared-memory slots when the frame is due and then sends (slot sequence, stamp)
-over a pipe. The reader copies the slot out. Like a UVC driver it holds BUFFERED_FRAMES frames: a reader that
+each frame (its image and the JPEG it was decoded from) into a ring of shared-memory slots when the frame is
+due and then sends (slot sequence, stamp) over a pipe. The reader copies the slot out. Like a UVC driver it holds BUFFERED_FRAMES frames: a reader that
 falls further behind loses the oldest, and counts them (`frames_lost`). A slot overwritten while being read
 (the reader was preempted for a whole ring) is lost too, never delivered torn.
 
@@ -34,19 +34,33 @@ FRAME_TIMEOUT_S = 5.0
 RENDER_NICENESS = 10
 
 
+def _ring_bytes(w: int, h: int) -> int:
+    return 16 * RING_SLOTS + 2 * RING_SLOTS * h * w * 3
+
+
+def _ring_views(shm, w: int, h: int):
+    """The ring's views: header (slots,) the sequence in each slot (-1 = being written), images (slots, h, w,
+    3), jpeg_sizes (slots,) and jpegs (slots, h * w * 3) the frame's JPEG bytes (size 0 = none)."""
+    header = np.ndarray((RING_SLOTS,), dtype=np.int64, buffer=shm.buf)
+    jpeg_sizes = np.ndarray((RING_SLOTS,), dtype=np.int64, buffer=shm.buf, offset=8 * RING_SLOTS)
+    images = np.ndarray((RING_SLOTS, h, w, 3), dtype=np.uint8, buffer=shm.buf, offset=16 * RING_SLOTS)
+    jpegs = np.ndarray((RING_SLOTS, h * w * 3), dtype=np.uint8, buffer=shm.buf,
+                       offset=16 * RING_SLOTS + RING_SLOTS * h * w * 3)
+    return header, images, jpeg_sizes, jpegs
+
+
 def _serve(lab: VirtualLab, index: int, seed, max_frames, shm_name: str, frame_conn, command_conn) -> None:
     """The child: render camera `index` in real time into the ring until told to stop or orphaned."""
     ignore_interrupts()
     if hasattr(os, "nice"):
         os.nice(RENDER_NICENESS)
     shm = shared_memory.SharedMemory(name=shm_name)
-    header = images = None
+    header = images = jpeg_sizes = jpegs = None
     try:
         camera = VirtualLabCamera(lab, index, realtime=True, seed=seed)
         info = camera.open()
         w, h = info.width, info.height
-        header = np.ndarray((RING_SLOTS,), dtype=np.int64, buffer=shm.buf)
-        images = np.ndarray((RING_SLOTS, h, w, 3), dtype=np.uint8, buffer=shm.buf, offset=8 * RING_SLOTS)
+        header, images, jpeg_sizes, jpegs = _ring_views(shm, w, h)
         frame_conn.send(("ready", info))
         exit_with_parent(poll_s=0.5)  # the app died: do not render for nobody
         seq = 0
@@ -63,13 +77,17 @@ def _serve(lab: VirtualLab, index: int, seed, max_frames, shm_name: str, frame_c
             slot = seq % RING_SLOTS
             header[slot] = -1  # being written
             images[slot] = frame.image
+            # the JPEG bytes too, as an MJPG webcam hands them over: the app's recorder stores them untouched
+            encoded = frame.encoded if frame.encoded is not None and len(frame.encoded) <= jpegs.shape[1] else b""
+            jpegs[slot, :len(encoded)] = np.frombuffer(encoded, np.uint8)
+            jpeg_sizes[slot] = len(encoded)
             header[slot] = seq
             frame_conn.send(("frame", seq, frame.t_capture_s, camera.exposures_skipped))
             seq += 1
     except (BrokenPipeError, EOFError, ConnectionResetError):
         return  # the parent went away
     finally:
-        del header, images  # views into the segment must go before it can close
+        del header, images, jpeg_sizes, jpegs  # views into the segment must go before it can close
         shm.close()
 
 
@@ -95,10 +113,9 @@ class ProcessLabCamera(LabCameraBase):
         if self.info is not None:
             return self.info
         w, h = self.lab.cameras[self.index].image_size
-        self._shm = shared_memory.SharedMemory(create=True, size=8 * RING_SLOTS + RING_SLOTS * h * w * 3)
-        self._header = np.ndarray((RING_SLOTS,), dtype=np.int64, buffer=self._shm.buf)
+        self._shm = shared_memory.SharedMemory(create=True, size=_ring_bytes(w, h))
+        self._header, self._images, self._jpeg_sizes, self._jpegs = _ring_views(self._shm, w, h)
         self._header[:] = -1
-        self._images = np.ndarray((RING_SLOTS, h, w, 3), dtype=np.uint8, buffer=self._shm.buf, offset=8 * RING_SLOTS)
         ctx = mp.get_context("spawn")  # never fork a process that runs Qt threads
         self._frames, child_frames = ctx.Pipe(duplex=False)
         child_commands, self._commands = ctx.Pipe(duplex=False)
@@ -156,10 +173,12 @@ class ProcessLabCamera(LabCameraBase):
             _, seq, t_capture, self.simulator_skipped = self._pending.popleft()
             slot = seq % RING_SLOTS
             image = self._images[slot].copy()
+            size = int(self._jpeg_sizes[slot])
+            encoded = self._jpegs[slot, :size].tobytes() if 0 < size <= self._jpegs.shape[1] else None
             if self._header[slot] == seq:
                 break
             self.frames_lost += 1  # overwritten while we copied it: lost, never torn
-        frame = Frame(self.camera_id, self._delivered, t_capture, image)
+        frame = Frame(self.camera_id, self._delivered, t_capture, image, encoded=encoded)
         self._delivered += 1
         return frame
 
@@ -188,7 +207,7 @@ class ProcessLabCamera(LabCameraBase):
             self._frames.close()
             self._commands.close()
         if self._shm is not None:
-            self._header = self._images = None
+            self._header = self._images = self._jpeg_sizes = self._jpegs = None
             self._shm.close()
             self._shm.unlink()
             self._shm = None
