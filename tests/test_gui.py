@@ -99,7 +99,7 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     qtbot.mouseClick(wiz.button(QWizard.NextButton), Qt.LeftButton)
     # the rig comes into the virtual cameras' view (rendered in their processes, first one takes a moment)
     qtbot.waitUntil(lambda: all(np.abs(n[0].image - rig_views[k]).mean() < 8 for k, n in enumerate(window.newest)),
-                    timeout=90000)  # a loaded machine (the suite runs on every core)
+                    timeout=90000)  # generous: a loaded machine renders slowly
     qtbot.wait(300)
     stages = []
 
