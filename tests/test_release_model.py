@@ -74,9 +74,9 @@ def _resonant_cases():
                                                     (40.0, 200.0, 0.6, 0.01), *_resonant_cases()])
 def test_reaction_response_is_the_solution_of_the_forced_pendulum(b, k_s, hold_s, fade_s):
     """The closed form against scipy's solve_ivp of I theta'' + b theta' + k_s theta = u(t) from rest (to
-    1e-10 of the response), integrated in two pieces so the integrator does not step across the end of the hold; also where
-    the fade rate meets a pole (1e-7 at the double pole,
-    where the closed forms are extrapolated from nearby rates)."""
+    1e-10 of the response), integrated in two pieces so the integrator does not step across the end of the
+    hold; also where the fade rate meets a pole (1e-7 at the double pole, where the closed forms are
+    extrapolated from nearby rates)."""
     from scipy.integrate import solve_ivp
 
     from core.analysis.release import reaction_response
