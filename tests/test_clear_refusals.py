@@ -66,6 +66,17 @@ def test_a_video_cut_short_is_refused_with_how_far_it_goes(tmp_path):
         track_video(video)
 
 
+def test_a_stopped_tracking_ends_before_reading_on_and_refuses_nothing(tmp_path):
+    """analyse_videos stops the other cameras' tracking when one video is refused: a stopped track ends where
+    it is, without a refusal of its own (the first camera's is the one the user needs)."""
+    import threading
+    video = _video(tmp_path / "cam0.avi", n_frames=30)
+    stop = threading.Event()
+    stop.set()
+    assert track_video(video, stop=stop).frames == 0
+    assert track_video(video, stop=threading.Event()).frames == 30
+
+
 def test_a_recording_killed_mid_write_is_still_read(tmp_path):
     """The recorder flushes the sidecar per frame; a crash leaves at most the frame being written unlisted in
     the video, and that trial must stay analysable."""

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import csv
 import json
+import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -130,8 +131,9 @@ def read_marker_log(path: str | Path, camera_id: int = 0) -> MarkerTrack:
 
 
 def track_video(path: str | Path, camera_id: int = 0, settings: DetectorSettings = DetectorSettings(), *,
-                expected_size=None) -> MarkerTrack:
-    """expected_size: (width, height) px the video must have (its camera's calibrated size), or None."""
+                expected_size=None, stop: threading.Event | None = None) -> MarkerTrack:
+    """expected_size: (width, height) px the video must have (its camera's calibrated size), or None.
+    stop: set by another camera's failed tracking; this one then ends early (its partial track is of no use)."""
     cam = VideoFileCamera(path, camera_id)
     with cam:
         if expected_size is not None and (cam.info.width, cam.info.height) != tuple(expected_size):
@@ -140,12 +142,14 @@ def track_video(path: str | Path, camera_id: int = 0, settings: DetectorSettings
                              "the recording's size")
 
         def frames():
-            while (f := cam.read()) is not None:
+            while not (stop is not None and stop.is_set()) and (f := cam.read()) is not None:
                 yield f
         track = track_frames(frames(), camera_id, settings, source=str(path))
         listed, read = cam.frames_listed, cam.frames_read
         # a container's frame count can be an estimate (duration x rate); the sidecar's is exact
         allowed = MAX_UNREAD_FRAMES if cam.has_timestamps else max(MAX_UNREAD_FRAMES, 0.02 * (listed or 0))
+    if stop is not None and stop.is_set():
+        return track
     if track.frames == 0:
         raise InputError(f"{path} holds no frames that can be decoded")
     if listed is not None and listed - read > allowed:
@@ -402,10 +406,7 @@ def analyse_videos(calibration: Calibration, videos: list[str | Path], *, mass_k
         except InputError as exc:
             note = f"the live markers could not be used ({exc}); the videos were tracked again"
     if tracks is None:
-        with ThreadPoolExecutor(max_workers=len(videos)) as pool:
-            tracks = list(pool.map(lambda cv: track_video(cv[1], cv[0], settings,
-                                                          expected_size=calibration.cameras[cv[0]].image_size),
-                                   enumerate(videos)))
+        tracks = _track_all(calibration, videos, settings)
     t_track = time.perf_counter() - t0
     analysis = analyse_tracks(calibration, tracks, mass_kg=mass_kg, method=method)
     recorded = recording_notes(Path(videos[0]).parent)
@@ -415,6 +416,21 @@ def analyse_videos(calibration: Calibration, videos: list[str | Path], *, mass_k
     if out_dir is not None:
         analysis = replace(analysis, files=write_trial(analysis, out_dir, plots=plots))
     return analysis
+
+
+def _track_all(calibration: Calibration, videos: list, settings: DetectorSettings) -> list[MarkerTrack]:
+    """Every video tracked on its own thread; the first refusal stops the others at once, so a damaged video
+    is reported when it is found, not after the other cameras' whole videos."""
+    stop = threading.Event()
+    with ThreadPoolExecutor(max_workers=len(videos)) as pool:
+        futures = [pool.submit(track_video, v, k, settings, expected_size=calibration.cameras[k].image_size,
+                               stop=stop) for k, v in enumerate(videos)]
+        done, _ = wait(futures, return_when=FIRST_EXCEPTION)
+        failed = [f for f in futures if f in done and f.exception() is not None]
+        if failed:
+            stop.set()
+            raise failed[0].exception()
+        return [f.result() for f in futures]
 
 
 RECORDING_NOTES = "recording.json"  # written by the trial service beside the videos
