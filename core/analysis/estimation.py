@@ -283,22 +283,14 @@ def output_error_fit(t_rel, y, inertia, *, starts, theta_f=None, weights=(1.0, 1
     res = scipy.optimize.least_squares(fun, p0[free], method="lm", x_scale="jac")
     params = p0.copy()
     params[free] = res.x
-    J = res.jac
-    n, k = J.shape
-    dof = max(n - k, 1)
-    s2 = float(np.sum(res.fun ** 2)) / dof
-    try:
-        cov_free = np.linalg.inv(J.T @ J) * s2
-    except np.linalg.LinAlgError:
-        cov_free = np.full((k, k), np.nan)
     cov = np.full((5, 5), np.nan)
-    cov[np.ix_(free, free)] = cov_free
-    theta, omega = _model(params, t_rel, inertia)
     # Video-based angles carry slowly varying errors (a centroid's bias moves as the marker crosses pixels
     # and MJPG blocks), so residuals are correlated and the white-noise covariance is too small. A
     # Newey-West (Bartlett, 1 s lag window) estimate per channel widens the SEs where that is so; it never
-    # narrows them below the white-noise ones.
-    cov = _widen_for_correlation(cov, free, J, res.fun, n_channels=channels, t_s=t_rel)
+    # narrows them below the white-noise ones. Inverted with unit columns: radians beside N m/rad made the
+    # plain (J^T J)^-1 lose its last digits, and once a negative variance.
+    cov[np.ix_(free, free)] = hac_covariance(res.jac, res.fun, t_s=t_rel, n_channels=channels)
+    theta, omega = _model(params, t_rel, inertia)
     sds = [float(np.std(theta - y[:, 0], ddof=1))]
     if channels == 2:
         sds.append(float(np.std(omega - y[:, 1], ddof=1)))
