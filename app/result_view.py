@@ -10,7 +10,7 @@ import pyqtgraph as pg
 from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QGridLayout, QGroupBox, QLabel
 
-from core.analysis.release import interval_text
+from core.analysis.release import interval_text, shown_digits
 from core.study.report import k_freq_vs_k_percent
 
 LEVEL_COLOURS = {"good": "#2e7d32", "acceptable": "#ef6c00", "redo": "#c62828"}  # a calibration's verdict
@@ -25,8 +25,17 @@ RESIDUAL_TIP = ("residual: measured minus fitted angle. RMS near the marker nois
                 "motion (look at the residual plot).")
 
 
+def _value(d: dict, name: str, least_digits: int) -> str:
+    """'1000.3 &plusmn; 0.4': as many decimals as the SE needs to show (see shown_digits)."""
+    se = d.get(f"{name}_se")
+    digits = shown_digits(se if se is not None else float("nan"), least_digits)
+    return f"{d[name]:.{digits}f}" + (f" &plusmn; {se:.{digits}f}" if se is not None else "")
+
+
 def _ci(d: dict, name: str, digits: int) -> str:
     lo_hi = d.get(f"{name}_ci95")
+    se = d.get(f"{name}_se")
+    digits = shown_digits(se if se is not None else float("nan"), digits)
     return f" <span style='color:#555'>(95 % CI {interval_text(lo_hi, digits)})</span>" if lo_hi else ""
 
 
@@ -59,10 +68,10 @@ def result_html(d: dict) -> str:
     zeta, omega = d.get("zeta"), d.get("omega_n")
     return (f"{verdict}<br><i>effective stiffness from hold-and-release"
             + (f", {amplitude:.1f}&deg; release" if amplitude is not None else "") + "</i><br>"
-            f"<b>k</b> = {d['k']:.0f} &plusmn; {d['k_se']:.0f} N m/rad{_ci(d, 'k', 0)} "
+            f"<b>k</b> = {_value(d, 'k', 0)} N m/rad{_ci(d, 'k', 0)} "
             "<span style='color:#555'>(report this; &plusmn; is 1 SE)</span><br>"
-            f"<b>k<sub>s</sub></b> = {d['k_s']:.0f} &plusmn; {d['k_s_se']:.0f} N m/rad{_ci(d, 'k_s', 0)}<br>"
-            f"<b>b</b> = {d['b']:.1f} &plusmn; {d['b_se']:.1f} N m s/rad{_ci(d, 'b', 1)}<br>"
+            f"<b>k<sub>s</sub></b> = {_value(d, 'k_s', 0)} N m/rad{_ci(d, 'k_s', 0)}<br>"
+            f"<b>b</b> = {_value(d, 'b', 1)} N m s/rad{_ci(d, 'b', 1)}<br>"
             + (f"&zeta; = {zeta:.2f}, &omega;<sub>n</sub> = {omega:.2f} rad/s<br>" if zeta is not None and
                omega is not None else "")
             + f"k/mgh = {d['k_over_mgh']:.2f}, h = {d['h_m']:.3f} m<br>"

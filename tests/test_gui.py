@@ -19,6 +19,7 @@ from PySide6.QtCore import Qt  # noqa: E402
 from PySide6.QtWidgets import QFileDialog, QWizard  # noqa: E402
 
 from app.main_window import MainWindow  # noqa: E402
+from core.analysis.release import shown_digits  # noqa: E402
 from core.sim.lab import DEFAULT_TIMING, VirtualLab  # noqa: E402
 from core.sim.lab_process import ProcessLabCamera  # noqa: E402
 from core.study.session import State  # noqa: E402
@@ -206,6 +207,8 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     assert record["note"].startswith("'=")  # neutralised
     # the screen and the report count frames alike (issue 11, bug 6)
     label = window.result_view.label.text()
+    k_se = study.trials("S01")[0]["k_se"]
+    assert "&plusmn; 0 " not in label and f"&plusmn; {k_se:.{shown_digits(k_se, 0)}f} N m/rad" in label
     assert f"frames {record['frames_analysed']} analysed, {record['frames_missing']} without a 3D position" in label
     lost = [int(record["lost_cam0"]), int(record["lost_cam1"])]
     assert (f"lost {lost[0]} / {lost[1]}" in label) == any(lost)
