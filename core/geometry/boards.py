@@ -210,37 +210,60 @@ def _project_batch(P: np.ndarray, X: np.ndarray) -> np.ndarray:
     return h[..., :2] / h[..., 2:3]
 
 
-def _seed_hypotheses(detections, d1: int, d2: int, boards, grids3d) -> list[_Hypothesis]:
+@dataclass(frozen=True)
+class _PairTable:
+    """What seeding needs of the rig alone, computed once per naming search: every ordered pair of
+    non-coplanar boards (coplanar boards fix no DLT) with the 16 orientation pairs of each.
+    pairs: (P, 2) board indices; X: (P * 16, 2 n, 3) mm, the two boards' corners stacked per problem;
+    perms: (nb, 4, n) each board's orientation permutations (see _orientations)."""
+
+    pairs: np.ndarray
+    X: np.ndarray
+    perms: np.ndarray
+
+
+_COMBOS = list(itertools.product(range(4), range(4)))
+
+
+def _pair_table(boards, grids3d) -> _PairTable:
+    nb = len(boards)
+    pairs = np.array([(b1, b2) for b1, b2 in itertools.permutations(range(nb), 2)
+                      if abs(abs(boards[b1].normal @ boards[b2].normal) - 1.0) >= 1e-6], dtype=int).reshape(-1, 2)
+    grids = np.stack(grids3d)  # one pattern for every board (detect_rig checks)
+    X = np.concatenate([grids[pairs[:, 0]], grids[pairs[:, 1]]], axis=1)  # (P, 2n, 3)
+    X = np.repeat(X, len(_COMBOS), axis=0)
+    perms = np.stack([np.stack(_orientations(b)) for b in boards])
+    return _PairTable(pairs=pairs, X=X, perms=perms)
+
+
+def _seed_hypotheses(detections, d1: int, d2: int, boards, grids3d, table: _PairTable) -> list[_Hypothesis]:
     """Every naming of detections d1, d2 as two non-coplanar boards gives a DLT; extend each by naming the
     other detections after the boards it predicts, and refit."""
     out = []
     nb = len(boards)
-    combos = list(itertools.product(range(4), range(4)))
-    pairs = [(b1, b2) for b1, b2 in itertools.permutations(range(nb), 2)
-             if abs(abs(boards[b1].normal @ boards[b2].normal) - 1.0) >= 1e-6]  # coplanar boards fix no DLT
-    if not pairs:
+    if not len(table.pairs):
         return out
     # every (board pair, orientation pair) in one batched linear DLT: the Python loop, not the SVDs, was the cost
-    X_all = np.stack([np.vstack([grids3d[b1], grids3d[b2]]) for b1, b2 in pairs for _ in combos])
-    x_all = []
-    for b1, b2 in pairs:
-        o1s, o2s = _orientations(boards[b1]), _orientations(boards[b2])
-        x_all.extend(np.vstack([detections[d1][o1s[o1]], detections[d2][o2s[o2]]]) for o1, o2 in combos)
-    x_all = np.stack(x_all)
+    first = detections[d1][table.perms[table.pairs[:, 0]]]  # (P, 4, n, 2): d1 read in each orientation of b1
+    second = detections[d2][table.perms[table.pairs[:, 1]]]
+    P, _, n, _ = first.shape
+    x_all = np.concatenate([np.broadcast_to(first[:, :, None], (P, 4, 4, n, 2)),
+                            np.broadcast_to(second[:, None], (P, 4, 4, n, 2))], axis=3).reshape(P * 16, 2 * n, 2)
+    X_all = table.X
     P_all = dlt.linear_projection(X_all, x_all)
     with np.errstate(divide="ignore", invalid="ignore"):
         err_all = np.sqrt(np.mean(np.sum((_project_batch(P_all, X_all) - x_all) ** 2, axis=2), axis=1))
     for flat in np.flatnonzero(err_all < MATCH_TOLERANCE_PX):
-        (b1, b2), c = pairs[flat // len(combos)], flat % len(combos)
+        (b1, b2), c = table.pairs[flat // len(_COMBOS)], flat % len(_COMBOS)
         X, Pc = X_all[flat], P_all[flat]
         if abs(Pc[2, 3]) < 1e-12 * np.abs(Pc).max():
             continue
         cam = dlt.DltCamera((Pc / Pc[2, 3]).reshape(-1)[:11])
         if not _camera_is_sane(cam.matrix, X):
             continue
-        o1, o2 = combos[c]
-        names = {d1: (b1, o1), d2: (b2, o2)}
-        used = {b1, b2}
+        o1, o2 = _COMBOS[c]
+        names = {d1: (int(b1), o1), d2: (int(b2), o2)}
+        used = {int(b1), int(b2)}
         for d in range(len(detections)):
             if d in names:
                 continue
@@ -249,7 +272,7 @@ def _seed_hypotheses(detections, d1: int, d2: int, boards, grids3d) -> list[_Hyp
                 if b in used:
                     continue
                 proj = cam.project(grids3d[b])
-                for o, perm in enumerate(_orientations(boards[b])):
+                for o, perm in enumerate(table.perms[b]):
                     e = _rms(proj, detections[d][perm])
                     if best is None or e < best[0]:
                         best = (e, b, o)
@@ -258,7 +281,7 @@ def _seed_hypotheses(detections, d1: int, d2: int, boards, grids3d) -> list[_Hyp
                 used.add(best[1])
         items = sorted(names.items())
         Xa = np.vstack([grids3d[b] for d, (b, o) in items])
-        xa = np.vstack([detections[d][_orientations(boards[b])[o]] for d, (b, o) in items])
+        xa = np.vstack([detections[d][table.perms[b][o]] for d, (b, o) in items])
         try:
             cam_a = dlt.DltCamera(dlt.linear_dlt(Xa, xa))
         except (np.linalg.LinAlgError, CalibrationError):
@@ -282,10 +305,11 @@ def candidate_namings(detections: list[np.ndarray], rig: Rig, max_candidates: in
     # detection, so the right naming of the whole view is among these if the anchor is a real board (a
     # spurious detection, e.g. two boards merged across the rig's edge, names nothing and the next is tried).
     hyps: list[_Hypothesis] = []
+    table = _pair_table(boards, grids3d)
     for anchor in range(len(detections)):
         for d2 in range(len(detections)):
             if d2 != anchor:
-                hyps.extend(_seed_hypotheses(detections, anchor, d2, boards, grids3d))
+                hyps.extend(_seed_hypotheses(detections, anchor, d2, boards, grids3d, table))
         if not all_anchors and hyps and max(len(h.names) for h in hyps) >= enough:
             break
     if not hyps:

@@ -214,14 +214,20 @@ def linear_projection(points_3d: np.ndarray, points_2d: np.ndarray) -> np.ndarra
     c2 = x.mean(axis=1, keepdims=True)
     s2 = np.sqrt(2.0) / np.mean(np.linalg.norm(x - c2, axis=2), axis=1)  # (B,)
     xn = (x - c2) * s2[:, None, None]
-    A = np.zeros((B, 2 * n, 12))
-    A[:, 0::2, 0:4] = Xn
-    A[:, 0::2, 8:12] = -xn[:, :, [0]] * Xn
-    A[:, 1::2, 4:8] = Xn
-    A[:, 1::2, 8:12] = -xn[:, :, [1]] * Xn
-    # the null vector from the 12x12 normal matrix: on normalised coordinates as exact as the SVD of A, and
-    # twice as fast for the thousands of small problems the board naming solves
-    _, vecs = np.linalg.eigh(np.matmul(A.transpose(0, 2, 1), A))
+    # The null vector from the 12x12 normal matrix A^T A: on normalised coordinates as exact as the SVD of A,
+    # and twice as fast for the thousands of small problems the board naming solves. A's rows are
+    # [X, 0, -u X] and [0, X, -v X], so A^T A is made of four 4x4 moment sums, without forming A.
+    Xt = Xn.transpose(0, 2, 1)
+    u, v = xn[:, :, 0:1], xn[:, :, 1:2]
+    S = np.matmul(Xt, Xn)
+    Su = np.matmul(Xt, u * Xn)
+    Sv = np.matmul(Xt, v * Xn)
+    normal = np.zeros((B, 12, 12))
+    normal[:, 0:4, 0:4] = normal[:, 4:8, 4:8] = S
+    normal[:, 0:4, 8:12] = normal[:, 8:12, 0:4] = -Su
+    normal[:, 4:8, 8:12] = normal[:, 8:12, 4:8] = -Sv
+    normal[:, 8:12, 8:12] = np.matmul(Xt, (u * u + v * v) * Xn)
+    _, vecs = np.linalg.eigh(normal)
     Pn = vecs[:, :, 0].reshape(B, 3, 4)
     T3 = np.zeros((B, 4, 4))
     T3[:, [0, 1, 2], [0, 1, 2]] = s3[:, None]
