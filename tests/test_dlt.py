@@ -143,6 +143,29 @@ def test_leave_one_out_is_the_refit_without_each_point():
         assert loo.errors_mm[loo.point_ids.index(pid)] == pytest.approx(expected, abs=1e-5)
 
 
+def test_leave_one_out_with_distortion_is_the_refit_without_each_point():
+    """With lens distortion too: the batched refits and triangulations give, point by point, what fitting each
+    camera (DLT, k1, k2) without the point and triangulating it through the refitted models gives."""
+    rng = np.random.default_rng(12)
+    cams = paper_cameras(k1=-0.2, k2=0.06)
+    X, ids = load_rig().corners()
+    order = rng.permutation(len(X))[: len(X) - 30]
+    X1, ids1 = X[order], [ids[i] for i in order]
+    obs = [cams[0].project(X) + rng.normal(0, 0.3, (len(X), 2)), cams[1].project(X1) + rng.normal(0, 0.3, (len(X1), 2))]
+    loo = leave_one_out([X, X1], obs, [ids, ids1], distortion=True)
+    plain = leave_one_out([X, X1], obs, [ids, ids1])
+    assert loo.n == len(X1) and loo.mean < 0.8 * plain.mean
+    full = [fit_dlt(X, obs[0], distortion=True).camera, fit_dlt(X1, obs[1], distortion=True).camera]
+    for pid in [loo.point_ids[k] for k in rng.choice(loo.n, 8, replace=False)]:
+        i0, i1 = ids.index(pid), ids1.index(pid)
+        keep0, keep1 = np.arange(len(X)) != i0, np.arange(len(X1)) != i1
+        refit = [fit_dlt(X[keep0], obs[0][keep0], distortion=True, initial=full[0]).camera,
+                 fit_dlt(X1[keep1], obs[1][keep1], distortion=True, initial=full[1]).camera]
+        point = triangulate(refit, np.stack([obs[0][[i0]], obs[1][[i1]]])).points_3d[0]
+        expected = np.linalg.norm(point - X[i0])
+        assert loo.errors_mm[loo.point_ids.index(pid)] == pytest.approx(expected, abs=1e-4)
+
+
 def test_leave_one_out_needs_common_points(scene):
     cams, X, ids = scene
     obs = [c.project(X) for c in cams]

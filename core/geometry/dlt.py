@@ -106,31 +106,49 @@ def _project_dlt(dlt: np.ndarray, points_3d: np.ndarray) -> np.ndarray:
 
 def _principal_point_and_focal(dlt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Principal point (2,) and focal lengths (2,) in pixels straight from the coefficients (no RQ)."""
-    a1, a2, a3 = dlt[0:3], dlt[4:7], dlt[8:11]
-    n2 = a3 @ a3
-    px = (a1 @ a3) / n2
-    py = (a2 @ a3) / n2
-    fx = np.sqrt(max(a1 @ a1 / n2 - px * px, 1e-12))
-    fy = np.sqrt(max(a2 @ a2 / n2 - py * py, 1e-12))
-    return np.array([px, py]), np.array([fx, fy])
+    pp, f = _principal_points_and_focals(np.asarray(dlt, float)[None])
+    return pp[0], f[0]
+
+
+def _principal_points_and_focals(L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The same for M cameras at once. L: (M, 11). Returns (M, 2), (M, 2) px."""
+    a1, a2, a3 = L[:, 0:3], L[:, 4:7], L[:, 8:11]
+    n2 = np.sum(a3 * a3, axis=1)
+    px = np.sum(a1 * a3, axis=1) / n2
+    py = np.sum(a2 * a3, axis=1) / n2
+    fx = np.sqrt(np.maximum(np.sum(a1 * a1, axis=1) / n2 - px * px, 1e-12))
+    fy = np.sqrt(np.maximum(np.sum(a2 * a2, axis=1) / n2 - py * py, 1e-12))
+    return np.stack([px, py], axis=1), np.stack([fx, fy], axis=1)
 
 
 def _distort(ideal: np.ndarray, dlt: np.ndarray, k1: float, k2: float) -> np.ndarray:
-    pp, f = _principal_point_and_focal(dlt)
-    d = (ideal - pp) / f
+    return _distort_each(ideal[None], np.asarray(dlt, float)[None], np.array([[k1, k2]]))[0]
+
+
+def _distort_each(ideal: np.ndarray, L: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Radial distortion about each camera's principal point. ideal: (M, N, 2) px; L: (M, 11); k: (M, 2)
+    [k1, k2]. Returns (M, N, 2) observed px."""
+    pp, f = _principal_points_and_focals(L)
+    offset = ideal - pp[:, None]
+    d = offset / f[:, None]
     r2 = np.sum(d * d, axis=-1, keepdims=True)
-    return pp + (ideal - pp) * (1.0 + k1 * r2 + k2 * r2 * r2)
+    return pp[:, None] + offset * (1.0 + k[:, None, 0:1] * r2 + k[:, None, 1:2] * r2 * r2)
 
 
 def _undistort(observed: np.ndarray, dlt: np.ndarray, k1: float, k2: float, iterations: int = 20) -> np.ndarray:
-    pp, f = _principal_point_and_focal(dlt)
-    offset = observed - pp
+    return _undistort_each(observed[None], np.asarray(dlt, float)[None], np.array([[k1, k2]]), iterations)[0]
+
+
+def _undistort_each(observed: np.ndarray, L: np.ndarray, k: np.ndarray, iterations: int = 20) -> np.ndarray:
+    """The inverse of _distort_each by fixed-point iteration. observed: (M, N, 2) px; L: (M, 11); k: (M, 2)."""
+    pp, f = _principal_points_and_focals(L)
+    offset = observed - pp[:, None]
     ideal = offset.copy()
     for _ in range(iterations):
-        d = ideal / f
+        d = ideal / f[:, None]
         r2 = np.sum(d * d, axis=-1, keepdims=True)
-        ideal = offset / (1.0 + k1 * r2 + k2 * r2 * r2)
-    return ideal + pp
+        ideal = offset / (1.0 + k[:, None, 0:1] * r2 + k[:, None, 1:2] * r2 * r2)
+    return ideal + pp[:, None]
 
 
 def decompose_projection(P: np.ndarray) -> Decomposition:
@@ -485,20 +503,110 @@ def leave_one_out(points_3d_per_camera: list[np.ndarray], points_2d_per_camera: 
         obs = np.stack([points_2d_per_camera[c][rows[c]] for c in range(C)], axis=1)  # (M, C, 2)
         errors = np.linalg.norm(_triangulate_each(L, obs) - truth, axis=1)
         return LooReport(errors_mm=errors, point_ids=common)
-    errors = np.empty(len(common))
-    for k in range(len(common)):
-        cams = []
-        obs = np.empty((C, 1, 2))
-        for c in range(C):
-            i = rows[c][k]
-            keep = np.ones(len(ids_per_camera[c]), dtype=bool)
-            keep[i] = False
-            fit = fit_dlt(points_3d_per_camera[c][keep], points_2d_per_camera[c][keep], distortion=distortion,
-                          initial=full[c], max_rms_px=np.inf)
-            cams.append(fit.camera)
-            obs[c, 0] = points_2d_per_camera[c][i]
-        errors[k] = np.linalg.norm(triangulate(cams, obs).points_3d[0] - truth[k])
+    params = np.stack([_distorted_refits_without_each(points_3d_per_camera[c], points_2d_per_camera[c],
+                                                      np.concatenate([full[c].dlt, [full[c].k1, full[c].k2]]),
+                                                      rows[c]) for c in range(C)], axis=1)  # (M, C, 13)
+    obs = np.stack([points_2d_per_camera[c][rows[c]] for c in range(C)], axis=1)
+    errors = np.linalg.norm(_triangulate_each_distorted(params, obs) - truth, axis=1)
     return LooReport(errors_mm=errors, point_ids=common)
+
+
+def _distorted_jacobians(X: np.ndarray, p: np.ndarray, x: np.ndarray,
+                         keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Residuals (M, 2N) and their Jacobians (M, 2N, 13) for M distorted cameras p (M, 13) [DLT, k1, k2]
+    reprojecting X (N, 3) onto x (N, 2), rows masked by keep (M, N). The distortion acts about the principal
+    point with the focal lengths, both functions of the coefficients: the chain rule runs through them
+    (their own small derivatives by central differences, per camera)."""
+    M, N = keep.shape
+    L, k = p[:, :11], p[:, 11:13]
+    uv, w = _project_each(L, np.broadcast_to(X, (M, N, 3)))
+    d_ideal = _reprojection_jacobians(X, uv, w).reshape(M, N, 2, 11)
+    pp, f = _principal_points_and_focals(L)
+    o = uv - pp[:, None]
+    f2 = (f * f)[:, None]
+    r2 = np.sum(o * o / f2, axis=-1, keepdims=True)  # (M, N, 1)
+    scale = 1.0 + k[:, None, 0:1] * r2 + k[:, None, 1:2] * r2 * r2
+    slope = k[:, None, 0:1] + 2.0 * k[:, None, 1:2] * r2  # d scale / d r2
+    eye = np.eye(2)
+    by_ideal = scale[..., None] * eye + (o * slope)[..., :, None] * (2.0 * o / f2)[..., None, :]  # (M, N, 2, 2)
+    by_focal = (o * slope)[..., :, None] * (-2.0 * o * o / (f2 * f[:, None]))[..., None, :]
+    h = 1e-7 * np.maximum(np.abs(L), 1e-9)
+    dpp, df = np.empty((M, 2, 11)), np.empty((M, 2, 11))
+    for j in range(11):
+        step = np.zeros_like(L)
+        step[:, j] = h[:, j]
+        (pp_hi, f_hi), (pp_lo, f_lo) = _principal_points_and_focals(L + step), _principal_points_and_focals(L - step)
+        dpp[:, :, j] = (pp_hi - pp_lo) / (2.0 * h[:, j:j + 1])
+        df[:, :, j] = (f_hi - f_lo) / (2.0 * h[:, j:j + 1])
+    J = np.empty((M, N, 2, 13))
+    by_centre = eye - by_ideal
+    dpp, df = dpp[:, None], df[:, None]
+    # the 2x2 by 2x11 products written out: numpy's matmul is slow on many tiny stacked matrices
+    J[..., :11] = (by_ideal[..., 0:1] * d_ideal[..., 0:1, :] + by_ideal[..., 1:2] * d_ideal[..., 1:2, :]
+                   + by_centre[..., 0:1] * dpp[..., 0:1, :] + by_centre[..., 1:2] * dpp[..., 1:2, :]
+                   + by_focal[..., 0:1] * df[..., 0:1, :] + by_focal[..., 1:2] * df[..., 1:2, :])
+    J[..., 11] = o * r2
+    J[..., 12] = o * r2 * r2
+    mask = keep[..., None]
+    r = ((pp[:, None] + o * scale - x) * mask).reshape(M, 2 * N)
+    return r, (J * mask[..., None]).reshape(M, 2 * N, 13)
+
+
+def _distorted_refits_without_each(X: np.ndarray, x: np.ndarray, params_full: np.ndarray, leave: np.ndarray,
+                                   iterations: int = 10) -> np.ndarray:
+    """(M, 13) [DLT, k1, k2] refitted without point leave[m], for each m: the distortion model's counterpart
+    of _refits_without_each (Gauss-Newton from the full fit, every refit at once)."""
+    chunk = max(1, 2_000_000 // (26 * len(X)))
+    if len(leave) > chunk:
+        return np.vstack([_distorted_refits_without_each(X, x, params_full, leave[i:i + chunk], iterations)
+                          for i in range(0, len(leave), chunk)])
+    keep = np.ones((len(leave), len(X)))
+    keep[np.arange(len(leave)), leave] = 0.0
+    return _distorted_gauss_newton(X, x, np.tile(params_full, (len(leave), 1)), keep, iterations)
+
+
+def _distorted_gauss_newton(X: np.ndarray, x: np.ndarray, p: np.ndarray, keep: np.ndarray,
+                            iterations: int) -> np.ndarray:
+    """M fits at once of [DLT, k1, k2] (M, 13) from p to the points keep (M, N) selects."""
+    for _ in range(iterations):
+        r, J = _distorted_jacobians(X, p, x, keep)
+        scale = np.linalg.norm(J, axis=1)  # (M, 13): unit columns, as the coefficients differ by 1e6 in size
+        scale[~(scale > 0)] = 1.0
+        Js = J / scale[:, None, :]
+        delta = np.linalg.solve(np.matmul(Js.transpose(0, 2, 1), Js),
+                                np.matmul(Js.transpose(0, 2, 1), r[..., None]))[..., 0] / scale
+        p = p - delta
+        # the DLT and k2 trade off along a direction the fit hardly sees, where Gauss-Newton creeps: stop once
+        # the step moves no reprojection by 1e-5 px (a triangulated point then moves by about 1e-5 mm)
+        if np.max(np.abs(np.matmul(J, delta[..., None]))) < 1e-5:
+            break
+    return p
+
+
+def _triangulate_each_distorted(params: np.ndarray, obs: np.ndarray, iterations: int = 5) -> np.ndarray:
+    """(M, 3) one point per set of cameras, as triangulate does it with distortion: the linear solution on
+    undistorted points, then Gauss-Newton on the reprojection error through each camera's full model.
+    params: (M, C, 13) [DLT, k1, k2]; obs: (M, C, 2) observed px."""
+    M, C = obs.shape[:2]
+    ideal = np.stack([_undistort_each(obs[:, c, None], params[:, c, :11], params[:, c, 11:13])[:, 0]
+                      for c in range(C)], axis=1)
+    X = _triangulate_each(params[..., :11], ideal, iterations=0)
+
+    def residuals(points):
+        return np.stack([_distort_each(_project_each(params[:, c, :11], points)[0][:, None],
+                                       params[:, c, :11], params[:, c, 11:13])[:, 0] - obs[:, c]
+                         for c in range(C)], axis=1).reshape(M, 2 * C)
+
+    step = 1e-3 * max(1.0, float(np.max(np.abs(X))) * 1e-3)
+    for _ in range(iterations):
+        r = residuals(X)
+        J = np.stack([(residuals(X + step * e) - r) / step for e in np.eye(3)], axis=-1)  # (M, 2C, 3)
+        delta = np.linalg.solve(np.matmul(J.transpose(0, 2, 1), J) + np.eye(3) * 1e-9,
+                                np.matmul(J.transpose(0, 2, 1), r[..., None]))[..., 0]
+        X = X - delta
+        if np.max(np.abs(delta)) < 1e-3 * step:
+            break
+    return X
 
 
 def _project_each(L: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
