@@ -37,11 +37,12 @@ def test_centroids_within_a_tenth_of_a_pixel_on_the_virtual_lab():
 
 def test_side_view_centroid_scatter():
     # seen side-on the COG marker sits on the body's outline (half over the trunk, half over the wall): a
-    # steady bias of about 0.2 px remains, the frame-to-frame scatter stays small
+    # steady bias of about 0.1 px remains (0.18 px when the background behind it was inpainted by Telea's
+    # method), the frame-to-frame scatter stays small
     e = _errors(VirtualLab(subject=SubjectSpec(sway_deg=135.0), seed=2))
     scatter = e - e.mean(axis=0)
     assert np.sqrt(np.mean(scatter ** 2)) < 0.06
-    assert np.abs(e.mean(axis=0)).max() < 0.3
+    assert np.abs(e.mean(axis=0)).max() < 0.13
 
 
 @pytest.mark.realdata
