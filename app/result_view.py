@@ -4,6 +4,8 @@ shows the trial just recorded and any past trial picked in the subject's history
 
 from __future__ import annotations
 
+import html
+
 
 import numpy as np
 import pyqtgraph as pg
@@ -42,7 +44,7 @@ def _ci(d: dict, name: str, digits: int) -> str:
 def result_html(d: dict) -> str:
     """The result's text: verdict, label, k (the number to report) with its interval, k_s, b, the FFT
     cross-check with its agreement, the residual figures, frames and drops, warnings."""
-    warn = "".join(f"<br><span style='color:#e65100'>{w}</span>" for w in d.get("warnings") or [])
+    warn = "".join(f"<br><span style='color:#e65100'>{html.escape(w)}</span>" for w in d.get("warnings") or [])
     counts = f"frames {d.get('frames_analysed')} analysed, {d.get('frames_missing')} without a 3D position"
     lost, dropped = d.get("lost_frames"), d.get("recorder_drops")
     if lost and any(lost):
@@ -50,7 +52,7 @@ def result_html(d: dict) -> str:
         if dropped and any(dropped):
             counts += f" (the recorder dropped {' / '.join(str(x) for x in dropped)} of them)"
     if d.get("k") is None:
-        return f"<b>No estimate</b><br>{d.get('error') or d.get('reason') or ''}<br>{counts}{warn}"
+        return f"<b>No estimate</b><br>{html.escape(d.get('error') or d.get('reason') or '')}<br>{counts}{warn}"
     poorly = d.get("poorly_determined")
     verdict = (f"<b style='color:#c62828'>Poorly determined</b> ({' and '.join(poorly)}): do not report it alone"
                if poorly else "<b style='color:#2e7d32'>Well determined</b>")

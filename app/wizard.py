@@ -4,6 +4,7 @@ accept and save, or go back. The fit runs on a worker thread; core refuses poor 
 
 from __future__ import annotations
 
+import html
 import time
 from dataclasses import replace
 
@@ -43,7 +44,7 @@ def camera_check_text(slot: int, worker, info) -> str:
     bad = lost > 0 or (worker.fps and abs(worker.fps - 30.0) > 2.0) or warn
     colour = "#e65100" if bad else "#2e7d32"
     return (f"<span style='color:{colour}'><b>camera {slot}</b>: " + ", ".join(parts) + "</span>"
-            + "".join(f"<br>&nbsp;&nbsp;{n}" for n in warn))
+            + "".join(f"<br>&nbsp;&nbsp;{html.escape(n)}" for n in warn))
 
 
 class RigPage(QWizardPage):
@@ -91,11 +92,11 @@ class RigPage(QWizardPage):
         try:
             rig = load_rig(self.path.text())
         except AnkleCamError as exc:
-            self.info.setText(f"<span style='color:#c62828'>{exc}</span>")
+            self.info.setText(f"<span style='color:#c62828'>{html.escape(str(exc))}</span>")
             self.wiz.rig = None
         else:
             n = len(rig.corners(inner_only=True)[0])
-            self.info.setText(f"{rig.name}<br>{len(rig.boards)} boards, {n} inner corners")
+            self.info.setText(f"{html.escape(rig.name)}<br>{len(rig.boards)} boards, {n} inner corners")
             self.wiz.rig = rig
         self.completeChanged.emit()
 
@@ -187,7 +188,7 @@ class CapturePage(QWizardPage):
 
     def _failed(self, message: str) -> None:
         self._fitting = False
-        self.status.setText(f"<span style='color:#c62828'><b>Not calibrated.</b> {message}</span>")
+        self.status.setText(f"<span style='color:#c62828'><b>Not calibrated.</b> {html.escape(message)}</span>")
         self.capture_button.setEnabled(True)
 
     def isComplete(self) -> bool:
@@ -214,8 +215,9 @@ class ResultsPage(QWizardPage):
         verdict = calibration_verdict(r.calibration)
         colour = LEVEL_COLOURS[verdict.level]
         self.text.setText(f"<b style='color:{colour}'>{verdict.level.capitalize()}</b>: "
-                          + "; ".join(verdict.reasons) + (f".<br>{verdict.advice}" if verdict.advice else "")
-                          + "<br>" + "<br>".join(r.summary_lines()))
+                          + html.escape("; ".join(verdict.reasons))
+                          + (f".<br>{html.escape(verdict.advice)}" if verdict.advice else "")
+                          + "<br>" + "<br>".join(html.escape(line) for line in r.summary_lines()))
         self.plot.clear()
         for fit, det, colour in zip(r.fits, r.detections, ("#1565c0", "#c62828")):
             start = det.points_2d

@@ -16,6 +16,7 @@ import pytest
 pytest.importorskip("PySide6")
 
 from PySide6.QtCore import Qt  # noqa: E402
+from PySide6.QtGui import QTextDocument  # noqa: E402
 from PySide6.QtWidgets import QFileDialog, QWizard  # noqa: E402
 
 from app.main_window import MainWindow  # noqa: E402
@@ -124,6 +125,9 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     qtbot.mouseClick(wiz.button(QWizard.NextButton), Qt.LeftButton)
     _shot(wiz, "wizard-3-results")
     assert wiz.currentPage().text.text().startswith("<b style='color:#2e7d32'>Good</b>: LOO mean")
+    shown = QTextDocument()
+    shown.setHtml(wiz.currentPage().text.text())  # what the label shows: its thresholds, not swallowed as a tag
+    assert "LOO mean" in shown.toPlainText() and "mm <= 2 mm; LOO worst point" in shown.toPlainText()
     qtbot.mouseClick(wiz.button(QWizard.FinishButton), Qt.LeftButton)
     assert window.calibration is not None and window.calibration.loo["mean"] < 1.0
     assert "LOO" in window.calibration_label.text() and ">good</b>" in window.calibration_label.text()
