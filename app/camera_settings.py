@@ -5,6 +5,8 @@ name), and they are set whenever it opens."""
 
 from __future__ import annotations
 
+import html
+
 import cv2
 import numpy as np
 from PySide6.QtCore import QSettings, Qt, QTimer
@@ -110,7 +112,8 @@ class CameraSettingsDialog(QDialog):
     @staticmethod
     def _read_text(read: dict, refused: list) -> str:
         values = ", ".join(f"{k} {v:g}" for k, v in read.items()) or "none read back yet"
-        return f"the camera has: {values}" + "".join(f"<br><span style='color:#e65100'>{n}</span>" for n in refused)
+        return f"the camera has: {values}" + "".join(f"<br><span style='color:#e65100'>{html.escape(n)}</span>"
+                                                     for n in refused)
 
     def _on_applied(self, slot: int, read: dict, refused: list) -> None:
         if slot == self.slot:

@@ -5,6 +5,7 @@ analyse it again, and export or print the subject's report."""
 
 from __future__ import annotations
 
+import html
 import math
 
 from PySide6.QtCore import Qt, Signal
@@ -45,7 +46,7 @@ def summary_html(trials: list[dict], pooled: dict | None, pooled_note: str) -> s
                      f"k<sub>s</sub> {pooled['k_s']:.0f} ({interval_text(pooled['k_s_ci95'], 0)}), "
                      f"b {pooled['b']:.1f} ({interval_text(pooled['b_ci95'], 1)})")
     elif pooled_note:
-        parts.append(f"<span style='color:#555'>pooled: {pooled_note}</span>")
+        parts.append(f"<span style='color:#555'>pooled: {html.escape(pooled_note)}</span>")
     return "; ".join(parts[:4]) + ("<br>" + "<br>".join(parts[4:]) if parts[4:] else "")
 
 
@@ -164,7 +165,7 @@ class TrialHistory(QWidget):
             self.summary.setText("no subject: add one with Add subject...")
             return
         pooled, note = self.pooled
-        self.summary.setText(f"<b>{self.subject_id}</b>: " + summary_html(self.trials, pooled, note))
+        self.summary.setText(f"<b>{html.escape(self.subject_id)}</b>: " + summary_html(self.trials, pooled, note))
 
     # ---- actions -----------------------------------------------------------------------------------------
     def _row(self) -> int:
