@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from core.geometry import boards
+from core.geometry import boards, dlt
 from core.errors import CalibrationError
 from core.sim.lab import VirtualLab, VirtualLabCamera
 from core.geometry.rig_calibration import calibrate_from_images
@@ -47,9 +47,11 @@ def _views(lab, frames=3):
 def test_distortion_estimated_and_lowers_loo():
     lab = VirtualLab(scene="rig", cameras=paper_cameras(k1=-0.25, k2=0.08), seed=5)
     views = _views(lab)
-    plain = calibrate_from_images(views, lab.rig, distortion=False, max_loo_mm=None)
     radial = calibrate_from_images(views, lab.rig, distortion=True)
-    assert radial.loo.mean < 0.5 * plain.loo.mean
+    # the same corners without the distortion model (their detection is checked without it elsewhere)
+    plain = dlt.leave_one_out([d.points_3d for d in radial.detections], [d.points_2d for d in radial.detections],
+                              [d.ids for d in radial.detections], distortion=False)
+    assert radial.loo.mean < 0.5 * plain.mean
     assert radial.loo.mean < 1.0
     for fit in radial.fits:
         assert fit.camera.k1 == pytest.approx(-0.25, abs=0.03)
