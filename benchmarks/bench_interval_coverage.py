@@ -9,7 +9,8 @@ subjects of 50-110 kg and 0.85-1.15 m, sway in any direction, and white marker n
 so the plane and sign of sway are found by the pipeline itself (core.analysis.trial.analyse_markers).
 
 Prints, per world, how often each interval covers the truth (target 90-98 %), how many trials were marked
-poorly determined, and the coverage among those that were not.
+poorly determined, and the coverage among those that were not. Each world runs seeds until --trials of them
+are analysed (at the paper's noise the release of many trials cannot be found; they are counted as refused).
 
     .venv/bin/python benchmarks/bench_interval_coverage.py [--trials 50] [--jobs 2]
 """
@@ -17,6 +18,7 @@ poorly determined, and the coverage among those that were not.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -123,16 +125,52 @@ def run_one(job):
                                                       "poorly_determined")}, ""
 
 
+def _analysed_per_world(args) -> tuple[list, int]:
+    """Run seeds of every world until `trials` of them are analysed (a refused trial, one whose release cannot
+    be found in the noise, is counted, not covered), at most max_factor x trials seeds per world.
+    Returns (results of the seeds used, in seed order, and how many trials were run)."""
+    results: dict[str, list] = {w: [] for w in WORLDS}
+    next_seed = {w: 0 for w in WORLDS}
+    cap = args.max_factor * args.trials
+    run = 0
+    with ProcessPoolExecutor(args.jobs) as pool:
+        while True:
+            jobs = []
+            for i, world in enumerate(WORLDS):
+                ok = sum(r[2] is not None for r in results[world])
+                tried = next_seed[world]
+                if ok >= args.trials or tried >= cap:
+                    continue
+                rate = max(ok / tried, 0.3) if tried else 1.0
+                n = min(math.ceil((args.trials - ok) / rate), cap - tried)
+                jobs += [(world, 1000 * i + seed) for seed in range(tried, tried + n)]
+                next_seed[world] += n
+            if not jobs:
+                break
+            run += len(jobs)
+            for r in pool.map(run_one, jobs, chunksize=4):
+                results[r[0]].append(r)
+    used = []
+    for world in WORLDS:
+        rows, ok = [], 0
+        for r in results[world]:  # pool.map keeps the seed order
+            if ok >= args.trials:
+                break
+            rows.append(r)
+            ok += r[2] is not None
+        used += rows
+    return used, run
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--trials", type=int, default=50)
+    parser.add_argument("--trials", type=int, default=50, help="analysed trials per world")
+    parser.add_argument("--max-factor", type=int, default=3, help="at most this many x trials seeds per world")
     parser.add_argument("--jobs", type=int, default=2)
     args = parser.parse_args()
-    jobs = [(w, 1000 * i + n) for i, w in enumerate(WORLDS) for n in range(args.trials)]
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(args.jobs) as pool:
-        results = list(pool.map(run_one, jobs, chunksize=4))
-    print(f"{len(jobs)} trials in {time.perf_counter() - t0:.0f} s\n")
+    results, run = _analysed_per_world(args)
+    print(f"{run} trials in {time.perf_counter() - t0:.0f} s\n")
     print("| world | trials | k covered | k_s covered | b covered | poorly determined | well determined: k, k_s, b "
           "covered | median error k, k_s, b |")
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
