@@ -18,7 +18,7 @@ import numpy as np
 from core.capture.camera import CameraInfo, Frame, CameraSourceBase
 from core.errors import CameraError, InputError
 from core.analysis.pendulum import HoldReleaseTruth, damping_for_ratio, simulate_hold_release
-from core.sim.render import (MARKER_BGR, Sensor, SensorModel, draw_capsule, draw_sphere, render_lab_background,
+from core.sim.render import (MARKER_BGR, Sensor, SensorModel, draw_capsules, draw_sphere, render_lab_background,
                          render_rig, to_uint8)
 from core.geometry.rig import Rig, load_rig
 from core.sim.virtual_lab import TrueCamera, paper_cameras
@@ -297,10 +297,8 @@ class VirtualLab:
             parts.append(((body(-140, lat, 1.38 * H), body(-120, lat, 0.88 * H)), 45.0, (0.55, 0.35, 0.25)))
         parts.append(((body(-130, mid, 1.48 * H), body(-130, mid, 1.50 * H)), 50.0, (0.55, 0.65, 0.80)))  # neck
         parts.append(((body(-120, mid, 1.62 * H), body(-120, mid, 1.66 * H)), 105.0, (0.55, 0.65, 0.80)))  # head
-        # painter's order: far parts first
-        parts.sort(key=lambda p: -float(camera.depth_mm(np.mean(p[0], axis=0)[None])[0]))
-        for (a, b), r, colour in parts:
-            draw_capsule(image, camera, a, b, r, colour)
+        draw_capsules(image, camera, np.array([ends for ends, _, _ in parts]), [r for _, r, _ in parts],
+                      [colour for _, _, colour in parts])
 
 
 class LabCameraBase(CameraSourceBase):

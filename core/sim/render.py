@@ -248,16 +248,23 @@ def _rays_for_pixels(camera: TrueCamera, xs: np.ndarray, ys: np.ndarray) -> np.n
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
-def draw_capsule(image: np.ndarray, camera: TrueCamera, a_mm, b_mm, radius_mm: float, colour_bgr) -> None:
-    """A limb or trunk segment as the convex hull of its two projected end discs (uint8 image, in place)."""
-    ends = np.array([a_mm, b_mm], float)
-    c = camera.project(ends)
-    depth = camera.depth_mm(ends)
-    if not np.all(np.isfinite(c)) or np.any(depth <= radius_mm):
-        return
-    ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)
-    circle = np.column_stack([np.cos(ang), np.sin(ang)])
-    pts = np.concatenate([c[k] + circle * camera.K[0, 0] * radius_mm / depth[k] for k in range(2)])
-    hull = cv2.convexHull((pts * 16).astype(np.int32))
-    colour = tuple(float(v) * 255.0 for v in colour_bgr)
-    cv2.fillConvexPoly(image, hull, colour, lineType=cv2.LINE_AA, shift=4)
+_CIRCLE = np.column_stack([np.cos(np.linspace(0, 2 * np.pi, 24, endpoint=False)),
+                           np.sin(np.linspace(0, 2 * np.pi, 24, endpoint=False))])
+
+
+def draw_capsules(image: np.ndarray, camera: TrueCamera, ends_mm: np.ndarray, radii_mm, colours_bgr) -> None:
+    """Segments ends_mm (K, 2, 3) mm with radii (K,) mm and colours (K, 3) BGR in [0, 1], far ones first
+    (painter's order, by the depth of each segment's middle); all projected in one call."""
+    ends = np.asarray(ends_mm, float).reshape(-1, 3)
+    radii = np.asarray(radii_mm, float)
+    c = camera.project(ends).reshape(-1, 2, 2)
+    depth = camera.depth_mm(ends).reshape(-1, 2)
+    order = np.argsort(-depth.mean(axis=1), kind="stable")
+    scale = camera.K[0, 0] * radii[:, None] / depth  # (K, 2) each end disc's radius in pixels
+    for i in order:
+        if not np.all(np.isfinite(c[i])) or np.any(depth[i] <= radii[i]):
+            continue
+        pts = (c[i][:, None, :] + _CIRCLE[None] * scale[i][:, None, None]).reshape(-1, 2)
+        hull = cv2.convexHull((pts * 16).astype(np.int32))
+        colour = tuple(float(v) * 255.0 for v in colours_bgr[i])
+        cv2.fillConvexPoly(image, hull, colour, lineType=cv2.LINE_AA, shift=4)
