@@ -420,17 +420,20 @@ def analyse_videos(calibration: Calibration, videos: list[str | Path], *, mass_k
 
 def _track_all(calibration: Calibration, videos: list, settings: DetectorSettings) -> list[MarkerTrack]:
     """Every video tracked on its own thread; the first refusal stops the others at once, so a damaged video
-    is reported when it is found, not after the other cameras' whole videos."""
+    is reported when it is found, not after the other cameras' whole videos. Of several refusals the
+    lowest-numbered camera's is raised, whichever came first (a stopped camera refuses nothing)."""
     stop = threading.Event()
     with ThreadPoolExecutor(max_workers=len(videos)) as pool:
         futures = [pool.submit(track_video, v, k, settings, expected_size=calibration.cameras[k].image_size,
                                stop=stop) for k, v in enumerate(videos)]
-        done, _ = wait(futures, return_when=FIRST_EXCEPTION)
-        failed = [f for f in futures if f in done and f.exception() is not None]
-        if failed:
+        wait(futures, return_when=FIRST_EXCEPTION)
+        if any(f.done() and f.exception() is not None for f in futures):
             stop.set()
-            raise failed[0].exception()
-        return [f.result() for f in futures]
+        wait(futures)
+    failed = [f.exception() for f in futures if f.exception() is not None]
+    if failed:
+        raise failed[0]
+    return [f.result() for f in futures]
 
 
 RECORDING_NOTES = "recording.json"  # written by the trial service beside the videos
