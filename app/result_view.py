@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import html
 
-
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt
@@ -27,18 +26,21 @@ RESIDUAL_TIP = ("residual: measured minus fitted angle. RMS near the marker nois
                 "motion (look at the residual plot).")
 
 
+def _digits(d: dict, name: str, least: int) -> int:
+    se = d.get(f"{name}_se")
+    return shown_digits(se if se is not None else float("nan"), least)
+
+
 def _value(d: dict, name: str, least_digits: int) -> str:
     """'1000.3 &plusmn; 0.4': as many decimals as the SE needs to show (see shown_digits)."""
-    se = d.get(f"{name}_se")
-    digits = shown_digits(se if se is not None else float("nan"), least_digits)
+    se, digits = d.get(f"{name}_se"), _digits(d, name, least_digits)
     return f"{d[name]:.{digits}f}" + (f" &plusmn; {se:.{digits}f}" if se is not None else "")
 
 
-def _ci(d: dict, name: str, digits: int) -> str:
+def _ci(d: dict, name: str, least_digits: int) -> str:
     lo_hi = d.get(f"{name}_ci95")
-    se = d.get(f"{name}_se")
-    digits = shown_digits(se if se is not None else float("nan"), digits)
-    return f" <span style='color:#555'>(95 % CI {interval_text(lo_hi, digits)})</span>" if lo_hi else ""
+    return (f" <span style='color:#555'>(95 % CI {interval_text(lo_hi, _digits(d, name, least_digits))})</span>"
+            if lo_hi else "")
 
 
 def result_html(d: dict) -> str:

@@ -40,7 +40,8 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--distortion", action="store_true")
     args = parser.parse_args()
-    lab = VirtualLab(scene="rig", seed=3, **({"cameras": paper_cameras(k1=-0.25, k2=0.08)} if args.distortion else {}))
+    wide_angle = {"cameras": paper_cameras(k1=-0.25, k2=0.08)} if args.distortion else {}
+    lab = VirtualLab(scene="rig", seed=3, **wide_angle)
     views = []
     for k in range(2):
         with VirtualLabCamera(lab, k) as cam:
@@ -57,7 +58,8 @@ def main() -> None:
         t_loo = next(t for t, text in marks if "leave-one-out" in text)
         stage_times.setdefault("boards of both cameras, side by side", []).append(t_loo - t0)
         stage_times.setdefault("leave-one-out check", []).append(end - t_loo)
-    print(f"wizard fit{' with lens distortion' if args.distortion else ''}: median {statistics.median(totals):.1f} s over {args.runs} runs (target {TARGET_S:g} s); "
+    print(f"wizard fit{' with lens distortion' if args.distortion else ''}: median {statistics.median(totals):.1f} s "
+          f"over {args.runs} runs (target {TARGET_S:g} s); "
           f"reference numpy loop {reference_s():.2f} s")
     for text, times in stage_times.items():
         print(f"  {text}: {statistics.median(times):.1f} s")

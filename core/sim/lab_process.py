@@ -6,8 +6,8 @@ the app only a copy. So `ProcessLabCamera` runs a realtime `VirtualLabCamera` in
 each frame (its image and the JPEG it was decoded from) into a ring of shared-memory slots when the frame is
 due and then sends (slot sequence, stamp) over a pipe. The reader copies the slot out. Like a UVC driver it
 holds BUFFERED_FRAMES frames: a reader that falls further behind loses the oldest, and counts them
-(`frames_lost`). A slot overwritten while being read
-(the reader was preempted for a whole ring) is lost too, never delivered torn.
+(`frames_lost`). A slot overwritten while being read (the reader was preempted for a whole ring) is lost
+too, never delivered torn.
 
 The child's lab follows the parent's: set_scene and start_trial on the parent lab are forwarded.
 """

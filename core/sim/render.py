@@ -248,8 +248,8 @@ def _rays_for_pixels(camera: TrueCamera, xs: np.ndarray, ys: np.ndarray) -> np.n
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
-_CIRCLE = np.column_stack([np.cos(np.linspace(0, 2 * np.pi, 24, endpoint=False)),
-                           np.sin(np.linspace(0, 2 * np.pi, 24, endpoint=False))])
+_ANGLES = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+_CIRCLE = np.column_stack([np.cos(_ANGLES), np.sin(_ANGLES)])  # each end disc's outline, unit radius
 
 
 def draw_capsules(image: np.ndarray, camera: TrueCamera, ends_mm: np.ndarray, radii_mm, colours_bgr) -> None:
