@@ -37,6 +37,14 @@ pytestmark = [pytest.mark.slow, pytest.mark.alone]
 GUI_TEST_TIMING = tuple(replace(t, fps=15.0) for t in DEFAULT_TIMING)
 
 
+def _true_calibration(lab, **kw):
+    """The virtual lab's own cameras as a calibration: for tests of the app around a calibration, not of the
+    calibration (which test_rig_calibration and the whole flow's wizard measure), saving its 13 s fit."""
+    from core.geometry.calibration_io import Calibration
+    return Calibration(cameras=[c.as_dlt_camera() for c in lab.cameras],
+                       loo={"mean": 0.5, "sd": 0.1, "max": 1.0, "n": 10}, **kw)
+
+
 def _click_tab(qtbot, tabs, title):
     bar = tabs.tabBar()
     index = next(i for i in range(tabs.count()) if tabs.tabText(i) == title)
@@ -269,9 +277,7 @@ def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, n
     study = Study(tmp_path / "s")
     lab = VirtualLab(seed=6, timing=GUI_TEST_TIMING)
     cams = [ProcessLabCamera(lab, 0, fail_after_frames=120), ProcessLabCamera(lab, 1)]
-    from core.geometry.calibration_io import Calibration
-    study.add_calibration(Calibration(cameras=[c.as_dlt_camera() for c in lab.cameras],
-                                      loo={"mean": 0.5, "sd": 0.1, "max": 1.0, "n": 10}))
+    study.add_calibration(_true_calibration(lab))
     study.add_subject("S01", 70.0, 1.7)
     window = MainWindow(cams, study, lab=lab)
     qtbot.addWidget(window)
@@ -414,20 +420,19 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-def test_a_trial_without_an_estimate_shows_its_record_and_nothing_of_the_last_estimate(app_window, lab_calibration,
-                                                                                       tmp_path, qtbot):
+def test_a_trial_without_an_estimate_shows_its_record_and_nothing_of_the_last_estimate(app_window, tmp_path, qtbot):
     from core.sim.lab import SubjectSpec, record_trial
     from core.study.trials import TrialService
 
-    window, study, _ = app_window
-    _, calib = lab_calibration
+    window, study, lab = app_window
+    calibration = _true_calibration(lab)
     _add_subject(qtbot, window, "S01", "75", "1.75")
     analyses = []
     for duration_s, seed in ((9.0, 31), (6.0, 32)):  # a good trial, then one stopped during the recoil
         videos, _ = record_trial(VirtualLab(subject=SubjectSpec(duration_s=duration_s), seed=seed),
                                  tmp_path / f"t{seed}")
         service = TrialService(study)  # filed as anklecam analyze --study files one, behind the window's back
-        request = service.import_recording("S01", videos, calib.calibration)
+        request = service.import_recording("S01", videos, calibration)
         analysis = request.run()
         service.analysis_finished(request, analysis)
         analyses.append(analysis)
@@ -458,12 +463,9 @@ def test_a_trial_without_an_estimate_shows_its_record_and_nothing_of_the_last_es
 def test_space_presses_in_a_burst_never_make_an_empty_trial_and_ctrl_q_quits(app_window, qtbot):
     """Eight quick presses of Space once gave a failed trial with 0 frames and used up a trial number (issue 11,
     bugs 7 and 9): a burst arms and records one trial; Ctrl+Q closes the app, keeping that trial as interrupted."""
-    from core.geometry.calibration_io import Calibration
-
     window, study, lab = app_window
     _add_subject(qtbot, window, "S01", "75", "1.75")
-    window.service.set_calibration(Calibration(cameras=[c.as_dlt_camera() for c in lab.cameras],
-                                               loo={"mean": 0.5, "sd": 0.2, "max": 1.0, "n": 100}, source="test"))
+    window.service.set_calibration(_true_calibration(lab, source="test"))
     qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=20000)
     window.activateWindow()
     qtbot.waitExposed(window)
@@ -627,20 +629,19 @@ def test_file_open_study_switches_to_another_folder_and_remembers_it(app_window,
     assert recent_studies()[0] == str(other.resolve())
 
 
-def test_a_camera_moved_since_its_calibration_is_said_at_start(qtbot, tmp_path, no_thread_left, lab_calibration):
+def test_a_camera_moved_since_its_calibration_is_said_at_start(qtbot, tmp_path, no_thread_left):
     import cv2
 
     from core.capture.camera import CameraInfo
     from core.capture.view_check import camera_record
     from core.sim.lab import VirtualLabCamera
 
-    _, calib = lab_calibration
     with VirtualLabCamera(VirtualLab(seed=5), 0) as cam:  # what camera 0 showed when it was calibrated...
         view = cam.read().image
     knocked = cv2.warpAffine(view, np.float32([[1, 0, 10], [0, 1, 0]]), (640, 480), borderMode=cv2.BORDER_REPLICATE)
     info = CameraInfo(name="virtual camera 0", width=640, height=480, fps=15.0, fourcc="MJPG")
     study = Study(tmp_path / "study")
-    study.add_calibration(replace(calib.calibration, hardware=(camera_record(info, knocked), None)))
+    study.add_calibration(_true_calibration(VirtualLab(seed=5), hardware=(camera_record(info, knocked), None)))
     lab = VirtualLab(seed=5, timing=GUI_TEST_TIMING)  # ...and 10 px to the left of where it looks now
     window = MainWindow([ProcessLabCamera(lab, k) for k in range(2)], study, lab=lab)
     qtbot.addWidget(window)

@@ -24,7 +24,7 @@ TRIALS = {
 }
 
 
-@pytest.fixture(scope="module", params=sorted(TRIALS))
+@pytest.fixture(params=sorted(TRIALS))
 def trial(request, lab_calibration, tmp_path_factory):
     zeta, sway, faults, timing = TRIALS[request.param]
     lab = VirtualLab(subject=SubjectSpec(zeta=zeta, sway_deg=sway, duration_s=15.0), faults=faults,
@@ -36,7 +36,9 @@ def trial(request, lab_calibration, tmp_path_factory):
     return request.param, analysis, truth, out
 
 
-def test_estimates_match_the_truth(trial):
+def test_a_rendered_trial_gives_the_truth_counts_its_faults_and_writes_its_files(trial):
+    """One test per rendered trial (not three): under pytest-xdist, tests sharing a module fixture can land on
+    both workers, and each then renders and analyses the same trial again."""
     name, analysis, truth, _ = trial
     assert analysis.result is not None, analysis.error
     est, tr = analysis.summary(), truth.truth
@@ -54,30 +56,25 @@ def test_estimates_match_the_truth(trial):
     if name.startswith("under"):
         assert est["t_recoil_s"] == pytest.approx(tr.t_recoil_s, abs=0.1)
 
-
-def test_faults_are_counted(trial):
-    name, analysis, truth, _ = trial
-    est = analysis.summary()
+    # the faults, counted
     if "hidden" in name or name.startswith("over"):
         assert est["frames_missing"] >= 4
     if "drops" in name:
         assert est["sync"]["cameras"][0]["drops"] > 0
         assert est["frames_missing"] < 0.1 * est["frames"]
 
-
-def test_trial_files(trial):
-    _, analysis, _, out = trial
+    # the trial's files
     files = analysis.files
     for key in ("frames_csv", "result_json", "theta_png", "passes_png", "residuals_png", "timestamps_png"):
         assert key in files
-    sync = analysis.summary()["sync"]
+    sync = est["sync"]
     # each virtual camera's real rate over the recording, and the drift between them
     assert all(abs(c["real_fps"] - 30.0) < 0.5 for c in sync["cameras"])
     assert np.isfinite(sync["drift_ms_per_min"])
     with open(files["frames_csv"], newline="", encoding="utf-8") as fh:
         rows = list(csv.reader(fh))
     assert rows[0] == FRAME_COLUMNS
-    assert len(rows) - 1 == analysis.summary()["frames"]
+    assert len(rows) - 1 == est["frames"]
     result = json.loads(open(files["result_json"], encoding="utf-8").read())
     for key in ("k", "k_s", "b", "k_se", "k_s_se", "b_se", "h_m", "inertia_kgm2", "theta_f", "zeta", "omega_n",
                 "k_freq", "t_recoil_s", "frames", "frames_missing"):

@@ -215,7 +215,8 @@ def simulate_hold_release(t_s, *, mass_kg: float, h_m: float, k: float, b: float
             u += np.interp(t, noise[0], noise[1])
         return u
 
-    # integrate in pieces so the release discontinuity is hit exactly
+    # integrate in pieces so the release discontinuity is hit exactly; within a piece the adaptive step at
+    # rtol 1e-10 follows the hand's ramps (capping it at 0.01 s changed theta by < 1e-9 rad, at 5-9x the time)
     t_s = np.asarray(t_s, dtype=float)
     from scipy.integrate import solve_ivp
 
@@ -232,8 +233,7 @@ def simulate_hold_release(t_s, *, mass_kg: float, h_m: float, k: float, b: float
         grid = np.unique(grid)
         sol = solve_ivp(lambda t, x: [x[1], (mgh * np.sin(x[0]) - k * (x[0] - theta_ref) - b * x[1] +
                                              torque(t, x)) / inertia],
-                        (grid[0], grid[-1]), x0, t_eval=grid, method="DOP853", rtol=1e-10, atol=1e-12,
-                        max_step=0.01)
+                        (grid[0], grid[-1]), x0, t_eval=grid, method="DOP853", rtol=1e-10, atol=1e-12)
         values = sol.y.T
         idx = np.searchsorted(grid, t_s[sel])
         states[sel] = values[idx]

@@ -327,12 +327,16 @@ class LabCameraBase(CameraSourceBase):
 class VirtualLabCamera(LabCameraBase):
     """A CameraSource on the virtual lab: camera `index` of `lab`, delivering frames until duration_s of
     scene time (None = forever). realtime paces frames to the wall clock (the GUI); otherwise frames come
-    as fast as they render, stamped with the simulated clock (tests, demo)."""
+    as fast as they render, stamped with the simulated clock (tests, demo). decode=False is for a reader
+    that keeps only the frames' JPEG bytes (record_trial): their images are then the sensor's before the
+    JPEG, which saves a decode per frame."""
 
     def __init__(self, lab: VirtualLab, index: int, camera_id: int | None = None, *, realtime: bool = False,
-                 duration_s: float | None = None, seed: int | None = None, fail_after_frames: int | None = None):
+                 duration_s: float | None = None, seed: int | None = None, fail_after_frames: int | None = None,
+                 decode: bool = True):
         super().__init__(lab, index, camera_id, fail_after_frames)
         self.realtime = realtime
+        self.decode = decode
         self.duration_s = duration_s
         self._seed = lab.seed * 1000 + 17 * index + 1 if seed is None else seed
 
@@ -382,7 +386,7 @@ class VirtualLabCamera(LabCameraBase):
                 self._exposure = caught_up
                 t_exp = timing.phase_s + (self._exposure - 1) / timing.fps
                 due = self._t0_wall + t_exp + timing.latency_s + jitter
-        image, encoded = self._sensor.expose(self.lab.render_radiance(self.index, t_exp))
+        image, encoded = self._sensor.expose(self.lab.render_radiance(self.index, t_exp), decode=self.decode)
         # a driver stamps the frame when it arrives, not when the program gets round to reading it
         t_capture = due if self.realtime else CLOCK_BASE_S + t_exp + timing.latency_s + jitter
         frame = Frame(self.camera_id, self._delivered, t_capture, image, encoded=encoded)
@@ -425,7 +429,8 @@ def record_trial(lab: VirtualLab, out_dir, *, duration_s: float | None = None, n
 
     def record(k: int, name: str) -> Path:
         path = out / name
-        with VirtualLabCamera(lab, k, duration_s=duration) as cam, VideoRecorder(path, fps=cam.timing.fps) as rec:
+        with VirtualLabCamera(lab, k, duration_s=duration, decode=False) as cam, \
+                VideoRecorder(path, fps=cam.timing.fps) as rec:
             while (frame := cam.read()) is not None:
                 rec.write(frame)
         return path

@@ -175,10 +175,11 @@ class Sensor:
             n = np.round(self.rng.normal(0.0, model.noise_sd_dn, (h + self._pad, w + self._pad, 3)))
             self._bank.append((np.clip(n, 0, 255).astype(np.uint8), np.clip(-n, 0, 255).astype(np.uint8)))
 
-    def expose(self, radiance: np.ndarray) -> tuple[np.ndarray, bytes | None]:
+    def expose(self, radiance: np.ndarray, *, decode: bool = True) -> tuple[np.ndarray, bytes | None]:
         """(H, W, 3) float radiance (or uint8) -> (H, W, 3) uint8 BGR, blurred, noisy, compressed, and the
         JPEG it was decoded from (None without compression): an MJPG webcam's frame, bytes and all, which a
-        recorder stores as they are instead of encoding the image again."""
+        recorder stores as they are instead of encoding the image again. decode=False skips decoding the
+        JPEG (for a recorder that keeps only the bytes): the image is then the one before compression."""
         img = radiance if radiance.dtype == np.uint8 else np.clip(radiance * 255.0 + 0.5, 0, 255).astype(np.uint8)
         if self.model.blur_sigma_px > 0:
             img = cv2.GaussianBlur(img, (0, 0), self.model.blur_sigma_px)
@@ -189,7 +190,7 @@ class Sensor:
             img = cv2.subtract(cv2.add(img, pos[dy:dy + h, dx:dx + w]), neg[dy:dy + h, dx:dx + w])
         if self.model.jpeg_quality > 0:
             ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(self.model.jpeg_quality)])
-            return cv2.imdecode(buf, cv2.IMREAD_COLOR), buf.tobytes()
+            return (cv2.imdecode(buf, cv2.IMREAD_COLOR) if decode else img), buf.tobytes()
         return img, None
 
 
