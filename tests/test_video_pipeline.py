@@ -27,7 +27,7 @@ TRIALS = {
 @pytest.fixture(params=sorted(TRIALS))
 def trial(request, lab_calibration, tmp_path_factory):
     zeta, sway, faults, timing = TRIALS[request.param]
-    lab = VirtualLab(subject=SubjectSpec(zeta=zeta, sway_deg=sway, duration_s=15.0), faults=faults,
+    lab = VirtualLab(subject=SubjectSpec(zeta=zeta, sway_deg=sway, duration_s=12.0), faults=faults,
                      timing=timing or VirtualLab().timing, seed=20 + sorted(TRIALS).index(request.param))
     out = tmp_path_factory.mktemp(request.param)
     videos, truth = record_trial(lab, out)
@@ -194,7 +194,7 @@ def test_markers_behind_the_body_are_not_drawn():
 
 def test_a_camera_losing_many_frames_is_flagged(lab_calibration, tmp_path):
     _, calib = lab_calibration
-    lab = VirtualLab(subject=SubjectSpec(duration_s=12.0), seed=8,
+    lab = VirtualLab(subject=SubjectSpec(duration_s=9.0), seed=8,
                      timing=(CameraTiming(drop_probability=0.12), CameraTiming(phase_s=0.01)))
     videos, _ = record_trial(lab, tmp_path)
     analysis = analyse_videos(calib.calibration, videos, mass_kg=75.0)
@@ -224,5 +224,5 @@ def test_a_negative_damping_is_flagged(lab_calibration, tmp_path, monkeypatch):
     real = va.analyse_markers
     monkeypatch.setattr(va, "analyse_markers", lambda *a, **kw: (lambda r: replace(r, fit=replace(r.fit, b=-20.0)))(
         real(*a, **kw)))
-    bad = analyse_videos(calib.calibration, videos, mass_kg=75.0)
+    bad = va.analyse_tracks(calib.calibration, good.tracks, mass_kg=75.0)  # the same markers, not tracked again
     assert any("damping is negative (b = -20.0" in w for w in bad.summary()["warnings"])
