@@ -4,6 +4,7 @@ Screenshots of each main screen go to a temporary folder; `make screenshots` wri
 on purpose (looked at when the GUI changes), so a test run never rewrites tracked files."""
 
 import csv
+import json
 import os
 import tempfile
 import time
@@ -167,11 +168,6 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     assert abs(est["k"] / truth.k - 1) < 0.03, diag
     assert abs(est["b"] / truth.b - 1) < 0.15, diag
     assert est["marker_source"] == "live"  # the recorded live detection, no second pass over the videos
-    from core.analysis.video_analysis import analyse_videos
-    folder = Path(study.trials("S01")[0]["path"])
-    tracked = analyse_videos(window.calibration, [folder / "cam0.avi", folder / "cam1.avi"], mass_kg=75.0)
-    assert tracked.marker_source == "video"
-    assert tracked.result.k == pytest.approx(est["k"], rel=0.01), (tracked.result.k, est["k"])
     qtbot.wait(300)
     _shot(window, "main-result")
     qtbot.keyClicks(window.note_edit, "=cmd|' /C calc'!A0")  # a note that a spreadsheet would run
@@ -189,7 +185,12 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     done.clear()
     qtbot.mouseClick(history.reanalyse_button, Qt.LeftButton)
     qtbot.waitUntil(lambda: bool(done), timeout=120000)
-    assert len(study.results_history(study.trials("S01")[0]["id"])) == 2
+    history_rows = study.results_history(study.trials("S01")[0]["id"])
+    assert len(history_rows) == 2
+    # analysed again from the videos: their markers tracked afresh give the live detection's k
+    again = json.loads(history_rows[-1]["summary"])
+    assert again["marker_source"] == "video"
+    assert again["k"] == pytest.approx(est["k"], rel=0.01), (again["k"], est["k"])
     assert window.tabs.currentWidget() is window.result_view
     # and all of the subject's trials, one after the other, with progress
     _click_tab(qtbot, window.tabs, "Subject's trials")
