@@ -27,7 +27,7 @@ demo: $(STAMP)
 test: $(STAMP)
 	QT_QPA_PLATFORM=offscreen OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
 		$(BIN)/python -m pytest -q -n auto --dist worksteal -m "not alone"
-	QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -m alone
+	QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -m alone tests/test_gui.py
 
 # The GUI tests, writing their screenshots into docs/screenshots/ (a plain `make test` writes them to a temp folder)
 screenshots: $(STAMP)

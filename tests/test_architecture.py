@@ -47,3 +47,13 @@ def test_every_stage_is_a_package_with_a_docstring():
         assert init.is_file() and init.read_text().startswith('"""'), stage
     loose = sorted(p.stem for p in (REPO / "core").glob("*.py") if p.stem != "__init__")
     assert loose == ["errors", "files", "jsonutil", "processes", "tables"], loose
+
+
+def test_the_tests_run_alone_are_the_gui_tests_that_make_test_runs_alone():
+    """make test's second part runs `-m alone` in tests/test_gui.py only (collecting the whole suite again
+    would cost seconds): a test marked alone anywhere else would run in neither part."""
+    import re
+    elsewhere = [p.name for p in (REPO / "tests").glob("*.py")
+                 if p.name != "test_gui.py" and re.search(r"mark\.alone\b", p.read_text(encoding="utf-8"))]
+    assert not elsewhere, f"{elsewhere} mark tests alone: move them to tests/test_gui.py or widen the Makefile"
+    assert "-m alone tests/test_gui.py" in (REPO / "Makefile").read_text(encoding="utf-8")

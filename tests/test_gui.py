@@ -430,8 +430,9 @@ def test_a_trial_without_an_estimate_shows_its_record_and_nothing_of_the_last_es
     _add_subject(qtbot, window, "S01", "75", "1.75")
     analyses = []
     for duration_s, seed in ((9.0, 31), (6.0, 32)):  # a good trial, then one stopped during the recoil
-        videos, _ = record_trial(VirtualLab(subject=SubjectSpec(duration_s=duration_s), seed=seed),
-                                 tmp_path / f"t{seed}")
+        # at the GUI tests' 15 fps: half the rendering and tracking, beside the window's own cameras
+        videos, _ = record_trial(VirtualLab(subject=SubjectSpec(duration_s=duration_s), seed=seed,
+                                            timing=GUI_TEST_TIMING), tmp_path / f"t{seed}")
         service = TrialService(study)  # filed as anklecam analyze --study files one, behind the window's back
         request = service.import_recording("S01", videos, calibration)
         analysis = request.run()
