@@ -206,6 +206,8 @@ class ResultsPage(QWizardPage):
         self.plot = pg.PlotWidget(title="reprojection residuals (x200), camera 0 blue, camera 1 red")
         self.plot.invertY(True)
         self.plot.setAspectLocked(True)
+        self.plot.setLabel("bottom", "x", units="px")
+        self.plot.setLabel("left", "y", units="px")
         lay = QVBoxLayout(self)
         lay.addWidget(self.text)
         lay.addWidget(self.plot, 1)
@@ -225,6 +227,13 @@ class ResultsPage(QWizardPage):
             xy = np.empty((2 * len(start), 2))
             xy[0::2], xy[1::2] = start, end
             self.plot.plot(xy[:, 0], xy[:, 1], pen=pg.mkPen(colour, width=1), connect="pairs")
+        # the image's edges, so that the residuals read as where on the image the corners were
+        sizes = {tuple(cam.image_size) for cam in r.calibration.cameras if cam.image_size}
+        for w, h in sizes:
+            self.plot.plot([0, w, w, 0, 0], [0, 0, h, h, 0], pen=pg.mkPen("#9e9e9e", width=1, style=Qt.DashLine))
+        if sizes:
+            self.plot.setRange(xRange=(0, max(w for w, _ in sizes)), yRange=(0, max(h for _, h in sizes)),
+                               padding=0.03)
 
 
 class CalibrationWizard(QWizard):

@@ -12,7 +12,9 @@ Prints, per world, how often each interval covers the truth (target 90-98 %), ho
 poorly determined, and the coverage among those that were not. Each world runs seeds until --trials of them
 are analysed (at the paper's noise the release of many trials cannot be found; they are counted as refused).
 
-    .venv/bin/python benchmarks/bench_interval_coverage.py [--trials 50] [--jobs 2]
+    .venv/bin/python benchmarks/bench_interval_coverage.py [--trials 50] [--jobs 2] [--world TEXT ...]
+
+--world keeps the worlds whose name contains TEXT (a world's seeds are the same as in the whole table).
 """
 
 from __future__ import annotations
@@ -129,14 +131,17 @@ def _analysed_per_world(args) -> tuple[list, int]:
     """Run seeds of every world until `trials` of them are analysed (a refused trial, one whose release cannot
     be found in the noise, is counted, not covered), at most max_factor x trials seeds per world.
     Returns (results of the seeds used, in seed order, and how many trials were run)."""
-    results: dict[str, list] = {w: [] for w in WORLDS}
-    next_seed = {w: 0 for w in WORLDS}
+    chosen = [w for w in WORLDS if not args.world or any(text in w for text in args.world)]
+    results: dict[str, list] = {w: [] for w in chosen}
+    next_seed = {w: 0 for w in chosen}
     cap = args.max_factor * args.trials
     run = 0
     with ProcessPoolExecutor(args.jobs) as pool:
         while True:
             jobs = []
             for i, world in enumerate(WORLDS):
+                if world not in chosen:
+                    continue
                 ok = sum(r[2] is not None for r in results[world])
                 tried = next_seed[world]
                 if ok >= args.trials or tried >= cap:
@@ -151,7 +156,7 @@ def _analysed_per_world(args) -> tuple[list, int]:
             for r in pool.map(run_one, jobs, chunksize=4):
                 results[r[0]].append(r)
     used = []
-    for world in WORLDS:
+    for world in chosen:
         rows, ok = [], 0
         for r in results[world]:  # pool.map keeps the seed order
             if ok >= args.trials:
@@ -167,6 +172,8 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=50, help="analysed trials per world")
     parser.add_argument("--max-factor", type=int, default=3, help="at most this many x trials seeds per world")
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--world", action="append", default=[], metavar="TEXT",
+                        help="only the worlds whose name contains TEXT (repeatable)")
     args = parser.parse_args()
     t0 = time.perf_counter()
     results, run = _analysed_per_world(args)
@@ -174,7 +181,7 @@ def main() -> None:
     print("| world | trials | k covered | k_s covered | b covered | poorly determined | well determined: k, k_s, b "
           "covered | median error k, k_s, b |")
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
-    for world in WORLDS:
+    for world in dict.fromkeys(r[0] for r in results):
         rows = [r for r in results if r[0] == world]
         ok = [r for r in rows if r[2] is not None]
 

@@ -137,6 +137,8 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     shown = QTextDocument()
     shown.setHtml(wiz.currentPage().text.text())  # what the label shows: its thresholds, not swallowed as a tag
     assert "LOO mean" in shown.toPlainText() and "mm <= 2 mm; LOO worst point" in shown.toPlainText()
+    outlines = [list(c.getData()[0]) for c in wiz.currentPage().plot.getPlotItem().listDataItems()]
+    assert [0, 640, 640, 0, 0] in outlines  # the residuals drawn within the image's edges
     qtbot.mouseClick(wiz.button(QWizard.FinishButton), Qt.LeftButton)
     assert window.calibration is not None and window.calibration.loo["mean"] < 1.0
     assert "LOO" in window.calibration_label.text() and ">good</b>" in window.calibration_label.text()
