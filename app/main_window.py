@@ -12,18 +12,19 @@ import pyqtgraph as pg
 from PySide6.QtCore import QObject, QRect, QSettings, Qt, QTimer, Signal
 from PySide6.QtGui import QImage, QKeySequence, QPageSize, QPainter, QShortcut
 from PySide6.QtPrintSupport import QPrintDialog, QPrinter
-from PySide6.QtWidgets import (QCheckBox, QComboBox, QDialog, QDialogButtonBox, QFileDialog,
+from PySide6.QtWidgets import (QCheckBox, QComboBox, QDialog, QFileDialog,
                                QFormLayout, QGridLayout, QGroupBox, QHBoxLayout, QLabel, QLineEdit, QMainWindow,
-                               QMessageBox, QProgressBar, QPushButton, QSizePolicy, QTabWidget, QVBoxLayout,
+                               QMessageBox, QProgressBar, QPushButton, QTabWidget, QVBoxLayout,
                                QWidget)
 
 from app.camera_picker import SETTINGS
 from app.capture import CameraThread
-from app.frame_view import FrameView
 from app.history import TrialHistory
+from app.live_view import CameraView, SteadyLabel, set_text, steady_range
 from app.result_view import LEVEL_COLOURS, ResultView
+from app.subject_dialog import SubjectDialog
 from app.workers import AnalysisProcess, JobThread
-from core.errors import AnkleCamError, InputError, SessionError
+from core.errors import AnkleCamError, SessionError
 from core.markers.detection import tune_from_click, with_hsv
 from core.analysis.video_analysis import fitted_columns
 from core.capture.view_check import camera_record
@@ -62,122 +63,6 @@ class QtTrialService(QObject):
             self.analysis_requested.emit(event)
         elif isinstance(event, TrialFiled):
             self.trial_filed.emit(event)
-
-
-class CameraView(QWidget):
-    """One camera: the newest frame, its markers, and its live figures. A click reports image pixels."""
-
-    def __init__(self, title: str):
-        super().__init__()
-        self.frame = FrameView(minimum_size=(400, 300), point_diameter_px=16.0, colour="#e040fb")
-        self.clicked = self.frame.clicked
-        self.title = QLabel(f"<b>{title}</b>")
-        self.stats = SteadyLabel("waiting for frames",
-                                 "30.0 fps, 999 unpaired, 999 lost by the camera, 9999 dropped by the recorder")
-        self.stats.setToolTip("fps: frames this camera delivers per second. unpaired: its frames with no frame of "
-                              "the other camera within the pairing limit (shown live, not measured). lost by the "
-                              "camera: gaps in a webcam's timestamps (frames it never delivered). dropped by "
-                              "the recorder: frames of this trial the video writer could not take in time (they "
-                              "are missing from the recording and counted in the result and the report).")
-        lay = QVBoxLayout(self)
-        lay.setContentsMargins(0, 0, 0, 0)
-        lay.addWidget(self.title)
-        lay.addWidget(self.frame, 1)
-        lay.addWidget(self.stats)
-        self._shown_index = -1
-
-    def show_frame(self, frame, fix) -> None:
-        if frame.index == self._shown_index:
-            return
-        self._shown_index = frame.index
-        self.frame.show_image(frame.image)
-        self.frame.set_points(fix.positions)
-
-
-class SteadyLabel(QLabel):
-    """A label for text that changes many times a second. It asks the layout for the room of `template`,
-    whatever it shows, so a new text repaints the label alone and never moves its neighbours."""
-
-    def __init__(self, text: str, template: str):
-        super().__init__(text)
-        self._hint = QLabel(template).sizeHint()
-        self.setSizePolicy(QSizePolicy.Preferred, QSizePolicy.Fixed)
-
-    def sizeHint(self):
-        return self._hint
-
-    def minimumSizeHint(self):
-        return self._hint
-
-
-def steady_range(lo: float, hi: float, current: tuple[float, float] | None,
-                 min_span: float = 1.0) -> tuple[float, float]:
-    """The y range of a live plot showing data in [lo, hi]: `current` while it holds the data and they fill
-    over a quarter of it, else a new range on a round step with a step's margin. A plot whose range holds
-    still is read at a glance and repaints only its curve, not its axes."""
-    span = max(hi - lo, min_span)
-    if current is not None and current[0] <= lo and hi <= current[1] and current[1] - current[0] <= 4 * span:
-        return current
-    raw = span / 3
-    magnitude = 10 ** np.floor(np.log10(raw))
-    step = next(m * magnitude for m in (1, 2, 5, 10) if m * magnitude >= raw)
-    return (float(np.floor(lo / step) * step - step), float(np.ceil(hi / step) * step + step))
-
-
-def set_text(label: QLabel, text: str) -> None:
-    if label.text() != text:
-        label.setText(text)
-
-
-class SubjectDialog(QDialog):
-    """Add or edit a subject: pseudonymous ID, mass, height, notes. Mass and height start empty (never a default:
-    they set the inertia and m g h); OK calls save(id, mass_kg, height_m, notes), which files it (validated by
-    core.study.store) or raises, and then the reason is shown here and the dialog stays open."""
-
-    def __init__(self, parent, save, subject=None):
-        super().__init__(parent)
-        self.save = save
-        self.setWindowTitle("Edit subject" if subject else "Add subject")
-        self.id_edit = QLineEdit(subject.id if subject else "")
-        self.id_edit.setPlaceholderText("a code such as S01, not a name")
-        self.id_edit.setReadOnly(subject is not None)  # trials are filed under it
-        self.mass = QLineEdit(f"{subject.mass_kg:g}" if subject else "")
-        self.mass.setPlaceholderText("kg, e.g. 72.5")
-        self.height = QLineEdit(f"{subject.height_m:g}" if subject else "")
-        self.height.setPlaceholderText("m, e.g. 1.78")
-        self.notes = QLineEdit(subject.notes if subject else "")
-        form = QFormLayout(self)
-        form.addRow("Subject ID", self.id_edit)
-        form.addRow("Mass (kg)", self.mass)
-        form.addRow("Height (m)", self.height)
-        form.addRow("Notes", self.notes)
-        self.error = QLabel("")
-        self.error.setObjectName("subjectError")
-        self.error.setWordWrap(True)
-        self.error.setStyleSheet("color: #b00020")
-        form.addRow(self.error)
-        buttons = QDialogButtonBox(QDialogButtonBox.Ok | QDialogButtonBox.Cancel)
-        self.ok_button = buttons.button(QDialogButtonBox.Ok)
-        buttons.accepted.connect(self.accept)
-        buttons.rejected.connect(self.reject)
-        form.addRow(buttons)
-
-    @staticmethod
-    def _number(text: str, what: str) -> float:
-        try:
-            return float(text.strip().replace(",", "."))
-        except ValueError:
-            raise InputError(f"enter the subject's {what}" if not text.strip() else
-                             f"the {what} {text.strip()!r} is not a number") from None
-
-    def accept(self) -> None:
-        try:
-            self.saved = self.save(self.id_edit.text().strip(), self._number(self.mass.text(), "mass in kg"),
-                                   self._number(self.height.text(), "height in m"), self.notes.text())
-        except AnkleCamError as exc:
-            self.error.setText(str(exc))
-            return
-        super().accept()
 
 
 RECENT_STUDIES = 6

@@ -9,7 +9,7 @@ pytest.importorskip("PySide6")
 from PySide6.QtCore import QPoint, Qt  # noqa: E402
 
 from app.frame_view import FrameView  # noqa: E402
-from app.main_window import steady_range  # noqa: E402
+from app.live_view import steady_range  # noqa: E402
 
 
 def _test_image() -> np.ndarray:
