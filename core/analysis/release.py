@@ -40,9 +40,9 @@ MAX_HOLD_S = 0.6  # a reaction held longer than this is no reaction to a release
 FADE_RANGE_S = (0.01, 1.5)
 MIN_OMEGA_N = 0.15  # rad/s: a natural period over 40 s is no standing subject's (and no record tells it)
 Z95 = 1.959963984540054
-POORLY_DETERMINED_HALF_WIDTH = 0.25
-MODEL_DELTA_KEPT = 10.0
-HAC_WINDOW_S = 2.0  # of the value: a 95 % interval wider than +-25 %
+POORLY_DETERMINED_HALF_WIDTH = 0.25  # of the value: a 95 % interval wider than +-25 % is poorly determined
+MODEL_DELTA_KEPT = 10.0  # AICc above the best's: a model within it takes part in the intervals
+HAC_WINDOW_S = 2.0  # s: the Newey-West window of the covariance's widening for correlated residuals
 
 
 RESONANCE_MARGIN = 1e-5  # |D| / (I l^2 + |b| l + k_s) below this the fade matches a double pole too closely
