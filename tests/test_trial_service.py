@@ -10,6 +10,7 @@ import pytest
 
 from core.errors import InputError, SessionError
 from core.sim.lab import CLOCK_BASE_S, SubjectSpec, VirtualLab, VirtualLabCamera, record_trial
+from core.sway.angle import angle_in_plane
 from core.study.session import STORED_STATES, SessionController, State
 from core.study.store import TRIAL_STATES, Study
 from core.study.trials import AUTO_STOP_MIN_S, AnalysisRequested, StateChanged, TrialFiled, TrialService
@@ -90,6 +91,11 @@ def test_a_trial_from_arming_to_filing(tmp_path, lab_calibration):
     # the live view now reads theta in the trial's plane and sign
     np.testing.assert_allclose(service.live.sway.direction, analysis.result.sway.direction)
     assert service.live.sway.direction_source == "trial"
+    # and so does the trace already on screen (it once stepped where the plane changed)
+    last = service.last_point
+    in_trial_plane = float(angle_in_plane(last.cog_mm - last.ankle_mm, analysis.result.sway.direction)[0][0])
+    assert abs(last.theta_rad - in_trial_plane) > 1e-4, "the live plane was the trial's already: nothing tested"
+    assert service.live_theta[-1] == pytest.approx(in_trial_plane, abs=1e-12)
     with pytest.raises(SessionError, match="arm the trial first"):
         service.start_recording([((640, 480), 30.0)] * 2)
     service.review(True, "good trial")

@@ -32,6 +32,7 @@ from core.markers.detection import DetectorSettings
 from core.study.recording import RecordingSink
 from core.study.session import SessionController, State
 from core.study.store import Study
+from core.sway.angle import angle_in_plane
 from core.sway.live import LivePoint, LiveProcessor
 
 # Auto-stop: once the subject has moved and then settled, the recording ends by itself.
@@ -107,6 +108,7 @@ class TrialService:
         self.live = LiveProcessor(self.calibration)
         self.live_t: deque = deque()
         self.live_theta: deque = deque()
+        self._live_vectors: deque = deque()  # (3,) ankle->COG mm behind each live theta, to re-read it in a new plane
         self.last_point: LivePoint | None = None
         self.auto_stop = True
         self.max_record_s: float | None = None  # stop after this long whatever the subject does (tests, soak)
@@ -182,12 +184,14 @@ class TrialService:
             if np.isfinite(point.theta_rad):
                 self.live_t.append(point.t_s)
                 self.live_theta.append(point.theta_rad)
+                self._live_vectors.append(point.cog_mm - point.ankle_mm)
                 if self._recording is not None and point.t_s >= self._recording.started_s:
                     self._recording.theta_lo = min(self._recording.theta_lo, point.theta_rad)
                     self._recording.theta_hi = max(self._recording.theta_hi, point.theta_rad)
         while self.live_t and self.live_t[0] < self.live_t[-1] - LIVE_WINDOW_S:
             self.live_t.popleft()
             self.live_theta.popleft()
+            self._live_vectors.popleft()
         if self.state == State.RECORDING and self.should_stop():
             self.stop_recording()
         return points
@@ -359,7 +363,7 @@ class TrialService:
         self.study.add_result(request.trial_id, summary, calibration_id=request.calibration_id,
                               method=request.method, state=State.DONE if ok else State.FAILED)
         if ok:
-            self.live.sway.adopt_direction(analysis.result.sway.direction)
+            self._adopt_direction(analysis.result.sway.direction)
         return self.study.trial(request.trial_id)
 
     def stored_requests(self, *, calibration_id: int | None = None, method: str = "best"
@@ -472,4 +476,12 @@ class TrialService:
         """The live view reads theta as the study's last analysed trial did (its plane and sign)."""
         direction = self.study.latest_sway_direction()
         if direction is not None:
-            self.live.sway.adopt_direction(direction)
+            self._adopt_direction(direction)
+
+    def _adopt_direction(self, direction_xy) -> None:
+        """Read theta in this plane and sign from now on, and the live trace already shown as well: one trace
+        with a step where the plane changed would show a motion the subject never made."""
+        self.live.sway.adopt_direction(direction_xy)
+        if self._live_vectors and self.live.sway.direction is not None:
+            theta, _ = angle_in_plane(np.array(self._live_vectors), self.live.sway.direction)
+            self.live_theta = deque(theta.tolist())
