@@ -175,6 +175,10 @@ def main() -> None:
     parser.add_argument("--world", action="append", default=[], metavar="TEXT",
                         help="only the worlds whose name contains TEXT (repeatable)")
     args = parser.parse_args()
+    unknown = [text for text in args.world if not any(text in w for w in WORLDS)]
+    if unknown:
+        parser.error(f"no world's name contains {', '.join(map(repr, unknown))}; the worlds are: "
+                     + "; ".join(WORLDS))
     t0 = time.perf_counter()
     results, run = _analysed_per_world(args)
     print(f"{run} trials in {time.perf_counter() - t0:.0f} s\n")
