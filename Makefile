@@ -13,6 +13,7 @@ $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	$(BIN)/python -c "from core.analysis.ekf import warm_up; warm_up()"  # compile the EKF kernels once, into numba's cache
+	$(BIN)/python -m compileall -q core app  # an editable install byte-compiles none of the project's modules
 	touch $(STAMP)
 
 # The app on the virtual lab (SIMULATED cameras). Linux needs Qt's xcb libraries: `anklecam gui` names them.

@@ -72,7 +72,8 @@ def test_a_read_only_install_with_an_unwritable_home_still_fits(tmp_path, run_re
 
 
 CHILDREN = """
-import signal, sys, time
+import faulthandler, signal, sys, time
+faulthandler.dump_traceback_later(100, exit=True)  # a hang says where it is, before the test's timeout
 from app.workers import AnalysisProcess
 from core.sim.lab import VirtualLab
 from core.sim.lab_process import ProcessLabCamera

@@ -246,6 +246,15 @@ class VirtualLab:
                 self._rig_images[cam] = to_uint8(render_rig(self.cameras[cam], self.rig))
             return self._rig_images[cam]
 
+    def prepare(self, cam: int) -> None:
+        """Render camera `cam`'s still part of the current scene (the room, or the rig) now, not in the first
+        frame: a rendering process does it before it says it is ready, so its first frame comes as fast as the
+        rest (rendering the room costs about 0.5 s of CPU, 20 frames' worth)."""
+        if self.scene == "rig":
+            self._rig_image(cam)
+        else:
+            self._background(cam)
+
     def render_radiance(self, cam: int, t_scene_s: float) -> np.ndarray:
         """The scene before the sensor: (H, W, 3) uint8 BGR."""
         if self.scene == "rig":

@@ -60,6 +60,7 @@ def _serve(lab: VirtualLab, index: int, seed, max_frames, shm_name: str, frame_c
     try:
         camera = VirtualLabCamera(lab, index, realtime=True, seed=seed)
         info = camera.open()
+        lab.prepare(index)  # within the start timeout, so that the first frame is no slower than the next
         w, h = info.width, info.height
         header, images, jpeg_sizes, jpegs = _ring_views(shm, w, h)
         frame_conn.send(("ready", info))
