@@ -249,7 +249,7 @@ class VirtualLab:
     def prepare(self, cam: int) -> None:
         """Render camera `cam`'s still part of the current scene (the room, or the rig) now, not in the first
         frame: a rendering process does it before it says it is ready, so its first frame comes as fast as the
-        rest (rendering the room costs about 0.5 s of CPU, 20 frames' worth)."""
+        rest (rendering the room costs 0.4-0.5 s of CPU, some 30 frames' worth)."""
         if self.scene == "rig":
             self._rig_image(cam)
         else:
