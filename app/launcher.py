@@ -27,11 +27,13 @@ def missing_system_libraries() -> list[str]:
 
 def tune_live_process() -> None:
     """The GUI process runs the GUI, two capture threads and two video writers on a few cores. A short GIL
-    switch interval keeps the GUI responsive beside the capture threads; OpenCV runs on the calling threads."""
-    from core.markers.detection import one_opencv_thread_per_caller
+    switch interval keeps the GUI responsive beside the capture threads; OpenCV runs on the calling threads.
+    The marker kernel is loaded here (0.5 s, numba's first load in a process), not by the first live frame."""
+    from core.markers import detection
 
     sys.setswitchinterval(0.001)
-    one_opencv_thread_per_caller()
+    detection.one_opencv_thread_per_caller()
+    detection.warm_up()
 
 
 def run_gui(args) -> int:

@@ -95,9 +95,11 @@ def _lower_priority_and_warm_up(progress=None) -> None:
         os.nice(ANALYSIS_NICENESS)
     import core.geometry.rig_calibration  # noqa: F401  (imports paid once, at start-up, not by the first trial)
     import core.analysis.video_analysis  # noqa: F401
-    from core.analysis.ekf import warm_up
+    from core.analysis import ekf
+    from core.markers import detection
 
-    warm_up()
+    ekf.warm_up()
+    detection.warm_up()
 
 
 def _ready() -> bool:

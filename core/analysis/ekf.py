@@ -19,50 +19,12 @@ own `ExtendedKalmanFilter.update`; the tests hold the two to the same numbers.
 from __future__ import annotations
 
 import math
-import os
-import stat
-import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import config as numba_config
-from numba import njit
 
+from core.compiled import compiled as _kernel
 from core.errors import EstimationError
-
-
-def _private_cache_dir() -> str | None:
-    """A cache folder of this user's own in the temporary folder: made with mode 0700, and refused when it
-    is a link or someone else's (numba's cache files are code, so nobody else's may be loaded)."""
-    path = os.path.join(tempfile.gettempdir(), f"anklecam-numba-{os.getuid() if hasattr(os, 'getuid') else 0}")
-    try:
-        os.makedirs(path, mode=0o700, exist_ok=True)
-        info = os.lstat(path)
-    except OSError:
-        return None
-    if stat.S_ISLNK(info.st_mode) or not stat.S_ISDIR(info.st_mode) or \
-            (hasattr(os, "getuid") and info.st_uid != os.getuid()) or info.st_mode & 0o022:
-        return None
-    return path if os.access(path, os.W_OK) else None
-
-
-def _kernel(fn):
-    """njit with numba's on-disk cache, so only the first run waits for the compiler. numba keeps it beside
-    this module or in the user's cache folder; where neither can be written (a read-only install, an
-    unwritable HOME) it goes to a private temporary folder, and without even that it is compiled each run."""
-    try:
-        return njit(cache=True)(fn)
-    except RuntimeError:  # numba found no cache location it can write
-        pass
-    if not numba_config.CACHE_DIR:
-        folder = _private_cache_dir()
-        if folder is not None:
-            numba_config.CACHE_DIR = folder
-            try:
-                return njit(cache=True)(fn)
-            except RuntimeError:
-                numba_config.CACHE_DIR = ""
-    return njit(fn)
 
 
 MEASURES = ("theta", "theta+omega")

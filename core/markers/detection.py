@@ -20,6 +20,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
+from core.compiled import compiled
 from core.errors import InputError
 
 MARKER_NAMES = ("ankle", "cog")
@@ -99,58 +100,127 @@ def green_mask(image: np.ndarray, hsv: HsvRange = HsvRange()) -> np.ndarray:
 
 # BGR -> (luma, chroma). MJPG keeps luma at full resolution but halves chroma and quantises it in
 # 8x8 blocks; measuring the mix in this space (rather than BGR) halved the centroid scatter on MJPG frames.
-
-_CHROMA_WEIGHT = 1.0
 _TO_YCC = np.array([[0.114, 0.587, 0.299],
-                    [0.5 * _CHROMA_WEIGHT, -0.331 * _CHROMA_WEIGHT, -0.169 * _CHROMA_WEIGHT],
-                    [-0.081 * _CHROMA_WEIGHT, -0.419 * _CHROMA_WEIGHT, 0.5 * _CHROMA_WEIGHT]], np.float32).T
+                    [0.5, -0.331, -0.169],
+                    [-0.081, -0.419, 0.5]]).T  # (3, 3): BGR row vector @ _TO_YCC = (Y, Cb, Cr)
+
+# The background behind the marker is a normalised convolution of the pixels around it: a Gaussian-weighted
+# mean of the nearest background pixels. Against cv2.inpaint (Telea) it halved the side view's centroid bias
+# (0.18 -> 0.09 px), where the marker sits on the body's outline; deep inside a large marker it fades to dark,
+# where it does not matter (those pixels are the marker's own colour, alpha 1 whatever lies behind).
+_BACKGROUND_SIGMA_PX = 2.0
+_BACKGROUND_TAPS = np.exp(-0.5 * (np.arange(-8, 9) / _BACKGROUND_SIGMA_PX) ** 2)  # to 4 sigma, as OpenCV's
+_BACKGROUND_TAPS /= _BACKGROUND_TAPS.sum()
+_MIN_CONTRAST2 = 25.0  # squared YCC distance of marker to background below which the mix cannot be told
 
 
-_KERNEL_3 = np.ones((3, 3), np.uint8)
-_KERNEL_5 = np.ones((5, 5), np.uint8)
+@compiled(nogil=True)
+def _alpha_sums(patch, inside, to_ycc, taps, min_contrast2):
+    """Alpha-weighted sums over a patch around one cluster: (sum alpha, sum alpha x, sum alpha y), x and y the
+    patch's column and row. patch: (h, w, 3) uint8 BGR; inside: (h, w) uint8, 1 = the cluster's pixels.
 
-
-def _fill_behind(pix: np.ndarray, near: np.ndarray, sigma_px: float = 2.0) -> np.ndarray:
-    """The background behind the marker, (h, w, 3) like pix: outside `near` the patch itself, inside it a
-    normalised convolution of the pixels around it (a Gaussian-weighted mean of the nearest background
-    pixels). Against cv2.inpaint (Telea) it halved the side view's centroid bias (0.18 -> 0.09 px), where the
-    marker sits on the body's outline; deep inside a large marker it fades to dark, where it does not matter
-    (those pixels are the marker's own colour, alpha 1 whatever lies behind)."""
-    outside = (near == 0).astype(np.float32)
-    w = outside[..., None]
-    kept = pix * w
-    num = cv2.GaussianBlur(kept, (0, 0), sigma_px, borderType=cv2.BORDER_CONSTANT)
-    den = cv2.GaussianBlur(outside, (0, 0), sigma_px, borderType=cv2.BORDER_CONSTANT)
-    return kept + num / np.maximum(den, 1e-3)[..., None] * (1.0 - w)
+    Each pixel near the cluster (within 2 px: a 5x5 dilation) is a mix alpha M + (1 - alpha) B of the marker's
+    colour M (the median of the cluster's core, a 3x3 erosion) and the background B behind it, filled in from
+    the pixels beyond `near` (so a marker in front of an edge between two colours is still measured right)."""
+    h, w = inside.shape
+    near = np.zeros((h, w), np.bool_)
+    core = np.zeros((h, w), np.bool_)
+    n_core = 0
+    for i in range(h):
+        for j in range(w):
+            hit, full = False, True
+            for di in range(-2, 3):
+                for dj in range(-2, 3):
+                    ii, jj = i + di, j + dj
+                    if 0 <= ii < h and 0 <= jj < w:
+                        if inside[ii, jj]:
+                            hit = True
+                        elif -1 <= di <= 1 and -1 <= dj <= 1:
+                            full = False
+            near[i, j] = hit
+            if full and inside[i, j]:
+                core[i, j] = True
+                n_core += 1
+    if n_core == 0:  # a cluster too thin to erode: all of it is its core
+        for i in range(h):
+            for j in range(w):
+                if inside[i, j]:
+                    core[i, j] = True
+                    n_core += 1
+    pix = np.empty((h, w, 3))
+    for i in range(h):
+        for j in range(w):
+            for c in range(3):
+                pix[i, j, c] = (patch[i, j, 0] * to_ycc[0, c] + patch[i, j, 1] * to_ycc[1, c]
+                                + patch[i, j, 2] * to_ycc[2, c])
+    core_pix = np.empty((3, n_core))
+    n = 0
+    for i in range(h):
+        for j in range(w):
+            if core[i, j]:
+                for c in range(3):
+                    core_pix[c, n] = pix[i, j, c]
+                n += 1
+    marker = np.array([np.median(core_pix[0]), np.median(core_pix[1]), np.median(core_pix[2])])
+    r = taps.size // 2
+    rows = np.zeros((h, w, 4))  # the convolution along rows of (background pixels, their weight); 0 beyond
+    for i in range(h):
+        for j in range(w):
+            for k in range(-r, r + 1):
+                jj = j + k
+                if 0 <= jj < w and not near[i, jj]:
+                    g = taps[k + r]
+                    for c in range(3):
+                        rows[i, j, c] += g * pix[i, jj, c]
+                    rows[i, j, 3] += g
+    total = sum_x = sum_y = 0.0
+    background = np.empty(3)
+    for i in range(h):
+        for j in range(w):
+            if not near[i, j]:
+                continue
+            acc = np.zeros(4)
+            for k in range(-r, r + 1):
+                ii = i + k
+                if 0 <= ii < h:
+                    for c in range(4):
+                        acc[c] += taps[k + r] * rows[ii, j, c]
+            weight = max(acc[3], 1e-3)
+            contrast2 = mix = 0.0
+            for c in range(3):
+                background[c] = acc[c] / weight
+                diff = marker[c] - background[c]
+                contrast2 += diff * diff
+                mix += (pix[i, j, c] - background[c]) * diff
+            alpha = mix / contrast2 if contrast2 > min_contrast2 else float(inside[i, j])
+            alpha = min(max(alpha, 0.0), 1.0)
+            total += alpha
+            sum_x += alpha * j
+            sum_y += alpha * i
+    return total, sum_x, sum_y
 
 
 def _subpixel_centroid(image: np.ndarray, labels: np.ndarray, label: int, bbox) -> tuple[float, float]:
-    """Alpha-weighted centroid. Each pixel near the cluster is a mix alpha M + (1 - alpha) B of the marker's
-    colour M (the cluster's core) and the background B behind it (filled in from the surroundings, so a
-    marker in front of an edge between two colours is still measured right)."""
+    """Alpha-weighted centroid (x, y) px of cluster `label` with bounding box bbox (x, y, w, h), from a patch
+    4 px beyond the box (_alpha_sums)."""
     x, y, w, h = bbox
     m = 4
     H, W = labels.shape
     x0, y0, x1, y1 = max(x - m, 0), max(y - m, 0), min(x + w + m, W), min(y + h + m, H)
-    inside = (labels[y0:y1, x0:x1] == label).astype(np.uint8)
-    patch = image[y0:y1, x0:x1]
-    near = cv2.dilate(inside, _KERNEL_5)
-    core = cv2.erode(inside, _KERNEL_3).astype(bool)
-    if not core.any():
-        core = inside.astype(bool)
-    pix = patch.astype(np.float32) @ _TO_YCC
-    background = _fill_behind(pix, near)
-    marker = np.median(pix[core], axis=0)
-    diff = marker[None, None, :] - background
-    denom = np.sum(diff * diff, axis=2)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        alpha = np.where(denom > 25.0, np.sum((pix - background) * diff, axis=2) / denom, inside)
-    wts = np.clip(alpha, 0.0, 1.0) * near
-    total = float(wts.sum())
-    if total <= 0:
-        wts, total = inside.astype(np.float64), float(inside.sum())
-    cols, rows = np.arange(x0, x1, dtype=np.float64), np.arange(y0, y1, dtype=np.float64)
-    return float(wts.sum(axis=0) @ cols / total), float(wts.sum(axis=1) @ rows / total)
+    inside = (labels[y0:y1, x0:x1] == label).view(np.uint8)
+    patch = np.ascontiguousarray(image[y0:y1, x0:x1])  # one compiled signature, whatever the frame's layout
+    total, sum_x, sum_y = _alpha_sums(patch, inside, _TO_YCC, _BACKGROUND_TAPS, _MIN_CONTRAST2)
+    if not total > 0:  # no contrast anywhere: the cluster's own pixels
+        ys, xs = np.nonzero(inside)
+        return float(x0 + xs.mean()), float(y0 + ys.mean())
+    return x0 + sum_x / total, y0 + sum_y / total
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the centroid kernel now, not on a capture thread's first frame."""
+    image = np.zeros((24, 24, 3), np.uint8)
+    image[8:16, 8:16] = (40, 200, 40)
+    detect_markers(image)
 
 
 def detect_markers(image: np.ndarray, settings: DetectorSettings = DetectorSettings(), *,
