@@ -26,16 +26,18 @@ def _private_cache_dir() -> str | None:
     return path if os.access(path, os.W_OK) else None
 
 
-def compiled(fn=None, *, nogil: bool = False):
+def compiled(fn=None, *, nogil: bool = False, error_model: str = "python"):
     """njit with numba's on-disk cache, so only the first run waits for the compiler. numba keeps it beside
     the module or in the user's cache folder; where neither can be written (a read-only install, an
     unwritable HOME) it goes to a private temporary folder, and without even that it is compiled each run.
-    nogil: the kernel lets other threads run meanwhile (the two cameras' tracking threads).
-    As @compiled or @compiled(nogil=True)."""
+    nogil: the kernel lets other threads run meanwhile (the two cameras' tracking threads). error_model:
+    "numpy" lets a division by zero give inf or NaN, as numpy does, instead of raising ZeroDivisionError.
+    As @compiled or @compiled(nogil=True, ...)."""
+    options = {"nogil": nogil, "error_model": error_model}
     if fn is None:
-        return lambda f: compiled(f, nogil=nogil)
+        return lambda f: compiled(f, **options)
     try:
-        return njit(cache=True, nogil=nogil)(fn)
+        return njit(cache=True, **options)(fn)
     except RuntimeError:  # numba found no cache location it can write
         pass
     if not numba_config.CACHE_DIR:
@@ -43,7 +45,7 @@ def compiled(fn=None, *, nogil: bool = False):
         if folder is not None:
             numba_config.CACHE_DIR = folder
             try:
-                return njit(cache=True, nogil=nogil)(fn)
+                return njit(cache=True, **options)(fn)
             except RuntimeError:
                 numba_config.CACHE_DIR = ""
-    return njit(nogil=nogil)(fn)
+    return njit(**options)(fn)

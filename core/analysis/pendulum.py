@@ -9,9 +9,12 @@ k and k_s in N m/rad, I_h in kg m^2, m in kg, h in m.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from core.compiled import compiled
 from core.errors import InputError
 
 G_M_S2 = 9.81
@@ -39,29 +42,39 @@ def natural_frequency(k_s: float, inertia: float) -> float:
 def transition_terms(t: np.ndarray, a: float, c: float) -> tuple[np.ndarray, np.ndarray]:
     """For A = [[0, 1], [-a, -c]]: e^{A t} = e^{mu t} (ch I + sh (A - mu I)), mu = -c/2, with
     ch = cosh(r t), sh = sinh(r t) / r, r = sqrt(c^2/4 - a) (cos/sin when complex).
-    Returns (e^{mu t} ch, e^{mu t} sh), written so that neither overflows when the two real poles are far
-    apart, and by series near critical damping."""
+    Returns (e^{mu t} ch, e^{mu t} sh), each shaped as t, written so that neither overflows when the two real
+    poles are far apart, and by series near critical damping. (The release fit calls this thousands of times
+    a trial: compiled, transition_terms_into.)"""
+    t = np.asarray(t, dtype=float)
+    flat = np.ascontiguousarray(t.ravel())
+    ec, es = np.empty_like(flat), np.empty_like(flat)
+    transition_terms_into(flat, float(a), float(c), ec, es)
+    return ec.reshape(t.shape), es.reshape(t.shape)
+
+
+@compiled(error_model="numpy")
+def transition_terms_into(t, a, c, ec, es):
+    """transition_terms of t (N,) into ec, es (N,); where |z| = |delta t^2| < 1e-4 (r -> 0) by their series
+    in z."""
     mu = -0.5 * c
     delta = 0.25 * c * c - a
-    t = np.asarray(t, dtype=float)
-    z = delta * t * t
-    small = np.abs(z) < 1e-4
-    root = np.sqrt(abs(delta))
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore", under="ignore"):
-        if delta > 0:
-            fast = np.exp((mu - root) * t)
-            slow = np.exp((mu + root) * t)
-            ec = 0.5 * (slow + fast)
-            es = 0.5 * (slow - fast) / root
+    root = math.sqrt(abs(delta))
+    for i in range(t.size):
+        ti = t[i]
+        z = delta * ti * ti
+        if abs(z) < 1e-4:
+            e = math.exp(mu * ti)
+            ec[i] = e * (1.0 + z / 2.0 + z * z / 24.0)
+            es[i] = e * ti * (1.0 + z / 6.0 + z * z / 120.0)
+        elif delta > 0:
+            fast = math.exp((mu - root) * ti)
+            slow = math.exp((mu + root) * ti)
+            ec[i] = 0.5 * (slow + fast)
+            es[i] = 0.5 * (slow - fast) / root
         else:
-            e = np.exp(mu * t)
-            ec = e * np.cos(root * t)
-            es = e * (np.sin(root * t) / root if delta < 0 else t)
-        if t.ndim == 0:
-            ec, es = _near_critical(ec, es, mu, t, z, small)
-        elif small.any():  # (the fit calls this thousands of times: the series only where it is needed)
-            ec[small], es[small] = _near_critical_series(mu, t[small], z[small])
-    return ec, es
+            e = math.exp(mu * ti)
+            ec[i] = e * math.cos(root * ti)
+            es[i] = e * math.sin(root * ti) / root
 
 
 def _near_critical_series(mu, t, z):

@@ -32,7 +32,8 @@ import numpy as np
 import scipy.optimize
 
 from core.analysis.estimation import hac_covariance
-from core.analysis.pendulum import transition_terms, free_response
+from core.analysis.pendulum import free_response, transition_terms, transition_terms_into
+from core.compiled import compiled
 from core.errors import EstimationError
 
 MODELS = ("free", "reaction")
@@ -48,13 +49,14 @@ HAC_WINDOW_S = 2.0  # s: the Newey-West window of the covariance's widening for 
 RESONANCE_MARGIN = 1e-5  # |D| / (I l^2 + |b| l + k_s) below this the fade matches a double pole too closely
 
 
-def _pole_and_fade(pole: float, fade_rate: float, since_s: np.ndarray) -> np.ndarray:
+@compiled(error_model="numpy")
+def _pole_and_fade(pole, fade_rate, since_s):
     """The convolution of e^{r s} with e^{-l s}: (e^{r s} - e^{-l s}) / (r + l), pole r, fade rate l, at
-    since_s (N,) >= 0, written as s e^{max(r, -l) s} (1 - e^{-|x|}) / |x|, x = (r + l) s, so that it neither
-    cancels as r -> -l (the fade meeting the pole) nor overflows."""
-    y = np.abs((pole + fade_rate) * since_s)
-    ratio = np.where(y > 1e-12, -np.expm1(-y) / np.where(y > 1e-12, y, 1.0), 1.0 - 0.5 * y)
-    return since_s * np.exp(max(pole, -fade_rate) * since_s) * ratio
+    since_s >= 0 (a scalar), written as s e^{max(r, -l) s} (1 - e^{-|x|}) / |x|, x = (r + l) s, so that it
+    neither cancels as r -> -l (the fade meeting the pole) nor overflows."""
+    y = abs((pole + fade_rate) * since_s)
+    ratio = -math.expm1(-y) / y if y > 1e-12 else 1.0 - 0.5 * y
+    return since_s * math.exp(max(pole, -fade_rate) * since_s) * ratio
 
 
 def reaction_response(t_s: np.ndarray, b: float, k_s: float, inertia: float, hold_s: float, fade_s: float
@@ -62,65 +64,73 @@ def reaction_response(t_s: np.ndarray, b: float, k_s: float, inertia: float, hol
     """theta (N,) rad at t_s (s from the release, >= 0) driven by 1 N m of held-then-fading reaction torque,
     from rest at the equilibrium, in closed form (to 1e-10 of the response; the fine-grid convolution it
     replaced was 1e-3 off). While the torque is held (s < d) it is the step response; after it, the free motion
-    from the state reached at d plus the fade's response from rest (_fade_response)."""
-    s = np.asarray(t_s, dtype=float)
-    return _reaction_from_terms(s, transition_terms(s, k_s / inertia, b / inertia), b, k_s, inertia, hold_s,
-                                fade_s)
-
-
-def _reaction_from_terms(s, terms, b, k_s, inertia, hold_s, fade_s) -> np.ndarray:
-    """reaction_response with the transition terms (ec, es) at s already known (the design needs them too)."""
-    a, c = k_s / inertia, b / inertia
-    rate = 1.0 / max(float(fade_s), 1e-6)
-    ec, es = terms
+    from the state reached at d plus the fade's response from rest (_fade_into)."""
+    s = np.ascontiguousarray(t_s, dtype=float)
+    ec, es = transition_terms(s, k_s / inertia, b / inertia)
     theta = np.empty_like(s)
-    held = s < hold_s
-    with np.errstate(over="ignore", invalid="ignore", under="ignore"):
-        theta[held] = (1.0 - ec[held] - 0.5 * c * es[held]) / k_s  # the step response
-        if np.all(held):
-            return theta
-        d = max(float(hold_s), 0.0)
-        ec_d, es_d = transition_terms(np.array([d]), a, c)
-        theta_d, omega_d = float(1.0 - ec_d[0] - 0.5 * c * es_d[0]) / k_s, float(es_d[0]) / inertia
-        sigma = s[~held] - d
-        ec_s, es_s = transition_terms(sigma, a, c)
-        free_part = ec_s * theta_d + es_s * (0.5 * c * theta_d + omega_d)
-        forced = _fade_response(sigma, (ec_s, es_s), b, k_s, inertia, rate)
-        if forced is None:
-            # the fade meets a double pole (0/0 in every closed form): the response is smooth in the fade rate,
-            # so the means of rates either side, at eps and 2 eps, extrapolated to eps = 0 (error ~ eps^4)
-            for eps in (3e-3, 1e-2, 3e-2):
-                sides = [_fade_response(sigma, (ec_s, es_s), b, k_s, inertia, rate * (1.0 + f * eps))
-                         for f in (-1, 1, -2, 2)]
-                if all(side is not None for side in sides):
-                    forced = (4.0 * (sides[0] + sides[1]) - (sides[2] + sides[3])) / 6.0
-                    break
-            else:
-                forced = np.full_like(sigma, np.nan)
-        theta[~held] = free_part + forced
+    _reaction_into(s, ec, es, float(b), float(k_s), float(inertia), float(hold_s), float(fade_s), theta)
     return theta
 
 
-def _fade_response(sigma: np.ndarray, terms, b: float, k_s: float, inertia: float, rate: float
-                   ) -> np.ndarray | None:
-    """theta (N,) rad at sigma (s >= 0) driven by e^{-rate sigma} N m from rest; terms: (ec, es) at sigma.
-    For two distinct real poles r1, r2 the modal sum (phi(r1) - phi(r2)) / (I (r1 - r2)) with phi the pole's
-    convolution with the fade (_pole_and_fade), exact also where the fade rate meets one pole; otherwise
-    (complex or nearly equal poles) the particular solution C e^{-rate sigma}, C = 1 / (I rate^2 - b rate +
-    k_s), plus the free motion that starts it from rest. None where C's denominator vanishes (the fade meeting
-    a double pole)."""
+@compiled(error_model="numpy")
+def _reaction_into(s, ec, es, b, k_s, inertia, hold_s, fade_s, theta):
+    """reaction_response into theta (N,), with the transition terms ec, es (N,) at s already known (the design
+    needs them too)."""
+    a, c = k_s / inertia, b / inertia
+    rate = 1.0 / max(fade_s, 1e-6)
+    after = np.flatnonzero(~(s < hold_s))
+    for i in range(s.size):
+        if s[i] < hold_s:
+            theta[i] = (1.0 - ec[i] - 0.5 * c * es[i]) / k_s  # the step response
+    if after.size == 0:
+        return
+    d = max(hold_s, 0.0)
+    ec_d, es_d = np.empty(1), np.empty(1)
+    transition_terms_into(np.array([d]), a, c, ec_d, es_d)
+    theta_d, omega_d = (1.0 - ec_d[0] - 0.5 * c * es_d[0]) / k_s, es_d[0] / inertia
+    sigma = s[after] - d
+    ec_s, es_s = np.empty_like(sigma), np.empty_like(sigma)
+    transition_terms_into(sigma, a, c, ec_s, es_s)
+    forced = np.empty_like(sigma)
+    if not _fade_into(sigma, ec_s, es_s, b, k_s, inertia, rate, forced):
+        # the fade meets a double pole (0/0 in every closed form): the response is smooth in the fade rate,
+        # so the means of rates either side, at eps and 2 eps, extrapolated to eps = 0 (error ~ eps^4)
+        forced[:] = np.nan
+        sides = np.empty((4, sigma.size))
+        for eps in (3e-3, 1e-2, 3e-2):
+            ok = True
+            for side, f in enumerate((-1.0, 1.0, -2.0, 2.0)):
+                ok = ok and _fade_into(sigma, ec_s, es_s, b, k_s, inertia, rate * (1.0 + f * eps), sides[side])
+            if ok:
+                forced[:] = (4.0 * (sides[0] + sides[1]) - (sides[2] + sides[3])) / 6.0
+                break
+    for j in range(after.size):
+        theta[after[j]] = ec_s[j] * theta_d + es_s[j] * (0.5 * c * theta_d + omega_d) + forced[j]
+
+
+@compiled(error_model="numpy")
+def _fade_into(sigma, ec, es, b, k_s, inertia, rate, out):
+    """theta (N,) rad at sigma (s >= 0) driven by e^{-rate sigma} N m from rest, into out; ec, es: the
+    transition terms at sigma. For two distinct real poles r1, r2 the modal sum (phi(r1) - phi(r2)) /
+    (I (r1 - r2)) with phi the pole's convolution with the fade (_pole_and_fade), exact also where the fade
+    rate meets one pole; otherwise (complex or nearly equal poles) the particular solution C e^{-rate sigma},
+    C = 1 / (I rate^2 - b rate + k_s), plus the free motion that starts it from rest. False (out untouched)
+    where C's denominator vanishes (the fade meeting a double pole)."""
     a, c = k_s / inertia, b / inertia
     delta = 0.25 * c * c - a
     root = math.sqrt(delta) if delta > 0 else 0.0
-    if root * max(float(sigma.max()), 1e-3) > 1e-2:
+    if root * max(sigma.max(), 1e-3) > 1e-2:
         r1, r2 = -0.5 * c + root, -0.5 * c - root
-        return (_pole_and_fade(r1, rate, sigma) - _pole_and_fade(r2, rate, sigma)) / (inertia * (r1 - r2))
+        for i in range(sigma.size):
+            out[i] = (_pole_and_fade(r1, rate, sigma[i]) - _pole_and_fade(r2, rate, sigma[i])) / (inertia * (r1 - r2))
+        return True
     denom = inertia * rate * rate - b * rate + k_s
     if abs(denom) < RESONANCE_MARGIN * (inertia * rate * rate + abs(b) * rate + abs(k_s)):
-        return None
+        return False
     C = 1.0 / denom
-    ec, es = terms
-    return C * (np.exp(-rate * sigma) - ec + es * (rate - 0.5 * c))  # particular + free from (-C, rate C)
+    for i in range(sigma.size):  # particular + free from (-C, rate C)
+        out[i] = C * (math.exp(-rate * sigma[i]) - ec[i] + es[i] * (rate - 0.5 * c))
+    return True
 
 
 @dataclass(frozen=True)
@@ -145,34 +155,54 @@ class ModelFit:
         return float(math.sqrt(v)) if np.isfinite(v) and v >= 0 else float("nan")
 
 
-def _design(t, inertia, b, k_s, hold_s=None, fade_s=None):
-    """Columns of the linear part: theta0 - theta_f, theta_f[, a]. The held body is still when it is let go,
-    and a velocity cannot jump, so the motion starts from rest: omega0 = 0 (a free initial velocity would
-    mimic the reaction's push and confound it with b and k_s)."""
-    terms = transition_terms(t, k_s / inertia, b / inertia)
-    th_a = terms[0] + 0.5 * (b / inertia) * terms[1]  # the response to a unit displacement, from rest
-    cols = [th_a, np.ones_like(t)]
-    if hold_s is not None:
-        cols.append(_reaction_from_terms(t, terms, b, k_s, inertia, hold_s, fade_s))
-    return np.column_stack(cols)
+@compiled(error_model="numpy")
+def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, coef, residual):
+    """The variable projection's inner solve, into coef (2 or 3,) and residual (N,): the columns of the linear
+    part are theta0 - theta_f, theta_f[, a]. The held body is still when it is let go, and a velocity cannot
+    jump, so the motion starts from rest: omega0 = 0 (a free initial velocity would mimic the reaction's push
+    and confound it with b and k_s). False when a column is not finite (a system so stiff its response
+    overflows: far from any fit)."""
+    since = np.maximum(t - t_release, 0.0)
+    a, c = k_s / inertia, b / inertia
+    ec, es = np.empty_like(since), np.empty_like(since)
+    transition_terms_into(since, a, c, ec, es)
+    design = np.empty((coef.size, since.size))  # column j is design[j]: the transpose is Fortran-ordered
+    design[0] = ec + 0.5 * c * es  # the response to a unit displacement, from rest
+    design[1] = 1.0
+    if reaction:
+        _reaction_into(since, ec, es, b, k_s, inertia, hold_s, fade_s, design[2])
+    if not np.all(np.isfinite(design)):
+        return False
+    A = design.T
+    coef[:] = np.linalg.lstsq(A, theta, 2.220446049250313e-16 * since.size)[0]  # numpy's rcond=None
+    residual[:] = A @ coef - theta
+    return True
 
 
 def _solve(t, theta, inertia, q, model):
-    """q: (b, k_s, t_release[, hold_s, fade_s]); before the release the body is held at theta0."""
-    b, k_s = q[0], q[1]
-    since = np.maximum(t - q[2], 0.0)
-    with np.errstate(over="ignore", invalid="ignore"):  # a search far from any fit may overflow: refused below
-        if model == "reaction":
-            A = _design(since, inertia, b, k_s, q[3], q[4])
-        else:
-            A = _design(since, inertia, b, k_s)
-    if not np.all(np.isfinite(A)):  # a system so stiff its response overflows: far from any fit
-        return np.full(A.shape[1], np.nan), np.ones_like(theta)
+    """q: (b, k_s, t_release[, hold_s, fade_s]); before the release the body is held at theta0. Returns the
+    linear part's coefficients (2 or 3,) and the residual (N,) (NaN and ones far from any fit)."""
+    reaction = model == "reaction"
+    theta = np.ascontiguousarray(theta, dtype=float)
+    coef, residual = np.empty(3 if reaction else 2), np.empty_like(theta)
     try:
-        coef, *_ = np.linalg.lstsq(A, theta, rcond=None)
+        ok = _solve_into(np.ascontiguousarray(t, dtype=float), theta, float(inertia), float(q[0]), float(q[1]),
+                         float(q[2]), float(q[3]) if reaction else 0.0, float(q[4]) if reaction else 1.0, reaction,
+                         coef, residual)
     except np.linalg.LinAlgError:
-        return np.full(A.shape[1], np.nan), np.ones_like(theta)
-    return coef, A @ coef - theta
+        ok = False
+    if not ok:
+        return np.full(coef.size, np.nan), np.ones_like(theta)
+    return coef, residual
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the release model's kernels now rather than on the first trial."""
+    t = np.linspace(-0.2, 3.0, 40)
+    theta = np.exp(-t * t)
+    for q, model in (([20.0, 300.0, 0.0], "free"), ([20.0, 300.0, 0.0, 0.1, 0.2], "reaction")):
+        _solve(t, theta, 70.0, q, model)
+    reaction_response(t[t >= 0], 20.0, 300.0, 70.0, 0.1, 0.2)
 
 
 def _full_params(q, coef, model) -> dict:
