@@ -9,12 +9,10 @@ k and k_s in N m/rad, I_h in kg m^2, m in kg, h in m.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from core.compiled import compiled
 from core.errors import InputError
 
 G_M_S2 = 9.81
@@ -44,37 +42,15 @@ def transition_terms(t: np.ndarray, a: float, c: float) -> tuple[np.ndarray, np.
     ch = cosh(r t), sh = sinh(r t) / r, r = sqrt(c^2/4 - a) (cos/sin when complex).
     Returns (e^{mu t} ch, e^{mu t} sh), each shaped as t, written so that neither overflows when the two real
     poles are far apart, and by series near critical damping. (The release fit calls this thousands of times
-    a trial: compiled, transition_terms_into.)"""
+    a trial: compiled, core.analysis.responses.transition_terms_into; imported here when first needed, so
+    that the simulator's processes, which use this module but not this function, do not load numba.)"""
+    from core.analysis.responses import transition_terms_into
+
     t = np.asarray(t, dtype=float)
     flat = np.ascontiguousarray(t.ravel())
     ec, es = np.empty_like(flat), np.empty_like(flat)
     transition_terms_into(flat, float(a), float(c), ec, es)
     return ec.reshape(t.shape), es.reshape(t.shape)
-
-
-@compiled(error_model="numpy")
-def transition_terms_into(t, a, c, ec, es):
-    """transition_terms of t (N,) into ec, es (N,); where |z| = |delta t^2| < 1e-4 (r -> 0) by their series
-    in z."""
-    mu = -0.5 * c
-    delta = 0.25 * c * c - a
-    root = math.sqrt(abs(delta))
-    for i in range(t.size):
-        ti = t[i]
-        z = delta * ti * ti
-        if abs(z) < 1e-4:
-            e = math.exp(mu * ti)
-            ec[i] = e * (1.0 + z / 2.0 + z * z / 24.0)
-            es[i] = e * ti * (1.0 + z / 6.0 + z * z / 120.0)
-        elif delta > 0:
-            fast = math.exp((mu - root) * ti)
-            slow = math.exp((mu + root) * ti)
-            ec[i] = 0.5 * (slow + fast)
-            es[i] = 0.5 * (slow - fast) / root
-        else:
-            e = math.exp(mu * ti)
-            ec[i] = e * math.cos(root * ti)
-            es[i] = e * math.sin(root * ti) / root
 
 
 def _near_critical_series(mu, t, z):

@@ -32,7 +32,8 @@ import numpy as np
 import scipy.optimize
 
 from core.analysis.estimation import hac_covariance
-from core.analysis.pendulum import free_response, transition_terms, transition_terms_into
+from core.analysis.pendulum import free_response, transition_terms
+from core.analysis.responses import transition_terms_into
 from core.compiled import compiled
 from core.errors import EstimationError
 
