@@ -169,6 +169,23 @@ def test_process_camera_follows_the_lab_and_counts_what_a_slow_reader_loses():
     assert not process.is_alive()
 
 
+def test_the_first_frame_of_a_new_scene_may_take_longer_than_a_frame(monkeypatch):
+    """The rendering process draws the rig's still image when the scene changes to it (about 1.4 s of CPU):
+    that frame is waited for, not taken for a dead camera, however short the wait for an ordinary frame."""
+    from core.sim import lab_process
+
+    monkeypatch.setattr(lab_process, "FRAME_TIMEOUT_S", 0.7)
+    lab = VirtualLab(seed=3)
+    with ProcessLabCamera(lab, 0) as cam:
+        cam.read()
+        lab.set_scene("rig")
+        for _ in range(40):  # the subject's frames already rendered, then the rig's
+            cam.read()
+        lab.set_scene("subject")  # the room was rendered before the camera said it was ready: no wait
+        for _ in range(40):
+            cam.read()
+
+
 def test_process_camera_whose_renderer_dies_is_a_camera_error():
     lab = VirtualLab(seed=3)
     cam = ProcessLabCamera(lab, 1)

@@ -30,6 +30,9 @@ from core.sim.lab import BUFFERED_FRAMES, LabCameraBase, VirtualLab, VirtualLabC
 RING_SLOTS = 16
 START_TIMEOUT_S = 60.0  # the child imports numpy and OpenCV and renders the lab's background first
 FRAME_TIMEOUT_S = 5.0
+# the first frame after a scene change waits for the new scene's still part to be rendered (the rig: about
+# 1.4 s of CPU, which at RENDER_NICENESS beside a busy app can take longer than FRAME_TIMEOUT_S)
+SCENE_CHANGE_TIMEOUT_S = 60.0
 # A webcam's frames cost the host no CPU; the simulated camera standing in for one must not take the CPU from
 # the app it feeds, so its process yields to the app's threads (it still has most of a core to itself).
 RENDER_NICENESS = 10
@@ -84,7 +87,7 @@ def _serve(lab: VirtualLab, index: int, seed, max_frames, shm_name: str, frame_c
             jpegs[slot, :len(encoded)] = np.frombuffer(encoded, np.uint8)
             jpeg_sizes[slot] = len(encoded)
             header[slot] = seq
-            frame_conn.send(("frame", seq, frame.t_capture_s, camera.exposures_skipped))
+            frame_conn.send(("frame", seq, frame.t_capture_s, camera.exposures_skipped, lab.scene))
             seq += 1
     except (BrokenPipeError, EOFError, ConnectionResetError):
         return  # the parent went away
@@ -110,6 +113,7 @@ class ProcessLabCamera(LabCameraBase):
         self.simulator_skipped = 0
         self._process = None
         self._shm = None
+        self._awaited_scene = None  # a scene asked for whose first frame has not come yet
 
     def open(self) -> CameraInfo:
         if self.info is not None:
@@ -144,6 +148,8 @@ class ProcessLabCamera(LabCameraBase):
         return self.info
 
     def _forward(self, name: str, *args) -> None:
+        if name == "set_scene":
+            self._awaited_scene = args[0]
         try:
             self._commands.send((name, args))
         except (BrokenPipeError, OSError):
@@ -164,7 +170,8 @@ class ProcessLabCamera(LabCameraBase):
         self._check_failure()
         while True:
             if not self._pending and not self._ended:
-                self._take(self._receive(FRAME_TIMEOUT_S, "new"))
+                waiting = self._awaited_scene is not None
+                self._take(self._receive(SCENE_CHANGE_TIMEOUT_S if waiting else FRAME_TIMEOUT_S, "new"))
             while not self._ended and self._frames.poll(0):
                 self._take(self._frames.recv())
             while len(self._pending) > BUFFERED_FRAMES:  # the driver's buffers overflowed: oldest lost
@@ -172,7 +179,7 @@ class ProcessLabCamera(LabCameraBase):
                 self.frames_lost += 1
             if not self._pending:
                 return None  # end of stream
-            _, seq, t_capture, self.simulator_skipped = self._pending.popleft()
+            _, seq, t_capture, self.simulator_skipped, _ = self._pending.popleft()
             slot = seq % RING_SLOTS
             image = self._images[slot].copy()
             size = int(self._jpeg_sizes[slot])
@@ -188,6 +195,8 @@ class ProcessLabCamera(LabCameraBase):
         if message[0] == "end":
             self._ended = True
         else:
+            if message[4] == self._awaited_scene:
+                self._awaited_scene = None
             self._pending.append(message)
 
     def close(self) -> None:
