@@ -59,8 +59,10 @@ def run_subject(job):
     out = {}
     for q in ("b", "k_s"):
         lo, hi = pooled.ci95[q]
+        single = np.median([w[q] for w in single_widths])
+        ratio = (hi - lo) / single if np.isfinite(hi - lo) and np.isfinite(single) and single > 0 else np.nan
         out[q] = {"covered": lo <= truth[q] <= hi, "z": (getattr(pooled, q) - truth[q]) / pooled.se[q],
-                  "width_ratio": (hi - lo) / np.median([w[q] for w in single_widths])}
+                  "width_ratio": ratio}  # NaN: the pooled or the trials' typical interval is open
     return world, out
 
 
@@ -81,8 +83,11 @@ def main() -> None:
         rows = [r for w, r in results if w == world and r is not None]
         cov = [f"{100 * np.mean([r[q]['covered'] for r in rows]):.0f} %" for q in ("b", "k_s")]
         sd = [f"{np.std([r[q]['z'] for r in rows]):.2f}" for q in ("b", "k_s")]
-        ratio = [f"{np.median([r[q]['width_ratio'] for r in rows]):.2f}" for q in ("b", "k_s")]
-        print(f"| {world} | {len(rows)} | {cov[0]} | {cov[1]} | {', '.join(sd)} | {', '.join(ratio)} |")
+        ratios = [np.array([r[q]["width_ratio"] for r in rows]) for q in ("b", "k_s")]
+        ratio = [f"{np.median(x[np.isfinite(x)]):.2f}" if np.isfinite(x).any() else "open" for x in ratios]
+        opened = max(int(np.sum(~np.isfinite(x))) for x in ratios)
+        print(f"| {world} | {len(rows)} | {cov[0]} | {cov[1]} | {', '.join(sd)} | {', '.join(ratio)}"
+              f"{f' (over the {len(rows) - opened} with closed intervals)' if opened else ''} |")
 
 
 if __name__ == "__main__":
