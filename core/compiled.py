@@ -1,5 +1,6 @@
-"""numba kernels with an on-disk cache that only this user can write: the EKF's inner loops and the marker
-centroid are compiled once (at install, `make`), then loaded by every process that needs them."""
+"""numba kernels with an on-disk cache that only this user can write: the EKF's inner loops, the release
+model's inner solve and the marker centroid are compiled once (at install, `make`), then loaded by every
+process that needs them."""
 
 from __future__ import annotations
 

@@ -208,7 +208,7 @@ def _subpixel_centroid(image: np.ndarray, labels: np.ndarray, label: int, bbox) 
     H, W = labels.shape
     x0, y0, x1, y1 = max(x - m, 0), max(y - m, 0), min(x + w + m, W), min(y + h + m, H)
     inside = (labels[y0:y1, x0:x1] == label).view(np.uint8)
-    patch = np.ascontiguousarray(image[y0:y1, x0:x1])  # one compiled signature, whatever the frame's layout
+    patch = np.array(image[y0:y1, x0:x1], order="C")  # a writable C copy: one compiled signature for any frame
     total, sum_x, sum_y = _alpha_sums(patch, inside, _TO_YCC, _BACKGROUND_TAPS, _MIN_CONTRAST2)
     if not total > 0:  # no contrast anywhere: the cluster's own pixels
         ys, xs = np.nonzero(inside)
