@@ -13,6 +13,7 @@ method="best" (default): the same hybrid EKF with noise tuned from the data give
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -420,11 +421,23 @@ def _fit_best(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResult
     theta_est, omega_est = free_response(t_rel, th0, om0, b, k_s, inertia, th_f)
     if k_s <= 0:
         notes.append("the net stiffness is not positive: the fitted model is unstable, check the record")
+    ses = [_standard_error(cov[i, i]) for i in (2, 3, 4)]
+    if not (np.isfinite(ses[0]) and np.isfinite(ses[1])):
+        notes.append(NO_STANDARD_ERROR_NOTE)
     return FitResult(method="best", measure=measure, inertia_kgm2=inertia, b=float(b),
-                     b_se=float(np.sqrt(cov[2, 2])), k_s=float(k_s), k_s_se=float(np.sqrt(cov[3, 3])),
-                     theta_f=float(th_f), theta_f_se=float(np.sqrt(cov[4, 4])) if theta_f is None else 0.0,
+                     b_se=ses[0], k_s=float(k_s), k_s_se=ses[1],
+                     theta_f=float(th_f), theta_f_se=ses[2] if theta_f is None else 0.0,
                      iterations=iterations, converged=bool(converged), t_s=t_s, theta_est=theta_est,
                      omega_est=omega_est, pass_history=history, residual_sd=sds, notes=tuple(notes))
+
+
+NO_STANDARD_ERROR_NOTE = ("the fit's covariance is not positive for b or k_s (the record cannot tell them apart): "
+                          "no standard error for it")
+
+
+def _standard_error(variance: float) -> float:
+    """sqrt of a variance; NaN (without numpy's warning) where it is not a finite non-negative number."""
+    return float(math.sqrt(variance)) if np.isfinite(variance) and variance >= 0 else float("nan")
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from core.analysis.estimation import FitResult, fit_record, total_stiffness
+from core.analysis.estimation import NO_STANDARD_ERROR_NOTE, FitResult, fit_record, total_stiffness
 from core.errors import EstimationError, InputError
 from core.analysis.frequency import FrequencyCheck, frequency_check
 from core.sway.angle import SwayAngle, sway_angle
@@ -102,7 +102,8 @@ def _release_fit_result(window: FitResult, release: ReleaseEstimate) -> FitResul
     good = np.isfinite(release.theta_model)
     t, theta = release.t_s[good], release.theta_model[good]
     chosen = release.chosen
-    notes = list(window.notes) + [
+    # the window fit's own SEs are not the ones reported: a note about them would mislead
+    notes = [note for note in window.notes if note != NO_STANDARD_ERROR_NOTE] + [
         f"b and k_s from the release on, {chosen.model} model (Akaike weight {release.weights[chosen.model]:.2f}); "
         "SEs model-averaged, widened for correlated residuals"]
     return replace(window, b=release.b, b_se=release.se["b"], k_s=release.k_s, k_s_se=release.se["k_s"],
