@@ -94,13 +94,9 @@ def _lower_priority_and_warm_up(progress=None) -> None:
     if hasattr(os, "nice"):
         os.nice(ANALYSIS_NICENESS)
     import core.geometry.rig_calibration  # noqa: F401  (imports paid once, at start-up, not by the first trial)
-    import core.analysis.video_analysis  # noqa: F401
-    from core.analysis import ekf, release
-    from core.markers import detection
+    from core.analysis.video_analysis import warm_up
 
-    ekf.warm_up()
-    release.warm_up()
-    detection.warm_up()
+    warm_up()
 
 
 def _ready() -> bool:

@@ -93,3 +93,19 @@ def run_read_only():
         script = f"{mounts} && exec {' '.join(shlex.quote(str(a)) for a in argv)}"
         return subprocess.run(["unshare", "-rm", "sh", "-c", script], capture_output=True, text=True, **kw)
     return run
+
+
+@pytest.fixture
+def b_variance_negative(monkeypatch):
+    """The recoil-window fit's covariance (core.analysis.estimation) made negative for b, the third of its
+    parameters (theta0, omega0, b, k_s, theta_f), as a record that cannot tell b from k_s can leave it."""
+    from core.analysis import estimation
+
+    real = estimation.hac_covariance
+
+    def negative_for_b(*args, **kwargs):
+        cov = real(*args, **kwargs).copy()
+        cov[2, 2] = -abs(cov[2, 2])
+        return cov
+
+    monkeypatch.setattr(estimation, "hac_covariance", negative_for_b)

@@ -136,21 +136,10 @@ def test_the_batched_transition_terms_are_the_single_systems():
         np.testing.assert_allclose(es[g], one_es, rtol=1e-9, atol=1e-12)
 
 
-def test_a_covariance_that_is_not_positive_gives_no_standard_error_and_says_so(monkeypatch):
+def test_a_covariance_that_is_not_positive_gives_no_standard_error_and_says_so(b_variance_negative):
     """A record that cannot tell b from k_s can leave a negative variance in the fit's covariance: its SE is
     none (NaN, without numpy's warning on stderr) and the fit says why, rather than a number from nowhere."""
     import warnings
-
-    from core.analysis import estimation
-
-    real = estimation.hac_covariance
-
-    def negative_for_b(*args, **kwargs):
-        cov = real(*args, **kwargs).copy()
-        cov[2, 2] = -abs(cov[2, 2])  # b is the third parameter: (theta0, omega0, b, k_s, theta_f)
-        return cov
-
-    monkeypatch.setattr(estimation, "hac_covariance", negative_for_b)
     t, y, truth = paper_synthetic_record(0, 0.002)
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)

@@ -113,20 +113,11 @@ def test_an_exponentially_fading_reaction_near_critical_damping_stays_inside_the
         assert _inside(d, truth, name), (name, d[name], d[f"{name}_ci95"], truth[name])
 
 
-def test_a_recoil_window_fit_without_standard_errors_says_nothing_of_the_reported_ones(monkeypatch):
+def test_a_recoil_window_fit_without_standard_errors_says_nothing_of_the_reported_ones(b_variance_negative):
     """The EKF/output-error fit of the recoil window is only a cross-check: when its covariance is not
     positive, the trial's reported b and k_s (from the release models) keep their SEs and no note says
     otherwise."""
     from core.analysis import estimation
-
-    real = estimation.hac_covariance
-
-    def negative_for_b(*args, **kwargs):
-        cov = real(*args, **kwargs).copy()
-        cov[2, 2] = -abs(cov[2, 2])
-        return cov
-
-    monkeypatch.setattr(estimation, "hac_covariance", negative_for_b)
     t, ankle, cog, mass, truth = _trial(3, zeta=0.4, reaction_nm=0.0)
     d = analyse_markers(t, ankle, cog, mass_kg=mass).as_dict()
     assert d["recoil_window_fit"]["b_se"] is None or np.isnan(d["recoil_window_fit"]["b_se"])  # the window's: none

@@ -421,7 +421,7 @@ def _fit_best(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResult
     theta_est, omega_est = free_response(t_rel, th0, om0, b, k_s, inertia, th_f)
     if k_s <= 0:
         notes.append("the net stiffness is not positive: the fitted model is unstable, check the record")
-    ses = [_standard_error(cov[i, i]) for i in (2, 3, 4)]
+    ses = [standard_error(cov[i, i]) for i in (2, 3, 4)]
     if not (np.isfinite(ses[0]) and np.isfinite(ses[1])):
         notes.append(NO_STANDARD_ERROR_NOTE)
     return FitResult(method="best", measure=measure, inertia_kgm2=inertia, b=float(b),
@@ -435,7 +435,7 @@ NO_STANDARD_ERROR_NOTE = ("the fit's covariance is not positive for b or k_s (th
                           "no standard error for it")
 
 
-def _standard_error(variance: float) -> float:
+def standard_error(variance: float) -> float:
     """sqrt of a variance; NaN (without numpy's warning) where it is not a finite non-negative number."""
     return float(math.sqrt(variance)) if np.isfinite(variance) and variance >= 0 else float("nan")
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import scipy.optimize
 
-from core.analysis.estimation import hac_covariance
+from core.analysis.estimation import hac_covariance, standard_error
 from core.analysis.pendulum import free_response, transition_terms
 from core.analysis.responses import transition_terms_into
 from core.compiled import compiled
@@ -152,8 +152,7 @@ class ModelFit:
 
     def se(self, name: str) -> float:
         i = list(self.params).index(name)
-        v = self.cov[i, i]
-        return float(math.sqrt(v)) if np.isfinite(v) and v >= 0 else float("nan")
+        return standard_error(self.cov[i, i])
 
 
 @compiled(error_model="numpy")

@@ -61,6 +61,17 @@ class MarkerTrack:
         return int(self.t_s.size)
 
 
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every kernel an analysis of videos runs: the marker centroid, the
+    release model's solve and the EKF (make runs it at install; the analysis process at its start)."""
+    from core.analysis import ekf, release
+    from core.markers import detection
+
+    ekf.warm_up()
+    release.warm_up()
+    detection.warm_up()
+
+
 def track_frames(frames, camera_id: int = 0, settings: DetectorSettings = DetectorSettings(),
                  source: str = "") -> MarkerTrack:
     """frames: an iterable of Frame. Detects and tracks both markers in each."""
