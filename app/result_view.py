@@ -65,10 +65,12 @@ def result_html(d: dict) -> str:
         kf_text = f"{kf:.0f} N m/rad ({agreement:+.1f} % from k)"
     else:
         kf_text = f"none ({d.get('k_freq_reason') or 'no clear peak'})"
-    rms, ac = d.get("residual_rms_deg"), d.get("residual_autocorrelation_1s")
-    residual = ("residual " + ", ".join(p for p in (f"RMS {rms:.3f}&deg;" if rms is not None else "",
-                                                    f"autocorr. 1 s {ac:+.2f}" if ac is not None else "") if p)
-                if rms is not None or ac is not None else "")
+    rms, ac, slow = d.get("residual_rms_deg"), d.get("residual_autocorrelation_1s"), d.get("slow_error")
+    residual = ("residual " + ", ".join(p for p in (
+        f"RMS {rms:.3f}&deg;" if rms is not None else "",
+        f"autocorr. 1 s {ac:+.2f}" if ac is not None else "",
+        f"{100 * slow['slow_fraction']:.0f} % slowly varying ({slow['time_constant_s']:.2f} s), modelled"
+        if slow else "") if p) if rms is not None or ac is not None else "")
     zeta, omega = d.get("zeta"), d.get("omega_n")
     return (f"{verdict}<br><i>effective stiffness from hold-and-release"
             + (f", {amplitude:.1f}&deg; release" if amplitude is not None else "") + "</i><br>"

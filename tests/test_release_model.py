@@ -123,3 +123,63 @@ def test_a_recoil_window_fit_without_standard_errors_says_nothing_of_the_reporte
     assert d["recoil_window_fit"]["b_se"] is None or np.isnan(d["recoil_window_fit"]["b_se"])  # the window's: none
     assert np.isfinite(d["b_se"]) and np.isfinite(d["k_s_se"])
     assert not any(note == estimation.NO_STANDARD_ERROR_NOTE for note in d["notes"])
+
+
+def _slow_plus_white(rng, n, *, tau_s, slow_fraction, rate_hz=30.0):
+    """(n,) unit-variance error: white plus a first-order Gauss-Markov part of time constant tau_s."""
+    rho = np.exp(-1.0 / (rate_hz * tau_s))
+    slow = np.empty(n)
+    slow[0] = rng.normal()
+    drive = rng.normal(0.0, np.sqrt(1 - rho * rho), n)
+    for i in range(1, n):
+        slow[i] = rho * slow[i - 1] + drive[i]
+    return np.sqrt(slow_fraction) * slow + np.sqrt(1 - slow_fraction) * rng.normal(size=n)
+
+
+def test_whitening_undoes_the_arma_error_and_the_slow_error_model_is_its_arma():
+    from core.analysis.release import SlowError, whiten
+    rng = np.random.default_rng(21)
+    e = rng.normal(size=400)
+    x = np.empty_like(e)
+    for i in range(len(e)):  # x_i = phi x_{i-1} + e_i + psi e_{i-1}
+        x[i] = e[i] + (0.8 * x[i - 1] - 0.4 * e[i - 1] if i else 0.0)
+    np.testing.assert_allclose(whiten(x, (0.8, -0.4)), e, atol=1e-12)
+    np.testing.assert_allclose(whiten(np.column_stack([x, 2 * x]), (0.8, -0.4)), np.column_stack([e, 2 * e]),
+                               atol=1e-12)
+    # white plus slow written as an ARMA(1,1): whitening by it leaves no correlation at any lag
+    error = SlowError(rho=float(np.exp(-1 / 15)), slow_fraction=0.6, dt_s=1 / 30)
+    u = whiten(_slow_plus_white(rng, 20000, tau_s=0.5, slow_fraction=0.6), error.arma)[100:]
+    u = u - u.mean()
+    for lag in (1, 2, 5, 15, 30):
+        assert abs(u[lag:] @ u[:-lag] / (u @ u)) < 3 / np.sqrt(len(u)), lag
+    assert error.time_constant_s == pytest.approx(0.5)
+
+
+def test_a_slowly_varying_error_is_found_and_none_is_invented():
+    from core.analysis.release import slow_error
+    rng = np.random.default_rng(22)
+    found = slow_error(_slow_plus_white(rng, 3000, tau_s=0.5, slow_fraction=0.6), 1 / 30)
+    assert found is not None
+    assert found.time_constant_s == pytest.approx(0.5, rel=0.3)  # its sampling spread over 100 s: +-0.1 s
+    assert found.slow_fraction == pytest.approx(0.6, abs=0.1)
+    # white noise: the 1 % test calls none of 20 records slowly varying
+    assert sum(slow_error(rng.normal(size=300), 1 / 30) is not None for _ in range(20)) == 0
+    # residuals that look anti-persistent (a model that absorbed slow error leaves them) are not modelled: an
+    # error model fitted to them would weight the slow part of the motion many times over
+    e = rng.normal(size=600)
+    assert slow_error(e[1:] - 0.9 * e[:-1], 1 / 30) is None
+
+
+def test_intervals_hold_when_most_of_the_marker_error_varies_slowly():
+    """70 % of the marker error a first-order process of 0.6 s (twice the benchmark's time constant, most of
+    its variance), under-damped subjects with a reaction: fitted as if the error were white, the intervals for
+    k, k_s and b all held in 2 of these 8 trials (b's error up to 3.5 half-widths, k_s's 3.9); with the slow
+    error fitted and profiled with the model, in 7."""
+    covered = 0
+    for seed in range(8):
+        t, ankle, cog, mass, truth = _trial(seed, zeta=0.3 + 0.1 * (seed % 4), reaction_nm=10.0, noise_rad=0.003,
+                                            slow_fraction=0.7, slow_tau_s=0.6, direction_deg=40.0 * seed)
+        d = analyse_markers(t, ankle, cog, mass_kg=mass).as_dict()
+        assert d["slow_error"] is not None and 0.2 < d["slow_error"]["slow_fraction"] < 1.0
+        covered += all(_inside(d, truth, name) for name in ("k", "k_s", "b"))
+    assert covered >= 7

@@ -10,8 +10,9 @@ G = 9.81
 
 
 def hold_release_trial(seed, *, zeta, reaction_nm, tau_s=0.12, noise_rad=0.002, slow_fraction=0.0, direction_deg=30.0,
-                       k_s=260.0, push=0.08, mass=72.0, h=0.97):
-    """slow_fraction: the part of the marker noise variance that varies slowly (AR(1), 0.3 s)."""
+                       k_s=260.0, push=0.08, mass=72.0, h=0.97, slow_tau_s=0.3):
+    """slow_fraction: the part of the marker noise variance that varies slowly (AR(1) of time constant
+    slow_tau_s)."""
     rng = np.random.default_rng(seed)
     inertia, mgh = mass * h * h, mass * G * h
     k, b = k_s + mgh, 2 * zeta * np.sqrt(inertia * k_s)
@@ -32,7 +33,7 @@ def hold_release_trial(seed, *, zeta, reaction_nm, tau_s=0.12, noise_rad=0.002, 
                     max_step=0.01)
     theta[~before] = sol.y[0]
     sd = noise_rad * h * 1000
-    phi = np.exp(-1 / 9.0)
+    phi = np.exp(-1 / (30.0 * slow_tau_s))
     slow = np.zeros((len(t), 3))
     e = rng.normal(0, sd * np.sqrt(slow_fraction) * np.sqrt(1 - phi ** 2), (len(t), 3))
     for i in range(1, len(t)):

@@ -47,6 +47,7 @@ MODEL_DELTA_KEPT = 10.0  # AICc above the best's: a model within it takes part i
 HAC_WINDOW_S = 2.0  # s: the Newey-West window of the covariance's widening for correlated residuals
 
 
+WHITE = (0.0, 0.0)  # the error model (phi, psi) of ordinary least squares
 RESONANCE_MARGIN = 1e-5  # |D| / (I l^2 + |b| l + k_s) below this the fade matches a double pole too closely
 
 
@@ -149,19 +150,39 @@ class ModelFit:
     theta_model: np.ndarray = field(default=None, repr=False)
     converged: bool = True
     widening: dict = field(default_factory=dict)  # per parameter: HAC variance over white-noise variance
+    # the white-plus-slow error fitted with the model (None: white, ordinary least squares); rss is then of the
+    # residuals whitened by it
+    slow_error: "SlowError | None" = None
+
+    @property
+    def noise(self) -> tuple[float, float]:
+        return self.slow_error.arma if self.slow_error is not None else WHITE
 
     def se(self, name: str) -> float:
         i = list(self.params).index(name)
         return standard_error(self.cov[i, i])
 
 
+@compiled
+def _whiten_into(x, phi, psi, out):
+    """x (N,) through the inverse of an ARMA(1,1) error, x_i = phi x_{i-1} + e_i + psi e_{i-1}, into out:
+    e_i = x_i - phi x_{i-1} - psi e_{i-1}, from e_-1 = x_-1 = 0 (the conditional form). phi = psi = 0 is the
+    identity."""
+    prev_x, prev_e = 0.0, 0.0
+    for i in range(x.size):
+        e = x[i] - phi * prev_x - psi * prev_e
+        prev_x, prev_e = x[i], e
+        out[i] = e
+
+
 @compiled(error_model="numpy")
-def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, coef, residual):
+def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, phi, psi, coef, residual):
     """The variable projection's inner solve, into coef (2 or 3,) and residual (N,): the columns of the linear
     part are theta0 - theta_f, theta_f[, a]. The held body is still when it is let go, and a velocity cannot
     jump, so the motion starts from rest: omega0 = 0 (a free initial velocity would mimic the reaction's push
-    and confound it with b and k_s). False when a column is not finite (a system so stiff its response
-    overflows: far from any fit)."""
+    and confound it with b and k_s). phi, psi: the error's ARMA(1,1) (0, 0: white); the columns and the angle
+    are whitened by it before the solve (generalised least squares) and the residual is the whitened one.
+    False when a column is not finite (a system so stiff its response overflows: far from any fit)."""
     since = np.maximum(t - t_release, 0.0)
     a, c = k_s / inertia, b / inertia
     ec, es = np.empty_like(since), np.empty_like(since)
@@ -173,27 +194,106 @@ def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, 
         _reaction_into(since, ec, es, b, k_s, inertia, hold_s, fade_s, design[2])
     if not np.all(np.isfinite(design)):
         return False
+    target = theta
+    if phi != 0.0 or psi != 0.0:
+        for j in range(coef.size):
+            _whiten_into(design[j].copy(), phi, psi, design[j])
+        target = np.empty_like(theta)
+        _whiten_into(theta, phi, psi, target)
     A = design.T
-    coef[:] = np.linalg.lstsq(A, theta, 2.220446049250313e-16 * since.size)[0]  # numpy's rcond=None
-    residual[:] = A @ coef - theta
+    coef[:] = np.linalg.lstsq(A, target, 2.220446049250313e-16 * since.size)[0]  # numpy's rcond=None
+    residual[:] = A @ coef - target
     return True
 
 
-def _solve(t, theta, inertia, q, model):
-    """q: (b, k_s, t_release[, hold_s, fade_s]); before the release the body is held at theta0. Returns the
-    linear part's coefficients (2 or 3,) and the residual (N,) (NaN and ones far from any fit)."""
+def _solve(t, theta, inertia, q, model, noise=WHITE):
+    """q: (b, k_s, t_release[, hold_s, fade_s]); before the release the body is held at theta0. noise: the
+    error's (phi, psi), see _whiten_into. Returns the linear part's coefficients (2 or 3,) and the (whitened)
+    residual (N,) (NaN and ones far from any fit)."""
     reaction = model == "reaction"
     theta = np.ascontiguousarray(theta, dtype=float)
     coef, residual = np.empty(3 if reaction else 2), np.empty_like(theta)
     try:
         ok = _solve_into(np.ascontiguousarray(t, dtype=float), theta, float(inertia), float(q[0]), float(q[1]),
                          float(q[2]), float(q[3]) if reaction else 0.0, float(q[4]) if reaction else 1.0, reaction,
-                         coef, residual)
+                         float(noise[0]), float(noise[1]), coef, residual)
     except np.linalg.LinAlgError:
         ok = False
     if not ok:
         return np.full(coef.size, np.nan), np.ones_like(theta)
     return coef, residual
+
+
+def whiten(x: np.ndarray, noise) -> np.ndarray:
+    """x (N,) or (N, k) (column by column) through the inverse of the ARMA(1,1) error noise = (phi, psi)."""
+    x = np.asarray(x, float)
+    if tuple(noise) == WHITE:
+        return x.copy()
+    columns = x.reshape(len(x), -1).T
+    out = np.empty_like(columns)
+    for j in range(columns.shape[0]):
+        _whiten_into(np.ascontiguousarray(columns[j]), float(noise[0]), float(noise[1]), out[j])
+    return out.T.reshape(x.shape)
+
+
+CHI2_2_99 = 9.21034037197618  # the slow error is modelled when it explains the residuals at the 1 % level
+SLOW_ERROR_MAX_TAU_S = 2.0  # s: an error slower than this is drift of the equilibrium, not of the markers
+
+
+@dataclass(frozen=True)
+class SlowError:
+    """The angle's error as white noise plus a slowly varying part (a first-order Gauss-Markov process, as video
+    errors from lighting, clothing and the marker's outline are): rho, the slow part's correlation from one
+    sample to the next; slow_fraction, its share of the error variance; dt_s, the sample interval (s)."""
+
+    rho: float
+    slow_fraction: float
+    dt_s: float
+
+    @property
+    def arma(self) -> tuple[float, float]:
+        """(phi, psi) of the same error written as an ARMA(1,1) (see _whiten_into): phi = rho, and psi the
+        invertible root of the MA(1) that (1 - rho L) leaves, psi / (1 + psi^2) = gamma1 / gamma0."""
+        rho, f = self.rho, self.slow_fraction
+        gamma0 = f * (1.0 - rho * rho) + (1.0 - f) * (1.0 + rho * rho)
+        r = -rho * (1.0 - f) / gamma0 if gamma0 > 0 else 0.0
+        psi = (1.0 - math.sqrt(max(1.0 - 4.0 * r * r, 0.0))) / (2.0 * r) if r != 0 else 0.0
+        return (float(rho), float(psi))
+
+    @property
+    def time_constant_s(self) -> float:
+        return float(-self.dt_s / math.log(self.rho)) if 0 < self.rho < 1 else 0.0
+
+    def as_dict(self) -> dict:
+        return {"slow_fraction": self.slow_fraction, "time_constant_s": self.time_constant_s}
+
+
+def slow_error(r: np.ndarray, dt_s: float) -> SlowError | None:
+    """The white-plus-slow error of residuals r (N,) at dt_s s a sample, by conditional least squares of its
+    innovations, or None when it does not explain them better than white noise by a likelihood ratio at the
+    1 % level (chi-square, 2 degrees). Only positively correlated, slower-than-a-frame errors are looked for:
+    a flexible model that absorbs slow error leaves residuals that look anti-persistent, and an error model
+    fitted to that would weight the slow part of the motion, where an over-damped subject's b is, many times
+    over."""
+    r = np.asarray(r, float) - float(np.mean(r))
+    n = len(r)
+    total = float(r @ r)
+    if n < 30 or not total > 0 or not dt_s > 0:
+        return None
+    rho_max = math.exp(-dt_s / SLOW_ERROR_MAX_TAU_S)
+
+    def innovations(p):
+        return whiten(r, SlowError(p[0], p[1], dt_s).arma)
+
+    best = None
+    for start in ((0.5 * rho_max, 0.5), (0.9 * rho_max, 0.5), (0.9 * rho_max, 0.95)):
+        res = scipy.optimize.least_squares(innovations, start, bounds=([0.0, 0.0], [rho_max, 1.0]),
+                                           method="trf", xtol=1e-6, ftol=1e-8)
+        if best is None or res.cost < best.cost:
+            best = res
+    if not n * math.log(total / max(2.0 * best.cost, 1e-300)) > CHI2_2_99:
+        return None
+    return SlowError(float(best.x[0]), float(best.x[1]), float(dt_s))
 
 
 def warm_up() -> None:
@@ -238,21 +338,37 @@ def _aicc(rss: float, n: int, n_eff: float, k: int) -> float:
     return float(n_eff * math.log(max(rss / n, 1e-300)) + 2 * k + 2 * k * (k + 1) / max(n_eff - k - 1, 1.0))
 
 
-def _bounds(inertia: float, model: str, release_range_s) -> tuple[list, list]:
-    """Bounds of the nonlinear parameters (b, k_s, t_release[, hold_s, fade_s])."""
+def _bounds(inertia: float, model: str, release_range_s, slow_dt_s: float | None = None) -> tuple[list, list]:
+    """Bounds of the nonlinear parameters (b, k_s, t_release[, hold_s, fade_s][, rho, slow_fraction]); the
+    slow error's two when slow_dt_s (its sample interval) is given."""
     k_min = MIN_OMEGA_N ** 2 * inertia  # below it k_s trades against theta_f without bound
     if model == "reaction":
-        return ([-np.inf, k_min, release_range_s[0], 0.0, FADE_RANGE_S[0]],
-                [np.inf, np.inf, release_range_s[1], MAX_HOLD_S, FADE_RANGE_S[1]])
-    return [-np.inf, k_min, release_range_s[0]], [np.inf, np.inf, release_range_s[1]]
+        lo, hi = ([-np.inf, k_min, release_range_s[0], 0.0, FADE_RANGE_S[0]],
+                  [np.inf, np.inf, release_range_s[1], MAX_HOLD_S, FADE_RANGE_S[1]])
+    else:
+        lo, hi = [-np.inf, k_min, release_range_s[0]], [np.inf, np.inf, release_range_s[1]]
+    if slow_dt_s is not None:
+        lo, hi = lo + [0.0, 0.0], hi + [math.exp(-slow_dt_s / SLOW_ERROR_MAX_TAU_S), 1.0]
+    return lo, hi
 
 
 def _nonlinear(fit: "ModelFit") -> np.ndarray:
+    """The fit's nonlinear parameters in _bounds' order, the slow error's last when it has one."""
     p = fit.params
     q = [p["b"], p["k_s"], p["t_release_s"]]
     if fit.model == "reaction":
         q += [p["hold_s"], p["fade_s"]]
+    if fit.slow_error is not None:
+        q += [fit.slow_error.rho, fit.slow_error.slow_fraction]
     return np.array(q, float)
+
+
+def _residual(t, theta, inertia, q, model, slow_dt_s):
+    """The (whitened) residual at the nonlinear parameters q (_bounds' order)."""
+    if slow_dt_s is None:
+        return _solve(t, theta, inertia, q, model)[1]
+    m = len(q) - 2
+    return _solve(t, theta, inertia, q[:m], model, SlowError(q[m], q[m + 1], slow_dt_s).arma)[1]
 
 
 CHI2_1_95 = 3.841458820694124
@@ -273,21 +389,22 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
     if not value > 0:
         se = fit.se(name)
         return (value - Z95 * se, value + Z95 * se)
-    lo_all, hi_all = _bounds(inertia, fit.model, release_range_s)
+    slow_dt_s = fit.slow_error.dt_s if fit.slow_error is not None else None
+    lo_all, hi_all = _bounds(inertia, fit.model, release_range_s, slow_dt_s)
     lo_o = [v for i, v in enumerate(lo_all) if i != index]
     hi_o = [v for i, v in enumerate(hi_all) if i != index]
     rss_min = fit.rss
     scale = rss_min / max(fit.n - len(fit.params), 1) * fit.widening.get(name, 1.0)
 
     def residuals(o, v):
-        return _solve(t, theta, inertia, np.insert(o, index, v), fit.model)[1]
+        return _residual(t, theta, inertia, np.insert(o, index, v), fit.model, slow_dt_s)
 
     def rss_at(v, q_start):
         # a reaction's hold and fade trade against b, k_s and the release time: the profile has other
         # valleys than the one it walks along, so each step also tries the reaction's other shapes
         starts = [np.delete(q_start, index), np.delete(q_hat, index)]
-        if fit.model == "reaction":
-            starts += [np.concatenate([np.delete(q_start, index)[:-2], [d, T]])
+        if fit.model == "reaction":  # hold and fade are 2 and 3 of the others
+            starts += [np.concatenate([np.delete(q_start, index)[:2], [d, T], np.delete(q_start, index)[4:]])
                        for d in (0.0, 0.15, 0.3) for T in (0.01, 0.05, 0.2)]
         starts = [np.clip(o, np.array(lo_o) + 1e-9, np.array(hi_o) - 1e-9) for o in starts]
         costs = [float(np.sum(residuals(o, v) ** 2)) for o in starts]
@@ -328,14 +445,20 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
     return (float(ends[0]), float(ends[1]))
 
 
-def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[float, float]) -> ModelFit:
+def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[float, float],
+              slow_error: "SlowError | None" = None) -> ModelFit:
     """t: (N,) s (0 near the detected release); theta: (N,) rad, no NaN. starts: [(b, k_s, t_release[, hold_s,
-    fade_s])]; release_range_s: where the release may lie."""
-    lo, hi = _bounds(inertia, model, release_range_s)
+    fade_s])]; release_range_s: where the release may lie. slow_error: None for ordinary least squares; else
+    a white-plus-slow error is fitted with the model (its conditional likelihood: the residuals whitened by
+    it), from this one."""
+    slow_dt_s = slow_error.dt_s if slow_error is not None else None
+    lo, hi = _bounds(inertia, model, release_range_s, slow_dt_s)
+    if slow_error is not None:
+        starts = [list(q0) + [slow_error.rho, slow_error.slow_fraction] for q0 in starts]
     scored = []
     for q0 in starts:
         q0 = np.clip(np.asarray(q0, float), np.array(lo) + 1e-9, np.array(hi) - 1e-9)
-        cost = float(np.sum(_solve(t, theta, inertia, q0, model)[1] ** 2))
+        cost = float(np.sum(_residual(t, theta, inertia, q0, model, slow_dt_s) ** 2))
         if np.isfinite(cost):
             scored.append((cost, q0))
     if not scored:
@@ -345,12 +468,17 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
     # the reaction model has several valleys (its hold and fade trade against b, k_s and the release time):
     # the best few starts are each refined and the lowest end kept
     for _, q0 in scored[:REFINED_STARTS if model == "reaction" else 1]:
-        trial = scipy.optimize.least_squares(lambda q: _solve(t, theta, inertia, q, model)[1], q0,
+        trial = scipy.optimize.least_squares(lambda q: _residual(t, theta, inertia, q, model, slow_dt_s), q0,
                                              bounds=(lo, hi), method="trf", x_scale="jac")
         if res is None or trial.cost < res.cost:
             res = trial
-    coef, resid = _solve(t, theta, inertia, res.x, model)
-    params = _full_params(res.x, coef, model)
+    q = res.x
+    if slow_error is not None:
+        slow_error = SlowError(float(q[-2]), float(q[-1]), slow_dt_s)
+        q = q[:-2]
+    noise = slow_error.arma if slow_error is not None else WHITE
+    coef, _ = _solve(t, theta, inertia, q, model, noise)
+    params = _full_params(q, coef, model)
     # the full Jacobian (linear and nonlinear parameters together) for the covariance
     names = list(params)
     base = _model_theta(t, inertia, params)
@@ -362,7 +490,8 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
             h = -h
         bumped = dict(params, **{name: params[name] + h})
         J[:, j] = (_model_theta(t, inertia, bumped) - base) / h
-    r = base - theta
+    # generalised least squares: the covariance and everything after it are of the whitened problem
+    J, r = whiten(J, noise), whiten(base - theta, noise)
     dt = float(np.median(np.diff(t)))
     # d and T say nothing when a = 0 (pseudo-inverse); video errors vary slowly (prewhitened kernel)
     cov = hac_covariance(J, r, t_s=t, pseudo_inverse=True, prewhiten=True, window_s=HAC_WINDOW_S)
@@ -384,7 +513,8 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
     floor = {name: long_run if name in ("b", "k_s") else 1.0 for name in names}
     return ModelFit(model=model, params=params, cov=cov, rss=rss, n=n, n_eff=float(n_eff), aicc=float(aicc),
                     theta_model=base, converged=bool(res.success),
-                    widening={name: float(max(w, floor[name])) for name, w in zip(names, widening)})
+                    widening={name: float(max(w, floor[name])) for name, w in zip(names, widening)},
+                    slow_error=slow_error)
 
 
 @dataclass(frozen=True)
@@ -418,6 +548,7 @@ class ReleaseEstimate:
                 "reaction_nm": chosen.get("reaction_nm"), "reaction_hold_s": chosen.get("hold_s"),
                 "reaction_fade_s": chosen.get("fade_s"),
                 "b_ci95": list(self.ci95["b"]), "k_s_ci95": list(self.ci95["k_s"]),
+                "slow_error": self.chosen.slow_error.as_dict() if self.chosen.slow_error is not None else None,
                 "poorly_determined": list(self.poorly_determined) or None}
 
 
@@ -484,6 +615,16 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float) -> Relea
                for d in (0.0, 0.1, 0.2, 0.3, 0.45) for T in (0.03, 0.1, 0.3, 0.8)] + \
         _starts(inertia, duration, dt, "reaction", 0.0)[::3]
     reaction = fit_model(t, th, inertia, "reaction", rstarts, release_range_s=window)
+    # video errors vary slowly as well as from frame to frame: when the larger model's residuals show it, both
+    # models are fitted again with a white-plus-slow error (its conditional likelihood, by least squares of the
+    # residuals whitened by it), the error's two parameters with the model's, and profiled with them: slow error
+    # is not taken for motion, and an interval allows for how little one trial tells of its own error
+    error = slow_error(reaction.theta_model - th, dt)
+    if error is not None:
+        free = fit_model(t, th, inertia, "free", [_nonlinear(free)] + _starts(inertia, duration, dt, "free", 0.0),
+                         release_range_s=window, slow_error=error)
+        reaction = fit_model(t, th, inertia, "reaction", [_nonlinear(reaction)] + rstarts, release_range_s=window,
+                             slow_error=error)
     # one noise model for both: the effective sample count from the larger model's residuals (a misfit's
     # autocorrelation is evidence against that model, not noise to discount it by)
     n_eff = reaction.n_eff
