@@ -285,9 +285,9 @@ def cmd_analyze(args) -> int:
              f"k_s = {out['k_s']:.1f} +- {out['k_s_se']:.1f} N m/rad{ci('k_s')}",
              f"b   = {out['b']:.1f} +- {out['b_se']:.1f} N m s/rad{ci('b')}",
              f"h = {out['h_m']:.3f} m, I = {out['inertia_kgm2']:.1f} kg m^2, theta_f = {out['theta_f']:.4f} rad",
-             *([f"marker error: {100 * out['slow_error']['slow_fraction']:.0f} % of it varies slowly (time constant "
-                f"{out['slow_error']['time_constant_s']:.2f} s); fitted with the model"] if out.get("slow_error")
-               else []),
+             *([f"marker error: {100 * out['slow_error']['slow_fraction']:.0f} % of it correlated over time (time "
+                f"constant {out['slow_error']['time_constant_s']:.2f} s); fitted with the model"]
+               if out.get("slow_error") else []),
              (f"k_freq = {out['k_freq']:.1f} N m/rad" if out["k_freq"] is not None and np.isfinite(out["k_freq"])
               else f"k_freq: none ({out['k_freq_reason']})"),
              f"recoil from t = {out['t_recoil_s']:.2f} s; {out['frames']} frames, {out['frames_missing']} missing; "

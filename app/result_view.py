@@ -69,7 +69,7 @@ def result_html(d: dict) -> str:
     residual = ("residual " + ", ".join(p for p in (
         f"RMS {rms:.3f}&deg;" if rms is not None else "",
         f"autocorr. 1 s {ac:+.2f}" if ac is not None else "",
-        f"{100 * slow['slow_fraction']:.0f} % slowly varying ({slow['time_constant_s']:.2f} s), modelled"
+        f"{100 * slow['slow_fraction']:.0f} % correlated over {slow['time_constant_s']:.2f} s, modelled"
         if slow else "") if p) if rms is not None or ac is not None else "")
     zeta, omega = d.get("zeta"), d.get("omega_n")
     return (f"{verdict}<br><i>effective stiffness from hold-and-release"

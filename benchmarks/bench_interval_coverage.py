@@ -5,7 +5,9 @@ integrated by scipy from a held posture that is prescribed, not simulated (quiet
 perfectly still hold), a reaction torque after the release of a shape the estimator does not assume (none; a
 step then a linear ramp; an exponential decay), reaction times 0-0.3 s and sizes 0-30 N m, zeta 0.2-1.6,
 subjects of 50-110 kg and 0.85-1.15 m, sway in any direction, and white marker noise at the paper's level
-(0.02 rad) and 10x less; one more world has half of the noise varying slowly (AR(1), 0.3 s), as video errors do. Markers are given as 3D points,
+(0.02 rad) and 10x less; two more worlds have part of the noise varying slowly, as video errors do: half of it
+over 0.3 s (AR(1)), and 70 % over 0.6 s (a world added after the slow-error model was built). Markers are given
+as 3D points,
 so the plane and sign of sway are found by the pipeline itself (core.analysis.trial.analyse_markers).
 
 Prints, per world, how often each interval covers the truth (target 90-98 %), how many trials were marked
@@ -32,7 +34,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 G = 9.81
 RATE_HZ = 30.0
-WORLDS = {  # name: (reaction shape, marker noise rad, fraction of its variance that varies slowly)
+# name: (reaction shape, marker noise rad, fraction of its variance that varies slowly[, its time constant s])
+WORLDS = {
     "no reaction, paper noise": ("none", 0.02, 0.0),
     "step then ramp, paper noise": ("step_ramp", 0.02, 0.0),
     "exponential, paper noise": ("exponential", 0.02, 0.0),
@@ -40,6 +43,7 @@ WORLDS = {  # name: (reaction shape, marker noise rad, fraction of its variance 
     "step then ramp, noise / 10": ("step_ramp", 0.002, 0.0),
     "exponential, noise / 10": ("exponential", 0.002, 0.0),
     "step then ramp, noise / 10, half slowly varying": ("step_ramp", 0.002, 0.5),
+    "exponential, noise / 10, 70 % varying over 0.6 s": ("exponential", 0.002, 0.7, 0.6),
 }
 
 
@@ -63,7 +67,8 @@ def make_trial(world: str, seed: int, subject: dict | None = None):
     (draw_subject), else one drawn from the seed."""
     from scipy.integrate import solve_ivp
 
-    shape, noise_rad, slow_fraction = WORLDS[world]
+    shape, noise_rad, slow_fraction, *slow_tau = WORLDS[world]
+    slow_tau_s = slow_tau[0] if slow_tau else 0.3
     rng = np.random.default_rng(seed)
     drawn = draw_subject(rng)
     mass, h, k_s, zeta = (subject or drawn)["mass"], (subject or drawn)["h"], (subject or drawn)["k_s"], \
@@ -97,7 +102,7 @@ def make_trial(world: str, seed: int, subject: dict | None = None):
     # marker noise: half white, half slowly varying, per coordinate (mm at the COG marker)
     sd_mm = noise_rad * h * 1000.0
     white = rng.normal(0, sd_mm * np.sqrt(1 - slow_fraction), (len(t), 3))
-    phi = np.exp(-1 / (RATE_HZ * 0.3))
+    phi = np.exp(-1 / (RATE_HZ * slow_tau_s))
     slow = np.zeros((len(t), 3))
     e = rng.normal(0, sd_mm * np.sqrt(slow_fraction) * np.sqrt(1 - phi * phi), (len(t), 3))
     for i in range(1, len(t)):

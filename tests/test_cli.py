@@ -164,6 +164,9 @@ def test_analyze_the_demo_videos(demo_run, capsys, tmp_path):
                 "k_freq", "t_recoil_s", "frames", "frames_missing"):
         assert key in res
     assert res["k"] == pytest.approx(rep["estimate"]["k"], rel=1e-9)
+    # camera 1's track is interpolated to camera 0's times, which correlates the angle's error over about a
+    # frame: the fit models it and says so
+    assert 0.1 < res["slow_error"]["slow_fraction"] < 1 and 0 < res["slow_error"]["time_constant_s"] < 0.1
     assert (tmp_path / "again" / "frames.csv").exists()
 
 
@@ -279,6 +282,7 @@ def test_study_from_the_cli(demo_run, capsys, tmp_path):
     assert code == 0, err
     assert f"filed as trial 2 of subject S01 in the study {study}" in text and "None" not in text
     assert "95 % CI" in text and text.startswith("effective stiffness from hold-and-release")
+    assert "% of it correlated over time (time constant 0.0" in text and "fitted with the model" in text
     report = (tmp_path / "r.csv").read_text(encoding="utf-8-sig")
     assert "k_ci95_low_Nm_per_rad,k_ci95_high_Nm_per_rad" in report and "determined" in report
 

@@ -154,10 +154,6 @@ class ModelFit:
     # residuals whitened by it
     slow_error: "SlowError | None" = None
 
-    @property
-    def noise(self) -> tuple[float, float]:
-        return self.slow_error.arma if self.slow_error is not None else WHITE
-
     def se(self, name: str) -> float:
         i = list(self.params).index(name)
         return standard_error(self.cov[i, i])
@@ -167,7 +163,7 @@ class ModelFit:
 def _whiten_into(x, phi, psi, out):
     """x (N,) through the inverse of an ARMA(1,1) error, x_i = phi x_{i-1} + e_i + psi e_{i-1}, into out:
     e_i = x_i - phi x_{i-1} - psi e_{i-1}, from e_-1 = x_-1 = 0 (the conditional form). phi = psi = 0 is the
-    identity."""
+    identity. A missing frame is skipped, as if its neighbours were one frame apart."""
     prev_x, prev_e = 0.0, 0.0
     for i in range(x.size):
         e = x[i] - phi * prev_x - psi * prev_e
