@@ -1,7 +1,7 @@
 """The release modelled, and intervals that hold (issue 13), on trials written here, not by the virtual lab: the
 nonlinear pendulum (sin theta) from a prescribed still hold, a reaction torque after the release that fades
 exponentially (a shape the estimator's held-then-fading model only approximates when it is not held), marker
-noise (white; the benchmark adds a slowly varying part, where the intervals are measured to be too narrow)."""
+noise (white, or partly varying slowly: the error model that the release fit then adds is tested at the end)."""
 
 import numpy as np
 import pytest

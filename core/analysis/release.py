@@ -21,6 +21,10 @@ k_s are the Akaike-weighted average over the two models, and their standard erro
 ones: each model's own (Jacobian at the optimum, widened by a prewhitened Newey-West estimate over 2 s) with the
 spread between the models added. The 95 % intervals are profile likelihoods (profile_interval), united over
 every model within 10 AICc of the best.
+
+The error: white, unless the residuals show a slowly varying part as well (slow_error, a likelihood ratio at
+1 %); then both models are fitted again with that error's two parameters beside their own, by least squares of
+the residuals whitened by it (its conditional likelihood), and the profiles re-fit them too.
 """
 
 from __future__ import annotations
