@@ -53,31 +53,16 @@ def transition_terms(t: np.ndarray, a: float, c: float) -> tuple[np.ndarray, np.
     return ec.reshape(t.shape), es.reshape(t.shape)
 
 
-def _near_critical_series(mu, t, z):
-    """e^{mu t} ch and e^{mu t} sh by their series in z = delta t^2 (for |z| small, r -> 0)."""
-    e = np.exp(mu * t)
-    return e * (1.0 + z / 2.0 + z * z / 24.0), e * t * (1.0 + z / 6.0 + z * z / 120.0)
-
-
-def _near_critical(ec, es, mu, t, z, small):
-    """Where |delta t^2| is small (r -> 0), the series of ch and sh in z = delta t^2 replaces the closed forms."""
-    series_ec, series_es = _near_critical_series(mu, t, z)
-    return np.where(small, series_ec, ec), np.where(small, series_es, es)
-
-
 def transition_terms_many(t: np.ndarray, a: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """transition_terms for G systems at once: a, c (G,), t (N,) -> (G, N) each. Complex exponentials
-    e^{(mu +- r) t} cover the over- and under-damped cases in one expression (a grid of starts mixes both)."""
-    a, c = np.asarray(a, float)[:, None], np.asarray(c, float)[:, None]
-    t = np.asarray(t, float)[None, :]
-    mu, delta = -0.5 * c, 0.25 * c * c - a
-    root = np.sqrt(delta.astype(complex))
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
-        plus, minus = np.exp((mu + root) * t), np.exp((mu - root) * t)
-        ec = (0.5 * (plus + minus)).real
-        es = (0.5 * (plus - minus) / root).real
-        z = delta * t * t
-        return _near_critical(ec, es, mu, t, z, np.abs(z) < 1e-4)
+    """transition_terms for G systems at once: a, c (G,), t (N,) -> (G, N) each (a grid of starts)."""
+    from core.analysis.responses import transition_terms_into
+
+    t = np.ascontiguousarray(t, dtype=float)
+    a, c = np.asarray(a, float), np.asarray(c, float)
+    ec, es = np.empty((a.size, t.size)), np.empty((a.size, t.size))
+    for g in range(a.size):
+        transition_terms_into(t, float(a[g]), float(c[g]), ec[g], es[g])
+    return ec, es
 
 
 def free_response(t_s, theta0: float, omega0: float, b: float, k_s: float, inertia: float,
