@@ -62,7 +62,7 @@ def run_subject(job):
         single = np.median([w[q] for w in single_widths])
         ratio = (hi - lo) / single if np.isfinite(hi - lo) and np.isfinite(single) and single > 0 else np.nan
         out[q] = {"covered": lo <= truth[q] <= hi, "z": (getattr(pooled, q) - truth[q]) / pooled.se[q],
-                  "width_ratio": ratio}  # NaN: the pooled or the trials' typical interval is open
+                  "width_ratio": ratio, "closed": bool(lo > 0 and np.isfinite(hi))}  # NaN: the pooled or the trials' typical interval is open
     return world, out
 
 
@@ -76,9 +76,9 @@ def main() -> None:
     with ProcessPoolExecutor(args.jobs) as pool:
         results = list(pool.map(run_subject, jobs))
     print(f"{len(jobs)} subjects x {TRIALS_PER_SUBJECT} trials in {time.perf_counter() - t0:.0f} s\n")
-    print("| world | subjects | b covered | k_s covered | SD of error / SE: b, k_s | pooled width / one trial's: "
-          "b, k_s |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: |")
+    print("| world | subjects | b covered | k_s covered | closed on both sides: b, k_s | SD of error / SE: b, k_s | "
+          "pooled width / one trial's: b, k_s |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     for world in WORLDS:
         rows = [r for w, r in results if w == world and r is not None]
         cov = [f"{100 * np.mean([r[q]['covered'] for r in rows]):.0f} %" for q in ("b", "k_s")]
@@ -86,7 +86,8 @@ def main() -> None:
         ratios = [np.array([r[q]["width_ratio"] for r in rows]) for q in ("b", "k_s")]
         ratio = [f"{np.median(x[np.isfinite(x)]):.2f}" if np.isfinite(x).any() else "open" for x in ratios]
         opened = max(int(np.sum(~np.isfinite(x))) for x in ratios)
-        print(f"| {world} | {len(rows)} | {cov[0]} | {cov[1]} | {', '.join(sd)} | {', '.join(ratio)}"
+        closed = [str(sum(r[q]["closed"] for r in rows)) for q in ("b", "k_s")]
+        print(f"| {world} | {len(rows)} | {cov[0]} | {cov[1]} | {', '.join(closed)} | {', '.join(sd)} | {', '.join(ratio)}"
               f"{f' (over the {len(rows) - opened} with closed intervals)' if opened else ''} |")
 
 

@@ -54,7 +54,7 @@ def _subject_with_trials(tmp_path, worlds, *, mass=72.0, h=0.97):
 
 def test_the_pooled_estimate_of_four_trials_holds_the_truth_and_is_tighter_than_one_trial(tmp_path):
     # another stiffness, damping, push and sway direction than the virtual lab's; reactions that stop within
-    # 30 ms (a longer fading reaction biases each trial, and a pooled fit cannot undo a shared bias)
+    # 30 ms, so that each trial is well determined and pooling narrows the interval
     worlds = [(11 + i, dict(zeta=0.45, reaction_nm=r, tau_s=0.01, k_s=310.0, push=p, direction_deg=-20.0))
               for i, (r, p) in enumerate([(0.0, 0.08), (10.0, 0.06), (0.0, 0.09), (5.0, 0.07)])]
     study, truths = _subject_with_trials(tmp_path, worlds)
@@ -71,6 +71,23 @@ def test_the_pooled_estimate_of_four_trials_holds_the_truth_and_is_tighter_than_
         widths = [t[f"{name}_ci95"][1] - t[f"{name}_ci95"][0] for t in single]
         assert width < np.median(widths), (name, width, widths)
     assert abs(pooled["k"] - truths[0]["k"]) / truths[0]["k"] < 0.01
+
+
+def test_a_reaction_no_trial_of_an_over_damped_subject_shows_does_not_give_a_tight_wrong_pooled_interval(tmp_path):
+    # zeta 1.2 and a 10 N m reaction fading over 0.15 s: every trial's own fit chooses the free model, whose b and
+    # k_s the reaction biases the same way in all four; pooled in those models alone the interval was
+    # b 369-570 and k_s 313-506 N m/rad, missing the true 319 and 260 (the reaction model in every trial is
+    # part of the pooled interval now, as it is of each trial's)
+    worlds = [(300 + j, dict(zeta=1.2, reaction_nm=10.0, tau_s=0.15, noise_rad=0.002, push=0.08 * (0.8 + 0.1 * j),
+                             direction_deg=-20.0 + 15.0 * j)) for j in range(4)]
+    study, truths = _subject_with_trials(tmp_path, worlds)
+    assert [t["release_model"] for t in study.trials("S01")] == ["free"] * 4
+    pooled, why = pooled_for_subject(study, "S01")
+    assert pooled is not None, why
+    assert set(pooled["release_model_weights"]) == {"own", "reaction"}
+    for name in ("b", "k_s"):
+        lo, hi = pooled[f"{name}_ci95"]
+        assert lo <= truths[0][name] <= hi, (name, pooled[name], (lo, hi), truths[0][name])
 
 
 def test_trials_that_truly_differ_widen_the_pooled_interval(tmp_path):

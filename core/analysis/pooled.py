@@ -1,27 +1,32 @@
 """A subject's b and k_s from all their accepted trials at once: one damping and one net stiffness shared by
 every trial, while each trial keeps its own initial angle, equilibrium, release time and reaction torque (the
-release model of core.analysis.release, each trial in the model its own fit chose).
+release models of core.analysis.release).
 
 The shared pair is the least-squares fit of every trial's angle record together, each trial weighted by its own
-residual variance (a noisy trial counts less). Its covariance is a sandwich whose meat sums each trial's
-prewhitened Newey-West scores (video errors are correlated within a trial, not between trials). A subject's
-trials differ by more than their noise (sway amplitude, how relaxed they were): the spread of the per-trial
-estimates around the pooled one, Q = sum ((x_i - x_pooled) / se_i)^2 over n - 1, widens the SE when it
-exceeds 1 (a multiplicative heterogeneity model, Thompson & Sharp 1999), so the interval is the subject's,
-not only that of the measurements. The 95 % interval is taken on the log scale (b and k_s are positive).
+residual variance (a noisy trial counts less). Its 95 % interval is a profile likelihood, as one trial's is
+(b or k_s stepped out on the log scale, everything else re-fitted; open where it never crosses): a Wald
+interval sees only the curvature at the optimum, and trials that each cannot tell b from k_s share a ridge that
+pooling does not close (two over-damped trials at the paper's noise, each interval 0 to no upper bound, pooled
+to b 106000 (95000-119000) for a true 562 N m s/rad). The deviance is scaled by the residual variance, by the
+sandwich's widening (its meat sums each trial's prewhitened Newey-West scores: video errors are correlated
+within a trial, not between trials) and by the heterogeneity: a subject's trials differ by more than their
+noise (sway amplitude, how relaxed they were), and the spread of each trial's own fit (in the same model)
+around the pooled pair, Q = sum ((x_i - x_pooled) / se_i)^2 over n - 1, widens it when Q exceeds 1 (a
+multiplicative heterogeneity model, Thompson & Sharp 1999), so the interval is the subject's, not only that of
+the measurements. Model uncertainty: see pooled_fit.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.optimize
 
 from core.analysis.estimation import newey_west_meat
 from core.analysis.release import FADE_RANGE_S, HAC_WINDOW_S, MAX_HOLD_S, MIN_OMEGA_N, RELEASE_SEARCH_S, \
-    _solve, log_interval
+    _long_run_factor, _solve, log_interval, walk_profile
 from core.errors import EstimationError
 
 MIN_TRIALS = 2
@@ -58,11 +63,13 @@ class PooledEstimate:
     heterogeneity: dict
     n_trials: int
     converged: bool
+    model_weights: dict = field(default_factory=dict)  # Akaike weight per ASSIGNMENTS key
 
     def as_dict(self) -> dict:
         return {"b": self.b, "k_s": self.k_s, "b_se": self.se["b"], "k_s_se": self.se["k_s"],
                 "b_ci95": list(self.ci95["b"]), "k_s_ci95": list(self.ci95["k_s"]),
-                "heterogeneity": dict(self.heterogeneity), "n_trials": self.n_trials, "converged": self.converged}
+                "heterogeneity": dict(self.heterogeneity), "n_trials": self.n_trials, "converged": self.converged,
+                "release_model_weights": dict(self.model_weights)}
 
 
 def _layout(records):
@@ -84,11 +91,45 @@ def _layout(records):
     return parts, lo, hi, x0
 
 
-def pooled_fit(records: list[TrialRecord]) -> PooledEstimate:
-    """The shared b and k_s of a subject's trials (at least MIN_TRIALS), with intervals."""
-    if len(records) < MIN_TRIALS:
-        raise EstimationError(f"a pooled estimate needs {MIN_TRIALS} or more accepted trials with an estimate; "
-                              f"the subject has {len(records)}")
+ASSIGNMENTS = {"own": "each trial in the release model its own fit chose",
+               "reaction": "every trial in the reaction model"}
+
+
+@dataclass(frozen=True)
+class _AssignmentFit:
+    """The pooled fit with one release model per trial: est, se (heterogeneity included), ci95 and
+    heterogeneity per quantity; residuals: per trial (N_i,) rad; n_params: every parameter fitted."""
+
+    est: dict
+    se: dict
+    ci95: dict
+    heterogeneity: dict
+    converged: bool
+    residuals: tuple
+    n_params: int
+
+
+def _separate_fit(rec: TrialRecord, q0: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One trial alone in the model its record names, from the pooled optimum q0 (b, k_s, its own): (b, k_s)
+    and their SEs (white, widened by the residuals' long-run variance factor). The heterogeneity compares
+    these with the pooled pair, in the same model: a trial's filed estimate may be of another model."""
+    def residuals(q):
+        return _solve(rec.t_s, rec.theta_rad, rec.inertia_kgm2, q, rec.model)[1]
+    res = scipy.optimize.least_squares(residuals, np.clip(q0, lo + 1e-9, hi - 1e-9), bounds=(lo, hi), method="trf",
+                                       x_scale="jac")
+    r, J = res.fun, res.jac
+    n_linear = 3 if rec.model == "reaction" else 2
+    s2 = float(r @ r) / max(len(r) - len(q0) - n_linear, 1)
+    dt = float(np.median(np.diff(rec.t_s)))
+    factor = _long_run_factor(r, int(min(max(2, round(1.0 / dt)), len(r) // 4)))
+    col = np.linalg.norm(J, axis=0)
+    col[~(col > 0)] = 1.0
+    cov = np.linalg.pinv((J / col).T @ (J / col), rcond=1e-10) / np.outer(col, col) * s2 * factor
+    return res.x[:2], np.sqrt(np.maximum(np.diag(cov)[:2], 0.0))
+
+
+def _fit_assignment(records: list[TrialRecord]) -> _AssignmentFit:
+    """One b and k_s shared by the trials, each in the model its record names."""
     parts, own_lo, own_hi, own_x0 = _layout(records)
     weights = np.array([1.0 / max(r.b_se, 1e-9) ** 2 for r in records])
     b0 = float(np.sum(weights * [r.b for r in records]) / weights.sum())
@@ -140,14 +181,86 @@ def pooled_fit(records: list[TrialRecord]) -> PooledEstimate:
     white = bread * float(r @ r) / dof
     sandwich = bread @ meat @ bread * len(r) / dof
     variance = np.maximum(np.diag(sandwich), np.diag(white))[:2] / col[:2] ** 2
+    widening = np.maximum(np.diag(sandwich) / np.maximum(np.diag(white), 1e-300), 1.0)[:2]
     est = {"b": float(res.x[0]), "k_s": float(res.x[1])}
+    separate = [_separate_fit(rec, np.r_[res.x[:2], res.x[part]], lo[np.r_[0, 1, np.arange(len(x0))[part]]],
+                              hi[np.r_[0, 1, np.arange(len(x0))[part]]]) for rec, part in zip(records, parts)]
     se, ci, heterogeneity = {}, {}, {}
     for i, name in enumerate(("b", "k_s")):
-        values = np.array([getattr(rec, name) for rec in records])
-        ses = np.array([max(getattr(rec, f"{name}_se"), 1e-12) for rec in records])
+        values = np.array([v[0][i] for v in separate])
+        ses = np.array([max(v[1][i], 1e-12) for v in separate])
         ratio = float(np.sum(((values - est[name]) / ses) ** 2) / (len(records) - 1))
         heterogeneity[name] = ratio
         se[name] = float(math.sqrt(variance[i]) * math.sqrt(max(1.0, ratio)))
-        ci[name] = log_interval(est[name], se[name])
-    return PooledEstimate(b=est["b"], k_s=est["k_s"], se=se, ci95=ci, heterogeneity=heterogeneity,
-                          n_trials=len(records), converged=bool(res.success))
+        if not (est[name] > 0 and res.success):
+            ci[name] = log_interval(est[name], se[name])
+            continue
+        # the profile likelihood, as for one trial: a Wald interval sees only the curvature at the optimum, and
+        # trials that each cannot tell b from k_s (over-damped, in the noise) share a ridge that pooling does
+        # not close; the deviance is scaled by the residual variance, the sandwich's widening and the
+        # heterogeneity, as the SE is
+        others = np.array([j for j in range(len(x0)) if j != i])
+        deviance_scale = float(r @ r) / dof * widening[i] * max(1.0, ratio)
+
+        def deviance_at(v, x_start, i=i, others=others, deviance_scale=deviance_scale):
+            def fixed(o):
+                return residuals(np.insert(o, i, v))
+            starts = [np.clip(x[others], lo[others] + 1e-9, hi[others] - 1e-9) for x in (x_start, res.x)]
+            start = min(starts, key=lambda o: float(np.sum(fixed(o) ** 2)))
+            step = scipy.optimize.least_squares(fixed, start, bounds=(lo[others], hi[others]), method="trf",
+                                                x_scale="jac", jac_sparsity=sparsity[:, others], max_nfev=40,
+                                                ftol=1e-6, xtol=1e-6)
+            return (2.0 * (step.cost - res.cost)) / deviance_scale, np.insert(step.x, i, v)
+
+        ci[name] = walk_profile(est[name], se[name] / est[name], deviance_at, res.x,
+                                lowest=k_min if i == 1 else 0.0)
+    bounds = np.cumsum([0] + sizes)
+    per_trial = tuple(r[a:b] * s for a, b, s in zip(bounds[:-1], bounds[1:], scales))
+    linear = sum(3 if rec.model == "reaction" else 2 for rec in records)
+    return _AssignmentFit(est=est, se=se, ci95=ci, heterogeneity=heterogeneity, converged=bool(res.success),
+                          residuals=per_trial, n_params=len(x0) + linear)
+
+
+def pooled_fit(records: list[TrialRecord]) -> PooledEstimate:
+    """The shared b and k_s of a subject's trials (at least MIN_TRIALS), with intervals.
+
+    Model uncertainty as in one trial's fit (core.analysis.release): a reaction too small to show in one trial
+    still biases the free model's b and k_s, the same way in every trial, and pooling does not average a
+    shared bias out while it narrows the interval (an over-damped subject's four trials, each fitted free
+    under a 10 N m fading reaction, pooled to b +40 % with an interval that missed). So the pooled fit is made
+    twice, each trial in its own model and every trial in the reaction model (which holds the free one,
+    a = 0). b and k_s are their Akaike-weighted average (AICc with each trial's effective sample count from
+    the reaction fit's residuals) with Buckland's SEs, and the interval is the union of both profiles: in
+    one trial's fit the reaction model, three parameters more, is never more than 10 AICc behind (6 when the
+    data say nothing of a reaction), so it always takes part in that trial's interval, and so it does here."""
+    if len(records) < MIN_TRIALS:
+        raise EstimationError(f"a pooled estimate needs {MIN_TRIALS} or more accepted trials with an estimate; "
+                              f"the subject has {len(records)}")
+    fits = {"own": _fit_assignment(records)}
+    if any(rec.model != "reaction" for rec in records):
+        fits["reaction"] = _fit_assignment([replace(rec, model="reaction") for rec in records])
+    larger = fits.get("reaction", fits["own"])
+    n_eff = []
+    for rec, r in zip(records, larger.residuals):
+        dt = float(np.median(np.diff(rec.t_s)))
+        n_eff.append(len(r) / _long_run_factor(r, int(min(max(2, round(1.0 / dt)), len(r) // 4))))
+    total_eff = float(sum(n_eff))
+    aicc = {}
+    for name, fit in fits.items():
+        log_lik = sum(m * math.log(max(float(r @ r) / len(r), 1e-300)) for m, r in zip(n_eff, fit.residuals))
+        k = fit.n_params
+        aicc[name] = log_lik + 2 * k + 2 * k * (k + 1) / max(total_eff - k - 1, 1.0)
+    best = min(aicc.values())
+    raw = {m: math.exp(-0.5 * (a - best)) for m, a in aicc.items()}
+    weights = {m: w / sum(raw.values()) for m, w in raw.items()}
+    est, se, ci = {}, {}, {}
+    for name in ("b", "k_s"):
+        mean = sum(weights[m] * fits[m].est[name] for m in fits)
+        est[name] = float(mean)
+        se[name] = float(sum(weights[m] * math.sqrt(fits[m].se[name] ** 2 + (fits[m].est[name] - mean) ** 2)
+                             for m in fits))
+        ci[name] = (min(f.ci95[name][0] for f in fits.values()), max(f.ci95[name][1] for f in fits.values()))
+    chosen = fits[max(weights, key=weights.get)]
+    return PooledEstimate(b=est["b"], k_s=est["k_s"], se=se, ci95=ci, heterogeneity=dict(chosen.heterogeneity),
+                          n_trials=len(records), converged=all(f.converged for f in fits.values()),
+                          model_weights=weights)

@@ -381,8 +381,7 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
     with every other parameter re-fitted, stays under the chi-square(1) 95 % point. s^2 is the residual
     variance and c the parameter's own HAC widening (its sandwich variance over the white-noise one), so the
     profile's curvature matches the variance that allows for correlated residuals (a curvature-adjusted
-    profile, as Chandler & Bate 2007 adjust composite likelihoods). Stepped out on the log scale from the
-    estimate; a side that never reaches it within PROFILE_REACH is open (0 or infinity)."""
+    profile, as Chandler & Bate 2007 adjust composite likelihoods), walked out by walk_profile."""
     index = {"b": 0, "k_s": 1}[name]
     q_hat = _nonlinear(fit)
     value = q_hat[index]
@@ -399,7 +398,7 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
     def residuals(o, v):
         return _residual(t, theta, inertia, np.insert(o, index, v), fit.model, slow_dt_s)
 
-    def rss_at(v, q_start):
+    def deviance_at(v, q_start):
         # a reaction's hold and fade trade against b, k_s and the release time: the profile has other
         # valleys than the one it walks along, so each step also tries the reaction's other shapes
         starts = [np.delete(q_start, index), np.delete(q_hat, index)]
@@ -415,23 +414,29 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
                                                method="trf", x_scale="jac", max_nfev=25, ftol=1e-6, xtol=1e-6)
             if best is None or res.cost < best.cost:
                 best = res
-        return 2.0 * float(best.cost), np.insert(best.x, index, v)
+        return (2.0 * float(best.cost) - rss_min) / scale, np.insert(best.x, index, v)
 
-    # the first step a part of the standard error (on the log scale), so that a wide profile is not walked
-    # out in steps made for a narrow one
-    relative_se = fit.se(name) / value
+    return walk_profile(value, fit.se(name) / value, deviance_at, q_hat, lowest=lo_all[1] if index == 1 else 0.0)
+
+
+def walk_profile(value: float, relative_se: float, deviance_at, state, *, lowest: float = 0.0
+                 ) -> tuple[float, float]:
+    """The 95 % interval of a positive parameter from its profile deviance: stepped out on the log scale from
+    the estimate value (the first step a quarter of relative_se, so that a wide profile is not walked out in
+    steps made for a narrow one; each next 1.6x longer) until deviance_at(v, state) -> (deviance, state) (the
+    state: where the previous step's re-fit ended, to start the next from) crosses the chi-square(1) 95 %
+    point. A side that does not within PROFILE_REACH (or goes below lowest) is open: 0 or infinity."""
     first_step = min(max(0.015, 0.25 * relative_se), 0.1) if math.isfinite(relative_se) else 0.015
     ends = []
     for direction in (-1.0, 1.0):
-        q, step, log_v, prev = q_hat, first_step, math.log(value), (math.log(value), 0.0)
+        at, step, log_v, prev = state, first_step, math.log(value), (math.log(value), 0.0)
         end = 0.0 if direction < 0 else math.inf
         while abs(log_v - math.log(value)) < math.log(PROFILE_REACH):
             log_v += direction * step
             v = math.exp(log_v)
-            if index == 1 and v < lo_all[1]:
+            if v < lowest:
                 break
-            rss, q = rss_at(v, q)
-            deviance = (rss - rss_min) / scale
+            deviance, at = deviance_at(v, at)
             if deviance >= CHI2_1_95:  # crossed: the signed root of the deviance is nearly linear in the value
                 root, prev_root = math.sqrt(deviance), math.sqrt(prev[1])
                 frac = (math.sqrt(CHI2_1_95) - prev_root) / max(root - prev_root, 1e-12)
