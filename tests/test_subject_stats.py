@@ -76,15 +76,14 @@ def test_the_pooled_estimate_of_four_trials_holds_the_truth_and_is_tighter_than_
 def test_a_reaction_no_trial_of_an_over_damped_subject_shows_does_not_give_a_tight_wrong_pooled_interval(tmp_path):
     # zeta 1.2 and a 10 N m reaction fading over 0.15 s: every trial's own fit chooses the free model, whose b and
     # k_s the reaction biases the same way in all four; pooled in those models alone the interval was
-    # b 369-570 and k_s 313-506 N m/rad, missing the true 319 and 260 (the reaction model in every trial is
-    # part of the pooled interval now, as it is of each trial's)
+    # b 369-570 and k_s 313-506 N m/rad, missing the true 319 and 260 (the pooled fit puts every trial in the
+    # reaction model now, which holds the free one)
     worlds = [(300 + j, dict(zeta=1.2, reaction_nm=10.0, tau_s=0.15, noise_rad=0.002, push=0.08 * (0.8 + 0.1 * j),
                              direction_deg=-20.0 + 15.0 * j)) for j in range(4)]
     study, truths = _subject_with_trials(tmp_path, worlds)
     assert [t["release_model"] for t in study.trials("S01")] == ["free"] * 4
     pooled, why = pooled_for_subject(study, "S01")
     assert pooled is not None, why
-    assert set(pooled["release_model_weights"]) == {"own", "reaction"}
     for name in ("b", "k_s"):
         lo, hi = pooled[f"{name}_ci95"]
         assert lo <= truths[0][name] <= hi, (name, pooled[name], (lo, hi), truths[0][name])

@@ -13,7 +13,7 @@ within a trial, not between trials) and by the heterogeneity: a subject's trials
 noise (sway amplitude, how relaxed they were), and the spread of each trial's own fit (in the same model)
 around the pooled pair, Q = sum ((x_i - x_pooled) / se_i)^2 over n - 1, widens it when Q exceeds 1 (a
 multiplicative heterogeneity model, Thompson & Sharp 1999), so the interval is the subject's, not only that of
-the measurements. Model uncertainty: see pooled_fit.
+the measurements. Which release model: see pooled_fit.
 """
 
 from __future__ import annotations
@@ -63,13 +63,11 @@ class PooledEstimate:
     heterogeneity: dict
     n_trials: int
     converged: bool
-    model_weights: dict = field(default_factory=dict)  # Akaike weight per ASSIGNMENTS key
 
     def as_dict(self) -> dict:
         return {"b": self.b, "k_s": self.k_s, "b_se": self.se["b"], "k_s_se": self.se["k_s"],
                 "b_ci95": list(self.ci95["b"]), "k_s_ci95": list(self.ci95["k_s"]),
-                "heterogeneity": dict(self.heterogeneity), "n_trials": self.n_trials, "converged": self.converged,
-                "release_model_weights": dict(self.model_weights)}
+                "heterogeneity": dict(self.heterogeneity), "n_trials": self.n_trials, "converged": self.converged}
 
 
 def _layout(records):
@@ -91,22 +89,16 @@ def _layout(records):
     return parts, lo, hi, x0
 
 
-ASSIGNMENTS = {"own": "each trial in the release model its own fit chose",
-               "reaction": "every trial in the reaction model"}
-
-
 @dataclass(frozen=True)
-class _AssignmentFit:
-    """The pooled fit with one release model per trial: est, se (heterogeneity included), ci95 and
-    heterogeneity per quantity; residuals: per trial (N_i,) rad; n_params: every parameter fitted."""
+class _PooledFit:
+    """The pooled fit, each trial in the model its record names: est, se (heterogeneity included), ci95 and
+    heterogeneity per quantity."""
 
     est: dict
     se: dict
     ci95: dict
     heterogeneity: dict
     converged: bool
-    residuals: tuple
-    n_params: int
 
 
 def _separate_fit(rec: TrialRecord, q0: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -128,7 +120,7 @@ def _separate_fit(rec: TrialRecord, q0: np.ndarray, lo: np.ndarray, hi: np.ndarr
     return res.x[:2], np.sqrt(np.maximum(np.diag(cov)[:2], 0.0))
 
 
-def _fit_assignment(records: list[TrialRecord]) -> _AssignmentFit:
+def _fit_pooled(records: list[TrialRecord]) -> _PooledFit:
     """One b and k_s shared by the trials, each in the model its record names."""
     parts, own_lo, own_hi, own_x0 = _layout(records)
     weights = np.array([1.0 / max(r.b_se, 1e-9) ** 2 for r in records])
@@ -214,53 +206,23 @@ def _fit_assignment(records: list[TrialRecord]) -> _AssignmentFit:
 
         ci[name] = walk_profile(est[name], se[name] / est[name], deviance_at, res.x,
                                 lowest=k_min if i == 1 else 0.0)
-    bounds = np.cumsum([0] + sizes)
-    per_trial = tuple(r[a:b] * s for a, b, s in zip(bounds[:-1], bounds[1:], scales))
-    linear = sum(3 if rec.model == "reaction" else 2 for rec in records)
-    return _AssignmentFit(est=est, se=se, ci95=ci, heterogeneity=heterogeneity, converged=bool(res.success),
-                          residuals=per_trial, n_params=len(x0) + linear)
+    return _PooledFit(est=est, se=se, ci95=ci, heterogeneity=heterogeneity, converged=bool(res.success))
 
 
 def pooled_fit(records: list[TrialRecord]) -> PooledEstimate:
     """The shared b and k_s of a subject's trials (at least MIN_TRIALS), with intervals.
 
-    Model uncertainty as in one trial's fit (core.analysis.release): a reaction too small to show in one trial
-    still biases the free model's b and k_s, the same way in every trial, and pooling does not average a
-    shared bias out while it narrows the interval (an over-damped subject's four trials, each fitted free
-    under a 10 N m fading reaction, pooled to b +40 % with an interval that missed). So the pooled fit is made
-    twice, each trial in its own model and every trial in the reaction model (which holds the free one,
-    a = 0). b and k_s are their Akaike-weighted average (AICc with each trial's effective sample count from
-    the reaction fit's residuals) with Buckland's SEs, and the interval is the union of both profiles: in
-    one trial's fit the reaction model, three parameters more, is never more than 10 AICc behind (6 when the
-    data say nothing of a reaction), so it always takes part in that trial's interval, and so it does here."""
+    Every trial is fitted in the reaction model here, whichever model its own fit chose: it holds the free one
+    (a = 0), so its interval holds whether or not the trial had a reaction. A trial's own choice cannot rule a
+    small reaction out (the reaction model, three parameters more, is never more than 6 AICc behind), and a
+    reaction too small to show in one trial still biases the free model's b and k_s the same way in every
+    trial, which pooling does not average out while it narrows the interval: an over-damped subject's four
+    trials, each fitted free under a 10 N m fading reaction, pooled to b 369-570 for a true 319 N m s/rad.
+    bench_pooled_coverage measured the choices (50 subjects a world): each trial in its own model covered
+    84-95 %, the union of both 97-100 %, the reaction model in every trial 92-98 %."""
     if len(records) < MIN_TRIALS:
         raise EstimationError(f"a pooled estimate needs {MIN_TRIALS} or more accepted trials with an estimate; "
                               f"the subject has {len(records)}")
-    fits = {"own": _fit_assignment(records)}
-    if any(rec.model != "reaction" for rec in records):
-        fits["reaction"] = _fit_assignment([replace(rec, model="reaction") for rec in records])
-    larger = fits.get("reaction", fits["own"])
-    n_eff = []
-    for rec, r in zip(records, larger.residuals):
-        dt = float(np.median(np.diff(rec.t_s)))
-        n_eff.append(len(r) / _long_run_factor(r, int(min(max(2, round(1.0 / dt)), len(r) // 4))))
-    total_eff = float(sum(n_eff))
-    aicc = {}
-    for name, fit in fits.items():
-        log_lik = sum(m * math.log(max(float(r @ r) / len(r), 1e-300)) for m, r in zip(n_eff, fit.residuals))
-        k = fit.n_params
-        aicc[name] = log_lik + 2 * k + 2 * k * (k + 1) / max(total_eff - k - 1, 1.0)
-    best = min(aicc.values())
-    raw = {m: math.exp(-0.5 * (a - best)) for m, a in aicc.items()}
-    weights = {m: w / sum(raw.values()) for m, w in raw.items()}
-    est, se, ci = {}, {}, {}
-    for name in ("b", "k_s"):
-        mean = sum(weights[m] * fits[m].est[name] for m in fits)
-        est[name] = float(mean)
-        se[name] = float(sum(weights[m] * math.sqrt(fits[m].se[name] ** 2 + (fits[m].est[name] - mean) ** 2)
-                             for m in fits))
-        ci[name] = (min(f.ci95[name][0] for f in fits.values()), max(f.ci95[name][1] for f in fits.values()))
-    chosen = fits[max(weights, key=weights.get)]
-    return PooledEstimate(b=est["b"], k_s=est["k_s"], se=se, ci95=ci, heterogeneity=dict(chosen.heterogeneity),
-                          n_trials=len(records), converged=all(f.converged for f in fits.values()),
-                          model_weights=weights)
+    fit = _fit_pooled([replace(rec, model="reaction") for rec in records])
+    return PooledEstimate(b=fit.est["b"], k_s=fit.est["k_s"], se=fit.se, ci95=fit.ci95,
+                          heterogeneity=dict(fit.heterogeneity), n_trials=len(records), converged=fit.converged)
