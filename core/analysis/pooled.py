@@ -89,18 +89,6 @@ def _layout(records):
     return parts, lo, hi, x0
 
 
-@dataclass(frozen=True)
-class _PooledFit:
-    """The pooled fit, each trial in the model its record names: est, se (heterogeneity included), ci95 and
-    heterogeneity per quantity."""
-
-    est: dict
-    se: dict
-    ci95: dict
-    heterogeneity: dict
-    converged: bool
-
-
 def _separate_fit(rec: TrialRecord, q0: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One trial alone in the model its record names, from the pooled optimum q0 (b, k_s, its own): (b, k_s)
     and their SEs (white, widened by the residuals' long-run variance factor). The heterogeneity compares
@@ -120,7 +108,7 @@ def _separate_fit(rec: TrialRecord, q0: np.ndarray, lo: np.ndarray, hi: np.ndarr
     return res.x[:2], np.sqrt(np.maximum(np.diag(cov)[:2], 0.0))
 
 
-def _fit_pooled(records: list[TrialRecord]) -> _PooledFit:
+def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
     """One b and k_s shared by the trials, each in the model its record names."""
     parts, own_lo, own_hi, own_x0 = _layout(records)
     weights = np.array([1.0 / max(r.b_se, 1e-9) ** 2 for r in records])
@@ -206,7 +194,8 @@ def _fit_pooled(records: list[TrialRecord]) -> _PooledFit:
 
         ci[name] = walk_profile(est[name], se[name] / est[name], deviance_at, res.x,
                                 lowest=k_min if i == 1 else 0.0)
-    return _PooledFit(est=est, se=se, ci95=ci, heterogeneity=heterogeneity, converged=bool(res.success))
+    return PooledEstimate(b=est["b"], k_s=est["k_s"], se=se, ci95=ci, heterogeneity=heterogeneity,
+                          n_trials=len(records), converged=bool(res.success))
 
 
 def pooled_fit(records: list[TrialRecord]) -> PooledEstimate:
@@ -214,7 +203,7 @@ def pooled_fit(records: list[TrialRecord]) -> PooledEstimate:
 
     Every trial is fitted in the reaction model here, whichever model its own fit chose: it holds the free one
     (a = 0), so its interval holds whether or not the trial had a reaction. A trial's own choice cannot rule a
-    small reaction out (the reaction model, three parameters more, is never more than 6 AICc behind), and a
+    small reaction out (the reaction model, three parameters more, is never more than about 6 AICc behind), and a
     reaction too small to show in one trial still biases the free model's b and k_s the same way in every
     trial, which pooling does not average out while it narrows the interval: an over-damped subject's four
     trials, each fitted free under a 10 N m fading reaction, pooled to b 369-570 for a true 319 N m s/rad.
@@ -223,6 +212,4 @@ def pooled_fit(records: list[TrialRecord]) -> PooledEstimate:
     if len(records) < MIN_TRIALS:
         raise EstimationError(f"a pooled estimate needs {MIN_TRIALS} or more accepted trials with an estimate; "
                               f"the subject has {len(records)}")
-    fit = _fit_pooled([replace(rec, model="reaction") for rec in records])
-    return PooledEstimate(b=fit.est["b"], k_s=fit.est["k_s"], se=fit.se, ci95=fit.ci95,
-                          heterogeneity=dict(fit.heterogeneity), n_trials=len(records), converged=fit.converged)
+    return _fit_pooled([replace(rec, model="reaction") for rec in records])
