@@ -64,8 +64,11 @@ def test_a_held_direction_survives_a_contrary_motion_and_an_analysed_one_is_adop
     analysed = sway_angle(ankle, cog)
     live.adopt_direction(analysed.direction)
     assert live.direction_source == "trial"
+    # adopted as a unit vector (normalised again, which may move the last bit)
+    np.testing.assert_allclose(live.direction, analysed.direction, rtol=0, atol=1e-15)
+    adopted = live.direction.copy()
     theta, h_m = live.add(ankle[-1], cog[-1])
     assert theta == pytest.approx(analysed.theta_rad[-1], abs=1e-12)
     assert h_m == pytest.approx(1.0, abs=0.002)
     live.adopt_direction([np.nan, 1.0])  # a damaged stored direction is ignored, not adopted
-    np.testing.assert_array_equal(live.direction, analysed.direction)
+    np.testing.assert_array_equal(live.direction, adopted)
