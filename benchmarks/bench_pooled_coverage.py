@@ -5,8 +5,8 @@ shapes the estimator does not assume, sway in any direction), each with its own 
 4 times with another push, lean, reaction and noise each time. Each trial is analysed as a recording is
 (core.analysis.trial.analyse_markers); the pooled fit (core.analysis.pooled) then uses the samples each trial
 was fitted to, as the study does from frames.csv. Prints per world how often the pooled interval covers the
-truth, the spread of the errors in pooled SEs (1 = the SEs are right), and how much narrower the pooled
-interval is than one trial's.
+truth, how many pooled intervals are closed on both sides, the spread of the errors in pooled SEs (1 = the
+SEs are right), and how much narrower the pooled interval is than one trial's.
 
     .venv/bin/python benchmarks/bench_pooled_coverage.py [--subjects 30] [--jobs 2]
 """
@@ -61,8 +61,9 @@ def run_subject(job):
         lo, hi = pooled.ci95[q]
         single = np.median([w[q] for w in single_widths])
         ratio = (hi - lo) / single if np.isfinite(hi - lo) and np.isfinite(single) and single > 0 else np.nan
+        # width_ratio NaN: the pooled or the trials' typical interval is open
         out[q] = {"covered": lo <= truth[q] <= hi, "z": (getattr(pooled, q) - truth[q]) / pooled.se[q],
-                  "width_ratio": ratio, "closed": bool(lo > 0 and np.isfinite(hi))}  # NaN: the pooled or the trials' typical interval is open
+                  "width_ratio": ratio, "closed": bool(lo > 0 and np.isfinite(hi))}
     return world, out
 
 
@@ -87,8 +88,8 @@ def main() -> None:
         ratio = [f"{np.median(x[np.isfinite(x)]):.2f}" if np.isfinite(x).any() else "open" for x in ratios]
         opened = max(int(np.sum(~np.isfinite(x))) for x in ratios)
         closed = [str(sum(r[q]["closed"] for r in rows)) for q in ("b", "k_s")]
-        print(f"| {world} | {len(rows)} | {cov[0]} | {cov[1]} | {', '.join(closed)} | {', '.join(sd)} | {', '.join(ratio)}"
-              f"{f' (over the {len(rows) - opened} with closed intervals)' if opened else ''} |")
+        print(f"| {world} | {len(rows)} | {cov[0]} | {cov[1]} | {', '.join(closed)} | {', '.join(sd)} | "
+              f"{', '.join(ratio)}{f' (over the {len(rows) - opened} with closed intervals)' if opened else ''} |")
 
 
 if __name__ == "__main__":

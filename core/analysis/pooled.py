@@ -35,8 +35,9 @@ MIN_TRIALS = 2
 @dataclass(frozen=True)
 class TrialRecord:
     """One accepted trial's fitted samples. t_s: (N,) s from the trial's fitted release; theta_rad: (N,) rad,
-    no NaN; model: 'free' or 'reaction'; hold_s, fade_s: its reaction's (start values); b, k_s with their SEs:
-    the trial's own estimates; label: how the trial is named in messages."""
+    no NaN; model: 'free' or 'reaction', the one its own fit chose (pooled_fit puts every trial in the reaction
+    model); hold_s, fade_s: its reaction's, where the pooled fit starts it; b, k_s with their SEs: the trial's
+    own estimates (they start the shared pair); label: how the trial is named in messages."""
 
     t_s: np.ndarray = field(repr=False)
     theta_rad: np.ndarray = field(repr=False)
