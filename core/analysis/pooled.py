@@ -209,7 +209,7 @@ def pooled_fit(records: list[TrialRecord]) -> PooledEstimate:
     trial, which pooling does not average out while it narrows the interval: an over-damped subject's four
     trials, each fitted free under a 10 N m fading reaction, pooled to b 369-570 for a true 319 N m s/rad.
     bench_pooled_coverage measured the choices (50 subjects a world): each trial in its own model covered
-    84-95 %, the union of both 97-100 %, the reaction model in every trial 92-98 %."""
+    84-100 %, the union of both 97-100 %, the reaction model in every trial 92-98 %."""
     if len(records) < MIN_TRIALS:
         raise EstimationError(f"a pooled estimate needs {MIN_TRIALS} or more accepted trials with an estimate; "
                               f"the subject has {len(records)}")
