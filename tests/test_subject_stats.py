@@ -89,6 +89,22 @@ def test_a_reaction_no_trial_of_an_over_damped_subject_shows_does_not_give_a_tig
         assert lo <= truths[0][name] <= hi, (name, pooled[name], (lo, hi), truths[0][name])
 
 
+@pytest.mark.parametrize("subject", [5, 11])
+def test_over_damped_trials_that_cannot_tell_b_from_k_s_do_not_pool_to_a_tight_wrong_interval(tmp_path, subject):
+    # zeta 1.6, no reaction, noise 0.01 rad: each trial's interval is wide or open, and the trials share a ridge
+    # (b and k_s rising together) that pooling does not close. A Wald interval from the curvature at the optimum
+    # missed in 4 of 16 such subjects (these two: b 178 (117-270) and 192 (125-295) for a true 425; k_s 99
+    # (62-159) and 112 (69-181) for 260); the profile likelihood in 1 of 16
+    worlds = [(700 + 10 * subject + j, dict(zeta=1.6, reaction_nm=0.0, noise_rad=0.01, push=0.1,
+                                            direction_deg=10.0 + 20.0 * j)) for j in range(3)]
+    study, truths = _subject_with_trials(tmp_path, worlds)
+    pooled, why = pooled_for_subject(study, "S01")
+    assert pooled is not None, why
+    for name in ("b", "k_s"):
+        lo, hi = pooled[f"{name}_ci95"]
+        assert lo <= truths[0][name] <= hi, (name, pooled[name], (lo, hi), truths[0][name])
+
+
 def test_trials_that_truly_differ_widen_the_pooled_interval(tmp_path):
     # the same subject stiffer on some trials than others (+-20 % k_s): the pooled interval is the subject's
     worlds = [(31 + i, dict(zeta=0.4, reaction_nm=0.0, k_s=k_s, noise_rad=0.0005))
