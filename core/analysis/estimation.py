@@ -320,6 +320,16 @@ def hac_covariance(J: np.ndarray, r: np.ndarray, *, t_s: np.ndarray, n_channels:
     return cov / np.outer(scale, scale)
 
 
+def normal_pseudo_inverse(J: np.ndarray) -> np.ndarray:
+    """(J^T J)^+ (k, k) of a Jacobian J (N, k), inverted with unit columns (parameters of very different sizes)
+    and a pseudo-inverse (a direction the data cannot tell gets no variance): times s^2, the white-noise
+    covariance."""
+    scale = np.linalg.norm(J, axis=0)
+    scale[~(scale > 0)] = 1.0
+    Js = J / scale
+    return np.linalg.pinv(Js.T @ Js, rcond=1e-10) / np.outer(scale, scale)
+
+
 def newey_west_meat(scores: np.ndarray, r: np.ndarray, *, lags: int, prewhiten: bool = True) -> np.ndarray:
     """(k, k) long-run covariance of per-sample scores (N, k) (Jacobian rows times residuals r (N,)), Bartlett
     weights over `lags`. prewhiten: Andrews & Monahan (1992): the scores are whitened by the residuals' AR(1)

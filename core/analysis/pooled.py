@@ -24,7 +24,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import scipy.optimize
 
-from core.analysis.estimation import newey_west_meat
+from core.analysis.estimation import newey_west_meat, normal_pseudo_inverse
 from core.analysis.release import FADE_RANGE_S, HAC_WINDOW_S, MAX_HOLD_S, MIN_OMEGA_N, RELEASE_SEARCH_S, \
     _long_run_factor, _solve, log_interval, walk_profile
 from core.errors import EstimationError
@@ -101,11 +101,8 @@ def _separate_fit(rec: TrialRecord, q0: np.ndarray, lo: np.ndarray, hi: np.ndarr
     r, J = res.fun, res.jac
     n_linear = 3 if rec.model == "reaction" else 2
     s2 = float(r @ r) / max(len(r) - len(q0) - n_linear, 1)
-    dt = float(np.median(np.diff(rec.t_s)))
-    factor = _long_run_factor(r, int(min(max(2, round(1.0 / dt)), len(r) // 4)))
-    col = np.linalg.norm(J, axis=0)
-    col[~(col > 0)] = 1.0
-    cov = np.linalg.pinv((J / col).T @ (J / col), rcond=1e-10) / np.outer(col, col) * s2 * factor
+    factor = _long_run_factor(r, float(np.median(np.diff(rec.t_s))))
+    cov = normal_pseudo_inverse(J) * s2 * factor
     return res.x[:2], np.sqrt(np.maximum(np.diag(cov)[:2], 0.0))
 
 

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import scipy.optimize
 
-from core.analysis.estimation import hac_covariance, standard_error
+from core.analysis.estimation import hac_covariance, normal_pseudo_inverse, standard_error
 from core.analysis.pendulum import free_response, transition_terms
 from core.analysis.responses import transition_terms_into
 from core.compiled import compiled
@@ -321,8 +321,10 @@ def _model_theta(t, inertia, p: dict) -> np.ndarray:
     return theta
 
 
-def _long_run_factor(r: np.ndarray, lags: int) -> float:
-    """Long-run variance over variance of the residuals (Bartlett weights): 1 for white noise."""
+def _long_run_factor(r: np.ndarray, dt_s: float) -> float:
+    """Long-run variance over variance of the residuals r (N,) at dt_s s a sample (Bartlett weights over 1 s,
+    at most N / 4 lags): 1 for white noise."""
+    lags = int(min(max(2, round(1.0 / dt_s)), len(r) // 4))
     r = r - r.mean()
     var = float(r @ r) / len(r)
     if var <= 0:
@@ -501,14 +503,10 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
     # d and T say nothing when a = 0 (pseudo-inverse); video errors vary slowly (prewhitened kernel)
     cov = hac_covariance(J, r, t_s=t, pseudo_inverse=True, prewhiten=True, window_s=HAC_WINDOW_S)
     n = len(t)
-    scale = np.linalg.norm(J, axis=0)
-    scale[~(scale > 0)] = 1.0
-    Js = J / scale
-    white = np.linalg.pinv(Js.T @ Js, rcond=1e-10) / np.outer(scale, scale) * float(r @ r) / max(n - len(names), 1)
+    white = normal_pseudo_inverse(J) * float(r @ r) / max(n - len(names), 1)
     with np.errstate(divide="ignore", invalid="ignore"):
         widening = np.nan_to_num(np.diag(cov) / np.diag(white), nan=1.0, posinf=1.0)
-    lags = int(min(max(2, round(1.0 / dt)), n // 4))
-    long_run = _long_run_factor(r, lags)
+    long_run = _long_run_factor(r, dt)
     n_eff = n / long_run
     rss = float(r @ r)
     aicc = _aicc(rss, n, n_eff, len(names))
