@@ -8,7 +8,9 @@ was fitted to, as the study does from frames.csv. Prints per world how often the
 truth, how many pooled intervals are closed on both sides, the spread of the errors in pooled SEs (1 = the
 SEs are right), and how much narrower the pooled interval is than one trial's.
 
-    .venv/bin/python benchmarks/bench_pooled_coverage.py [--subjects 30] [--jobs 2]
+    .venv/bin/python benchmarks/bench_pooled_coverage.py [--subjects 30] [--jobs 2] [--world TEXT ...]
+
+--world keeps the worlds whose name contains TEXT (a world's seeds are the same as in the whole table).
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_interval_coverage import draw_subject, make_trial  # noqa: E402
 
 TRIALS_PER_SUBJECT = 4
-WORLDS = ["no reaction, noise / 10", "step then ramp, noise / 10", "step then ramp, paper noise"]
+WORLDS = ["no reaction, noise / 10", "step then ramp, noise / 10", "step then ramp, paper noise",
+          "step then ramp, noise / 10, half slowly varying"]
 
 
 def run_subject(job):
@@ -71,8 +74,10 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--subjects", type=int, default=30)
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--world", action="append", default=[])
     args = parser.parse_args()
-    jobs = [(w, 5000 + 100 * i + n) for i, w in enumerate(WORLDS) for n in range(args.subjects)]
+    chosen = [w for w in WORLDS if not args.world or any(text in w for text in args.world)]
+    jobs = [(w, 5000 + 100 * i + n) for i, w in enumerate(WORLDS) if w in chosen for n in range(args.subjects)]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(args.jobs) as pool:
         results = list(pool.map(run_subject, jobs))
@@ -80,7 +85,7 @@ def main() -> None:
     print("| world | subjects | b covered | k_s covered | closed on both sides: b, k_s | SD of error / SE: b, k_s | "
           "pooled width / one trial's: b, k_s |")
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
-    for world in WORLDS:
+    for world in chosen:
         rows = [r for w, r in results if w == world and r is not None]
         cov = [f"{100 * np.mean([r[q]['covered'] for r in rows]):.0f} %" for q in ("b", "k_s")]
         sd = [f"{np.std([r[q]['z'] for r in rows]):.2f}" for q in ("b", "k_s")]
