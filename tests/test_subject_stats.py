@@ -61,6 +61,7 @@ def test_the_pooled_estimate_of_four_trials_holds_the_truth_and_is_tighter_than_
     pooled, why = pooled_for_subject(study, "S01")
     assert pooled is not None, why
     assert pooled["n_trials"] == 4
+    assert pooled["slow_error"] is None  # white marker noise: no slow error is invented
     single = [t for t in study.trials("S01")]
     for name in ("k", "k_s", "b"):
         lo, hi = pooled[f"{name}_ci95"]
@@ -101,6 +102,29 @@ def test_over_damped_trials_that_cannot_tell_b_from_k_s_do_not_pool_to_a_tight_w
     pooled, why = pooled_for_subject(study, "S01")
     assert pooled is not None, why
     for name in ("b", "k_s"):
+        lo, hi = pooled[f"{name}_ci95"]
+        assert lo <= truths[0][name] <= hi, (name, pooled[name], (lo, hi), truths[0][name])
+
+
+def _slowly_varying_subject(subject):
+    """4 trials of an under-damped subject (zeta 0.3-0.6, a 10 N m reaction) whose marker error is 70 % a
+    first-order process of 0.6 s, twice the benchmark's time constant."""
+    return [(900 + 10 * subject + j, dict(zeta=0.3 + 0.1 * (subject % 4), reaction_nm=10.0, noise_rad=0.003,
+                                          slow_fraction=0.7, slow_tau_s=0.6, direction_deg=40.0 * j + 7 * subject,
+                                          push=0.07 + 0.01 * j)) for j in range(4)]
+
+
+def test_the_pooled_fit_models_a_slowly_varying_error_the_trials_share(tmp_path):
+    """The trials' residuals together show the slow error (one trial of 10 s says little of it), and the pooled
+    fit whitens every trial by it. Taken as white (with only the sandwich to allow for it), this subject's
+    pooled k_s was 277 (263-293) for a true 260; of 16 such subjects, 3 intervals missed then and 2 now, and
+    the SD of the errors in pooled SEs fell from 0.85 to 0.63 for b and from 1.20 to 1.08 for k_s."""
+    study, truths = _subject_with_trials(tmp_path, _slowly_varying_subject(13))
+    pooled, why = pooled_for_subject(study, "S01")
+    assert pooled is not None, why
+    slow = pooled["slow_error"]
+    assert slow is not None and 0.4 < slow["slow_fraction"] < 0.9 and 0.15 < slow["time_constant_s"] < 1.2, slow
+    for name in ("k", "k_s", "b"):
         lo, hi = pooled[f"{name}_ci95"]
         assert lo <= truths[0][name] <= hi, (name, pooled[name], (lo, hi), truths[0][name])
 

@@ -14,6 +14,12 @@ noise (sway amplitude, how relaxed they were), and the spread of each trial's ow
 around the pooled pair, Q = sum ((x_i - x_pooled) / se_i)^2 over n - 1, widens it when Q exceeds 1 (a
 multiplicative heterogeneity model, Thompson & Sharp 1999), so the interval is the subject's, not only that of
 the measurements. Which release model: see pooled_fit.
+
+The error: white, unless the trials' residuals show a slowly varying part (release.shared_slow_error, at 1 %);
+then one such error for all the trials (the same cameras and lighting), its two parameters fitted with the
+model's by least squares of each trial's residuals whitened by it, and profiled with them, as one trial's are:
+one trial of 10 s says little of an error correlated over a third of a second, a subject's trials together say
+more.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ import scipy.optimize
 
 from core.analysis.estimation import newey_west_meat, normal_pseudo_inverse
 from core.analysis.release import FADE_RANGE_S, HAC_WINDOW_S, MAX_HOLD_S, MIN_OMEGA_N, RELEASE_SEARCH_S, \
-    _long_run_factor, _solve, log_interval, walk_profile
+    SLOW_ERROR_MAX_TAU_S, WHITE, SlowError, _long_run_factor, _solve, log_interval, shared_slow_error, walk_profile, whiten
 from core.errors import EstimationError
 
 MIN_TRIALS = 2
@@ -55,7 +61,8 @@ class TrialRecord:
 @dataclass(frozen=True)
 class PooledEstimate:
     """b (N m s/rad) and k_s (N m/rad) shared by n_trials trials; se and ci95 per quantity (heterogeneity
-    included); heterogeneity: Q / (n - 1) per quantity (1 = the trials agree within their noise)."""
+    included); heterogeneity: Q / (n - 1) per quantity (1 = the trials agree within their noise); slow_error:
+    the error's slowly varying part the trials share, None when their residuals show none."""
 
     b: float
     k_s: float
@@ -64,11 +71,13 @@ class PooledEstimate:
     heterogeneity: dict
     n_trials: int
     converged: bool
+    slow_error: SlowError | None = None
 
     def as_dict(self) -> dict:
         return {"b": self.b, "k_s": self.k_s, "b_se": self.se["b"], "k_s_se": self.se["k_s"],
                 "b_ci95": list(self.ci95["b"]), "k_s_ci95": list(self.ci95["k_s"]),
-                "heterogeneity": dict(self.heterogeneity), "n_trials": self.n_trials, "converged": self.converged}
+                "heterogeneity": dict(self.heterogeneity), "n_trials": self.n_trials, "converged": self.converged,
+                "slow_error": self.slow_error.as_dict() if self.slow_error is not None else None}
 
 
 def _layout(records):
@@ -90,12 +99,14 @@ def _layout(records):
     return parts, lo, hi, x0
 
 
-def _separate_fit(rec: TrialRecord, q0: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One trial alone in the model its record names, from the pooled optimum q0 (b, k_s, its own): (b, k_s)
-    and their SEs (white, widened by the residuals' long-run variance factor). The heterogeneity compares
-    these with the pooled pair, in the same model: a trial's filed estimate may be of another model."""
+def _separate_fit(rec: TrialRecord, q0: np.ndarray, lo: np.ndarray, hi: np.ndarray, noise=WHITE
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """One trial alone in the model its record names and the pooled fit's error model noise (phi, psi), from
+    the pooled optimum q0 (b, k_s, its own): (b, k_s) and their SEs (white, widened by the residuals' long-run
+    variance factor). The heterogeneity compares these with the pooled pair, in the same model: a trial's
+    filed estimate may be of another model."""
     def residuals(q):
-        return _solve(rec.t_s, rec.theta_rad, rec.inertia_kgm2, q, rec.model)[1]
+        return _solve(rec.t_s, rec.theta_rad, rec.inertia_kgm2, q, rec.model, noise)[1]
     res = scipy.optimize.least_squares(residuals, np.clip(q0, lo + 1e-9, hi - 1e-9), bounds=(lo, hi), method="trf",
                                        x_scale="jac")
     r, J = res.fun, res.jac
@@ -104,6 +115,29 @@ def _separate_fit(rec: TrialRecord, q0: np.ndarray, lo: np.ndarray, hi: np.ndarr
     factor = _long_run_factor(r, float(np.median(np.diff(rec.t_s))))
     cov = normal_pseudo_inverse(J) * s2 * factor
     return res.x[:2], np.sqrt(np.maximum(np.diag(cov)[:2], 0.0))
+
+
+REACTION_SHAPES = [(hold_s, fade_s) for hold_s in (0.0, 0.15, 0.3) for fade_s in (0.01, 0.05, 0.2)]
+
+
+def _best_reaction_shapes(x: np.ndarray, trial_cost, parts, lo, hi) -> np.ndarray:
+    """x with each reaction trial's (hold_s, fade_s), the 2nd and 3rd of its own parameters, replaced by the one
+    of REACTION_SHAPES (or its own) that fits that trial best; trial_cost(x, j): trial j's residual sum of
+    squares."""
+    out = x.copy()
+    for j, part in enumerate(parts):
+        if part.stop - part.start < 3:
+            continue
+        at = part.start + 1
+        best = (trial_cost(out, j), out[at], out[at + 1])
+        for hold_s, fade_s in REACTION_SHAPES:
+            trial = out.copy()
+            trial[at:at + 2] = np.clip([hold_s, fade_s], lo[at:at + 2] + 1e-9, hi[at:at + 2] - 1e-9)
+            cost = trial_cost(trial, j)
+            if cost < best[0]:
+                best = (cost, trial[at], trial[at + 1])
+        out[at], out[at + 1] = best[1], best[2]
+    return out
 
 
 def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
@@ -126,12 +160,26 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
         n_params = 3 + len(q)
         scales.append(math.sqrt(max(float(r @ r) / max(len(r) - n_params, 1), 1e-30)))
 
+    dts = [float(np.median(np.diff(rec.t_s))) for rec in records]
+    error_shared = False  # then the last two of x are the slow error's rho (at dts[0]) and slow fraction
+
+    def noise_of(x):
+        if not error_shared:
+            return [WHITE] * len(records)
+        return [SlowError(x[-2] ** (dt / dts[0]), x[-1], dt).arma for dt in dts]
+
     def residuals(x):
         out = []
-        for rec, part, s in zip(records, parts, scales):
+        for rec, part, s, noise in zip(records, parts, scales, noise_of(x)):
             q = np.r_[x[0], x[1], x[part]]
-            out.append(_solve(rec.t_s, rec.theta_rad, rec.inertia_kgm2, q, rec.model)[1] / s)
+            out.append(_solve(rec.t_s, rec.theta_rad, rec.inertia_kgm2, q, rec.model, noise)[1] / s)
         return np.concatenate(out)
+
+    def trial_cost(x, j):
+        rec, part = records[j], parts[j]
+        r = _solve(rec.t_s, rec.theta_rad, rec.inertia_kgm2, np.r_[x[0], x[1], x[part]], rec.model,
+                   noise_of(x)[j])[1] / scales[j]
+        return float(r @ r)
 
     sizes = [len(r.t_s) for r in records]
     sparsity = np.zeros((sum(sizes), len(x0)), int)
@@ -142,6 +190,29 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
         row += n
     res = scipy.optimize.least_squares(residuals, x0, bounds=(lo, hi), method="trf", x_scale="jac",
                                        jac_sparsity=sparsity)
+    # a slowly varying error shared by the trials (the same cameras and lighting), estimated from all of them:
+    # one trial of 10 s says little of an error correlated over a third of a second, four say more. When their
+    # residuals show it, every trial is fitted again by least squares of its residuals whitened by it
+    # (generalised least squares; its conditional likelihood), each scaled by its own innovations, with the
+    # error's two parameters fitted (and profiled) with the model's, as one trial's are; the sandwich below
+    # still allows for what the error model leaves
+    pieces = np.split(res.fun, np.cumsum(sizes)[:-1])
+    error = shared_slow_error(pieces, dts)
+    if error is not None:
+        noises = [SlowError(error.rho ** (dt / error.dt_s), error.slow_fraction, dt).arma for dt in dts]
+        # the dof as for the white scales, less the error's two parameters
+        dofs = [max(len(piece) - 3 - 2 - len(x0[part]) - 2, 1) for piece, part in zip(pieces, parts)]
+        scales = [s * math.sqrt(max(float(np.sum(whiten(piece, noise) ** 2)) / dof, 1e-30))
+                  for s, piece, noise, dof in zip(scales, pieces, noises, dofs)]
+        error_shared = True
+        lo = np.r_[lo, 0.0, 0.0]
+        hi = np.r_[hi, math.exp(-error.dt_s / SLOW_ERROR_MAX_TAU_S), 1.0]
+        sparsity = np.hstack([sparsity, np.ones((len(sparsity), 2), int)])
+        start = np.clip(np.r_[res.x, error.rho, error.slow_fraction], lo + 1e-9, hi - 1e-9)
+        res = scipy.optimize.least_squares(residuals, start, bounds=(lo, hi), method="trf", x_scale="jac",
+                                           jac_sparsity=sparsity)
+        error = SlowError(float(res.x[-2]), float(res.x[-1]), dts[0])
+    noises = noise_of(res.x)
     J = np.asarray(res.jac.todense() if hasattr(res.jac, "todense") else res.jac)
     r = res.fun
     col = np.linalg.norm(J, axis=0)
@@ -155,14 +226,15 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
         dt = float(np.median(np.diff(rec.t_s)))
         meat += newey_west_meat(g, r[row:row + n], lags=int(min(max(2, round(HAC_WINDOW_S / dt)), n // 4)))
         row += n
-    dof = max(len(r) - len(x0), 1)
+    dof = max(len(r) - len(res.x), 1)
     white = bread * float(r @ r) / dof
     sandwich = bread @ meat @ bread * len(r) / dof
     variance = np.maximum(np.diag(sandwich), np.diag(white))[:2] / col[:2] ** 2
     widening = np.maximum(np.diag(sandwich) / np.maximum(np.diag(white), 1e-300), 1.0)[:2]
     est = {"b": float(res.x[0]), "k_s": float(res.x[1])}
     separate = [_separate_fit(rec, np.r_[res.x[:2], res.x[part]], lo[np.r_[0, 1, np.arange(len(x0))[part]]],
-                              hi[np.r_[0, 1, np.arange(len(x0))[part]]]) for rec, part in zip(records, parts)]
+                              hi[np.r_[0, 1, np.arange(len(x0))[part]]], noise)
+                for rec, part, noise in zip(records, parts, noises)]
     se, ci, heterogeneity = {}, {}, {}
     for i, name in enumerate(("b", "k_s")):
         values = np.array([v[0][i] for v in separate])
@@ -177,7 +249,7 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
         # trials that each cannot tell b from k_s (over-damped, in the noise) share a ridge that pooling does
         # not close; the deviance is scaled by the residual variance, the sandwich's widening and the
         # heterogeneity, as the SE is
-        others = np.array([j for j in range(len(x0)) if j != i])
+        others = np.array([j for j in range(len(res.x)) if j != i])
         deviance_scale = float(r @ r) / dof * widening[i] * max(1.0, ratio)
 
         def deviance_at(v, x_start, i=i, others=others, deviance_scale=deviance_scale):
@@ -185,15 +257,25 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
                 return residuals(np.insert(o, i, v))
             starts = [np.clip(x[others], lo[others] + 1e-9, hi[others] - 1e-9) for x in (x_start, res.x)]
             start = min(starts, key=lambda o: float(np.sum(fixed(o) ** 2)))
-            step = scipy.optimize.least_squares(fixed, start, bounds=(lo[others], hi[others]), method="trf",
-                                                x_scale="jac", jac_sparsity=sparsity[:, others], max_nfev=40,
-                                                ftol=1e-6, xtol=1e-6)
-            return (2.0 * (step.cost - res.cost)) / deviance_scale, np.insert(step.x, i, v)
+            # a reaction's hold and fade trade against b and k_s: each trial's has other valleys than the one
+            # the walk follows (as in one trial's profile), and each trial's residual depends only on the shared
+            # parameters and its own, so each trial takes the best of the reaction shapes on its own
+            reshaped = _best_reaction_shapes(np.insert(start, i, v), trial_cost, parts, lo, hi)
+            candidates = [start] + ([np.delete(reshaped, i)] if not np.allclose(reshaped, np.insert(start, i, v))
+                                    else [])
+            best = None
+            for candidate in candidates:
+                step = scipy.optimize.least_squares(fixed, candidate, bounds=(lo[others], hi[others]), method="trf",
+                                                    x_scale="jac", jac_sparsity=sparsity[:, others], max_nfev=40,
+                                                    ftol=1e-6, xtol=1e-6)
+                if best is None or step.cost < best.cost:
+                    best = step
+            return (2.0 * (best.cost - res.cost)) / deviance_scale, np.insert(best.x, i, v)
 
         ci[name] = walk_profile(est[name], se[name] / est[name], deviance_at, res.x,
                                 lowest=k_min if i == 1 else 0.0)
     return PooledEstimate(b=est["b"], k_s=est["k_s"], se=se, ci95=ci, heterogeneity=heterogeneity,
-                          n_trials=len(records), converged=bool(res.success))
+                          n_trials=len(records), converged=bool(res.success), slow_error=error)
 
 
 def pooled_fit(records: list[TrialRecord]) -> PooledEstimate:

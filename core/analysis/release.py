@@ -275,15 +275,25 @@ def slow_error(r: np.ndarray, dt_s: float) -> SlowError | None:
     a flexible model that absorbs slow error leaves residuals that look anti-persistent, and an error model
     fitted to that would weight the slow part of the motion, where an over-damped subject's b is, many times
     over."""
-    r = np.asarray(r, float) - float(np.mean(r))
-    n = len(r)
-    total = float(r @ r)
-    if n < 30 or not total > 0 or not dt_s > 0:
+    return shared_slow_error([r], [dt_s])
+
+
+def shared_slow_error(pieces: list, dts_s: list) -> SlowError | None:
+    """slow_error of one error process behind several records (a subject's trials: the same cameras and
+    lighting): pieces, [(N_i,)] residuals, each of unit scale or scaled alike; dts_s, [s] each one's sample
+    interval. Each record is whitened from its own start; one time constant (rho at the first record's
+    interval) and slow fraction for all; the likelihood ratio counts every sample. None: white, as for one."""
+    pieces = [np.asarray(r, float) - float(np.mean(r)) for r in pieces]
+    n = sum(len(r) for r in pieces)
+    total = sum(float(r @ r) for r in pieces)
+    dt_s = float(dts_s[0])
+    if n < 30 or not total > 0 or not all(dt > 0 for dt in dts_s):
         return None
     rho_max = math.exp(-dt_s / SLOW_ERROR_MAX_TAU_S)
 
     def innovations(p):
-        return whiten(r, SlowError(p[0], p[1], dt_s).arma)
+        return np.concatenate([whiten(r, SlowError(p[0] ** (dt / dt_s), p[1], dt).arma)
+                               for r, dt in zip(pieces, dts_s)])
 
     best = None
     for start in ((0.5 * rho_max, 0.5), (0.9 * rho_max, 0.5), (0.9 * rho_max, 0.95)):
@@ -293,7 +303,7 @@ def slow_error(r: np.ndarray, dt_s: float) -> SlowError | None:
             best = res
     if not n * math.log(total / max(2.0 * best.cost, 1e-300)) > CHI2_2_99:
         return None
-    return SlowError(float(best.x[0]), float(best.x[1]), float(dt_s))
+    return SlowError(float(best.x[0]), float(best.x[1]), dt_s)
 
 
 def warm_up() -> None:
