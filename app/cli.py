@@ -310,6 +310,7 @@ def _interval(d: dict, key: str, digits: int = 0) -> str:
 def cmd_report(args) -> int:
     from core.study.report import write_subject_report
     from core.study.store import Study
+    from core.study.subject_stats import shared_error_text
 
     if args.out is None and args.pdf is None:
         raise InputError("give --out FILE.csv, --pdf FILE.pdf or both: where the report goes")
@@ -328,7 +329,8 @@ def cmd_report(args) -> int:
     pooled = summary.get("pooled")
     lines.append("pooled over accepted trials: " + (
         f"k {_interval(pooled, 'k')} N m/rad, k_s {_interval(pooled, 'k_s')} N m/rad, "
-        f"b {_interval(pooled, 'b', 1)} N m s/rad" if pooled else summary.get("pooled_note") or "none"))
+        f"b {_interval(pooled, 'b', 1)} N m s/rad" + (f"; {shared_error_text(pooled)}" if shared_error_text(pooled)
+                                                      else "") if pooled else summary.get("pooled_note") or "none"))
     retest = summary.get("retest")
     lines.append("test-retest: " + (
         f"ICC(3,1) of k {retest['k']['icc']:.2f} ({retest['k']['icc_ci95'][0]:.2f} to "

@@ -14,7 +14,7 @@ from PySide6.QtWidgets import (QAbstractItemView, QHBoxLayout, QHeaderView, QLab
 
 from core.analysis.release import interval_text
 from core.study.report import FLAG_LEGEND, flag_codes
-from core.study.subject_stats import describe
+from core.study.subject_stats import describe, shared_error_text
 
 COLUMNS = ["trial", "date", "state", "accepted", "k (N m/rad)", "k_s (N m/rad)", "b (N m s/rad)", "flags", "note"]
 FLAGS_TIP = "\n".join(f"{code}: {text}" for code, text in FLAG_LEGEND.items())
@@ -44,7 +44,8 @@ def summary_html(trials: list[dict], pooled: dict | None, pooled_note: str) -> s
     if pooled:
         parts.append(f"<b>pooled</b>: k {pooled['k']:.0f} (95 % CI {interval_text(pooled['k_ci95'], 0)}), "
                      f"k<sub>s</sub> {pooled['k_s']:.0f} ({interval_text(pooled['k_s_ci95'], 0)}), "
-                     f"b {pooled['b']:.1f} ({interval_text(pooled['b_ci95'], 1)})")
+                     f"b {pooled['b']:.1f} ({interval_text(pooled['b_ci95'], 1)})"
+                     + (f"; {html.escape(shared_error_text(pooled))}" if shared_error_text(pooled) else ""))
     elif pooled_note:
         parts.append(f"<span style='color:#555'>pooled: {html.escape(pooled_note)}</span>")
     return "; ".join(parts[:4]) + ("<br>" + "<br>".join(parts[4:]) if parts[4:] else "")

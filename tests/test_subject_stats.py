@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from app.history import summary_html
 from core.analysis.trial import analyse_markers
 from core.analysis.video_analysis import FRAME_COLUMNS, fitted_columns
 from core.errors import EstimationError
@@ -62,6 +63,7 @@ def test_the_pooled_estimate_of_four_trials_holds_the_truth_and_is_tighter_than_
     assert pooled is not None, why
     assert pooled["n_trials"] == 4
     assert pooled["slow_error"] is None  # white marker noise: no slow error is invented
+    assert "marker error" not in summary_html(study.trials("S01"), pooled, "")
     single = [t for t in study.trials("S01")]
     for name in ("k", "k_s", "b"):
         lo, hi = pooled[f"{name}_ci95"]
@@ -127,6 +129,13 @@ def test_the_pooled_fit_models_a_slowly_varying_error_the_trials_share(tmp_path)
     for name in ("k", "k_s", "b"):
         lo, hi = pooled[f"{name}_ci95"]
         assert lo <= truths[0][name] <= hi, (name, pooled[name], (lo, hi), truths[0][name])
+    # and it is said where the pooled figures are: the subject view's summary and the CSV report
+    said = f"marker error {100 * slow['slow_fraction']:.0f} % correlated over {slow['time_constant_s']:.2f} s"
+    assert said in summary_html(study.trials("S01"), pooled, "")
+    from core.study.report import write_subject_report
+    write_subject_report(study, "S01", tmp_path / "report.csv")
+    rows = list(csv.reader(open(tmp_path / "report.csv", encoding="utf-8")))
+    assert [r for r in rows if r and r[0] == "pooled_error"][0][1].startswith(said)
 
 
 def test_trials_that_truly_differ_widen_the_pooled_interval(tmp_path):

@@ -19,7 +19,7 @@ from core.errors import InputError
 from core.geometry.calibration_io import calibration_verdict, utc_now
 from core.study.report import FLAG_LEGEND, refuse_study_file, flag_codes, subject_report
 from core.study.store import Study
-from core.study.subject_stats import read_fitted_record
+from core.study.subject_stats import read_fitted_record, shared_error_text
 
 A4_IN = (8.27, 11.69)
 TRIALS_PER_TABLE_PAGE = 28
@@ -94,7 +94,7 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
     lines = ["k is the number to report: the effective ankle stiffness (k = k_s + m g h). k_s is the net stiffness "
              "beyond gravity, b the damping.",
              "The pooled estimate fits one b and one k_s to all accepted trials at once; its interval includes the "
-             "spread between trials.",
+             "spread between trials" + (f"; {shared_error_text(pooled)}." if shared_error_text(pooled) else "."),
              "k_freq is the cross-check from the natural frequency (FFT); "
              + (f"it differs from k by {summary['k_freq_vs_k_percent']['mean_abs']:.1f} % on average."
                 if summary["k_freq_vs_k_percent"]["mean_abs"] is not None else "it was not available.")]

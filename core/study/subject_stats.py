@@ -135,6 +135,15 @@ def pooled_estimate(data: SubjectRecords) -> tuple[dict | None, str]:
     return out, "; ".join(data.left_out)
 
 
+def shared_error_text(pooled: dict | None) -> str:
+    """What the pooled fit found of the marker error the trials share: '' when it took it as white."""
+    slow = (pooled or {}).get("slow_error")
+    if not slow:
+        return ""
+    return (f"marker error {100 * slow['slow_fraction']:.0f} % correlated over {slow['time_constant_s']:.2f} s, "
+            "shared by the trials and modelled")
+
+
 def pooled_for_subject(study: Study, subject_id: str) -> tuple[dict | None, str]:
     """pooled_estimate of the subject's accepted trials."""
     return pooled_estimate(subject_records(study, subject_id))
