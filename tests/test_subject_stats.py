@@ -122,8 +122,10 @@ def test_the_pooled_fit_models_a_slowly_varying_error_the_trials_share(tmp_path)
     pooled k_s was 277 (263-293) for a true 260; of 16 such subjects, 3 intervals missed then and 2 now, and
     the SD of the errors in pooled SEs fell from 0.85 to 0.63 for b and from 1.20 to 1.08 for k_s."""
     study, truths = _subject_with_trials(tmp_path, _slowly_varying_subject(13))
-    pooled, why = pooled_for_subject(study, "S01")
-    assert pooled is not None, why
+    from core.study.report import subject_report
+    rows, summary = subject_report(study, "S01")  # the CSV report's rows, with the pooled fit
+    pooled = summary["pooled"]
+    assert pooled is not None, summary["pooled_note"]
     slow = pooled["slow_error"]
     assert slow is not None and 0.4 < slow["slow_fraction"] < 0.9 and 0.15 < slow["time_constant_s"] < 1.2, slow
     for name in ("k", "k_s", "b"):
@@ -132,9 +134,6 @@ def test_the_pooled_fit_models_a_slowly_varying_error_the_trials_share(tmp_path)
     # and it is said where the pooled figures are: the subject view's summary and the CSV report
     said = f"marker error {100 * slow['slow_fraction']:.0f} % correlated over {slow['time_constant_s']:.2f} s"
     assert said in summary_html(study.trials("S01"), pooled, "")
-    from core.study.report import write_subject_report
-    write_subject_report(study, "S01", tmp_path / "report.csv")
-    rows = list(csv.reader(open(tmp_path / "report.csv", encoding="utf-8")))
     assert [r for r in rows if r and r[0] == "pooled_error"][0][1].startswith(said)
 
 
