@@ -13,6 +13,7 @@ from app.history import summary_html
 from core.analysis.trial import analyse_markers
 from core.analysis.video_analysis import FRAME_COLUMNS, fitted_columns
 from core.errors import EstimationError
+from core.study.report import subject_report
 from core.study.store import Study
 from core.study.subject_stats import describe, icc_3_1, pooled_for_subject, retest_reliability
 
@@ -119,10 +120,9 @@ def _slowly_varying_subject(subject):
 def test_the_pooled_fit_models_a_slowly_varying_error_the_trials_share(tmp_path):
     """The trials' residuals together show the slow error (one trial of 10 s says little of it), and the pooled
     fit whitens every trial by it. Taken as white (with only the sandwich to allow for it), this subject's
-    pooled k_s was 277 (263-293) for a true 260; of 16 such subjects, 3 intervals missed then and 2 now, and
+    pooled k was 962 (948-978) for a true 945; of 16 such subjects, 3 intervals missed then and 2 now, and
     the SD of the errors in pooled SEs fell from 0.85 to 0.63 for b and from 1.20 to 1.08 for k_s."""
     study, truths = _subject_with_trials(tmp_path, _slowly_varying_subject(13))
-    from core.study.report import subject_report
     rows, summary = subject_report(study, "S01")  # the CSV report's rows, with the pooled fit
     pooled = summary["pooled"]
     assert pooled is not None, summary["pooled_note"]

@@ -32,7 +32,8 @@ import scipy.optimize
 
 from core.analysis.estimation import newey_west_meat, normal_pseudo_inverse
 from core.analysis.release import FADE_RANGE_S, HAC_WINDOW_S, MAX_HOLD_S, MIN_OMEGA_N, RELEASE_SEARCH_S, \
-    SLOW_ERROR_MAX_TAU_S, WHITE, SlowError, _long_run_factor, _solve, log_interval, shared_slow_error, walk_profile, whiten
+    SLOW_ERROR_MAX_TAU_S, WHITE, SlowError, _long_run_factor, _solve, log_interval, shared_slow_error, \
+    walk_profile, whiten
 from core.errors import EstimationError
 
 MIN_TRIALS = 2
