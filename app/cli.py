@@ -327,10 +327,11 @@ def cmd_report(args) -> int:
              + (f"{k['mean']:.1f}" + (f" +- {k['sd']:.1f} (CV {k['cv_percent']:.1f} %)" if k['sd'] is not None
                                       else "") if k["mean"] is not None else "none") + " N m/rad"]
     pooled = summary.get("pooled")
+    shared_error = shared_error_text(pooled)
     lines.append("pooled over accepted trials: " + (
         f"k {_interval(pooled, 'k')} N m/rad, k_s {_interval(pooled, 'k_s')} N m/rad, "
-        f"b {_interval(pooled, 'b', 1)} N m s/rad" + (f"; {shared_error_text(pooled)}" if shared_error_text(pooled)
-                                                      else "") if pooled else summary.get("pooled_note") or "none"))
+        f"b {_interval(pooled, 'b', 1)} N m s/rad" + (f"; {shared_error}" if shared_error else "")
+        if pooled else summary.get("pooled_note") or "none"))
     retest = summary.get("retest")
     lines.append("test-retest: " + (
         f"ICC(3,1) of k {retest['k']['icc']:.2f} ({retest['k']['icc_ci95'][0]:.2f} to "

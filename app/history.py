@@ -41,11 +41,12 @@ def summary_html(trials: list[dict], pooled: dict | None, pooled_note: str) -> s
         if d["sd"] is not None:
             text += f" &plusmn; {d['sd']:.{digits}f} SD (CV {d['cv_percent']:.1f} %)"
         parts.append(text + f" {unit}")
+    shared_error = shared_error_text(pooled)
     if pooled:
         parts.append(f"<b>pooled</b>: k {pooled['k']:.0f} (95 % CI {interval_text(pooled['k_ci95'], 0)}), "
                      f"k<sub>s</sub> {pooled['k_s']:.0f} ({interval_text(pooled['k_s_ci95'], 0)}), "
                      f"b {pooled['b']:.1f} ({interval_text(pooled['b_ci95'], 1)})"
-                     + (f"; {html.escape(shared_error_text(pooled))}" if shared_error_text(pooled) else ""))
+                     + (f"; {html.escape(shared_error)}" if shared_error else ""))
     elif pooled_note:
         parts.append(f"<span style='color:#555'>pooled: {html.escape(pooled_note)}</span>")
     return "; ".join(parts[:4]) + ("<br>" + "<br>".join(parts[4:]) if parts[4:] else "")

@@ -200,12 +200,12 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
     pieces = np.split(res.fun, np.cumsum(sizes)[:-1])
     error = shared_slow_error(pieces, dts)
     if error is not None:
-        noises = [SlowError(error.rho ** (dt / error.dt_s), error.slow_fraction, dt).arma for dt in dts]
+        error_shared = True
+        noises = noise_of([error.rho, error.slow_fraction])
         # the dof as for the white scales, less the error's two parameters
         dofs = [max(len(piece) - 3 - 2 - len(x0[part]) - 2, 1) for piece, part in zip(pieces, parts)]
         scales = [s * math.sqrt(max(float(np.sum(whiten(piece, noise) ** 2)) / dof, 1e-30))
                   for s, piece, noise, dof in zip(scales, pieces, noises, dofs)]
-        error_shared = True
         lo = np.r_[lo, 0.0, 0.0]
         hi = np.r_[hi, math.exp(-error.dt_s / SLOW_ERROR_MAX_TAU_S), 1.0]
         sparsity = np.hstack([sparsity, np.ones((len(sparsity), 2), int)])
@@ -222,9 +222,8 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
     bread = np.linalg.pinv(Js.T @ Js, rcond=1e-10)
     meat = np.zeros_like(bread)
     row = 0
-    for rec, n in zip(records, sizes):
+    for n, dt in zip(sizes, dts):
         g = Js[row:row + n] * r[row:row + n, None]
-        dt = float(np.median(np.diff(rec.t_s)))
         meat += newey_west_meat(g, r[row:row + n], lags=int(min(max(2, round(HAC_WINDOW_S / dt)), n // 4)))
         row += n
     dof = max(len(r) - len(res.x), 1)

@@ -166,8 +166,8 @@ def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tup
                                                   *lo_hi)])
     if pooled_why:
         rows.append(["pooled_note", pooled_why])
-    if shared_error_text(pooled_est):
-        rows.append(["pooled_error", shared_error_text(pooled_est)])
+    if shared_error := shared_error_text(pooled_est):
+        rows.append(["pooled_error", shared_error])
     errs = np.array([e for t in accepted if (e := k_freq_vs_k_percent(t["k_freq"], t["k"])) is not None], float)
     summary["k_freq_vs_k_percent"] = {"n": int(errs.size), "mean_abs": float(np.mean(np.abs(errs))) if errs.size
                                       else None}
