@@ -10,8 +10,9 @@ over 0.3 s (AR(1)), and 70 % over 0.6 s (a world added after the slow-error mode
 as 3D points,
 so the plane and sign of sway are found by the pipeline itself (core.analysis.trial.analyse_markers).
 
-Prints, per world, how often each interval covers the truth (target 90-98 %), how many trials were marked
-poorly determined, and the coverage among those that were not. Each world runs seeds until --trials of them
+Prints, per world, how often each interval covers the truth (target 90-98 %) with that share's exact 95 %
+interval (coverage_text), how many trials were marked poorly determined, and the coverage among those that were
+not; then the figures whose coverage the trials show to differ from 95 %. Each world runs seeds until --trials of them
 are analysed (at the paper's noise the release of many trials cannot be found; they are counted as refused).
 
     .venv/bin/python benchmarks/bench_interval_coverage.py [--trials 50] [--jobs 2] [--world TEXT ...]
@@ -29,6 +30,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+import scipy.stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -172,6 +174,36 @@ def _analysed_per_world(args) -> tuple[list, int]:
     return used, run
 
 
+def coverage_text(hits) -> str:
+    """'96 % (86-100)': the share of the intervals that covered the truth, with its exact (Clopper-Pearson) 95 %
+    interval, so a figure is read with its own uncertainty: over 50 trials an interval of exactly 95 % coverage
+    lands in 90-98 % only 89 % of the time (50 of 50 covered: 7.7 %; 44 or fewer: 3.8 %). '-' when there are
+    no trials."""
+    hits = [bool(h) for h in hits]
+    if not hits:
+        return "-"
+    covered = sum(hits)
+    ci = scipy.stats.binomtest(covered, len(hits)).proportion_ci(0.95, method="exact")
+    return f"{100 * covered / len(hits):.0f} % ({100 * ci.low:.0f}-{100 * ci.high:.0f})"
+
+
+def miscalibrated(hits) -> str | None:
+    """'under' or 'over' when the exact 95 % interval of the coverage of hits excludes 95 %, else None."""
+    hits = [bool(h) for h in hits]
+    if not hits:
+        return None
+    ci = scipy.stats.binomtest(sum(hits), len(hits)).proportion_ci(0.95, method="exact")
+    return "under" if ci.high < 0.95 else "over" if ci.low > 0.95 else None
+
+
+def print_miscalibrated(figures: list[tuple[str, str, list]]) -> None:
+    """figures: (world, quantity, hits); prints those whose coverage is shown to differ from 95 %."""
+    flagged = [f"{world}: {quantity} {verdict}-covers" for world, quantity, hits in figures
+               if (verdict := miscalibrated(hits))]
+    print("\ncoverage shown to differ from 95 % (its exact 95 % interval excludes 95 %): "
+          + ("; ".join(flagged) if flagged else "none"))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--trials", type=int, default=50, help="analysed trials per world")
@@ -190,22 +222,28 @@ def main() -> None:
     print("| world | trials | k covered | k_s covered | b covered | poorly determined | well determined: k, k_s, b "
           "covered | median error k, k_s, b |")
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    figures = []
     for world in dict.fromkeys(r[0] for r in results):
         rows = [r for r in results if r[0] == world]
         ok = [r for r in rows if r[2] is not None]
 
-        def covered(items, key):
-            hits = [r[2][f"{key}_ci95"][0] <= r[1][key] <= r[2][f"{key}_ci95"][1] for r in items]
-            return f"{100 * np.mean(hits):.0f} %" if hits else "-"
+        def hits(items, key):
+            return [r[2][f"{key}_ci95"][0] <= r[1][key] <= r[2][f"{key}_ci95"][1] for r in items]
+
+        def share(items, key):
+            return f"{100 * np.mean(hits(items, key)):.0f} %" if items else "-"
 
         well = [r for r in ok if not r[2]["poorly_determined"]]
+        figures += [(world, key, hits(ok, key)) for key in ("k", "k_s", "b")]
         errors = [f"{100 * np.median([abs(r[2][key] / r[1][key] - 1) for r in ok]):.1f} %" for key in ("k", "k_s", "b")]
         print(f"| {world} | {len(ok)}{f' (+{len(rows) - len(ok)} refused)' if len(ok) < len(rows) else ''} | "
-              f"{covered(ok, 'k')} | {covered(ok, 'k_s')} | {covered(ok, 'b')} | {len(ok) - len(well)} | "
-              f"{covered(well, 'k')}, {covered(well, 'k_s')}, {covered(well, 'b')} | {', '.join(errors)} |")
+              f"{coverage_text(hits(ok, 'k'))} | {coverage_text(hits(ok, 'k_s'))} | {coverage_text(hits(ok, 'b'))} | "
+              f"{len(ok) - len(well)} | {share(well, 'k')}, {share(well, 'k_s')}, {share(well, 'b')} | "
+              f"{', '.join(errors)} |")
     refused = [r[3] for r in results if r[2] is None]
     for reason in sorted(set(refused)):
         print(f"refused ({refused.count(reason)}): {reason}")
+    print_miscalibrated(figures)
 
 
 if __name__ == "__main__":

@@ -5,8 +5,9 @@ shapes the estimator does not assume, sway in any direction), each with its own 
 4 times with another push, lean, reaction and noise each time. Each trial is analysed as a recording is
 (core.analysis.trial.analyse_markers); the pooled fit (core.analysis.pooled) then uses the samples each trial
 was fitted to, as the study does from frames.csv. Prints per world how often the pooled interval covers the
-truth, how many pooled intervals are closed on both sides, the spread of the errors in pooled SEs (1 = the
-SEs are right), and how much narrower the pooled interval is than one trial's.
+truth (with that share's exact 95 % interval), how many pooled intervals are closed on both sides, the spread of
+the errors in pooled SEs (1 = the SEs are right), and how much narrower the pooled interval is than one trial's;
+then the figures whose coverage the subjects show to differ from 95 %.
 
     .venv/bin/python benchmarks/bench_pooled_coverage.py [--subjects 30] [--jobs 2] [--world TEXT ...]
 
@@ -26,7 +27,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_interval_coverage import draw_subject, make_trial  # noqa: E402
+from bench_interval_coverage import coverage_text, draw_subject, make_trial, print_miscalibrated  # noqa: E402
 
 TRIALS_PER_SUBJECT = 4
 WORLDS = ["no reaction, noise / 10", "step then ramp, noise / 10", "step then ramp, paper noise",
@@ -85,9 +86,11 @@ def main() -> None:
     print("| world | subjects | b covered | k_s covered | closed on both sides: b, k_s | SD of error / SE: b, k_s | "
           "pooled width / one trial's: b, k_s |")
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    figures = []
     for world in chosen:
         rows = [r for w, r in results if w == world and r is not None]
-        cov = [f"{100 * np.mean([r[q]['covered'] for r in rows]):.0f} %" for q in ("b", "k_s")]
+        figures += [(world, q, [r[q]["covered"] for r in rows]) for q in ("b", "k_s")]
+        cov = [coverage_text([r[q]["covered"] for r in rows]) for q in ("b", "k_s")]
         sd = [f"{np.std([r[q]['z'] for r in rows]):.2f}" for q in ("b", "k_s")]
         ratios = [np.array([r[q]["width_ratio"] for r in rows]) for q in ("b", "k_s")]
         ratio = [f"{np.median(x[np.isfinite(x)]):.2f}" if np.isfinite(x).any() else "open" for x in ratios]
@@ -95,6 +98,7 @@ def main() -> None:
         closed = [str(sum(r[q]["closed"] for r in rows)) for q in ("b", "k_s")]
         print(f"| {world} | {len(rows)} | {cov[0]} | {cov[1]} | {', '.join(closed)} | {', '.join(sd)} | "
               f"{', '.join(ratio)}{f' (over the {len(rows) - opened} with closed intervals)' if opened else ''} |")
+    print_miscalibrated(figures)
 
 
 if __name__ == "__main__":
