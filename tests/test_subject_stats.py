@@ -121,13 +121,15 @@ def test_the_pooled_fit_models_a_slowly_varying_error_the_trials_share(tmp_path)
     """The trials' residuals together show the slow error (one trial of 10 s says little of it), and the pooled
     fit whitens every trial by it. Taken as white (with only the sandwich to allow for it), this subject's
     pooled k was 962 (948-978) for a true 945; of 16 such subjects, 3 intervals missed then and 2 now, and
-    the SD of the errors in pooled SEs fell from 0.85 to 0.63 for b and from 1.20 to 1.08 for k_s."""
+    the SD of the errors in pooled SEs fell from 0.85 to 0.63 for b and from 1.20 to 1.08 for k_s. The error is
+    corrected for what the fit takes up of it: from the residuals as they are, its time constant was 0.42 s
+    for the true 0.6 s (0.21-0.52 s over the 16 subjects), corrected 0.59 s (0.24-0.68 s)."""
     study, truths = _subject_with_trials(tmp_path, _slowly_varying_subject(13))
     rows, summary = subject_report(study, "S01")  # the CSV report's rows, with the pooled fit
     pooled = summary["pooled"]
     assert pooled is not None, summary["pooled_note"]
     slow = pooled["slow_error"]
-    assert slow is not None and 0.4 < slow["slow_fraction"] < 0.9 and 0.15 < slow["time_constant_s"] < 1.2, slow
+    assert slow is not None and 0.55 < slow["slow_fraction"] < 0.85 and 0.45 < slow["time_constant_s"] < 0.9, slow
     for name in ("k", "k_s", "b"):
         lo, hi = pooled[f"{name}_ci95"]
         assert lo <= truths[0][name] <= hi, (name, pooled[name], (lo, hi), truths[0][name])
