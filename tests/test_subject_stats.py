@@ -8,8 +8,11 @@ import math
 
 import numpy as np
 import pytest
+import scipy.ndimage
 
 from app.history import summary_html
+from core.analysis.pooled import _debiased_error, _slow_plus_white
+from core.analysis.release import SlowError, shared_slow_error
 from core.analysis.trial import analyse_markers
 from core.analysis.video_analysis import FRAME_COLUMNS, fitted_columns
 from core.errors import EstimationError
@@ -137,6 +140,40 @@ def test_the_pooled_fit_models_a_slowly_varying_error_the_trials_share(tmp_path)
     said = f"marker error {100 * slow['slow_fraction']:.0f} % correlated over {slow['time_constant_s']:.2f} s"
     assert said in summary_html(study.trials("S01"), pooled, "")
     assert [r for r in rows if r and r[0] == "pooled_error"][0][1].startswith(said)
+
+
+def _takes_up_the_slowest_part(thetas):
+    """A stand-in for a fit whose own parameters follow the error's slowest part: each record less its 2 s
+    running mean."""
+    return [theta - scipy.ndimage.uniform_filter1d(theta, 61, mode="nearest") for theta in thetas]
+
+
+def test_the_shared_slow_error_is_corrected_for_what_the_fit_takes_up():
+    # 8 records of 10 s of an error half of which varies over 0.3 s; what is left of it after the stand-in fit
+    # looks faster (0.15 s), and the correction, which runs the estimator through the same fit on simulated
+    # records, finds the error's own time constant again
+    dt_s, n, records = 1 / 30, 300, 8
+    rng = np.random.default_rng(1)
+    errors = [_slow_plus_white(rng, n, math.exp(-dt_s / 0.3), 0.5) for _ in range(records)]
+    seen = shared_slow_error(_takes_up_the_slowest_part(errors), [dt_s] * records)
+    assert seen is not None and seen.time_constant_s < 0.2, seen
+    corrected = _debiased_error(seen, _takes_up_the_slowest_part, [np.zeros(n)] * records, [1.0] * records,
+                                [dt_s] * records)
+    assert 0.24 < corrected.time_constant_s < 0.36 and 0.4 < corrected.slow_fraction < 0.6, corrected
+
+
+def test_the_slow_error_is_kept_as_estimated_when_no_simulated_subject_shows_one():
+    dt_s, n = 1 / 30, 300
+    error = SlowError(math.exp(-dt_s / 0.3), 0.5, dt_s)
+    rng = np.random.default_rng(2)
+
+    def fit_leaves_white_noise(thetas):
+        return [rng.normal(size=n) for _ in thetas]
+
+    assert _debiased_error(error, fit_leaves_white_noise, [np.zeros(n)] * 4, [1.0] * 4, [dt_s] * 4) == error
+    # and an error that does not vary slowly at all is not moved
+    white = SlowError(0.0, 0.5, dt_s)
+    assert _debiased_error(white, _takes_up_the_slowest_part, [np.zeros(n)] * 4, [1.0] * 4, [dt_s] * 4) == white
 
 
 def test_trials_that_truly_differ_widen_the_pooled_interval(tmp_path):
