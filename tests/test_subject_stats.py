@@ -11,8 +11,7 @@ import pytest
 import scipy.ndimage
 
 from app.history import summary_html
-from core.analysis.pooled import _debiased_error, _slow_plus_white
-from core.analysis.release import SlowError, shared_slow_error
+from core.analysis.release import SlowError, debiased_slow_error, shared_slow_error, slow_plus_white
 from core.analysis.trial import analyse_markers
 from core.analysis.video_analysis import FRAME_COLUMNS, fitted_columns
 from core.errors import EstimationError
@@ -154,10 +153,10 @@ def test_the_shared_slow_error_is_corrected_for_what_the_fit_takes_up():
     # records, finds the error's own time constant again
     dt_s, n, records = 1 / 30, 300, 8
     rng = np.random.default_rng(1)
-    errors = [_slow_plus_white(rng, n, math.exp(-dt_s / 0.3), 0.5) for _ in range(records)]
+    errors = [slow_plus_white(rng, n, math.exp(-dt_s / 0.3), 0.5) for _ in range(records)]
     seen = shared_slow_error(_takes_up_the_slowest_part(errors), [dt_s] * records)
     assert seen is not None and seen.time_constant_s < 0.2, seen
-    corrected = _debiased_error(seen, _takes_up_the_slowest_part, [np.zeros(n)] * records, [1.0] * records,
+    corrected = debiased_slow_error(seen, _takes_up_the_slowest_part, [np.zeros(n)] * records, [1.0] * records,
                                 [dt_s] * records)
     assert 0.24 < corrected.time_constant_s < 0.36 and 0.4 < corrected.slow_fraction < 0.6, corrected
 
@@ -170,10 +169,10 @@ def test_the_slow_error_is_kept_as_estimated_when_no_simulated_subject_shows_one
     def fit_leaves_white_noise(thetas):
         return [rng.normal(size=n) for _ in thetas]
 
-    assert _debiased_error(error, fit_leaves_white_noise, [np.zeros(n)] * 4, [1.0] * 4, [dt_s] * 4) == error
+    assert debiased_slow_error(error, fit_leaves_white_noise, [np.zeros(n)] * 4, [1.0] * 4, [dt_s] * 4) == error
     # and an error that does not vary slowly at all is not moved
     white = SlowError(0.0, 0.5, dt_s)
-    assert _debiased_error(white, _takes_up_the_slowest_part, [np.zeros(n)] * 4, [1.0] * 4, [dt_s] * 4) == white
+    assert debiased_slow_error(white, _takes_up_the_slowest_part, [np.zeros(n)] * 4, [1.0] * 4, [dt_s] * 4) == white
 
 
 def test_trials_that_truly_differ_widen_the_pooled_interval(tmp_path):

@@ -17,7 +17,7 @@ the measurements. Which release model: see pooled_fit.
 
 The error: white, unless the trials' residuals show a slowly varying part (release.shared_slow_error, at 1 %);
 then one such error for all the trials (the same cameras and lighting), corrected for what the fit takes up of
-it (_debiased_error) and held, and each trial's residuals whitened by it (generalised least squares): one trial
+it (release.debiased_slow_error) and held, and each trial's residuals whitened by it (generalised least squares): one trial
 of 10 s says little of an error correlated over a third of a second, a subject's trials together say more.
 """
 
@@ -28,11 +28,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.optimize
-import scipy.signal
 
 from core.analysis.estimation import newey_west_meat, normal_pseudo_inverse
 from core.analysis.release import FADE_RANGE_S, HAC_WINDOW_S, MAX_HOLD_S, MIN_OMEGA_N, RELEASE_SEARCH_S, \
-    SLOW_ERROR_MAX_TAU_S, WHITE, SlowError, _long_run_factor, _solve, log_interval, shared_slow_error, \
+    WHITE, SlowError, _long_run_factor, _solve, debiased_slow_error, log_interval, shared_slow_error, \
     walk_profile, whiten
 from core.errors import EstimationError
 
@@ -141,58 +140,6 @@ def _best_reaction_shapes(x: np.ndarray, trial_cost, parts, lo, hi) -> np.ndarra
     return out
 
 
-DEBIAS_DRAWS = 5  # simulated subjects per round of _debiased_error
-DEBIAS_ROUNDS = 2
-DEBIAS_SEED = 20261217  # the same draws every round and every time: a subject's figures do not change on a rerun
-
-
-def _slow_plus_white(rng: np.random.Generator, n: int, rho: float, slow_fraction: float) -> np.ndarray:
-    """(n,) an error of unit variance: a stationary first-order process of sample-to-sample correlation rho
-    carrying slow_fraction of the variance, plus white noise."""
-    innovations = rng.normal(0.0, math.sqrt(slow_fraction * (1.0 - rho * rho)), n)
-    first = rng.normal(0.0, math.sqrt(slow_fraction))
-    slow = scipy.signal.lfilter([1.0], [1.0, -rho], innovations, zi=[rho * first])[0]
-    return slow + rng.normal(0.0, math.sqrt(1.0 - slow_fraction), n)
-
-
-def _debiased_error(error: SlowError, refit, means: list, scales: list, dts_s: list) -> SlowError:
-    """The shared slow error, corrected for what the fit takes up of it. Each trial's own parameters (release
-    time, reaction, equilibrium, initial angle) follow the slow part of the error, so the residuals are the error
-    less its slowest part: on the benchmark's slowly varying subjects (0.3 s) the residuals gave 0.13-0.24 s,
-    the same trials' own angle error 0.21-0.38 s, and held there the pooled interval covered k_s in 82 % of
-    subjects. So the estimator is run through the whole fit on simulated subjects (indirect inference, as a
-    parametric bootstrap's bias correction iterated): the fitted angles means [(N_i,) rad] plus an error of the
-    trial's scale [rad] with the candidate's time constant and slow fraction, refit(thetas) -> the residual
-    pieces of the white fit to them, release.shared_slow_error of those; the candidate moves by what the
-    estimate on the data differs from the simulated estimates' mean (on the log time constant and the slow
-    fraction's log-odds), DEBIAS_ROUNDS times with DEBIAS_DRAWS subjects. Draws that show no slow error are
-    left out; none left: error as it was."""
-    def coordinates(e: SlowError) -> np.ndarray:
-        f = min(max(e.slow_fraction, 1e-3), 1.0 - 1e-3)
-        return np.array([math.log(e.time_constant_s), math.log(f / (1.0 - f))])
-
-    if not error.rho > 0:
-        return error
-    observed = coordinates(error)
-    candidate = observed.copy()
-    for _ in range(DEBIAS_ROUNDS):
-        tau_s, slow_fraction = math.exp(candidate[0]), 1.0 / (1.0 + math.exp(-candidate[1]))
-        rho = math.exp(-dts_s[0] / tau_s)
-        rng = np.random.default_rng(DEBIAS_SEED)
-        estimates = []
-        for _ in range(DEBIAS_DRAWS):
-            thetas = [m + s * _slow_plus_white(rng, len(m), rho ** (dt / dts_s[0]), slow_fraction)
-                      for m, s, dt in zip(means, scales, dts_s)]
-            found = shared_slow_error(refit(thetas), dts_s)
-            if found is not None and found.rho > 0:
-                estimates.append(coordinates(found))
-        if not estimates:
-            break
-        candidate = candidate + observed - np.mean(estimates, axis=0)
-    tau_s = float(np.clip(math.exp(candidate[0]), dts_s[0], SLOW_ERROR_MAX_TAU_S))
-    return SlowError(math.exp(-dts_s[0] / tau_s), 1.0 / (1.0 + math.exp(-candidate[1])), dts_s[0])
-
-
 def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
     """One b and k_s shared by the trials, each in the model its record names."""
     parts, own_lo, own_hi, own_x0 = _layout(records)
@@ -244,7 +191,7 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
                                        jac_sparsity=sparsity)
     # a slowly varying error shared by the trials (the same cameras and lighting), estimated from all of them:
     # one trial of 10 s says little of an error correlated over a third of a second, four say more. When their
-    # residuals show it, it is corrected for what the fit takes up of it (_debiased_error) and every trial is
+    # residuals show it, it is corrected for what the fit takes up of it (debiased_slow_error) and every trial is
     # fitted again by least squares of its residuals whitened by it (generalised least squares), each scaled by
     # its own innovations; the sandwich below still allows for what the error model leaves
     pieces = np.split(res.fun, np.cumsum(sizes)[:-1])
@@ -257,7 +204,7 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
                                                  x_scale="jac", jac_sparsity=sparsity)
             return np.split(again.fun, np.cumsum(sizes)[:-1])
 
-        error = _debiased_error(error, refit, means, scales, dts)
+        error = debiased_slow_error(error, refit, means, scales, dts)
         noises = [SlowError(error.rho ** (dt / dts[0]), error.slow_fraction, dt).arma for dt in dts]
         # the dof as for the white scales, less the error's two parameters
         dofs = [max(len(piece) - 3 - 2 - len(x0[part]) - 2, 1) for piece, part in zip(pieces, parts)]

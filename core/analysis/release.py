@@ -34,6 +34,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.optimize
+import scipy.signal
 
 from core.analysis.estimation import hac_covariance, normal_pseudo_inverse, standard_error
 from core.analysis.pendulum import free_response, transition_terms
@@ -304,6 +305,59 @@ def shared_slow_error(pieces: list, dts_s: list) -> SlowError | None:
     if not n * math.log(total / max(2.0 * best.cost, 1e-300)) > CHI2_2_99:
         return None
     return SlowError(float(best.x[0]), float(best.x[1]), dt_s)
+
+
+DEBIAS_DRAWS = 5  # simulated records (or subjects) per round of debiased_slow_error
+DEBIAS_ROUNDS = 2
+DEBIAS_SEED = 20261217  # the same draws every round and every time: a subject's figures do not change on a rerun
+
+
+def slow_plus_white(rng: np.random.Generator, n: int, rho: float, slow_fraction: float) -> np.ndarray:
+    """(n,) an error of unit variance: a stationary first-order process of sample-to-sample correlation rho
+    carrying slow_fraction of the variance, plus white noise."""
+    innovations = rng.normal(0.0, math.sqrt(slow_fraction * (1.0 - rho * rho)), n)
+    first = rng.normal(0.0, math.sqrt(slow_fraction))
+    slow = scipy.signal.lfilter([1.0], [1.0, -rho], innovations, zi=[rho * first])[0]
+    return slow + rng.normal(0.0, math.sqrt(1.0 - slow_fraction), n)
+
+
+def debiased_slow_error(error: SlowError, refit, means: list, scales: list, dts_s: list) -> SlowError:
+    """A slow error estimated from a fit's residuals (shared_slow_error), corrected for what the fit takes up of
+    it. A trial's own parameters (release time, reaction, equilibrium, initial angle) follow the slow part of the
+    error, so the residuals are the error less its slowest part: on the pooled benchmark's slowly varying
+    subjects (0.3 s) the residuals gave 0.13-0.24 s, the same trials' own angle error 0.21-0.38 s, and held
+    there the pooled interval covered k_s in 82 % of subjects. So the estimator is run through the whole fit on
+    simulated records (indirect inference, as a parametric bootstrap's bias correction iterated): means, [(N_i,)
+    rad] the fitted angles of each record (one trial's, or a subject's trials), plus an error of the record's
+    scale [rad] (scales) with the candidate's time constant and slow fraction at dts_s [s] a sample;
+    refit(thetas) -> the residual pieces of the same white fit to them; shared_slow_error of those. The
+    candidate moves by how far the data's estimate is from the simulated estimates' mean (on the log time
+    constant and the slow fraction's log-odds), DEBIAS_ROUNDS times over DEBIAS_DRAWS simulations. Simulations
+    that show no slow error are left out; none left: error as it was."""
+    def coordinates(e: SlowError) -> np.ndarray:
+        f = min(max(e.slow_fraction, 1e-3), 1.0 - 1e-3)
+        return np.array([math.log(e.time_constant_s), math.log(f / (1.0 - f))])
+
+    if not error.rho > 0:
+        return error
+    observed = coordinates(error)
+    candidate = observed.copy()
+    for _ in range(DEBIAS_ROUNDS):
+        tau_s, slow_fraction = math.exp(candidate[0]), 1.0 / (1.0 + math.exp(-candidate[1]))
+        rho = math.exp(-dts_s[0] / tau_s)
+        rng = np.random.default_rng(DEBIAS_SEED)
+        estimates = []
+        for _ in range(DEBIAS_DRAWS):
+            thetas = [m + s * slow_plus_white(rng, len(m), rho ** (dt / dts_s[0]), slow_fraction)
+                      for m, s, dt in zip(means, scales, dts_s)]
+            found = shared_slow_error(refit(thetas), dts_s)
+            if found is not None and found.rho > 0:
+                estimates.append(coordinates(found))
+        if not estimates:
+            break
+        candidate = candidate + observed - np.mean(estimates, axis=0)
+    tau_s = float(np.clip(math.exp(candidate[0]), dts_s[0], SLOW_ERROR_MAX_TAU_S))
+    return SlowError(math.exp(-dts_s[0] / tau_s), 1.0 / (1.0 + math.exp(-candidate[1])), dts_s[0])
 
 
 def warm_up() -> None:
