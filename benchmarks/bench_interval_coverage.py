@@ -12,8 +12,10 @@ so the plane and sign of sway are found by the pipeline itself (core.analysis.tr
 
 Prints, per world, how often each interval covers the truth (target 90-98 %) with that share's exact 95 %
 interval (coverage_text), how many trials were marked poorly determined, and the coverage among those that were
-not; then the figures whose coverage the trials show to differ from 95 %. Each world runs seeds until --trials of them
-are analysed (at the paper's noise the release of many trials cannot be found; they are counted as refused).
+not; then the figures whose coverage the trials show to differ from 95 %, and how often the truth lies beyond
+each closed end of the intervals (2.5 % each is right: an open side cannot miss). Each world runs seeds until
+--trials of them are analysed (at the paper's noise the release of many trials cannot be found; they are
+counted as refused).
 
     .venv/bin/python benchmarks/bench_interval_coverage.py [--trials 50] [--jobs 2] [--world TEXT ...]
 
@@ -244,6 +246,26 @@ def main() -> None:
     for reason in sorted(set(refused)):
         print(f"refused ({refused.count(reason)}): {reason}")
     print_miscalibrated(figures)
+    print_closed_ends(results)
+
+
+def print_closed_ends(results) -> None:
+    """How often the truth lies beyond each closed end of the intervals (target 2.5 % each): an interval open on
+    a side cannot miss there, so a world whose trials say little covers more than 95 % even when every end the
+    data do close is where it should be."""
+    print("\n| world | b: truth below a closed lower end | b: above a closed upper end | k_s: below | k_s: above |")
+    print("| --- | ---: | ---: | ---: | ---: |")
+    for world in dict.fromkeys(r[0] for r in results):
+        ok = [r for r in results if r[0] == world and r[2] is not None]
+        cells = []
+        for key in ("b", "k_s"):
+            lower = [r for r in ok if r[2][f"{key}_ci95"][0] > 0]
+            upper = [r for r in ok if math.isfinite(r[2][f"{key}_ci95"][1])]
+            below = sum(r[1][key] < r[2][f"{key}_ci95"][0] for r in lower)
+            above = sum(r[1][key] > r[2][f"{key}_ci95"][1] for r in upper)
+            cells += [f"{below} of {len(lower)}" + (f" ({100 * below / len(lower):.1f} %)" if lower else ""),
+                      f"{above} of {len(upper)}" + (f" ({100 * above / len(upper):.1f} %)" if upper else "")]
+        print(f"| {world} | {' | '.join(cells)} |")
 
 
 if __name__ == "__main__":

@@ -156,8 +156,8 @@ def test_the_shared_slow_error_is_corrected_for_what_the_fit_takes_up():
     errors = [slow_plus_white(rng, n, math.exp(-dt_s / 0.3), 0.5) for _ in range(records)]
     seen = shared_slow_error(_takes_up_the_slowest_part(errors), [dt_s] * records)
     assert seen is not None and seen.time_constant_s < 0.2, seen
-    corrected = debiased_slow_error(seen, _takes_up_the_slowest_part, [np.zeros(n)] * records, [1.0] * records,
-                                [dt_s] * records)
+    corrected = debiased_slow_error(seen, _takes_up_the_slowest_part, [np.zeros(n)] * records,
+                                    [1.0] * records, [dt_s] * records)
     assert 0.24 < corrected.time_constant_s < 0.36 and 0.4 < corrected.slow_fraction < 0.6, corrected
 
 

@@ -17,8 +17,9 @@ the measurements. Which release model: see pooled_fit.
 
 The error: white, unless the trials' residuals show a slowly varying part (release.shared_slow_error, at 1 %);
 then one such error for all the trials (the same cameras and lighting), corrected for what the fit takes up of
-it (release.debiased_slow_error) and held, and each trial's residuals whitened by it (generalised least squares): one trial
-of 10 s says little of an error correlated over a third of a second, a subject's trials together say more.
+it (release.debiased_slow_error) and held, and each trial's residuals whitened by it (generalised least
+squares): one trial of 10 s says little of an error correlated over a third of a second, a subject's trials
+together say more.
 """
 
 from __future__ import annotations
