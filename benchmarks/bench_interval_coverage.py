@@ -246,23 +246,25 @@ def main() -> None:
     for reason in sorted(set(refused)):
         print(f"refused ({refused.count(reason)}): {reason}")
     print_miscalibrated(figures)
-    print_closed_ends(results)
+    print_closed_ends([(r[0], {key: (r[1][key], *r[2][f"{key}_ci95"]) for key in ("b", "k_s")})
+                       for r in results if r[2] is not None])
 
 
-def print_closed_ends(results) -> None:
+def print_closed_ends(rows: list[tuple[str, dict]]) -> None:
     """How often the truth lies beyond each closed end of the intervals (target 2.5 % each): an interval open on
     a side cannot miss there, so a world whose trials say little covers more than 95 % even when every end the
-    data do close is where it should be."""
+    data do close is where it should be. rows: (world, {"b": (truth, lo, hi), "k_s": ...}), one per estimate;
+    lo 0 and hi infinite are open ends."""
     print("\n| world | b: truth below a closed lower end | b: above a closed upper end | k_s: below | k_s: above |")
     print("| --- | ---: | ---: | ---: | ---: |")
-    for world in dict.fromkeys(r[0] for r in results):
-        ok = [r for r in results if r[0] == world and r[2] is not None]
+    for world in dict.fromkeys(w for w, _ in rows):
+        ends = [e for w, e in rows if w == world]
         cells = []
         for key in ("b", "k_s"):
-            lower = [r for r in ok if r[2][f"{key}_ci95"][0] > 0]
-            upper = [r for r in ok if math.isfinite(r[2][f"{key}_ci95"][1])]
-            below = sum(r[1][key] < r[2][f"{key}_ci95"][0] for r in lower)
-            above = sum(r[1][key] > r[2][f"{key}_ci95"][1] for r in upper)
+            lower = [e[key] for e in ends if e[key][1] > 0]
+            upper = [e[key] for e in ends if math.isfinite(e[key][2])]
+            below = sum(truth < lo for truth, lo, _ in lower)
+            above = sum(truth > hi for truth, _, hi in upper)
             cells += [f"{below} of {len(lower)}" + (f" ({100 * below / len(lower):.1f} %)" if lower else ""),
                       f"{above} of {len(upper)}" + (f" ({100 * above / len(upper):.1f} %)" if upper else "")]
         print(f"| {world} | {' | '.join(cells)} |")

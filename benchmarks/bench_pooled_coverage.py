@@ -7,7 +7,8 @@ shapes the estimator does not assume, sway in any direction), each with its own 
 was fitted to, as the study does from frames.csv. Prints per world how often the pooled interval covers the
 truth (with that share's exact 95 % interval), how many pooled intervals are closed on both sides, the spread of
 the errors in pooled SEs (1 = the SEs are right), and how much narrower the pooled interval is than one trial's;
-then the figures whose coverage the subjects show to differ from 95 %.
+then the figures whose coverage the subjects show to differ from 95 %, and how often the truth lies beyond each
+closed end of the pooled intervals.
 
     .venv/bin/python benchmarks/bench_pooled_coverage.py [--subjects 30] [--jobs 2] [--world TEXT ...]
 
@@ -27,7 +28,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_interval_coverage import coverage_text, draw_subject, make_trial, print_miscalibrated  # noqa: E402
+from bench_interval_coverage import coverage_text, draw_subject, make_trial, print_closed_ends, \
+    print_miscalibrated  # noqa: E402
 
 TRIALS_PER_SUBJECT = 4
 WORLDS = ["no reaction, noise / 10", "step then ramp, noise / 10", "step then ramp, paper noise",
@@ -67,7 +69,7 @@ def run_subject(job):
         ratio = (hi - lo) / single if np.isfinite(hi - lo) and np.isfinite(single) and single > 0 else np.nan
         # width_ratio NaN: the pooled or the trials' typical interval is open
         out[q] = {"covered": lo <= truth[q] <= hi, "z": (getattr(pooled, q) - truth[q]) / pooled.se[q],
-                  "width_ratio": ratio, "closed": bool(lo > 0 and np.isfinite(hi))}
+                  "width_ratio": ratio, "closed": bool(lo > 0 and np.isfinite(hi)), "ends": (truth[q], lo, hi)}
     return world, out
 
 
@@ -99,6 +101,7 @@ def main() -> None:
         print(f"| {world} | {len(rows)} | {cov[0]} | {cov[1]} | {', '.join(closed)} | {', '.join(sd)} | "
               f"{', '.join(ratio)}{f' (over the {len(rows) - opened} with closed intervals)' if opened else ''} |")
     print_miscalibrated(figures)
+    print_closed_ends([(w, {q: r[q]["ends"] for q in ("b", "k_s")}) for w, r in results if r is not None])
 
 
 if __name__ == "__main__":
