@@ -184,9 +184,13 @@ def coverage_text(hits) -> str:
     hits = [bool(h) for h in hits]
     if not hits:
         return "-"
-    covered = sum(hits)
-    ci = scipy.stats.binomtest(covered, len(hits)).proportion_ci(0.95, method="exact")
-    return f"{100 * covered / len(hits):.0f} % ({100 * ci.low:.0f}-{100 * ci.high:.0f})"
+    ci = _coverage_interval(hits)
+    return f"{100 * sum(hits) / len(hits):.0f} % ({100 * ci.low:.0f}-{100 * ci.high:.0f})"
+
+
+def _coverage_interval(hits: list[bool]):
+    """The exact (Clopper-Pearson) 95 % interval of the share of True in hits (not empty)."""
+    return scipy.stats.binomtest(sum(hits), len(hits)).proportion_ci(0.95, method="exact")
 
 
 def miscalibrated(hits) -> str | None:
@@ -194,7 +198,7 @@ def miscalibrated(hits) -> str | None:
     hits = [bool(h) for h in hits]
     if not hits:
         return None
-    ci = scipy.stats.binomtest(sum(hits), len(hits)).proportion_ci(0.95, method="exact")
+    ci = _coverage_interval(hits)
     return "under" if ci.high < 0.95 else "over" if ci.low > 0.95 else None
 
 

@@ -195,7 +195,8 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
     # residuals show it, it is corrected for what the fit takes up of it (debiased_slow_error) and every trial is
     # fitted again by least squares of its residuals whitened by it (generalised least squares), each scaled by
     # its own innovations; the sandwich below still allows for what the error model leaves
-    pieces = np.split(res.fun, np.cumsum(sizes)[:-1])
+    starts_of_trials = np.cumsum(sizes)[:-1]
+    pieces = np.split(res.fun, starts_of_trials)
     error = shared_slow_error(pieces, dts)
     if error is not None:
         means = [rec.theta_rad + s * piece for rec, s, piece in zip(records, scales, pieces)]
@@ -203,7 +204,7 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
         def refit(thetas):
             again = scipy.optimize.least_squares(residuals_for(thetas), res.x, bounds=(lo, hi), method="trf",
                                                  x_scale="jac", jac_sparsity=sparsity)
-            return np.split(again.fun, np.cumsum(sizes)[:-1])
+            return np.split(again.fun, starts_of_trials)
 
         error = debiased_slow_error(error, refit, means, scales, dts)
         noises = [SlowError(error.rho ** (dt / dts[0]), error.slow_fraction, dt).arma for dt in dts]

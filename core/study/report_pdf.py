@@ -91,10 +91,11 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
     _table(fig, [0.07, y - 0.125, 0.86, 0.115], cells,
            ["quantity", "n", "mean +- SD", "CV %", "pooled (95 % CI)"], col_widths=[0.22, 0.06, 0.22, 0.1, 0.4])
     y -= 0.135
+    shared_error = shared_error_text(pooled)
     lines = ["k is the number to report: the effective ankle stiffness (k = k_s + m g h). k_s is the net stiffness "
              "beyond gravity, b the damping.",
              "The pooled estimate fits one b and one k_s to all accepted trials at once; its interval includes the "
-             "spread between trials" + (f"; {shared_error_text(pooled)}." if shared_error_text(pooled) else "."),
+             "spread between trials" + (f"; {shared_error}." if shared_error else "."),
              "k_freq is the cross-check from the natural frequency (FFT); "
              + (f"it differs from k by {summary['k_freq_vs_k_percent']['mean_abs']:.1f} % on average."
                 if summary["k_freq_vs_k_percent"]["mean_abs"] is not None else "it was not available.")]
