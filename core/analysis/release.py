@@ -16,11 +16,13 @@ theta_f, a), solved exactly, and a bounded least-squares search runs over the no
 free model), from a grid of starts.
 
 Which model: AICc with one effective number of samples for both (n over the larger model's residual long-run
-variance factor, so correlated video errors do not make a tiny improvement look decisive). The reported b and
-k_s are the Akaike-weighted average over the two models, and their standard errors Buckland's model-averaged
-ones: each model's own (Jacobian at the optimum, widened by a prewhitened Newey-West estimate over 2 s) with the
-spread between the models added. The 95 % intervals are profile likelihoods (profile_interval), united over
-every model within 10 AICc of the best.
+variance factor, so correlated video errors do not make a tiny improvement look decisive). The models used:
+the reaction model always (it holds the free one, a = 0, so its interval holds with or without a reaction),
+and the free model as well when it has the lower AICc (under a slowly varying error, unless it is 10 AICc
+behind). The reported b and k_s are the Akaike-weighted average over the models used, their standard errors
+Buckland's model-averaged ones (each model's own, from the Jacobian at the optimum widened by a prewhitened
+Newey-West estimate over 2 s, with the spread between the models added), and their 95 % intervals the profile
+likelihoods (profile_interval) united over the same models.
 
 The error: white, unless the residuals show a slowly varying part as well (slow_error, a likelihood ratio at
 1 %); then both models are fitted again with that error's two parameters beside their own, by least squares of
@@ -48,7 +50,7 @@ FADE_RANGE_S = (0.01, 1.5)
 MIN_OMEGA_N = 0.15  # rad/s: a natural period over 40 s is no standing subject's (and no record tells it)
 Z95 = 1.959963984540054
 POORLY_DETERMINED_HALF_WIDTH = 0.25  # of the value: a 95 % interval wider than +-25 % is poorly determined
-MODEL_DELTA_KEPT = 10.0  # AICc above the best's: a model within it takes part in the intervals
+MODEL_DELTA_KEPT = 10.0  # AICc above the best's: under a slowly varying error the free model is used within it
 HAC_WINDOW_S = 2.0  # s: the Newey-West window of the covariance's widening for correlated residuals
 
 
@@ -589,7 +591,10 @@ class ReleaseEstimate:
     """b (N m s/rad) and k_s (N m/rad) from the release on, averaged over the release models.
 
     se: Buckland's model-averaged SEs; ci95: (lo, hi) per quantity; weights: Akaike weight per model;
-    fits: the models; t_s: (N,) absolute s of the fitted samples; theta_model: (N,) rad, averaged."""
+    fits: the models; used: the models the numbers are averaged over and the intervals united over (the
+    reaction model, and the free one when it has the lower AICc or, under a slowly varying error, is not 10
+    AICc behind); t_s: (N,) absolute s of the fitted samples; theta_model: (N,) rad, averaged over the
+    models used."""
 
     b: float
     k_s: float
@@ -603,6 +608,7 @@ class ReleaseEstimate:
     inertia_kgm2: float = 0.0
     t_release_s: float = float("nan")  # absolute, as the chosen model places it
     poorly_determined: tuple = ()
+    used: tuple = MODELS
 
     @property
     def chosen(self) -> ModelFit:
@@ -611,7 +617,7 @@ class ReleaseEstimate:
     def as_dict(self) -> dict:
         chosen = self.chosen.params
         return {"t_release_s": self.t_release_s, "release_model": self.chosen.model,
-                "release_model_weights": dict(self.weights),
+                "release_model_weights": dict(self.weights), "release_models_used": list(self.used),
                 "reaction_nm": chosen.get("reaction_nm"), "reaction_hold_s": chosen.get("hold_s"),
                 "reaction_fade_s": chosen.get("fade_s"),
                 "b_ci95": list(self.ci95["b"]), "k_s_ci95": list(self.ci95["k_s"]),
@@ -701,21 +707,28 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float) -> Relea
     raw = {m: math.exp(-0.5 * (f.aicc - best)) for m, f in fits.items()}
     total = sum(raw.values())
     weights = {m: w / total for m, w in raw.items()}
+    # the models behind the reported numbers: the reaction model always (it holds the free one, a = 0, so its
+    # interval holds whether or not there was a reaction), and the free model as well when the data prefer it
+    # (the lower AICc): then the reaction's hold and fade are barely told by the data, the reaction model's
+    # profile is irregular, and the simpler model's interval is added to it. Under a slowly varying error the
+    # AICc says less (the reaction's fade and an error correlated over tenths of a second stand in for each
+    # other), so there the free model is used unless the data rule it out (Burnham & Anderson's "essentially no
+    # support" begins 10 AICc behind the best)
+    free_used = free.aicc <= reaction.aicc or (error is not None and free.aicc - best <= MODEL_DELTA_KEPT)
+    used = ("free", "reaction") if free_used else ("reaction",)
+    used_weights = {m: weights[m] / sum(weights[u] for u in used) for m in used}
     est, se, ci = {}, {}, {}
     for name in ("b", "k_s", "theta_f"):
-        mean = sum(weights[m] * fits[m].params[name] for m in fits)
+        mean = sum(w * fits[m].params[name] for m, w in used_weights.items())
         # Buckland et al. (1997): each model's SE with its distance from the average
-        spread = sum(weights[m] * math.sqrt(max(fits[m].se(name), 0.0) ** 2 + (fits[m].params[name] - mean) ** 2)
-                     for m in fits)
+        spread = sum(w * math.sqrt(max(fits[m].se(name), 0.0) ** 2 + (fits[m].params[name] - mean) ** 2)
+                     for m, w in used_weights.items())
         est[name], se[name] = float(mean), float(spread)
-    # intervals: each model's profile likelihood; model uncertainty by their union over every model the data
-    # do not rule out (AICc within MODEL_DELTA_KEPT of the best: Burnham & Anderson's "essentially no support"
-    # begins beyond 10)
-    kept = [m for m in fits if fits[m].aicc - best <= MODEL_DELTA_KEPT]
+    # intervals: each used model's profile likelihood, and their hull (so it holds the average too)
     for name in ("b", "k_s"):
-        ends = [profile_interval(t, th, inertia, fits[m], name, release_range_s=window) for m in kept]
+        ends = [profile_interval(t, th, inertia, fits[m], name, release_range_s=window) for m in used]
         ci[name] = (min(e[0] for e in ends), max(e[1] for e in ends))
-    theta_model = sum(weights[m] * fits[m].theta_model for m in fits)
+    theta_model = sum(w * fits[m].theta_model for m, w in used_weights.items())
     poorly = []
     for name, label in (("b", "damping b"), ("k_s", "net stiffness k_s")):
         lo, hi = ci[name]
@@ -728,4 +741,4 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float) -> Relea
     return ReleaseEstimate(b=est["b"], k_s=est["k_s"], theta_f=est["theta_f"], se=se, ci95=ci, weights=weights,
                            fits=fits, t_s=t_s, theta_model=full_theta, inertia_kgm2=float(inertia),
                            t_release_s=float(t_release_s + fits[max(weights, key=weights.get)].params["t_release_s"]),
-                           poorly_determined=tuple(poorly))
+                           poorly_determined=tuple(poorly), used=used)
