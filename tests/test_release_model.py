@@ -27,6 +27,25 @@ def test_under_damped_trials_keep_k_within_one_percent_and_inside_the_interval(r
     assert d["poorly_determined"] is None
     # the model the data asked for: a reaction of 20 N m is seen, none is not invented
     assert d["release_model"] == ("reaction" if reaction_nm else "free")
+    # the reaction model, which holds the free one, always; the free model beside it only when it is preferred
+    assert d["release_models_used"] == (["reaction"] if reaction_nm else ["free", "reaction"])
+    assert any(("over the reaction model;" if reaction_nm else "over the free and reaction models;") in note
+               for note in d["notes"])
+
+
+def test_the_free_models_value_stays_out_when_the_data_prefer_the_reaction_model():
+    """At the paper's noise, a 15 N m fading reaction: the AICc prefers the reaction model, but the free one is
+    only 3 behind and, taking the reaction for stiffness, puts k_s at 11 times the truth. Its interval is not
+    united with the reaction model's, nor its value averaged into the estimate: the estimate lies inside its
+    own interval, and the interval holds the truth but not the free model's value."""
+    t, ankle, cog, mass, truth = _trial(17, zeta=0.6, reaction_nm=15.0, noise_rad=0.02)
+    d = analyse_markers(t, ankle, cog, mass_kg=mass).as_dict()
+    assert d["release_model"] == "reaction" and d["release_models_used"] == ["reaction"]
+    assert d["release_model_weights"]["free"] > 0.1
+    lo, hi = d["k_s_ci95"]
+    free_k_s = d["release_model_estimates"]["free"]["k_s"]
+    assert lo <= truth["k_s"] <= hi and lo <= d["k_s"] <= hi
+    assert not lo <= free_k_s <= hi, (free_k_s, lo, hi)
 
 
 def test_an_over_damped_subject_with_a_reaction_is_never_wrong_and_tight():

@@ -618,6 +618,8 @@ class ReleaseEstimate:
         chosen = self.chosen.params
         return {"t_release_s": self.t_release_s, "release_model": self.chosen.model,
                 "release_model_weights": dict(self.weights), "release_models_used": list(self.used),
+                "release_model_estimates": {m: {"b": f.params["b"], "k_s": f.params["k_s"]}
+                                            for m, f in self.fits.items()},
                 "reaction_nm": chosen.get("reaction_nm"), "reaction_hold_s": chosen.get("hold_s"),
                 "reaction_fade_s": chosen.get("fade_s"),
                 "b_ci95": list(self.ci95["b"]), "k_s_ci95": list(self.ci95["k_s"]),

@@ -105,6 +105,7 @@ def _release_fit_result(window: FitResult, release: ReleaseEstimate) -> FitResul
     # the window fit's own SEs are not the ones reported: a note about them would mislead
     notes = [note for note in window.notes if note != NO_STANDARD_ERROR_NOTE] + [
         f"b and k_s from the release on, {chosen.model} model (Akaike weight {release.weights[chosen.model]:.2f}); "
+        f"estimates and intervals over the {' and '.join(release.used)} model{'s' if len(release.used) > 1 else ''}; "
         "SEs model-averaged, widened for correlated residuals"]
     return replace(window, b=release.b, b_se=release.se["b"], k_s=release.k_s, k_s_se=release.se["k_s"],
                    theta_f=release.theta_f, theta_f_se=release.se["theta_f"],
