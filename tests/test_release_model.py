@@ -8,6 +8,7 @@ import pytest
 
 from core.analysis.release import interval_text
 from core.analysis.trial import analyse_markers
+from core.errors import EstimationError
 
 from worlds import hold_release_trial as _trial
 
@@ -46,6 +47,16 @@ def test_the_free_models_value_stays_out_when_the_data_prefer_the_reaction_model
     free_k_s = d["release_model_estimates"]["free"]["k_s"]
     assert lo <= truth["k_s"] <= hi and lo <= d["k_s"] <= hi
     assert not lo <= free_k_s <= hi, (free_k_s, lo, hi)
+
+
+@pytest.mark.parametrize("seed, model", [(10, "free"), (34, "reaction")])
+def test_a_fit_that_does_not_converge_gives_no_estimate_and_says_what_to_do(seed, model):
+    """Near critical damping at the paper's noise, one release model's search can end before it converges;
+    the numbers would come from it, so the trial gets none, and the reason says what to look at."""
+    t, ankle, cog, mass, _ = _trial(seed, zeta=0.9, reaction_nm=15.0, noise_rad=0.02)
+    with pytest.raises(EstimationError, match=f"the fit of the {model} release model did not converge.*look at "
+                                              "the theta plot.*record the trial again"):
+        analyse_markers(t, ankle, cog, mass_kg=mass)
 
 
 def test_an_over_damped_subject_with_a_reaction_is_never_wrong_and_tight():

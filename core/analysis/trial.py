@@ -72,8 +72,10 @@ def analyse_markers(t_s: np.ndarray, ankle_mm: np.ndarray, cog_mm: np.ndarray, *
         i_from = int(np.searchsorted(t_s, recoil.t_release_s - RELEASE_SEARCH_S))
         release = fit_from_release(t_s[i_from:recoil.i_end], sway.theta_rad[i_from:recoil.i_end], inertia,
                                    t_release_s=recoil.t_release_s)
-        if not release.chosen.converged:  # "converged" means the reported numbers did: else none is reported
-            raise EstimationError(f"the fit of the {release.chosen.model} release model did not converge, so it "
+        # "converged" means the reported numbers did: every model they come from, else none is reported
+        unconverged = [m for m in release.used if not release.fits[m].converged]
+        if unconverged:
+            raise EstimationError(f"the fit of the {unconverged[0]} release model did not converge, so it "
                                   "gives no estimate; look at the theta plot (a clean release, a still hold?) and "
                                   "record the trial again")
         fit = _release_fit_result(window, release)
@@ -109,7 +111,7 @@ def _release_fit_result(window: FitResult, release: ReleaseEstimate) -> FitResul
         "SEs model-averaged, widened for correlated residuals"]
     return replace(window, b=release.b, b_se=release.se["b"], k_s=release.k_s, k_s_se=release.se["k_s"],
                    theta_f=release.theta_f, theta_f_se=release.se["theta_f"],
-                   converged=all(f.converged for f in release.fits.values()), t_s=t, theta_est=theta,
+                   converged=all(release.fits[m].converged for m in release.used), t_s=t, theta_est=theta,
                    omega_est=np.gradient(theta, t), notes=tuple(notes))
 
 
