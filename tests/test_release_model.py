@@ -49,12 +49,26 @@ def test_the_free_models_value_stays_out_when_the_data_prefer_the_reaction_model
     assert not lo <= free_k_s <= hi, (free_k_s, lo, hi)
 
 
-@pytest.mark.parametrize("seed, model", [(10, "free"), (34, "reaction")])
-def test_a_fit_that_does_not_converge_gives_no_estimate_and_says_what_to_do(seed, model):
-    """Near critical damping at the paper's noise, one release model's search can end before it converges;
-    the numbers would come from it, so the trial gets none, and the reason says what to look at."""
-    t, ankle, cog, mass, _ = _trial(seed, zeta=0.9, reaction_nm=15.0, noise_rad=0.02)
-    with pytest.raises(EstimationError, match=f"the fit of the {model} release model did not converge.*look at "
+@pytest.mark.parametrize("seed", [10, 34])
+def test_a_fit_along_the_over_damped_ridge_is_followed_to_an_open_interval_not_refused(seed):
+    """Near critical damping at the paper's noise the data say little more than a first-order return, and the
+    fit walks the ridge where b and k_s grow together; scipy's default 100 evaluations per parameter ended
+    that walk unconverged and the trial was refused. Followed further, it converges, and the answer is the
+    honest one: both intervals open, poorly determined, over-damped, and what helps."""
+    t, ankle, cog, mass, truth = _trial(seed, zeta=0.9, reaction_nm=15.0, noise_rad=0.02)
+    d = analyse_markers(t, ankle, cog, mass_kg=mass).as_dict()
+    assert d["converged"]
+    assert d["poorly_determined"] == ["damping b", "net stiffness k_s"]
+    assert all(_inside(d, truth, name) for name in ("k", "k_s", "b"))
+    assert "over-damped" in d["poorly_determined_advice"] and "larger push" in d["poorly_determined_advice"]
+
+
+def test_a_fit_that_does_not_converge_gives_no_estimate_and_says_what_to_do():
+    """Near critical damping at the paper's noise a release model's search can walk the ridge where b and k_s
+    grow together for longer than it may (1 of 80 such trials); the numbers would come from it, so the trial
+    gets none, and the reason says what to look at."""
+    t, ankle, cog, mass, _ = _trial(22, zeta=0.9, reaction_nm=15.0, noise_rad=0.02)
+    with pytest.raises(EstimationError, match="the fit of the free release model did not converge.*look at "
                                               "the theta plot.*record the trial again"):
         analyse_markers(t, ankle, cog, mass_kg=mass)
 

@@ -441,6 +441,9 @@ def _residual(t, theta, inertia, q, model, slow_dt_s):
 
 CHI2_1_95 = 3.841458820694124
 REFINED_STARTS = 3
+# scipy's default is 100 per parameter; an over-damped trial at the paper's noise walks a long, flat ridge (b and
+# k_s growing together) before it converges, and open intervals there are an answer where a refusal is none
+FIT_EVALUATIONS_PER_PARAMETER = 400
 PROFILE_REACH = 30.0  # an interval that reaches 30x (or 1/30) of the estimate is open on that side
 
 
@@ -542,7 +545,8 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
     # the best few starts are each refined and the lowest end kept
     for _, q0 in scored[:REFINED_STARTS if model == "reaction" else 1]:
         trial = scipy.optimize.least_squares(lambda q: _residual(t, theta, inertia, q, model, slow_dt_s), q0,
-                                             bounds=(lo, hi), method="trf", x_scale="jac")
+                                             bounds=(lo, hi), method="trf", x_scale="jac",
+                                             max_nfev=FIT_EVALUATIONS_PER_PARAMETER * len(q0))
         if res is None or trial.cost < res.cost:
             res = trial
     q = res.x
