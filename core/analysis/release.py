@@ -597,7 +597,7 @@ class ReleaseEstimate:
     se: Buckland's model-averaged SEs; ci95: (lo, hi) per quantity; weights: Akaike weight per model;
     fits: the models; used: the models the numbers are averaged over and the intervals united over (the
     reaction model, and the free one when it has the lower AICc or, under a slowly varying error, is not 10
-    AICc behind); t_s: (N,) absolute s of the fitted samples; theta_model: (N,) rad, averaged over the
+    AICc behind; a model whose fit did not converge only if it is the preferred one); t_s: (N,) absolute s of the fitted samples; theta_model: (N,) rad, averaged over the
     models used."""
 
     b: float
@@ -722,6 +722,10 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float) -> Relea
     # support" begins 10 AICc behind the best)
     free_used = free.aicc <= reaction.aicc or (error is not None and free.aicc - best <= MODEL_DELTA_KEPT)
     used = ("free", "reaction") if free_used else ("reaction",)
+    # the numbers come from converged fits only: the preferred model's is refused if it did not converge
+    # (analyse_markers), and the other, over-damped along the ridge where b and k_s grow together, is left out
+    preferred = min(fits, key=lambda m: fits[m].aicc)
+    used = tuple(m for m in used if fits[m].converged or m == preferred)
     used_weights = {m: weights[m] / sum(weights[u] for u in used) for m in used}
     est, se, ci = {}, {}, {}
     for name in ("b", "k_s", "theta_f"):

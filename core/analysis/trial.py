@@ -72,7 +72,8 @@ def analyse_markers(t_s: np.ndarray, ankle_mm: np.ndarray, cog_mm: np.ndarray, *
         i_from = int(np.searchsorted(t_s, recoil.t_release_s - RELEASE_SEARCH_S))
         release = fit_from_release(t_s[i_from:recoil.i_end], sway.theta_rad[i_from:recoil.i_end], inertia,
                                    t_release_s=recoil.t_release_s)
-        # "converged" means the reported numbers did: every model they come from, else none is reported
+        # "converged" means the reported numbers did: every model they come from (fit_from_release leaves out
+        # an unconverged one unless it is the preferred one), else none is reported
         unconverged = [m for m in release.used if not release.fits[m].converged]
         if unconverged:
             raise EstimationError(f"the fit of the {unconverged[0]} release model did not converge, so it "
