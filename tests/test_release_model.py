@@ -63,6 +63,18 @@ def test_a_fit_along_the_over_damped_ridge_is_followed_to_an_open_interval_not_r
     assert "over-damped" in d["poorly_determined_advice"] and "larger push" in d["poorly_determined_advice"]
 
 
+def test_an_unconverged_model_that_is_not_preferred_is_left_out_and_the_trial_kept():
+    """Over-damped (zeta 1.6) without a reaction: the free model is preferred and converges, the reaction
+    model's search runs out along the b-k_s ridge. The numbers come from the free model alone, say so, and
+    hold; the trial is not refused (an over-damped patient's every trial would be)."""
+    t, ankle, cog, mass, truth = _trial(751, zeta=1.6, reaction_nm=0.0, noise_rad=0.01, push=0.1,
+                                        direction_deg=30.0)
+    d = analyse_markers(t, ankle, cog, mass_kg=mass).as_dict()
+    assert d["release_model"] == "free" and d["release_models_used"] == ["free"] and d["converged"]
+    assert all(_inside(d, truth, name) for name in ("k", "k_s", "b"))
+    assert d["poorly_determined"] and "over-damped" in d["poorly_determined_advice"]
+
+
 def test_a_fit_that_does_not_converge_gives_no_estimate_and_says_what_to_do():
     """Near critical damping at the paper's noise a release model's search can walk the ridge where b and k_s
     grow together for longer than it may (1 of 80 such trials); the numbers would come from it, so the trial
