@@ -597,8 +597,8 @@ class ReleaseEstimate:
     se: Buckland's model-averaged SEs; ci95: (lo, hi) per quantity; weights: Akaike weight per model;
     fits: the models; used: the models the numbers are averaged over and the intervals united over (the
     reaction model, and the free one when it has the lower AICc or, under a slowly varying error, is not 10
-    AICc behind; a model whose fit did not converge only if it is the preferred one); t_s: (N,) absolute s of the fitted samples; theta_model: (N,) rad, averaged over the
-    models used."""
+    AICc behind; a model whose fit did not converge only if it is the preferred one); t_s: (N,) absolute s
+    of the fitted samples; theta_model: (N,) rad, averaged over the models used."""
 
     b: float
     k_s: float
