@@ -750,5 +750,5 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float) -> Relea
     full_theta[good] = theta_model
     return ReleaseEstimate(b=est["b"], k_s=est["k_s"], theta_f=est["theta_f"], se=se, ci95=ci, weights=weights,
                            fits=fits, t_s=t_s, theta_model=full_theta, inertia_kgm2=float(inertia),
-                           t_release_s=float(t_release_s + fits[max(weights, key=weights.get)].params["t_release_s"]),
+                           t_release_s=float(t_release_s + fits[preferred].params["t_release_s"]),
                            poorly_determined=tuple(poorly), used=used)
