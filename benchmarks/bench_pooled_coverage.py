@@ -38,6 +38,7 @@ WORLDS = ["no reaction, noise / 10", "step then ramp, noise / 10", "step then ra
 
 def run_subject(job):
     from core.analysis.pooled import TrialRecord, pooled_fit
+    from core.analysis.release import max_reaction_nm
     from core.analysis.trial import analyse_markers
     from core.analysis.video_analysis import fitted_columns
     from core.errors import AnkleCamError
@@ -57,6 +58,7 @@ def run_subject(job):
         records.append(TrialRecord(t_s=t[use] - d["t_release_s"], theta_rad=res.sway.theta_rad[use],
                                    inertia_kgm2=d["inertia_kgm2"], model=d["release_model"], b=d["b"],
                                    b_se=d["b_se"], k_s=d["k_s"], k_s_se=d["k_s_se"],
+                                   max_reaction_nm=max_reaction_nm(mass),
                                    hold_s=d.get("reaction_hold_s") or 0.1, fade_s=d.get("reaction_fade_s") or 0.2))
         single_widths.append({q: d[f"{q}_ci95"][1] - d[f"{q}_ci95"][0] for q in ("b", "k_s")})
     if len(records) < 2:

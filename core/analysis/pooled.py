@@ -44,7 +44,8 @@ class TrialRecord:
     """One accepted trial's fitted samples. t_s: (N,) s from the trial's fitted release; theta_rad: (N,) rad,
     no NaN; model: 'free' or 'reaction', the one its own fit chose (pooled_fit puts every trial in the reaction
     model); hold_s, fade_s: its reaction's, where the pooled fit starts it; b, k_s with their SEs: the trial's
-    own estimates (they start the shared pair); label: how the trial is named in messages."""
+    own estimates (they start the shared pair); max_reaction_nm: the bound on its reaction
+    (release.max_reaction_nm of the subject's mass); label: how the trial is named in messages."""
 
     t_s: np.ndarray = field(repr=False)
     theta_rad: np.ndarray = field(repr=False)
@@ -54,6 +55,7 @@ class TrialRecord:
     b_se: float
     k_s: float
     k_s_se: float
+    max_reaction_nm: float
     hold_s: float = 0.1
     fade_s: float = 0.2
     label: str = ""
@@ -107,7 +109,7 @@ def _separate_fit(rec: TrialRecord, q0: np.ndarray, lo: np.ndarray, hi: np.ndarr
     variance factor). The heterogeneity compares these with the pooled pair, in the same model: a trial's
     filed estimate may be of another model."""
     def residuals(q):
-        return _solve(rec.t_s, rec.theta_rad, rec.inertia_kgm2, q, rec.model, noise)[1]
+        return _solve(rec.t_s, rec.theta_rad, rec.inertia_kgm2, q, rec.model, noise, rec.max_reaction_nm)[1]
     res = scipy.optimize.least_squares(residuals, np.clip(q0, lo + 1e-9, hi - 1e-9), bounds=(lo, hi), method="trf",
                                        x_scale="jac")
     r, J = res.fun, res.jac
@@ -157,7 +159,7 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
     scales = []
     for rec, part in zip(records, parts):
         q = np.r_[rec.b, max(rec.k_s, k_min * 1.01), x0[part]]
-        r = _solve(rec.t_s, rec.theta_rad, rec.inertia_kgm2, q, rec.model)[1]
+        r = _solve(rec.t_s, rec.theta_rad, rec.inertia_kgm2, q, rec.model, max_reaction_nm=rec.max_reaction_nm)[1]
         n_params = 3 + len(q)
         scales.append(math.sqrt(max(float(r @ r) / max(len(r) - n_params, 1), 1e-30)))
 
@@ -169,7 +171,7 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
             out = []
             for rec, theta, part, s, noise in zip(records, thetas, parts, scales, noises):
                 q = np.r_[x[0], x[1], x[part]]
-                out.append(_solve(rec.t_s, theta, rec.inertia_kgm2, q, rec.model, noise)[1] / s)
+                out.append(_solve(rec.t_s, theta, rec.inertia_kgm2, q, rec.model, noise, rec.max_reaction_nm)[1] / s)
             return np.concatenate(out)
         return residuals
 
@@ -178,7 +180,7 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
     def trial_cost(x, j):
         rec, part = records[j], parts[j]
         r = _solve(rec.t_s, rec.theta_rad, rec.inertia_kgm2, np.r_[x[0], x[1], x[part]], rec.model,
-                   noises[j])[1] / scales[j]
+                   noises[j], rec.max_reaction_nm)[1] / scales[j]
         return float(r @ r)
 
     sizes = [len(r.t_s) for r in records]

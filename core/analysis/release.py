@@ -13,7 +13,9 @@ starts from rest (omega0 = 0); before the release the model is the held angle, a
 parameter too. Both models are fitted to the same samples, from a little before the release to the end of the
 recoil, by variable projection: for given (b, k_s, t0, d, T) the response is linear in (theta0 - theta_f,
 theta_f, a), solved exactly, and a bounded least-squares search runs over the nonlinear five (three for the
-free model), from a grid of starts.
+free model), from a grid of starts. The reaction is the subject's own torque, so it is bounded by what a
+standing subject can add at the ankle: |a| <= m g REACTION_LEVER_M (the centre of pressure moved the length of
+a large adult's foot).
 
 Which model: AICc with one effective number of samples for both (n over the larger model's residual long-run
 variance factor, so correlated video errors do not make a tiny improvement look decisive). The models used:
@@ -39,7 +41,7 @@ import scipy.optimize
 import scipy.signal
 
 from core.analysis.estimation import hac_covariance, normal_pseudo_inverse, standard_error
-from core.analysis.pendulum import free_response, transition_terms
+from core.analysis.pendulum import G_M_S2, free_response, transition_terms
 from core.analysis.responses import transition_terms_into
 from core.compiled import compiled
 from core.errors import EstimationError
@@ -52,6 +54,17 @@ Z95 = 1.959963984540054
 POORLY_DETERMINED_HALF_WIDTH = 0.25  # of the value: a 95 % interval wider than +-25 % is poorly determined
 MODEL_DELTA_KEPT = 10.0  # AICc above the best's: under a slowly varying error the free model is used within it
 HAC_WINDOW_S = 2.0  # s: the Newey-West window of the covariance's widening for correlated residuals
+# m: a standing subject's own torque moves the centre of pressure under the foot, no further than the foot is
+# long (a large adult's), so the reaction is at most m g times this. Unbounded, an over-damped record at the
+# paper's noise was fitted as a body a hundred times too stiff held by a reaction of thousands of N m that fades
+# as the body would have moved (k_s 35600 N m/rad and a = -2900 N m for a true 396 and none): a ridge on which
+# k_s's interval closed far above the truth
+REACTION_LEVER_M = 0.3
+
+
+def max_reaction_nm(mass_kg: float) -> float:
+    """The largest reaction torque (N m) a standing subject of mass_kg kg can add at the ankle."""
+    return float(mass_kg) * G_M_S2 * REACTION_LEVER_M
 
 
 WHITE = (0.0, 0.0)  # the error model (phi, psi) of ordinary least squares
@@ -160,6 +173,7 @@ class ModelFit:
     # the white-plus-slow error fitted with the model (None: white, ordinary least squares); rss is then of the
     # residuals whitened by it
     slow_error: "SlowError | None" = None
+    max_reaction_nm: float = math.inf  # the bound the reaction was fitted under (max_reaction_nm())
 
     def se(self, name: str) -> float:
         i = list(self.params).index(name)
@@ -179,9 +193,11 @@ def _whiten_into(x, phi, psi, out):
 
 
 @compiled(error_model="numpy")
-def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, phi, psi, coef, residual):
+def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, phi, psi, max_reaction, coef,
+                residual):
     """The variable projection's inner solve, into coef (2 or 3,) and residual (N,): the columns of the linear
-    part are theta0 - theta_f, theta_f[, a]. The held body is still when it is let go, and a velocity cannot
+    part are theta0 - theta_f, theta_f[, a], with |a| <= max_reaction (N m; where the unbounded a is beyond it,
+    the bounded optimum has a on the bound, the other two solved again). The held body is still when it is let go, and a velocity cannot
     jump, so the motion starts from rest: omega0 = 0 (a free initial velocity would mimic the reaction's push
     and confound it with b and k_s). phi, psi: the error's ARMA(1,1) (0, 0: white); the columns and the angle
     are whitened by it before the solve (generalised least squares) and the residual is the whitened one.
@@ -205,13 +221,17 @@ def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, 
         _whiten_into(theta, phi, psi, target)
     A = design.T
     coef[:] = np.linalg.lstsq(A, target, 2.220446049250313e-16 * since.size)[0]  # numpy's rcond=None
+    if reaction and abs(coef[2]) > max_reaction:
+        coef[2] = max_reaction if coef[2] > 0 else -max_reaction
+        coef[:2] = np.linalg.lstsq(np.ascontiguousarray(design[:2].T), target - coef[2] * design[2],
+                                   2.220446049250313e-16 * since.size)[0]
     residual[:] = A @ coef - target
     return True
 
 
-def _solve(t, theta, inertia, q, model, noise=WHITE):
+def _solve(t, theta, inertia, q, model, noise=WHITE, max_reaction_nm=math.inf):
     """q: (b, k_s, t_release[, hold_s, fade_s]); before the release the body is held at theta0. noise: the
-    error's (phi, psi), see _whiten_into. Returns the linear part's coefficients (2 or 3,) and the (whitened)
+    error's (phi, psi), see _whiten_into; max_reaction_nm: the bound on the reaction a. Returns the linear part's coefficients (2 or 3,) and the (whitened)
     residual (N,) (NaN and ones far from any fit)."""
     reaction = model == "reaction"
     theta = np.ascontiguousarray(theta, dtype=float)
@@ -219,7 +239,7 @@ def _solve(t, theta, inertia, q, model, noise=WHITE):
     try:
         ok = _solve_into(np.ascontiguousarray(t, dtype=float), theta, float(inertia), float(q[0]), float(q[1]),
                          float(q[2]), float(q[3]) if reaction else 0.0, float(q[4]) if reaction else 1.0, reaction,
-                         float(noise[0]), float(noise[1]), coef, residual)
+                         float(noise[0]), float(noise[1]), float(max_reaction_nm), coef, residual)
     except np.linalg.LinAlgError:
         ok = False
     if not ok:
@@ -431,12 +451,12 @@ def _nonlinear(fit: "ModelFit") -> np.ndarray:
     return np.array(q, float)
 
 
-def _residual(t, theta, inertia, q, model, slow_dt_s):
+def _residual(t, theta, inertia, q, model, slow_dt_s, max_reaction_nm):
     """The (whitened) residual at the nonlinear parameters q (_bounds' order)."""
     if slow_dt_s is None:
-        return _solve(t, theta, inertia, q, model)[1]
+        return _solve(t, theta, inertia, q, model, max_reaction_nm=max_reaction_nm)[1]
     m = len(q) - 2
-    return _solve(t, theta, inertia, q[:m], model, SlowError(q[m], q[m + 1], slow_dt_s).arma)[1]
+    return _solve(t, theta, inertia, q[:m], model, SlowError(q[m], q[m + 1], slow_dt_s).arma, max_reaction_nm)[1]
 
 
 CHI2_1_95 = 3.841458820694124
@@ -467,7 +487,7 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
     scale = rss_min / max(fit.n - len(fit.params), 1) * fit.widening.get(name, 1.0)
 
     def residuals(o, v):
-        return _residual(t, theta, inertia, np.insert(o, index, v), fit.model, slow_dt_s)
+        return _residual(t, theta, inertia, np.insert(o, index, v), fit.model, slow_dt_s, fit.max_reaction_nm)
 
     def deviance_at(v, q_start):
         # a reaction's hold and fade trade against b, k_s and the release time: the profile has other
@@ -522,9 +542,9 @@ def walk_profile(value: float, relative_se: float, deviance_at, state, *, lowest
 
 
 def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[float, float],
-              slow_error: "SlowError | None" = None) -> ModelFit:
+              max_reaction_nm: float, slow_error: "SlowError | None" = None) -> ModelFit:
     """t: (N,) s (0 near the detected release); theta: (N,) rad, no NaN. starts: [(b, k_s, t_release[, hold_s,
-    fade_s])]; release_range_s: where the release may lie. slow_error: None for ordinary least squares; else
+    fade_s])]; release_range_s: where the release may lie; max_reaction_nm: the bound on the reaction. slow_error: None for ordinary least squares; else
     a white-plus-slow error is fitted with the model (its conditional likelihood: the residuals whitened by
     it), from this one."""
     slow_dt_s = slow_error.dt_s if slow_error is not None else None
@@ -534,7 +554,7 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
     scored = []
     for q0 in starts:
         q0 = np.clip(np.asarray(q0, float), np.array(lo) + 1e-9, np.array(hi) - 1e-9)
-        cost = float(np.sum(_residual(t, theta, inertia, q0, model, slow_dt_s) ** 2))
+        cost = float(np.sum(_residual(t, theta, inertia, q0, model, slow_dt_s, max_reaction_nm) ** 2))
         if np.isfinite(cost):
             scored.append((cost, q0))
     if not scored:
@@ -544,7 +564,8 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
     # the reaction model has several valleys (its hold and fade trade against b, k_s and the release time):
     # the best few starts are each refined and the lowest end kept
     for _, q0 in scored[:REFINED_STARTS if model == "reaction" else 1]:
-        trial = scipy.optimize.least_squares(lambda q: _residual(t, theta, inertia, q, model, slow_dt_s), q0,
+        trial = scipy.optimize.least_squares(lambda q: _residual(t, theta, inertia, q, model, slow_dt_s,
+                                                                 max_reaction_nm), q0,
                                              bounds=(lo, hi), method="trf", x_scale="jac",
                                              max_nfev=FIT_EVALUATIONS_PER_PARAMETER * len(q0))
         if res is None or trial.cost < res.cost:
@@ -554,7 +575,7 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
         slow_error = SlowError(float(q[-2]), float(q[-1]), slow_dt_s)
         q = q[:-2]
     noise = slow_error.arma if slow_error is not None else WHITE
-    coef, _ = _solve(t, theta, inertia, q, model, noise)
+    coef, _ = _solve(t, theta, inertia, q, model, noise, max_reaction_nm)
     params = _full_params(q, coef, model)
     # the full Jacobian (linear and nonlinear parameters together) for the covariance
     names = list(params)
@@ -587,7 +608,7 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
     return ModelFit(model=model, params=params, cov=cov, rss=rss, n=n, n_eff=float(n_eff), aicc=float(aicc),
                     theta_model=base, converged=bool(res.success),
                     widening={name: float(max(w, floor[name])) for name, w in zip(names, widening)},
-                    slow_error=slow_error)
+                    slow_error=slow_error, max_reaction_nm=float(max_reaction_nm))
 
 
 @dataclass(frozen=True)
@@ -622,7 +643,7 @@ class ReleaseEstimate:
         chosen = self.chosen.params
         return {"t_release_s": self.t_release_s, "release_model": self.chosen.model,
                 "release_model_weights": dict(self.weights), "release_models_used": list(self.used),
-                "release_model_estimates": {m: {"b": f.params["b"], "k_s": f.params["k_s"]}
+                "release_model_estimates": {m: {q: f.params[q] for q in ("b", "k_s", "reaction_nm") if q in f.params}
                                             for m, f in self.fits.items()},
                 "reaction_nm": chosen.get("reaction_nm"), "reaction_hold_s": chosen.get("hold_s"),
                 "reaction_fade_s": chosen.get("fade_s"),
@@ -674,10 +695,11 @@ def _starts(inertia, duration_s, dt_s, model, t_release):
 RELEASE_SEARCH_S = 0.35  # the fit finds the release within this of where the velocity says it is
 
 
-def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float) -> ReleaseEstimate:
+def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reaction_nm: float) -> ReleaseEstimate:
     """t_s: (N,) s; theta: (N,) rad (NaN = missing), from a little before the release to the end of the
     recoil. t_release_s: the release as the velocity shows it; the fit places it within RELEASE_SEARCH_S
-    (the held body is still, so before it the model is the held angle)."""
+    (the held body is still, so before it the model is the held angle). max_reaction_nm: the largest reaction
+    the subject can add (max_reaction_nm(mass_kg))."""
     t_s = np.asarray(t_s, float)
     theta = np.asarray(theta, float)
     good = np.isfinite(theta)
@@ -687,13 +709,14 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float) -> Relea
     dt = float(np.median(np.diff(t)))
     window = (max(-RELEASE_SEARCH_S, float(t[0])), min(RELEASE_SEARCH_S, float(t[-1]) - 1.0))
     duration = float(t[-1])
-    free = fit_model(t, th, inertia, "free", _starts(inertia, duration, dt, "free", 0.0), release_range_s=window)
+    bound = {"release_range_s": window, "max_reaction_nm": max_reaction_nm}
+    free = fit_model(t, th, inertia, "free", _starts(inertia, duration, dt, "free", 0.0), **bound)
     # the reaction model starts from the free fit as well as from its own grid
     p = free.params
     rstarts = [(p["b"], p["k_s"], r, d, T) for r in (p["t_release_s"], 0.5 * window[0])
                for d in (0.0, 0.1, 0.2, 0.3, 0.45) for T in (0.03, 0.1, 0.3, 0.8)] + \
         _starts(inertia, duration, dt, "reaction", 0.0)[::3]
-    reaction = fit_model(t, th, inertia, "reaction", rstarts, release_range_s=window)
+    reaction = fit_model(t, th, inertia, "reaction", rstarts, **bound)
     # video errors vary slowly as well as from frame to frame: when the larger model's residuals show it, both
     # models are fitted again with a white-plus-slow error (its conditional likelihood, by least squares of the
     # residuals whitened by it), the error's two parameters with the model's, and profiled with them: slow error
@@ -701,9 +724,8 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float) -> Relea
     error = slow_error(reaction.theta_model - th, dt)
     if error is not None:
         free = fit_model(t, th, inertia, "free", [_nonlinear(free)] + _starts(inertia, duration, dt, "free", 0.0),
-                         release_range_s=window, slow_error=error)
-        reaction = fit_model(t, th, inertia, "reaction", [_nonlinear(reaction)] + rstarts, release_range_s=window,
-                             slow_error=error)
+                         slow_error=error, **bound)
+        reaction = fit_model(t, th, inertia, "reaction", [_nonlinear(reaction)] + rstarts, slow_error=error, **bound)
     # one noise model for both: the effective sample count from the larger model's residuals (a misfit's
     # autocorrelation is evidence against that model, not noise to discount it by)
     n_eff = reaction.n_eff

@@ -11,7 +11,7 @@ from core.errors import EstimationError, InputError
 from core.analysis.frequency import FrequencyCheck, frequency_check
 from core.sway.angle import SwayAngle, sway_angle
 from core.analysis.pendulum import G_M_S2, damping_ratio, inertia_from_mass
-from core.analysis.release import RELEASE_SEARCH_S, ReleaseEstimate, fit_from_release
+from core.analysis.release import RELEASE_SEARCH_S, ReleaseEstimate, fit_from_release, max_reaction_nm
 from core.analysis.recoil import RecoilPhase, find_recoil
 from core.analysis.residuals import residual_diagnostics
 
@@ -71,7 +71,7 @@ def analyse_markers(t_s: np.ndarray, ankle_mm: np.ndarray, cog_mm: np.ndarray, *
         # from a little before the release the velocity shows: the fit places the release itself
         i_from = int(np.searchsorted(t_s, recoil.t_release_s - RELEASE_SEARCH_S))
         release = fit_from_release(t_s[i_from:recoil.i_end], sway.theta_rad[i_from:recoil.i_end], inertia,
-                                   t_release_s=recoil.t_release_s)
+                                   t_release_s=recoil.t_release_s, max_reaction_nm=max_reaction_nm(mass_kg))
         # "converged" means the reported numbers did: every model they come from (fit_from_release leaves out
         # an unconverged one unless it is the preferred one), else none is reported
         unconverged = [m for m in release.used if not release.fits[m].converged]

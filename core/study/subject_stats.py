@@ -17,6 +17,7 @@ import scipy.stats
 
 from core.analysis.pooled import MIN_TRIALS, PooledEstimate, TrialRecord, pooled_fit
 from core.analysis.pendulum import G_M_S2
+from core.analysis.release import max_reaction_nm
 from core.errors import AnkleCamError, EstimationError, InputError
 from core.files import read_text_file
 from core.study.store import Study
@@ -75,7 +76,7 @@ def read_fitted_record(study: Study, trial: dict) -> FittedRecord:
     return FittedRecord(t_s=t, theta_rad=theta, theta_model_rad=model, in_release_fit=np.array(flags) == "1")
 
 
-def _trial_record(study: Study, trial: dict) -> TrialRecord:
+def _trial_record(study: Study, trial: dict, mass_kg: float) -> TrialRecord:
     rec = read_fitted_record(study, trial)
     use = rec.in_release_fit & np.isfinite(rec.theta_rad)
     needed = ("inertia_kgm2", "t_release_s", "b_se", "k_s_se")
@@ -85,7 +86,7 @@ def _trial_record(study: Study, trial: dict) -> TrialRecord:
     return TrialRecord(t_s=rec.t_s[use] - trial["t_release_s"], theta_rad=rec.theta_rad[use],
                        inertia_kgm2=trial["inertia_kgm2"], model=trial["release_model"], b=trial["b"],
                        b_se=trial["b_se"], k_s=trial["k_s"], k_s_se=trial["k_s_se"],
-                       hold_s=trial.get("reaction_hold_s") or 0.1, fade_s=trial.get("reaction_fade_s") or 0.2,
+                       max_reaction_nm=max_reaction_nm(mass_kg), hold_s=trial.get("reaction_hold_s") or 0.1, fade_s=trial.get("reaction_fade_s") or 0.2,
                        label=f"trial {trial['number']}")
 
 
@@ -103,13 +104,13 @@ class SubjectRecords:
 def subject_records(study: Study, subject_id: str) -> SubjectRecords:
     """Reads the study (on the thread that owns its connection); the fit itself can run elsewhere."""
     trials = accepted_trials(study, subject_id)
+    subject = study.subject(subject_id)
     records, left_out = [], []
     for t in trials:
         try:
-            records.append(_trial_record(study, t))
+            records.append(_trial_record(study, t, subject.mass_kg))
         except InputError as exc:
             left_out.append(str(exc))
-    subject = study.subject(subject_id)
     heights = [t["h_m"] for t in trials if t.get("h_m") is not None]
     mgh = float(np.mean([subject.mass_kg * G_M_S2 * h for h in heights])) if heights else float("nan")
     return SubjectRecords(tuple(records), tuple(left_out), mgh, len(trials))
