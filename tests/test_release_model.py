@@ -6,7 +6,7 @@ noise (white, or partly varying slowly: the error model that the release fit the
 import numpy as np
 import pytest
 
-from core.analysis.release import interval_text, max_reaction_nm
+from core.analysis.release import interval_text
 from core.analysis.trial import analyse_markers
 from core.errors import EstimationError
 
@@ -61,20 +61,6 @@ def test_a_fit_along_the_over_damped_ridge_is_followed_to_an_open_interval_not_r
     assert d["poorly_determined"] == ["damping b", "net stiffness k_s"]
     assert all(_inside(d, truth, name) for name in ("k", "k_s", "b"))
     assert "over-damped" in d["poorly_determined_advice"] and "larger push" in d["poorly_determined_advice"]
-
-
-def test_an_over_damped_trial_is_not_taken_for_a_stiff_body_held_by_an_impossible_reaction():
-    """Over-damped (zeta 1.2) at the paper's noise, no reaction: unbounded, the reaction model fitted the return
-    as a body 200 times too stiff held by -2974 N m that fades as the body would have moved, and the interval
-    said k_s 45683-68791 N m/rad for a true 260: wrong and tight. The reaction is bounded by what a standing
-    subject can add at the ankle (m g 0.3 m, 212 N m here); the fit then says the truth: open, poorly
-    determined."""
-    t, ankle, cog, mass, truth = _trial(8, zeta=1.2, reaction_nm=0.0, noise_rad=0.02)
-    d = analyse_markers(t, ankle, cog, mass_kg=mass).as_dict()
-    assert abs(d["release_model_estimates"]["reaction"]["reaction_nm"]) <= max_reaction_nm(mass) * (1 + 1e-9)
-    assert all(_inside(d, truth, name) for name in ("k", "k_s", "b"))
-    assert d["poorly_determined"] == ["damping b", "net stiffness k_s"]
-    assert "over-damped" in d["poorly_determined_advice"]
 
 
 def test_an_unconverged_model_that_is_not_preferred_is_left_out_and_the_trial_kept():

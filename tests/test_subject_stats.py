@@ -11,7 +11,8 @@ import pytest
 import scipy.ndimage
 
 from app.history import summary_html
-from core.analysis.release import SlowError, debiased_slow_error, shared_slow_error, slow_plus_white
+from core.analysis.release import SlowError, debiased_slow_error, max_reaction_nm, shared_slow_error, \
+    slow_plus_white
 from core.analysis.trial import analyse_markers
 from core.analysis.video_analysis import FRAME_COLUMNS, fitted_columns
 from core.errors import EstimationError
@@ -109,6 +110,34 @@ def test_over_damped_trials_that_cannot_tell_b_from_k_s_do_not_pool_to_a_tight_w
     for name in ("b", "k_s"):
         lo, hi = pooled[f"{name}_ci95"]
         assert lo <= truths[0][name] <= hi, (name, pooled[name], (lo, hi), truths[0][name])
+
+
+def test_an_over_damped_subject_is_not_taken_for_a_stiff_body_held_by_an_impossible_reaction(tmp_path):
+    """zeta 1.2 at the paper's noise, no reaction. Unbounded, the reaction model fitted one trial's return as a
+    body 200 times too stiff held by -2974 N m that fades as the body would have moved: k_s 45683-68791 N m/rad
+    for a true 260, wrong and tight; and the subject's three trials pooled to k_s 4066 N m/rad. The reaction is
+    the subject's own torque, bounded by what a standing subject can add at the ankle (m g 0.3 m, 212 N m here):
+    that trial's intervals are then open and it is marked poorly determined, and the pooled k_s is 270."""
+    study = Study(tmp_path / "study")
+    study.add_subject("S01", 72.0, 1.75)
+    results = {}
+    for seed in (6, 8, 18):
+        t, ankle, cog, mass, truth = hold_release_trial(seed, zeta=1.2, reaction_nm=0.0, noise_rad=0.02)
+        results[seed] = analyse_markers(t, ankle, cog, mass_kg=mass)
+        _file_trial(study, "S01", results[seed], t)
+    d = results[8].as_dict()
+    assert abs(d["release_model_estimates"]["reaction"]["reaction_nm"]) <= max_reaction_nm(mass) * (1 + 1e-9)
+    for name in ("k", "k_s", "b"):
+        lo, hi = d[f"{name}_ci95"]
+        assert lo <= truth[name] <= hi, (name, d[name], (lo, hi), truth[name])
+    assert d["poorly_determined"] == ["damping b", "net stiffness k_s"]
+    assert "over-damped" in d["poorly_determined_advice"]
+    pooled, why = pooled_for_subject(study, "S01")
+    assert pooled is not None, why
+    for name in ("b", "k_s"):
+        lo, hi = pooled[f"{name}_ci95"]
+        assert lo <= truth[name] <= hi, (name, pooled[name], (lo, hi), truth[name])
+        assert 0.5 < pooled[name] / truth[name] < 2.0, (name, pooled[name], truth[name])
 
 
 def _slowly_varying_subject(subject):
