@@ -140,6 +140,26 @@ def test_an_over_damped_subject_is_not_taken_for_a_stiff_body_held_by_an_impossi
         assert 0.5 < pooled[name] / truth[name] < 2.0, (name, pooled[name], truth[name])
 
 
+def test_the_pooled_damping_is_never_negative():
+    """Trials whose angle swings up a little after the release (b -3 N m s/rad, as noise can make a nearly
+    undamped subject look): a subject's damping is not negative, so the pooled b stops at 0 and its interval's
+    lower end is open (0), where unbounded it was -3 with a Wald interval."""
+    from core.analysis.pendulum import free_response
+    from core.analysis.pooled import TrialRecord, pooled_fit
+
+    rng = np.random.default_rng(5)
+    inertia, records = 67.7, []
+    for theta0 in (0.05, 0.06, 0.04):
+        t = np.arange(-0.3, 8.0, 1 / 30)
+        theta, _ = free_response(np.maximum(t, 0.0), theta0, 0.0, -3.0, 260.0, inertia, 0.01)
+        records.append(TrialRecord(t_s=t, theta_rad=theta + rng.normal(0, 0.0005, t.size), inertia_kgm2=inertia,
+                                   model="free", b=1.0, b_se=1.0, k_s=260.0, k_s_se=5.0,
+                                   max_reaction_nm=max_reaction_nm(72.0)))
+    pooled = pooled_fit(records)
+    assert 0.0 <= pooled.b < 1.0 and pooled.ci95["b"][0] == 0.0, (pooled.b, pooled.ci95["b"])
+    assert abs(pooled.k_s / 260.0 - 1) < 0.02
+
+
 def _slowly_varying_subject(subject):
     """4 trials of an under-damped subject (zeta 0.3-0.6, a 10 N m reaction) whose marker error is 70 % a
     first-order process of 0.6 s, twice the benchmark's time constant."""

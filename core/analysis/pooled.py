@@ -37,6 +37,10 @@ from core.analysis.release import FADE_RANGE_S, HAC_WINDOW_S, MAX_HOLD_S, MIN_OM
 from core.errors import EstimationError
 
 MIN_TRIALS = 2
+# the shared b is at least 0: a subject's damping is not negative. One trial's fit may go below (and is warned of);
+# pooled over trials that each say little, a negative b had only a Wald interval, tight and wrong (b -7, -31 to 16,
+# for a true 505 at the paper's noise)
+MIN_DAMPING = 0.0
 
 
 @dataclass(frozen=True)
@@ -151,7 +155,7 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
     weights = np.array([1.0 / max(r.k_s_se, 1e-9) ** 2 for r in records])
     k0 = float(np.sum(weights * [r.k_s for r in records]) / weights.sum())
     k_min = max(MIN_OMEGA_N ** 2 * r.inertia_kgm2 for r in records)
-    lo = np.array([-np.inf, k_min] + own_lo)
+    lo = np.array([MIN_DAMPING, k_min] + own_lo)
     hi = np.array([np.inf, np.inf] + own_hi)
     x0 = np.clip(np.array([b0, max(k0, k_min * 1.01)] + own_x0), lo + 1e-9, hi - 1e-9)
 
