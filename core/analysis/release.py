@@ -197,11 +197,12 @@ def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, 
                 residual):
     """The variable projection's inner solve, into coef (2 or 3,) and residual (N,): the columns of the linear
     part are theta0 - theta_f, theta_f[, a], with |a| <= max_reaction (N m; where the unbounded a is beyond it,
-    the bounded optimum has a on the bound, the other two solved again). The held body is still when it is let go, and a velocity cannot
-    jump, so the motion starts from rest: omega0 = 0 (a free initial velocity would mimic the reaction's push
-    and confound it with b and k_s). phi, psi: the error's ARMA(1,1) (0, 0: white); the columns and the angle
-    are whitened by it before the solve (generalised least squares) and the residual is the whitened one.
-    False when a column is not finite (a system so stiff its response overflows: far from any fit)."""
+    the bounded optimum has a on the bound, the other two solved again). The held body is still when it is let
+    go, and a velocity cannot jump, so the motion starts from rest: omega0 = 0 (a free initial velocity would
+    mimic the reaction's push and confound it with b and k_s). phi, psi: the error's ARMA(1,1) (0, 0: white);
+    the columns and the angle are whitened by it before the solve (generalised least squares) and the residual
+    is the whitened one. False when a column is not finite (a system so stiff its response overflows: far from
+    any fit)."""
     since = np.maximum(t - t_release, 0.0)
     a, c = k_s / inertia, b / inertia
     ec, es = np.empty_like(since), np.empty_like(since)
@@ -231,8 +232,8 @@ def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, 
 
 def _solve(t, theta, inertia, q, model, noise=WHITE, max_reaction_nm=math.inf):
     """q: (b, k_s, t_release[, hold_s, fade_s]); before the release the body is held at theta0. noise: the
-    error's (phi, psi), see _whiten_into; max_reaction_nm: the bound on the reaction a. Returns the linear part's coefficients (2 or 3,) and the (whitened)
-    residual (N,) (NaN and ones far from any fit)."""
+    error's (phi, psi), see _whiten_into; max_reaction_nm: the bound on the reaction a. Returns the linear part's
+    coefficients (2 or 3,) and the (whitened) residual (N,) (NaN and ones far from any fit)."""
     reaction = model == "reaction"
     theta = np.ascontiguousarray(theta, dtype=float)
     coef, residual = np.empty(3 if reaction else 2), np.empty_like(theta)
@@ -544,9 +545,9 @@ def walk_profile(value: float, relative_se: float, deviance_at, state, *, lowest
 def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[float, float],
               max_reaction_nm: float, slow_error: "SlowError | None" = None) -> ModelFit:
     """t: (N,) s (0 near the detected release); theta: (N,) rad, no NaN. starts: [(b, k_s, t_release[, hold_s,
-    fade_s])]; release_range_s: where the release may lie; max_reaction_nm: the bound on the reaction. slow_error: None for ordinary least squares; else
-    a white-plus-slow error is fitted with the model (its conditional likelihood: the residuals whitened by
-    it), from this one."""
+    fade_s])]; release_range_s: where the release may lie; max_reaction_nm: the bound on the reaction.
+    slow_error: None for ordinary least squares; else a white-plus-slow error is fitted with the model (its
+    conditional likelihood: the residuals whitened by it), from this one."""
     slow_dt_s = slow_error.dt_s if slow_error is not None else None
     lo, hi = _bounds(inertia, model, release_range_s, slow_dt_s)
     if slow_error is not None:

@@ -86,7 +86,8 @@ def _trial_record(study: Study, trial: dict, mass_kg: float) -> TrialRecord:
     return TrialRecord(t_s=rec.t_s[use] - trial["t_release_s"], theta_rad=rec.theta_rad[use],
                        inertia_kgm2=trial["inertia_kgm2"], model=trial["release_model"], b=trial["b"],
                        b_se=trial["b_se"], k_s=trial["k_s"], k_s_se=trial["k_s_se"],
-                       max_reaction_nm=max_reaction_nm(mass_kg), hold_s=trial.get("reaction_hold_s") or 0.1, fade_s=trial.get("reaction_fade_s") or 0.2,
+                       max_reaction_nm=max_reaction_nm(mass_kg), hold_s=trial.get("reaction_hold_s") or 0.1,
+                       fade_s=trial.get("reaction_fade_s") or 0.2,
                        label=f"trial {trial['number']}")
 
 
