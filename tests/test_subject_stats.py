@@ -117,7 +117,8 @@ def test_an_over_damped_subject_is_not_taken_for_a_stiff_body_held_by_an_impossi
     body 200 times too stiff held by -2974 N m that fades as the body would have moved: k_s 45683-68791 N m/rad
     for a true 260, wrong and tight; and the subject's three trials pooled to k_s 4066 N m/rad. The reaction is
     the subject's own torque, bounded by what a standing subject can add at the ankle (m g 0.3 m, 212 N m here):
-    that trial's intervals are then open and it is marked poorly determined, and the pooled k_s is 270."""
+    that trial's intervals are then open and it is marked poorly determined, and the pooled b and k_s are near
+    the truth (k_s 270 when the three are pooled directly)."""
     study = Study(tmp_path / "study")
     study.add_subject("S01", 72.0, 1.75)
     results = {}

@@ -106,6 +106,13 @@ def _layout(records):
     return parts, lo, hi, x0
 
 
+def _trial_residual(rec: TrialRecord, q, noise=WHITE, theta: np.ndarray | None = None) -> np.ndarray:
+    """One trial's (whitened) residual (N,) at q = (b, k_s, its own), in its record's model and reaction bound;
+    theta: its angle (N,) rad, the record's own unless given."""
+    return _solve(rec.t_s, rec.theta_rad if theta is None else theta, rec.inertia_kgm2, q, rec.model, noise,
+                  rec.max_reaction_nm)[1]
+
+
 def _separate_fit(rec: TrialRecord, q0: np.ndarray, lo: np.ndarray, hi: np.ndarray, noise=WHITE
                   ) -> tuple[np.ndarray, np.ndarray]:
     """One trial alone in the model its record names and the pooled fit's error model noise (phi, psi), from
@@ -113,7 +120,7 @@ def _separate_fit(rec: TrialRecord, q0: np.ndarray, lo: np.ndarray, hi: np.ndarr
     variance factor). The heterogeneity compares these with the pooled pair, in the same model: a trial's
     filed estimate may be of another model."""
     def residuals(q):
-        return _solve(rec.t_s, rec.theta_rad, rec.inertia_kgm2, q, rec.model, noise, rec.max_reaction_nm)[1]
+        return _trial_residual(rec, q, noise)
     res = scipy.optimize.least_squares(residuals, np.clip(q0, lo + 1e-9, hi - 1e-9), bounds=(lo, hi), method="trf",
                                        x_scale="jac")
     r, J = res.fun, res.jac
@@ -163,7 +170,7 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
     scales = []
     for rec, part in zip(records, parts):
         q = np.r_[rec.b, max(rec.k_s, k_min * 1.01), x0[part]]
-        r = _solve(rec.t_s, rec.theta_rad, rec.inertia_kgm2, q, rec.model, max_reaction_nm=rec.max_reaction_nm)[1]
+        r = _trial_residual(rec, q)
         n_params = 3 + len(q)
         scales.append(math.sqrt(max(float(r @ r) / max(len(r) - n_params, 1), 1e-30)))
 
@@ -175,7 +182,7 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
             out = []
             for rec, theta, part, s, noise in zip(records, thetas, parts, scales, noises):
                 q = np.r_[x[0], x[1], x[part]]
-                out.append(_solve(rec.t_s, theta, rec.inertia_kgm2, q, rec.model, noise, rec.max_reaction_nm)[1] / s)
+                out.append(_trial_residual(rec, q, noise, theta) / s)
             return np.concatenate(out)
         return residuals
 
@@ -183,8 +190,7 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
 
     def trial_cost(x, j):
         rec, part = records[j], parts[j]
-        r = _solve(rec.t_s, rec.theta_rad, rec.inertia_kgm2, np.r_[x[0], x[1], x[part]], rec.model,
-                   noises[j], rec.max_reaction_nm)[1] / scales[j]
+        r = _trial_residual(rec, np.r_[x[0], x[1], x[part]], noises[j]) / scales[j]
         return float(r @ r)
 
     sizes = [len(r.t_s) for r in records]

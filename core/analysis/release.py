@@ -221,11 +221,11 @@ def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, 
         target = np.empty_like(theta)
         _whiten_into(theta, phi, psi, target)
     A = design.T
-    coef[:] = np.linalg.lstsq(A, target, 2.220446049250313e-16 * since.size)[0]  # numpy's rcond=None
+    rcond = 2.220446049250313e-16 * since.size  # numpy's rcond=None
+    coef[:] = np.linalg.lstsq(A, target, rcond)[0]
     if reaction and abs(coef[2]) > max_reaction:
         coef[2] = max_reaction if coef[2] > 0 else -max_reaction
-        coef[:2] = np.linalg.lstsq(np.ascontiguousarray(design[:2].T), target - coef[2] * design[2],
-                                   2.220446049250313e-16 * since.size)[0]
+        coef[:2] = np.linalg.lstsq(np.ascontiguousarray(design[:2].T), target - coef[2] * design[2], rcond)[0]
     residual[:] = A @ coef - target
     return True
 
