@@ -12,12 +12,14 @@ so the plane and sign of sway are found by the pipeline itself (core.analysis.tr
 
 Prints, per world, how often each interval covers the truth (target 90-98 %) with that share's exact 95 %
 interval (coverage_text), how many trials were marked poorly determined, and the coverage among those that were
-not; then the figures whose coverage the trials show to differ from 95 %, and how often the truth lies beyond
+not; then the figures outside the target and those whose coverage the trials show to differ from 95 %, and how
+often the truth lies beyond
 each closed end of the intervals (2.5 % each is right: an open side cannot miss). Each world runs seeds until
 --trials of them are analysed (at the paper's noise the release of many trials cannot be found; they are
-counted as refused).
+counted as refused). The default, 300 a world (about 12 min on 2 cores), measures a coverage to about +-2.5
+points; 50 (about 6 min) to +-6, too coarse to tell 95 % from 98 %.
 
-    .venv/bin/python benchmarks/bench_interval_coverage.py [--trials 50] [--jobs 2] [--world TEXT ...]
+    .venv/bin/python benchmarks/bench_interval_coverage.py [--trials 300] [--jobs 2] [--world TEXT ...]
 
 --world keeps the worlds whose name contains TEXT (a world's seeds are the same as in the whole table).
 """
@@ -202,17 +204,25 @@ def miscalibrated(hits) -> str | None:
     return "under" if ci.high < 0.95 else "over" if ci.low > 0.95 else None
 
 
+TARGET_COVERAGE = (0.90, 0.98)  # issue 13: each interval covers the truth in 90-98 % of a world's trials
+
+
 def print_miscalibrated(figures: list[tuple[str, str, list]]) -> None:
-    """figures: (world, quantity, hits); prints those whose coverage is shown to differ from 95 %."""
+    """figures: (world, quantity, hits); prints those outside the target (as the table rounds them) and those
+    whose coverage is shown to differ from 95 %."""
+    outside = [f"{world}: {quantity} {100 * np.mean(hits):.0f} %" for world, quantity, hits in figures
+               if hits and not TARGET_COVERAGE[0] <= round(np.mean(hits), 2) <= TARGET_COVERAGE[1]]
+    print(f"\nfigures outside the {100 * TARGET_COVERAGE[0]:.0f}-{100 * TARGET_COVERAGE[1]:.0f} % target: "
+          + ("; ".join(outside) if outside else f"none of {sum(bool(h) for _, _, h in figures)}"))
     flagged = [f"{world}: {quantity} {verdict}-covers" for world, quantity, hits in figures
                if (verdict := miscalibrated(hits))]
-    print("\ncoverage shown to differ from 95 % (its exact 95 % interval excludes 95 %): "
+    print("coverage shown to differ from 95 % (its exact 95 % interval excludes 95 %): "
           + ("; ".join(flagged) if flagged else "none"))
 
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--trials", type=int, default=50, help="analysed trials per world")
+    parser.add_argument("--trials", type=int, default=300, help="analysed trials per world")
     parser.add_argument("--max-factor", type=int, default=3, help="at most this many x trials seeds per world")
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--world", action="append", default=[], metavar="TEXT",
