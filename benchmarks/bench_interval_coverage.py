@@ -12,11 +12,10 @@ so the plane and sign of sway are found by the pipeline itself (core.analysis.tr
 
 Prints, per world, how often each interval covers the truth (target 90-98 %) with that share's exact 95 %
 interval (coverage_text), how many trials were marked poorly determined, and the coverage among those that were
-not; then the figures outside the target and those whose coverage the trials show to differ from 95 %, and how
-often the truth lies beyond
-each closed end of the intervals (2.5 % each is right: an open side cannot miss). Each world runs seeds until
---trials of them are analysed (at the paper's noise the release of many trials cannot be found; they are
-counted as refused). The default, 300 a world (about 12 min on 2 cores), measures a coverage to about +-2.5
+not; then the figures outside the target, those whose coverage the trials show to differ from 95 %, and how
+often the truth lies beyond each closed end of the intervals (2.5 % each is right: an open side cannot miss).
+Each world runs seeds until --trials of them are analysed (at the paper's noise the release of many trials
+cannot be found; they are counted as refused). The default, 300 a world (about 12 min on 2 cores), measures a coverage to about +-2.5
 points; 50 (about 6 min) to +-6, too coarse to tell 95 % from 98 %.
 
     .venv/bin/python benchmarks/bench_interval_coverage.py [--trials 300] [--jobs 2] [--world TEXT ...]
@@ -210,10 +209,11 @@ TARGET_COVERAGE = (0.90, 0.98)  # issue 13: each interval covers the truth in 90
 def print_miscalibrated(figures: list[tuple[str, str, list]]) -> None:
     """figures: (world, quantity, hits); prints those outside the target (as the table rounds them) and those
     whose coverage is shown to differ from 95 %."""
-    outside = [f"{world}: {quantity} {100 * np.mean(hits):.0f} %" for world, quantity, hits in figures
-               if hits and not TARGET_COVERAGE[0] <= round(np.mean(hits), 2) <= TARGET_COVERAGE[1]]
+    shown = [(world, quantity, f"{100 * np.mean(hits):.0f}") for world, quantity, hits in figures if hits]
+    outside = [f"{world}: {quantity} {percent} %" for world, quantity, percent in shown
+               if not 100 * TARGET_COVERAGE[0] <= int(percent) <= 100 * TARGET_COVERAGE[1]]
     print(f"\nfigures outside the {100 * TARGET_COVERAGE[0]:.0f}-{100 * TARGET_COVERAGE[1]:.0f} % target: "
-          + ("; ".join(outside) if outside else f"none of {sum(bool(h) for _, _, h in figures)}"))
+          + ("; ".join(outside) if outside else f"none of {len(shown)}"))
     flagged = [f"{world}: {quantity} {verdict}-covers" for world, quantity, hits in figures
                if (verdict := miscalibrated(hits))]
     print("coverage shown to differ from 95 % (its exact 95 % interval excludes 95 %): "
