@@ -15,8 +15,8 @@ interval (coverage_text), how many trials were marked poorly determined, and the
 not; then the figures outside the target, those whose coverage the trials show to differ from 95 %, and how
 often the truth lies beyond each closed end of the intervals (2.5 % each is right: an open side cannot miss).
 Each world runs seeds until --trials of them are analysed (at the paper's noise the release of many trials
-cannot be found; they are counted as refused). The default, 300 a world (about 12 min on 2 cores), measures a coverage to about +-2.5
-points; 50 (about 6 min) to +-6, too coarse to tell 95 % from 98 %.
+cannot be found; they are counted as refused). The default, 300 a world (about 12 min on 2 cores), measures a
+coverage to about +-2.5 points; 50 (about 6 min) to +-6, too coarse to tell 95 % from 98 %.
 
     .venv/bin/python benchmarks/bench_interval_coverage.py [--trials 300] [--jobs 2] [--world TEXT ...]
 
@@ -206,7 +206,7 @@ def miscalibrated(hits) -> str | None:
 TARGET_COVERAGE = (0.90, 0.98)  # issue 13: each interval covers the truth in 90-98 % of a world's trials
 
 
-def print_miscalibrated(figures: list[tuple[str, str, list]]) -> None:
+def print_coverage_verdicts(figures: list[tuple[str, str, list]]) -> None:
     """figures: (world, quantity, hits); prints those outside the target (as the table rounds them) and those
     whose coverage is shown to differ from 95 %."""
     shown = [(world, quantity, f"{100 * np.mean(hits):.0f}") for world, quantity, hits in figures if hits]
@@ -259,7 +259,7 @@ def main() -> None:
     refused = [r[3] for r in results if r[2] is None]
     for reason in sorted(set(refused)):
         print(f"refused ({refused.count(reason)}): {reason}")
-    print_miscalibrated(figures)
+    print_coverage_verdicts(figures)
     print_closed_ends([(r[0], {key: (r[1][key], *r[2][f"{key}_ci95"]) for key in ("b", "k_s")})
                        for r in results if r[2] is not None])
 

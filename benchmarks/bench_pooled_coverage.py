@@ -7,8 +7,8 @@ shapes the estimator does not assume, sway in any direction), each with its own 
 was fitted to, as the study does from frames.csv. Prints per world how often the pooled interval covers the
 truth (with that share's exact 95 % interval), how many pooled intervals are closed on both sides, the spread of
 the errors in pooled SEs (1 = the SEs are right), and how much narrower the pooled interval is than one trial's;
-then the figures whose coverage the subjects show to differ from 95 %, and how often the truth lies beyond each
-closed end of the pooled intervals.
+then the figures outside the 90-98 % target and those whose coverage the subjects show to differ from
+95 %, and how often the truth lies beyond each closed end of the pooled intervals.
 
     .venv/bin/python benchmarks/bench_pooled_coverage.py [--subjects 30] [--jobs 2] [--world TEXT ...]
 
@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_interval_coverage import coverage_text, draw_subject, make_trial, print_closed_ends, \
-    print_miscalibrated  # noqa: E402
+    print_coverage_verdicts  # noqa: E402
 
 TRIALS_PER_SUBJECT = 4
 WORLDS = ["no reaction, noise / 10", "step then ramp, noise / 10", "step then ramp, paper noise",
@@ -102,7 +102,7 @@ def main() -> None:
         closed = [str(sum(r[q]["closed"] for r in rows)) for q in ("b", "k_s")]
         print(f"| {world} | {len(rows)} | {cov[0]} | {cov[1]} | {', '.join(closed)} | {', '.join(sd)} | "
               f"{', '.join(ratio)}{f' (over the {len(rows) - opened} with closed intervals)' if opened else ''} |")
-    print_miscalibrated(figures)
+    print_coverage_verdicts(figures)
     print_closed_ends([(w, {q: r[q]["ends"] for q in ("b", "k_s")}) for w, r in results if r is not None])
 
 
