@@ -146,11 +146,13 @@ def cmd_triangulate(args) -> int:
 
 
 def cmd_fit(args) -> int:
+    """An angle record fitted by the one estimator a trial's videos get (core.analysis.trial.analyse_angle:
+    the release model, the paper's EKF beside it) when the subject's mass and COG height are given; --method
+    paper gives the paper's II.F; with only --inertia there is no reaction bound nor k, and the free-recoil
+    output-error fit from the first sample is used, said so."""
     from core import tables
-    from core.analysis.estimation import fit_record, total_stiffness
-    from core.analysis.frequency import frequency_check
+    from core.analysis.estimation import fit_record
     from core.analysis.pendulum import inertia_from_mass
-
     from core.analysis.release import interval_text, log_interval
 
     t, y, has_omega = tables.read_angle_record(args.angle_csv)
@@ -162,18 +164,40 @@ def cmd_fit(args) -> int:
         raise InputError("give --inertia KGM2, or --mass KG with --h-m M (then I = m h^2)")
     if (args.mass is None) != (args.h_m is None):
         raise InputError("--mass and --h-m go together (k = k_s + m g h needs both)")
+    if args.method == "best" and args.mass is not None:
+        from core.analysis.trial import analyse_angle, angle_only
+        from core.study.formatting import result_lines
+
+        result = analyse_angle(t, angle_only(y[:, 0], args.h_m), mass_kg=args.mass, method="best",
+                               inertia_kgm2=args.inertia)
+        out = result.as_dict()
+        out["estimator"] = "release model"
+        lines = result_lines(out)
+        if args.measure == "theta+omega":
+            note = "the release model fits theta; the record's omega_rad_s was not used (--method paper uses it)"
+            out["notes"] = list(out["notes"]) + [note]
+        lines += [f"note: {n}" for n in out["notes"]]
+        emit(out, args.json, "\n".join(lines))
+        return 0
     inertia = args.inertia if args.inertia is not None else inertia_from_mass(args.mass, args.h_m)
     yy = y if args.measure == "theta+omega" else y[:, 0]
     fit = fit_record(t, yy, inertia, method=args.method, measure=args.measure)
     out = fit.as_dict()
     b_ci, k_s_ci = log_interval(fit.b, fit.b_se), log_interval(fit.k_s, fit.k_s_se)
     out.update({"b_ci95": list(b_ci), "k_s_ci95": list(k_s_ci)})
+    estimator = ("the paper's iterated EKF (II.F)" if args.method == "paper" else
+                 "free-recoil output-error fit from the first sample (no --mass: no reaction bound, so not the "
+                 "release model; give --mass and --h-m for it)")
+    out["estimator"] = "paper EKF" if args.method == "paper" else "free-recoil output-error"
     lines = [f"b   = {fit.b:.2f} +- {fit.b_se:.2f} N m s/rad (95 % CI {interval_text(b_ci, 2)})",
              f"k_s = {fit.k_s:.2f} +- {fit.k_s_se:.2f} N m/rad (95 % CI {interval_text(k_s_ci, 2)})",
              f"theta_f = {fit.theta_f:.4f} rad, zeta = {fit.zeta:.3f}, omega_n = {fit.omega_n:.3f} rad/s",
-             f"{fit.method} method, {fit.iterations} EKF passes, converged: {fit.converged}; measured "
+             f"estimator: {estimator}; {fit.iterations} EKF passes, converged: {fit.converged}; measured "
              f"{'theta and omega' if fit.measure == 'theta+omega' else 'theta only'}"]
-    if args.mass is not None:
+    if args.mass is not None:  # the paper's method with the subject's mass: k and the FFT cross-check
+        from core.analysis.estimation import total_stiffness
+        from core.analysis.frequency import frequency_check
+
         stiff = total_stiffness(fit, args.mass, args.h_m)
         fc = frequency_check(t, y[:, 0], mass_kg=args.mass, h_m=args.h_m, zeta=fit.zeta, inertia_kgm2=inertia,
                              model_theta=fit.theta_est, model_omega_n=fit.omega_n)
@@ -182,8 +206,8 @@ def cmd_fit(args) -> int:
                     "k_freq_corrected": fc.k_freq_corrected, "freq_peak_hz": fc.peak_hz,
                     "k_freq_reason": fc.reason or None})
         lines.append(f"k   = {stiff.k:.1f} +- {stiff.k_se:.1f} N m/rad (k/mgh {stiff.k_over_mgh:.3f})")
-        lines.append(f"k_freq = {fc.k_freq:.1f}, corrected {fc.k_freq_corrected:.1f} N m/rad" if fc.available
-                     else f"k_freq: none ({fc.reason})")
+        lines.append(f"k_freq (FFT peak) = {fc.k_freq:.1f}, k_freq corrected for damping "
+                     f"{fc.k_freq_corrected:.1f} N m/rad" if fc.available else f"k_freq: none ({fc.reason})")
     for note in fit.notes:
         lines.append(f"note: {note}")
     emit(out, args.json, "\n".join(lines))
@@ -273,23 +297,13 @@ def cmd_analyze(args) -> int:
         out["trial"] = {"subject": trial["subject_id"], "number": trial["number"], "folder": trial["path"]}
     if analysis.result is None:
         raise InputError(f"no estimate from these videos: {analysis.error}")
-    from core.analysis.release import interval_text
+    from core.study.formatting import result_lines
 
-    def ci(name):
-        lo_hi = out.get(f"{name}_ci95")
-        return f" (95 % CI {interval_text(lo_hi)})" if lo_hi else ""
-
-    lines = [f"effective stiffness from hold-and-release, {out.get('release_amplitude_deg') or 0:.1f} deg release, "
-             f"peak velocity {out.get('peak_velocity_deg_s') or 0:.1f} deg/s:",
-             f"k   = {out['k']:.1f} +- {out['k_se']:.1f} N m/rad{ci('k')} (k/mgh {out['k_over_mgh']:.3f})",
-             f"k_s = {out['k_s']:.1f} +- {out['k_s_se']:.1f} N m/rad{ci('k_s')}",
-             f"b   = {out['b']:.1f} +- {out['b_se']:.1f} N m s/rad{ci('b')}",
-             f"h = {out['h_m']:.3f} m, I = {out['inertia_kgm2']:.1f} kg m^2, theta_f = {out['theta_f']:.4f} rad",
+    lines = [*result_lines(out),
+             f"I = {out['inertia_kgm2']:.1f} kg m^2, theta_f = {out['theta_f']:.4f} rad",
              *([f"marker error: {100 * out['slow_error']['slow_fraction']:.0f} % of it correlated over time (time "
                 f"constant {out['slow_error']['time_constant_s']:.2f} s); fitted with the model"]
                if out.get("slow_error") else []),
-             (f"k_freq = {out['k_freq']:.1f} N m/rad" if out["k_freq"] is not None and np.isfinite(out["k_freq"])
-              else f"k_freq: none ({out['k_freq_reason']})"),
              f"recoil from t = {out['t_recoil_s']:.2f} s; {out['frames']} frames, {out['frames_missing']} missing; "
              f"camera drops {out['sync']['cameras'][0]['drops']} / {out['sync']['cameras'][1]['drops']}"]
     lines += [f"warning: {w}" for w in out.get("warnings") or []]  # the text says what the JSON says

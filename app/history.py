@@ -6,13 +6,12 @@ analyse it again, and export or print the subject's report."""
 from __future__ import annotations
 
 import html
-import math
 
 from PySide6.QtCore import Qt, Signal
 from PySide6.QtWidgets import (QAbstractItemView, QHBoxLayout, QHeaderView, QLabel, QLineEdit, QPushButton,
                                QTableWidget, QTableWidgetItem, QVBoxLayout, QWidget)
 
-from core.analysis.release import interval_text
+from core.study.formatting import show_estimate, trial_figures
 from core.study.report import FLAG_LEGEND, flag_codes
 from core.study.subject_stats import describe, shared_error_text
 
@@ -20,12 +19,15 @@ COLUMNS = ["trial", "date", "state", "accepted", "k (N m/rad)", "k_s (N m/rad)",
 FLAGS_TIP = "\n".join(f"{code}: {text}" for code, text in FLAG_LEGEND.items())
 
 
-def _value(t: dict, key: str, digits: int) -> str:
-    v = t.get(key)
-    if v is None or not math.isfinite(v):
-        return "-"
-    ci = t.get(f"{key}_ci95")
-    return f"{v:.{digits}f}" + (f" ({interval_text(ci, digits)})" if ci else "")
+def _value(t: dict, key: str) -> str:
+    """The one formatter's value and 95 % interval (core.study.formatting), as the result view shows them."""
+    e = trial_figures(t).estimates[key]
+    return "-" if e.shown.value is None else f"{e.shown.value} ({e.shown.interval_text()})"
+
+
+def _pooled(pooled: dict, key: str) -> str:
+    shown = show_estimate(pooled[key], pooled[f"{key}_ci95"])
+    return f"{shown.value} (95 % CI {shown.interval_text()})"
 
 
 def summary_html(trials: list[dict], pooled: dict | None, pooled_note: str) -> str:
@@ -43,9 +45,8 @@ def summary_html(trials: list[dict], pooled: dict | None, pooled_note: str) -> s
         parts.append(text + f" {unit}")
     shared_error = shared_error_text(pooled)
     if pooled:
-        parts.append(f"<b>pooled</b>: k {pooled['k']:.0f} (95 % CI {interval_text(pooled['k_ci95'], 0)}), "
-                     f"k<sub>s</sub> {pooled['k_s']:.0f} ({interval_text(pooled['k_s_ci95'], 0)}), "
-                     f"b {pooled['b']:.1f} ({interval_text(pooled['b_ci95'], 1)})"
+        parts.append(f"<b>pooled</b>: k {_pooled(pooled, 'k')}, k<sub>s</sub> {_pooled(pooled, 'k_s')}, "
+                     f"b {_pooled(pooled, 'b')}"
                      + (f"; {html.escape(shared_error)}" if shared_error else ""))
     elif pooled_note:
         parts.append(f"<span style='color:#555'>pooled: {html.escape(pooled_note)}</span>")
@@ -146,8 +147,8 @@ class TrialHistory(QWidget):
         self.table.setRowCount(len(self.trials))
         for i, t in enumerate(self.trials):
             cells = [str(t["number"]), t["started_utc"][:16].replace("T", " "), t["state"],
-                     {None: "", 1: "yes", 0: "no"}[t["accepted"]], _value(t, "k", 0), _value(t, "k_s", 0),
-                     _value(t, "b", 1), " ".join(flag_codes(t)), t["note"]]
+                     {None: "", 1: "yes", 0: "no"}[t["accepted"]], _value(t, "k"), _value(t, "k_s"),
+                     _value(t, "b"), " ".join(flag_codes(t)), t["note"]]
             for j, text in enumerate(cells):
                 item = QTableWidgetItem(text)
                 if COLUMNS[j] == "flags" and text:

@@ -498,8 +498,12 @@ class MainWindow(QMainWindow):
             return
         self.progress.setValue(1)
         self.analysis = analysis
-        self.message.setText(f"trial {trial['number']} analysed: accept or reject it (a note helps)"
-                             if analysis.result is not None else f"trial {trial['number']}: no estimate ({analysis.error})")
+        if event.reanalysis:  # a trial analysed again keeps its review: what moved and why, not "accept or reject"
+            self.message.setText(event.reanalysis)
+        else:
+            self.message.setText(f"trial {trial['number']} analysed: accept or reject it (a note helps)"
+                                 if analysis.result is not None else
+                                 f"trial {trial['number']}: no estimate ({analysis.error})")
         self._show_result(analysis)
         self.history.refresh()
         if self._reanalysis_queue is not None:  # a batch: stay on the list, go on with the next

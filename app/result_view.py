@@ -11,8 +11,7 @@ import pyqtgraph as pg
 from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QGridLayout, QGroupBox, QLabel
 
-from core.analysis.release import interval_text, shown_digits
-from core.study.report import k_freq_vs_k_percent
+from core.study.formatting import trial_figures
 
 LEVEL_COLOURS = {"good": "#2e7d32", "acceptable": "#ef6c00", "redo": "#c62828"}  # a calibration's verdict
 K_FREQ_AGREEMENT_TIP = ("k_freq: the stiffness from the natural frequency of the sway (FFT), corrected for damping: "
@@ -26,26 +25,21 @@ RESIDUAL_TIP = ("residual: measured minus fitted angle. RMS near the marker nois
                 "motion (look at the residual plot).")
 
 
-def _digits(d: dict, name: str, least: int) -> int:
-    se = d.get(f"{name}_se")
-    return shown_digits(se if se is not None else float("nan"), least)
-
-
-def _value(d: dict, name: str, least_digits: int) -> str:
-    """'1000.3 &plusmn; 0.4': as many decimals as the SE needs to show (see shown_digits)."""
-    se, digits = d.get(f"{name}_se"), _digits(d, name, least_digits)
-    return f"{d[name]:.{digits}f}" + (f" &plusmn; {se:.{digits}f}" if se is not None else "")
-
-
-def _ci(d: dict, name: str, least_digits: int) -> str:
-    lo_hi = d.get(f"{name}_ci95")
-    return (f" <span style='color:#555'>(95 % CI {interval_text(lo_hi, _digits(d, name, least_digits))})</span>"
-            if lo_hi else "")
+def _estimate_html(e) -> str:
+    """'<b>k</b> = 966.8 N m/rad <grey>(95 % CI 965.5 to 968.1)</grey>': the one formatter's text."""
+    label = {"k": "<b>k</b>", "k_s": "<b>k<sub>s</sub></b>", "b": "<b>b</b>"}[e.name]
+    if e.shown.value is None:
+        return f"{label}: none"
+    return (f"{label} = {e.shown.value} {e.unit} "
+            f"<span style='color:#555'>(95 % CI {e.shown.interval_text()})</span>")
 
 
 def result_html(d: dict) -> str:
-    """The result's text: verdict, label, k (the number to report) with its interval, k_s, b, the FFT
-    cross-check with its agreement, the residual figures, frames and drops, warnings."""
+    """The result's text: verdict, label, k (the number to report) with its interval, k_s, b, the two
+    cross-checks (FFT natural frequency, the paper's EKF) with their agreement, the residual figures, frames
+    and drops, warnings. Every figure is the one formatter's (core.study.formatting)."""
+    figures = trial_figures(d)
+    f = figures.fixed
     warn = "".join(f"<br><span style='color:#e65100'>{html.escape(w)}</span>" for w in d.get("warnings") or [])
     counts = f"frames {d.get('frames_analysed')} analysed, {d.get('frames_missing')} without a 3D position"
     lost, dropped = d.get("lost_frames"), d.get("recorder_drops")
@@ -53,36 +47,96 @@ def result_html(d: dict) -> str:
         counts += f"; lost {' / '.join(str(x) for x in lost)}"
         if dropped and any(dropped):
             counts += f" (the recorder dropped {' / '.join(str(x) for x in dropped)} of them)"
-    if d.get("k") is None:
-        return f"<b>No estimate</b><br>{html.escape(d.get('error') or d.get('reason') or '')}<br>{counts}{warn}"
-    poorly = d.get("poorly_determined")
-    verdict = (f"<b style='color:#c62828'>Poorly determined</b> ({' and '.join(poorly)}): do not report it alone"
-               if poorly else "<b style='color:#2e7d32'>Well determined</b>")
-    amplitude = d.get("release_amplitude_deg")
-    kf = d.get("k_freq_corrected")
-    agreement = k_freq_vs_k_percent(kf, d["k"])
-    if agreement is not None:
-        kf_text = f"{kf:.0f} N m/rad ({agreement:+.1f} % from k)"
+    source = {"video": "markers tracked in the recorded videos",
+              "live": "markers as the live view found them"}.get(figures.marker_source or "", "")
+    if not figures.has_estimate:
+        return (f"<b>No estimate</b><br>{html.escape(figures.no_estimate_reason)}<br>{counts}"
+                + (f"<br>{source}" if source else "") + warn)
+    verdict = (f"<b style='color:#c62828'>Poorly determined</b> ({html.escape(figures.determined[8:])}): do not "
+               "report it alone" if figures.determined.startswith("poorly")
+               else "<b style='color:#2e7d32'>Well determined</b>")
+    e = figures.estimates
+    lines = [verdict,
+             "<i>effective stiffness from hold-and-release"
+             + (f", {f['release_amplitude_deg'].value}&deg; release" if f["release_amplitude_deg"].value is not None
+                else "") + "</i>",
+             _estimate_html(e["k"]) + " <span style='color:#555'>(report this)</span>",
+             _estimate_html(e["k_s"]), _estimate_html(e["b"])]
+    if f["zeta"].value is not None and f["omega_n"].value is not None:
+        lines.append(f"&zeta; = {f['zeta'].value}, &omega;<sub>n</sub> = {f['omega_n'].text()}")
+    lines.append(f"k/mgh = {f['k_over_mgh'].value}, h = {f['h_m'].text()}")
+    if f["k_freq_corrected"].value is not None:
+        lines.append(f"k<sub>freq</sub> corrected for damping = {f['k_freq_corrected'].text()} "
+                     f"({f['k_freq_corrected_vs_k_percent'].value:+} % from k); FFT peak "
+                     f"{f['k_freq'].text()}")
     else:
-        kf_text = f"none ({d.get('k_freq_reason') or 'no clear peak'})"
-    rms, ac, slow = d.get("residual_rms_deg"), d.get("residual_autocorrelation_1s"), d.get("slow_error")
-    residual = ("residual " + ", ".join(p for p in (
-        f"RMS {rms:.3f}&deg;" if rms is not None else "",
-        f"autocorr. 1 s {ac:+.2f}" if ac is not None else "",
-        f"{100 * slow['slow_fraction']:.0f} % correlated over {slow['time_constant_s']:.2f} s, modelled"
-        if slow else "") if p) if rms is not None or ac is not None else "")
-    zeta, omega = d.get("zeta"), d.get("omega_n")
-    return (f"{verdict}<br><i>effective stiffness from hold-and-release"
-            + (f", {amplitude:.1f}&deg; release" if amplitude is not None else "") + "</i><br>"
-            f"<b>k</b> = {_value(d, 'k', 0)} N m/rad{_ci(d, 'k', 0)} "
-            "<span style='color:#555'>(report this; &plusmn; is 1 SE)</span><br>"
-            f"<b>k<sub>s</sub></b> = {_value(d, 'k_s', 0)} N m/rad{_ci(d, 'k_s', 0)}<br>"
-            f"<b>b</b> = {_value(d, 'b', 1)} N m s/rad{_ci(d, 'b', 1)}<br>"
-            + (f"&zeta; = {zeta:.2f}, &omega;<sub>n</sub> = {omega:.2f} rad/s<br>" if zeta is not None and
-               omega is not None else "")
-            + f"k/mgh = {d['k_over_mgh']:.2f}, h = {d['h_m']:.3f} m<br>"
-            f"k<sub>freq</sub> = {kf_text}<br>"
-            + (f"{residual}<br>" if residual else "") + f"{counts}{warn}")
+        lines.append(f"k<sub>freq</sub>: none ({html.escape(d.get('k_freq_reason') or 'no clear peak')})")
+    if f["ekf_b"].value is not None:
+        lines.append(f"paper's EKF: b {f['ekf_b'].text()} ({f['ekf_b_vs_b_percent'].value:+} %), "
+                     f"k<sub>s</sub> {f['ekf_k_s'].text()} ({f['ekf_k_s_vs_k_s_percent'].value:+} %)")
+    residual = ", ".join(p for p in (
+        f"RMS {f['residual_rms_deg'].value}&deg;" if f["residual_rms_deg"].value is not None else "",
+        f"autocorrelation at 1 s {f['residual_autocorrelation_1s'].value:+}"
+        if f["residual_autocorrelation_1s"].value is not None else "") if p)
+    if residual:
+        lines.append(f"residual {residual}")
+    lines.append(counts + (f"; {source}" if source else ""))
+    return "<br>".join(lines) + warn
+
+
+EKF_TIP = ("The paper's method (the augmented-state hybrid EKF, last pass over the recoil): its b and k_s as they "
+           "settle along the record, with the filter's 95 % band, beside the reported estimate (release model, "
+           "dashed) and its 95 % interval (shaded). The two should end close; a large gap is said in the text.")
+
+
+class _EstimatePanel:
+    """One quantity's plot: the EKF's track and band, the reported value and its interval."""
+
+    def __init__(self, plot: pg.PlotItem, name: str, label: str):
+        self.plot = plot
+        plot.setLabel("left", label)
+        plot.setLabel("bottom", "time", units="s")
+        plot.getAxis("left").enableAutoSIPrefix(False)
+        plot.addLegend(offset=(5, 5), labelTextSize="7pt")
+        self.upper = pg.PlotDataItem(pen=pg.mkPen(None))
+        self.lower = pg.PlotDataItem(pen=pg.mkPen(None))
+        self.band = pg.FillBetweenItem(self.lower, self.upper, brush=pg.mkBrush(21, 101, 192, 45))
+        plot.addItem(self.band)
+        self.track = plot.plot(pen=pg.mkPen("#1565c0", width=2), name="paper's EKF")
+        self.reported = pg.InfiniteLine(angle=0, movable=False,
+                                        pen=pg.mkPen("#c62828", width=2, style=Qt.DashLine))
+        plot.addItem(self.reported)
+        self.interval = pg.LinearRegionItem(orientation="horizontal", movable=False,
+                                            brush=pg.mkBrush(198, 40, 40, 40), pen=pg.mkPen(None))
+        plot.addItem(self.interval)
+        plot.legend.addItem(pg.PlotDataItem(pen=pg.mkPen("#c62828", width=2, style=Qt.DashLine)),
+                            "reported, 95 % CI")
+
+    def clear(self) -> None:
+        for item in (self.track, self.upper, self.lower):
+            item.setData([], [])
+        self.reported.setVisible(False)
+        self.interval.setVisible(False)
+
+    def show(self, t_s, track, sd, value: float, low: float | None, high: float | None) -> None:
+        """t_s, track, sd: (M,) s and the quantity's EKF estimate and 1-sigma; value, low, high: the reported
+        estimate and its interval as printed (an open end is drawn to the plot's edge)."""
+        t, x, s = (np.asarray(a, float) for a in (t_s, track, sd))
+        self.track.setData(t, x)
+        self.upper.setData(t, x + 1.96 * s)
+        self.lower.setData(t, x - 1.96 * s)
+        self.reported.setPos(value)
+        self.reported.setVisible(True)
+        # the EKF's start is far off by design (it settles along the record): the view spans its second half
+        settled = x[len(x) // 2:]
+        span = [v for v in (value, low, high, *settled[np.isfinite(settled)]) if v is not None]
+        lo_view, hi_view = min(span), max(span)
+        pad = 0.25 * max(hi_view - lo_view, 0.02 * abs(value), 1e-6)
+        self.interval.setRegion((low if low is not None else lo_view - 10 * pad,
+                                 high if high is not None else hi_view + 10 * pad))
+        self.interval.setVisible(True)
+        self.plot.setYRange(lo_view - pad, hi_view + pad, padding=0)
+        self.plot.setXRange(float(t[0]), float(t[-1]), padding=0.02)
 
 
 class ResultView(QGroupBox):
@@ -113,9 +167,21 @@ class ResultView(QGroupBox):
         self.residual_plot.addLine(y=0.0, pen=pg.mkPen("#c62828", width=1))
         self.residual_plot.setXLink(self.theta_plot)
         r.addWidget(self.residual_plot, 1, 0)
+        self.ekf_plots = pg.GraphicsLayoutWidget()
+        self.ekf_plots.setObjectName("ekfPlots")
+        self.ekf_plots.setToolTip(EKF_TIP)
+        self.ekf_panels = {name: _EstimatePanel(self.ekf_plots.addPlot(row=0, col=col), name, label)
+                           for col, (name, label) in enumerate((("b", "b (N m s/rad)"), ("k_s", "k_s (N m/rad)")))}
+        r.addWidget(self.ekf_plots, 2, 0)
+        self.ekf_note = QLabel("")
+        self.ekf_note.setObjectName("ekfNote")
+        self.ekf_note.setWordWrap(True)
+        self.ekf_note.setVisible(False)
+        r.addWidget(self.ekf_note, 3, 0)
         r.setRowStretch(0, 3)
         r.setRowStretch(1, 1)
-        self.label = QLabel("no trial analysed yet")
+        r.setRowStretch(2, 2)
+        self.label = QLabel("No trial yet: arm with Space, record, and the result of the trial appears here.")
         self.label.setObjectName("resultLabel")
         self.label.setTextFormat(Qt.RichText)
         self.label.setWordWrap(True)
@@ -123,7 +189,9 @@ class ResultView(QGroupBox):
         self.label.setMaximumWidth(400)
         self.label.setAlignment(Qt.AlignTop | Qt.AlignLeft)
         self.label.setToolTip(K_FREQ_AGREEMENT_TIP + "\n\n" + RESIDUAL_TIP + "\n\n" + COUNTS_TIP)
-        r.addWidget(self.label, 0, 1, 2, 1)
+        r.addWidget(self.label, 0, 1, 4, 1)
+        for plot in (self.theta_plot, self.residual_plot, self.ekf_plots):  # no empty axes before there is data
+            plot.setVisible(False)
         r.setColumnStretch(0, 1)
         r.setColumnStretch(1, 0)
 
@@ -131,6 +199,7 @@ class ResultView(QGroupBox):
         """t_s, theta_rad, theta_model_rad: (N,) s and rad (NaN = none); in_fit: (N,) bool, the samples the
         reported b and k_s were fitted to; d: the result's figures (a trial row or an analysis summary)."""
         self.setTitle(title)
+        self.theta_plot.setVisible(True)
         t_s = np.asarray(t_s, float)
         if theta_rad is None or len(t_s) == 0:
             self.theta_measured.setData([], [])
@@ -154,4 +223,30 @@ class ResultView(QGroupBox):
             if fitted.any():
                 self.fitted_region.setRegion((t_s[fitted][0], t_s[fitted][-1]))
             self.fitted_region.setVisible(bool(fitted.any()))
+        self._show_estimates(d)
         self.label.setText(result_html(d))
+
+    def _show_estimates(self, d: dict) -> None:
+        """The paper's EKF b and k_s along the recoil (with the filter's 95 % band) beside the reported value and
+        its 95 % interval; without them, the reason in words instead of empty axes."""
+        figures = trial_figures(d)
+        ekf = d.get("ekf_cross_check")
+        if not figures.has_estimate:
+            why = f"no b and k_s plot: no estimate ({figures.no_estimate_reason or 'see above'})"
+        elif not ekf:
+            why = ("no b and k_s plot: the paper's EKF gave no pass over this trial (it diverged, or the trial was "
+                   "analysed by an older AnkleCam: analyse it again)")
+        else:
+            why = ""
+        self.ekf_plots.setVisible(not why)
+        self.grid.setRowStretch(2, 0 if why else 2)
+        self.ekf_note.setText(why)
+        self.ekf_note.setVisible(bool(why))
+        for name, panel in self.ekf_panels.items():
+            if why:
+                panel.clear()
+            else:
+                e = figures.estimates[name]
+                panel.show(ekf["t_s"], ekf[f"{name}_track"], ekf[f"{name}_sd"], float(e.shown.value),
+                           None if e.shown.low is None else float(e.shown.low),
+                           None if e.shown.high is None else float(e.shown.high))

@@ -9,6 +9,7 @@ import pytest
 from matplotlib.text import Text
 
 from core.errors import InputError
+from core.study.formatting import show_estimate, trial_figures
 from core.study.report import FLAG_LEGEND, write_subject_report
 from core.study.report_pdf import subject_report_pages, write_subject_pdf
 from core.study.store import Study
@@ -48,7 +49,8 @@ def test_the_csv_names_each_quantity_once_with_its_unit_and_gives_the_pooled_est
     assert "k_se_Nm_per_rad" in header and "b_ci95_low_Nms_per_rad" in header and "k_se" not in header
     trial = dict(zip(header, rows[rows.index(header) + 1]))
     assert trial["calibration_loo_mm"] == "0.6"
-    assert len(trial["k_Nm_per_rad"].split(".")[-1]) <= 1  # rounded to 0.1 N m/rad
+    shown = trial_figures(study.trials("P07")[0]).estimates["k"].shown  # rounded by the one formatter's rule
+    assert (trial["k_Nm_per_rad"], trial["k_ci95_low_Nm_per_rad"]) == (str(shown.value), str(shown.low))
     summary_header = rows.index(["over accepted trials", "n", "mean", "sd", "cv_percent", "pooled",
                                  "pooled_ci95_low", "pooled_ci95_high"])
     k_row = rows[summary_header + 1]
@@ -64,12 +66,13 @@ def test_the_pdf_has_identity_calibration_verdict_trials_plots_and_flags_in_word
     pages, summary = subject_report_pages(study, "P07")
     text = _texts(pages)
     for expected in ("P07", "68.0 kg", "1.70 m", "2026-05-04", "3 recorded, 2 accepted", "pooled (95 % CI)",
-                     "good", "k (95 % CI)", "Flags explained", "k is the number to report"):
+                     "good", "k (95 % CI)", "Flags and notes", "k is the number to report"):
         assert expected in text, expected
-    assert f"{summary['pooled']['k']:.1f}" in text
-    plot_page = next(p for p in pages if "sway angle and the fitted model" in _texts([p]))
-    assert len(plot_page.axes) == 2  # one per accepted trial, measured and model drawn
-    assert all(len(ax.lines) == 2 for ax in plot_page.axes)
+    assert str(show_estimate(summary["pooled"]["k"], summary["pooled"]["k_ci95"]).value) in text
+    plot_page = next(p for p in pages if "sway angle, fitted model" in _texts([p]))
+    theta_axes = [ax for ax in plot_page.axes if ax.get_ylabel().startswith("theta")]
+    assert len(theta_axes) == 2  # one per accepted trial, measured and model drawn
+    assert all(len(ax.lines) == 2 for ax in theta_axes)
     out = write_subject_pdf(study, "P07", tmp_path / "P07.pdf")["out"]
     data = open(out, "rb").read()
     assert data.startswith(b"%PDF") and data.count(b"/Type /Page\n") + data.count(b"/Type /Page ") >= len(pages)

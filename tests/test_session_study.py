@@ -69,7 +69,7 @@ def test_trials_results_and_crash_recovery(tmp_path):
     rows = list(csv.reader(open(out, encoding="utf-8-sig")))
     header = next(r for r in rows if r and r[0] == "subject" and len(r) > 5)
     first = dict(zip(header, rows[rows.index(header) + 1]))
-    assert first["note"] == "'+SUM(A1)" and first["k_Nm_per_rad"] == "1010.0"
+    assert first["note"] == "'+SUM(A1)" and first["k_Nm_per_rad"] == "1010"
     # a trial with losses is flagged in the report: a short code, the words beside it, the legend below
     assert first["flags"] == "LOST SIM W" and first["flag_details"] == "camera 1 lost 40 frames (9 %)"
     assert first["calibration"] == str(cal_id) and first["calibration_loo_mm"] == "0.6"

@@ -108,10 +108,18 @@ def test_a_trial_from_arming_to_filing(tmp_path, lab_calibration):
                     ("done", "idle"), ("idle", "armed")]
     # re-analysis of the filed trial from the study: a new current result, the old one kept
     service.disarm()
+    before = next(t for t in study.trials("S01") if t["id"] == trial["id"])
     request = service.reanalyse(trial["id"])
-    assert service.state == State.ANALYSING and not request.live_markers and request.out_dir.name.startswith("result-")
+    # the same data as the filed result (its live marker fixes), so the same numbers (issue 32)
+    assert service.state == State.ANALYSING and request.live_markers and request.out_dir.name.startswith("result-")
     service.analysis_finished(request, request.run())
     assert len(study.results_history(trial["id"])) == 2
+    after = next(t for t in study.trials("S01") if t["id"] == trial["id"])
+    assert [after[q] for q in ("k", "k_s", "b", "k_ci95", "b_ci95")] == \
+        [before[q] for q in ("k", "k_s", "b", "k_ci95", "b_ci95")]
+    filed = [e for e in events if isinstance(e, TrialFiled)][-1]
+    assert filed.reanalysis.startswith(f"trial {trial['number']} analysed again from the same data: k ")
+    assert "as before; still accepted" in filed.reanalysis and "accept or reject" not in filed.reanalysis
     study.close()
 
 

@@ -51,6 +51,21 @@ class FitResult:
     pass_history: np.ndarray = field(repr=False)
     residual_sd: tuple = ()
     notes: tuple = ()
+    ekf_track: np.ndarray | None = field(default=None, repr=False)
+
+    def ekf_cross_check(self, max_points: int = 240) -> dict | None:
+        """The paper's EKF (its last pass) over the fitted samples: final b (N m s/rad) and k_s (N m/rad), and
+        their estimates along the record with the filter's 1-sigma, at most max_points samples (for the plot).
+        None when the EKF gave no pass."""
+        if self.ekf_track is None or len(self.ekf_track) == 0:
+            return None
+        track = self.ekf_track
+        step = max(1, int(math.ceil(len(track) / max_points)))
+        keep = np.r_[np.arange(0, len(track) - 1, step), len(track) - 1]
+        return {"b": float(track[-1, 1]), "k_s": float(track[-1, 3]), "passes": int(self.iterations),
+                "converged": bool(self.converged), "t_s": track[keep, 0].tolist(), "b_track": track[keep, 1].tolist(),
+                "b_sd": track[keep, 2].tolist(), "k_s_track": track[keep, 3].tolist(),
+                "k_s_sd": track[keep, 4].tolist()}
 
     @property
     def zeta(self) -> float:
@@ -163,6 +178,13 @@ def fit_record(t_s, y, inertia_kgm2: float, *, method: str = "best", measure: st
     return fit
 
 
+def _ekf_track(t_s: np.ndarray, final: ekf_mod.EkfPass) -> np.ndarray:
+    """(N, 5): t_s, b, b's SD, k_s, k_s's SD along the EKF's last pass (the paper's plot of the estimates
+    settling)."""
+    sd = np.sqrt(np.maximum(final.P_diag, 0.0))
+    return np.column_stack([t_s, final.states[:, 2], sd[:, 2], final.states[:, 3], sd[:, 3]])
+
+
 def _fit_paper(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResult:
     th_f = _tail_mean(t_rel, y[:, 0]) if theta_f is None else float(theta_f)
     yy = y.copy()
@@ -179,7 +201,8 @@ def _fit_paper(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResul
                      k_s=k_s, k_s_se=float(np.sqrt(P[3, 3])), theta_f=th_f, theta_f_se=float("nan"),
                      iterations=it.iterations, converged=it.converged, t_s=t_s,
                      theta_est=final.states[:, 0] + th_f, omega_est=final.states[:, 1],
-                     pass_history=it.history, notes=tuple(notes))
+                     pass_history=it.history, notes=tuple(notes),
+                     ekf_track=_ekf_track(t_s, final))
 
 
 # --- the default method ----------------------------------------------------------------------------------
@@ -415,10 +438,12 @@ def _fit_best(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResult
                              tol=0.001 * max(scale_b, scale_k))
         ekf_b, ekf_k = it.final.b, it.final.k_s
         history, iterations, converged = it.history, it.iterations, it.converged
+        ekf_track = _ekf_track(t_s, it.final)
     except EstimationError:
         notes.append("the EKF diverged; the output-error fit started from the grid alone")
         ekf_b, ekf_k = p_grid[2], p_grid[3]
         history, iterations, converged = np.empty((0, 2)), 0, False
+        ekf_track = None
     # 2) output-error refinement: weighted LS of the exact free response, two rounds of noise weights
     starts = [(ekf_b, ekf_k), (p_grid[2], p_grid[3])]
     params, cov, sds = output_error_fit(t_rel[good], y[good], inertia, starts=starts, theta_f=theta_f,
@@ -438,7 +463,8 @@ def _fit_best(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResult
                      b_se=ses[0], k_s=float(k_s), k_s_se=ses[1],
                      theta_f=float(th_f), theta_f_se=ses[2] if theta_f is None else 0.0,
                      iterations=iterations, converged=bool(converged), t_s=t_s, theta_est=theta_est,
-                     omega_est=omega_est, pass_history=history, residual_sd=sds, notes=tuple(notes))
+                     omega_est=omega_est, pass_history=history, residual_sd=sds, notes=tuple(notes),
+                     ekf_track=ekf_track)
 
 
 NO_STANDARD_ERROR_NOTE = ("the fit's covariance is not positive for b or k_s (the record cannot tell them apart): "

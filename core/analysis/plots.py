@@ -40,23 +40,26 @@ def plot_theta(path: str | Path, t_s: np.ndarray, theta_rad: np.ndarray, fit_t_s
     return _save(fig, Path(path))
 
 
-def plot_passes(path: str | Path, pass_history: np.ndarray, *, b: float, k_s: float, b_se: float,
-                k_s_se: float) -> Path:
-    """pass_history: (P, 2) b and k_s after each EKF pass; the final estimates with +-1 SE bands."""
+def plot_passes(path: str | Path, pass_history: np.ndarray, *, b: float, k_s: float, b_ci95, k_s_ci95) -> Path:
+    """pass_history: (P, 2) b and k_s after each pass of the paper's iterated EKF (the cross-check); b, k_s
+    and their 95 % intervals (low, high; an open end None or infinite): the reported estimate (the release
+    model), so the two methods are seen together, each named."""
     hist = np.asarray(pass_history, float).reshape(-1, 2)
     fig = Figure(figsize=(8, 3.6))
-    for col, (name, value, se, unit) in enumerate((("b", b, b_se, "N m s/rad"), ("k_s", k_s, k_s_se, "N m/rad"))):
+    for col, (name, value, ci, unit) in enumerate((("b", b, b_ci95, "N m s/rad"), ("k_s", k_s, k_s_ci95, "N m/rad"))):
         ax = fig.add_subplot(1, 2, col + 1)
         passes = np.arange(1, len(hist) + 1)
         if len(hist):
-            ax.plot(passes, hist[:, col], "o-", ms=3, label="EKF passes")
-        ax.axhline(value, color="tab:red", label="final")
-        if np.isfinite(se):
-            ax.axhspan(value - se, value + se, color="tab:red", alpha=0.15, label="+-1 SE")
+            ax.plot(passes, hist[:, col], "o-", ms=3, label=f"paper's EKF passes (last {hist[-1, col]:.4g})")
+        ax.axhline(value, color="tab:red", ls="--", label=f"reported, release model ({value:.4g})")
+        if ci:
+            lo, hi = ci
+            ax.axhspan(lo if lo is not None else ax.get_ylim()[0], hi if hi is not None and np.isfinite(hi)
+                       else ax.get_ylim()[1], color="tab:red", alpha=0.15, label="reported 95 % CI")
         ax.set_xlabel("filter pass")
         ax.set_ylabel(f"{name} ({unit})")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=7)
     fig.tight_layout()
     return _save(fig, Path(path))
 

@@ -12,7 +12,7 @@ from core.analysis.frequency import FrequencyCheck, frequency_check
 from core.sway.angle import SwayAngle, sway_angle
 from core.analysis.pendulum import G_M_S2, damping_ratio, inertia_from_mass
 from core.analysis.release import RELEASE_SEARCH_S, ReleaseEstimate, fit_from_release, max_reaction_nm
-from core.analysis.recoil import RecoilPhase, find_recoil
+from core.analysis.recoil import RecoilPhase, find_recoil, recoil_from_first_sample
 from core.analysis.residuals import residual_diagnostics
 
 MASS_RANGE_KG = (20.0, 250.0)
@@ -57,14 +57,31 @@ def check_mass(mass_kg: float) -> float:
 def analyse_markers(t_s: np.ndarray, ankle_mm: np.ndarray, cog_mm: np.ndarray, *, mass_kg: float,
                     method: str = "best") -> TrialResult:
     """t_s: (N,) s; ankle_mm, cog_mm: (N, 3) world mm, NaN = not triangulated in that frame."""
+    return analyse_angle(t_s, sway_angle(ankle_mm, cog_mm), mass_kg=mass_kg, method=method)
+
+
+def angle_only(theta_rad: np.ndarray, h_m: float) -> SwayAngle:
+    """A sway angle record without its markers (an angle CSV): theta_rad (N,) rad, h_m the COG height in m;
+    the plane of sway is unknown (NaN)."""
+    theta = np.asarray(theta_rad, float)
+    return SwayAngle(theta_rad=theta, h_m=float(h_m), direction=np.full(2, np.nan), out_of_plane_rad=np.zeros(len(theta)))
+
+
+def analyse_angle(t_s: np.ndarray, sway: SwayAngle, *, mass_kg: float, method: str = "best",
+                  inertia_kgm2: float | None = None) -> TrialResult:
+    """The one estimator of a trial, from its sway angle: t_s (N,) s; sway.theta_rad (N,) rad (NaN = not
+    measured), from before the release (the hold) to the end. The release model's b and k_s are the reported
+    estimate (method "best"); the paper's EKF runs over the recoil as a named cross-check (extra
+    "ekf_cross_check"); method "paper" reports the paper's II.F itself."""
     mass_kg = check_mass(mass_kg)
-    sway = sway_angle(ankle_mm, cog_mm)
-    recoil = find_recoil(t_s, sway.theta_rad)
+    # an angle record cut at the release (no standing and hold before it) is a release at its first sample
+    recoil = recoil_from_first_sample(t_s, sway.theta_rad) or find_recoil(t_s, sway.theta_rad)
     sl = slice(recoil.i_start, recoil.i_end)
     t_rec, th_rec = t_s[sl], sway.theta_rad[sl]
-    inertia = inertia_from_mass(mass_kg, sway.h_m)
+    inertia = inertia_from_mass(mass_kg, sway.h_m) if inertia_kgm2 is None else float(inertia_kgm2)
     fit = fit_record(t_rec, th_rec, inertia, method=method, measure="theta")
-    extra = {}
+    # the paper's EKF over the recoil, kept as a named cross-check beside whatever estimate is reported
+    extra = {"ekf_cross_check": fit.ekf_cross_check()}
     model_on_recoil = fit.theta_est
     if method == "best":  # the release modelled: b and k_s from the release on (core.analysis.release)
         window = fit
@@ -82,7 +99,7 @@ def analyse_markers(t_s: np.ndarray, ankle_mm: np.ndarray, cog_mm: np.ndarray, *
         fit = _release_fit_result(window, release)
         model_on_recoil = release.theta_model[recoil.i_start - i_from:]
         mgh = mass_kg * G_M_S2 * sway.h_m
-        extra = {**release.as_dict(), "k_ci95": [v + mgh for v in release.ci95["k_s"]],
+        extra = {**extra, **release.as_dict(), "k_ci95": [v + mgh for v in release.ci95["k_s"]],
                  "release_fit_from_s": float(t_s[i_from]),
                  "poorly_determined_advice": poorly_determined_advice(release) if release.poorly_determined else None,
                  "recoil_window_fit": {"b": window.b, "b_se": window.b_se, "k_s": window.k_s,
@@ -125,7 +142,7 @@ def poorly_determined_advice(release: ReleaseEstimate) -> str:
                   "little of it tells damping from stiffness")
     else:
         reason = "the motion after the release is small or short against the noise"
-    return (f"poorly determined: the 95 % interval of {what} is wider than +-25 % of the value; {reason}. A "
+    return (f"poorly determined: the 95 % interval of {what} is wider than ±25 % of the value; {reason}. A "
             "larger push, a longer hold (the subject relaxed into it) and recording until the subject has settled "
             "help")
 

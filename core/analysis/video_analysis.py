@@ -542,8 +542,7 @@ def write_trial(analysis: VideoAnalysis, out_dir: str | Path, *, plots: bool = T
         f = res.fit
         files["theta_png"] = str(plot_theta(out / "theta.png", analysis.t_s, theta, f.t_s, f.theta_est,
                                             t_recoil_s=res.recoil.t_start_s, t_release_s=res.recoil.t_release_s,
-                                            title=f"k = {res.k:.0f} +- {res.k_se:.0f} N m/rad, "
-                                                  f"b = {f.b:.1f} +- {f.b_se:.1f} N m s/rad"))
+                                            title=f"k = {res.k:.0f} N m/rad, b = {f.b:.1f} N m s/rad"))
         fitted = np.isfinite(theta_model)
         pairing = analysis.pairing
         files["timestamps_png"] = str(plot_timestamps(
@@ -553,8 +552,8 @@ def write_trial(analysis: VideoAnalysis, out_dir: str | Path, *, plots: bool = T
         files["residuals_png"] = str(plot_residuals(
             out / "residuals.png", analysis.t_s[fitted], theta[fitted] - theta_model[fitted],
             rms_deg=res.extra.get("residual_rms_deg"), autocorrelation_1s=res.extra.get("residual_autocorrelation_1s")))
-        files["passes_png"] = str(plot_passes(out / "passes.png", f.pass_history, b=f.b, k_s=f.k_s, b_se=f.b_se,
-                                              k_s_se=f.k_s_se))
+        files["passes_png"] = str(plot_passes(out / "passes.png", f.pass_history, b=f.b, k_s=f.k_s,
+                                              b_ci95=res.extra.get("b_ci95"), k_s_ci95=res.extra.get("k_s_ci95")))
     from core.analysis.c3d_export import write_c3d
     if len(analysis.t_s) >= 2:
         files["c3d"] = str(write_c3d(out / "markers.c3d", analysis.t_s, analysis.ankle_mm, analysis.cog_mm,

@@ -7,11 +7,13 @@ from __future__ import annotations
 import csv
 import math
 import os
+from decimal import Decimal
 from pathlib import Path
 
 import numpy as np
 
 from core.errors import InputError
+from core.study.formatting import K_FREQ_DISAGREEMENT_FLAGGED, k_freq_flagged, percent_of, show_estimate, trial_figures
 from core.study.store import Study
 from core.study.subject_stats import QUANTITIES, accepted_trials, describe, pooled_for_subject, retest_reliability, \
     shared_error_text
@@ -24,10 +26,11 @@ TRIAL_COLUMNS = ["subject", "trial", "started_utc", "state", "accepted",
                  *[f"{q}{part}_{UNITS[q]}" for q in ("k", "k_s", "b")
                    for part in ("", "_se", "_ci95_low", "_ci95_high")],
                  "determined", "release_model", "release_amplitude_deg", "peak_velocity_deg_s", "zeta",
-                 "omega_n_rad_s", "k_freq_Nm_per_rad", "k_freq_vs_k_percent", "k_over_mgh", "h_m", "t_recoil_s",
-                 "residual_rms_deg", "residual_autocorrelation_1s",
+                 "omega_n_rad_s", "k_freq_Nm_per_rad", "k_freq_corrected_Nm_per_rad", "k_freq_corrected_vs_k_percent",
+                 "ekf_b_Nms_per_rad", "ekf_k_s_Nm_per_rad", "ekf_b_vs_b_percent", "ekf_k_s_vs_k_s_percent",
+                 "k_over_mgh", "h_m", "t_recoil_s", "residual_rms_deg", "residual_autocorrelation_1s",
                  "frames_recorded", "frames_analysed", "frames_missing", "lost_cam0", "lost_cam1",
-                 "recorder_drops_cam0", "recorder_drops_cam1", "calibration", "calibration_loo_mm",
+                 "recorder_drops_cam0", "recorder_drops_cam1", "marker_source", "calibration", "calibration_loo_mm",
                  "method", "flags", "flag_details", "note"]
 # decimals a column is rounded to: what the measurement resolves, not what the float holds
 DECIMALS = {"Nm_per_rad": 1, "Nms_per_rad": 1, "release_amplitude_deg": 2, "peak_velocity_deg_s": 1, "zeta": 3,
@@ -36,7 +39,7 @@ DECIMALS = {"Nm_per_rad": 1, "Nms_per_rad": 1, "release_amplitude_deg": 2, "peak
             "cv_percent": 1, "icc": 3, "percent": 1}
 FLAG_LEGEND = {
     "NE": "no estimate: the analysis gave none (the reason is in flag_details)",
-    "PD": "poorly determined: the 95 % interval of b or k_s is wider than +-25 % of the value",
+    "PD": "poorly determined: the 95 % interval of b or k_s is wider than ±25 % of the value",
     "LOST": "frames are missing from a camera's recording (lost_cam*: gaps in its timestamps, whatever lost them; "
             "recorder_drops_cam*: the part the recorder dropped when writing fell behind)",
     "GAP": "more than 5 % of the frames have no 3D marker position",
@@ -46,7 +49,6 @@ FLAG_LEGEND = {
     "W": "the analysis warned (see flag_details)",
 }
 MISSING_FRACTION_FLAGGED = 0.05
-K_FREQ_DISAGREEMENT_FLAGGED = 10.0
 
 
 def _rounded(column: str, value):
@@ -68,19 +70,14 @@ def safe_cell(value):
         return int(value)
     if isinstance(value, (float, np.floating)):
         return "" if not math.isfinite(value) else float(value)
+    if isinstance(value, Decimal):  # a figure as the one formatter rounded it: written as printed
+        return value
     text = str(value)
     # spreadsheets skip leading blanks and control characters before they look for a formula
     if text.startswith(FORMULA_STARTS) or text.lstrip("".join(map(chr, range(33))) + "\u3000").startswith(
             FORMULA_STARTS):
         return "'" + text
     return text
-
-
-def k_freq_vs_k_percent(k_freq, k):
-    """How far the FFT cross-check is from k, in % of k (None when either is missing)."""
-    if k_freq is None or k is None or not math.isfinite(k_freq) or not k:
-        return None
-    return 100.0 * (k_freq - k) / k
 
 
 def flag_codes(trial: dict) -> list[str]:
@@ -97,8 +94,7 @@ def flag_codes(trial: dict) -> list[str]:
     if frames and (trial.get("frames_missing") or 0) > MISSING_FRACTION_FLAGGED * frames:
         codes.append("GAP")
     # against the damping-corrected frequency: the FFT peak is the damped one, low by design (READING-NOTES)
-    error = k_freq_vs_k_percent(trial.get("k_freq_corrected"), trial["k"])
-    if error is not None and abs(error) > K_FREQ_DISAGREEMENT_FLAGGED:
+    if k_freq_flagged(trial_figures(trial)):
         codes.append("KF")
     if trial["state"] == "interrupted":
         codes.append("CUT")
@@ -129,25 +125,21 @@ def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tup
     for t in trials:
         drops = t["drops"] + [None, None]
         lost = (t.get("lost_frames") or []) + [None, None]
-        # an interval open upwards (the data set no upper bound) says so instead of leaving a blank
-        ci = {key: [v if v is None or math.isfinite(v) else "no upper bound" for v in (t.get(f"{key}_ci95") or
-                                                                                   [None, None])]
-              for key in ("k", "k_s", "b")}
-        determined = "" if t["k"] is None else (
-            "poorly: " + " and ".join(t["poorly_determined"]) if t.get("poorly_determined") else "well")
+        figures = trial_figures(t)  # the one formatter: the screen, the PDF and the CLI show these same figures
         cal = t.get("result_cal") if t.get("result_cal") is not None else t["calibration_id"]
         if cal not in loo:
             loo[cal] = study.calibration_loo_mm(cal)
-        values = [subject.id, t["number"], t["started_utc"], t["state"],
-                  {None: "", 1: "yes", 0: "no"}[t["accepted"]], t["k"], t["k_se"], *ci["k"], t["k_s"],
-                  t["k_s_se"], *ci["k_s"], t["b"], t["b_se"], *ci["b"], determined, t.get("release_model"),
-                  t.get("release_amplitude_deg"), t.get("peak_velocity_deg_s"),
-                  t["zeta"], t["omega_n"], t["k_freq"], k_freq_vs_k_percent(t["k_freq"], t["k"]),
-                  t["k_over_mgh"], t["h_m"], t["t_recoil_s"], t.get("residual_rms_deg"),
-                  t.get("residual_autocorrelation_1s"), t["frames"], t.get("result_frames"), t["frames_missing"],
-                  *lost[:2], drops[0], drops[1], cal, loo[cal], t["method"], " ".join(flag_codes(t)),
-                  _flag_details(t), t["note"]]
-        rows.append([_rounded(c, v) for c, v in zip(TRIAL_COLUMNS, values)])
+        by_column = {**figures.csv_values(),
+                     "subject": subject.id, "trial": t["number"], "started_utc": t["started_utc"], "state": t["state"],
+                     "accepted": {None: "", 1: "yes", 0: "no"}[t["accepted"]], "determined": figures.determined or "",
+                     "release_model": t.get("release_model"), "t_recoil_s": _rounded("t_recoil_s", t["t_recoil_s"]),
+                     "frames_recorded": t["frames"], "frames_analysed": t.get("result_frames"),
+                     "frames_missing": t["frames_missing"], "lost_cam0": lost[0], "lost_cam1": lost[1],
+                     "recorder_drops_cam0": drops[0], "recorder_drops_cam1": drops[1],
+                     "marker_source": figures.marker_source, "calibration": cal,
+                     "calibration_loo_mm": _rounded("calibration_loo_mm", loo[cal]), "method": t["method"],
+                     "flags": " ".join(flag_codes(t)), "flag_details": _flag_details(t), "note": t["note"]}
+        rows.append([by_column[c] for c in TRIAL_COLUMNS])
     accepted = accepted_trials(study, subject_id)
     summary = {"subject": subject.id, "mass_kg": subject.mass_kg, "height_m": subject.height_m,
                "trials": len(trials), "accepted": len(accepted), "dates": dates}
@@ -156,22 +148,22 @@ def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tup
     rows += [[], ["over accepted trials", "n", "mean", "sd", "cv_percent", "pooled", "pooled_ci95_low",
                   "pooled_ci95_high"]]
     for key, label in (("k", "k_Nm_per_rad"), ("k_s", "k_s_Nm_per_rad"), ("b", "b_Nms_per_rad"),
-                       ("k_freq", "k_freq_Nm_per_rad"), ("zeta", "zeta"), ("h_m", "h_m")):
+                       ("k_freq", "k_freq_Nm_per_rad"), ("k_freq_corrected", "k_freq_corrected_Nm_per_rad"),
+                       ("zeta", "zeta"), ("h_m", "h_m")):
         d = describe(t[key] for t in accepted)
         summary[key] = d
-        lo_hi = pooled_est[f"{key}_ci95"] if pooled_est and key in QUANTITIES else [None, None]
+        pooled_cells = (show_estimate(pooled_est.get(key), pooled_est[f"{key}_ci95"]).cells()
+                        if pooled_est and key in QUANTITIES else (None, None, None))
         rows.append([label, d["n"]] + [_rounded(label, v) for v in (d["mean"], d["sd"])] +
-                    [_rounded("cv_percent", d["cv_percent"])] +
-                    [_rounded(label, v) for v in ((pooled_est or {}).get(key) if key in QUANTITIES else None,
-                                                  *lo_hi)])
+                    [_rounded("cv_percent", d["cv_percent"])] + list(pooled_cells))
     if pooled_why:
         rows.append(["pooled_note", pooled_why])
     if shared_error := shared_error_text(pooled_est):
         rows.append(["pooled_error", shared_error])
-    errs = np.array([e for t in accepted if (e := k_freq_vs_k_percent(t["k_freq"], t["k"])) is not None], float)
-    summary["k_freq_vs_k_percent"] = {"n": int(errs.size), "mean_abs": float(np.mean(np.abs(errs))) if errs.size
-                                      else None}
-    rows.append(["abs_k_freq_vs_k_percent", int(errs.size),
+    errs = np.array([e for t in accepted if (e := percent_of(t["k_freq_corrected"], t["k"])) is not None], float)
+    summary["k_freq_corrected_vs_k_percent"] = {"n": int(errs.size),
+                                                "mean_abs": float(np.mean(np.abs(errs))) if errs.size else None}
+    rows.append(["abs_k_freq_corrected_vs_k_percent", int(errs.size),
                  _rounded("percent", float(np.mean(np.abs(errs)))) if errs.size else None])
     reliability, why = retest_reliability(study)
     summary["retest"], summary["retest_note"] = reliability, why

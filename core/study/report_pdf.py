@@ -1,6 +1,6 @@
 """A per-subject PDF a clinic can file and print: who (pseudonymous ID, mass, height, dates), with which
 calibration and how good it was, every trial, the accepted trials' angle records with the fitted model, the
-summary (mean +- SD, CV, the pooled estimate with its 95 % interval, the study's test-retest figures) and every
+summary (mean ± SD, CV, the pooled estimate with its 95 % interval, the study's test-retest figures) and every
 flag explained in words. Matplotlib's PDF canvas only (no GUI toolkit is loaded); A4 portrait."""
 
 from __future__ import annotations
@@ -14,25 +14,22 @@ import numpy as np
 from matplotlib.backends.backend_pdf import PdfPages
 from matplotlib.figure import Figure
 
-from core.analysis.release import interval_text
 from core.errors import InputError
 from core.geometry.calibration_io import calibration_verdict, utc_now
 from core.study.report import FLAG_LEGEND, refuse_study_file, flag_codes, subject_report
+from core.study.formatting import show_estimate, trial_figures
 from core.study.store import Study
 from core.study.subject_stats import read_fitted_record, shared_error_text
 
 A4_IN = (8.27, 11.69)
 TRIALS_PER_TABLE_PAGE = 28
 PLOTS_PER_PAGE = 3
-LABELS = {"k": ("k", "N m/rad"), "k_s": ("k_s", "N m/rad"), "b": ("b", "N m s/rad"), "k_freq": ("k_freq", "N m/rad")}
+LABELS = {"k": ("k", "N m/rad"), "k_s": ("k_s", "N m/rad"), "b": ("b", "N m s/rad"), "k_freq": ("k_freq", "N m/rad"),
+          "k_freq_corrected": ("k_freq corrected", "N m/rad")}
 
 
 def _num(v, digits=1) -> str:
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{digits}f}"
-
-
-def _interval(lo_hi, digits: int = 0) -> str:
-    return interval_text(lo_hi, digits) if lo_hi and lo_hi[0] is not None else "-"
 
 
 def _page(title: str, subject_id: str, number: int) -> Figure:
@@ -42,6 +39,13 @@ def _page(title: str, subject_id: str, number: int) -> Figure:
     fig.text(0.07, 0.02, "AnkleCam: effective ankle stiffness from hold-and-release (two webcams, DLT, "
              "release-model fit). Not a diagnosis: read with the clinical examination.", fontsize=7, color="0.4")
     return fig
+
+
+def _mark_simulated(fig: Figure) -> None:
+    """On every page of a report with simulated trials: a page printed alone still says it."""
+    fig.text(0.93, 0.943, "SIMULATED: trials from the virtual lab, not from a person", fontsize=8.5, ha="right",
+             weight="bold", color="white", bbox={"boxstyle": "square,pad=0.3", "facecolor": "#e65100",
+                                                  "edgecolor": "none"})
 
 
 def _table(fig: Figure, rect, cells, col_labels, *, font=8, col_widths=None):
@@ -55,7 +59,18 @@ def _table(fig: Figure, rect, cells, col_labels, *, font=8, col_widths=None):
     table.auto_set_font_size(False)
     table.set_fontsize(font)
     table.scale(1, 1.25)
-    for (row, _), cell in table.get_celld().items():
+    # a cell of several lines (a wrapped flag list) makes its row as tall as it needs, the rows below move down
+    lines = [1] + [max(str(c).count("\n") + 1 for c in row) for row in cells]
+    celld = table.get_celld()
+    if max(lines) > 1:
+        base = celld[(0, 0)].get_height()
+        y = celld[(0, 0)].get_y()
+        for row, n in enumerate(lines):
+            for col in range(len(col_labels)):
+                celld[(row, col)].set_height(base * n)
+                celld[(row, col)].set_y(y - base * n)
+            y -= base * n
+    for (row, _), cell in celld.items():
         cell.set_edgecolor("0.8")
         if row == 0:
             cell.set_facecolor("0.92")
@@ -81,24 +96,25 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
     fig.text(0.07, y, "Over the accepted trials", fontsize=11, weight="bold")
     pooled = summary.get("pooled") or {}
     cells = []
-    for key in ("k", "k_s", "b", "k_freq"):
+    for key in ("k", "k_s", "b", "k_freq_corrected"):
         d = summary[key]
         name, unit = LABELS[key]
-        mean_sd = "-" if d["mean"] is None else _num(d["mean"]) + (f" +- {_num(d['sd'])}" if d["sd"] is not None
+        mean_sd = "-" if d["mean"] is None else _num(d["mean"]) + (f" \u00b1 {_num(d['sd'])}" if d["sd"] is not None
                                                                    else "")
-        pooled_text = (f"{_num(pooled[key])} ({_interval(pooled[f'{key}_ci95'])})" if key in pooled else "-")
+        shown = show_estimate(pooled[key], pooled[f"{key}_ci95"]) if key in pooled else None
+        pooled_text = f"{shown.value} ({shown.interval_text()})" if shown and shown.value is not None else "-"
         cells.append([f"{name} ({unit})", str(d["n"]), mean_sd, _num(d["cv_percent"]), pooled_text])
     _table(fig, [0.07, y - 0.125, 0.86, 0.115], cells,
-           ["quantity", "n", "mean +- SD", "CV %", "pooled (95 % CI)"], col_widths=[0.22, 0.06, 0.22, 0.1, 0.4])
+           ["quantity", "n", "mean \u00b1 SD", "CV %", "pooled (95 % CI)"], col_widths=[0.22, 0.06, 0.22, 0.1, 0.4])
     y -= 0.135
     shared_error = shared_error_text(pooled)
     lines = ["k is the number to report: the effective ankle stiffness (k = k_s + m g h). k_s is the net stiffness "
              "beyond gravity, b the damping.",
              "The pooled estimate fits one b and one k_s to all accepted trials at once; its interval includes the "
              "spread between trials" + (f"; {shared_error}." if shared_error else "."),
-             "k_freq is the cross-check from the natural frequency (FFT); "
-             + (f"it differs from k by {summary['k_freq_vs_k_percent']['mean_abs']:.1f} % on average."
-                if summary["k_freq_vs_k_percent"]["mean_abs"] is not None else "it was not available.")]
+             "k_freq corrected for damping is the cross-check from the natural frequency (FFT); "
+             + (f"it differs from k by {summary['k_freq_corrected_vs_k_percent']['mean_abs']:.1f} % on average."
+                if summary["k_freq_corrected_vs_k_percent"]["mean_abs"] is not None else "it was not available.")]
     if summary.get("pooled_note"):
         lines.append("Pooled estimate: " + summary["pooled_note"][:160])
     for line in lines:
@@ -146,27 +162,66 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
     pages.append(fig)
 
 
+def _estimate_cell(t: dict, name: str) -> str:
+    e = trial_figures(t).estimates[name]
+    return "-" if e.shown.value is None else f"{e.shown.value} ({e.shown.interval_text()})"
+
+
 def _trial_pages(pages: list, subject_id: str, trials: list[dict], first_page: int) -> int:
     page = first_page
     for start in range(0, max(len(trials), 1), TRIALS_PER_TABLE_PAGE):
         fig = _page("Trials", subject_id, page)
         cells = []
         for t in trials[start:start + TRIALS_PER_TABLE_PAGE]:
+            zeta = trial_figures(t).fixed["zeta"].value
             cells.append([str(t["number"]), t["started_utc"][:10], t["state"],
-                          {None: "-", 1: "yes", 0: "no"}[t["accepted"]],
-                          "-" if t["k"] is None else f"{_num(t['k'], 0)} ({_interval(t.get('k_ci95'))})",
-                          _num(t["k_s"], 0), _num(t["b"], 1), _num(t["zeta"], 2),
-                          " ".join(flag_codes(t)) or "-"])
-        _table(fig, [0.05, 0.1, 0.9, 0.84], cells, ["trial", "date", "state", "accepted", "k (95 % CI)",
-                                                     "k_s", "b", "zeta", "flags"],
-               font=7.5, col_widths=[0.06, 0.12, 0.11, 0.09, 0.25, 0.08, 0.08, 0.07, 0.14])
+                          {None: "-", 1: "yes", 0: "no"}[t["accepted"]], _estimate_cell(t, "k"),
+                          _estimate_cell(t, "k_s"), _estimate_cell(t, "b"), "-" if zeta is None else str(zeta),
+                          "\n".join(textwrap.wrap(" ".join(flag_codes(t)), 12)) or "-"])
+        _table(fig, [0.04, 0.1, 0.92, 0.84], cells, ["trial", "date", "state", "accepted", "k (95 % CI)",
+                                                     "k_s (95 % CI)", "b (95 % CI)", "zeta", "flags"],
+               font=6.8, col_widths=[0.05, 0.1, 0.09, 0.07, 0.19, 0.17, 0.17, 0.05, 0.11])
+        fig.text(0.04, 0.075, "k and k_s in N m/rad, b in N m s/rad; each with its 95 % confidence interval.",
+                 fontsize=7.5, color="0.3")
         pages.append(fig)
         page += 1
     return page
 
 
+def _ekf_axes(fig: Figure, rect, t: dict, name: str, label: str) -> None:
+    """The paper's EKF's estimate of b or k_s along the recoil (95 % band) beside the reported value and its
+    95 % interval: the figure the result view shows."""
+    ax = fig.add_axes(rect)
+    ekf = t.get("ekf_cross_check")
+    e = trial_figures(t).estimates[name]
+    ax.tick_params(labelsize=6)
+    ax.set_title(label, fontsize=7)
+    if not ekf or e.shown.value is None:
+        ax.axis("off")
+        ax.text(0.5, 0.5, "no EKF track filed:\nanalyse the trial again", ha="center", va="center", fontsize=6.5)
+        return
+    tt, x, sd = (np.asarray(ekf[k], float) for k in ("t_s", f"{name}_track", f"{name}_sd"))
+    ax.fill_between(tt, x - 1.96 * sd, x + 1.96 * sd, color="tab:blue", alpha=0.18, lw=0)
+    ax.plot(tt, x, "-", color="tab:blue", lw=1.1, label="paper's EKF")
+    value = float(e.shown.value)
+    settled = x[len(x) // 2:]
+    span = [value, *settled[np.isfinite(settled)]] + [float(v) for v in (e.shown.low, e.shown.high) if v is not None]
+    lo, hi = min(span), max(span)
+    pad = 0.25 * max(hi - lo, 0.02 * abs(value), 1e-6)
+    low = float(e.shown.low) if e.shown.low is not None else lo - 10 * pad
+    high = float(e.shown.high) if e.shown.high is not None else hi + 10 * pad
+    ax.axhspan(low, high, color="tab:red", alpha=0.15, lw=0)
+    ax.axhline(value, color="tab:red", ls="--", lw=1.1, label="reported, 95 % CI")
+    ax.set_ylim(lo - pad, hi + pad)
+    ax.set_xlabel("time (s)", fontsize=6.5)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=5.5, loc="best")
+
+
 def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict], first_page: int
                 ) -> tuple[int, list]:
+    """Every accepted trial: its sway angle with the fitted model, and the paper's EKF's b and k_s beside the
+    reported values."""
     page, missing = first_page, []
     records = []
     for t in accepted:
@@ -175,67 +230,79 @@ def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict]
         except InputError as exc:
             missing.append(f"trial {t['number']}: {exc}")
     for start in range(0, len(records), PLOTS_PER_PAGE):
-        fig = _page("Accepted trials: sway angle and the fitted model", subject_id, page)
+        fig = _page("Accepted trials: sway angle, fitted model, b and k_s", subject_id, page)
         for i, (t, rec) in enumerate(records[start:start + PLOTS_PER_PAGE]):
-            ax = fig.add_axes([0.1, 0.69 - i * 0.3, 0.84, 0.22])
+            top = 0.69 - i * 0.3
+            ax = fig.add_axes([0.09, top, 0.5, 0.2])
             ax.plot(rec.t_s, np.degrees(rec.theta_rad), ".", ms=1.8, color="0.45", label="measured")
             ax.plot(rec.t_s, np.degrees(rec.theta_model_rad), "-", lw=1.3, color="tab:red", label="fitted model")
             if rec.in_release_fit.any():
                 ax.axvspan(rec.t_s[rec.in_release_fit][0], rec.t_s[rec.in_release_fit][-1], color="tab:orange",
                            alpha=0.12, label="fitted from the release")
-            residual = (f"; residual RMS {t['residual_rms_deg']:.3f} deg" if t.get("residual_rms_deg") is not None
-                        else "")
-            ax.set_title(f"trial {t['number']} ({t['started_utc'][:10]}): k {_num(t['k'], 0)} N m/rad "
-                         f"(95 % CI {_interval(t.get('k_ci95'))}), b {_num(t['b'])} N m s/rad{residual}", fontsize=8.5)
-            ax.set_xlabel("time (s)", fontsize=8)
-            ax.set_ylabel("theta (deg, forward +)", fontsize=8)
-            ax.tick_params(labelsize=7)
+            figures = trial_figures(t)
+            rms = figures.fixed["residual_rms_deg"]
+            fig.text(0.09, top + 0.235, f"trial {t['number']} ({t['started_utc'][:10]}): k "
+                     f"{figures.estimates['k'].text()}, b {figures.estimates['b'].text()}"
+                     + (f"; residual RMS {rms.text()}" if rms.value is not None else ""), fontsize=8)
+            ax.set_xlabel("time (s)", fontsize=7.5)
+            ax.set_ylabel("theta (deg, forward +)", fontsize=7.5)
+            ax.tick_params(labelsize=6.5)
             ax.grid(alpha=0.3)
-            ax.legend(fontsize=6.5, loc="best")
+            ax.legend(fontsize=6, loc="best")
+            _ekf_axes(fig, [0.66, top + 0.11, 0.28, 0.085], t, "b", "b (N m s/rad)")
+            _ekf_axes(fig, [0.66, top, 0.28, 0.085], t, "k_s", "k_s (N m/rad)")
         pages.append(fig)
         page += 1
     return page, missing
 
 
-def _flags_page(pages: list, subject_id: str, trials: list[dict], page: int, missing_plots: list[str]) -> None:
-    fig = _page("Flags explained", subject_id, page)
+def _flag_lines(trials: list[dict]) -> list[str]:
+    """One paragraph a flagged trial: its codes and, in words, why (the note too)."""
+    out = []
+    for t in trials:
+        codes = flag_codes(t)
+        figures = trial_figures(t)
+        parts = [t.get("error"), t.get("reason")] + list(t.get("warnings") or [])
+        if t.get("poorly_determined"):
+            parts.append("poorly determined: " + " and ".join(t["poorly_determined"]))
+        if "KF" in codes:
+            parts.append(f"k_freq corrected for damping {figures.fixed['k_freq_corrected'].text()} against k "
+                         f"{figures.estimates['k'].shown.value} N m/rad")
+        words = "; ".join(dict.fromkeys(p for p in parts if p))
+        if codes or words:
+            out.append(f"trial {t['number']} [{' '.join(codes) or '-'}]: {words or FLAG_LEGEND[codes[0]]}")
+    return out
+
+
+def _flags_pages(pages: list, subject_id: str, trials: list[dict], page: int, missing_plots: list[str]) -> None:
+    """The flag legend, then every flagged trial and every trial's note, on as many pages as they need."""
+    fig = _page("Flags and notes", subject_id, page)
     y = 0.92
     for code, text in FLAG_LEGEND.items():
         fig.text(0.07, y, code, fontsize=8.5, weight="bold")
         fig.text(0.16, y, text, fontsize=8.5)
         y -= 0.022
-    y -= 0.02
-    fig.text(0.07, y, "Per trial", fontsize=11, weight="bold")
-    y -= 0.028
-    flagged = 0
-    for t in trials:
-        codes = flag_codes(t)
-        parts = [t.get("error"), t.get("reason")] + list(t.get("warnings") or [])
-        if t.get("poorly_determined"):
-            parts.append("poorly determined: " + " and ".join(t["poorly_determined"]))
-        if "KF" in codes:
-            parts.append(f"k_freq corrected for damping {t['k_freq_corrected']:.0f} against k {t['k']:.0f} N m/rad")
-        words = "; ".join(dict.fromkeys(p for p in parts if p))
-        if not codes and not words:
+    paragraphs = [("Per trial", _flag_lines(trials) or ["No trial has a flag."]),
+                  ("Notes", [f"trial {t['number']}: {t['note']}" for t in trials if t.get("note")] or ["No notes."]),
+                  ("Plots", ["no plot for " + line for line in missing_plots])]
+    for heading, lines in paragraphs:
+        if not lines:
             continue
-        flagged += 1
-        words = f"trial {t['number']} [{' '.join(codes)}]: {words or FLAG_LEGEND[codes[0]]}"
-        for k, chunk in enumerate(textwrap.wrap(words, 120)):
-            fig.text(0.07 if k == 0 else 0.1, y, chunk, fontsize=7.5)
-            y -= 0.018
-            if y < 0.06:
-                break
-        if y < 0.06:
-            fig.text(0.07, y, "(more in the CSV report)", fontsize=7.5)
-            break
-    if not flagged:
-        fig.text(0.07, y, "No trial has a flag.", fontsize=8.5)
         y -= 0.02
-    for line in missing_plots:
-        if y < 0.06:
-            break
-        fig.text(0.07, y, ("no plot for " + line)[:140], fontsize=7.5)
-        y -= 0.018
+        if y < 0.1:
+            pages.append(fig)
+            page += 1
+            fig, y = _page("Flags and notes (continued)", subject_id, page), 0.92
+        fig.text(0.07, y, heading, fontsize=11, weight="bold")
+        y -= 0.028
+        for line in lines:
+            for k, chunk in enumerate(textwrap.wrap(line, 120) or [""]):
+                if y < 0.06:
+                    pages.append(fig)
+                    page += 1
+                    fig, y = _page("Flags and notes (continued)", subject_id, page), 0.92
+                fig.text(0.07 if k == 0 else 0.1, y, chunk, fontsize=7.5)
+                y -= 0.018
     pages.append(fig)
 
 
@@ -249,7 +316,10 @@ def subject_report_pages(study: Study, subject_id: str) -> tuple[list[Figure], d
     _summary_page(pages, study, subject, summary, trials)
     page = _trial_pages(pages, subject.id, trials, 2)
     page, missing = _plot_pages(pages, study, subject.id, accepted, page)
-    _flags_page(pages, subject.id, trials, page, missing)
+    _flags_pages(pages, subject.id, trials, page, missing)
+    if any(t.get("simulated") for t in trials):
+        for fig in pages:
+            _mark_simulated(fig)
     return pages, summary
 
 

@@ -128,6 +128,24 @@ RESULT_DETAILS = ("release_amplitude_deg", "peak_velocity_deg_s", "inertia_kgm2"
 RESULT_DIR_RE = re.compile(r"^result(-\d{8}-\d{6})?$")
 
 
+EKF_TRACKS = ("t_s", "b_track", "b_sd", "k_s_track", "k_s_sd")
+MAX_EKF_TRACK_POINTS = 2000
+
+
+def _ekf_cross_check(v) -> dict | None:
+    """The paper's EKF's final b, k_s and its tracks from a stored summary, or None when any part is not well
+    formed (numbers; tracks of one length, at most MAX_EKF_TRACK_POINTS; times increasing)."""
+    if not isinstance(v, dict) or not all(_holds(v.get(q), "number") for q in ("b", "k_s")):
+        return None
+    tracks = [v.get(name) for name in EKF_TRACKS]
+    if not all(isinstance(t, list) and 2 <= len(t) <= MAX_EKF_TRACK_POINTS and len(t) == len(tracks[0])
+               and all(_holds(x, "number") for x in t) for t in tracks):
+        return None
+    if any(b <= a for a, b in zip(tracks[0], tracks[0][1:])):
+        return None
+    return {"b": float(v["b"]), "k_s": float(v["k_s"]), **{n: [float(x) for x in t] for n, t in zip(EKF_TRACKS, tracks)}}
+
+
 def _result_details(summary: dict) -> dict:
     """The result's intervals, release size and model from its stored summary; what is not well formed is left
     out (None), never trusted."""
@@ -150,6 +168,9 @@ def _result_details(summary: dict) -> dict:
     lost = [c.get("drops") for c in cameras if isinstance(c, dict)] if isinstance(cameras, list) else []
     out["lost_frames"] = [int(v) for v in lost] if lost and all(_holds(v, "whole") and v >= 0 for v in lost) \
         else None
+    out["ekf_cross_check"] = _ekf_cross_check(summary.get("ekf_cross_check"))
+    source = summary.get("marker_source")
+    out["marker_source"] = source if source in ("video", "live") else None
     poorly = summary.get("poorly_determined")
     out["poorly_determined"] = [p for p in poorly if isinstance(p, str)] if isinstance(poorly, list) else []
     return out

@@ -30,6 +30,7 @@ from core.geometry.calibration_io import Calibration
 from core.jsonutil import jsonable
 from core.markers.detection import DetectorSettings
 from core.study.recording import RecordingSink
+from core.study.formatting import trial_figures
 from core.study.session import SessionController, State
 from core.study.store import Study
 from core.sway.angle import angle_in_plane
@@ -75,6 +76,27 @@ class AnalysisRequested:
     request: AnalysisRequest
 
 
+def reanalysis_note(before: dict, after: dict) -> str:
+    """A trial analysed again, in words: its review kept, k before and after (the one formatter's), and, when
+    they differ, why: another marker source (the live view's fixes, or the markers tracked again in the
+    videos), another calibration, or the same data (then the numbers are the same)."""
+    k_before, k_after = (trial_figures(t).estimates["k"] for t in (before, after))
+    review = {1: "still accepted", 0: "still rejected", None: "not reviewed yet: accept or reject it"}[
+        after["accepted"]]
+    moved = f"k {k_before.text()} before, {k_after.text()} now" if k_before.shown.value != k_after.shown.value \
+        else f"k {k_after.text()}, as before"
+    sources = {"live": "the live view's marker fixes", "video": "the markers tracked again in the videos"}
+    why = []
+    if before.get("marker_source") != after.get("marker_source") and after.get("marker_source") in sources:
+        why.append(f"from {sources[after['marker_source']]} (before: "
+                   f"{sources.get(before.get('marker_source'), 'an older AnkleCam')})")
+    if before.get("result_cal") != after.get("result_cal"):
+        why.append(f"with calibration {after.get('result_cal')} (before: {before.get('result_cal')})")
+    if not why:
+        why.append("from the same data")
+    return f"trial {after['number']} analysed again {' and '.join(why)}: {moved}; {review}"
+
+
 @dataclass(frozen=True)
 class TrialFiled:
     """An analysis was filed: analysis is the VideoAnalysis, or None when it failed (reason says why)."""
@@ -82,6 +104,7 @@ class TrialFiled:
     trial: dict
     analysis: VideoAnalysis | None
     reason: str = ""
+    reanalysis: str = ""  # for a trial analysed again: what moved and why (reanalysis_note), else ""
 
 
 @dataclass
@@ -110,6 +133,7 @@ class TrialService:
         self.live_theta: deque = deque()
         self._live_vectors: deque = deque()  # (3,) ankle->COG mm behind each live theta, to re-read it in a new plane
         self.last_point: LivePoint | None = None
+        self._before_reanalysis: dict | None = None  # the trial's filed result, while it is analysed again
         self.auto_stop = True
         self.max_record_s: float | None = None  # stop after this long whatever the subject does (tests, soak)
         self.trial: dict | None = None
@@ -329,8 +353,13 @@ class TrialService:
         if cal_id is None:
             raise InputError(f"trial {trial['number']} of {trial['subject_id']} has no calibration; give one")
         self.trial = trial
+        self._before_reanalysis = next((t for t in self.study.trials(trial["subject_id"]) if t["id"] == trial_id),
+                                       None)
         self.controller.reanalyse(trial["subject_id"], trial["number"])
-        return self._request_analysis(live_markers=False, calibration_id=cal_id)
+        # the same data as the result it replaces, so the same numbers: the live fixes when those were used
+        # (tracking the videos again finds the markers a little differently, and is said)
+        same_source = bool(self._before_reanalysis) and self._before_reanalysis.get("marker_source") == "live"
+        return self._request_analysis(live_markers=same_source, calibration_id=cal_id)
 
     def _request_analysis(self, *, live_markers: bool, calibration_id: int | None = None) -> AnalysisRequest:
         cal_id = self.calibration_id if calibration_id is None else calibration_id
@@ -390,7 +419,12 @@ class TrialService:
         ok = analysis.result is not None
         self.trial = self.file_result(request, analysis)
         self.controller.analysis_finished(ok, analysis.error or "")
-        self._emit(TrialFiled(self.trial, analysis, analysis.error or ""))
+        before, self._before_reanalysis = self._before_reanalysis, None
+        note = ""
+        if before is not None and before["id"] == request.trial_id:
+            after = next(t for t in self.study.trials(before["subject_id"]) if t["id"] == request.trial_id)
+            note = reanalysis_note(before, after)
+        self._emit(TrialFiled(self.trial, analysis, analysis.error or "", note))
         return self.trial
 
     def analysis_failed(self, request: AnalysisRequest, message: str) -> dict:
