@@ -30,7 +30,7 @@ from core.analysis.video_analysis import fitted_columns
 from core.capture.view_check import camera_record
 from core.geometry.calibration_io import calibration_verdict
 from core.study.report_pdf import report_page_images, write_report_of_study
-from core.study.subject_stats import pooled_estimate, read_fitted_record, subject_records
+from core.study.subject_stats import pooled_estimate, pooled_key, read_fitted_record, subject_records
 from core.study.session import State
 from core.study.store import Study
 from core.study.trials import LIVE_WINDOW_S, AnalysisRequest, AnalysisRequested, StateChanged, TrialFiled, TrialService
@@ -472,7 +472,8 @@ class MainWindow(QMainWindow):
         request = event.request
         self.progress.setRange(0, 0)
         self._analysing = request  # one at a time: the state machine has one trial analysing
-        job = JobThread(lambda: self.analysis_process.call(AnalysisRequest.run, request), "analysis")
+        # the result first: the trial folder's PNG plots are drawn after it is on screen (_on_trial_filed)
+        job = JobThread(lambda: self.analysis_process.call(AnalysisRequest.run, request, False), "analysis")
         # bound methods of this window, so the results are filed on the GUI thread (the study's connection lives
         # there), not on the job's thread
         job.job.job_finished.connect(self._on_analysed)
@@ -480,7 +481,14 @@ class MainWindow(QMainWindow):
         self._start_job(job)
 
     def _on_analysed(self, analysis) -> None:
-        self.service.analysis_finished(self._analysing, analysis)
+        request = self._analysing
+        self.service.analysis_finished(request, analysis)
+        if analysis.result is not None:
+            job = JobThread(lambda: self.analysis_process.call(AnalysisRequest.write_plots, request, analysis),
+                            "plots")
+            job.job.job_failed.connect(lambda message: self.statusBar().showMessage(
+                f"the trial's PNG plots were not drawn ({message}); its result and record are filed"))
+            self._start_job(job)
 
     def _on_analysis_failed(self, message: str) -> None:
         self.service.analysis_failed(self._analysing, message)
@@ -652,18 +660,31 @@ class MainWindow(QMainWindow):
         if not subject:
             return
         try:
-            data = subject_records(self.study, subject)
+            key = pooled_key(self.study, subject)
+            kept = self.study.cached_pooled(subject, key)  # kept with the study: the same results, the same code
+            data = subject_records(self.study, subject) if kept is None else None
         except AnkleCamError as exc:
             self.history.set_pooled(subject, None, str(exc))
+            return
+        if kept is not None:
+            self.history.set_pooled(subject, *kept)
             return
         if len(data.records) < 2:
             self.history.set_pooled(subject, *pooled_estimate(data))  # says why, without a fit
             return
         self.history.set_pooled(subject, None, "fitting...")
         job = JobThread(lambda: self.analysis_process.call(pooled_estimate, data), "pooled")
-        job.job.job_finished.connect(lambda result, subject=subject: self.history.set_pooled(subject, *result))
+        job.job.job_finished.connect(lambda result, subject=subject, key=key: self._pooled_fitted(subject, key, result))
         job.job.job_failed.connect(lambda message, subject=subject: self.history.set_pooled(subject, None, message))
         self._start_job(job)
+
+    def _pooled_fitted(self, subject: str, key: str, result) -> None:
+        """Kept with the study (so an export never fits it again), then shown."""
+        try:
+            self.study.cache_pooled(subject, key, *result)
+        except AnkleCamError as exc:
+            self.history.message.setText(f"the pooled estimate could not be kept with the study: {exc}")
+        self.history.set_pooled(subject, *result)
 
     def _start_job(self, job: JobThread) -> None:
         self.jobs = [j for j in self.jobs if j.thread.isRunning()]  # finished jobs need no keeping

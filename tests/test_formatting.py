@@ -202,3 +202,46 @@ def test_a_trial_analysed_again_from_other_markers_says_why_its_numbers_moved():
         "trial 10 analysed again with calibration 2 (before: 1): k 966.8 N m/rad (95 % CI 965.5 to 968.1), as before")
     assert reanalysis_note({**before, "accepted": None}, {**before, "accepted": None}).endswith(
         "not reviewed yet: accept or reject it")
+
+
+def test_the_pooled_estimate_is_kept_with_the_study_and_fitted_again_only_when_its_trials_change(study,
+                                                                                                monkeypatch):
+    import core.study.subject_stats as stats
+
+    first = stats.pooled_for_subject(study, "P32")
+    assert first[0] is not None
+    calls = []
+    real = stats.pooled_estimate
+    monkeypatch.setattr(stats, "pooled_estimate", lambda data: calls.append(data) or real(data))
+    assert stats.pooled_for_subject(study, "P32") == first and calls == []  # kept: an export fits nothing
+    # an edited entry is not trusted: fitted again
+    study.db.execute("UPDATE pooled_cache SET estimate=? WHERE subject_id='P32'", ('{"k": "967", "k_s": 1}',))
+    assert stats.pooled_for_subject(study, "P32")[0]["k"] == pytest.approx(first[0]["k"]) and len(calls) == 1
+    # another set of trials (one rejected): another key, fitted again, and kept for that set
+    trial = study.trials("P32")[1]
+    study.review_trial(trial["id"], accepted=False)
+    try:
+        estimate, note = stats.pooled_for_subject(study, "P32")
+        assert estimate is None and "needs 2 or more accepted trials" in note and len(calls) == 2
+        assert stats.pooled_for_subject(study, "P32") == (estimate, note) and len(calls) == 2
+    finally:
+        study.review_trial(trial["id"], accepted=True)
+    assert stats.pooled_for_subject(study, "P32")[0]["k"] == pytest.approx(first[0]["k"])
+
+
+def test_an_archived_study_of_the_schema_before_the_pooled_cache_is_still_reported(study, tmp_path):
+    import shutil
+    import sqlite3
+
+    from core.study.report import subject_report
+
+    copy = tmp_path / "archived"
+    shutil.copytree(study.folder, copy)
+    db = sqlite3.connect(copy / "study.sqlite")
+    db.execute("DROP TABLE pooled_cache")
+    db.execute("UPDATE meta SET value='2' WHERE key='schema_version'")
+    db.commit()
+    db.close()
+    with Study(copy, read_only=True) as archived:
+        _, summary = subject_report(archived, "P32")
+    assert summary["pooled"] is not None and summary["accepted"] == 2

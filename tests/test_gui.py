@@ -21,7 +21,7 @@ from PySide6.QtGui import QTextDocument  # noqa: E402
 from PySide6.QtWidgets import QFileDialog, QWizard  # noqa: E402
 
 from app.main_window import MainWindow  # noqa: E402
-from core.analysis.release import shown_digits  # noqa: E402
+from core.study.formatting import trial_figures  # noqa: E402
 from core.sim.lab import DEFAULT_TIMING, VirtualLab  # noqa: E402
 from core.sim.lab_process import ProcessLabCamera  # noqa: E402
 from core.study.session import State  # noqa: E402
@@ -170,6 +170,15 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     assert abs(est["k"] / truth.k - 1) < 0.03, diag
     assert abs(est["b"] / truth.b - 1) < 0.15, diag
     assert est["marker_source"] == "live"  # the recorded live detection, no second pass over the videos
+    # the paper's EKF's b and k_s along the recoil, beside the reported values and their intervals (issue 32)
+    view = window.result_view
+    assert view.ekf_plots.isVisible() and not view.ekf_note.isVisible()
+    for name in ("b", "k_s"):
+        panel = view.ekf_panels[name]
+        assert len(panel.track.getData()[0]) > 20 and panel.reported.isVisible()
+        assert panel.reported.value() == pytest.approx(
+            float(trial_figures(est).estimates[name].shown.value))
+    assert "paper's EKF: b " in view.label.text()
     qtbot.wait(300)
     _shot(window, "main-result")
     qtbot.keyClicks(window.note_edit, "=cmd|' /C calc'!A0")  # a note that a spreadsheet would run
@@ -189,11 +198,14 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     qtbot.waitUntil(lambda: bool(done), timeout=120000)
     history_rows = study.results_history(study.trials("S01")[0]["id"])
     assert len(history_rows) == 2
-    # analysed again from the videos: their markers tracked afresh give the live detection's k
+    # analysed again from the same data (the live fixes it was filed from): the same numbers, said so, and the
+    # accepted trial is not asked to be reviewed again (issue 32)
     again = json.loads(history_rows[-1]["summary"])
-    assert again["marker_source"] == "video"
-    assert again["k"] == pytest.approx(est["k"], rel=0.01), (again["k"], est["k"])
+    assert again["marker_source"] == "live"
+    assert [again[q] for q in ("k", "k_s", "b", "k_ci95")] == [est[q] for q in ("k", "k_s", "b", "k_ci95")]
     assert window.tabs.currentWidget() is window.result_view
+    assert window.message.text().startswith("trial 1 analysed again from the same data: k ")
+    assert window.message.text().endswith("as before; still accepted")
     # and all of the subject's trials, one after the other, with progress
     _click_tab(qtbot, window.tabs, "Subject's trials")
     done.clear()
@@ -216,14 +228,15 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     header = next(r for r in rows if r and r[0] == "subject" and len(r) > 5)
     trial_row = rows[rows.index(header) + 1]
     record = dict(zip(header, trial_row))
-    # the current result (the second analysis, from the videos), rounded to 0.1 N m/rad
-    assert float(record["k_Nm_per_rad"]) == pytest.approx(study.trials("S01")[0]["k"], abs=0.051)
+    # the current result, rounded by the one formatter's rule, as the screen shows it
+    shown_k = trial_figures(study.trials("S01")[0]).estimates["k"]
+    assert record["k_Nm_per_rad"] == str(shown_k.shown.value)
     assert record["accepted"] == "yes"
     assert record["note"].startswith("'=")  # neutralised
     # the screen and the report count frames alike (issue 11, bug 6)
     label = window.result_view.label.text()
-    k_se = study.trials("S01")[0]["k_se"]
-    assert "&plusmn; 0 " not in label and f"&plusmn; {k_se:.{shown_digits(k_se, 0)}f} N m/rad" in label
+    assert "&plusmn;" not in label and f"{shown_k.shown.value} N m/rad" in label
+    assert f"(95 % CI {shown_k.shown.interval_text()})" in label
     assert f"frames {record['frames_analysed']} analysed, {record['frames_missing']} without a 3D position" in label
     lost = [int(record["lost_cam0"]), int(record["lost_cam1"])]
     assert (f"lost {lost[0]} / {lost[1]}" in label) == any(lost)
@@ -458,6 +471,8 @@ def test_a_trial_without_an_estimate_shows_its_record_and_nothing_of_the_last_es
     x, y = view.theta_measured.getData()
     assert len(x) == len(cut.t_s) and np.nanmax(np.abs(y)) > 3.0  # the record, in degrees
     assert view.theta_estimated.getData()[0] is None or len(view.theta_estimated.getData()[0]) == 0
+    # no b and k_s plot without an estimate: the reason instead of empty axes
+    assert not view.ekf_plots.isVisible() and view.ekf_note.text().startswith("no b and k_s plot: no estimate")
     assert view.residual_curve.getData()[0] is None or len(view.residual_curve.getData()[0]) == 0
     assert not view.fitted_region.isVisible() and not view.residual_plot.isVisible()
     assert "No estimate" in view.label.text() and "still moving" in view.label.text()
@@ -582,7 +597,9 @@ def test_past_trials_are_looked_at_reviewed_reported_and_printed_by_clicks(windo
     view = window.result_view
     assert window.tabs.currentWidget() is view and view.title().startswith("Trial 2 of P01, 2026-06-02")
     assert len(view.theta_estimated.getData()[0]) > 100 and len(view.residual_curve.getData()[0]) > 100
-    assert f"{trials[1]['k']:.0f}" in view.label.text() and "95 % CI" in view.label.text()
+    assert trial_figures(trials[1]).estimates["k"].text().replace(" (95", " <span style='color:#555'>(95") \
+        in view.label.text()
+    assert view.ekf_plots.isVisible() and len(view.ekf_panels["k_s"].track.getData()[0]) > 20
     assert "residual RMS" in view.label.text() and "% from k" in view.label.text()
     _shot(window, "main-past-trial")
 

@@ -504,9 +504,7 @@ def fitted_columns(res: TrialResult | None, t_s: np.ndarray) -> tuple[np.ndarray
 
 
 def write_trial(analysis: VideoAnalysis, out_dir: str | Path, *, plots: bool = True) -> dict:
-    """The per-frame CSV, the result JSON and the PNG plots. Returns {name: path}."""
-    from core.analysis.plots import plot_passes, plot_residuals, plot_theta, plot_timestamps
-
+    """The per-frame CSV, the result JSON and (plots) the PNG plots. Returns {name: path}."""
     out = ensure_dir(out_dir)
     files = {}
     res = analysis.result
@@ -538,7 +536,28 @@ def write_trial(analysis: VideoAnalysis, out_dir: str | Path, *, plots: bool = T
     except OSError as exc:
         raise InputError(f"cannot write {path}: {exc.strerror or exc}") from exc
     files["result_json"] = str(path)
-    if plots and res is not None:
+    if plots:
+        files.update(write_trial_plots(analysis, out))
+    from core.analysis.c3d_export import write_c3d
+    if len(analysis.t_s) >= 2:
+        files["c3d"] = str(write_c3d(out / "markers.c3d", analysis.t_s, analysis.ankle_mm, analysis.cog_mm,
+                                     analysis.residual_px))
+    return files
+
+
+def write_trial_plots(analysis: VideoAnalysis, out_dir: str | Path) -> dict:
+    """The trial folder's PNG plots (theta, timestamps, residuals, EKF passes), {name: path}; none without an
+    estimate. Apart from write_trial so the app shows the result first and draws these after (most of the
+    filing's time is matplotlib's)."""
+    from core.analysis.plots import plot_passes, plot_residuals, plot_theta, plot_timestamps
+
+    out = ensure_dir(out_dir)
+    files = {}
+    res = analysis.result
+    if res is not None:
+        measured = analysis.measured_theta_rad()
+        theta = measured if measured is not None else np.full(len(analysis.t_s), np.nan)
+        theta_model, _ = fitted_columns(res, analysis.t_s)
         f = res.fit
         files["theta_png"] = str(plot_theta(out / "theta.png", analysis.t_s, theta, f.t_s, f.theta_est,
                                             t_recoil_s=res.recoil.t_start_s, t_release_s=res.recoil.t_release_s,
@@ -554,8 +573,4 @@ def write_trial(analysis: VideoAnalysis, out_dir: str | Path, *, plots: bool = T
             rms_deg=res.extra.get("residual_rms_deg"), autocorrelation_1s=res.extra.get("residual_autocorrelation_1s")))
         files["passes_png"] = str(plot_passes(out / "passes.png", f.pass_history, b=f.b, k_s=f.k_s,
                                               b_ci95=res.extra.get("b_ci95"), k_s_ci95=res.extra.get("k_s_ci95")))
-    from core.analysis.c3d_export import write_c3d
-    if len(analysis.t_s) >= 2:
-        files["c3d"] = str(write_c3d(out / "markers.c3d", analysis.t_s, analysis.ankle_mm, analysis.cog_mm,
-                                     analysis.residual_px))
     return files

@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.backends.backend_pdf import PdfPages
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 
 from core.errors import InputError
 from core.geometry.calibration_io import calibration_verdict, utc_now
@@ -25,7 +27,7 @@ A4_IN = (8.27, 11.69)
 TRIALS_PER_TABLE_PAGE = 28
 PLOTS_PER_PAGE = 3
 LABELS = {"k": ("k", "N m/rad"), "k_s": ("k_s", "N m/rad"), "b": ("b", "N m s/rad"), "k_freq": ("k_freq", "N m/rad"),
-          "k_freq_corrected": ("k_freq corrected", "N m/rad")}
+          "k_freq_corrected": ("k_freq corr.", "N m/rad")}
 
 
 def _num(v, digits=1) -> str:
@@ -188,7 +190,7 @@ def _trial_pages(pages: list, subject_id: str, trials: list[dict], first_page: i
     return page
 
 
-def _ekf_axes(fig: Figure, rect, t: dict, name: str, label: str) -> None:
+def _ekf_axes(fig: Figure, rect, t: dict, name: str, label: str, *, time_label: bool = True) -> None:
     """The paper's EKF's estimate of b or k_s along the recoil (95 % band) beside the reported value and its
     95 % interval: the figure the result view shows."""
     ax = fig.add_axes(rect)
@@ -213,9 +215,10 @@ def _ekf_axes(fig: Figure, rect, t: dict, name: str, label: str) -> None:
     ax.axhspan(low, high, color="tab:red", alpha=0.15, lw=0)
     ax.axhline(value, color="tab:red", ls="--", lw=1.1, label="reported, 95 % CI")
     ax.set_ylim(lo - pad, hi + pad)
-    ax.set_xlabel("time (s)", fontsize=6.5)
+    if time_label:
+        ax.set_xlabel("time (s)", fontsize=6.5)
+    ax.locator_params(nbins=4)  # few ticks: a tick is most of an axes' drawing time
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=5.5, loc="best")
 
 
 def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict], first_page: int
@@ -232,7 +235,7 @@ def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict]
     for start in range(0, len(records), PLOTS_PER_PAGE):
         fig = _page("Accepted trials: sway angle, fitted model, b and k_s", subject_id, page)
         for i, (t, rec) in enumerate(records[start:start + PLOTS_PER_PAGE]):
-            top = 0.69 - i * 0.3
+            top = 0.655 - i * 0.29
             ax = fig.add_axes([0.09, top, 0.5, 0.2])
             ax.plot(rec.t_s, np.degrees(rec.theta_rad), ".", ms=1.8, color="0.45", label="measured")
             ax.plot(rec.t_s, np.degrees(rec.theta_model_rad), "-", lw=1.3, color="tab:red", label="fitted model")
@@ -241,16 +244,22 @@ def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict]
                            alpha=0.12, label="fitted from the release")
             figures = trial_figures(t)
             rms = figures.fixed["residual_rms_deg"]
-            fig.text(0.09, top + 0.235, f"trial {t['number']} ({t['started_utc'][:10]}): k "
+            fig.text(0.06, top + 0.222, f"trial {t['number']} ({t['started_utc'][:10]}): k "
                      f"{figures.estimates['k'].text()}, b {figures.estimates['b'].text()}"
-                     + (f"; residual RMS {rms.text()}" if rms.value is not None else ""), fontsize=8)
+                     + (f"; residual RMS {rms.text()}" if rms.value is not None else ""), fontsize=7.5)
             ax.set_xlabel("time (s)", fontsize=7.5)
             ax.set_ylabel("theta (deg, forward +)", fontsize=7.5)
             ax.tick_params(labelsize=6.5)
             ax.grid(alpha=0.3)
-            ax.legend(fontsize=6, loc="best")
-            _ekf_axes(fig, [0.66, top + 0.11, 0.28, 0.085], t, "b", "b (N m s/rad)")
-            _ekf_axes(fig, [0.66, top, 0.28, 0.085], t, "k_s", "k_s (N m/rad)")
+            _ekf_axes(fig, [0.66, top + 0.115, 0.28, 0.08], t, "b", "b (N m s/rad)", time_label=False)
+            _ekf_axes(fig, [0.66, top, 0.28, 0.08], t, "k_s", "k_s (N m/rad)")
+        # one legend a page, at a fixed place ("best" searches the data for a place: seconds for a report)
+        fig.legend(handles=[Line2D([], [], ls="", marker=".", color="0.45"), Line2D([], [], color="tab:red"),
+                            Patch(color="tab:orange", alpha=0.12), Line2D([], [], color="tab:blue"),
+                            Line2D([], [], color="tab:red", ls="--")],
+                   labels=["measured", "fitted model", "fitted from the release", "paper's EKF (95 % band)",
+                           "reported, 95 % CI"], loc="upper center", bbox_to_anchor=(0.5, 0.93), ncol=5,
+                   fontsize=7, frameon=False)
         pages.append(fig)
         page += 1
     return page, missing
@@ -280,8 +289,10 @@ def _flags_pages(pages: list, subject_id: str, trials: list[dict], page: int, mi
     y = 0.92
     for code, text in FLAG_LEGEND.items():
         fig.text(0.07, y, code, fontsize=8.5, weight="bold")
-        fig.text(0.16, y, text, fontsize=8.5)
-        y -= 0.022
+        for chunk in textwrap.wrap(text, 110):
+            fig.text(0.16, y, chunk, fontsize=8.5)
+            y -= 0.018
+        y -= 0.004
     paragraphs = [("Per trial", _flag_lines(trials) or ["No trial has a flag."]),
                   ("Notes", [f"trial {t['number']}: {t['note']}" for t in trials if t.get("note")] or ["No notes."]),
                   ("Plots", ["no plot for " + line for line in missing_plots])]

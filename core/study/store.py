@@ -30,7 +30,7 @@ from core.study.session import STORED_STATES, State
 
 DB_NAME = "study.sqlite"
 LOCK_NAME = "study.lock"
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 HEIGHT_RANGE_M = (0.8, 2.3)
 SUBJECT_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\- ]{0,39}$")
 TRIAL_STATES = tuple(s.value for s in STORED_STATES)  # the trial state machine's own (core.study.session)
@@ -63,7 +63,15 @@ MIGRATIONS = {
     UPDATE trials SET state='done' WHERE state='analysed';
     INSERT OR REPLACE INTO meta (key, value) VALUES ('format', 'anklecam-study');
     """,
+    # the subject's pooled estimate, fitted when a trial is accepted, rejected or analysed again and kept here,
+    # keyed by the results it used and the code that fitted it (core.study.subject_stats.pooled_key)
+    3: """
+    CREATE TABLE IF NOT EXISTS pooled_cache (
+        subject_id TEXT PRIMARY KEY REFERENCES subjects(id), key TEXT NOT NULL, estimate TEXT, note TEXT NOT NULL,
+        created_utc TEXT NOT NULL);
+    """,
 }
+READABLE_SCHEMAS = (2, 3)  # read-only: schema 2 is 3 without the pooled cache (its pooled estimate is fitted)
 
 
 # What each column read back must hold (SQLite stores whatever it is given, so an edited or damaged row can hold
@@ -328,7 +336,7 @@ class Study:
             if version == 0:
                 raise InputError(f"{db_path} is an SQLite database but not an AnkleCam study (it has no study "
                                  "schema); it was left as it is. Open the right folder")
-            if version != SCHEMA_VERSION:
+            if version not in READABLE_SCHEMAS:
                 raise InputError(f"the study is in schema {version} and this AnkleCam reads schema "
                                  f"{SCHEMA_VERSION}; open it once where it can be written (the app upgrades it), or "
                                  "use the AnkleCam that wrote it")
@@ -626,6 +634,36 @@ class Study:
             d.update(_result_details(summary))
             out.append(d)
         return out
+
+    def cached_pooled(self, subject_id: str, key: str) -> tuple[dict | None, str] | None:
+        """The subject's pooled estimate (estimate or None, note) as kept for `key`, or None when none is kept
+        for it (another set of results, another code, a study without the cache, or a damaged entry)."""
+        try:
+            row = self.db.execute("SELECT key, estimate, note FROM pooled_cache WHERE subject_id=?",
+                                  (subject_id,)).fetchone()
+        except sqlite3.OperationalError:  # a read-only study of schema 2 has no cache
+            return None
+        if row is None or row["key"] != key or not isinstance(row["note"], str):
+            return None
+        if row["estimate"] is None:
+            return None, row["note"]
+        try:
+            estimate = _summary(row["estimate"], f"subject {subject_id}'s pooled estimate")
+        except InputError:
+            return None
+        numbers = ("k", "k_s", "b")
+        if not all(_holds(estimate.get(q), "number") for q in numbers) or not all(
+                _result_details({f"{q}_ci95": estimate.get(f"{q}_ci95")})[f"{q}_ci95"] for q in numbers):
+            return None
+        return estimate, row["note"]
+
+    def cache_pooled(self, subject_id: str, key: str, estimate: dict | None, note: str) -> None:
+        """Keep the subject's pooled estimate for `key` (nothing on a read-only study)."""
+        if self.read_only:
+            return
+        self.db.execute("INSERT OR REPLACE INTO pooled_cache (subject_id, key, estimate, note, created_utc) "
+                        "VALUES (?,?,?,?,?)", (subject_id, key, None if estimate is None else
+                                               json.dumps(jsonable(estimate)), note or "", utc_now()))
 
     def latest_sway_direction(self) -> list[float] | None:
         """The plane and sign of sway (2,) world XY of the study's last trial with an estimate, or None."""

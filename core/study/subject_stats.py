@@ -9,12 +9,18 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import os
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import scipy.stats
 
+from core.analysis import pooled as pooled_module, release as release_module
 from core.analysis.pooled import MIN_TRIALS, PooledEstimate, TrialRecord, pooled_fit
 from core.analysis.pendulum import G_M_S2
 from core.analysis.release import max_reaction_nm
@@ -146,9 +152,48 @@ def shared_error_text(pooled: dict | None) -> str:
             "shared by the trials and modelled")
 
 
+def _code_version() -> str:
+    """The pooled fit's code, as what a kept pooled estimate was fitted by: its modules' source."""
+    digest = hashlib.sha256()
+    for module in (pooled_module, release_module, sys.modules[__name__]):
+        digest.update(Path(module.__file__).read_bytes())
+    return digest.hexdigest()[:16]
+
+
+POOLED_CODE_VERSION = _code_version()
+
+
+def _record_identity(study: Study, trial: dict) -> list | None:
+    """The trial's frames.csv as a file (size, modification time, inode), not followed if a link: an edited or
+    replaced record is another input to the pooled fit."""
+    if not trial.get("result_dir"):
+        return None
+    try:
+        path = study.inside(f"{trial['folder']}/{trial['result_dir']}/frames.csv", f"trial {trial['number']} result")
+        st = os.lstat(path)
+    except (InputError, OSError):
+        return None
+    return [st.st_size, st.st_mtime_ns, st.st_ino]
+
+
+def pooled_key(study: Study, subject_id: str) -> str:
+    """What a subject's pooled estimate depends on: the current results of the accepted trials and their
+    records (frames.csv as files), the subject's mass, and the code (POOLED_CODE_VERSION). A kept estimate is used only under the same key."""
+    used = [(t["id"], t.get("result_id"), _record_identity(study, t)) for t in accepted_trials(study, subject_id)]
+    mass = study.subject(subject_id).mass_kg
+    return hashlib.sha256(json.dumps([used, mass, POOLED_CODE_VERSION]).encode()).hexdigest()
+
+
 def pooled_for_subject(study: Study, subject_id: str) -> tuple[dict | None, str]:
-    """pooled_estimate of the subject's accepted trials."""
-    return pooled_estimate(subject_records(study, subject_id))
+    """pooled_estimate of the subject's accepted trials: the one kept with the study for the same results and
+    code (fitted when a trial was accepted, rejected or analysed again), else fitted now and kept."""
+    key = pooled_key(study, subject_id)
+    kept = study.cached_pooled(subject_id, key)
+    if kept is not None:
+        return kept
+    estimate, note = pooled_estimate(subject_records(study, subject_id))
+    study.cache_pooled(subject_id, key, estimate, note)
+    return estimate, note
 
 
 @dataclass(frozen=True)

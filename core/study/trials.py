@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from core.analysis.trial import check_mass
-from core.analysis.video_analysis import RECORDING_NOTES, VideoAnalysis, analyse_videos
+from core.analysis.video_analysis import RECORDING_NOTES, VideoAnalysis, analyse_videos, write_trial_plots
 from core.capture.camera import check_against_calibration, timestamps_path
 from core.capture.view_check import compare_with_calibration
 from core.errors import AnkleCamError, InputError, SessionError
@@ -58,9 +58,15 @@ class AnalysisRequest:
     settings: DetectorSettings = DetectorSettings()
     live_markers: bool = False
 
-    def run(self) -> VideoAnalysis:
+    def run(self, plots: bool = True) -> VideoAnalysis:
+        """The analysis, its frames.csv and result.json in out_dir, and (plots) its PNG plots: the app leaves
+        them to write_plots, after the result is on screen."""
         return analyse_videos(self.calibration, list(self.videos), mass_kg=self.mass_kg, out_dir=self.out_dir,
-                              method=self.method, settings=self.settings, live_markers=self.live_markers)
+                              method=self.method, settings=self.settings, live_markers=self.live_markers,
+                              plots=plots)
+
+    def write_plots(self, analysis: VideoAnalysis) -> dict:
+        return write_trial_plots(analysis, self.out_dir)
 
 
 @dataclass(frozen=True)
