@@ -153,7 +153,8 @@ def cmd_fit(args) -> int:
     from core import tables
     from core.analysis.estimation import fit_record
     from core.analysis.pendulum import inertia_from_mass
-    from core.analysis.release import interval_text, log_interval
+    from core.analysis.release import log_interval
+    from core.study.formatting import show_estimate
 
     t, y, has_omega = tables.read_angle_record(args.angle_csv)
     if args.measure == "theta+omega" and not has_omega:
@@ -189,8 +190,9 @@ def cmd_fit(args) -> int:
                  "free-recoil output-error fit from the first sample (no --mass: no reaction bound, so not the "
                  "release model; give --mass and --h-m for it)")
     out["estimator"] = "paper EKF" if args.method == "paper" else "free-recoil output-error"
-    lines = [f"b   = {fit.b:.2f} +- {fit.b_se:.2f} N m s/rad (95 % CI {interval_text(b_ci, 2)})",
-             f"k_s = {fit.k_s:.2f} +- {fit.k_s_se:.2f} N m/rad (95 % CI {interval_text(k_s_ci, 2)})",
+    b_shown, k_s_shown = show_estimate(fit.b, b_ci, fit.b_se), show_estimate(fit.k_s, k_s_ci, fit.k_s_se)
+    lines = [f"b   = {b_shown.value} N m s/rad (95 % CI {b_shown.interval_text()}; SE {b_shown.se})",
+             f"k_s = {k_s_shown.value} N m/rad (95 % CI {k_s_shown.interval_text()}; SE {k_s_shown.se})",
              f"theta_f = {fit.theta_f:.4f} rad, zeta = {fit.zeta:.3f}, omega_n = {fit.omega_n:.3f} rad/s",
              f"estimator: {estimator}; {fit.iterations} EKF passes, converged: {fit.converged}; measured "
              f"{'theta and omega' if fit.measure == 'theta+omega' else 'theta only'}"]
@@ -315,10 +317,12 @@ def cmd_analyze(args) -> int:
     return 0
 
 
-def _interval(d: dict, key: str, digits: int = 0) -> str:
-    from core.analysis.release import interval_text
+def _interval(d: dict, key: str) -> str:
+    """'967.0 (95 % CI 966.9 to 967.1)': the one formatter's (core.study.formatting)."""
+    from core.study.formatting import show_estimate
 
-    return f"{d[key]:.{digits}f} (95 % CI {interval_text(d[f'{key}_ci95'], digits)})"
+    shown = show_estimate(d[key], d[f"{key}_ci95"])
+    return f"{shown.value} (95 % CI {shown.interval_text()})"
 
 
 def cmd_report(args) -> int:
@@ -344,7 +348,7 @@ def cmd_report(args) -> int:
     shared_error = shared_error_text(pooled)
     lines.append("pooled over accepted trials: " + (
         f"k {_interval(pooled, 'k')} N m/rad, k_s {_interval(pooled, 'k_s')} N m/rad, "
-        f"b {_interval(pooled, 'b', 1)} N m s/rad" + (f"; {shared_error}" if shared_error else "")
+        f"b {_interval(pooled, 'b')} N m s/rad" + (f"; {shared_error}" if shared_error else "")
         if pooled else summary.get("pooled_note") or "none"))
     retest = summary.get("retest")
     lines.append("test-retest: " + (

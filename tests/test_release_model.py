@@ -6,7 +6,6 @@ noise (white, or partly varying slowly: the error model that the release fit the
 import numpy as np
 import pytest
 
-from core.analysis.release import interval_text
 from core.analysis.trial import analyse_markers
 from core.errors import EstimationError
 
@@ -105,11 +104,6 @@ def test_the_release_amplitude_and_peak_velocity_are_reported():
     assert d["release_amplitude_deg"] == pytest.approx(np.degrees(0.08), rel=0.05)
     assert 1.0 < d["peak_velocity_deg_s"] < 30.0
     assert d["t_release_s"] == pytest.approx(3.3, abs=0.05)
-
-
-def test_an_open_interval_is_said():
-    assert interval_text((12.34, float("inf"))) == "12.3 to no upper bound"
-    assert interval_text((0.0, 5.0)) == "0 to 5.0"
 
 
 def _resonant_cases():

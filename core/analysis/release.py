@@ -653,24 +653,6 @@ class ReleaseEstimate:
                 "poorly_determined": list(self.poorly_determined) or None}
 
 
-def shown_digits(se: float, least: int) -> int:
-    """Decimals to show a value and its SE with: `least`, or more (up to 3 more) until the SE shows a digit
-    that is not 0 (a well-determined k of 1000 N m/rad has an SE of 0.3, not 0)."""
-    if not (math.isfinite(se) and se > 0):
-        return least
-    return int(min(max(least, -math.floor(math.log10(se))), least + 3))
-
-
-def interval_text(lo_hi, digits: int = 1) -> str:
-    """'12.3 to 45.6' for an interval; an open side (None, 0 from a log-scale profile, or infinite) is said."""
-    if not lo_hi:
-        return "none"
-    lo, hi = lo_hi
-    low = "0" if lo is None or lo <= 0 else f"{lo:.{digits}f}"
-    high = "no upper bound" if hi is None or not math.isfinite(hi) else f"{hi:.{digits}f}"
-    return f"{low} to {high}"
-
-
 def log_interval(value: float, se: float) -> tuple[float, float]:
     """95 % interval of a positive quantity on the log scale; a symmetric one when it is not positive."""
     if not (np.isfinite(value) and np.isfinite(se)):
