@@ -11,6 +11,7 @@ recording killed mid-write keeps every frame written (readers scan an AVI withou
 
 from __future__ import annotations
 
+import os
 import struct
 from pathlib import Path
 
@@ -21,7 +22,8 @@ from core.errors import CameraError, InputError
 
 AVIF_HASINDEX = 0x10
 AVIIF_KEYFRAME = 0x10
-MAX_AVI_BYTES = 2**31 - 2**24  # AVI 1.0 offsets are 32-bit: a recording stops well before them
+MAX_AVI_BYTES = 2**31 - 2**24  # AVI 1.0 offsets are 32-bit: a file ends well before them (the recording goes
+# on in the next part, see camera.VideoRecorder)
 ENCODE_QUALITY = 95
 
 
@@ -102,7 +104,7 @@ class MjpegAviWriter:
         if size != self.size:
             raise CameraError(f"frame of {size[0]}x{size[1]} cannot go into a {self.size[0]}x{self.size[1]} "
                               "recording")
-        if self._position + len(jpeg) + 8 > MAX_AVI_BYTES:
+        if self.is_full(jpeg):
             raise CameraError(f"the recording {self.path} has reached the 2 GB an AVI file can hold; stop it")
         chunk = b"00dc" + struct.pack("<I", len(jpeg)) + jpeg + (b"\x00" if len(jpeg) % 2 else b"")
         try:
@@ -113,6 +115,18 @@ class MjpegAviWriter:
         self._index.append((self._position - (self._movi_at + 8), len(jpeg)))
         self._position += len(chunk)
         self._largest = max(self._largest, len(jpeg))
+
+    def is_full(self, jpeg: bytes) -> bool:
+        """Whether this frame no longer fits in an AVI 1.0 file (with its index entry)."""
+        return self._position + len(jpeg) + 8 + 16 * (len(self._index) + 1) + 8 > MAX_AVI_BYTES
+
+    def sync(self) -> None:
+        """What is written reaches the disk (a power cut keeps it)."""
+        try:
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+        except OSError as exc:
+            raise InputError(f"cannot write the video {self.path}: {exc.strerror or exc}") from exc
 
     @property
     def frames(self) -> int:
@@ -131,6 +145,8 @@ class MjpegAviWriter:
             self._fh.write(self._headers(len(self._index)))
             self._fh.seek(self._movi_at + 4)
             self._fh.write(struct.pack("<I", self._position - (self._movi_at + 8)))
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
         except OSError as exc:
             raise InputError(f"cannot finish the video {self.path}: {exc.strerror or exc}") from exc
         finally:

@@ -8,6 +8,7 @@ CameraError. Timestamps come from the monotonic clock, taken right after the gra
 from __future__ import annotations
 
 import csv
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol, runtime_checkable
@@ -50,6 +51,7 @@ class CameraInfo:
     clock: str = "monotonic"  # "driver": frame times are the driver's buffer stamps
     compressed: bool = False  # the frames carry the camera's own JPEG bytes (recorded without re-encoding)
     settings: dict = field(default_factory=dict)  # exposure, gain, focus, ... as read back from the camera
+    backend: str = ""  # the OpenCV backend a webcam is read through ("V4L2", "DirectShow", "MSMF", "AVFoundation")
 
 
 def check_against_calibration(info: CameraInfo, calibrated_size, slot: int, *, fps: float = REQUESTED_FPS
@@ -102,8 +104,13 @@ class CameraSourceBase:
             raise CameraError(f"camera {self.camera_id} is not open; call open() first")
 
 
+_FORMAT_CODES = {20: "RGB24", 21: "ARGB32", 22: "RGB32"}  # Media Foundation's RGB subtypes (D3DFORMAT numbers)
+
+
 def fourcc_text(value: float) -> str:
     code = int(value)
+    if code in _FORMAT_CODES:
+        return _FORMAT_CODES[code]
     text = "".join(chr((code >> (8 * i)) & 0xFF) for i in range(4))
     return text if text.isprintable() and text.strip() else "?"
 
@@ -111,6 +118,38 @@ def fourcc_text(value: float) -> str:
 def timestamps_path(video_path: str | Path) -> Path:
     p = Path(video_path)
     return p.with_name(p.name + TIMESTAMP_SUFFIX)
+
+
+MAX_VIDEO_PARTS = 99  # 2 GB each: 99 parts is over 30 h of one camera at 30 fps
+
+
+def video_part_path(video_path: str | Path, part: int) -> Path:
+    """Where a recording goes on once its AVI file is full: cam0.avi, then cam0.avi.part2, cam0.avi.part3, ...
+    (not named *.avi, so a trial's cameras are still its cam*.avi files)."""
+    p = Path(video_path)
+    return p if part <= 1 else p.with_name(f"{p.name}.part{part}")
+
+
+def video_parts(video_path: str | Path) -> list[Path]:
+    """The files of one camera's recording, in order: the video, then each continuation that is there."""
+    parts = [Path(video_path)]
+    for part in range(2, MAX_VIDEO_PARTS + 1):
+        nxt = video_part_path(video_path, part)
+        if not nxt.is_file() or nxt.is_symlink():
+            break
+        parts.append(nxt)
+    return parts
+
+
+def sync_folder(folder: Path) -> None:
+    """The folder's entries (new files, renames) reach the disk; systems that cannot open a folder skip it."""
+    if not hasattr(os, "O_DIRECTORY"):
+        return
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def write_timestamps(path: str | Path, indices, t_capture_s) -> None:
@@ -186,18 +225,24 @@ class VideoFileCamera(CameraSourceBase):
         self._source_index = None
         self._n = 0
         self._header_frames = 0
+        self._parts: list[Path] = []
         self.info = None
 
-    def open(self) -> CameraInfo:
-        _check_video_file(self.path)
-        cap = cv2.VideoCapture(str(self.path), cv2.CAP_FFMPEG if self.compressed else cv2.CAP_ANY)
+    def _open_part(self, path: Path):
+        _check_video_file(path)
+        cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG if self.compressed else cv2.CAP_ANY)
         if not cap.isOpened():
             cap.release()
-            raise InputError(f"{self.path} is not a video OpenCV can read (truncated, or not a video file)")
+            raise InputError(f"{path} is not a video OpenCV can read (truncated, or not a video file)")
         if self.compressed and (fourcc_text(cap.get(cv2.CAP_PROP_FOURCC)) != "MJPG"
                                 or not cap.set(cv2.CAP_PROP_FORMAT, -1)):
             cap.release()
-            raise InputError(f"{self.path} is not an MJPG video, so it has no JPEG frames to hand over")
+            raise InputError(f"{path} is not an MJPG video, so it has no JPEG frames to hand over")
+        return cap
+
+    def open(self) -> CameraInfo:
+        cap = self._open_part(self.path)
+        self._parts = video_parts(self.path)[1:]  # a recording past 2 GB goes on in cam0.avi.part2, ...
         fps = float(cap.get(cv2.CAP_PROP_FPS)) or 0.0
         w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
         notes = []
@@ -238,6 +283,10 @@ class VideoFileCamera(CameraSourceBase):
     def read(self) -> Frame | None:
         self._require_open()
         ok, image = self._cap.read()
+        while (not ok or image is None) and self._parts:
+            self._cap.release()
+            self._cap = self._open_part(self._parts.pop(0))
+            ok, image = self._cap.read()
         if not ok or image is None:
             return None
         encoded = None
@@ -263,10 +312,15 @@ class VideoFileCamera(CameraSourceBase):
 
 
 class VideoRecorder:
-    """Writes frames to an MJPG AVI plus its timestamp sidecar, flushing both as it goes, so a recording cut
-    short is still readable up to the last frame written. A frame with the camera's own JPEG bytes is stored
-    as it came (byte for byte); one without is encoded once at high quality (re-encoding a webcam's MJPG costs
-    centroid accuracy). frames_reencoded counts the latter."""
+    """Writes frames to an MJPG AVI plus its timestamp sidecar, flushing both as it goes and syncing them to the
+    disk every SYNC_EVERY_FRAMES frames and at close, so a recording cut short (killed, or a power cut) is still
+    readable up to the last frame written. A recording past what an AVI file holds (2 GB, 17-24 min at 30 fps)
+    goes on in the next part (video_part_path); the sidecar lists every frame of every part. A frame with the
+    camera's own JPEG bytes is stored as it came (byte for byte); one without is encoded once at high quality
+    (re-encoding a webcam's MJPG costs centroid accuracy). frames_reencoded counts the latter; parts: files
+    written."""
+
+    SYNC_EVERY_FRAMES = 150  # 5 s at 30 fps
 
     def __init__(self, path: str | Path, size=REQUESTED_SIZE, fps: float = REQUESTED_FPS, quality: int = 95):
         from core.capture.avi import MjpegAviWriter
@@ -277,7 +331,8 @@ class VideoRecorder:
         except OSError as exc:
             raise InputError(f"cannot create the folder for {self.path}: {exc.strerror or exc}") from exc
         self.quality = int(quality)
-        self._writer = MjpegAviWriter(self.path, tuple(size), float(fps))
+        self.fps = float(fps)
+        self._writer = MjpegAviWriter(self.path, tuple(size), self.fps)
         self.size = tuple(size)
         try:
             self._ts = open(timestamps_path(self.path), "w", newline="", encoding="utf-8")
@@ -287,28 +342,53 @@ class VideoRecorder:
         self._ts.write("index,t_capture_s\n")
         self.frames_written = 0
         self.frames_reencoded = 0
+        self.parts = 1
 
     def write(self, frame: Frame) -> None:
-        from core.capture.avi import encode_jpeg
+        from core.capture.avi import MjpegAviWriter, encode_jpeg
 
         h, w = frame.image.shape[:2]
         if (w, h) != self.size:
             raise CameraError(f"frame of {w}x{h} cannot go into a {self.size[0]}x{self.size[1]} recording")
         if frame.encoded is not None:
-            self._writer.write(frame.encoded)
+            jpeg = frame.encoded
         else:
-            self._writer.write(encode_jpeg(frame.image, self.quality))
+            jpeg = encode_jpeg(frame.image, self.quality)
             self.frames_reencoded += 1
+        if self._writer.is_full(jpeg):
+            if self.parts >= MAX_VIDEO_PARTS:
+                raise CameraError(f"the recording {self.path} fills {MAX_VIDEO_PARTS} files of 2 GB; stop it")
+            self._writer.close()
+            self.parts += 1
+            self._writer = MjpegAviWriter(video_part_path(self.path, self.parts), self.size, self.fps)
+        self._writer.write(jpeg)
         self._ts.write(f"{frame.index},{frame.t_capture_s:.6f}\n")
         self._ts.flush()
         self.frames_written += 1
+        if self.frames_written % self.SYNC_EVERY_FRAMES == 0:
+            self._sync()
+
+    def _sync(self) -> None:
+        self._writer.sync()
+        try:
+            os.fsync(self._ts.fileno())
+        except OSError as exc:
+            raise InputError(f"cannot write {timestamps_path(self.path)}: {exc.strerror or exc}") from exc
 
     def close(self) -> None:
+        """Finish the video (its index), sync it and the sidecar to the disk, and the folder's entries."""
         if self._writer is not None:
             self._writer.close()
             self._writer = None
         if not self._ts.closed:
-            self._ts.close()
+            try:
+                self._ts.flush()
+                os.fsync(self._ts.fileno())
+                sync_folder(self.path.parent)
+            except OSError as exc:
+                raise InputError(f"cannot write {timestamps_path(self.path)}: {exc.strerror or exc}") from exc
+            finally:
+                self._ts.close()
 
     def __enter__(self):
         return self
