@@ -11,7 +11,7 @@ from core.errors import CameraError, InputError
 from core.sim.lab import CameraTiming, VirtualLab, VirtualLabCamera
 from core.sim.lab_process import ProcessLabCamera
 
-from fake_capture import FakeClock, device
+from fake_capture import BACKENDS, PROFILES, FakeClock, device, jpeg_frames
 
 N_FRAMES = 12
 
@@ -27,6 +27,11 @@ def recorded_video(tmp_path_factory):
 
 
 def _sources(kind, video):
+    if kind.startswith("webcam-"):  # the UVC class on a webcam of each backend (the fake, from OpenCV's source)
+        clock = FakeClock()
+        profile = kind.split("-", 1)[1]
+        return OpenCvCamera(0, 0, backend=BACKENDS[profile], clock=clock,
+                            capture=device(profile, frames=jpeg_frames(video), clock=clock))
     if kind == "virtual":
         return VirtualLabCamera(VirtualLab(seed=7), 0, duration_s=(N_FRAMES - 0.5) / 30.0)
     if kind == "virtual-process":
@@ -39,7 +44,7 @@ def _sources(kind, video):
     return OpenCvCamera(str(video), 0, capture=device(clock=clock), clock=clock)
 
 
-@pytest.mark.parametrize("kind", ["virtual", "virtual-process", "video", "opencv"])
+@pytest.mark.parametrize("kind", ["virtual", "virtual-process", "video", "opencv"] + [f"webcam-{p}" for p in PROFILES])
 def test_contract(kind, recorded_video):
     source = _sources(kind, recorded_video)
     assert isinstance(source, CameraSource)
@@ -49,9 +54,11 @@ def test_contract(kind, recorded_video):
         info = cam.info
         assert (info.width, info.height) == (640, 480)
         frames = []
-        while (f := cam.read()) is not None:
+        while (f := cam.read()) is not None:  # a webcam never ends: its first N_FRAMES
             frames.append(f)
             assert len(frames) <= N_FRAMES + 1
+            if kind.startswith("webcam-") and len(frames) == N_FRAMES:
+                break
     assert len(frames) == N_FRAMES
     assert all(f.image.shape == (480, 640, 3) and f.image.dtype == np.uint8 for f in frames)
     assert all(f.camera_id == 0 for f in frames)
@@ -145,6 +152,48 @@ def test_a_recording_cut_off_by_power_loss_is_readable(tmp_path):
         while (f := cam.read()) is not None:
             frames.append(f)
     assert len(frames) >= 38 and frames[5].t_capture_s == pytest.approx(t[5])
+
+
+def _frames_of(n, seed=1):
+    with VirtualLabCamera(VirtualLab(seed=seed), 0) as cam:
+        return [cam.read() for _ in range(n)]
+
+
+def test_a_recording_longer_than_an_avi_file_holds_goes_on_in_the_next_part(tmp_path, monkeypatch):
+    """AVI 1.0 files end at 2 GB (17-24 min at 30 fps): the recording goes on in cam0.avi.part2 and the video
+    reader reads on into it, every frame with its time; the trial's cameras are still its cam*.avi files."""
+    from core.capture import avi
+
+    frames = _frames_of(90)
+    monkeypatch.setattr(avi, "MAX_AVI_BYTES", 40 * len(frames[0].encoded))  # about 40 frames a file
+    path = tmp_path / "cam0.avi"
+    with VideoRecorder(path) as rec:
+        for f in frames:
+            rec.write(f)
+    assert rec.parts == 3 and rec.frames_written == 90
+    assert (tmp_path / "cam0.avi.part2").is_file() and sorted(p.name for p in tmp_path.glob("cam*.avi")) == \
+        ["cam0.avi"]
+    with VideoFileCamera(path) as cam:
+        back = list(iter(cam.read, None))
+    assert len(back) == 90 and [f.index for f in back] == [f.index for f in frames]
+    assert [f.t_capture_s for f in back] == pytest.approx([f.t_capture_s for f in frames], abs=1e-6)
+    assert all(np.abs(a.image.astype(int) - b.image).mean() < 3 for a, b in zip(back, frames))
+
+
+def test_a_recording_is_synced_to_the_disk_when_it_ends(tmp_path, monkeypatch):
+    """Flushed is not on the disk: a power cut after the trial could lose the tail. The video and its
+    timestamps are synced at close (and every SYNC_EVERY_FRAMES frames while recording)."""
+    import os
+
+    synced = []
+    real_fsync = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(os.readlink(f"/proc/self/fd/{fd}")),
+                                                 real_fsync(fd))[1])
+    path = tmp_path / "cam0.avi"
+    with VideoRecorder(path) as rec:
+        for f in _frames_of(5):
+            rec.write(f)
+    assert str(path) in synced and str(timestamps_path(path)) in synced and str(tmp_path) in synced
 
 
 def test_process_camera_follows_the_lab_and_counts_what_a_slow_reader_loses():
