@@ -1,7 +1,9 @@
 """A camera's settings while it runs: exposure and gain sliders with the live marker mask beside the view, so the
 clinician sees the markers light up (white in the mask) and the background stay dark; the values the camera
-took are read back and shown. "Remember for this camera" keeps them for the camera (by its USB port, else its
-name), and they are set whenever it opens."""
+took are read back and shown. The exposure is in the backend's own unit (V4L2: 0.1 ms steps; DirectShow and
+Media Foundation: log2 seconds; macOS gives OpenCV none). "Remember for this camera" keeps the values, with the
+backend they are in, for the camera (by its USB port, else its name), and they are set whenever it opens on that
+backend."""
 
 from __future__ import annotations
 
@@ -15,29 +17,37 @@ from PySide6.QtWidgets import (QDialog, QDialogButtonBox, QFormLayout, QHBoxLayo
 
 from app.camera_picker import SETTINGS
 from app.frame_view import FrameView
-from core.capture.webcam import CameraSettings
+from core.capture.webcam import BACKENDS, CameraSettings, default_backend, exposure_control
 from core.markers.detection import green_mask
 
-EXPOSURE_RANGE = (1, 2000)  # V4L2 exposure_absolute, in 100 us: 0.1 ms to 200 ms
 GAIN_RANGE = (0, 255)
+SAVED_BEFORE_BACKENDS = "V4L2"  # values remembered before the backend was kept with them were in V4L2's units
 
 
 def camera_key(name: str, usb_path: str = "") -> str:
     return (usb_path or name).replace("/", "_")
 
 
-def remembered_settings(name: str, usb_path: str = "") -> CameraSettings | None:
+def remembered_settings(name: str, usb_path: str = "", backend: str | None = None) -> CameraSettings | None:
+    """The values remembered for a camera, for the backend it opens on (default: this system's); values kept for
+    another backend are in another unit and are not given."""
+    if backend is None:
+        rules = BACKENDS.get(default_backend())
+        backend = rules.name if rules else ""
     s = QSettings(*SETTINGS)
     s.beginGroup(f"camera_settings/{camera_key(name, usb_path)}")
     try:
         values = {k: s.value(k) for k in ("exposure", "gain")}
+        kept_for = str(s.value("backend") or SAVED_BEFORE_BACKENDS)
     finally:
         s.endGroup()
     try:
         values = {k: float(v) for k, v in values.items() if v is not None}
     except (TypeError, ValueError):
         return None
-    return CameraSettings(**values) if values else None
+    if not values or kept_for != backend:
+        return None
+    return CameraSettings(**values, backend=kept_for)
 
 
 def remember_settings(name: str, usb_path: str, settings: CameraSettings) -> None:
@@ -47,6 +57,7 @@ def remember_settings(name: str, usb_path: str, settings: CameraSettings) -> Non
         value = getattr(settings, k)
         if value is not None:
             s.setValue(k, float(value))
+    s.setValue("backend", settings.backend or SAVED_BEFORE_BACKENDS)
     s.endGroup()
 
 
@@ -60,6 +71,8 @@ class CameraSettingsDialog(QDialog):
         info = main.camera_info.get(slot)
         self.setWindowTitle(f"Camera {slot} settings")
         read = dict(info.settings) if info is not None else {}
+        self.backend = info.backend if info is not None else ""
+        control = exposure_control(self.backend)
         lay = QVBoxLayout(self)
         views = QHBoxLayout()
         self.view = FrameView(minimum_size=(320, 240))
@@ -71,10 +84,16 @@ class CameraSettingsDialog(QDialog):
         views.addWidget(self.mask_view)
         lay.addLayout(views)
         form = QFormLayout()
-        self.exposure = self._slider(EXPOSURE_RANGE, read.get("exposure", 166.0))
+        unit, exposure_range = control if control else ("", (0, 0))
+        self.exposure = self._slider(exposure_range, read.get("exposure", exposure_range[0]))
+        self.exposure.setEnabled(control is not None)
+        if control is None:
+            self.exposure.setToolTip(f"{self.backend or 'this camera'} gives OpenCV no exposure control: it stays "
+                                     "automatic")
         self.gain = self._slider(GAIN_RANGE, read.get("gain", 0.0))
-        form.addRow("Exposure (x 0.1 ms)", self.exposure)
-        form.addRow("Gain", self.gain)
+        self.gain.setEnabled(control is not None)  # a backend with no exposure control has none at all (macOS)
+        form.addRow(f"Exposure ({unit})" if control else "Exposure (automatic)", self.exposure)
+        form.addRow("Gain" if control else "Gain (automatic)", self.gain)
         lay.addLayout(form)
         self.read_back = QLabel(self._read_text(read, []))
         self.read_back.setObjectName("readBack")
@@ -104,14 +123,18 @@ class CameraSettingsDialog(QDialog):
         return slider
 
     def settings(self) -> CameraSettings:
-        return CameraSettings(exposure=float(self.exposure.value()), gain=float(self.gain.value()))
+        if not self.exposure.isEnabled():
+            return CameraSettings(backend=self.backend)
+        return CameraSettings(exposure=float(self.exposure.value()), gain=float(self.gain.value()),
+                              backend=self.backend)
 
     def _apply(self) -> None:
         self.worker.request_settings(self.settings())
 
     @staticmethod
     def _read_text(read: dict, refused: list) -> str:
-        values = ", ".join(f"{k} {v:g}" for k, v in read.items()) or "none read back yet"
+        values = ", ".join(f"{k} {('off' if v == 0 else 'on') if k.startswith('auto') else f'{v:g}'}"
+                           for k, v in read.items()) or "none read back yet"
         return f"the camera has: {values}" + "".join(f"<br><span style='color:#e65100'>{html.escape(n)}</span>"
                                                      for n in refused)
 

@@ -611,10 +611,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="webcam device index, twice (default 0 and 1); see `anklecam cameras`")
     p.set_defaults(func=cmd_gui)
 
-    p = sub.add_parser("cameras", help="list the webcams OpenCV can open (--check: what each really does)")
+    p = sub.add_parser("cameras", help="list the webcams OpenCV can open, with the backend and format each delivers "
+                                       "(--check: what each really does, and what to change)")
     p.add_argument("--check", action="store_true",
-                   help="read each camera for a while: measured frame rate, lost frames, timestamp jitter, which "
-                        "settings could be locked, whether its own compressed frames can be recorded")
+                   help="read each camera for a while: backend and delivered format, measured frame rate, lost "
+                        "frames, timestamp jitter, which settings could be locked, whether its own compressed "
+                        "frames can be recorded, and what to change (another port or controller, more light)")
     p.add_argument("--seconds", type=positive("seconds", 0.0, 600.0), default=10.0, metavar="S",
                    help="how long --check reads each camera (default 10)")
     p.add_argument("--json", action="store_true")
@@ -654,7 +656,7 @@ def cmd_cameras(args) -> int:
         return 0
     if not args.check:
         emit({"cameras": [c.__dict__ for c in cams]}, args.json,
-             "\n".join(f"{c.name}: {c.width}x{c.height} at {c.fps:g} fps ({c.fourcc})" for c in cams))
+             "\n".join(f"{c.name} ({c.backend}): {c.width}x{c.height} at {c.fps:g} fps ({c.fourcc})" for c in cams))
         return 0
     from core.capture.webcam import OpenCvCamera, check_camera
 

@@ -482,3 +482,45 @@ def test_a_video_that_is_not_mjpg_has_no_frames_of_its_own_to_hand_over(tmp_path
         pytest.skip("this OpenCV cannot write XVID")
     with pytest.raises(InputError, match="not an MJPG video"):
         VideoFileCamera(path, compressed=True).open()
+
+
+def test_remembered_settings_are_given_only_on_the_backend_whose_units_they_are_in():
+    """An exposure remembered on Linux (0.1 ms steps) means nothing to DirectShow (log2 seconds); values kept
+    before the backend was kept with them were in V4L2's units."""
+    from PySide6.QtCore import QSettings
+
+    from app.camera_picker import SETTINGS
+    from app.camera_settings import remember_settings, remembered_settings
+
+    remember_settings("camera 5", "usb-1.2", CameraSettings(exposure=-6.0, gain=3.0, backend="DirectShow"))
+    assert remembered_settings("camera 5", "usb-1.2", backend="DirectShow") == \
+        CameraSettings(exposure=-6.0, gain=3.0, backend="DirectShow")
+    assert remembered_settings("camera 5", "usb-1.2", backend="V4L2") is None
+    old = QSettings(*SETTINGS)
+    old.beginGroup("camera_settings/camera 6")
+    old.setValue("exposure", 200.0)  # as the dialog kept it before
+    old.endGroup()
+    old.sync()
+    assert remembered_settings("camera 6", backend="V4L2").exposure == 200.0
+    assert remembered_settings("camera 6", backend="DirectShow") is None
+
+
+def test_anklecam_cameras_check_reports_the_backend_the_format_and_what_to_change(frames, monkeypatch, capsys):
+    """`anklecam cameras --check` on a Windows machine whose camera gives DirectShow only YUY2 (the fake)."""
+    from app.cli import main
+    from core.capture import webcam
+
+    clock = FakeClock()
+    info = _camera("dshow", frames, formats=("YUY2",))[0]
+    with info:
+        listed = info.info
+    monkeypatch.setattr(webcam, "list_cameras", lambda: [listed])
+    monkeypatch.setattr(webcam, "OpenCvCamera", lambda index, k: OpenCvCamera(
+        index, k, backend=cv2.CAP_DSHOW, clock=clock,
+        capture=device("dshow", frames=frames, clock=clock, formats=("YUY2",))))
+    assert main(["cameras"]) == 0
+    assert capsys.readouterr().out.startswith("camera 0 (DirectShow): 640x480 at 30 fps (YUY2)")
+    assert main(["cameras", "--check", "--seconds", "2"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("camera 0 (DirectShow): 640x480 YUY2")
+    assert "to do: it sends uncompressed YUY2: plug each camera into its own USB controller" in out
