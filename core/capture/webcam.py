@@ -53,7 +53,6 @@ WAITED_S = 1e-3  # the call that waits took longer than this: it returned when t
 NO_FRAME_GIVE_UP_S = 2.0  # nothing for this long ends the stream (the capture thread's stop waits 3 s)
 V4L2_SELECT_TIMEOUT_S = 2  # OPENCV_VIDEOIO_V4L_SELECT_TIMEOUT: V4L2's grab() waits 10 s for a frame by default
 MAX_UNDECODABLE_IN_ROW = 30  # a second of frames that do not decode is a broken camera, not a hiccup
-USB2_BYTES_S = 35e6  # what one USB 2 controller carries in practice for isochronous video
 
 
 @dataclass(frozen=True)
@@ -313,10 +312,7 @@ class OpenCvCamera(CameraSourceBase):
             if self.is_device:
                 notes += self._format_notes(w, h, fps, delivered)
                 self._warm_up(notes)
-                if self.settings.lock:
-                    settings = self._lock_and_read_back(cap, notes)
-                else:
-                    settings = self._read_settings(cap, set())
+                settings = self._lock_and_read_back(cap, notes)
         except CameraError:
             cap.release()
             self._cap = None
@@ -371,8 +367,8 @@ class OpenCvCamera(CameraSourceBase):
             mb_s = w * h * 2 * (fps or self.fps) / 1e6
             why = {"V4L2": "the camera refused MJPG and V4L2 fell back to what it takes",
                    "DirectShow": "DirectShow set up the first format the camera takes",
-                   "MSMF": "Media Foundation chose this native format (it picks by size and rate)"}.get(self._rules.name,
-                                                                                                     "")
+                   "MSMF": "Media Foundation chose this native format (it picks by size and rate)"}
+            why = why.get(self._rules.name, "")
             notes.append(f"the camera runs {delivered}, not MJPG ({why}): uncompressed {w}x{h} at {fps or self.fps:g} "
                          f"fps is about {mb_s:.0f} MB/s, so two such cameras on one USB controller may not start or "
                          "may lose frames: give each camera its own controller")
