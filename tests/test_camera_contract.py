@@ -180,6 +180,35 @@ def test_a_recording_longer_than_an_avi_file_holds_goes_on_in_the_next_part(tmp_
     assert all(np.abs(a.image.astype(int) - b.image).mean() < 3 for a, b in zip(back, frames))
 
 
+def test_a_recording_that_would_fill_too_many_parts_is_stopped_with_the_frames_it_has(tmp_path, monkeypatch):
+    from core.capture import avi, camera
+
+    frames = _frames_of(12)
+    monkeypatch.setattr(avi, "MAX_AVI_BYTES", 5 * len(frames[0].encoded))
+    monkeypatch.setattr(camera, "MAX_VIDEO_PARTS", 2)
+    path = tmp_path / "cam0.avi"
+    with VideoRecorder(path) as rec:
+        with pytest.raises(CameraError, match="fills 2 files of 2 GB; stop it"):
+            for f in frames:
+                rec.write(f)
+    with VideoFileCamera(path) as cam:
+        assert len(list(iter(cam.read, None))) == rec.frames_written < 12 and rec.parts == 2
+
+
+def test_a_disk_that_cannot_sync_is_said_by_name(tmp_path, monkeypatch):
+    import errno
+    import os
+
+    def failing(fd):
+        raise OSError(errno.EIO, "Input/output error")
+
+    rec = VideoRecorder(tmp_path / "cam0.avi")
+    rec.write(_frames_of(1)[0])
+    monkeypatch.setattr(os, "fsync", failing)
+    with pytest.raises(InputError, match="cannot finish the video .*cam0.avi: Input/output error"):
+        rec.close()
+
+
 def test_a_recording_is_synced_to_the_disk_when_it_ends(tmp_path, monkeypatch):
     """Flushed is not on the disk: a power cut after the trial could lose the tail. The video and its
     timestamps are synced at close (and every SYNC_EVERY_FRAMES frames while recording)."""

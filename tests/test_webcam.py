@@ -211,6 +211,7 @@ def test_macos_gives_no_control_and_says_so(frames):
     with cam:
         assert cam.info.settings == {} and cam.info.fourcc == "BGRA"
         assert any("no control of exposure" in n for n in cam.info.notes)
+        assert "this camera does not let its exposure be set to 50 through AVFoundation" in cam.info.notes
 
 
 @pytest.mark.parametrize("profile, unlocked", [("v4l2", ("exposure", "focus")), ("dshow", ("focus",))])
