@@ -329,6 +329,16 @@ def test_a_camera_that_sends_nothing_is_given_up_before_the_capture_thread_stops
     assert clock() - start < {"msmf": 10.5, "avfoundation": 5.0}.get(profile, 3.0)
 
 
+@pytest.mark.parametrize("profile", ["v4l2", "dshow", "avfoundation"])
+def test_a_camera_that_stops_sending_mid_trial_is_given_up_within_the_thread_s_stop(frames, tmp_path, profile):
+    cam, clock, _ = _camera(profile, frames, stall_at=55, stall_s=30.0)
+    with cam:
+        got, sink, error = _record(cam, tmp_path, 20)
+        last = got[-1].t_capture_s
+    assert error is not None and "stopped delivering frames" in str(error) and len(got) >= 5
+    assert clock() - last < 3.0 and sink.recorder.frames_written == len(got)
+
+
 @pytest.mark.parametrize("profile", PROFILES)
 def test_a_camera_at_half_rate_is_measured_at_its_rate_not_counted_as_losing_frames(frames, tmp_path, profile):
     cam, _, _ = _camera(profile, frames, rate_divisor=2)
