@@ -16,6 +16,8 @@ from core.analysis.recoil import RecoilPhase, find_recoil, recoil_from_first_sam
 from core.analysis.residuals import residual_diagnostics
 
 MASS_RANGE_KG = (20.0, 250.0)
+# the result's JSON (result.json, --json, the study's stored summary): docs/result-schema.md
+RESULT_SCHEMA = "anklecam-result/1"
 
 
 @dataclass(frozen=True)
@@ -35,7 +37,9 @@ class TrialResult:
 
     def as_dict(self) -> dict:
         f = self.fit
-        return {"k": self.k, "k_se": self.k_se, "k_s": f.k_s, "k_s_se": f.k_s_se, "b": f.b, "b_se": f.b_se,
+        return {"schema": RESULT_SCHEMA,
+                "estimator": {"best": "release model", "paper": "paper EKF"}.get(f.method, f.method),
+                "k": self.k, "k_se": self.k_se, "k_s": f.k_s, "k_s_se": f.k_s_se, "b": f.b, "b_se": f.b_se,
                 "h_m": self.sway.h_m, "sway_direction_xy": self.sway.direction.tolist(),
                 "inertia_kgm2": f.inertia_kgm2, "mass_kg": self.mass_kg,
                 "theta_f": f.theta_f, "zeta": f.zeta if np.isfinite(f.zeta) else None,

@@ -28,7 +28,7 @@ from core.sway.angle import sway_angle
 from core.markers.detection import DetectorSettings, MarkerTracker, detect_and_track
 from core.capture.sync import Pairing, pair_streams
 from core.tables import parse_count, parse_float, read_csv_rows
-from core.analysis.trial import TrialResult, analyse_markers
+from core.analysis.trial import RESULT_SCHEMA, TrialResult, analyse_markers
 
 MAX_RESIDUAL_PX = 3.0
 MAX_MISSING_FRACTION = 0.2
@@ -245,7 +245,7 @@ class VideoAnalysis:
         return int(np.sum(~(np.all(np.isfinite(self.ankle_mm), axis=1) & np.all(np.isfinite(self.cog_mm), axis=1))))
 
     def summary(self) -> dict:
-        out = self.result.as_dict() if self.result is not None else {}
+        out = self.result.as_dict() if self.result is not None else {"schema": RESULT_SCHEMA}
         out.update({"frames": int(len(self.t_s)), "frames_missing": self.frames_missing,
                     "sync": self.pairing.as_dict(), "error": self.error or None, "timings_s": self.timings_s,
                     "marker_source": self.marker_source,
