@@ -340,10 +340,11 @@ def cmd_report(args) -> int:
 
             summary = write_subject_pdf(study, args.subject, args.pdf)
     summary["out"] = [str(p) for p in (args.out, args.pdf) if p is not None]
+    from core.study.formatting import show_spread
+
     k = summary["k"]
     lines = [f"{summary['trials']} trials, {summary['accepted']} accepted; k over accepted: "
-             + (f"{k['mean']:.1f}" + (f" +- {k['sd']:.1f} (CV {k['cv_percent']:.1f} %)" if k['sd'] is not None
-                                      else "") if k["mean"] is not None else "none") + " N m/rad"]
+             + show_spread(k["mean"], k["sd"], k["cv_percent"]).text() + " N m/rad"]
     pooled = summary.get("pooled")
     shared_error = shared_error_text(pooled)
     lines.append("pooled over accepted trials: " + (

@@ -11,7 +11,7 @@ from PySide6.QtCore import Qt, Signal
 from PySide6.QtWidgets import (QAbstractItemView, QHBoxLayout, QHeaderView, QLabel, QLineEdit, QPushButton,
                                QTableWidget, QTableWidgetItem, QVBoxLayout, QWidget)
 
-from core.study.formatting import show_estimate, trial_figures
+from core.study.formatting import show_estimate, show_spread, trial_figures
 from core.study.report import FLAG_LEGEND, flag_codes
 from core.study.subject_stats import describe, shared_error_text
 
@@ -34,14 +34,15 @@ def summary_html(trials: list[dict], pooled: dict | None, pooled_note: str) -> s
     """n, mean +- SD and CV of k, k_s and b over the accepted trials, and the pooled estimate (or why not)."""
     accepted = [t for t in trials if t["accepted"] == 1 and t["k"] is not None]
     parts = [f"<b>{len(accepted)}</b> of {len(trials)} trials accepted"]
-    for key, label, unit, digits in (("k", "k", "N m/rad", 0), ("k_s", "k<sub>s</sub>", "N m/rad", 0),
-                                     ("b", "b", "N m s/rad", 1)):
+    for key, label, unit in (("k", "k", "N m/rad"), ("k_s", "k<sub>s</sub>", "N m/rad"), ("b", "b", "N m s/rad")):
         d = describe(t[key] for t in accepted)
-        if d["mean"] is None:
+        spread = show_spread(d["mean"], d["sd"], d["cv_percent"])
+        if spread.mean is None:
             continue
-        text = f"{label} {d['mean']:.{digits}f}"
-        if d["sd"] is not None:
-            text += f" &plusmn; {d['sd']:.{digits}f} SD (CV {d['cv_percent']:.1f} %)"
+        text = f"{label} {spread.mean}"
+        if spread.sd is not None:
+            text += f" &plusmn; {spread.sd} SD" + (f" (CV {spread.cv_percent} %)" if spread.cv_percent is not None
+                                                    else "")
         parts.append(text + f" {unit}")
     shared_error = shared_error_text(pooled)
     if pooled:

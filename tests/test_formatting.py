@@ -245,3 +245,12 @@ def test_an_archived_study_of_the_schema_before_the_pooled_cache_is_still_report
     with Study(copy, read_only=True) as archived:
         _, summary = subject_report(archived, "P32")
     assert summary["pooled"] is not None and summary["accepted"] == 2
+
+
+def test_a_mean_and_sd_over_trials_print_alike_everywhere_to_the_sds_digits():
+    from core.study.formatting import show_spread
+
+    assert show_spread(929.93, 5.87, 0.631).text() == "929.9 \u00b1 5.9 (CV 0.6 %)"
+    assert show_spread(116.04, 1.04, 0.9).text() == "116.0 \u00b1 1.0 (CV 0.9 %)"
+    assert show_spread(955.1, 19.4, 2.03).text() == "955 \u00b1 19 (CV 2.0 %)"
+    assert show_spread(5.0, None).text() == "5.00" and show_spread(None, None).text() == "none"

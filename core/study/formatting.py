@@ -282,3 +282,33 @@ def result_lines(d: Mapping) -> list[str]:
     if residual:
         lines.append("residual " + ", ".join(residual))
     return lines
+
+
+@dataclass(frozen=True)
+class ShownSpread:
+    """A mean and SD over trials as every output prints them: the SD to two significant digits, the mean to
+    the same decimals (three significant digits without an SD); the CV to 0.1 %. None where there is none."""
+
+    mean: Decimal | None
+    sd: Decimal | None
+    cv_percent: Decimal | None
+
+    def text(self) -> str:
+        """'929.9 ± 5.9 (CV 0.6 %)'"""
+        if self.mean is None:
+            return "none"
+        if self.sd is None:
+            return str(self.mean)
+        return f"{self.mean} \u00b1 {self.sd}" + (f" (CV {self.cv_percent} %)" if self.cv_percent is not None else "")
+
+
+def show_spread(mean, sd, cv_percent=None) -> ShownSpread:
+    m, s, cv = _finite(mean), _finite(sd), _finite(cv_percent)
+    if m is None:
+        return ShownSpread(None, None, None)
+    if s is not None and s > 0:
+        d = int(min(max(SIGNIFICANT_DIGITS_OF_HALF_WIDTH - 1 - math.floor(math.log10(s)), 0), MAX_DECIMALS))
+    else:
+        d = interval_decimals(m, None, None)
+    return ShownSpread(_quantized(m, d, ROUND_HALF_EVEN), None if s is None else _quantized(s, d, ROUND_HALF_EVEN),
+                       None if cv is None else _quantized(cv, 1, ROUND_HALF_EVEN))

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import InputError
-from core.study.formatting import K_FREQ_DISAGREEMENT_FLAGGED, k_freq_flagged, percent_of, show_estimate, trial_figures
+from core.study.formatting import K_FREQ_DISAGREEMENT_FLAGGED, k_freq_flagged, percent_of, show_estimate, show_spread, trial_figures
 from core.study.store import Study
 from core.study.subject_stats import QUANTITIES, accepted_trials, describe, pooled_for_subject, retest_reliability, \
     shared_error_text
@@ -33,10 +33,8 @@ TRIAL_COLUMNS = ["subject", "trial", "started_utc", "state", "accepted",
                  "recorder_drops_cam0", "recorder_drops_cam1", "marker_source", "calibration", "calibration_loo_mm",
                  "method", "flags", "flag_details", "note"]
 # decimals a column is rounded to: what the measurement resolves, not what the float holds
-DECIMALS = {"Nm_per_rad": 1, "Nms_per_rad": 1, "release_amplitude_deg": 2, "peak_velocity_deg_s": 1, "zeta": 3,
-            "omega_n_rad_s": 3, "k_freq_vs_k_percent": 1, "k_over_mgh": 3, "h_m": 3, "t_recoil_s": 3,
-            "calibration_loo_mm": 2, "residual_rms_deg": 3, "residual_autocorrelation_1s": 2, "mean": None,
-            "cv_percent": 1, "icc": 3, "percent": 1}
+# (an estimate, its interval and every figure of a trial are rounded by core.study.formatting instead)
+DECIMALS = {"Nm_per_rad": 1, "Nms_per_rad": 1, "t_recoil_s": 3, "calibration_loo_mm": 2, "icc": 3, "percent": 1}
 FLAG_LEGEND = {
     "NE": "no estimate: the analysis gave none (the reason is in flag_details)",
     "PD": "poorly determined: the 95 % interval of b or k_s is wider than ±25 % of the value",
@@ -154,8 +152,8 @@ def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tup
         summary[key] = d
         pooled_cells = (show_estimate(pooled_est.get(key), pooled_est[f"{key}_ci95"]).cells()
                         if pooled_est and key in QUANTITIES else (None, None, None))
-        rows.append([label, d["n"]] + [_rounded(label, v) for v in (d["mean"], d["sd"])] +
-                    [_rounded("cv_percent", d["cv_percent"])] + list(pooled_cells))
+        spread = show_spread(d["mean"], d["sd"], d["cv_percent"])
+        rows.append([label, d["n"], spread.mean, spread.sd, spread.cv_percent] + list(pooled_cells))
     if pooled_why:
         rows.append(["pooled_note", pooled_why])
     if shared_error := shared_error_text(pooled_est):

@@ -19,7 +19,7 @@ from matplotlib.patches import Patch
 from core.errors import InputError
 from core.geometry.calibration_io import calibration_verdict, utc_now
 from core.study.report import FLAG_LEGEND, refuse_study_file, flag_codes, subject_report
-from core.study.formatting import show_estimate, trial_figures
+from core.study.formatting import show_estimate, show_spread, trial_figures
 from core.study.store import Study
 from core.study.subject_stats import read_fitted_record, shared_error_text
 
@@ -101,11 +101,13 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
     for key in ("k", "k_s", "b", "k_freq_corrected"):
         d = summary[key]
         name, unit = LABELS[key]
-        mean_sd = "-" if d["mean"] is None else _num(d["mean"]) + (f" \u00b1 {_num(d['sd'])}" if d["sd"] is not None
-                                                                   else "")
+        spread = show_spread(d["mean"], d["sd"], d["cv_percent"])
+        mean_sd = "-" if spread.mean is None else (f"{spread.mean} \u00b1 {spread.sd}" if spread.sd is not None
+                                                   else str(spread.mean))
         shown = show_estimate(pooled[key], pooled[f"{key}_ci95"]) if key in pooled else None
         pooled_text = f"{shown.value} ({shown.interval_text()})" if shown and shown.value is not None else "-"
-        cells.append([f"{name} ({unit})", str(d["n"]), mean_sd, _num(d["cv_percent"]), pooled_text])
+        cells.append([f"{name} ({unit})", str(d["n"]), mean_sd, "-" if spread.cv_percent is None else
+                      str(spread.cv_percent), pooled_text])
     _table(fig, [0.07, y - 0.125, 0.86, 0.115], cells,
            ["quantity", "n", "mean \u00b1 SD", "CV %", "pooled (95 % CI)"], col_widths=[0.22, 0.06, 0.22, 0.1, 0.4])
     y -= 0.135
@@ -218,7 +220,7 @@ def _ekf_axes(fig: Figure, rect, t: dict, name: str, label: str, *, time_label: 
     if time_label:
         ax.set_xlabel("time (s)", fontsize=6.5)
     ax.locator_params(nbins=4)  # few ticks: a tick is most of an axes' drawing time
-    ax.grid(alpha=0.3)
+    ax.grid(alpha=0.3, axis="y")
 
 
 def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict], first_page: int
@@ -250,6 +252,7 @@ def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict]
             ax.set_xlabel("time (s)", fontsize=7.5)
             ax.set_ylabel("theta (deg, forward +)", fontsize=7.5)
             ax.tick_params(labelsize=6.5)
+            ax.locator_params(nbins=6)
             ax.grid(alpha=0.3)
             _ekf_axes(fig, [0.66, top + 0.115, 0.28, 0.08], t, "b", "b (N m s/rad)", time_label=False)
             _ekf_axes(fig, [0.66, top, 0.28, 0.08], t, "k_s", "k_s (N m/rad)")
