@@ -168,6 +168,15 @@ def test_analyze_the_demo_videos(demo_run, capsys, tmp_path):
     # frame: the fit models it and says so
     assert 0.1 < res["slow_error"]["slow_fraction"] < 1 and 0 < res["slow_error"]["time_constant_s"] < 0.1
     assert (tmp_path / "again" / "frames.csv").exists()
+    # the trial's own angle record through `fit`: the same estimator, the same b and k_s (issue 32); frames.csv
+    # keeps 6 significant digits of theta
+    code, text, err = run(capsys, "fit", str(tmp_path / "again" / "frames.csv"), "--mass", "75", "--h-m",
+                          repr(res["h_m"]), "--json")
+    assert code == 0, err
+    fitted = json.loads(text)
+    assert fitted["estimator"] == res["estimator"] == "release model"
+    for q in ("b", "k_s", "k"):
+        assert fitted[q] == pytest.approx(res[q], rel=2e-3), q
 
 
 def test_analyze_error_paths(capsys, tmp_path, demo_run):
