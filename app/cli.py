@@ -9,9 +9,12 @@ The `gui` command imports Qt only when it runs (app.launcher).
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
+import os
 import sys
+import unicodedata
 from pathlib import Path
 from typing import Callable
 
@@ -21,6 +24,17 @@ EXIT_ERROR = 2
 # the parser's choices, without importing the modules that own them (tests hold them equal)
 IMAGE_ORIGINS = ("top-left", "bottom-left")  # core.geometry.calibration_io.IMAGE_ORIGINS
 METHODS = ("paper", "best")  # core.analysis.estimation.METHODS
+MASS_RANGE_KG = (20.0, 250.0)  # core.analysis.trial.MASS_RANGE_KG
+HEIGHT_RANGE_M = (0.8, 2.3)  # core.study.store.HEIGHT_RANGE_M
+MAX_JOBS = 64
+MAX_SEED = 2 ** 32 - 1  # numpy's legacy seeds, which the virtual lab's OpenCV noise takes too
+# bidi controls reorder what a terminal shows (a false figure); line and paragraph separators break lines
+_TERMINAL_FORMAT = frozenset("\u061c\u200e\u200f\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069"
+                             "\u2028\u2029")
+
+
+class OutputLost(AnkleCamError):
+    """The command did its work but could not print what it says (standard output closed, a full disk)."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -28,28 +42,105 @@ class _Parser(argparse.ArgumentParser):
         raise InputError(f"{self.prog}: {message} (see {self.prog} --help)")
 
 
+def terminal_text(text: str, *, lines: bool = True) -> str:
+    """Text made inert for a terminal: control characters (escape sequences, CR, backspace, DEL, C1) and the
+    format characters that reorder or break lines are shown as escapes (\\x1b, \\u202e); lines=False escapes
+    newlines too (one field, one message line)."""
+    keep = "\n\t" if lines else "\t"
+    return "".join(ch if ch in keep or not (unicodedata.category(ch) == "Cc" or ch in _TERMINAL_FORMAT)
+                   else ascii(ch)[1:-1] for ch in text)
+
+
+def _write_out(text: str) -> None:
+    """Write and flush standard output; OutputLost when it cannot be (closed, a full disk, a closed pipe)."""
+    stream = sys.stdout
+    try:
+        if stream is None:  # started with standard output closed (`>&-`)
+            raise OSError(errno.EBADF, "standard output is closed")
+        stream.write(text)
+        stream.flush()
+    except (OSError, ValueError) as exc:
+        _drop_pending_output()
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        first = text.strip().splitlines()[0] if text.strip() else ""
+        raise OutputLost(f"the command was done, but its output could not be written ({reason}); it said: "
+                         f"{first[:300]}") from None
+
+
+def _drop_pending_output() -> None:
+    """What is left in standard output's buffer goes nowhere, so no second error comes at exit."""
+    try:
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stdout.fileno())
+        os.close(fd)
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
+def say(text: str) -> None:
+    """A line (or progress) on standard error; nothing when it is closed: the exit status says what happened."""
+    try:
+        sys.stderr.write(text)
+        sys.stderr.flush()
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
 def emit(result: dict, as_json: bool, text: str) -> None:
     if as_json:
         from core.jsonutil import jsonable
 
-        sys.stdout.write(json.dumps(jsonable(result)) + "\n")
+        _write_out(json.dumps(jsonable(result)) + "\n")  # ASCII, every control character escaped
     else:
-        sys.stdout.write(text.rstrip("\n") + "\n")
+        _write_out(terminal_text(text.rstrip("\n")) + "\n")
+
+
+def _number(name: str, text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{name} must be a finite number, got {text}")
+    return v
 
 
 def positive(name: str, lo: float = 0.0, hi: float = math.inf) -> Callable[[str], float]:
     def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not math.isfinite(v) or not (lo < v <= hi):
+        v = _number(name, text)
+        if not (lo < v <= hi):
             raise argparse.ArgumentTypeError(f"{name} must be in ({lo:g}, {hi:g}], got {text}")
         return v
     return parse
 
 
-MASS = positive("mass (kg)", 0.0, 400.0)
+def within(name: str, unit: str, lo: float, hi: float) -> Callable[[str], float]:
+    """A number in [lo, hi], said as the limit it is ("mass 0 kg is outside 20-250 kg")."""
+    def parse(text: str) -> float:
+        v = _number(name, text)
+        if not (lo <= v <= hi):
+            raise argparse.ArgumentTypeError(f"{name} {text} {unit} is outside {lo:g}-{hi:g} {unit}")
+        return v
+    return parse
+
+
+def finite(name: str) -> Callable[[str], float]:
+    return lambda text: _number(name, text)
+
+
+def whole(name: str, lo: int, hi: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        t = text.strip()
+        if not (t.isascii() and t.lstrip("+-").isdigit()) or len(t) > 20:
+            raise argparse.ArgumentTypeError(f"{name} must be a whole number from {lo} to {hi}, got {text!r}")
+        v = int(t)
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{name} must be a whole number from {lo} to {hi}, got {text}")
+        return v
+    return parse
+
+
+MASS = within("mass", "kg", *MASS_RANGE_KG)
 HEIGHT_M = positive("h (m)", 0.0, 3.0)
 INERTIA = positive("inertia (kg m^2)", 1.0, 2000.0)  # a standing adult: about 10-200 kg m^2
 
@@ -292,7 +383,7 @@ def cmd_analyze(args) -> int:
               else f"k_freq: none ({out['k_freq_reason']})"),
              f"recoil from t = {out['t_recoil_s']:.2f} s; {out['frames']} frames, {out['frames_missing']} missing; "
              f"camera drops {out['sync']['cameras'][0]['drops']} / {out['sync']['cameras'][1]['drops']}"]
-    lines += [f"warning: {w}" for w in out.get("warnings") or []]  # the text says what the JSON says
+    lines += [f"warning: {terminal_text(w, lines=False)}" for w in out.get("warnings") or []]  # the text says what the JSON says
     if trial is not None:
         lines.append(f"filed as trial {trial['number']} of subject {trial['subject_id']} in the study {args.study}")
     if analysis.files:
@@ -343,7 +434,9 @@ def cmd_report(args) -> int:
 
 
 def _subject_text(s) -> str:
-    return f"{s.id}: {s.mass_kg:g} kg, {s.height_m:g} m" + (f", {s.notes}" if s.notes else "")
+    # a note's own line breaks would print as lines of the list (false subjects, false counts)
+    return f"{s.id}: {s.mass_kg:g} kg, {s.height_m:g} m" + (f", {terminal_text(s.notes, lines=False)}" if s.notes
+                                                           else "")
 
 
 def cmd_subject(args) -> int:
@@ -422,24 +515,23 @@ def cmd_reanalyze(args) -> int:
                     done += 1
                     if not args.json:
                         bar = "#" * int(30 * done / len(requests))
-                        sys.stderr.write(f"\r[{bar:<30s}] {done}/{len(requests)} trials")
-                        sys.stderr.flush()
+                        say(f"\r[{bar:<30s}] {done}/{len(requests)} trials")
             except KeyboardInterrupt:  # the trials not yet started are not started
                 pool.shutdown(wait=False, cancel_futures=True)
-                sys.stderr.write(f"\n{done} of {len(requests)} trials were re-analysed and filed before the "
-                                 "interruption\n")
+                say(f"\n{done} of {len(requests)} trials were re-analysed and filed before the interruption\n")
                 raise
         if not args.json and requests:
-            sys.stderr.write("\n")
+            say("\n")
     out = {"trials": len(requests) + len(skipped), "reanalysed": done - len(failed), "failed": failed,
            "skipped": skipped}
     emit(out, args.json,
          f"re-analysed {done - len(failed)} of {len(requests) + len(skipped)} trials (earlier results kept)" +
-         "".join(f"\n  trial {f['trial_id']}: failed: {f['error']}" for f in failed) +
-         "".join(f"\n  trial {s['number']} of {s['subject']}: skipped: {s['reason']}" for s in skipped))
+         "".join(f"\n  trial {f['trial_id']}: failed: {terminal_text(f['error'], lines=False)}" for f in failed) +
+         "".join(f"\n  trial {s['number']} of {s['subject']}: skipped: {terminal_text(s['reason'], lines=False)}"
+                 for s in skipped))
     if failed or skipped:
-        sys.stderr.write(f"anklecam: error: {len(failed) + len(skipped)} trial(s) were not re-analysed (listed "
-                         "above, with the reason)\n")
+        say(f"anklecam: error: {len(failed) + len(skipped)} trial(s) were not re-analysed (listed above, with "
+            "the reason)\n")
         return EXIT_ERROR
     return 0
 
@@ -531,9 +623,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="the whole pipeline on the simulated virtual lab, true vs estimated")
     p.add_argument("--out", type=Path, default=Path("demo-output"), metavar="DIR")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=whole("--seed", 0, MAX_SEED), default=1)
     p.add_argument("--zeta", type=positive("zeta", 0.0, 5.0), default=0.4, help="true damping ratio")
-    p.add_argument("--sway-deg", type=float, default=135.0,
+    p.add_argument("--sway-deg", type=finite("--sway-deg"), default=135.0,
                    help="sway direction in world XY, degrees (135: side-on to both cameras)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_demo)
@@ -583,7 +675,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--study", required=True, type=Path, metavar="DIR")
     p.add_argument("--id", metavar="ID", help="the subject's pseudonymous ID (add, edit)")
     p.add_argument("--mass-kg", type=MASS, metavar="KG")
-    p.add_argument("--height-m", type=positive("height (m)", 0.0, 3.0), metavar="M")
+    p.add_argument("--height-m", type=within("height", "m", *HEIGHT_RANGE_M), metavar="M")
     p.add_argument("--notes", metavar="TEXT")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_subject)
@@ -591,7 +683,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("reanalyze", help="re-run every stored trial of a study (earlier results are kept)")
     p.add_argument("--study", required=True, type=Path, metavar="DIR")
     p.add_argument("--calibration", type=Path, metavar="CAL", help="use this calibration instead of each trial's")
-    p.add_argument("--jobs", type=int, default=2, metavar="N", help="parallel processes (default 2)")
+    p.add_argument("--jobs", type=whole("--jobs", 1, MAX_JOBS), default=2, metavar="N",
+                   help=f"parallel processes, 1 to {MAX_JOBS} (default 2)")
     p.add_argument("--method", choices=METHODS, default="best")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_reanalyze)
@@ -637,6 +730,60 @@ def quiet_libraries() -> None:
     # OpenCV's bound on any image it decodes (read as cv2 loads): the same as core.capture.images'
     os.environ.setdefault("OPENCV_IO_MAX_IMAGE_PIXELS", "50000000")
     warnings.simplefilter("ignore", RuntimeWarning)  # numpy's; a result they touch is checked, and said
+    private_matplotlib_folder()
+
+
+TEXT_ARGUMENTS = ("notes", "id", "subject")  # text kept in the study, not paths
+
+
+def readable_argument(arg: str) -> str:
+    """A text argument as it was typed: under the C locale Python reads non-ASCII bytes as lone surrogates,
+    which no database stores; they are read as UTF-8 (what terminals send), and what is not shows as U+FFFD."""
+    if not any("\udc80" <= ch <= "\udcff" for ch in arg):
+        return arg
+    return os.fsencode(arg).decode("utf-8", errors="replace")
+
+
+def inert_streams() -> None:
+    """A character the terminal's encoding lacks (an 'e' with an accent under LC_ALL=C or
+    PYTHONIOENCODING=ascii) is printed as an escape instead of failing the command."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.reconfigure(errors="backslashreplace")
+        except (AttributeError, OSError, ValueError):  # closed, or not a text stream of ours
+            pass
+
+
+def _writable_folder(path: str) -> bool:
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError:
+        return False
+    return os.path.isdir(path) and os.access(path, os.W_OK | os.X_OK)
+
+
+def private_matplotlib_folder() -> None:
+    """matplotlib warns on every command when its config or cache folder cannot be written (an unwritable
+    HOME) and makes a new temporary one each time: it is given a private temporary folder of this user's
+    instead (0700, not a link, ours), as numba's cache is. A user's MPLCONFIGDIR wins."""
+    import tempfile
+
+    if os.environ.get("MPLCONFIGDIR"):
+        return
+    home = os.path.expanduser("~")
+    config = os.environ.get("XDG_CONFIG_HOME") or os.path.join(home, ".config")
+    cache = os.environ.get("XDG_CACHE_HOME") or os.path.join(home, ".cache")
+    if sys.platform.startswith(("linux", "freebsd")):
+        wanted = [os.path.join(config, "matplotlib"), os.path.join(cache, "matplotlib")]
+    else:
+        wanted = [os.path.join(home, ".matplotlib")]
+    if all(_writable_folder(p) for p in wanted):
+        return
+    from core.private_folder import private_temp_folder
+
+    folder = private_temp_folder("anklecam-matplotlib")
+    if folder is not None:
+        os.environ["MPLCONFIGDIR"] = folder
 
 
 def cmd_gui(args) -> int:
@@ -672,21 +819,26 @@ def main(argv: list[str] | None = None) -> int:
 
     multiprocessing.freeze_support()  # the camera and analysis processes, should the app ever be frozen
     quiet_libraries()
+    inert_streams()
     argv = sys.argv[1:] if argv is None else argv
     try:
         args = build_parser().parse_args(argv)
+        for name in TEXT_ARGUMENTS:  # paths stay as the bytes they were, to be found again
+            if isinstance(getattr(args, name, None), str):
+                setattr(args, name, readable_argument(getattr(args, name)))
         if getattr(args, "func", None) is None:
             build_parser().print_help()
             return 0
         return int(args.func(args) or 0)
     except AnkleCamError as exc:
-        sys.stderr.write(f"anklecam: error: {exc}\n")
+        say(f"anklecam: error: {terminal_text(str(exc), lines=False)}\n")
         return EXIT_ERROR
     except KeyboardInterrupt:
-        sys.stderr.write("anklecam: interrupted\n")
+        say("anklecam: interrupted\n")
         return 130
     except Exception as exc:  # the CLI promises one line, never a traceback
-        sys.stderr.write(f"anklecam: unexpected error ({type(exc).__name__}: {exc}); please report it\n")
+        say(f"anklecam: unexpected error ({type(exc).__name__}: {terminal_text(str(exc), lines=False)}); please "
+            "report it\n")
         return EXIT_ERROR
 
 

@@ -4,27 +4,10 @@ process that needs them."""
 
 from __future__ import annotations
 
-import os
-import stat
-import tempfile
-
 from numba import config as numba_config
 from numba import njit
 
-
-def _private_cache_dir() -> str | None:
-    """A cache folder of this user's own in the temporary folder: made with mode 0700, and refused when it
-    is a link or someone else's (numba's cache files are code, so nobody else's may be loaded)."""
-    path = os.path.join(tempfile.gettempdir(), f"anklecam-numba-{os.getuid() if hasattr(os, 'getuid') else 0}")
-    try:
-        os.makedirs(path, mode=0o700, exist_ok=True)
-        info = os.lstat(path)
-    except OSError:
-        return None
-    if stat.S_ISLNK(info.st_mode) or not stat.S_ISDIR(info.st_mode) or \
-            (hasattr(os, "getuid") and info.st_uid != os.getuid()) or info.st_mode & 0o022:
-        return None
-    return path if os.access(path, os.W_OK) else None
+from core.private_folder import private_temp_folder
 
 
 def compiled(fn=None, *, nogil: bool = False, error_model: str = "python"):
@@ -42,7 +25,7 @@ def compiled(fn=None, *, nogil: bool = False, error_model: str = "python"):
     except RuntimeError:  # numba found no cache location it can write
         pass
     if not numba_config.CACHE_DIR:
-        folder = _private_cache_dir()
+        folder = private_temp_folder("anklecam-numba")
         if folder is not None:
             numba_config.CACHE_DIR = folder
             try:

@@ -4,12 +4,39 @@ from __future__ import annotations
 
 import csv
 import math
+import unicodedata
 from pathlib import Path
 
 import numpy as np
 
 from core.errors import InputError
 from core.files import read_text_file
+
+
+# What makes a spreadsheet run a cell as a formula, as it reads the cell: after NFKC (the full-width, small,
+# superscript and subscript forms of = + - @ are the signs themselves; superscript and subscript minus become
+# U+2212) and with every character that prints nothing left out
+FORMULA_SIGNS = ("=", "+", "-", "@", "\u2212")
+# letters and symbols that print as blanks (Hangul fillers, the braille blank): a reader sees nothing there either
+BLANK_GLYPHS = frozenset("\u115f\u1160\u3164\uffa0\u2800")
+
+
+def printing_characters(text: str) -> str:
+    """The characters of text that print something: control and format characters (NUL, DEL, tab, BOM,
+    zero-width, bidi controls, soft hyphen), separators and spaces of every kind (NBSP, line and paragraph
+    separators), combining marks and blank glyphs left out."""
+    return "".join(ch for ch in text if unicodedata.category(ch)[0] not in "CZM" and ch not in BLANK_GLYPHS)
+
+
+def looks_like_formula(text: str) -> bool:
+    """Whether a spreadsheet could take text as a formula: it starts with = + - @ (or a tab or CR, as CSV
+    injection guidance has it) once read as a spreadsheet reads it, with or without Unicode compatibility
+    normalisation (NFKC)."""
+    if text.startswith(("\t", "\r")):
+        return True
+    seen = printing_characters(text)
+    return seen.startswith(FORMULA_SIGNS) or \
+        printing_characters(unicodedata.normalize("NFKC", seen)).startswith(FORMULA_SIGNS)
 
 
 def read_csv_rows(path: str | Path, required: list[str], optional: list[str] = ()) -> tuple[list[dict], list[str]]:

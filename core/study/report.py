@@ -12,11 +12,10 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import InputError
+from core.tables import looks_like_formula
 from core.study.store import Study
 from core.study.subject_stats import QUANTITIES, accepted_trials, describe, pooled_for_subject, retest_reliability, \
     shared_error_text
-
-FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r", "\uff1d", "\uff0b", "\uff0d", "\uff20")  # and full-width =+-@
 
 # one name per quantity, with its unit, the same in the trial rows and the summary
 UNITS = {"k": "Nm_per_rad", "k_s": "Nm_per_rad", "b": "Nms_per_rad", "k_freq": "Nm_per_rad"}
@@ -69,9 +68,7 @@ def safe_cell(value):
     if isinstance(value, (float, np.floating)):
         return "" if not math.isfinite(value) else float(value)
     text = str(value)
-    # spreadsheets skip leading blanks and control characters before they look for a formula
-    if text.startswith(FORMULA_STARTS) or text.lstrip("".join(map(chr, range(33))) + "\u3000").startswith(
-            FORMULA_STARTS):
+    if looks_like_formula(text):  # as a spreadsheet reads it: core.tables
         return "'" + text
     return text
 

@@ -17,6 +17,7 @@ from matplotlib.figure import Figure
 from core.analysis.release import interval_text
 from core.errors import InputError
 from core.geometry.calibration_io import calibration_verdict, utc_now
+from core.study.pdf_text import PdfText, quiet_glyphs
 from core.study.report import FLAG_LEGEND, refuse_study_file, flag_codes, subject_report
 from core.study.store import Study
 from core.study.subject_stats import read_fitted_record, shared_error_text
@@ -35,10 +36,15 @@ def _interval(lo_hi, digits: int = 0) -> str:
     return interval_text(lo_hi, digits) if lo_hi and lo_hi[0] is not None else "-"
 
 
+NOTE_LINES = 4  # a subject's notes on the first page, wrapped; more is cut with a mark (all of it is in the CSV)
+NOTE_WIDTH = 64
+
+
 def _page(title: str, subject_id: str, number: int) -> Figure:
     fig = Figure(figsize=A4_IN)
     fig.text(0.07, 0.965, title, fontsize=14, weight="bold")
-    fig.text(0.93, 0.965, f"{subject_id}  |  page {number}", fontsize=8, ha="right", color="0.35")
+    # on its own line above the title: a 40-character ID never runs into it
+    fig.text(0.93, 0.988, f"{subject_id}  |  page {number}", fontsize=8, ha="right", color="0.35")
     fig.text(0.07, 0.02, "AnkleCam: effective ankle stiffness from hold-and-release (two webcams, DLT, "
              "release-model fit). Not a diagnosis: read with the clinical examination.", fontsize=7, color="0.4")
     return fig
@@ -63,20 +69,23 @@ def _table(fig: Figure, rect, cells, col_labels, *, font=8, col_widths=None):
     return ax
 
 
-def _summary_page(pages: list, study: Study, subject, summary: dict, trials: list[dict]) -> None:
-    fig = _page("Ankle stiffness and damping: subject report", subject.id, 1)
+def _summary_page(pages: list, study: Study, subject, summary: dict, trials: list[dict], pt: PdfText) -> None:
+    fig = _page("Ankle stiffness and damping: subject report", pt.text(subject.id), 1)
     dates = summary["dates"]
-    identity = [("Subject (pseudonymous ID)", subject.id), ("Mass", f"{subject.mass_kg:.1f} kg"),
+    identity = [("Subject (pseudonymous ID)", pt.text(subject.id)), ("Mass", f"{subject.mass_kg:.1f} kg"),
                 ("Height", f"{subject.height_m:.2f} m"),
                 ("Trial dates", " to ".join(dict.fromkeys([dates[0], dates[-1]])) if dates else "no trials"),
                 ("Trials", f"{summary['trials']} recorded, {summary['accepted']} accepted"),
-                ("Notes", subject.notes or "-"), ("Study", study.folder.name),
+                ("Notes", pt.lines(subject.notes or "-", NOTE_WIDTH, NOTE_LINES)),
+                ("Study", pt.text(study.folder.name, 80)),
                 ("Report made", utc_now()[:16].replace("T", " ") + " UTC")]
     y = 0.92
     for label, value in identity:
         fig.text(0.07, y, label, fontsize=9, color="0.35")
-        fig.text(0.34, y, str(value)[:80], fontsize=9)
-        y -= 0.022
+        for line in value if isinstance(value, list) else [value]:
+            fig.text(0.34, y, line, fontsize=9)
+            y -= 0.018
+        y -= 0.004
     y -= 0.015
     fig.text(0.07, y, "Over the accepted trials", fontsize=11, weight="bold")
     pooled = summary.get("pooled") or {}
@@ -100,7 +109,7 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
              + (f"it differs from k by {summary['k_freq_vs_k_percent']['mean_abs']:.1f} % on average."
                 if summary["k_freq_vs_k_percent"]["mean_abs"] is not None else "it was not available.")]
     if summary.get("pooled_note"):
-        lines.append("Pooled estimate: " + summary["pooled_note"][:160])
+        lines.append("Pooled estimate: " + pt.text(summary["pooled_note"], 160))
     for line in lines:
         for chunk in textwrap.wrap(line, 130):
             fig.text(0.07, y, chunk, fontsize=7.5)
@@ -125,7 +134,7 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
         y -= 0.01
     else:
         y -= 0.025
-        fig.text(0.07, y, summary.get("retest_note") or "not available", fontsize=8.5)
+        fig.text(0.07, y, pt.text(summary.get("retest_note") or "not available", 130), fontsize=8.5)
         y -= 0.03
     y -= 0.015
     fig.text(0.07, y, "Calibrations used", fontsize=11, weight="bold")
@@ -135,7 +144,7 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
         try:
             cal = study.calibration(cal_id)
         except InputError as exc:
-            cells.append([str(cal_id), "-", "-", f"unreadable: {str(exc)[:60]}"])
+            cells.append([str(cal_id), "-", "-", f"unreadable: {pt.text(exc, 60)}"])
             continue
         verdict = calibration_verdict(cal)
         loo = cal.loo or {}
@@ -146,13 +155,13 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
     pages.append(fig)
 
 
-def _trial_pages(pages: list, subject_id: str, trials: list[dict], first_page: int) -> int:
+def _trial_pages(pages: list, subject_id: str, trials: list[dict], first_page: int, pt: PdfText) -> int:
     page = first_page
     for start in range(0, max(len(trials), 1), TRIALS_PER_TABLE_PAGE):
         fig = _page("Trials", subject_id, page)
         cells = []
         for t in trials[start:start + TRIALS_PER_TABLE_PAGE]:
-            cells.append([str(t["number"]), t["started_utc"][:10], t["state"],
+            cells.append([str(t["number"]), pt.text(t["started_utc"][:10]), t["state"],
                           {None: "-", 1: "yes", 0: "no"}[t["accepted"]],
                           "-" if t["k"] is None else f"{_num(t['k'], 0)} ({_interval(t.get('k_ci95'))})",
                           _num(t["k_s"], 0), _num(t["b"], 1), _num(t["zeta"], 2),
@@ -197,13 +206,16 @@ def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict]
     return page, missing
 
 
-def _flags_page(pages: list, subject_id: str, trials: list[dict], page: int, missing_plots: list[str]) -> None:
+def _flags_page(pages: list, subject_id: str, trials: list[dict], page: int, missing_plots: list[str],
+                pt: PdfText) -> None:
     fig = _page("Flags explained", subject_id, page)
     y = 0.92
     for code, text in FLAG_LEGEND.items():
         fig.text(0.07, y, code, fontsize=8.5, weight="bold")
-        fig.text(0.16, y, text, fontsize=8.5)
-        y -= 0.022
+        for k, chunk in enumerate(textwrap.wrap(text, 105)):  # within the page's width
+            fig.text(0.16, y, chunk, fontsize=8.5)
+            y -= 0.016
+        y -= 0.006
     y -= 0.02
     fig.text(0.07, y, "Per trial", fontsize=11, weight="bold")
     y -= 0.028
@@ -219,7 +231,7 @@ def _flags_page(pages: list, subject_id: str, trials: list[dict], page: int, mis
         if not codes and not words:
             continue
         flagged += 1
-        words = f"trial {t['number']} [{' '.join(codes)}]: {words or FLAG_LEGEND[codes[0]]}"
+        words = pt.text(f"trial {t['number']} [{' '.join(codes)}]: {words or FLAG_LEGEND[codes[0]]}")
         for k, chunk in enumerate(textwrap.wrap(words, 120)):
             fig.text(0.07 if k == 0 else 0.1, y, chunk, fontsize=7.5)
             y -= 0.018
@@ -234,7 +246,7 @@ def _flags_page(pages: list, subject_id: str, trials: list[dict], page: int, mis
     for line in missing_plots:
         if y < 0.06:
             break
-        fig.text(0.07, y, ("no plot for " + line)[:140], fontsize=7.5)
+        fig.text(0.07, y, pt.text("no plot for " + line, 140), fontsize=7.5)
         y -= 0.018
     pages.append(fig)
 
@@ -246,10 +258,16 @@ def subject_report_pages(study: Study, subject_id: str) -> tuple[list[Figure], d
     trials = study.trials(subject_id)
     accepted = [t for t in trials if t["accepted"] == 1 and t["k"] is not None]
     pages: list[Figure] = []
-    _summary_page(pages, study, subject, summary, trials)
-    page = _trial_pages(pages, subject.id, trials, 2)
-    page, missing = _plot_pages(pages, study, subject.id, accepted, page)
-    _flags_page(pages, subject.id, trials, page, missing)
+    pt = PdfText([subject.id, subject.notes, str(study.folder), summary.get("pooled_note") or "",
+                  summary.get("retest_note") or ""] +
+                 [str(t.get(key) or "") for t in trials for key in ("error", "reason", "started_utc")] +
+                 [w for t in trials for w in t.get("warnings") or []])
+    with pt.drawing():  # each text made here is plain text in fonts that have its glyphs
+        shown_id = pt.text(subject.id)
+        _summary_page(pages, study, subject, summary, trials, pt)
+        page = _trial_pages(pages, shown_id, trials, 2, pt)
+        page, missing = _plot_pages(pages, study, shown_id, accepted, page)
+        _flags_page(pages, shown_id, trials, page, missing, pt)
     return pages, summary
 
 
@@ -261,7 +279,8 @@ def write_subject_pdf(study: Study, subject_id: str, path: str | Path) -> dict:
     pages, summary = subject_report_pages(study, subject_id)
     tmp = path.with_name(path.name + ".part")
     try:
-        with PdfPages(tmp, metadata={"Title": f"AnkleCam report {subject_id}", "Creator": "AnkleCam"}) as pdf:
+        with PdfPages(tmp, metadata={"Title": f"AnkleCam report {subject_id}", "Creator": "AnkleCam"}) as pdf, \
+                quiet_glyphs():
             for fig in pages:
                 pdf.savefig(fig)
         os.replace(tmp, path)
@@ -298,6 +317,7 @@ def report_page_images(study_folder: str | Path, subject_id: str, dpi: int = 150
     for fig in pages:
         FigureCanvasAgg(fig)
         buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=dpi)
+        with quiet_glyphs():
+            fig.savefig(buf, format="png", dpi=dpi)
         images.append(buf.getvalue())
     return images

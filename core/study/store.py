@@ -175,10 +175,32 @@ def _drops(text) -> list:
     return drops
 
 
+# names Windows keeps for devices, with any extension: a folder so named cannot be made or opened there
+WINDOWS_RESERVED = frozenset(["CON", "PRN", "AUX", "NUL", *(f"{d}{n}" for d in ("COM", "LPT") for n in "123456789")])
+
+
+def subject_id_problem(subject_id) -> str:
+    """What is wrong with a new subject ID as a folder name on any disk ('' when nothing): the characters
+    (fullmatch: no trailing newline), a trailing dot or space (Windows drops them), a device name of Windows."""
+    rule = ("1-40 letters, digits, space, '_', '-' or '.', starting with a letter or digit (use a pseudonymous "
+            "code such as S01, not a name)")
+    if not isinstance(subject_id, str) or not SUBJECT_ID_RE.fullmatch(subject_id):
+        foreign = [ch for ch in subject_id or "" if not SUBJECT_ID_RE.fullmatch("A" + ch)] \
+            if isinstance(subject_id, str) else []
+        return (f"it holds {foreign[0]!r}, which an ID may not; " if foreign else "") + rule
+    if subject_id.endswith((".", " ")):
+        return "it ends with a dot or a space, which Windows drops from a folder name: leave them out"
+    if subject_id.split(".")[0].rstrip(" ").upper() in WINDOWS_RESERVED:
+        return (f"{subject_id.split('.')[0]} is a device name on Windows (CON, PRN, AUX, NUL, COM1-9, LPT1-9), "
+                "which no folder may have: choose another ID")
+    return ""
+
+
 def validate_subject(subject_id: str, mass_kg: float, height_m: float) -> None:
-    if not isinstance(subject_id, str) or not SUBJECT_ID_RE.match(subject_id or ""):
-        raise InputError("subject ID: 1-40 letters, digits, space, '_', '-' or '.', starting with a letter or "
-                         "digit (use a pseudonymous code such as S01, not a name)")
+    problem = subject_id_problem(subject_id)
+    if problem:
+        shown = repr(subject_id) if isinstance(subject_id, str) else "given"
+        raise InputError(f"subject ID {shown[:60]}: {problem}")
     lo, hi = MASS_RANGE_KG
     if not (isinstance(mass_kg, (int, float)) and lo <= float(mass_kg) <= hi):
         raise InputError(f"mass {mass_kg} kg is outside {lo:g}-{hi:g} kg; enter the subject's mass in kg")
@@ -395,7 +417,7 @@ class Study:
         return path
 
     def _checked_subject(self, subject_id) -> str:
-        if not isinstance(subject_id, str) or not SUBJECT_ID_RE.match(subject_id):
+        if not isinstance(subject_id, str) or not SUBJECT_ID_RE.fullmatch(subject_id):
             raise InputError(f"the study holds a subject ID {subject_id!r} that is not a valid ID (it could lead "
                              "outside the study); the database was edited or damaged: restore it from a backup")
         return subject_id
@@ -403,6 +425,12 @@ class Study:
     # ---- subjects ----------------------------------------------------------------------------------------
     def add_subject(self, subject_id: str, mass_kg: float, height_m: float, notes: str = "") -> Subject:
         validate_subject(subject_id, mass_kg, height_m)
+        # on a case-insensitive disk (Windows, macOS) S01 and s01 would share one trial folder
+        same = self.db.execute("SELECT id FROM subjects WHERE lower(id) = lower(?)", (subject_id,)).fetchone()
+        if same is not None and same["id"] != subject_id:
+            raise InputError(f"subject {subject_id!r} differs from the study's subject {same['id']!r} only in "
+                             "upper and lower case, and their folders would be one on many disks; use "
+                             f"{same['id']!r}, or choose another ID")
         try:
             self.db.execute("INSERT INTO subjects (id, mass_kg, height_m, notes, created_utc) VALUES (?,?,?,?,?)",
                             (subject_id, float(mass_kg), float(height_m), notes or "", utc_now()))
