@@ -383,7 +383,8 @@ def cmd_analyze(args) -> int:
               else f"k_freq: none ({out['k_freq_reason']})"),
              f"recoil from t = {out['t_recoil_s']:.2f} s; {out['frames']} frames, {out['frames_missing']} missing; "
              f"camera drops {out['sync']['cameras'][0]['drops']} / {out['sync']['cameras'][1]['drops']}"]
-    lines += [f"warning: {terminal_text(w, lines=False)}" for w in out.get("warnings") or []]  # the text says what the JSON says
+    # the text says what the JSON says
+    lines += [f"warning: {terminal_text(w, lines=False)}" for w in out.get("warnings") or []]
     if trial is not None:
         lines.append(f"filed as trial {trial['number']} of subject {trial['subject_id']} in the study {args.study}")
     if analysis.files:

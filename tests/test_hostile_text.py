@@ -77,7 +77,8 @@ def test_subject_ids_that_are_not_one_plain_folder_name_are_refused(tmp_path, su
 
 def test_ids_differing_only_in_case_are_one_folder_on_many_disks_and_refused(tmp_path, capsys):
     study = tmp_path / "st"
-    assert run(capsys, "subject", "add", "--study", study, "--id", "S01", "--mass-kg", "70", "--height-m", "1.7")[0] == 0
+    add = ["subject", "add", "--study", study, "--mass-kg", "70", "--height-m", "1.7"]
+    assert run(capsys, *add, "--id", "S01")[0] == 0
     code, _, err = run(capsys, "subject", "add", "--study", study, "--id", "s01", "--mass-kg", "70",
                        "--height-m", "1.7")
     assert code == 2 and "only in upper and lower case" in err and "'S01'" in err
