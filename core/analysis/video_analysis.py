@@ -41,6 +41,8 @@ CLOCK_RESIDUAL_RATIO = 1.2
 # a recorder killed mid-write may list a frame or two its video never got; more is a file cut short
 MAX_UNREAD_FRAMES = 3
 MIN_LENGTH_RATIO = 0.8  # videos of one trial span the same time; a camera stopped 20 % early is another record
+# the other order of the two videos meeting the calibration this many times better means they were swapped
+SWAPPED_RATIO = 2.0
 END_ON_PX_PER_DEG = 2.5  # a 1 m COG marker 2.5 m away, swaying across the view, moves about 4 px per degree
 
 
@@ -229,6 +231,7 @@ class VideoAnalysis:
     files: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
     marker_source: str = "video"  # "video": tracked in the decoded videos; "live": the live view's detection
+    sources: dict = field(default_factory=dict)  # {file name: sha256} of what it was computed from
 
     def measured_theta_rad(self) -> np.ndarray | None:
         """(N,) rad at t_s, NaN where not measured: the sway angle, also when there is no estimate (for the
@@ -248,7 +251,7 @@ class VideoAnalysis:
         out = self.result.as_dict() if self.result is not None else {}
         out.update({"frames": int(len(self.t_s)), "frames_missing": self.frames_missing,
                     "sync": self.pairing.as_dict(), "error": self.error or None, "timings_s": self.timings_s,
-                    "marker_source": self.marker_source,
+                    "marker_source": self.marker_source, "sources": dict(self.sources),
                     "warnings": list(self.notes)})
         return out
 
@@ -325,6 +328,29 @@ def estimate_clock_offset(calibration: Calibration, tracks: list[MarkerTrack], *
     return best, residual(best), residual(0.0)
 
 
+def _ray_miss_rms_px(calibration: Calibration, tracks: list[MarkerTrack]) -> float:
+    """RMS over the frames and both markers of the worst camera's reprojection residual (px)."""
+    resid = triangulate_tracks(calibration, tracks, max_residual_px=np.inf)[4]
+    return float(np.sqrt(np.nanmean(resid ** 2))) if np.isfinite(resid).any() else float("nan")
+
+
+def check_camera_order(calibration: Calibration, tracks: list[MarkerTrack]) -> None:
+    """Refuse two videos given in the other camera's place. The markers' rays are checked against the
+    calibration both ways: in the right order they meet as well as the calibration allows; swapped, each video
+    is read through the other camera's lens and the rays miss by more (on the virtual lab's mirror-image
+    cameras 4x more for the moving COG marker, with 3D points that still look plausible: h 1.021 m instead of
+    1.000). InputError when the swapped order fits SWAPPED_RATIO times better."""
+    if len(tracks) != 2 or len(calibration.cameras) != 2 or min(tr.frames for tr in tracks) < 10:
+        return
+    given = _ray_miss_rms_px(calibration, tracks)
+    swapped = _ray_miss_rms_px(calibration, [replace(tracks[1], camera_id=0), replace(tracks[0], camera_id=1)])
+    if np.isfinite(given) and np.isfinite(swapped) and swapped * SWAPPED_RATIO < given:
+        raise InputError(f"the two videos seem to be in each other's place: the markers' rays miss by {given:.3f} "
+                         f"px RMS as given and by {swapped:.3f} px with the two exchanged. Give the videos in the "
+                         "calibration's order (camera 0's first); in a study, put the trial's cam0 and cam1 files "
+                         "(with their timestamps) back in their places")
+
+
 def sway_visibility_px_per_deg(cameras: list[dlt.DltCamera], ankle_mm: np.ndarray, cog_mm: np.ndarray,
                                direction_xy: np.ndarray) -> np.ndarray:
     """How far the COG marker moves in each image per degree of sway (C,) px, at its median position.
@@ -354,6 +380,7 @@ def analyse_tracks(calibration: Calibration, tracks: list[MarkerTrack], *, mass_
                          f"marker's rays miss by {r_without:.3f} px RMS as stamped, {r_with:.3f} px corrected): "
                          "corrected; stamp both cameras with one clock")
     check_tracks_cover_one_trial(tracks)
+    check_camera_order(calibration, tracks)
     t_s, points_2d, ankle, cog, resid = triangulate_tracks(calibration, tracks)
     pairing = pair_streams(tracks[0].t_s, tracks[1].t_s, index0=tracks[0].index, index1=tracks[1].index) \
         if len(tracks) >= 2 else None
@@ -394,6 +421,15 @@ def analyse_tracks(calibration: Calibration, tracks: list[MarkerTrack], *, mass_
                          timings_s={"triangulate": t1 - t0, "estimate": t2 - t1}, notes=notes)
 
 
+def check_two_cameras(calibration: Calibration) -> None:
+    """A marker is placed in 3D by the rays of two cameras or more: InputError for a calibration of fewer."""
+    n = len(calibration.cameras)
+    if n < 2:
+        raise InputError(f"the calibration has {n} camera{'' if n == 1 else 's'}; measuring the markers in 3D "
+                         "needs two: calibrate both cameras together (anklecam calibrate --points CAM0.csv "
+                         "--points CAM1.csv, or calibrate-rig with --camera twice) and give both videos")
+
+
 def analyse_videos(calibration: Calibration, videos: list[str | Path], *, mass_kg: float,
                    out_dir: str | Path | None = None, method: str = "best",
                    settings: DetectorSettings = DetectorSettings(), plots: bool = True,
@@ -401,6 +437,7 @@ def analyse_videos(calibration: Calibration, videos: list[str | Path], *, mass_k
     """Track both videos (in parallel: decoding and colour conversion release the GIL), then analyse.
     live_markers: take the markers from each video's MarkerLog (written while recording) when there is one
     for every video, instead of decoding the videos again."""
+    check_two_cameras(calibration)
     if len(videos) != len(calibration.cameras):
         raise InputError(f"the calibration has {len(calibration.cameras)} cameras but {len(videos)} videos were "
                          "given; give one --video per calibrated camera, in the calibration's order")

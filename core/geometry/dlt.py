@@ -167,6 +167,10 @@ def decompose_projection(P: np.ndarray) -> Decomposition:
     return Decomposition(K=K / K[2, 2], R=R, center=center)
 
 
+IMAGE_SPOT_RATIO = 1e-4  # image points spread less than this part of their distance from the origin: one spot
+IMAGE_LINE_RATIO = 5e-3  # the narrow direction's spread under this part of the wide one's: one line
+
+
 def validate_correspondences(points_3d: np.ndarray, points_2d: np.ndarray, ids: list | None = None) -> None:
     """Refuse what cannot give a camera: shapes, NaN, too few, duplicated, coplanar or collinear points."""
     if points_3d.ndim != 2 or points_3d.shape[1] != 3:
@@ -199,11 +203,15 @@ def validate_correspondences(points_3d: np.ndarray, points_2d: np.ndarray, ids: 
         raise CalibrationError(
             "the calibration points are (nearly) coplanar; the 11-parameter DLT needs points off one plane: "
             "use boards on both faces of the rig, or at least two planes")
+    # against the points' own scale, never a pixel figure: image coordinates may be normalised (x, y of order 1)
     spread = np.linalg.svd(points_2d - points_2d.mean(axis=0), compute_uv=False) / np.sqrt(n)
-    if spread[1] < 1.0:  # px: every image point on one spot or one line
+    scale = float(np.sqrt(np.mean(np.sum(points_2d ** 2, axis=1))))
+    spot = spread[0] <= IMAGE_SPOT_RATIO * scale
+    if spot or spread[1] < IMAGE_LINE_RATIO * spread[0]:
         raise CalibrationError(
-            f"the image points lie {'on one spot' if spread[0] < 1.0 else 'on one line'} (spread {spread[0]:.2f} x "
-            f"{spread[1]:.2f} px): they cannot be views of points spread in 3D; check the x and y columns")
+            f"the image points lie {'on one spot' if spot else 'on one line'} (spread {spread[0]:.3g} x "
+            f"{spread[1]:.3g} around {scale:.3g} in image units): they cannot be views of points spread in 3D; "
+            "check the x and y columns")
 
 
 def _names(rows, ids) -> str:

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import InputError
+from core.study.sources import with_source_warnings
 from core.tables import looks_like_formula
 from core.study.store import Study
 from core.study.subject_stats import QUANTITIES, accepted_trials, describe, pooled_for_subject, retest_reliability, \
@@ -117,7 +118,7 @@ def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tup
     estimate (core.study.subject_stats) with its 95 % interval; the study's test-retest reliability; the flag
     legend. pooled=False leaves the pooled fit out (it re-reads every accepted trial's record)."""
     subject = study.subject(subject_id)
-    trials = study.trials(subject_id)
+    trials = with_source_warnings(study, study.trials(subject_id))  # a file changed since its result is said
     dates = sorted({t["started_utc"][:10] for t in trials})
     rows = [["AnkleCam subject report"], ["subject", subject.id], ["mass_kg", subject.mass_kg],
             ["height_m", subject.height_m], ["notes", subject.notes],

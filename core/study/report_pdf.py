@@ -18,6 +18,7 @@ from core.analysis.release import interval_text
 from core.errors import InputError
 from core.geometry.calibration_io import calibration_verdict, utc_now
 from core.study.pdf_text import PdfText, quiet_glyphs
+from core.study.sources import CALIBRATION_KEY, file_sha256, with_source_warnings
 from core.study.report import FLAG_LEGEND, refuse_study_file, flag_codes, subject_report
 from core.study.store import Study
 from core.study.subject_stats import read_fitted_record, shared_error_text
@@ -146,13 +147,28 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
         except InputError as exc:
             cells.append([str(cal_id), "-", "-", f"unreadable: {pt.text(exc, 60)}"])
             continue
-        verdict = calibration_verdict(cal)
         loo = cal.loo or {}
-        cells.append([str(cal_id), cal.created_utc[:10], f"{_num(loo.get('mean'), 2)} / {_num(loo.get('max'), 2)}",
-                      verdict.level])
+        filed_mm = study.calibration_loo_mm(cal_id)  # the figure the CSV shows, kept when it was filed
+        if _calibration_edited(study, cal_id, trials, filed_mm, loo.get("mean")):
+            cells.append([str(cal_id), "-", f"{_num(filed_mm, 2)} / -",
+                          "file changed since filed"])
+            continue
+        cells.append([str(cal_id), pt.text(cal.created_utc[:10]), f"{_num(loo.get('mean'), 2)} / "
+                      f"{_num(loo.get('max'), 2)}", calibration_verdict(cal).level])
     _table(fig, [0.07, y - 0.01 - 0.03 * max(len(cells), 1), 0.86, 0.03 * max(len(cells), 1)], cells,
            ["calibration", "made", "LOO mean / worst (mm)", "verdict"], col_widths=[0.15, 0.2, 0.3, 0.35])
     pages.append(fig)
+
+
+def _calibration_edited(study: Study, cal_id: int, trials: list[dict], filed_mm, file_mean) -> bool:
+    """Whether calibration cal_id's file differs from what was filed: its checksum is not the one a result
+    kept, or its LOO mean is not the one the study recorded (the CSV's)."""
+    kept = {t["sources"].get(CALIBRATION_KEY) for t in trials if t.get("result_cal") == cal_id
+            and t.get("sources")} - {None}
+    if kept and file_sha256(study.calibration_file(cal_id)) not in kept:
+        return True
+    return filed_mm is not None and not (isinstance(file_mean, (int, float)) and math.isclose(file_mean, filed_mm,
+                                                                                             rel_tol=1e-9))
 
 
 def _trial_pages(pages: list, subject_id: str, trials: list[dict], first_page: int, pt: PdfText) -> int:
@@ -255,7 +271,7 @@ def subject_report_pages(study: Study, subject_id: str) -> tuple[list[Figure], d
     """The report's A4 pages as matplotlib figures, and the summary of core.study.report.subject_report."""
     _, summary = subject_report(study, subject_id)
     subject = study.subject(subject_id)
-    trials = study.trials(subject_id)
+    trials = with_source_warnings(study, study.trials(subject_id))
     accepted = [t for t in trials if t["accepted"] == 1 and t["k"] is not None]
     pages: list[Figure] = []
     pt = PdfText([subject.id, subject.notes, str(study.folder), summary.get("pooled_note") or "",

@@ -27,6 +27,7 @@ from core.jsonutil import jsonable, parse_json
 from core.analysis.release import MODELS as RELEASE_MODELS
 from core.analysis.trial import MASS_RANGE_KG
 from core.study.session import STORED_STATES, State
+from core.study.sources import stored_checksums
 
 DB_NAME = "study.sqlite"
 LOCK_NAME = "study.lock"
@@ -150,6 +151,7 @@ def _result_details(summary: dict) -> dict:
     lost = [c.get("drops") for c in cameras if isinstance(c, dict)] if isinstance(cameras, list) else []
     out["lost_frames"] = [int(v) for v in lost] if lost and all(_holds(v, "whole") and v >= 0 for v in lost) \
         else None
+    out["sources"] = stored_checksums(summary.get("sources"))  # what the result came from (core.study.sources)
     poorly = summary.get("poorly_determined")
     out["poorly_determined"] = [p for p in poorly if isinstance(p, str)] if isinstance(poorly, list) else []
     return out
@@ -479,10 +481,14 @@ class Study:
         return cal_id
 
     def calibration(self, cal_id: int) -> Calibration:
+        return load_calibration_json(self.calibration_file(cal_id))
+
+    def calibration_file(self, cal_id: int) -> Path:
+        """Where calibration cal_id's JSON is kept (checked to be inside the study)."""
         row = self.db.execute("SELECT path FROM calibrations WHERE id=?", (cal_id,)).fetchone()
         if row is None:
             raise InputError(f"no calibration {cal_id} in this study")
-        return load_calibration_json(self.inside(row["path"], f"calibration {cal_id}"))
+        return self.inside(row["path"], f"calibration {cal_id}")
 
     def calibration_loo_mm(self, cal_id: int | None) -> float | None:
         """The calibration's leave-one-out mean 3D error (mm) as filed, None when unknown."""

@@ -16,13 +16,13 @@ import json
 import shutil
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from core.analysis.trial import check_mass
-from core.analysis.video_analysis import RECORDING_NOTES, VideoAnalysis, analyse_videos
+from core.analysis.video_analysis import RECORDING_NOTES, VideoAnalysis, analyse_videos, check_two_cameras
 from core.capture.camera import check_against_calibration, timestamps_path
 from core.capture.view_check import compare_with_calibration
 from core.errors import AnkleCamError, InputError, SessionError
@@ -31,6 +31,7 @@ from core.jsonutil import jsonable
 from core.markers.detection import DetectorSettings
 from core.study.recording import RecordingSink
 from core.study.session import SessionController, State
+from core.study.sources import changed_sources, changed_text, checksums
 from core.study.store import Study
 from core.sway.angle import angle_in_plane
 from core.sway.live import LivePoint, LiveProcessor
@@ -56,10 +57,13 @@ class AnalysisRequest:
     method: str = "best"
     settings: DetectorSettings = DetectorSettings()
     live_markers: bool = False
+    calibration_file: Path | None = None  # the study's file of the calibration, whose checksum is kept
 
     def run(self) -> VideoAnalysis:
-        return analyse_videos(self.calibration, list(self.videos), mass_kg=self.mass_kg, out_dir=self.out_dir,
-                              method=self.method, settings=self.settings, live_markers=self.live_markers)
+        sources = checksums(self.videos, self.calibration_file)  # of the files as they are read
+        analysis = analyse_videos(self.calibration, list(self.videos), mass_kg=self.mass_kg, out_dir=self.out_dir,
+                                  method=self.method, settings=self.settings, live_markers=self.live_markers)
+        return replace(analysis, sources=sources)
 
 
 @dataclass(frozen=True)
@@ -328,6 +332,11 @@ class TrialService:
         cal_id = calibration_id if calibration_id is not None else trial["calibration_id"]
         if cal_id is None:
             raise InputError(f"trial {trial['number']} of {trial['subject_id']} has no calibration; give one")
+        current = next((t for t in self.study.trials(trial["subject_id"]) if t["id"] == trial_id), None)
+        changed = changed_sources(self.study, current, check_calibration=cal_id == current.get("result_cal")) \
+            if current else []
+        if changed:
+            raise InputError(f"trial {trial['number']} of {trial['subject_id']}: {changed_text(changed)}")
         self.trial = trial
         self.controller.reanalyse(trial["subject_id"], trial["number"])
         return self._request_analysis(live_markers=False, calibration_id=cal_id)
@@ -351,7 +360,9 @@ class TrialService:
                                calibration=calibration or self.study.calibration(calibration_id),
                                videos=tuple(sorted(folder.glob("cam*.avi"))),
                                mass_kg=self.study.subject(trial["subject_id"]).mass_kg, out_dir=out, method=method,
-                               settings=self.live.settings, live_markers=live_markers)
+                               settings=self.live.settings, live_markers=live_markers,
+                               calibration_file=self.study.calibration_file(calibration_id)
+                               if calibration_id is not None else None)
 
     def file_result(self, request: AnalysisRequest, analysis: VideoAnalysis) -> dict:
         """File an analysis's result in the study (the trial becomes done with an estimate, failed without);
@@ -370,13 +381,15 @@ class TrialService:
                         ) -> tuple[list[AnalysisRequest], list[dict]]:
         """Every stored trial of the study, to analyse again in a batch (`anklecam reanalyze`), each with its
         own calibration or calibration_id's: (requests, skipped), skipped = [{trial_id, subject, number,
-        reason}] for the trials that cannot be (no videos, no calibration)."""
+        reason}] for the trials that cannot be (no videos, no calibration, files changed since its result)."""
         requests, skipped = [], []
         for t in self.study.trials():
             cal_id = calibration_id if calibration_id is not None else t["calibration_id"]
             request = self._request_for(t, cal_id, method=method, dated=True) if cal_id is not None else None
+            changed = changed_sources(self.study, t, check_calibration=cal_id == t.get("result_cal"))
             reason = ("it has no calibration (give --calibration)" if request is None else
-                      f"its videos are not in {t['path']}" if len(request.videos) < 2 else "")
+                      f"its videos are not in {t['path']}" if len(request.videos) < 2 else
+                      changed_text(changed) if changed else "")
             if reason:
                 skipped.append({"trial_id": t["id"], "subject": t["subject_id"], "number": t["number"],
                                 "reason": reason})
@@ -426,7 +439,8 @@ class TrialService:
                          settings: DetectorSettings = DetectorSettings()) -> AnalysisRequest:
         """File videos recorded elsewhere (and their timestamp files) as the subject's next trial, ready to be
         analysed (`anklecam analyze --study`). mass_kg: instead of the subject's (checked). Nothing is filed
-        when a video is missing."""
+        when a video is missing or the calibration has one camera."""
+        check_two_cameras(calibration)
         mass_kg = check_mass(self.study.subject(subject_id).mass_kg if mass_kg is None else mass_kg)
         sources = [Path(v) for v in videos]
         for src in sources:
@@ -459,7 +473,8 @@ class TrialService:
         folder_videos = tuple(folder / f"cam{k}{s.suffix or '.avi'}" for k, s in enumerate(sources))
         request = AnalysisRequest(trial_id=trial["id"], calibration_id=self.calibration_id, calibration=calibration,
                                   videos=folder_videos, mass_kg=mass_kg,
-                                  out_dir=folder / "result", method=method, settings=settings)
+                                  out_dir=folder / "result", method=method, settings=settings,
+                                  calibration_file=self.study.calibration_file(self.calibration_id))
         self._emit(AnalysisRequested(request))
         return request
 
