@@ -406,3 +406,82 @@ def test_subjects_are_added_listed_and_edited_from_the_command_line(tmp_path, ca
     assert code == 2 and "does not exist" in err and not (tmp_path / "absent").exists()
     code, text, err = run(capsys, "report", "--study", str(study), "--subject", "S01")
     assert code == 2 and "give --out FILE.csv, --pdf FILE.pdf or both" in err
+
+
+@pytest.mark.slow
+def test_swapped_tampered_and_one_camera_inputs_are_said(demo_run, capsys, tmp_path):
+    """Issue 36: the demo's videos in each other's place are refused (its mirror-image cameras gave k +2.8 %,
+    h 1.021 m unsaid); a trial whose calibration, timestamps or videos changed after its result is skipped by
+    reanalyze and flagged by the report; the PDF never shows an edited calibration's figure; a one-camera
+    calibration says two cameras are needed. Nothing refused is filed."""
+    import csv as csv_module
+
+    from core.geometry.calibration_io import load_calibration_json, save_calibration
+    from core.study.report_pdf import subject_report_pages
+    from core.study.store import Study
+    from test_reports import _texts
+
+    out, _ = demo_run
+    cal = str(out / "calibration.json")
+    study = tmp_path / "st"
+    with Study(study) as st:
+        st.add_subject("S01", 75.0, 1.75)
+    swapped = ["--video", str(out / "cam1.avi"), "--video", str(out / "cam0.avi")]
+    for where in (["--mass", "75"], ["--study", str(study), "--subject", "S01"]):
+        code, _, err = run(capsys, "analyze", "--calibration", cal, *swapped, *where)
+        assert code == 2 and "in each other's place" in err and "calibration's order" in err, err
+    one = tmp_path / "one.json"
+    full = load_calibration_json(out / "calibration.json")
+    save_calibration(type(full)(cameras=full.cameras[:1]), one)
+    code, _, err = run(capsys, "analyze", "--calibration", str(one), "--video", str(out / "cam0.avi"), "--study",
+                       str(study), "--subject", "S01")
+    assert code == 2 and "has 1 camera; measuring the markers in 3D needs two" in err, err
+    with Study(study) as st:
+        assert st.trials() == []
+    code, text, err = run(capsys, "analyze", "--calibration", cal, "--video", str(out / "cam0.avi"), "--video",
+                          str(out / "cam1.avi"), "--study", str(study), "--subject", "S01", "--json")
+    assert code == 0, err
+    kept = json.loads(text)["sources"]
+    assert {"cam0.avi", "cam1.avi", "cam0.avi.timestamps.csv", "cam1.avi.timestamps.csv",
+            "calibration"} <= set(kept)
+    with Study(study) as st:
+        trial = st.trials("S01")[0]
+        cal_file = st.calibration_file(trial["result_cal"])
+    folder = Path(trial["path"])
+
+    def tampered(path: Path, new: bytes, said: str):
+        original = path.read_bytes()
+        path.write_bytes(new)
+        try:
+            code, text, err = run(capsys, "reanalyze", "--study", str(study), "--jobs", "1")
+            assert code == 2 and said in text and "changed since this result was computed" in text, text
+            run(capsys, "report", "--study", str(study), "--subject", "S01", "--out", str(tmp_path / "r.csv"))
+            rows = list(csv_module.reader(open(tmp_path / "r.csv", encoding="utf-8-sig")))
+            header = next(r for r in rows if r and r[0] == "subject" and len(r) > 5)
+            row = dict(zip(header, rows[rows.index(header) + 1]))
+            assert "W" in row["flags"].split() and said in row["flag_details"]
+        finally:
+            path.write_bytes(original)
+
+    doc = json.loads(cal_file.read_text())
+    doc["cameras"][0]["dlt"][0] *= 1.02
+    tampered(cal_file, json.dumps(doc).encode(), "the calibration file")
+    stamps = folder / "cam0.avi.timestamps.csv"
+    lines = stamps.read_text().splitlines()
+    stretched = [lines[0]] + [f"{i},{float(t) * 1.1:.6f}" for i, t in (ln.split(",") for ln in lines[1:])]
+    tampered(stamps, ("\n".join(stretched) + "\n").encode(), "cam0.avi.timestamps.csv")
+    tampered(folder / "cam0.avi", (folder / "cam1.avi").read_bytes(), "cam0.avi")
+    # an edited LOO mean: the PDF shows the study's filed figure (the CSV's) and says the file changed
+    doc = json.loads(cal_file.read_text())
+    filed = doc["loo"]["mean"]
+    doc["loo"]["mean"] = 0.0123
+    original = cal_file.read_bytes()
+    cal_file.write_text(json.dumps(doc))
+    try:
+        with Study(study, read_only=True) as st:
+            texts = _texts(subject_report_pages(st, "S01")[0])
+        assert "0.01" not in texts and f"{filed:.2f} / -" in texts and "file changed since filed" in texts
+    finally:
+        cal_file.write_bytes(original)
+    code, text, err = run(capsys, "reanalyze", "--study", str(study), "--jobs", "1", "--json")
+    assert code == 0 and json.loads(text)["reanalysed"] == 1, err

@@ -1,0 +1,157 @@
+"""Wrong numbers nobody is told about, and inputs that are fine or plainly wrong (issue 36): videos given in each
+other's place, files changed after their result was computed, calibrations in normalised image coordinates,
+a one-camera calibration."""
+
+import os
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from core.analysis.video_analysis import MarkerTrack, analyse_videos, check_camera_order
+from core.errors import CalibrationError, InputError
+from core.geometry import dlt
+from core.geometry.calibration_io import Calibration
+from core.geometry.rig import load_rig
+from core.sim.virtual_lab import paper_cameras
+from core.study import sources
+
+
+def _tracks(cameras, *, seed=5, noise_px=0.05, sway_deg=135.0, moving=True, frames=300,
+            ankle_mm=(90.0, 90.0, 80.0)):
+    """Both markers of a swaying subject seen by each camera: (MarkerTrack per camera)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(frames) / 30.0
+    theta = (0.05 * np.sin(2 * np.pi * 0.6 * t) * np.exp(-0.2 * t)) if moving else np.zeros(frames)
+    d = np.array([np.cos(np.radians(sway_deg)), np.sin(np.radians(sway_deg)), 0.0])
+    ankle = np.tile(ankle_mm, (frames, 1))
+    cog = ankle + 1000.0 * (np.sin(theta)[:, None] * d + np.cos(theta)[:, None] * [0, 0, 1])
+    out = []
+    for k, cam in enumerate(cameras):
+        pos = np.stack([cam.project(ankle), cam.project(cog)], axis=1) + rng.normal(0, noise_px, (frames, 2, 2))
+        out.append(MarkerTrack(camera_id=k, t_s=t + 0.004 * k, index=np.arange(frames), positions=pos,
+                               candidates=np.full(frames, 2), source=f"cam{k}.avi"))
+    return out
+
+
+def _swapped(tracks):
+    return [replace(tracks[1], camera_id=0), replace(tracks[0], camera_id=1)]
+
+
+def _setup(azimuths, distances_mm=(2500.0, 2500.0), heights_mm=(1000.0, 1000.0)):
+    cams = [paper_cameras(distance_mm=d, height_mm=h, azimuths_deg=(a,))[0]
+            for a, d, h in zip(azimuths, distances_mm, heights_mm)]
+    return cams, Calibration(cameras=[c.as_dlt_camera() for c in cams])
+
+
+@pytest.mark.parametrize("azimuths, distances_mm, heights_mm, ankle_mm", [
+    ((25.0, 65.0), (2500.0, 2500.0), (1000.0, 1000.0), (250.0, -60.0, 80.0)),  # the paper's, subject off-centre
+    ((25.0, 65.0), (2500.0, 2200.0), (1000.0, 1150.0), (90.0, 90.0, 80.0)),  # on the rig's spot, cameras unequal
+    ((10.0, 80.0), (2700.0, 2400.0), (900.0, 1100.0), (150.0, 40.0, 80.0)),
+    ((-20.0, 50.0), (2500.0, 2300.0), (1000.0, 1200.0), (90.0, 90.0, 80.0)),
+    ((30.0, 110.0), (2500.0, 2500.0), (1000.0, 1000.0), (200.0, 200.0, 80.0)),
+])
+def test_videos_in_each_others_place_are_refused_and_in_order_they_pass(azimuths, distances_mm, heights_mm,
+                                                                        ankle_mm):
+    cams, cal = _setup(azimuths, distances_mm, heights_mm)
+    for seed, noise in ((1, 0.02), (2, 0.1)):
+        tracks = _tracks(cams, seed=seed, noise_px=noise, ankle_mm=ankle_mm)
+        check_camera_order(cal, tracks)  # in order: nothing said
+        with pytest.raises(InputError, match="in each other's place") as exc:
+            check_camera_order(cal, _swapped(tracks))
+        assert "calibration's order" in str(exc.value)
+
+
+def test_mirror_image_cameras_around_a_subject_on_their_axis_give_no_false_claim():
+    """Two cameras at one distance and height, mirror images about the subject's vertical: swapped, the rays
+    meet as well as in order (a mirrored world), so the rays cannot tell and nothing is claimed either way."""
+    cams, cal = _setup((10.0, 80.0))
+    for moving in (True, False):
+        tracks = _tracks(cams, moving=moving, noise_px=0.3)
+        check_camera_order(cal, tracks)
+        check_camera_order(cal, _swapped(tracks))
+
+
+# --- checksums of what a result came from ---------------------------------------------------------------------
+
+def test_checksums_cover_each_video_its_timestamps_and_the_calibration_and_notice_any_change(tmp_path):
+    folder = tmp_path / "trial"
+    folder.mkdir()
+    for name in ("cam0.avi", "cam1.avi", "cam0.avi.timestamps.csv", "cam1.avi.timestamps.csv"):
+        (folder / name).write_bytes(name.encode() * 100)
+    cal = tmp_path / "cal.json"
+    cal.write_text('{"cameras": []}')
+    kept = sources.checksums([folder / "cam0.avi", folder / "cam1.avi"], cal)
+    assert set(kept) == {"cam0.avi", "cam1.avi", "cam0.avi.timestamps.csv", "cam1.avi.timestamps.csv",
+                         "calibration"}
+    assert sources.stored_checksums(kept) == kept
+    assert sources.changed_files(kept, folder, cal) == []
+    cal.write_text('{"cameras": [] }')
+    (folder / "cam1.avi.timestamps.csv").write_bytes(b"t\n1\n")
+    assert sources.changed_files(kept, folder, cal) == ["cam1.avi.timestamps.csv", "the calibration file"]
+    assert sources.changed_files(kept, folder, None) == ["cam1.avi.timestamps.csv"]  # another calibration given
+    a, b = (folder / "cam0.avi").read_bytes(), (folder / "cam1.avi").read_bytes()
+    (folder / "cam0.avi").write_bytes(b)
+    (folder / "cam1.avi").write_bytes(a)  # the two videos swapped
+    assert sources.changed_files(kept, folder, None)[:2] == ["cam0.avi", "cam1.avi"]
+
+
+def test_a_link_a_fifo_or_a_missing_file_has_no_checksum(tmp_path):
+    target = tmp_path / "real.avi"
+    target.write_bytes(b"x" * 10)
+    (tmp_path / "link.avi").symlink_to(target)
+    os.mkfifo(tmp_path / "fifo.avi")
+    assert sources.file_sha256(target) is not None
+    for name in ("link.avi", "fifo.avi", "absent.avi"):
+        assert sources.file_sha256(tmp_path / name) is None, name  # and the FIFO does not hang
+
+
+@pytest.mark.parametrize("stored", [None, [], "x", {"cam0.avi": "nothex"}, {"../study.sqlite": "a" * 64},
+                                    {"cam0.avi": 5}, {7: "a" * 64}, {"/etc/passwd": "a" * 64}])
+def test_kept_checksums_read_back_keep_only_what_is_well_formed(stored):
+    assert sources.stored_checksums(stored) == {}
+
+
+# --- calibrations in any image units --------------------------------------------------------------------------
+
+def _correspondences(scale_px=1.0, seed=11, noise_px=0.1):
+    rng = np.random.default_rng(seed)
+    X, _ = load_rig().corners()
+    out = []
+    for cam in paper_cameras():
+        x = cam.project(X) + rng.normal(0, noise_px, (len(X), 2))
+        out.append((X, (x - [320.0, 240.0]) / scale_px))
+    return out
+
+
+@pytest.mark.parametrize("scale_px", [800.0, 320.0, 1e4])
+def test_a_calibration_in_normalised_image_coordinates_calibrates_as_in_pixels(scale_px):
+    """The degeneracy checks are against the points' own scale: x, y of order 1 (a focal length of 1) calibrate
+    and give the 3D error the pixel calibration does."""
+    px = _correspondences()
+    normal = _correspondences(scale_px)
+    fits = [dlt.fit_dlt(X, x) for X, x in normal]
+    assert all(f.rms_px < 0.2 / scale_px for f in fits)
+    ids = [list(range(len(px[0][0])))] * 2
+    loo_px = dlt.leave_one_out([p[0] for p in px], [p[1] for p in px], ids)
+    loo_n = dlt.leave_one_out([p[0] for p in normal], [p[1] for p in normal], ids)
+    assert loo_n.mean == pytest.approx(loo_px.mean, rel=0.02)
+
+
+@pytest.mark.parametrize("scale_px", [1.0, 800.0])
+def test_image_points_on_one_spot_or_one_line_are_still_refused_in_any_units(scale_px):
+    X, x = _correspondences(scale_px)[0]
+    spot = np.tile(x.mean(axis=0), (len(x), 1)) + 1e-7 * x / scale_px
+    with pytest.raises(CalibrationError, match="on one spot"):
+        dlt.fit_dlt(X, spot)
+    line = np.column_stack([x[:, 0], 0.5 * x[:, 0] + 1e-6 * x[:, 1]])
+    with pytest.raises(CalibrationError, match="on one line"):
+        dlt.fit_dlt(X, line)
+
+
+def test_a_one_camera_calibration_says_two_cameras_are_needed(tmp_path):
+    cal = Calibration(cameras=[paper_cameras()[0].as_dlt_camera()])
+    video = tmp_path / "cam0.avi"
+    video.write_bytes(b"\x00" * 100)
+    with pytest.raises(InputError, match="has 1 camera; measuring the markers in 3D needs two"):
+        analyse_videos(cal, [video], mass_kg=75.0)
