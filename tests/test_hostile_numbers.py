@@ -155,3 +155,53 @@ def test_a_one_camera_calibration_says_two_cameras_are_needed(tmp_path):
     video.write_bytes(b"\x00" * 100)
     with pytest.raises(InputError, match="has 1 camera; measuring the markers in 3D needs two"):
         analyse_videos(cal, [video], mass_kg=75.0)
+
+
+# --- the views kept with the calibration ----------------------------------------------------------------------
+
+def _room(seed):
+    """A view with a room's worth of features: rectangles and discs of many greys."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    img = np.full((480, 640, 3), 120, np.uint8)
+    for _ in range(150):
+        colour = tuple(int(v) for v in rng.integers(0, 255, 3))
+        x, y = int(rng.integers(0, 640)), int(rng.integers(0, 480))
+        if rng.random() < 0.5:
+            cv2.rectangle(img, (x, y), (x + int(rng.integers(5, 60)), y + int(rng.integers(5, 60))), colour, -1)
+        else:
+            cv2.circle(img, (x, y), int(rng.integers(3, 30)), colour, -1)
+    return img
+
+
+def _video(path, image, frames=5):
+    import cv2
+
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (640, 480))
+    rng = np.random.default_rng(0)
+    for _ in range(frames):
+        writer.write(np.clip(image + rng.normal(0, 2, image.shape), 0, 255).astype(np.uint8))
+    writer.release()
+    return path
+
+
+def test_videos_showing_each_others_calibrated_view_are_refused(tmp_path):
+    from core.analysis.video_analysis import check_views_against_calibration
+    from core.capture.view_check import CameraRecord, view_picture
+
+    rooms = [_room(1), _room(2)]
+    records = tuple(CameraRecord(name=f"cam {k}", usb_path="", width=640, height=480, settings={},
+                                 picture=view_picture(r)) for k, r in enumerate(rooms))
+    cal = Calibration(cameras=[c.as_dlt_camera() for c in paper_cameras()], hardware=records)
+    videos = [_video(tmp_path / f"v{k}.avi", r) for k, r in enumerate(rooms)]
+    check_views_against_calibration(cal, videos)
+    with pytest.raises(InputError, match="the first shows camera 1's view"):
+        check_views_against_calibration(cal, videos[::-1])
+    with pytest.raises(InputError, match="in each other's place"):  # before any frame is tracked
+        analyse_videos(cal, videos[::-1], mass_kg=75.0)
+    # a third room, a calibration without pictures, or one video matching its own: nothing claimed
+    other = _video(tmp_path / "v2.avi", _room(3))
+    check_views_against_calibration(cal, [videos[1], other])
+    check_views_against_calibration(replace(cal, hardware=()), videos[::-1])
+    check_views_against_calibration(replace(cal, hardware=(records[0], None)), videos[::-1])

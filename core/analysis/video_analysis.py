@@ -328,6 +328,44 @@ def estimate_clock_offset(calibration: Calibration, tracks: list[MarkerTrack], *
     return best, residual(best), residual(0.0)
 
 
+def _first_view(path) -> np.ndarray | None:
+    """The kept-picture form (core.capture.view_check) of a video's first decodable frame, or None."""
+    from core.capture.view_check import view_picture
+
+    try:
+        with VideoFileCamera(path, 0) as cam:
+            frame = cam.read()
+    except InputError:  # an unreadable video is refused, with its reason, when it is tracked
+        return None
+    return view_picture(frame.image) if frame is not None else None
+
+
+def check_views_against_calibration(calibration: Calibration, videos) -> None:
+    """Refuse two videos whose views are each other's camera's as calibrated: each video's first frame against
+    the picture of each camera's view kept with the calibration (ORB features of the room, as the start-up view
+    check). Claimed only when both videos match the other camera's picture and neither its own; a calibration
+    without pictures, or views with too few features (a plain room), says nothing."""
+    from core.capture.view_check import MOVED_PX, view_shift_px
+
+    records = list(calibration.hardware)[:2]
+    if len(videos) != 2 or len(records) < 2 or any(r is None or r.picture is None for r in records):
+        return
+    views = [_first_view(v) for v in videos]
+    if any(v is None for v in views):
+        return
+
+    def matches(record, view) -> bool:
+        shift = view_shift_px(record.picture, view, record.width)
+        return shift is not None and shift <= MOVED_PX
+
+    if matches(records[1], views[0]) and matches(records[0], views[1]) and \
+            not (matches(records[0], views[0]) or matches(records[1], views[1])):
+        raise InputError("the two videos are in each other's place: the first shows camera 1's view as it was "
+                         "calibrated and the second camera 0's. Give the videos in the calibration's order (camera "
+                         "0's first); in a study, put the trial's cam0 and cam1 files (with their timestamps) back "
+                         "in their places")
+
+
 def _ray_miss_rms_px(calibration: Calibration, tracks: list[MarkerTrack]) -> float:
     """RMS over the frames and both markers of the worst camera's reprojection residual (px)."""
     resid = triangulate_tracks(calibration, tracks, max_residual_px=np.inf)[4]
@@ -445,6 +483,7 @@ def analyse_videos(calibration: Calibration, videos: list[str | Path], *, mass_k
     if len(set(resolved)) < len(resolved):
         raise InputError("the same video was given for two cameras; give each camera's own video, in the "
                          "calibration's order")
+    check_views_against_calibration(calibration, videos)
     t0 = time.perf_counter()
     tracks, note, source = None, "", "video"
     if live_markers:
