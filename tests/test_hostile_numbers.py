@@ -4,6 +4,7 @@ a one-camera calibration."""
 
 import os
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -205,3 +206,35 @@ def test_videos_showing_each_others_calibrated_view_are_refused(tmp_path):
     check_views_against_calibration(cal, [videos[1], other])
     check_views_against_calibration(replace(cal, hardware=()), videos[::-1])
     check_views_against_calibration(replace(cal, hardware=(records[0], None)), videos[::-1])
+
+
+def test_the_trial_service_refuses_to_reanalyse_a_trial_whose_files_changed(tmp_path):
+    """The app's Analyse again and `reanalyze` alike: the changed file is named; a trial filed before checksums
+    were kept, or re-analysed with another calibration after only its calibration file changed, goes ahead."""
+    from core.study.store import Study
+    from core.study.trials import TrialService
+
+    with Study(tmp_path / "st") as st:
+        st.add_subject("S01", 70.0, 1.7)
+        cal_id = st.add_calibration(Calibration(cameras=[c.as_dlt_camera() for c in paper_cameras()]))
+        trial = st.new_trial("S01", calibration_id=cal_id)
+        folder = Path(trial["path"])
+        for name in ("cam0.avi", "cam1.avi", "cam0.avi.timestamps.csv"):
+            (folder / name).write_bytes(name.encode() * 50)
+        videos = [folder / "cam0.avi", folder / "cam1.avi"]
+        st.add_result(trial["id"], {"k": 900.0, "sources": sources.checksums(videos, st.calibration_file(cal_id))},
+                      calibration_id=cal_id)
+        service = TrialService(st)
+        assert service.stored_requests()[1] == []
+        (folder / "cam0.avi.timestamps.csv").write_bytes(b"index,t_capture_s\n0,1.1\n")
+        with pytest.raises(InputError, match="cam0.avi.timestamps.csv changed since this result was computed"):
+            service.reanalyse(trial["id"])
+        skipped = service.stored_requests()[1]
+        assert len(skipped) == 1 and "cam0.avi.timestamps.csv changed" in skipped[0]["reason"]
+        (folder / "cam0.avi.timestamps.csv").write_bytes(b"cam0.avi.timestamps.csv" * 50)
+        st.calibration_file(cal_id).write_text(st.calibration_file(cal_id).read_text() + " ")
+        assert "the calibration file changed" in service.stored_requests()[1][0]["reason"]
+        other = st.add_calibration(Calibration(cameras=[c.as_dlt_camera() for c in paper_cameras()]))
+        assert service.stored_requests(calibration_id=other)[1] == []
+        st.add_result(trial["id"], {"k": 900.0}, calibration_id=cal_id)  # no checksums kept: nothing to compare
+        assert service.stored_requests()[1] == []
