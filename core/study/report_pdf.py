@@ -190,7 +190,7 @@ def _trial_pages(pages: list, subject_id: str, trials: list[dict], first_page: i
     return page
 
 
-def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict], first_page: int
+def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict], first_page: int, pt: PdfText
                 ) -> tuple[int, list]:
     page, missing = first_page, []
     records = []
@@ -210,7 +210,7 @@ def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict]
                            alpha=0.12, label="fitted from the release")
             residual = (f"; residual RMS {t['residual_rms_deg']:.3f} deg" if t.get("residual_rms_deg") is not None
                         else "")
-            ax.set_title(f"trial {t['number']} ({t['started_utc'][:10]}): k {_num(t['k'], 0)} N m/rad "
+            ax.set_title(f"trial {t['number']} ({pt.text(t['started_utc'][:10])}): k {_num(t['k'], 0)} N m/rad "
                          f"(95 % CI {_interval(t.get('k_ci95'))}), b {_num(t['b'])} N m s/rad{residual}", fontsize=8.5)
             ax.set_xlabel("time (s)", fontsize=8)
             ax.set_ylabel("theta (deg, forward +)", fontsize=8)
@@ -282,7 +282,7 @@ def subject_report_pages(study: Study, subject_id: str) -> tuple[list[Figure], d
         shown_id = pt.text(subject.id)
         _summary_page(pages, study, subject, summary, trials, pt)
         page = _trial_pages(pages, shown_id, trials, 2, pt)
-        page, missing = _plot_pages(pages, study, shown_id, accepted, page)
+        page, missing = _plot_pages(pages, study, shown_id, accepted, page, pt)
         _flags_page(pages, shown_id, trials, page, missing, pt)
     return pages, summary
 
