@@ -13,12 +13,13 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import InputError
-from core.study.formatting import K_FREQ_DISAGREEMENT_FLAGGED, k_freq_flagged, percent_of, show_estimate, show_spread, trial_figures
+from core.study.formatting import K_FREQ_DISAGREEMENT_FLAGGED, k_freq_flagged, percent_of, show_estimate, \
+    show_spread, trial_figures
+from core.study.sources import with_source_warnings
+from core.tables import looks_like_formula
 from core.study.store import Study
 from core.study.subject_stats import QUANTITIES, accepted_trials, describe, pooled_for_subject, retest_reliability, \
     shared_error_text
-
-FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r", "\uff1d", "\uff0b", "\uff0d", "\uff20")  # and full-width =+-@
 
 # one name per quantity, with its unit, the same in the trial rows and the summary
 UNITS = {"k": "Nm_per_rad", "k_s": "Nm_per_rad", "b": "Nms_per_rad", "k_freq": "Nm_per_rad"}
@@ -71,9 +72,7 @@ def safe_cell(value):
     if isinstance(value, Decimal):  # a figure as the one formatter rounded it: written as printed
         return value
     text = str(value)
-    # spreadsheets skip leading blanks and control characters before they look for a formula
-    if text.startswith(FORMULA_STARTS) or text.lstrip("".join(map(chr, range(33))) + "\u3000").startswith(
-            FORMULA_STARTS):
+    if looks_like_formula(text):  # as a spreadsheet reads it: core.tables
         return "'" + text
     return text
 
@@ -114,7 +113,7 @@ def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tup
     estimate (core.study.subject_stats) with its 95 % interval; the study's test-retest reliability; the flag
     legend. pooled=False leaves the pooled fit out (it re-reads every accepted trial's record)."""
     subject = study.subject(subject_id)
-    trials = study.trials(subject_id)
+    trials = with_source_warnings(study, study.trials(subject_id))  # a file changed since its result is said
     dates = sorted({t["started_utc"][:10] for t in trials})
     rows = [["AnkleCam subject report"], ["subject", subject.id], ["mass_kg", subject.mass_kg],
             ["height_m", subject.height_m], ["notes", subject.notes],

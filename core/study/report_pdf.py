@@ -20,6 +20,8 @@ from core.errors import InputError
 from core.geometry.calibration_io import calibration_verdict, utc_now
 from core.study.report import FLAG_LEGEND, refuse_study_file, flag_codes, subject_report
 from core.study.formatting import show_estimate, show_spread, trial_figures
+from core.study.pdf_text import PdfText, quiet_glyphs
+from core.study.sources import CALIBRATION_KEY, file_sha256, with_source_warnings
 from core.study.store import Study
 from core.study.subject_stats import read_fitted_record, shared_error_text
 
@@ -34,10 +36,15 @@ def _num(v, digits=1) -> str:
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{digits}f}"
 
 
+NOTE_LINES = 4  # a subject's notes on the first page, wrapped; more is cut with a mark (all of it is in the CSV)
+NOTE_WIDTH = 64
+
+
 def _page(title: str, subject_id: str, number: int) -> Figure:
     fig = Figure(figsize=A4_IN)
     fig.text(0.07, 0.965, title, fontsize=14, weight="bold")
-    fig.text(0.93, 0.965, f"{subject_id}  |  page {number}", fontsize=8, ha="right", color="0.35")
+    # on its own line above the title: a 40-character ID never runs into it
+    fig.text(0.93, 0.988, f"{subject_id}  |  page {number}", fontsize=8, ha="right", color="0.35")
     fig.text(0.07, 0.02, "AnkleCam: effective ankle stiffness from hold-and-release (two webcams, DLT, "
              "release-model fit). Not a diagnosis: read with the clinical examination.", fontsize=7, color="0.4")
     return fig
@@ -80,20 +87,23 @@ def _table(fig: Figure, rect, cells, col_labels, *, font=8, col_widths=None):
     return ax
 
 
-def _summary_page(pages: list, study: Study, subject, summary: dict, trials: list[dict]) -> None:
-    fig = _page("Ankle stiffness and damping: subject report", subject.id, 1)
+def _summary_page(pages: list, study: Study, subject, summary: dict, trials: list[dict], pt: PdfText) -> None:
+    fig = _page("Ankle stiffness and damping: subject report", pt.text(subject.id), 1)
     dates = summary["dates"]
-    identity = [("Subject (pseudonymous ID)", subject.id), ("Mass", f"{subject.mass_kg:.1f} kg"),
+    identity = [("Subject (pseudonymous ID)", pt.text(subject.id)), ("Mass", f"{subject.mass_kg:.1f} kg"),
                 ("Height", f"{subject.height_m:.2f} m"),
                 ("Trial dates", " to ".join(dict.fromkeys([dates[0], dates[-1]])) if dates else "no trials"),
                 ("Trials", f"{summary['trials']} recorded, {summary['accepted']} accepted"),
-                ("Notes", subject.notes or "-"), ("Study", study.folder.name),
+                ("Notes", pt.lines(subject.notes or "-", NOTE_WIDTH, NOTE_LINES)),
+                ("Study", pt.text(study.folder.name, 80)),
                 ("Report made", utc_now()[:16].replace("T", " ") + " UTC")]
     y = 0.92
     for label, value in identity:
         fig.text(0.07, y, label, fontsize=9, color="0.35")
-        fig.text(0.34, y, str(value)[:80], fontsize=9)
-        y -= 0.022
+        for line in value if isinstance(value, list) else [value]:
+            fig.text(0.34, y, line, fontsize=9)
+            y -= 0.018
+        y -= 0.004
     y -= 0.015
     fig.text(0.07, y, "Over the accepted trials", fontsize=11, weight="bold")
     pooled = summary.get("pooled") or {}
@@ -120,7 +130,7 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
              + (f"it differs from k by {summary['k_freq_corrected_vs_k_percent']['mean_abs']:.1f} % on average."
                 if summary["k_freq_corrected_vs_k_percent"]["mean_abs"] is not None else "it was not available.")]
     if summary.get("pooled_note"):
-        lines.append("Pooled estimate: " + summary["pooled_note"][:160])
+        lines.append("Pooled estimate: " + pt.text(summary["pooled_note"], 160))
     for line in lines:
         for chunk in textwrap.wrap(line, 130):
             fig.text(0.07, y, chunk, fontsize=7.5)
@@ -145,7 +155,7 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
         y -= 0.01
     else:
         y -= 0.025
-        fig.text(0.07, y, summary.get("retest_note") or "not available", fontsize=8.5)
+        fig.text(0.07, y, pt.text(summary.get("retest_note") or "not available", 130), fontsize=8.5)
         y -= 0.03
     y -= 0.015
     fig.text(0.07, y, "Calibrations used", fontsize=11, weight="bold")
@@ -155,15 +165,30 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
         try:
             cal = study.calibration(cal_id)
         except InputError as exc:
-            cells.append([str(cal_id), "-", "-", f"unreadable: {str(exc)[:60]}"])
+            cells.append([str(cal_id), "-", "-", f"unreadable: {pt.text(exc, 60)}"])
             continue
-        verdict = calibration_verdict(cal)
         loo = cal.loo or {}
-        cells.append([str(cal_id), cal.created_utc[:10], f"{_num(loo.get('mean'), 2)} / {_num(loo.get('max'), 2)}",
-                      verdict.level])
+        filed_mm = study.calibration_loo_mm(cal_id)  # the figure the CSV shows, kept when it was filed
+        if _calibration_edited(study, cal_id, trials, filed_mm, loo.get("mean")):
+            cells.append([str(cal_id), "-", f"{_num(filed_mm, 2)} / -",
+                          "file changed since filed"])
+            continue
+        cells.append([str(cal_id), pt.text(cal.created_utc[:10]), f"{_num(loo.get('mean'), 2)} / "
+                      f"{_num(loo.get('max'), 2)}", calibration_verdict(cal).level])
     _table(fig, [0.07, y - 0.01 - 0.03 * max(len(cells), 1), 0.86, 0.03 * max(len(cells), 1)], cells,
            ["calibration", "made", "LOO mean / worst (mm)", "verdict"], col_widths=[0.15, 0.2, 0.3, 0.35])
     pages.append(fig)
+
+
+def _calibration_edited(study: Study, cal_id: int, trials: list[dict], filed_mm, file_mean) -> bool:
+    """Whether calibration cal_id's file differs from what was filed: its checksum is not the one a result
+    kept, or its LOO mean is not the one the study recorded (the CSV's)."""
+    kept = {t["sources"].get(CALIBRATION_KEY) for t in trials if t.get("result_cal") == cal_id
+            and t.get("sources")} - {None}
+    if kept and file_sha256(study.calibration_file(cal_id)) not in kept:
+        return True
+    return filed_mm is not None and not (isinstance(file_mean, (int, float)) and math.isclose(file_mean, filed_mm,
+                                                                                             rel_tol=1e-9))
 
 
 def _estimate_cell(t: dict, name: str) -> str:
@@ -171,14 +196,14 @@ def _estimate_cell(t: dict, name: str) -> str:
     return "-" if e.shown.value is None else f"{e.shown.value} ({e.shown.interval_text()})"
 
 
-def _trial_pages(pages: list, subject_id: str, trials: list[dict], first_page: int) -> int:
+def _trial_pages(pages: list, subject_id: str, trials: list[dict], first_page: int, pt: PdfText) -> int:
     page = first_page
     for start in range(0, max(len(trials), 1), TRIALS_PER_TABLE_PAGE):
         fig = _page("Trials", subject_id, page)
         cells = []
         for t in trials[start:start + TRIALS_PER_TABLE_PAGE]:
             zeta = trial_figures(t).fixed["zeta"].value
-            cells.append([str(t["number"]), t["started_utc"][:10], t["state"],
+            cells.append([str(t["number"]), pt.text(t["started_utc"][:10]), t["state"],
                           {None: "-", 1: "yes", 0: "no"}[t["accepted"]], _estimate_cell(t, "k"),
                           _estimate_cell(t, "k_s"), _estimate_cell(t, "b"), "-" if zeta is None else str(zeta),
                           "\n".join(textwrap.wrap(" ".join(flag_codes(t)), 12)) or "-"])
@@ -223,7 +248,7 @@ def _ekf_axes(fig: Figure, rect, t: dict, name: str, label: str, *, time_label: 
     ax.grid(alpha=0.3, axis="y")
 
 
-def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict], first_page: int
+def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict], first_page: int, pt: PdfText
                 ) -> tuple[int, list]:
     """Every accepted trial: its sway angle with the fitted model, and the paper's EKF's b and k_s beside the
     reported values."""
@@ -246,7 +271,7 @@ def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict]
                            alpha=0.12, label="fitted from the release")
             figures = trial_figures(t)
             rms = figures.fixed["residual_rms_deg"]
-            fig.text(0.06, top + 0.222, f"trial {t['number']} ({t['started_utc'][:10]}): k "
+            fig.text(0.06, top + 0.222, f"trial {t['number']} ({pt.text(t['started_utc'][:10])}): k "
                      f"{figures.estimates['k'].text()}, b {figures.estimates['b'].text()}"
                      + (f"; residual RMS {rms.text()}" if rms.value is not None else ""), fontsize=7.5)
             ax.set_xlabel("time (s)", fontsize=7.5)
@@ -268,7 +293,7 @@ def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict]
     return page, missing
 
 
-def _flag_lines(trials: list[dict]) -> list[str]:
+def _flag_lines(trials: list[dict], pt: PdfText) -> list[str]:
     """One paragraph a flagged trial: its codes and, in words, why (the note too)."""
     out = []
     for t in trials:
@@ -282,11 +307,12 @@ def _flag_lines(trials: list[dict]) -> list[str]:
                          f"{figures.estimates['k'].shown.value} N m/rad")
         words = "; ".join(dict.fromkeys(p for p in parts if p))
         if codes or words:
-            out.append(f"trial {t['number']} [{' '.join(codes) or '-'}]: {words or FLAG_LEGEND[codes[0]]}")
+            out.append(pt.text(f"trial {t['number']} [{' '.join(codes) or '-'}]: {words or FLAG_LEGEND[codes[0]]}"))
     return out
 
 
-def _flags_pages(pages: list, subject_id: str, trials: list[dict], page: int, missing_plots: list[str]) -> None:
+def _flags_pages(pages: list, subject_id: str, trials: list[dict], page: int, missing_plots: list[str],
+                 pt: PdfText) -> None:
     """The flag legend, then every flagged trial and every trial's note, on as many pages as they need."""
     fig = _page("Flags and notes", subject_id, page)
     y = 0.92
@@ -296,9 +322,10 @@ def _flags_pages(pages: list, subject_id: str, trials: list[dict], page: int, mi
             fig.text(0.16, y, chunk, fontsize=8.5)
             y -= 0.018
         y -= 0.004
-    paragraphs = [("Per trial", _flag_lines(trials) or ["No trial has a flag."]),
-                  ("Notes", [f"trial {t['number']}: {t['note']}" for t in trials if t.get("note")] or ["No notes."]),
-                  ("Plots", ["no plot for " + line for line in missing_plots])]
+    paragraphs = [("Per trial", _flag_lines(trials, pt) or ["No trial has a flag."]),
+                  ("Notes", [pt.text(f"trial {t['number']}: {t['note']}") for t in trials if t.get("note")]
+                   or ["No notes."]),
+                  ("Plots", [pt.text("no plot for " + line) for line in missing_plots])]
     for heading, lines in paragraphs:
         if not lines:
             continue
@@ -324,13 +351,19 @@ def subject_report_pages(study: Study, subject_id: str) -> tuple[list[Figure], d
     """The report's A4 pages as matplotlib figures, and the summary of core.study.report.subject_report."""
     _, summary = subject_report(study, subject_id)
     subject = study.subject(subject_id)
-    trials = study.trials(subject_id)
+    trials = with_source_warnings(study, study.trials(subject_id))
     accepted = [t for t in trials if t["accepted"] == 1 and t["k"] is not None]
     pages: list[Figure] = []
-    _summary_page(pages, study, subject, summary, trials)
-    page = _trial_pages(pages, subject.id, trials, 2)
-    page, missing = _plot_pages(pages, study, subject.id, accepted, page)
-    _flags_pages(pages, subject.id, trials, page, missing)
+    pt = PdfText([subject.id, subject.notes, str(study.folder), summary.get("pooled_note") or "",
+                  summary.get("retest_note") or ""] +
+                 [str(t.get(key) or "") for t in trials for key in ("error", "reason", "started_utc", "note")] +
+                 [w for t in trials for w in t.get("warnings") or []])
+    with pt.drawing():  # each text made here is plain text in fonts that have its glyphs
+        shown_id = pt.text(subject.id)
+        _summary_page(pages, study, subject, summary, trials, pt)
+        page = _trial_pages(pages, shown_id, trials, 2, pt)
+        page, missing = _plot_pages(pages, study, shown_id, accepted, page, pt)
+        _flags_pages(pages, shown_id, trials, page, missing, pt)
     if any(t.get("simulated") for t in trials):
         for fig in pages:
             _mark_simulated(fig)
@@ -345,7 +378,8 @@ def write_subject_pdf(study: Study, subject_id: str, path: str | Path) -> dict:
     pages, summary = subject_report_pages(study, subject_id)
     tmp = path.with_name(path.name + ".part")
     try:
-        with PdfPages(tmp, metadata={"Title": f"AnkleCam report {subject_id}", "Creator": "AnkleCam"}) as pdf:
+        with PdfPages(tmp, metadata={"Title": f"AnkleCam report {subject_id}", "Creator": "AnkleCam"}) as pdf, \
+                quiet_glyphs():
             for fig in pages:
                 pdf.savefig(fig)
         os.replace(tmp, path)
@@ -382,6 +416,7 @@ def report_page_images(study_folder: str | Path, subject_id: str, dpi: int = 150
     for fig in pages:
         FigureCanvasAgg(fig)
         buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=dpi)
+        with quiet_glyphs():
+            fig.savefig(buf, format="png", dpi=dpi)
         images.append(buf.getvalue())
     return images
