@@ -255,10 +255,13 @@ def cmd_analyze(args) -> int:
                                                method=args.method, settings=settings)
             try:
                 analysis = request.run()
-            except AnkleCamError as exc:  # nothing of a refused import stays in the study
-                service.discard_import(request, str(exc))
+                trial = service.analysis_finished(request, analysis)
+            except Exception as exc:  # nothing of a refused import stays in the study
+                try:
+                    service.discard_import(request, str(exc))
+                except AnkleCamError:  # (a full disk) it still says import incomplete: the next open takes it out
+                    pass
                 raise
-            trial = service.analysis_finished(request, analysis)
         out_dir = request.out_dir
     else:
         if args.mass is None:
@@ -360,13 +363,12 @@ def cmd_subject(args) -> int:
                 n = counts.setdefault(t["subject_id"], [0, 0])
                 n[0] += 1
                 n[1] += t["accepted"] == 1
-            emit({"subjects": [{**s.__dict__, "trials": counts.get(s.id, [0, 0])[0],
-                                "accepted": counts.get(s.id, [0, 0])[1]} for s in subjects]}, args.json,
-                 "\n".join(f"{_subject_text(s)}; {counts.get(s.id, [0, 0])[0]} trials, "
-                           f"{counts.get(s.id, [0, 0])[1]} accepted" for s in subjects)
-                 or f"no subjects in {study.folder} yet; add one with `anklecam subject add`")
-            return 0
-        if args.action == "add":
+            listing = ({"subjects": [{**s.__dict__, "trials": counts.get(s.id, [0, 0])[0],
+                                      "accepted": counts.get(s.id, [0, 0])[1]} for s in subjects]},
+                       "\n".join(f"{_subject_text(s)}; {counts.get(s.id, [0, 0])[0]} trials, "
+                                 f"{counts.get(s.id, [0, 0])[1]} accepted" for s in subjects)
+                       or f"no subjects in {study.folder} yet; add one with `anklecam subject add`")
+        elif args.action == "add":
             if args.mass_kg is None or args.height_m is None:
                 raise InputError("a new subject needs --mass-kg and --height-m (they set the inertia and m g h: "
                                  "there is no default)")
@@ -379,6 +381,9 @@ def cmd_subject(args) -> int:
                                            args.notes if args.notes is not None else old.notes)
             verb = "updated (trials analysed before keep their results; `anklecam reanalyze` uses the new " \
                    "values)" if (subject.mass_kg, subject.height_m) != (old.mass_kg, old.height_m) else "updated"
+    if args.action == "list":  # printed with the study closed: an output nobody reads holds no lock
+        emit(listing[0], args.json, listing[1])
+        return 0
     emit({"subject": subject.__dict__, "study": str(args.study)}, args.json, f"{_subject_text(subject)} {verb}")
     return 0
 
@@ -395,7 +400,7 @@ def cmd_reanalyze(args) -> int:
     import concurrent.futures as cf
 
     from core.geometry import calibration_io
-    from core.processes import children_ignore_interrupts, ignore_interrupts
+    from core.processes import children_ignore_interrupts, die_with_parent
     from core.study.store import Study
     from core.study.trials import TrialService
 
@@ -409,7 +414,8 @@ def cmd_reanalyze(args) -> int:
         done, failed = 0, []
         workers = max(1, min(args.jobs, len(requests) or 1))
 
-        with cf.ProcessPoolExecutor(max_workers=workers, initializer=ignore_interrupts) as pool:
+        # the workers die with this process (killed with -9 too), and hold no copy of the study's lock
+        with cf.ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent) as pool:
             with children_ignore_interrupts():  # Ctrl+C stops the batch here, without a traceback per worker
                 futures = [pool.submit(_reanalyse_one, r) for r in requests]
             try:  # each result is filed as it comes, so an interrupted batch keeps what it finished
@@ -686,6 +692,11 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write("anklecam: interrupted\n")
         return 130
     except Exception as exc:  # the CLI promises one line, never a traceback
+        from core.files import disk_full_error, is_disk_full
+
+        if is_disk_full(exc, Path.cwd()):
+            sys.stderr.write(f"anklecam: error: {disk_full_error(Path.cwd(), 'the output')}\n")
+            return EXIT_ERROR
         sys.stderr.write(f"anklecam: unexpected error ({type(exc).__name__}: {exc}); please report it\n")
         return EXIT_ERROR
 

@@ -27,3 +27,8 @@ class SessionError(AnkleCamError):
 
 class AnalysisError(AnkleCamError):
     """A background analysis could not run to the end (its process died); the recorded data are kept."""
+
+
+class DiskFullError(InputError):
+    """The disk (or the user's file-size limit) has no room for what was being written; nothing half-written
+    was kept, and nothing is damaged."""

@@ -25,6 +25,29 @@ def exit_with_parent(poll_s: float = 1.0) -> None:
     threading.Thread(target=watch, name="exit with parent", daemon=True).start()
 
 
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def die_with_parent() -> None:
+    """In a child process (a pool worker's initializer): die at once when the parent is gone, killed with -9
+    too. On Linux the kernel sends the death signal (prctl PR_SET_PDEATHSIG); elsewhere a thread watches the
+    parent (exit_with_parent). Interrupts stay the parent's (ignore_interrupts)."""
+    ignore_interrupts()
+    parent = os.getppid()
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            if libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0:
+                if os.getppid() != parent:  # the parent died before the signal was asked for
+                    os._exit(0)
+                return
+        except (OSError, AttributeError):  # no prctl here: the watching thread does it
+            pass
+    exit_with_parent()
+
+
 def ignore_interrupts() -> None:
     """In a child process: Ctrl+C belongs to the app (or the CLI), which stops its children in order; a child
     that took it too would print a KeyboardInterrupt traceback and die mid-frame."""

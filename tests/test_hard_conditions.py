@@ -119,7 +119,8 @@ def _catches(pid: int, signum: int) -> bool:
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads the signal mask from /proc")
 def test_the_start_up_error_dialog_closes_on_sigterm(tmp_path):
     study = tmp_path / "S"
-    study.mkdir()
+    (study / "trials").mkdir(parents=True)
+    (study / "trials" / "S01").mkdir()  # it held trials: an empty database is damage, refused
     (study / "study.sqlite").write_bytes(b"")  # refused at start-up, in a dialog
     proc = subprocess.Popen(CLI + ["gui", "--simulate", "--study", str(study)], cwd=REPO,
                             env=_env(QT_QPA_PLATFORM="offscreen"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,

@@ -116,9 +116,10 @@ def test_a_report_never_replaces_a_study_file(study_dir, name):
 
 def test_only_anklecam_studies_are_opened(tmp_path):
     empty = tmp_path / "empty"
-    empty.mkdir()
+    (empty / "calibrations").mkdir(parents=True)
+    (empty / "calibrations" / "cal-0001.json").write_text("{}")  # it held a study: the database was lost
     (empty / "study.sqlite").write_bytes(b"")
-    with pytest.raises(InputError, match="empty \\(0 bytes\\)"):
+    with pytest.raises(InputError, match="empty \\(0 bytes\\).*Restore it from a backup"):
         Study(empty)
     assert (empty / "study.sqlite").read_bytes() == b""
     foreign = tmp_path / "foreign"

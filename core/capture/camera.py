@@ -8,6 +8,7 @@ CameraError. Timestamps come from the monotonic clock, taken right after the gra
 from __future__ import annotations
 
 import csv
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol, runtime_checkable
@@ -16,6 +17,7 @@ import cv2
 import numpy as np
 
 from core.errors import CameraError, InputError
+from core.files import check_regular_file
 from core.tables import parse_count, parse_float, read_csv_rows
 
 REQUESTED_SIZE = (640, 480)
@@ -201,6 +203,9 @@ class VideoFileCamera(CameraSourceBase):
         fps = float(cap.get(cv2.CAP_PROP_FPS)) or 0.0
         w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
         notes = []
+        if os.path.lexists(self.timestamps_file) and not self.timestamps_file.is_file():
+            cap.release()  # a FIFO, a device, a folder or a dangling link: named, never waited on nor ignored
+            check_regular_file(self.timestamps_file, "the timestamp file", follow_links=True)
         if self.timestamps_file.is_file():
             self._source_index, self._t = read_timestamps(self.timestamps_file)
             notes.append(f"timestamps from {self.timestamps_file.name}")

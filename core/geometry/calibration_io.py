@@ -25,7 +25,7 @@ import numpy as np
 from core.capture.view_check import CameraRecord
 from core.geometry.dlt import DltCamera
 from core.errors import CalibrationError, InputError
-from core.files import read_text_file
+from core.files import read_text_file, write_text_atomic
 from core.jsonutil import parse_json
 
 FORMAT_NAME = "anklecam-calibration"
@@ -166,23 +166,14 @@ def calibration_to_json(cal: Calibration) -> dict:
 
 
 def save_calibration(cal: Calibration, path: str | Path) -> Path:
+    """The calibration JSON written whole or not at all (an exclusive temporary in the folder, then a rename)."""
     path = Path(path)
     text = json.dumps(calibration_to_json(cal), indent=2)
-    _atomic_write_text(path, text)
-    return path
+    return write_text_atomic(path, text, "the calibration")
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        tmp.replace(path)
-    except OSError as exc:
-        raise InputError(f"cannot write {path}: {exc.strerror or exc}; choose a writable folder") from exc
-
-
-def _read_text(path: Path, what: str) -> str:
-    return read_text_file(path, what)
+def _read_text(path: Path, what: str, follow_links: bool = True) -> str:
+    return read_text_file(path, what, follow_links=follow_links)
 
 
 def _number(value, where: str) -> float:
@@ -253,9 +244,10 @@ def calibration_from_json(data, source: str = "") -> Calibration:
                        source=str(source), hardware=records)
 
 
-def load_calibration_json(path: str | Path) -> Calibration:
+def load_calibration_json(path: str | Path, *, follow_links: bool = True) -> Calibration:
+    """follow_links=False for a study's own calibration (a link there is refused, never read through)."""
     path = Path(path)
-    text = _read_text(path, "calibration file")
+    text = _read_text(path, "calibration file", follow_links)
     try:
         data = parse_json(text, f"calibration file {path}")
     except InputError as exc:
@@ -319,8 +311,7 @@ def write_dlt_csv(cal: Calibration, path: str | Path, *, image_origin: str = "to
                                "share the AnkleCam JSON, or recalibrate without --distortion for DLTdv/Argus")
     L = np.stack([c.dlt for c in cams], axis=1)
     text = "\n".join(",".join(repr(float(v)) for v in row) for row in L) + "\n"
-    _atomic_write_text(path, text)
-    return path
+    return write_text_atomic(path, text, "the DLT coefficient file")
 
 
 def load_calibration(path: str | Path, *, image_origin: str = "top-left",

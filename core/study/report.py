@@ -5,13 +5,14 @@ CSV that is safe to open in a spreadsheet. One column name per quantity, with it
 from __future__ import annotations
 
 import csv
+import io
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 
 from core.errors import InputError
+from core.files import atomic_write
 from core.study.store import Study
 from core.study.subject_stats import QUANTITIES, accepted_trials, describe, pooled_for_subject, retest_reliability, \
     shared_error_text
@@ -204,15 +205,13 @@ def write_subject_report(study: Study, subject_id: str, path: str | Path) -> dic
     path = Path(path)
     refuse_study_file(study, path)
     rows, summary = subject_report(study, subject_id)
-    tmp = path.with_name(path.name + ".part")
-    try:
-        with open(tmp, "w", newline="", encoding="utf-8-sig") as fh:  # BOM: spreadsheets then read UTF-8
-            w = csv.writer(fh)
-            for row in rows:
-                w.writerow([safe_cell(v) for v in row])
-        os.replace(tmp, path)
-    except OSError as exc:
-        raise InputError(f"cannot write the report {path}: {exc.strerror or exc}") from exc
+    with atomic_write(path, "the report") as raw:  # an exclusive temporary, then a rename: no link written through
+        fh = io.TextIOWrapper(raw, encoding="utf-8-sig", newline="")  # BOM: spreadsheets then read UTF-8
+        w = csv.writer(fh)
+        for row in rows:
+            w.writerow([safe_cell(v) for v in row])
+        fh.flush()
+        fh.detach()
     summary["out"] = str(path)
     return summary
 

@@ -6,7 +6,6 @@ flag explained in words. Matplotlib's PDF canvas only (no GUI toolkit is loaded)
 from __future__ import annotations
 
 import math
-import os
 import textwrap
 from pathlib import Path
 
@@ -16,6 +15,7 @@ from matplotlib.figure import Figure
 
 from core.analysis.release import interval_text
 from core.errors import InputError
+from core.files import atomic_write
 from core.geometry.calibration_io import calibration_verdict, utc_now
 from core.study.report import FLAG_LEGEND, refuse_study_file, flag_codes, subject_report
 from core.study.store import Study
@@ -259,18 +259,10 @@ def write_subject_pdf(study: Study, subject_id: str, path: str | Path) -> dict:
     path = Path(path)
     refuse_study_file(study, path)
     pages, summary = subject_report_pages(study, subject_id)
-    tmp = path.with_name(path.name + ".part")
-    try:
-        with PdfPages(tmp, metadata={"Title": f"AnkleCam report {subject_id}", "Creator": "AnkleCam"}) as pdf:
+    with atomic_write(path, "the report") as fh:  # an exclusive temporary, then a rename: no link written through
+        with PdfPages(fh, metadata={"Title": f"AnkleCam report {subject_id}", "Creator": "AnkleCam"}) as pdf:
             for fig in pages:
                 pdf.savefig(fig)
-        os.replace(tmp, path)
-    except OSError as exc:
-        try:
-            tmp.unlink(missing_ok=True)
-        except OSError:  # the folder itself is not there or not writable: nothing was left
-            pass
-        raise InputError(f"cannot write the report {path}: {exc.strerror or exc}") from exc
     summary["out"] = str(path)
     return summary
 

@@ -18,11 +18,14 @@ import math
 import os
 import re
 import sqlite3
+import tempfile
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
 from core.geometry.calibration_io import Calibration, load_calibration_json, save_calibration, utc_now
 from core.errors import InputError, SessionError
+from core.files import disk_full_error, is_disk_full
 from core.jsonutil import jsonable, parse_json
 from core.analysis.release import MODELS as RELEASE_MODELS
 from core.analysis.trial import MASS_RANGE_KG
@@ -34,6 +37,9 @@ SCHEMA_VERSION = 2
 HEIGHT_RANGE_M = (0.8, 2.3)
 SUBJECT_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\- ]{0,39}$")
 TRIAL_STATES = tuple(s.value for s in STORED_STATES)  # the trial state machine's own (core.study.session)
+# the reason of an imported trial until its result is filed: one still saying so when the study is next opened
+# was stopped half-way (killed, a full disk) and is no recording; it is taken out again
+IMPORT_INCOMPLETE = "import incomplete: the videos were being copied into the study or analysed"
 
 MIGRATIONS = {
     1: """
@@ -194,12 +200,64 @@ def _not_writable(folder: Path, what: str) -> InputError:
                       "(anklecam report reads without writing)")
 
 
+_HELD_LOCKS: "weakref.WeakSet[_Lock]" = weakref.WeakSet()
+
+
+def _drop_inherited_locks() -> None:
+    """In a child just forked (a pool worker, a helper process): close its copy of every study lock, so that the
+    lock is held by the process that took it alone, and a parent killed with -9 leaves no lock behind however
+    long its children live on."""
+    for lock in list(_HELD_LOCKS):
+        lock.forget()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_drop_inherited_locks)
+
+
+def _processes_holding(path: Path) -> list[int]:
+    """The processes (of this user, where /proc tells) that have `path` open: who holds a lock. [] elsewhere."""
+    try:
+        target = os.stat(path)
+        pids = [int(p) for p in os.listdir("/proc") if p.isdigit()]
+    except OSError:
+        return []
+    holders = []
+    for pid in pids:
+        if pid == os.getpid():
+            continue
+        try:
+            fds = os.listdir(f"/proc/{pid}/fd")
+        except OSError:  # gone, or not ours
+            continue
+        for fd in fds:
+            try:
+                st = os.stat(f"/proc/{pid}/fd/{fd}")
+            except OSError:
+                continue
+            if (st.st_ino, st.st_dev) == (target.st_ino, target.st_dev):
+                holders.append(pid)
+                break
+    return holders
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # someone else's: it exists
+        return True
+    return True
+
+
 class _Lock:
-    """An exclusive lock on the study folder for this process's lifetime with it open."""
+    """An exclusive lock on the study folder for this process's lifetime with it open. Held by this process
+    only: a forked child closes its copy at once (_drop_inherited_locks)."""
 
     def __init__(self, path: Path):
         self.path = path
-        self._fh = None
+        self._fd = None
 
     def acquire(self) -> None:
         if self.path.is_symlink():
@@ -207,33 +265,120 @@ class _Lock:
                              "remove the link (AnkleCam makes a new lock)")
         try:  # O_NOFOLLOW: a link put there between the check and the open is refused too
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
-            fh = os.fdopen(fd, "r+", encoding="utf-8")
         except OSError as exc:
             if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
                 raise _not_writable(self.path.parent, f"cannot make the study lock {self.path} "
                                                       f"({exc.strerror})") from exc
+            if is_disk_full(exc, self.path.parent):
+                raise disk_full_error(self.path.parent, "the study lock") from exc
             raise InputError(f"cannot open the study lock {self.path}: {exc.strerror or exc}") from exc
         try:
             if os.name == "nt":
                 import msvcrt
-                msvcrt.locking(fh.fileno(), msvcrt.LK_NBLCK, 1)
+                msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
             else:
                 import fcntl
-                fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
-            fh.close()
-            raise SessionError(f"the study {self.path.parent} is open in another AnkleCam window or process; "
-                               "close it there first") from None
-        fh.seek(0)
-        fh.truncate()
-        fh.write(f"pid {os.getpid()}\n")
-        fh.flush()
-        self._fh = fh
+            holder = self._recorded_holder(fd)
+            os.close(fd)
+            raise self._held_error(holder) from None
+        self._fd = fd
+        _HELD_LOCKS.add(self)
+        try:  # who holds it, for the message a second opener gets (the lock itself is the flock)
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"pid {os.getpid()}\n".encode(), 0)
+        except OSError:  # a full disk: the lock holds all the same
+            pass
+
+    @staticmethod
+    def _recorded_holder(fd: int) -> int | None:
+        try:
+            text = os.pread(fd, 64, 0).decode("ascii", "replace")
+        except OSError:
+            return None
+        match = re.fullmatch(r"pid (\d{1,9})\n?", text)
+        return int(match.group(1)) if match else None
+
+    def _held_error(self, holder: int | None) -> SessionError:
+        folder = self.path.parent
+        if holder is None or _alive(holder):
+            which = f" (process {holder})" if holder is not None else ""
+            return SessionError(f"the study {folder} is open in another AnkleCam window or process{which}; close it "
+                                "there first")
+        others = _processes_holding(self.path)
+        who = (f"processes {', '.join(map(str, others))}" if len(others) > 1 else
+               f"process {others[0]}" if others else "another process")
+        return SessionError(f"the study {folder} was opened by AnkleCam process {holder}, which is gone (it was "
+                            f"killed or crashed), and its lock is still held by {who} it left behind; nothing "
+                            f"of the study is damaged: end {'them' if len(others) > 1 else 'it'}"
+                            + (f" (kill {' '.join(map(str, others))})" if others else "")
+                            + " and open the study again")
 
     def release(self) -> None:
-        if self._fh is not None:
-            self._fh.close()
-            self._fh = None
+        if self._fd is not None:
+            _HELD_LOCKS.discard(self)
+            os.close(self._fd)
+            self._fd = None
+
+    def forget(self) -> None:
+        """In a forked child: close the inherited copy (the parent's lock stays held, by the parent)."""
+        if self._fd is not None:
+            try:
+                os.close(self._fd)
+            except OSError:
+                pass
+            self._fd = None
+
+
+class _StudyConnection(sqlite3.Connection):
+    """The study's database connection: a write that finds the disk full says so (DiskFullError), instead of
+    SQLite's "disk I/O error", which reads as damage."""
+
+    folder: Path = Path(".")
+
+    def execute(self, sql, parameters=()):
+        try:
+            return super().execute(sql, parameters)
+        except sqlite3.Error as exc:
+            if is_disk_full(exc, self.folder):
+                raise disk_full_error(self.folder, "the study's database") from exc
+            raise
+
+
+def _connect(path, folder: Path, **kwargs) -> _StudyConnection:
+    db = sqlite3.connect(path, factory=_StudyConnection, **kwargs)
+    db.folder = folder
+    db.row_factory = sqlite3.Row
+    return db
+
+
+_NEW_DATABASE_PREFIX = f".{DB_NAME}."
+_NEW_DATABASE_SUFFIX = ".new"
+
+
+def _never_held_data(folder: Path, db_path: Path) -> bool:
+    """Whether the study database is a leftover of a creation that was stopped (by an older AnkleCam, which
+    created it in place): empty, or an SQLite file without a single table, with no write-ahead log holding
+    anything and no trial or calibration in the folder. Such a file never held data."""
+    wal = db_path.with_name(db_path.name + "-wal")
+    try:
+        if wal.exists() and wal.stat().st_size > 0:
+            return False
+        if any(any((folder / sub).iterdir()) for sub in ("trials", "calibrations") if (folder / sub).is_dir()):
+            return False
+        if db_path.stat().st_size == 0:
+            return True
+    except OSError:
+        return False
+    try:
+        db = sqlite3.connect(f"file:{db_path.resolve().as_posix()}?mode=ro".replace("#", "%23"), uri=True)
+        try:
+            return db.execute("SELECT count(*) FROM sqlite_master").fetchone()[0] == 0
+        finally:
+            db.close()
+    except sqlite3.Error:
+        return False
 
 
 class Study:
@@ -248,9 +393,11 @@ class Study:
         if not self.folder.exists():
             if not create:
                 raise InputError(f"study folder {self.folder} does not exist")
-            try:
-                self.folder.mkdir(parents=True)
+            try:  # exist_ok: a second command creating the same study meanwhile
+                self.folder.mkdir(parents=True, exist_ok=True)
             except OSError as exc:
+                if is_disk_full(exc, self.folder.parent):
+                    raise disk_full_error(self.folder.parent, f"the study folder {self.folder}") from exc
                 raise InputError(f"cannot create the study folder {self.folder}: {exc.strerror or exc}") from exc
         elif not self.folder.is_dir():
             raise InputError(f"{self.folder} is a file, not a study folder")
@@ -261,10 +408,8 @@ class Study:
         new = not db_path.exists()
         if not create and new:
             raise InputError(f"{self.folder} is not an AnkleCam study (no {DB_NAME})")
-        if not new and db_path.stat().st_size == 0:
-            raise InputError(f"{db_path} is empty (0 bytes): it holds no study. Restore it from a backup; to start a "
-                             "new study, choose a new folder")
         if read_only:
+            self._refuse_empty(db_path)
             self._lock = None
             self._open_read_only(db_path)
             return
@@ -272,10 +417,23 @@ class Study:
             raise _not_writable(self.folder, f"the database {db_path} cannot be written")
         self._lock = _Lock(self.folder / LOCK_NAME)
         self._lock.acquire()
+        try:  # under the lock: what the folder holds now, not before another command finished creating it
+            new = not db_path.exists()
+            if not new and create and _never_held_data(self.folder, db_path):
+                new = True  # a creation stopped half-way by an older AnkleCam: built again, nothing is lost
+            if not new:
+                self._refuse_empty(db_path)
+            elif not create:
+                raise InputError(f"{self.folder} is not an AnkleCam study (no {DB_NAME})")
+            else:
+                self._create_database(db_path)
+        except BaseException:
+            self._lock.release()
+            raise
+        self.db = None
         try:
-            self.db = sqlite3.connect(db_path, timeout=5.0, isolation_level=None)
-            self.db.row_factory = sqlite3.Row
-            if not new and self._version() == 0:
+            self.db = _connect(db_path, self.folder, timeout=5.0, isolation_level=None)
+            if self._version() == 0:
                 raise InputError(f"{db_path} is an SQLite database but not an AnkleCam study (it has no study "
                                  "schema); it was left as it is. Open the right folder, or choose a new one")
             self.db.execute("PRAGMA journal_mode=WAL")
@@ -283,15 +441,66 @@ class Study:
             self._migrate()
             self.recovered = self._recover_interrupted()
         except InputError:
-            self.db.close()
-            self._lock.release()
+            self.close()
             raise
         except sqlite3.DatabaseError as exc:
-            self._lock.release()
+            self.close()
+            if is_disk_full(exc, self.folder):
+                raise disk_full_error(self.folder, "the study's database") from exc
             if isinstance(exc, sqlite3.OperationalError) and ("readonly" in str(exc) or "unable to open" in str(exc)):
                 raise _not_writable(self.folder, f"the database {db_path} cannot be written ({exc})") from exc
             raise InputError(f"{db_path} is not a readable study database ({exc}); restore it from a backup or "
                              "start a new study folder") from exc
+
+    def _refuse_empty(self, db_path: Path) -> None:
+        if db_path.stat().st_size == 0 and _never_held_data(self.folder, db_path):
+            raise InputError(f"{db_path} is empty (0 bytes) and nothing else is in the study folder: a command was "
+                             "stopped while it created the study, and no data were ever in it. Nothing is lost: "
+                             "open the study once to write in it (AnkleCam builds it again), or choose another "
+                             "folder")
+        if db_path.stat().st_size == 0:
+            raise InputError(f"{db_path} is empty (0 bytes): it holds no study. Restore it from a backup; to start a "
+                             "new study, choose a new folder")
+
+    def _create_database(self, db_path: Path) -> None:
+        """A new study database, built whole under a temporary name in the folder and then renamed into place:
+        a command stopped while it creates the study leaves no half-made database (only a temporary, removed
+        by the next one)."""
+        for stale in self.folder.glob(f"{_NEW_DATABASE_PREFIX}*{_NEW_DATABASE_SUFFIX}*"):
+            stale.unlink(missing_ok=True)  # left by a creation that was stopped (we hold the lock)
+        for side in ("-wal", "-shm", "-journal"):  # of an empty leftover that never held data
+            db_path.with_name(db_path.name + side).unlink(missing_ok=True)
+        try:
+            fd, name = tempfile.mkstemp(prefix=_NEW_DATABASE_PREFIX, suffix=_NEW_DATABASE_SUFFIX, dir=self.folder)
+            os.close(fd)
+        except OSError as exc:
+            if is_disk_full(exc, self.folder):
+                raise disk_full_error(self.folder, "the new study's database") from exc
+            raise InputError(f"cannot create the study database in {self.folder}: {exc.strerror or exc}") from exc
+        tmp = Path(name)
+        try:
+            self.db = _connect(tmp, self.folder, isolation_level=None)
+            try:
+                self._migrate()
+            finally:
+                self.db.close()
+                self.db = None
+            with open(tmp, "rb+") as fh:
+                os.fsync(fh.fileno())
+            os.replace(tmp, db_path)
+        except sqlite3.Error as exc:
+            tmp.unlink(missing_ok=True)
+            if is_disk_full(exc, self.folder):
+                raise disk_full_error(self.folder, "the new study's database") from exc
+            raise InputError(f"cannot create the study database in {self.folder}: {exc}") from exc
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            if is_disk_full(exc, self.folder):
+                raise disk_full_error(self.folder, "the new study's database") from exc
+            raise InputError(f"cannot create the study database in {self.folder}: {exc.strerror or exc}") from exc
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
 
     def _open_read_only(self, db_path: Path) -> None:
         if not os.access(db_path, os.R_OK):
@@ -301,8 +510,7 @@ class Study:
         self.db = None
         try:  # immutable: on a read-only disk the WAL's shared-memory file cannot be made, and nothing writes
             mode = "?mode=ro" if os.access(self.folder, os.W_OK) else "?mode=ro&immutable=1"
-            self.db = sqlite3.connect(uri + mode, uri=True, timeout=5.0)
-            self.db.row_factory = sqlite3.Row
+            self.db = _connect(uri + mode, self.folder, uri=True, timeout=5.0)
             version = self._version()
             if version == 0:
                 raise InputError(f"{db_path} is an SQLite database but not an AnkleCam study (it has no study "
@@ -314,6 +522,9 @@ class Study:
         except sqlite3.DatabaseError as exc:
             if self.db is not None:
                 self.db.close()
+            if is_disk_full(exc, self.folder):
+                raise disk_full_error(self.folder, "the study's shared-memory index (which even reading needs)") \
+                    from exc
             raise InputError(f"{db_path} is not a readable study database ({exc}); restore it from a backup "
                              "(copy it from the archive again)") from exc
         except InputError:
@@ -335,6 +546,12 @@ class Study:
             self._lock.release()
 
     # ---- schema ------------------------------------------------------------------------------------------
+    def _rollback(self) -> None:
+        """Undo the transaction in hand, if SQLite has not already (it rolls back by itself on a full disk, and a
+        second ROLLBACK would hide why)."""
+        if self.db.in_transaction:
+            self.db.execute("ROLLBACK")
+
     def _version(self) -> int:
         has_meta = self.db.execute("SELECT name FROM sqlite_master WHERE type='table' AND name='meta'").fetchone()
         if not has_meta:
@@ -363,10 +580,11 @@ class Study:
                 self.db.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('schema_version', ?)", (str(v),))
                 self.db.execute("COMMIT")
             except sqlite3.DatabaseError:
-                self.db.execute("ROLLBACK")
+                self._rollback()
                 raise
 
     def _recover_interrupted(self) -> list[int]:
+        self._remove_incomplete_imports()
         rows = self.db.execute("SELECT id FROM trials WHERE state='recording'").fetchall()
         ids = [r["id"] for r in rows]
         if ids:
@@ -377,6 +595,17 @@ class Study:
                         "computer stopped); the recording is complete: analyse it again' WHERE state='analysing' "
                         "AND id NOT IN (SELECT trial_id FROM results WHERE current = 1)")
         return ids
+
+    def _remove_incomplete_imports(self) -> None:
+        """Imports stopped before their result was filed: a partial copy is not a recording (the videos it came
+        from are where they were), so row, results and copies go."""
+        rows = self.db.execute("SELECT id FROM trials WHERE reason=? AND state IN ('recording', 'analysing')",
+                               (IMPORT_INCOMPLETE,)).fetchall()
+        for row in rows:
+            try:
+                self.discard_import(int(row["id"]))
+            except InputError:  # a damaged row: left for the listing to name
+                continue
 
     # ---- paths -------------------------------------------------------------------------------------------
     def inside(self, relative: str, what: str) -> Path:
@@ -446,15 +675,30 @@ class Study:
             self.db.execute("UPDATE calibrations SET path=? WHERE id=?", (rel, cal_id))
             self.db.execute("COMMIT")
         except BaseException:
-            self.db.execute("ROLLBACK")
+            self._rollback()
             raise
         return cal_id
+
+    def remove_unused_calibration(self, cal_id: int) -> None:
+        """Take a calibration out again (row and file) if no trial or result refers to it: the one a refused
+        import filed."""
+        used = self.db.execute("SELECT (SELECT count(*) FROM trials WHERE calibration_id=?) + (SELECT count(*) "
+                               "FROM results WHERE calibration_id=?)", (cal_id, cal_id)).fetchone()[0]
+        row = self.db.execute("SELECT path FROM calibrations WHERE id=?", (cal_id,)).fetchone()
+        if used or row is None:
+            return
+        self.db.execute("DELETE FROM calibrations WHERE id=?", (cal_id,))
+        if row["path"]:
+            try:
+                self.inside(row["path"], f"calibration {cal_id}").unlink(missing_ok=True)
+            except (InputError, OSError):  # a damaged path is never followed; the row is gone either way
+                pass
 
     def calibration(self, cal_id: int) -> Calibration:
         row = self.db.execute("SELECT path FROM calibrations WHERE id=?", (cal_id,)).fetchone()
         if row is None:
             raise InputError(f"no calibration {cal_id} in this study")
-        return load_calibration_json(self.inside(row["path"], f"calibration {cal_id}"))
+        return load_calibration_json(self.inside(row["path"], f"calibration {cal_id}"), follow_links=False)
 
     def calibration_loo_mm(self, cal_id: int | None) -> float | None:
         """The calibration's leave-one-out mean 3D error (mm) as filed, None when unknown."""
@@ -476,7 +720,10 @@ class Study:
                              "database was edited or damaged; restore it from a backup")
         return int(row["n"] or 0) + 1
 
-    def new_trial(self, subject_id: str, *, calibration_id: int | None, simulated: bool = False) -> dict:
+    def new_trial(self, subject_id: str, *, calibration_id: int | None, simulated: bool = False,
+                  importing: bool = False) -> dict:
+        """A new trial row and folder, state 'recording'. importing: videos recorded elsewhere are to be copied
+        in; until its result is filed the trial says IMPORT_INCOMPLETE (and is removed if it never is)."""
         self.subject(subject_id)
         self._checked_subject(subject_id)
         number = self.next_trial_number(subject_id)
@@ -495,9 +742,14 @@ class Study:
         except OSError as exc:
             raise InputError(f"cannot create the trial folder in {self.folder / 'trials' / subject_id}: "
                              f"{exc.strerror or exc}") from exc
-        cur = self.db.execute("INSERT INTO trials (subject_id, number, state, folder, calibration_id, started_utc, "
-                              "simulated) VALUES (?,?,?,?,?,?,?)",
-                              (subject_id, number, "recording", rel, calibration_id, utc_now(), int(simulated)))
+        try:
+            cur = self.db.execute("INSERT INTO trials (subject_id, number, state, folder, calibration_id, "
+                                  "started_utc, simulated, reason) VALUES (?,?,?,?,?,?,?,?)",
+                                  (subject_id, number, "recording", rel, calibration_id, utc_now(), int(simulated),
+                                   IMPORT_INCOMPLETE if importing else ""))
+        except BaseException:
+            folder.rmdir()  # empty still: no row, no folder
+            raise
         return self.trial(int(cur.lastrowid))
 
     def trial(self, trial_id: int) -> dict:
@@ -543,6 +795,9 @@ class Study:
         and the copies in its folder go (the videos it was copied from are untouched). Recordings made by the
         app are never discarded."""
         trial = self.trial(trial_id)
+        if trial["reason"] != IMPORT_INCOMPLETE:
+            raise SessionError(f"trial {trial['number']} of {trial['subject_id']} is not an import in progress; "
+                               "a filed recording is never discarded")
         folder = Path(trial["path"])
         self.db.execute("BEGIN IMMEDIATE")
         try:
@@ -550,7 +805,7 @@ class Study:
             self.db.execute("DELETE FROM trials WHERE id=?", (trial_id,))
             self.db.execute("COMMIT")
         except BaseException:
-            self.db.execute("ROLLBACK")
+            self._rollback()
             raise
         import shutil
 
@@ -578,10 +833,11 @@ class Study:
                 f"error, summary) VALUES (?,?,?,?,1,{','.join('?' * len(keys))},?,?)",
                 (trial_id, utc_now(), calibration_id, method, *values, summary.get("error"),
                  json.dumps(jsonable(summary))))
-            self.db.execute("UPDATE trials SET state=? WHERE id=?", (State(state).value, trial_id))
+            self.db.execute("UPDATE trials SET state=?, reason=CASE WHEN reason=? THEN '' ELSE reason END "
+                            "WHERE id=?", (State(state).value, IMPORT_INCOMPLETE, trial_id))
             self.db.execute("COMMIT")
         except BaseException:
-            self.db.execute("ROLLBACK")
+            self._rollback()
             raise
         return int(cur.lastrowid)
 

@@ -60,7 +60,8 @@ def read_fitted_record(study: Study, trial: dict) -> FittedRecord:
                          "its result (it was analysed by an older AnkleCam); analyse it again")
     relative = f"{trial['folder']}/{trial['result_dir']}/frames.csv"
     path = study.inside(relative, f"trial {trial['number']} result")
-    read_text_file(path, "the trial's frames.csv", max_bytes=MAX_FRAMES_CSV_BYTES)  # size and text first
+    # size, kind and text first: a link, a FIFO or a device there is refused, never read through or waited on
+    read_text_file(path, "the trial's frames.csv", max_bytes=MAX_FRAMES_CSV_BYTES, follow_links=False)
     rows, _ = read_csv_rows(path, ["t_s", "theta_rad", "theta_model_rad", "in_release_fit"])
     t = np.array([parse_float(r["t_s"], path, r, "t_s") for r in rows])
     theta = np.array([parse_float(r["theta_rad"], path, r, "theta_rad", allow_missing=True) for r in rows])

@@ -22,10 +22,11 @@ from pathlib import Path
 import numpy as np
 
 from core.analysis.trial import check_mass
-from core.analysis.video_analysis import RECORDING_NOTES, VideoAnalysis, analyse_videos
+from core.analysis.video_analysis import RECORDING_NOTES, VideoAnalysis, analyse_videos, marker_log_path
 from core.capture.camera import check_against_calibration, timestamps_path
 from core.capture.view_check import compare_with_calibration
 from core.errors import AnkleCamError, InputError, SessionError
+from core.files import atomic_write, check_regular_file, open_regular_file, write_text_atomic
 from core.geometry.calibration_io import Calibration
 from core.jsonutil import jsonable
 from core.markers.detection import DetectorSettings
@@ -58,6 +59,14 @@ class AnalysisRequest:
     live_markers: bool = False
 
     def run(self) -> VideoAnalysis:
+        """The analysis. Every file of the trial it reads is first checked to be a regular file, never a link
+        (to a video outside the study) nor a FIFO (which would hang it)."""
+        for video in self.videos:
+            check_regular_file(video, "the trial's video")
+            check_regular_file(timestamps_path(video), "the video's timestamp file")
+            check_regular_file(marker_log_path(video), "the trial's marker log")
+        if self.videos:
+            check_regular_file(Path(self.videos[0]).parent / RECORDING_NOTES, "the trial's recording notes")
         return analyse_videos(self.calibration, list(self.videos), mass_kg=self.mass_kg, out_dir=self.out_dir,
                               method=self.method, settings=self.settings, live_markers=self.live_markers)
 
@@ -286,8 +295,8 @@ class TrialService:
                             "frames_reencoded": sink.recorder.frames_reencoded, "recorder_drops": sink.dropped})
         path = Path(self.trial["path"]) / RECORDING_NOTES
         try:
-            path.write_text(json.dumps(jsonable({"cameras": cameras}), indent=2), encoding="utf-8")
-        except OSError:  # the frames and timestamps are kept either way; these notes only explain them
+            write_text_atomic(path, json.dumps(jsonable({"cameras": cameras}), indent=2), "the recording notes")
+        except InputError:  # the frames and timestamps are kept either way; these notes only explain them
             pass
 
     def stop_recording(self) -> AnalysisRequest:
@@ -436,23 +445,29 @@ class TrialService:
                 raise InputError(f"video {src} is empty (0 bytes); give the recorded video")
         if self.state != State.IDLE:
             raise SessionError(f"busy ({self.state.value})")
-        self.calibration_id = self.study.add_calibration(calibration)
-        self.calibration = calibration
-        self.live.calibration = calibration
-        self.controller.arm(subject_id, self.study.next_trial_number(subject_id))
-        trial = self.study.new_trial(subject_id, calibration_id=self.calibration_id)
-        self.trial = trial
-        self.controller.start_recording()
+        cal_id = self.study.add_calibration(calibration)
+        try:
+            trial = self.study.new_trial(subject_id, calibration_id=cal_id, importing=True)
+        except BaseException:
+            self.study.remove_unused_calibration(cal_id)
+            raise
         folder = Path(trial["path"])
         try:
             for k, src in enumerate(sources):
                 dst = folder / f"cam{k}{src.suffix or '.avi'}"
-                shutil.copyfile(src, dst)
+                _copy_whole(src, dst, "video")
                 if timestamps_path(src).is_file():
-                    shutil.copyfile(timestamps_path(src), timestamps_path(dst))
-        except OSError as exc:
-            self.interrupt(f"the videos could not be copied into the study: {exc.strerror or exc}")
-            raise InputError(f"cannot copy {src} into the study: {exc.strerror or exc}") from exc
+                    _copy_whole(timestamps_path(src), timestamps_path(dst), "timestamp file")
+        except BaseException:  # a copy that did not finish is no recording: nothing of it stays
+            self.study.discard_import(trial["id"])
+            self.study.remove_unused_calibration(cal_id)
+            raise
+        self.calibration_id = cal_id
+        self.calibration = calibration
+        self.live.calibration = calibration
+        self.controller.arm(subject_id, trial["number"])
+        self.trial = trial
+        self.controller.start_recording()
         self.study.set_trial_state(trial["id"], State.ANALYSING)
         self.trial = self.study.trial(trial["id"])
         self.controller.stop_recording()
@@ -465,8 +480,10 @@ class TrialService:
 
     def discard_import(self, request: AnalysisRequest, reason: str) -> None:
         """An imported recording whose analysis could not run is taken out of the study again (its source videos
-        stay where they were), so a refused `analyze --study` leaves no trial behind."""
+        stay where they were), so a refused `analyze --study` leaves no trial behind, nor the calibration it
+        filed."""
         self.study.discard_import(request.trial_id)
+        self.study.remove_unused_calibration(request.calibration_id)
         self.trial = None
         self.controller.analysis_finished(False, reason)
         self.controller.next_trial()
@@ -485,3 +502,11 @@ class TrialService:
         if self._live_vectors and self.live.sway.direction is not None:
             theta, _ = angle_in_plane(np.array(self._live_vectors), self.live.sway.direction)
             self.live_theta = deque(theta.tolist())
+
+
+def _copy_whole(src: Path, dst: Path, kind: str) -> None:
+    """src copied to dst whole or not at all (a temporary in dst's folder, then a rename); src must be a regular
+    file (a FIFO is refused, never waited on). A full disk raises DiskFullError."""
+    with open_regular_file(src, kind) as source:
+        with atomic_write(dst, f"the copy of the {kind} {src}") as out:
+            shutil.copyfileobj(source, out, 1024 * 1024)
