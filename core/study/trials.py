@@ -26,7 +26,8 @@ from core.analysis.video_analysis import RECORDING_NOTES, VideoAnalysis, analyse
 from core.capture.camera import check_against_calibration, timestamps_path
 from core.capture.view_check import compare_with_calibration
 from core.errors import AnkleCamError, InputError, SessionError
-from core.files import atomic_write, check_regular_file, open_regular_file, write_text_atomic
+from core.files import atomic_write, check_regular_file, disk_full_error, is_disk_full, open_regular_file, \
+    write_text_atomic
 from core.geometry.calibration_io import Calibration
 from core.jsonutil import jsonable
 from core.markers.detection import DetectorSettings
@@ -67,8 +68,16 @@ class AnalysisRequest:
             check_regular_file(marker_log_path(video), "the trial's marker log")
         if self.videos:
             check_regular_file(Path(self.videos[0]).parent / RECORDING_NOTES, "the trial's recording notes")
-        return analyse_videos(self.calibration, list(self.videos), mass_kg=self.mass_kg, out_dir=self.out_dir,
-                              method=self.method, settings=self.settings, live_markers=self.live_markers)
+        made_here = not Path(self.out_dir).exists()
+        try:
+            return analyse_videos(self.calibration, list(self.videos), mass_kg=self.mass_kg, out_dir=self.out_dir,
+                                  method=self.method, settings=self.settings, live_markers=self.live_markers)
+        except BaseException as exc:  # no half-written result folder is left (a full disk, a kill signal's exit)
+            if made_here:
+                shutil.rmtree(self.out_dir, ignore_errors=True)
+            if isinstance(exc, OSError) and is_disk_full(exc, self.out_dir):
+                raise disk_full_error(Path(self.out_dir).parent, "the trial's result") from exc
+            raise
 
 
 @dataclass(frozen=True)
@@ -439,8 +448,10 @@ class TrialService:
         mass_kg = check_mass(self.study.subject(subject_id).mass_kg if mass_kg is None else mass_kg)
         sources = [Path(v) for v in videos]
         for src in sources:
-            if not src.is_file():
-                raise InputError(f"video {src} does not exist" + (" (it is a folder)" if src.is_dir() else ""))
+            if src.is_dir():
+                raise InputError(f"video {src} does not exist (it is a folder)")
+            if not check_regular_file(src, "video", follow_links=True):  # a FIFO or a device is named as such
+                raise InputError(f"video {src} does not exist")
             if src.stat().st_size == 0:
                 raise InputError(f"video {src} is empty (0 bytes); give the recorded video")
         if self.state != State.IDLE:
