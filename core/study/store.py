@@ -372,7 +372,8 @@ def _never_held_data(folder: Path, db_path: Path) -> bool:
     except OSError:
         return False
     try:
-        db = sqlite3.connect(f"file:{db_path.resolve().as_posix()}?mode=ro".replace("#", "%23"), uri=True)
+        uri = "file:" + db_path.resolve().as_posix().replace("?", "%3f").replace("#", "%23") + "?mode=ro"
+        db = sqlite3.connect(uri, uri=True)
         try:
             return db.execute("SELECT count(*) FROM sqlite_master").fetchone()[0] == 0
         finally:
