@@ -197,8 +197,9 @@ def test_a_fifo_as_a_studys_calibration_is_named_by_every_command(tmp_path):
     trial = next((study / "trials" / "S01").iterdir())
     for name in ("cam0.avi", "cam1.avi"):
         _tiny_video(trial / name)
-    proc = _cli("reanalyze", "--study", study, "--jobs", "1")
-    assert proc.returncode == 2 and "is a pipe (FIFO), not a regular file" in proc.stderr, proc.stderr
+    proc = _cli("reanalyze", "--study", study, "--jobs", "1")  # the trial is skipped, saying why
+    assert proc.returncode == 2 and "skipped: calibration file" in proc.stdout, proc.stdout + proc.stderr
+    assert "cal-0001.json is a pipe (FIFO), not a regular file" in proc.stdout
     proc = _cli("report", "--study", study, "--subject", "S01", "--pdf", tmp_path / "r.pdf")
     assert proc.returncode == 0, proc.stderr
     code = _python("""

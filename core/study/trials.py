@@ -121,7 +121,11 @@ class TrialService:
         self.clock = clock
         self.controller = SessionController()
         self.controller.add_listener(self._on_transition)
-        latest = study.latest_calibration()
+        self.calibration_problem = ""  # why the study's latest calibration could not be read, if it could not
+        try:
+            latest = study.latest_calibration()
+        except InputError as exc:  # a link, a FIFO, a damaged file: the stored trials can still be worked on
+            latest, self.calibration_problem = None, str(exc)
         self.calibration_id, self.calibration = latest if latest else (None, None)
         self.live = LiveProcessor(self.calibration)
         self.live_t: deque = deque()
@@ -234,7 +238,9 @@ class TrialService:
     # ---- the trial ---------------------------------------------------------------------------------------
     def arm(self, subject_id: str) -> None:
         if self.calibration is None:
-            raise SessionError("calibrate the cameras first (Calibrate...)")
+            raise SessionError(f"the study's latest calibration cannot be used ({self.calibration_problem}); "
+                               "calibrate the cameras again (Calibrate...)" if self.calibration_problem else
+                               "calibrate the cameras first (Calibrate...)")
         if self.camera_errors:
             raise SessionError(next(iter(self.camera_errors.values()))[0])
         if subject_id:
@@ -392,8 +398,12 @@ class TrialService:
         requests, skipped = [], []
         for t in self.study.trials():
             cal_id = calibration_id if calibration_id is not None else t["calibration_id"]
-            request = self._request_for(t, cal_id, method=method, dated=True) if cal_id is not None else None
-            reason = ("it has no calibration (give --calibration)" if request is None else
+            try:  # its calibration unreadable (a link, a FIFO, damaged): this trial is skipped, saying why
+                request = self._request_for(t, cal_id, method=method, dated=True) if cal_id is not None else None
+                unreadable = ""
+            except InputError as exc:
+                request, unreadable = None, str(exc)
+            reason = (unreadable or "it has no calibration (give --calibration)" if request is None else
                       f"its videos are not in {t['path']}" if len(request.videos) < 2 else "")
             if reason:
                 skipped.append({"trial_id": t["id"], "subject": t["subject_id"], "number": t["number"],
