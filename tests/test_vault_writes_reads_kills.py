@@ -510,6 +510,44 @@ def test_two_commands_creating_one_study_at_once_never_call_it_empty(tmp_path):
             assert {s.id for s in st.subjects()} == added and added
 
 
+SLOW_CREATION = """
+import os, sys, time
+from core.study import store
+real = store.sqlite3.connect
+def slow(*args, **kwargs):  # paused right after the database file is made, before anything is in it
+    db = real(*args, **kwargs)
+    print("creating", flush=True)
+    deadline = time.monotonic() + 60
+    while not os.path.exists(sys.argv[2]) and time.monotonic() < deadline:  # a second command comes meanwhile
+        time.sleep(0.05)
+    store.sqlite3.connect = real
+    return db
+store.sqlite3.connect = slow
+from app.cli import main
+sys.exit(main(["subject", "add", "--study", sys.argv[1], "--id", "S01", "--mass-kg", "70", "--height-m", "1.7"]))
+"""
+
+
+@linux_only
+def test_a_second_command_while_a_study_is_being_created_is_told_to_wait_not_to_restore(tmp_path):
+    folder = tmp_path / "new"
+    go_on = tmp_path / "go on"
+    first = subprocess.Popen([sys.executable, "-c", SLOW_CREATION, str(folder), str(go_on)], cwd=REPO, env=_env(),
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert first.stdout.readline().strip() == "creating"
+        second = _cli("subject", "add", "--study", folder, "--id", "S02", "--mass-kg", "70", "--height-m", "1.7")
+        assert second.returncode == 2 and "open in another AnkleCam window or process" in second.stderr, \
+            second.stderr
+        go_on.touch()
+        assert first.wait(timeout=60) == 0, first.stderr.read()
+    finally:
+        if first.poll() is None:
+            first.kill()
+    with Study(folder, create=False) as st:
+        assert [s.id for s in st.subjects()] == ["S01"]
+
+
 COPY_KILLED = """
 import os, shutil, signal, sys
 def half_then_killed(src, dst, *args, **kwargs):
