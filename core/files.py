@@ -115,7 +115,7 @@ def open_regular_file(path: str | Path, what: str, *, follow_links: bool = True)
         if exc.errno == errno.ELOOP:
             raise InputError(f"{what} {path} is a symbolic link; a study's files are never links: put the file "
                              "itself there (nothing was read through the link)") from None
-        if exc.errno == errno.EISDIR:
+        if exc.errno == errno.EISDIR or path.is_dir():  # (Windows opens no folder: EACCES)
             raise InputError(f"{what} {path} is a folder, not a file") from None
         raise InputError(f"cannot read {what} {path}: {exc.strerror or exc}") from exc
     try:

@@ -287,15 +287,17 @@ class _Lock:
         _HELD_LOCKS.add(self)
         try:  # who holds it, for the message a second opener gets (the lock itself is the flock)
             os.ftruncate(fd, 0)
-            os.pwrite(fd, f"pid {os.getpid()}\n".encode(), 0)
+            os.lseek(fd, 0, os.SEEK_SET)
+            os.write(fd, f"pid {os.getpid()}\n".encode())
         except OSError:  # a full disk: the lock holds all the same
             pass
 
     @staticmethod
     def _recorded_holder(fd: int) -> int | None:
         try:
-            text = os.pread(fd, 64, 0).decode("ascii", "replace")
-        except OSError:
+            os.lseek(fd, 0, os.SEEK_SET)
+            text = os.read(fd, 64).decode("ascii", "replace")
+        except OSError:  # (Windows: the holder's locked byte cannot be read)
             return None
         match = re.fullmatch(r"pid (\d{1,9})\n?", text)
         return int(match.group(1)) if match else None
