@@ -692,10 +692,10 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write("anklecam: interrupted\n")
         return 130
     except Exception as exc:  # the CLI promises one line, never a traceback
-        from core.files import disk_full_error, is_disk_full
+        from core.files import NO_ROOM_ERRNOS, disk_full_error
 
-        if is_disk_full(exc, Path.cwd()):
-            sys.stderr.write(f"anklecam: error: {disk_full_error(Path.cwd(), 'the output')}\n")
+        if isinstance(exc, OSError) and exc.errno in NO_ROOM_ERRNOS and exc.filename:  # a file, not the stdout
+            sys.stderr.write(f"anklecam: error: {disk_full_error(Path(exc.filename).parent, exc.filename)}\n")
             return EXIT_ERROR
         sys.stderr.write(f"anklecam: unexpected error ({type(exc).__name__}: {exc}); please report it\n")
         return EXIT_ERROR

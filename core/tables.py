@@ -9,13 +9,15 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import InputError
-from core.files import read_text_file
+from core.files import MAX_TEXT_FILE_BYTES, read_text_file
 
 
-def read_csv_rows(path: str | Path, required: list[str], optional: list[str] = ()) -> tuple[list[dict], list[str]]:
-    """Rows of a headed CSV as dicts of the stripped strings; checks the header has `required`."""
+def read_csv_rows(path: str | Path, required: list[str], optional: list[str] = (), *, follow_links: bool = True,
+                  max_bytes: int = MAX_TEXT_FILE_BYTES, what: str = "the table") -> tuple[list[dict], list[str]]:
+    """Rows of a headed CSV as dicts of the stripped strings; checks the header has `required`. follow_links=False
+    and max_bytes for a study's own files (core.files.read_text_file)."""
     path = Path(path)
-    text = read_text_file(path, "the table")
+    text = read_text_file(path, what, follow_links=follow_links, max_bytes=max_bytes)
     if "\x00" in text:
         raise InputError(f"{path} is not a text CSV file (it holds NUL bytes)")
     # (line number in the file, text): blank lines and '#' comments are skipped, yet errors name the true line

@@ -695,3 +695,19 @@ def test_a_full_disk_while_the_analysis_writes_its_result_leaves_no_half_result(
         request.run()
     assert not request.out_dir.exists()
     study.close()
+
+
+def test_a_full_disk_under_analyze_out_is_named_not_unexpected(tmp_path, capsys, monkeypatch):
+    from core.analysis import video_analysis
+
+    save_calibration(_cal(), tmp_path / "cal.json")
+    videos = [_tiny_video(tmp_path / "a.avi"), _tiny_video(tmp_path / "b.avi")]
+
+    def no_space(*args, out_dir, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(Path(out_dir) / "frames.csv"))
+    monkeypatch.setattr(video_analysis, "analyse_videos", no_space)
+    code = main(["analyze", "--calibration", str(tmp_path / "cal.json"), "--video", str(videos[0]), "--video",
+                 str(videos[1]), "--mass", "75", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 2 and "is full" in err and "frames.csv could not be written" in err, err
+    assert "unexpected" not in err and "free some space" in err

@@ -19,7 +19,6 @@ from core.analysis.pooled import MIN_TRIALS, PooledEstimate, TrialRecord, pooled
 from core.analysis.pendulum import G_M_S2
 from core.analysis.release import max_reaction_nm
 from core.errors import AnkleCamError, EstimationError, InputError
-from core.files import read_text_file
 from core.study.store import Study
 from core.tables import parse_float, read_csv_rows
 
@@ -60,9 +59,9 @@ def read_fitted_record(study: Study, trial: dict) -> FittedRecord:
                          "its result (it was analysed by an older AnkleCam); analyse it again")
     relative = f"{trial['folder']}/{trial['result_dir']}/frames.csv"
     path = study.inside(relative, f"trial {trial['number']} result")
-    # size, kind and text first: a link, a FIFO or a device there is refused, never read through or waited on
-    read_text_file(path, "the trial's frames.csv", max_bytes=MAX_FRAMES_CSV_BYTES, follow_links=False)
-    rows, _ = read_csv_rows(path, ["t_s", "theta_rad", "theta_model_rad", "in_release_fit"])
+    # one read, bounded: a link, a FIFO or a device there is refused, never read through or waited on
+    rows, _ = read_csv_rows(path, ["t_s", "theta_rad", "theta_model_rad", "in_release_fit"], follow_links=False,
+                            max_bytes=MAX_FRAMES_CSV_BYTES, what="the trial's frames.csv")
     t = np.array([parse_float(r["t_s"], path, r, "t_s") for r in rows])
     theta = np.array([parse_float(r["theta_rad"], path, r, "theta_rad", allow_missing=True) for r in rows])
     model = np.array([parse_float(r["theta_model_rad"], path, r, "theta_model_rad", allow_missing=True)
