@@ -23,10 +23,12 @@ import numpy as np
 
 from core.analysis.trial import check_mass
 from core.analysis.video_analysis import RECORDING_NOTES, VideoAnalysis, analyse_videos, check_two_cameras, \
-    write_trial_plots
+    marker_log_path, write_trial_plots
 from core.capture.camera import check_against_calibration, timestamps_path
 from core.capture.view_check import compare_with_calibration
 from core.errors import AnkleCamError, InputError, SessionError
+from core.files import atomic_write, check_regular_file, disk_full_error, is_disk_full, open_regular_file, \
+    write_text_atomic
 from core.geometry.calibration_io import Calibration
 from core.jsonutil import jsonable
 from core.markers.detection import DetectorSettings
@@ -63,11 +65,26 @@ class AnalysisRequest:
 
     def run(self, plots: bool = True) -> VideoAnalysis:
         """The analysis, its frames.csv and result.json in out_dir, and (plots) its PNG plots: the app leaves
-        them to write_plots, after the result is on screen."""
-        sources = checksums(self.videos, self.calibration_file)  # of the files as they are read
-        analysis = analyse_videos(self.calibration, list(self.videos), mass_kg=self.mass_kg, out_dir=self.out_dir,
-                                  method=self.method, settings=self.settings, live_markers=self.live_markers,
-                                  plots=plots)
+        them to write_plots, after the result is on screen. Every file of the trial it reads is first checked
+        to be a regular file, never a link (to a video outside the study) nor a FIFO (which would hang it)."""
+        for video in self.videos:
+            check_regular_file(video, "the trial's video")
+            check_regular_file(timestamps_path(video), "the video's timestamp file")
+            check_regular_file(marker_log_path(video), "the trial's marker log")
+        if self.videos:
+            check_regular_file(Path(self.videos[0]).parent / RECORDING_NOTES, "the trial's recording notes")
+        made_here = not Path(self.out_dir).exists()
+        try:
+            sources = checksums(self.videos, self.calibration_file)  # of the files as they are read
+            analysis = analyse_videos(self.calibration, list(self.videos), mass_kg=self.mass_kg,
+                                      out_dir=self.out_dir, method=self.method, settings=self.settings,
+                                      live_markers=self.live_markers, plots=plots)
+        except BaseException as exc:  # no half-written result folder is left (a full disk, a kill signal's exit)
+            if made_here:
+                shutil.rmtree(self.out_dir, ignore_errors=True)
+            if isinstance(exc, OSError) and is_disk_full(exc, self.out_dir):
+                raise disk_full_error(Path(self.out_dir).parent, "the trial's result") from exc
+            raise
         return replace(analysis, sources=sources)
 
     def write_plots(self, analysis: VideoAnalysis) -> dict:
@@ -137,7 +154,11 @@ class TrialService:
         self.clock = clock
         self.controller = SessionController()
         self.controller.add_listener(self._on_transition)
-        latest = study.latest_calibration()
+        self.calibration_problem = ""  # why the study's latest calibration could not be read, if it could not
+        try:
+            latest = study.latest_calibration()
+        except InputError as exc:  # a link, a FIFO, a damaged file: the stored trials can still be worked on
+            latest, self.calibration_problem = None, str(exc)
         self.calibration_id, self.calibration = latest if latest else (None, None)
         self.live = LiveProcessor(self.calibration)
         self.live_t: deque = deque()
@@ -251,7 +272,9 @@ class TrialService:
     # ---- the trial ---------------------------------------------------------------------------------------
     def arm(self, subject_id: str) -> None:
         if self.calibration is None:
-            raise SessionError("calibrate the cameras first (Calibrate...)")
+            raise SessionError(f"the study's latest calibration cannot be used ({self.calibration_problem}); "
+                               "calibrate the cameras again (Calibrate...)" if self.calibration_problem else
+                               "calibrate the cameras first (Calibrate...)")
         if self.camera_errors:
             raise SessionError(next(iter(self.camera_errors.values()))[0])
         if subject_id:
@@ -321,8 +344,8 @@ class TrialService:
                             "frames_reencoded": sink.recorder.frames_reencoded, "recorder_drops": sink.dropped})
         path = Path(self.trial["path"]) / RECORDING_NOTES
         try:
-            path.write_text(json.dumps(jsonable({"cameras": cameras}), indent=2), encoding="utf-8")
-        except OSError:  # the frames and timestamps are kept either way; these notes only explain them
+            write_text_atomic(path, json.dumps(jsonable({"cameras": cameras}), indent=2), "the recording notes")
+        except InputError:  # the frames and timestamps are kept either way; these notes only explain them
             pass
 
     def stop_recording(self) -> AnalysisRequest:
@@ -421,9 +444,14 @@ class TrialService:
         requests, skipped = [], []
         for t in self.study.trials():
             cal_id = calibration_id if calibration_id is not None else t["calibration_id"]
-            request = self._request_for(t, cal_id, method=method, dated=True) if cal_id is not None else None
-            changed = changed_sources(self.study, t, check_calibration=cal_id == t.get("result_cal"))
-            reason = ("it has no calibration (give --calibration)" if request is None else
+            try:  # its calibration unreadable (a link, a FIFO, damaged): this trial is skipped, saying why
+                request = self._request_for(t, cal_id, method=method, dated=True) if cal_id is not None else None
+                unreadable = ""
+            except InputError as exc:
+                request, unreadable = None, str(exc)
+            changed = changed_sources(self.study, t, check_calibration=cal_id == t.get("result_cal")) \
+                if request is not None else []
+            reason = (unreadable or "it has no calibration (give --calibration)" if request is None else
                       f"its videos are not in {t['path']}" if len(request.videos) < 2 else
                       changed_text(changed) if changed else "")
             if reason:
@@ -485,29 +513,37 @@ class TrialService:
         mass_kg = check_mass(self.study.subject(subject_id).mass_kg if mass_kg is None else mass_kg)
         sources = [Path(v) for v in videos]
         for src in sources:
-            if not src.is_file():
-                raise InputError(f"video {src} does not exist" + (" (it is a folder)" if src.is_dir() else ""))
+            if src.is_dir():
+                raise InputError(f"video {src} does not exist (it is a folder)")
+            if not check_regular_file(src, "video", follow_links=True):  # a FIFO or a device is named as such
+                raise InputError(f"video {src} does not exist")
             if src.stat().st_size == 0:
                 raise InputError(f"video {src} is empty (0 bytes); give the recorded video")
         if self.state != State.IDLE:
             raise SessionError(f"busy ({self.state.value})")
-        self.calibration_id = self.study.add_calibration(calibration)
-        self.calibration = calibration
-        self.live.calibration = calibration
-        self.controller.arm(subject_id, self.study.next_trial_number(subject_id))
-        trial = self.study.new_trial(subject_id, calibration_id=self.calibration_id)
-        self.trial = trial
-        self.controller.start_recording()
+        cal_id = self.study.add_calibration(calibration)
+        try:
+            trial = self.study.new_trial(subject_id, calibration_id=cal_id, importing=True)
+        except BaseException:
+            self.study.remove_unused_calibration(cal_id)
+            raise
         folder = Path(trial["path"])
         try:
             for k, src in enumerate(sources):
                 dst = folder / f"cam{k}{src.suffix or '.avi'}"
-                shutil.copyfile(src, dst)
+                _copy_whole(src, dst, "video")
                 if timestamps_path(src).is_file():
-                    shutil.copyfile(timestamps_path(src), timestamps_path(dst))
-        except OSError as exc:
-            self.interrupt(f"the videos could not be copied into the study: {exc.strerror or exc}")
-            raise InputError(f"cannot copy {src} into the study: {exc.strerror or exc}") from exc
+                    _copy_whole(timestamps_path(src), timestamps_path(dst), "timestamp file")
+        except BaseException:  # a copy that did not finish is no recording: nothing of it stays
+            self.study.discard_import(trial["id"])
+            self.study.remove_unused_calibration(cal_id)
+            raise
+        self.calibration_id = cal_id
+        self.calibration = calibration
+        self.live.calibration = calibration
+        self.controller.arm(subject_id, trial["number"])
+        self.trial = trial
+        self.controller.start_recording()
         self.study.set_trial_state(trial["id"], State.ANALYSING)
         self.trial = self.study.trial(trial["id"])
         self.controller.stop_recording()
@@ -521,8 +557,10 @@ class TrialService:
 
     def discard_import(self, request: AnalysisRequest, reason: str) -> None:
         """An imported recording whose analysis could not run is taken out of the study again (its source videos
-        stay where they were), so a refused `analyze --study` leaves no trial behind."""
+        stay where they were), so a refused `analyze --study` leaves no trial behind, nor the calibration it
+        filed."""
         self.study.discard_import(request.trial_id)
+        self.study.remove_unused_calibration(request.calibration_id)
         self.trial = None
         self.controller.analysis_finished(False, reason)
         self.controller.next_trial()
@@ -541,3 +579,11 @@ class TrialService:
         if self._live_vectors and self.live.sway.direction is not None:
             theta, _ = angle_in_plane(np.array(self._live_vectors), self.live.sway.direction)
             self.live_theta = deque(theta.tolist())
+
+
+def _copy_whole(src: Path, dst: Path, kind: str) -> None:
+    """src copied to dst whole or not at all (a temporary in dst's folder, then a rename); src must be a regular
+    file (a FIFO is refused, never waited on). A full disk raises DiskFullError."""
+    with open_regular_file(src, kind) as source:
+        with atomic_write(dst, f"the copy of the {kind} {src}") as out:
+            shutil.copyfileobj(source, out, 1024 * 1024)
