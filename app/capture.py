@@ -15,6 +15,11 @@ from PySide6.QtCore import QObject, Qt, QThread, Signal, Slot
 
 from core.errors import AnkleCamError
 from core.study.recording import RecordingSink
+from core.sway.live import FrameTally
+
+# frames waiting to be read beyond which the marker finding of a frame is left out (display and live angle
+# skip it; the frame is still recorded, and its markers found from the video afterwards)
+DETECTION_BACKLOG_FRAMES = 2
 
 
 class CaptureWorker(QObject):
@@ -36,8 +41,13 @@ class CaptureWorker(QObject):
         self._settings = None
         self._sink_lock = threading.Lock()
         self.frames = 0
-        self.fps = 0.0
-        self._t_last = None
+        self.detections_skipped = 0  # frames recorded and shown whose markers were not found live (behind)
+        self.tally = FrameTally()
+
+    @property
+    def fps(self) -> float:
+        """Frames per second the camera delivered over the last seconds (from their timestamps)."""
+        return self.tally.counts().delivered_fps
 
     def request_stop(self) -> None:
         self._stop.set()
@@ -55,7 +65,10 @@ class CaptureWorker(QObject):
     @Slot()
     def run(self) -> None:
         try:
-            self.camera_opened.emit(self.slot, self.source.open())
+            info = self.source.open()
+            self.tally = FrameTally(info.fps if info is not None else 30.0,
+                                    simulated=bool(getattr(info, "simulated", False)))
+            self.camera_opened.emit(self.slot, info)
             while not self._stop.is_set():
                 with self._sink_lock:
                     settings, self._settings = self._settings, None
@@ -65,16 +78,19 @@ class CaptureWorker(QObject):
                 if frame is None:
                     time.sleep(0.005)
                     continue
-                fix = self.detect(self.slot, frame.image)
+                # behind the camera: this frame is recorded, its markers found later from the video, so that
+                # the next frames are read before the camera's buffers overflow
+                backlog = getattr(self.source, "backlog", 0)
+                fix = self.detect(self.slot, frame.image) if backlog < DETECTION_BACKLOG_FRAMES else None
                 with self._sink_lock:
                     if self._sink is not None:
                         self._sink.put(frame, fix)
                 self.frames += 1
-                if self._t_last is not None:
-                    dt = frame.t_capture_s - self._t_last
-                    if dt > 0:
-                        self.fps = 0.9 * self.fps + 0.1 / dt if self.fps else 1.0 / dt
-                self._t_last = frame.t_capture_s
+                self.tally.add(frame.t_capture_s, processed=fix is not None,
+                               lost_in_processing_total=getattr(self.source, "frames_lost", 0))
+                if fix is None:
+                    self.detections_skipped += 1
+                    continue
                 self.frame_captured.emit(frame, fix)
         except AnkleCamError as exc:
             self.camera_failed.emit(self.slot, str(exc))

@@ -7,6 +7,7 @@ import ctypes.util
 import os
 import platform
 import sys
+from pathlib import Path
 
 from core.errors import AnkleCamError, CameraError, InputError
 
@@ -54,10 +55,12 @@ def run_gui(args) -> int:
     folder = args.study
     while True:  # File > Open study closes the window and asks for another folder: the app opens again on it
         try:
-            study = Study(folder)
+            study = Study(folder, create=Path(folder).parent.is_dir())  # never a whole path: an unplugged drive
         except AnkleCamError as exc:
+            if not Path(folder).exists():
+                exc = InputError(f"{folder}: not found: is the drive connected? (nothing was created there)")
             show_startup_error(f"The study {folder} cannot be opened", exc)
-            raise
+            raise exc from None
         try:
             sources, lab = _open_sources(args)
         except AnkleCamError as exc:
@@ -85,11 +88,11 @@ def run_gui(args) -> int:
 def _open_sources(args):
     """(sources, lab): the two virtual lab cameras (--simulate) or the chosen webcams, checked to open."""
     from core.capture.webcam import OpenCvCamera
-    from core.sim.lab import VirtualLab
+    from core.sim.lab import PERSON_LIKE, VirtualLab
     from core.sim.lab_process import ProcessLabCamera
 
     if args.simulate:
-        lab = VirtualLab()
+        lab = VirtualLab(variation=PERSON_LIKE)  # a subject who varies from trial to trial, as a person does
         return [ProcessLabCamera(lab, k) for k in range(2)], lab  # rendered as a webcam's hardware would
     indices = args.camera
     if not indices:

@@ -7,6 +7,7 @@ import numpy as np
 from PySide6.QtWidgets import QLabel, QSizePolicy, QVBoxLayout, QWidget
 
 from app.frame_view import FrameView
+from core.sway.live import LOSS_SHOWN_SHARE, LOSS_WARNING_SHARE, RATE_WINDOW_S, FrameCounts
 
 
 class CameraView(QWidget):
@@ -17,13 +18,15 @@ class CameraView(QWidget):
         self.frame = FrameView(minimum_size=(400, 300), point_diameter_px=16.0, colour="#e040fb")
         self.clicked = self.frame.clicked
         self.title = QLabel(f"<b>{title}</b>")
-        self.stats = SteadyLabel("waiting for frames",
-                                 "30.0 fps, 999 unpaired, 999 lost by the camera, 9999 dropped by the recorder")
-        self.stats.setToolTip("fps: frames this camera delivers per second. unpaired: its frames with no frame of "
-                              "the other camera within the pairing limit (shown live, not measured). lost by the "
-                              "camera: gaps in a webcam's timestamps (frames it never delivered). dropped by "
-                              "the recorder: frames of this trial the video writer could not take in time (they "
-                              "are missing from the recording and counted in the result and the report).")
+        self.stats = SteadyLabel("waiting for frames", "30.0 frames/s, 30.0 measured - lost 999 by the camera, "
+                                 "999 by this computer")
+        self.stats.setWordWrap(True)
+        self.stats.setToolTip(
+            f"Over the last {RATE_WINDOW_S:g} s, from the frames' own timestamps: frames/s the camera delivered, "
+            "and how many of them per second had their markers measured live (the rest are recorded and measured "
+            "afterwards). Lost by the camera: frames it never sent (a gap in its timestamps). Lost by this "
+            "computer: frames it sent that were not read, or not recorded, in time. Over "
+            f"{100 * LOSS_SHOWN_SHARE:g} % lost the line turns orange, over {100 * LOSS_WARNING_SHARE:g} % red.")
         lay = QVBoxLayout(self)
         lay.setContentsMargins(0, 0, 0, 0)
         lay.addWidget(self.title)
@@ -67,6 +70,27 @@ def steady_range(lo: float, hi: float, current: tuple[float, float] | None,
     magnitude = 10 ** np.floor(np.log10(raw))
     step = next(m * magnitude for m in (1, 2, 5, 10) if m * magnitude >= raw)
     return (float(np.floor(lo / step) * step - step), float(np.ceil(hi / step) * step + step))
+
+
+def frame_counts_text(counts: FrameCounts, not_recorded: int = 0) -> str:
+    """The line under a camera's view: the rates delivered and measured, and the frames lost over the last
+    seconds (by the camera; by this computer: not read or not recorded in time), coloured over a threshold."""
+    lost_here = counts.lost_in_processing + not_recorded
+    share = (counts.lost + not_recorded) / counts.expected if counts.expected else 0.0
+    text = (f"{counts.delivered_fps:.1f} frames/s, {counts.processed_fps:.1f} measured - lost "
+            f"{counts.lost_by_camera} by the camera, {lost_here} by this computer")
+    colour = "#c62828" if share > LOSS_WARNING_SHARE else "#ef6c00" if share > LOSS_SHOWN_SHARE else ""
+    return f"<span style='color:{colour}'><b>{text}</b></span>" if colour else text
+
+
+def with_gaps(t: np.ndarray, y: np.ndarray, gap_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """t, y (N,): the same with a NaN between samples more than gap_s apart, so that a plot drawn with
+    connect='finite' shows missing frames as a gap, not as a line across them."""
+    breaks = np.flatnonzero(np.diff(t) > gap_s) + 1
+    if breaks.size == 0:
+        return t, y
+    middle = (t[breaks - 1] + t[breaks]) / 2
+    return np.insert(t, breaks, middle), np.insert(np.asarray(y, float), breaks, np.nan)
 
 
 def set_text(label: QLabel, text: str) -> None:

@@ -3,13 +3,14 @@ the result of the last trial. Composes widgets and threads; the science is in co
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtCore import QObject, QRect, QSettings, Qt, QTimer, Signal
+from PySide6.QtCore import QEvent, QObject, QRect, QSettings, Qt, QTimer, Signal
 from PySide6.QtGui import QImage, QKeySequence, QPageSize, QPainter, QShortcut
 from PySide6.QtPrintSupport import QPrintDialog, QPrinter
 from PySide6.QtWidgets import (QCheckBox, QComboBox, QDialog, QFileDialog,
@@ -20,7 +21,7 @@ from PySide6.QtWidgets import (QCheckBox, QComboBox, QDialog, QFileDialog,
 from app.camera_picker import SETTINGS
 from app.capture import CameraThread
 from app.history import TrialHistory
-from app.live_view import CameraView, SteadyLabel, set_text, steady_range
+from app.live_view import CameraView, SteadyLabel, frame_counts_text, set_text, steady_range, with_gaps
 from app.result_view import LEVEL_COLOURS, ResultView
 from app.subject_dialog import SubjectDialog
 from app.workers import AnalysisProcess, JobThread
@@ -33,6 +34,7 @@ from core.study.report_pdf import report_page_images, write_report_of_study
 from core.study.subject_stats import pooled_estimate, read_fitted_record, subject_records
 from core.study.session import State
 from core.study.store import Study
+from core.sway.live import GOOD_RESIDUAL_PX, loss_warning
 from core.study.trials import LIVE_WINDOW_S, AnalysisRequest, AnalysisRequested, StateChanged, TrialFiled, TrialService
 
 pg.setConfigOptions(imageAxisOrder="row-major", antialias=False)  # software painting: keep it cheap
@@ -69,14 +71,39 @@ RECENT_STUDIES = 6
 
 
 def recent_studies() -> list[str]:
+    """The study folders this user opened last, newest first: a folder that is there but belongs to another
+    user (another account's study in the same settings) is not listed; one that is missing is (its drive may
+    be unplugged), and opening it says so."""
     value = QSettings(*SETTINGS).value("recent_studies", [])
     values = [value] if isinstance(value, str) else list(value or [])
-    return [v for v in values if isinstance(v, str)][:RECENT_STUDIES]
+    return [v for v in values if isinstance(v, str) and _this_users(v)][:RECENT_STUDIES]
+
+
+def _this_users(folder: str) -> bool:
+    try:
+        owner = os.stat(folder).st_uid
+    except OSError:
+        return True  # missing (listed, and refused when chosen) or unreadable (said when opened)
+    return not hasattr(os, "getuid") or owner == os.getuid()
 
 
 def remember_study(folder: str) -> None:
     folder = str(Path(folder).resolve())
     QSettings(*SETTINGS).setValue("recent_studies", [folder] + [v for v in recent_studies() if v != folder])
+
+
+def last_folder(default: Path) -> str:
+    """Where the last file dialog was answered (a study, a report), else `default`: the next one starts there."""
+    value = QSettings(*SETTINGS).value("last_folder", "")
+    return value if isinstance(value, str) and value and Path(value).is_dir() else str(default)
+
+
+def remember_folder(folder: str | Path) -> None:
+    QSettings(*SETTINGS).setValue("last_folder", str(Path(folder)))
+
+
+def study_not_found_text(folder: str | Path) -> str:
+    return f"{folder}: not found: is the drive connected? (nothing was created there)"
 
 
 class MainWindow(QMainWindow):
@@ -218,17 +245,20 @@ class MainWindow(QMainWindow):
         self.quality_light = QLabel()
         self.quality_light.setFixedSize(18, 18)
         row.addWidget(self.quality_light)
-        self.live_label = SteadyLabel("no markers yet", "theta +10.00 deg, h 1.000 m, residual 0.00 px")
+        self.live_label = SteadyLabel("no markers yet", "sway +10.00 deg, COG marker 1.000 m up, 3D fit good")
+        self.live_label.setWordWrap(True)
         row.addWidget(self.live_label, 1)
         live_lay.addLayout(row)
-        self.live_label.setToolTip("theta: the sway angle (forward +), the same definition as the analysis. h: the "
-                                   "COG marker's height above the ankle axis. residual: how far the two cameras' "
-                                   "rays to a marker miss each other, in pixels (under 1 px with a good "
-                                   "calibration).")
-        self.sync_label = SteadyLabel("", "sync skew +99.9 ms")  # own line: the one above fills the width
-        self.sync_label.setToolTip("sync skew: camera 1's frame time minus camera 0's in the newest pair. The "
-                                   "analysis interpolates camera 1 to camera 0's times, so a steady skew costs "
-                                   "nothing; one over half a frame period means the pairing is coarse.")
+        self.live_label.setToolTip("sway: the body's angle from the vertical (forward +), as the analysis measures "
+                                   "it. COG marker: its height above the ankle axis. 3D fit: whether the two "
+                                   f"cameras' sight lines to each marker meet (good under {GOOD_RESIDUAL_PX:g} px "
+                                   "apart, which a good calibration gives; poor means check the calibration or a "
+                                   "marker partly hidden). The light: green good, amber poor, red markers not seen.")
+        self.sync_label = SteadyLabel("", "the two cameras' frames 99 ms apart (coarse)")  # own line
+        self.sync_label.setToolTip("How far apart in time the two cameras took the newest pair of frames. The "
+                                   "analysis lines the cameras up to a fraction of a frame, so a steady "
+                                   "difference costs nothing; over half a frame it says coarse (the live angle is "
+                                   "then rougher than the analysed one).")
         live_lay.addWidget(self.sync_label)
         grid.addWidget(live_box, 0, 2)
         grid.setColumnStretch(0, 3)
@@ -276,12 +306,27 @@ class MainWindow(QMainWindow):
         review.addWidget(self.accept_button)
         review.addWidget(self.reject_button)
         s.addRow(review)
+        self.loss_warning = QLabel("")
+        self.loss_warning.setObjectName("lossWarning")
+        self.loss_warning.setWordWrap(True)
+        self.loss_warning.setStyleSheet("background: #c62828; color: white; font-weight: bold; padding: 4px;")
+        self.loss_warning.setVisible(False)
+        s.addRow(self.loss_warning)
         self.message = QLabel("")
+        self.message.setObjectName("trialMessage")
         self.message.setWordWrap(True)
         s.addRow(self.message)
         bottom.addWidget(session_box, 2)
 
         self.result_view = ResultView()
+        self.no_trial_yet = QLabel("No trial yet: arm and record one, or show a past trial from the Subject's "
+                                   "trials tab.", self.result_view)
+        self.no_trial_yet.setObjectName("noTrialYet")
+        self.no_trial_yet.setAlignment(Qt.AlignCenter)
+        self.no_trial_yet.setWordWrap(True)
+        self.no_trial_yet.setAutoFillBackground(True)  # covers the empty plots, axes and legend
+        self.no_trial_yet.setStyleSheet("background: palette(window); color: #555; font-size: 15px;")
+        self.result_view.installEventFilter(self)
         self.history = TrialHistory(self.study)
         self.history.trial_chosen.connect(self.show_past_trial)
         self.history.reanalyse_requested.connect(self.reanalyse)
@@ -301,6 +346,16 @@ class MainWindow(QMainWindow):
         self.statusBar().showMessage(f"study: {self.study.folder}")
         self._update_buttons(State.IDLE.value)
 
+    def eventFilter(self, watched, event) -> bool:
+        if watched is self.result_view and event.type() == QEvent.Resize:
+            self.no_trial_yet.setGeometry(self.result_view.rect())
+        return super().eventFilter(watched, event)
+
+    def _show_trial_view(self, *args) -> None:
+        """The result view with a trial in it (the "no trial yet" cover goes)."""
+        self.no_trial_yet.setVisible(False)
+        self.result_view.show_trial(*args)
+
     # ---- live --------------------------------------------------------------------------------------------
     def _on_frame(self, frame, fix) -> None:
         slot = frame.camera_id if frame.camera_id in (0, 1) else 0
@@ -310,25 +365,32 @@ class MainWindow(QMainWindow):
     def _refresh(self) -> None:
         self._update_calibrate_button()
         self._check_views()
+        warnings = []
         for k, view in enumerate(self.views):
+            w = self.cameras[k].worker
+            counts = w.tally.counts()
+            sinks = self.service.sinks
+            not_recorded = sinks[k].dropped if len(sinks) > k else 0
             if self.newest[k] is not None:
                 frame, fix = self.newest[k]
                 view.show_frame(frame, fix)
-                w = self.cameras[k].worker
-                sinks = self.service.sinks
-                dropped = sinks[k].dropped if len(sinks) > k else 0
                 info = w.source.info
                 notes = f" - {'; '.join(info.notes)}" if info is not None and info.notes and not info.simulated else ""
-                lost = getattr(w.source, "lost_frames", None)  # a webcam's gaps in its driver's timestamps
-                set_text(view.stats, f"{w.fps:5.1f} fps, {self.service.live.pairer.unpaired[k]} unpaired, "
-                                     + (f"{lost} lost by the camera, " if lost is not None else "")
-                                     + f"{dropped} dropped by the recorder{notes}")
+                set_text(view.stats, frame_counts_text(counts, not_recorded) + notes)
+            if self.service.state == State.RECORDING:
+                warnings.append(loss_warning(k, counts, not_recorded))
+        if self.service.state == State.RECORDING:
+            text = " ".join(w for w in warnings if w)
+            if text:
+                set_text(self.loss_warning, text)
+                self.loss_warning.setVisible(True)
         live_t, live_theta = self.service.live_t, self.service.live_theta
         if live_t:
             t = np.fromiter(live_t, float)
             t -= t[-1]
             deg = np.degrees(np.fromiter(live_theta, float))
-            self.live_curve.setData(t, deg, skipFiniteCheck=True)  # only finite theta is kept
+            t_plot, deg_plot = with_gaps(t, deg, self._pair_gap_s())
+            self.live_curve.setData(t_plot, deg_plot, connect="finite")  # a frame pair missing is a gap
             y_range = steady_range(float(deg.min()), float(deg.max()), self._live_range)
             if y_range != self._live_range:
                 self._live_range = y_range
@@ -342,15 +404,25 @@ class MainWindow(QMainWindow):
         if point is not None:
             self._show_quality({"good": "#2e7d32", "poor": "#f9a825", "lost": "#c62828"}[point.quality])
             if np.isfinite(point.theta_rad):
-                set_text(self.live_label, f"theta {np.degrees(point.theta_rad):+.2f} deg, h {point.h_m:.3f} m, "
-                                          f"residual {point.residual_px:.2f} px")
+                set_text(self.live_label, f"sway {np.degrees(point.theta_rad):+.2f} deg, COG marker {point.h_m:.3f} "
+                                          f"m up, 3D fit {'good' if point.quality == 'good' else 'poor'}")
             elif point.quality == "lost":
                 set_text(self.live_label, "markers not seen in both cameras")
             elif self.service.calibration is None:
                 set_text(self.live_label, "no calibration: run the calibration wizard")
             else:
                 set_text(self.live_label, "theta shows once the subject sways (plane of sway not yet seen)")
-            set_text(self.sync_label, f"sync skew {1000 * point.skew_s:+.1f} ms")
+            apart_ms = abs(1000 * point.skew_s)
+            coarse = apart_ms > 500 * self._pair_gap_s() / 1.5
+            set_text(self.sync_label, f"the two cameras' frames {apart_ms:.0f} ms apart"
+                     + (" (coarse)" if coarse else ""))
+
+    def _pair_gap_s(self) -> float:
+        """Frame pairs further apart than this are drawn as a gap in the live plot: 1.5 of the slower camera's
+        frame periods."""
+        rates = [info.fps for info in self.camera_info.values() if info is not None and info.fps]
+        return 1.5 / min(rates) if rates else 0.05
+
     def _show_quality(self, colour: str) -> None:
         if self.quality_light.property("colour") != colour:  # a new style sheet re-polishes the widget
             self.quality_light.setProperty("colour", colour)
@@ -378,6 +450,9 @@ class MainWindow(QMainWindow):
         open_action = menu.addAction("&Open study...")
         open_action.setShortcut(QKeySequence.Open)
         open_action.triggered.connect(lambda: self.open_study())
+        new_action = menu.addAction("&New study...")
+        new_action.setShortcut(QKeySequence.New)
+        new_action.triggered.connect(lambda: self.new_study())
         self.recent_menu = menu.addMenu("Recent studies")
         self.recent_menu.aboutToShow.connect(self._fill_recent)
         menu.addSeparator()
@@ -436,6 +511,8 @@ class MainWindow(QMainWindow):
     def arm(self) -> None:
         try:
             self.service.arm(self._subject_id())
+            if self.lab is not None:
+                self.lab.prepare_trial()  # the virtual subject of the next trial, simulated before Record
             self.message.setText("armed: press Space or Record to start")
         except AnkleCamError as exc:
             self.message.setText(str(exc))
@@ -446,6 +523,7 @@ class MainWindow(QMainWindow):
                 raise SessionError("arm the trial first")
             start_s = None
             if self.lab is not None:
+                self.lab.prepare_trial()  # the varied subject simulated first (done at Arm already, normally)
                 # the virtual experimenter pushes, holds, lets go, starting a moment from now: by then every
                 # camera process has heard of it, so each recorded frame shows the new trial
                 origin = self.lab.scene_now() + SIMULATED_TRIAL_LEAD_S
@@ -458,6 +536,7 @@ class MainWindow(QMainWindow):
             sinks = self.service.start_recording(formats, start_s=start_s,
                                                  cameras=[cam.worker.source.info for cam in self.cameras])
             for sink, cam in zip(sinks, self.cameras):
+                cam.worker.tally.start(sink.start_s)  # the share lost is of this trial's frames
                 cam.worker.attach_sink(sink)
             trial = self.service.trial
             self.message.setText(f"recording trial {trial['number']} of {trial['subject_id']}")
@@ -490,7 +569,9 @@ class MainWindow(QMainWindow):
         trial, analysis = event.trial, event.analysis
         if analysis is None:
             self.progress.setValue(0)
-            self.message.setText(f"analysis failed: {event.reason}")
+            self.message.setText(f"analysis of trial {trial['number']} of {trial['subject_id']} failed: "
+                                 f"{event.reason}. Its videos are kept: Analyse again from the Subject's trials tab, "
+                                 "or arm the next trial")
             self.history.refresh()
             if self._reanalysis_queue is not None:  # the batch goes on; this trial keeps its earlier results
                 QTimer.singleShot(0, self._next_reanalysis)
@@ -498,8 +579,10 @@ class MainWindow(QMainWindow):
             return
         self.progress.setValue(1)
         self.analysis = analysis
-        self.message.setText(f"trial {trial['number']} analysed: accept or reject it (a note helps)"
-                             if analysis.result is not None else f"trial {trial['number']}: no estimate ({analysis.error})")
+        self.message.setText(f"trial {trial['number']} of {trial['subject_id']} analysed: Accept or Reject below act "
+                             "on it (a note helps)" if analysis.result is not None else
+                             f"trial {trial['number']} of {trial['subject_id']}: no estimate ({analysis.error}). "
+                             "Reject it, or record the trial again")
         self._show_result(analysis)
         self.history.refresh()
         if self._reanalysis_queue is not None:  # a batch: stay on the list, go on with the next
@@ -556,8 +639,23 @@ class MainWindow(QMainWindow):
                 cam.worker.attach_sink(None)
         if event.new == State.ARMED:
             self.note_edit.clear()
+            self.loss_warning.setVisible(False)
+        trial = event.trial
+        named = f"trial {trial['number']} of {trial['subject_id']}" if trial else "the trial"
+        if event.new == State.ANALYSING:
+            self.message.setText(f"analysing {named}... (a few seconds; the cameras stay live)")
+        elif event.new == State.INTERRUPTED and event.old == State.RECORDING:
+            self.message.setText(f"{named} was interrupted ({event.reason}); its frames are kept")
         self.state_label.setText(event.new.value)
         self._update_buttons(event.new.value)
+        self._name_review_buttons()
+
+    def _name_review_buttons(self) -> None:
+        """Accept and Reject say which trial they act on."""
+        trial = self.service.trial
+        suffix = f" trial {trial['number']}" if trial and self.service.state in (State.DONE, State.FAILED) else ""
+        self.accept_button.setText("Accept" + suffix)
+        self.reject_button.setText("Reject" + suffix)
 
     def _update_buttons(self, state: str) -> None:
         self.arm_button.setEnabled(state in ("idle", "done", "failed", "interrupted"))
@@ -584,7 +682,7 @@ class MainWindow(QMainWindow):
         d.update(frames_analysed=d["frames"], lost_frames=[c["drops"] for c in d["sync"]["cameras"]],
                  recorder_drops=trial["drops"] if trial else None)  # the same counts as the study and report
         model, in_fit = fitted_columns(analysis.result, analysis.t_s)
-        self.result_view.show_trial(f"Result of trial {trial['number']} of {trial['subject_id']}" if trial else
+        self._show_trial_view(f"Result of trial {trial['number']} of {trial['subject_id']}" if trial else
                                     "Result of the last trial", analysis.t_s, analysis.measured_theta_rad(), model,
                                     in_fit, d)
 
@@ -595,12 +693,25 @@ class MainWindow(QMainWindow):
         try:
             rec = read_fitted_record(self.study, trial)
         except AnkleCamError as exc:
-            self.result_view.show_trial(title, [], None, None, [], trial)
+            self._show_trial_view(title, [], None, None, [], trial)
             self.history.message.setText(f"no plot for trial {trial['number']}: {exc}")
         else:
-            self.result_view.show_trial(title, rec.t_s, rec.theta_rad, rec.theta_model_rad, rec.in_release_fit,
-                                        trial)
+            self._show_trial_view(title, rec.t_s, rec.theta_rad, rec.theta_model_rad, rec.in_release_fit, trial)
         self.tabs.setCurrentWidget(self.result_view)
+        self.message.setText(self._past_trial_text(trial))
+
+    def _past_trial_text(self, shown: dict) -> str:
+        """The left panel's words while a past trial is shown: which one, and what its buttons act on."""
+        text = (f"Showing trial {shown['number']} of {shown['subject_id']} ({shown['started_utc'][:10]}, "
+                f"{shown['state']}): accept or reject it in the Subject's trials tab.")
+        current = self.service.trial
+        if current is not None and self.service.state in (State.DONE, State.FAILED):
+            if current["id"] == shown["id"]:
+                return (f"Showing trial {shown['number']} of {shown['subject_id']}, the one just recorded: Accept "
+                        "and Reject below act on it.")
+            text += (f" Accept and Reject below act on trial {current['number']} of {current['subject_id']}, the "
+                     "one just recorded.")
+        return text
 
     def reanalyse(self, trial_id: int) -> None:
         try:
@@ -759,10 +870,11 @@ class MainWindow(QMainWindow):
             job.job.job_finished.connect(self._print_pages)
         else:
             suffix, name = {"csv": ("csv", "CSV (*.csv)"), "pdf": ("pdf", "PDF (*.pdf)")}[kind]
-            path, _ = QFileDialog.getSaveFileName(self, f"Export the {suffix.upper()} report",
-                                                  f"{subject}-report.{suffix}", name)
+            start = Path(last_folder(self.study.folder)) / f"{subject}-report.{suffix}"
+            path, _ = QFileDialog.getSaveFileName(self, f"Export the {suffix.upper()} report", str(start), name)
             if not path:
                 return
+            remember_folder(Path(path).parent)
             job = JobThread(lambda: self.analysis_process.call(write_report_of_study, self.study.folder, subject,
                                                                path, kind), "report")
             job.job.job_finished.connect(lambda summary: self._say_report(f"report written: {summary['out']}"))
@@ -801,29 +913,65 @@ class MainWindow(QMainWindow):
         here = str(self.study.folder.resolve())
         for folder in recent_studies():
             if folder != here:
-                action = self.recent_menu.addAction(folder)
+                missing = not Path(folder).exists()
+                action = self.recent_menu.addAction(folder + (" (not found)" if missing else ""))
                 action.triggered.connect(lambda _=False, folder=folder: self.open_study(folder))
         if self.recent_menu.isEmpty():
             self.recent_menu.addAction("(none yet)").setEnabled(False)
 
-    def open_study(self, folder: str | None = None) -> bool:
-        """Switch to another study folder (a new one is created): checked to open here first, then this window
-        closes and the app opens again on it. Refused while a trial is recording or analysing."""
+    def _busy_with_a_trial(self) -> bool:
         if self.service.state in (State.ARMED, State.RECORDING, State.ANALYSING):
             self.message.setText(f"a trial is {self.service.state.value}: finish it before opening another study")
+            return True
+        return False
+
+    def open_study(self, folder: str | None = None) -> bool:
+        """Switch to another, existing study (a folder with its study.sqlite): checked to open here first, then
+        this window closes and the app opens again on it. Nothing is ever created here (File > New study... does
+        that): a missing folder is refused with its path. Refused while a trial is recording or analysing."""
+        if self._busy_with_a_trial():
             return False
         if folder is None:
-            folder = QFileDialog.getExistingDirectory(self, "Open or create a study folder",
-                                                      str(self.study.folder.parent))
+            folder = QFileDialog.getExistingDirectory(self, "Open a study folder",
+                                                      last_folder(self.study.folder.parent))
             if not folder:
                 return False
+            remember_folder(Path(folder).parent)
+        if not Path(folder).exists():
+            self.message.setText(study_not_found_text(folder))
+            self.notice("Study not found", study_not_found_text(folder))
+            return False
+        return self._switch_to(folder, create=False)
+
+    def new_study(self) -> bool:
+        """File > New study...: a new folder, named in a dialog, made into an empty study; then the app opens on
+        it. An existing folder that is not empty is refused (a study is never made over other files)."""
+        if self._busy_with_a_trial():
+            return False
+        path, _ = QFileDialog.getSaveFileName(self, "New study: name its folder",
+                                              last_folder(self.study.folder.parent))
+        if not path:
+            return False
+        folder = Path(path)
+        remember_folder(folder.parent)
+        if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
+            self.notice("Study not created", f"{folder} already exists and is not an empty folder: choose a new name "
+                                             "(to open an existing study, use File > Open study...)")
+            return False
+        if not folder.parent.is_dir():
+            self.notice("Study not created", study_not_found_text(folder.parent))
+            return False
+        return self._switch_to(str(folder), create=True)
+
+    def _switch_to(self, folder: str, *, create: bool) -> bool:
         if Path(folder).resolve() == self.study.folder.resolve():
             self.message.setText(f"{folder} is the study already open")
             return False
         try:
-            Study(folder).close()  # opens (or creates) it, and lets go at once: the new window takes it
+            Study(folder, create=create).close()  # opens it, and lets go at once: the new window takes it
         except AnkleCamError as exc:
-            self.notice("Study not opened", f"{folder} cannot be opened as a study:\n{exc}")
+            hint = "" if create else "\n\nTo start a study there, use File > New study..."
+            self.notice("Study not opened", f"{folder} cannot be opened as a study:\n{exc}{hint}")
             return False
         remember_study(folder)
         self.study_switch_requested.emit(str(folder))
@@ -857,7 +1005,12 @@ class MainWindow(QMainWindow):
             box.setObjectName("closeWhileRecording")
             box.setDefaultButton(QMessageBox.No)
             self.close_question = box
+            # while the question is open the recording goes on, but does not stop by itself: after Yes the trial
+            # ends as the question says (interrupted), never analysed or half-analysed behind it
+            held = self.service.auto_stop, self.service.max_record_s
+            self.service.auto_stop, self.service.max_record_s = False, None
             box.exec()
+            self.service.auto_stop, self.service.max_record_s = held
             if box.standardButton(box.clickedButton()) != QMessageBox.Yes:
                 event.ignore()
                 return

@@ -5,6 +5,7 @@ from __future__ import annotations
 from PySide6.QtWidgets import QDialog, QDialogButtonBox, QFormLayout, QLabel, QLineEdit
 
 from core.errors import AnkleCamError, InputError
+from core.study.store import validate_subject
 
 
 class SubjectDialog(QDialog):
@@ -33,7 +34,10 @@ class SubjectDialog(QDialog):
         self.error.setObjectName("subjectError")
         self.error.setWordWrap(True)
         self.error.setStyleSheet("color: #b00020")
+        self.error.setMinimumWidth(360)  # room for a whole sentence: a range error is read, not clipped
         form.addRow(self.error)
+        for edit in (self.id_edit, self.mass, self.height):  # an error goes once what it named is corrected
+            edit.textEdited.connect(self._recheck)
         buttons = QDialogButtonBox(QDialogButtonBox.Ok | QDialogButtonBox.Cancel)
         self.ok_button = buttons.button(QDialogButtonBox.Ok)
         buttons.accepted.connect(self.accept)
@@ -48,10 +52,24 @@ class SubjectDialog(QDialog):
             raise InputError(f"enter the subject's {what}" if not text.strip() else
                              f"the {what} {text.strip()!r} is not a number") from None
 
+    def _values(self) -> tuple[str, float, float]:
+        return (self.id_edit.text().strip(), self._number(self.mass.text(), "mass in kg"),
+                self._number(self.height.text(), "height in m"))
+
+    def _recheck(self) -> None:
+        """After an edit, while an error is shown: say what is still wrong, or nothing once all is right."""
+        if not self.error.text():
+            return
+        try:
+            validate_subject(*self._values())
+        except AnkleCamError as exc:
+            self.error.setText(str(exc))
+            return
+        self.error.setText("")
+
     def accept(self) -> None:
         try:
-            self.saved = self.save(self.id_edit.text().strip(), self._number(self.mass.text(), "mass in kg"),
-                                   self._number(self.height.text(), "height in m"), self.notes.text())
+            self.saved = self.save(*self._values(), self.notes.text())
         except AnkleCamError as exc:
             self.error.setText(str(exc))
             return

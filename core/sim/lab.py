@@ -12,7 +12,7 @@ from __future__ import annotations
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -92,10 +92,49 @@ class Faults:
     stray_radius_mm: float = 30.0
 
 
-class SubjectMotion:
-    """The subject's sway angle over the scene clock (eq. 6, simulated finely and interpolated)."""
+@dataclass(frozen=True)
+class SubjectVariation:
+    """How a person varies, for a virtual subject that is not a metronome.
 
-    def __init__(self, spec: SubjectSpec, seed: int = 0):
+    Between trials: the experimenter's push is push_rad times a factor drawn in push_factor; k falls with the
+    release amplitude as k (push / push_rad) ** k_amplitude_exponent (stiffness falls with sway amplitude:
+    Loram, Maganaris and Lakie, J Physiol 2007), and k and b vary beyond that by k_cv and b_cv (log-normal).
+    Over trials days_apart = 1 (`VirtualLab.next_day`) k shifts by day_k_cv, as a person's on another day.
+    Within a trial, each marker moves on the body by skin and clothing: white (SD *_white_mm) plus a part that
+    varies slowly (SD *_slow_mm, first-order Gauss-Markov with time constant slow_tau_s), per axis, in mm."""
+
+    push_factor: tuple[float, float] = (0.35, 1.3)
+    k_amplitude_exponent: float = -0.15
+    k_cv: float = 0.03
+    b_cv: float = 0.05
+    day_k_cv: float = 0.04
+    cog_white_mm: float = 0.25
+    cog_slow_mm: float = 0.4
+    ankle_white_mm: float = 0.12
+    ankle_slow_mm: float = 0.15
+    slow_tau_s: float = 0.4
+
+
+PERSON_LIKE = SubjectVariation()
+
+
+def gauss_markov(rng: np.random.Generator, n: int, dt_s: float, sd: float, tau_s: float) -> np.ndarray:
+    """(n,) a stationary first-order Gauss-Markov sequence sampled every dt_s: SD sd, time constant tau_s."""
+    from scipy.signal import lfilter
+
+    a = np.exp(-dt_s / tau_s)
+    e = rng.normal(0.0, 1.0, n)
+    # started from a draw of the stationary law, not from rest, so that the whole sequence has SD sd
+    x, _ = lfilter([np.sqrt(1 - a * a) * sd], [1.0, -a], e[1:], zi=[a * sd * e[0]])
+    return np.concatenate([[sd * e[0]], x])
+
+
+class SubjectMotion:
+    """The subject's sway angle over the scene clock (eq. 6, simulated finely and interpolated), and with a
+    SubjectVariation each marker's motion on the body (`marker_noise_mm`: (N, 2, 3) [sample, (ankle, cog),
+    xyz] mm on the same grid, else None)."""
+
+    def __init__(self, spec: SubjectSpec, seed: int = 0, variation: SubjectVariation | None = None):
         self.spec = spec
         self.t_s = np.arange(0.0, spec.duration_s + 1.0, 1.0 / SIM_RATE_HZ)
         rng = np.random.default_rng(seed)
@@ -106,9 +145,40 @@ class SubjectMotion:
             reaction_s=spec.reaction_s, rng=rng)
         self.theta = states[:, 0]
         self.truth: HoldReleaseTruth = truth
+        self.marker_noise_mm = None
+        if variation is not None:
+            n, dt = self.t_s.size, 1.0 / SIM_RATE_HZ
+            noise = np.zeros((n, 2, 3))
+            for m, (white, slow) in enumerate(((variation.ankle_white_mm, variation.ankle_slow_mm),
+                                               (variation.cog_white_mm, variation.cog_slow_mm))):
+                for axis in range(3):
+                    noise[:, m, axis] = (gauss_markov(rng, n, dt, slow, variation.slow_tau_s)
+                                         + rng.normal(0.0, white, n))
+            self.marker_noise_mm = noise
 
     def theta_at(self, t_s) -> np.ndarray:
         return np.interp(t_s, self.t_s, self.theta)
+
+    def noise_at(self, t_s: float) -> np.ndarray:
+        """(2, 3) the markers' motion on the body at t_s (mm), zeros without a variation. The white part is
+        sampled at the nearest simulation step, so each frame gets its own."""
+        if self.marker_noise_mm is None:
+            return np.zeros((2, 3))
+        i = int(np.clip(round(float(t_s) * SIM_RATE_HZ), 0, self.t_s.size - 1))
+        return self.marker_noise_mm[i]
+
+
+def varied_subject(spec: SubjectSpec, variation: SubjectVariation, rng: np.random.Generator,
+                   day_factor: float = 1.0) -> SubjectSpec:
+    """One trial's subject: the push drawn, k following the release amplitude (see SubjectVariation), k and b
+    varied by their CVs, k shifted by the day's factor."""
+    push_factor = rng.uniform(*variation.push_factor)
+    k = (spec.k * day_factor * push_factor ** variation.k_amplitude_exponent
+         * np.exp(rng.normal(0.0, variation.k_cv)))
+    mgh = spec.mass_kg * 9.81 * spec.h_m
+    k = max(k, 1.2 * mgh)  # a person who stands
+    b = spec.damping() * np.exp(rng.normal(0.0, variation.b_cv))
+    return replace(spec, k=float(k), b=float(b), push_rad=float(spec.push_rad * push_factor))
 
 
 def _body_frame(spec: SubjectSpec):
@@ -141,7 +211,9 @@ class VirtualLab:
     def __init__(self, cameras: list[TrueCamera] | None = None, *, rig: Rig | None = None,
                  subject: SubjectSpec | None = None, faults: Faults | None = None,
                  sensor: SensorModel | None = None, timing=DEFAULT_TIMING, scene: str = "subject",
-                 seed: int = 0):
+                 seed: int = 0, variation: SubjectVariation | None = None):
+        """variation: a subject who varies as a person does from trial to trial and day to day, with markers
+        that move on the body (SubjectVariation; None: every trial the same, markers rigid)."""
         self.cameras = cameras if cameras is not None else paper_cameras()
         self.rig = rig if rig is not None else load_rig()
         self.subject = subject or SubjectSpec()
@@ -154,7 +226,12 @@ class VirtualLab:
         self._lock = threading.Lock()
         self._backgrounds: dict[int, np.ndarray] = {}
         self._rig_images: dict[int, np.ndarray] = {}
-        self.motion = SubjectMotion(self.subject, seed=seed)
+        self.variation = variation
+        self.motion = SubjectMotion(self.subject, seed=seed, variation=variation)
+        self._motions = {0.0: self.motion}  # each recent trial's motion, by its origin
+        self._trials_started = 0
+        self._day_factor = 1.0
+        self._next_motion: SubjectMotion | None = None
         # the ankle marker goes on the ankle that faces the cameras; the midline is inwards of it
         forward, lateral = _body_frame(self.subject)
         to_cams = np.mean([c.center_mm for c in self.cameras], axis=0) - np.asarray(self.subject.ankle_mm, float)
@@ -206,27 +283,79 @@ class VirtualLab:
     def scene_now(self) -> float:
         return time.monotonic() - self.wall_origin()
 
+    def prepare_trial(self) -> None:
+        """Simulate the next trial's subject now (0.2-0.3 s with a variation), so that start_trial is instant."""
+        if self.variation is not None and self._next_motion is None:
+            n = self._trials_started + 1
+            rng = np.random.default_rng([self.seed, n, 7])
+            spec = varied_subject(self.subject, self.variation, rng, self._day_factor)
+            self._next_motion = SubjectMotion(spec, seed=self.seed * 1000 + n, variation=self.variation)
+
+    def next_day(self) -> None:
+        """The subject comes back another day: k shifts by the variation's day_k_cv from now on."""
+        if self.variation is not None:
+            self._day_factor = float(np.exp(np.random.default_rng([self.seed, self._trials_started, 11])
+                                            .normal(0.0, self.variation.day_k_cv)))
+            self._next_motion = None
+
     def start_trial(self, scene_time_s: float) -> None:
-        """The virtual experimenter starts a new hold-and-release at scene_time_s (quiet stance first)."""
+        """The virtual experimenter starts a new hold-and-release at scene_time_s (quiet stance first); with a
+        variation, of a newly varied subject (rendering copies adopt the same one)."""
         origin = float(scene_time_s)
+        if self.variation is None:
+            self._adopt(origin, self.motion)
+            self._notify("start_trial", origin)
+            return
+        self.prepare_trial()
+        motion, self._next_motion = self._next_motion, None
+        self._trials_started += 1
+        self._adopt(origin, motion)
+        self._notify("adopt_trial", origin, motion)
+
+    def adopt_trial(self, scene_time_s: float, motion: SubjectMotion) -> None:
+        """A copy of the lab (a rendering process) takes the trial its parent started."""
+        self._adopt(float(scene_time_s), motion)
+
+    def _adopt(self, origin: float, motion: SubjectMotion) -> None:
         # a new start replaces any trial that would start at or after it
         self._recent_origins = ([o for o in self._recent_origins if o < origin] + [origin])[-RECENT_TRIALS:]
-        self._notify("start_trial", origin)
+        self._motions = {o: m for o, m in self._motions.items() if o in self._recent_origins}
+        self._motions[origin] = motion
+        self.latest_motion = motion
 
     @property
     def truth(self) -> HoldReleaseTruth:
-        return self.motion.truth
+        """The truth of the latest trial started (the first scene's before any)."""
+        return getattr(self, "latest_motion", self.motion).truth
+
+    def _trial_at(self, t_scene_s: float) -> tuple[float, SubjectMotion]:
+        origins = self._recent_origins
+        i = max(int(np.searchsorted(origins, t_scene_s, side="right")) - 1, 0)
+        return origins[i], self._motions.get(origins[i], self.motion)
 
     def theta_at(self, t_scene_s) -> np.ndarray:
         t_scene = np.asarray(t_scene_s, float)
         # the trial under way at each time: a frame exposed before a new trial's origin shows the old one, so
         # every camera shows the same scene at the same time whenever it heard of the new trial
         origins = np.asarray(self._recent_origins)
-        t = t_scene - origins[np.maximum(np.searchsorted(origins, t_scene, side="right") - 1, 0)]
-        return self.motion.theta_at(np.clip(t, 0.0, self.subject.duration_s))
+        which = np.maximum(np.searchsorted(origins, t_scene, side="right") - 1, 0)
+        out = np.empty(t_scene.shape)
+        for i in np.unique(which):
+            motion = self._motions.get(float(origins[i]), self.motion)
+            chosen = which == i
+            out[chosen] = motion.theta_at(np.clip(t_scene[chosen] - origins[i], 0.0, motion.spec.duration_s))
+        return out
+
+    def marker_noise_at(self, t_scene_s: float) -> np.ndarray:
+        """(2, 3) mm: how far the [ankle, cog] markers have moved on the body at t_scene_s (0 when rigid)."""
+        origin, motion = self._trial_at(float(t_scene_s))
+        return motion.noise_at(np.clip(float(t_scene_s) - origin, 0.0, motion.spec.duration_s))
 
     def markers_at(self, t_scene_s) -> tuple[np.ndarray, np.ndarray]:
-        return marker_positions(self.subject, self.theta_at(t_scene_s), midline_mm=self.midline_mm)
+        """Ankle and COG marker centres (N, 3) mm, their motion on the body included."""
+        ankle, cog = marker_positions(self.subject, self.theta_at(t_scene_s), midline_mm=self.midline_mm)
+        noise = np.array([self.marker_noise_at(t) for t in np.atleast_1d(np.asarray(t_scene_s, float))])
+        return ankle + noise[:, 0], cog + noise[:, 1]
 
     def true_marker_pixels(self, camera: int, t_scene_s: float) -> np.ndarray:
         """(2, 2) projected centres of [ankle, cog] in the camera (distortion included)."""
@@ -264,6 +393,8 @@ class VirtualLab:
         theta = float(np.atleast_1d(self.theta_at(t_scene_s))[0])
         self._draw_body(image, camera, theta)
         ankle, cog = marker_positions(self.subject, np.array([theta]), midline_mm=self.midline_mm)
+        noise = self.marker_noise_at(t_scene_s)
+        ankle, cog = ankle + noise[0], cog + noise[1]
         t_rel = t_scene_s
         forward, lateral = _body_frame(self.subject)
         outward = {"ankle": -np.sign(self.midline_mm) * lateral, "cog": forward}

@@ -191,6 +191,11 @@ class ProcessLabCamera(LabCameraBase):
         self._delivered += 1
         return frame
 
+    @property
+    def backlog(self) -> int:
+        """Frames delivered and waiting to be read (at most BUFFERED_FRAMES; more are lost)."""
+        return len(self._pending) if self.info is not None else 0
+
     def _take(self, message) -> None:
         if message[0] == "end":
             self._ended = True

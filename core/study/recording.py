@@ -32,6 +32,7 @@ class RecordingSink:
             raise
         self.queue: queue.Queue = queue.Queue(maxsize=capacity)
         self.dropped = 0
+        self.unfixed = 0  # frames recorded without a live marker fix (the capture thread was behind)
         self.error = ""
         self._closed = False
         self._thread = threading.Thread(target=self._drain, name=f"writer {path}", daemon=True)
@@ -46,6 +47,9 @@ class RecordingSink:
             self.queue.put_nowait((frame, fix))
         except queue.Full:
             self.dropped += 1
+            return
+        if fix is None:
+            self.unfixed += 1
 
     def _drain(self) -> None:
         lower_this_threads_priority(WRITER_NICENESS)

@@ -294,13 +294,15 @@ class TrialService:
         """End the recording, keep it, and hand it to the analysis (AnalysisRequested)."""
         if self.state != State.RECORDING:
             raise SessionError(f"nothing is recording ({self.state.value})")
+        # frames whose markers were not found live (the machine was behind) are found from the videos
+        live_markers = not any(sink.unfixed for sink in self._recording.sinks)
         frames, drops, errors = self._close_recording()
         reason = ("recording stopped early: " + "; ".join(errors)) if errors else ""
         self.study.set_trial_state(self.trial["id"], State.ANALYSING, frames=frames, drops=drops,
                                    reason=reason or None)
         self.trial = self.study.trial(self.trial["id"])
         self.controller.stop_recording()
-        return self._request_analysis(live_markers=True)
+        return self._request_analysis(live_markers=live_markers)
 
     def interrupt(self, reason: str) -> None:
         """A camera failed or the app is closing while recording: every frame so far is kept."""

@@ -125,3 +125,144 @@ class LiveProcessor:
         theta, h = self.sway.add(ankle, cog)
         quality = "good" if resid <= GOOD_RESIDUAL_PX else "poor"
         return LivePoint(ta, pts, ankle, cog, theta, h, resid, tb - ta, quality)
+
+
+# ---- what each camera really delivers --------------------------------------------------------------------
+RATE_WINDOW_S = 3.0  # the live rates and losses are over the last seconds
+LOSS_SHOWN_SHARE = 0.01  # a camera losing more than this share of its frames is shown in colour
+LOSS_WARNING_SHARE = 0.05  # ... more than this during a recording: said at once (the trial is flagged LOST)
+MIN_FRAMES_JUDGED = 20  # a share of fewer frames than this says little
+
+
+@dataclass(frozen=True)
+class FrameCounts:
+    """One camera's frames as the app received them, counted from their timestamps. Over the last
+    RATE_WINDOW_S: delivered_fps (frames that reached the app per second), processed_fps (of those, the ones
+    whose markers were found), lost_by_camera and lost_in_processing (frames missing from the timestamps:
+    never delivered by the camera, or delivered and lost because the app did not read them in time), expected
+    (frames the camera's rate gives over the window). The same since `start` (the recording) in the
+    *_since_start fields. simulated: a virtual lab camera, whose own losses are its renderer's (the machine)."""
+
+    delivered_fps: float
+    processed_fps: float
+    lost_by_camera: int
+    lost_in_processing: int
+    expected: int
+    expected_since_start: int
+    lost_by_camera_since_start: int
+    lost_in_processing_since_start: int
+    simulated: bool = False
+
+    @property
+    def lost(self) -> int:
+        return self.lost_by_camera + self.lost_in_processing
+
+    @property
+    def lost_share(self) -> float:
+        return self.lost / self.expected if self.expected else 0.0
+
+    def lost_share_since_start(self, not_recorded: int = 0) -> float:
+        """Share of the frames since `start` missing from the recording (`not_recorded`: the recorder's own
+        drops, which the timestamps do not show)."""
+        lost = self.lost_by_camera_since_start + self.lost_in_processing_since_start + not_recorded
+        return lost / self.expected_since_start if self.expected_since_start else 0.0
+
+
+class FrameTally:
+    """Counts one camera's frames from their timestamps, on the capture thread; `counts()` from any thread.
+
+    A gap of more than 1.5 frame periods (the camera's own period, the median of its recent intervals, so a
+    camera that runs slow is not said to lose half its frames) holds round(gap / period) - 1 lost frames. Of
+    those, the ones the source itself says it lost because it was read too late (`lost_in_processing_total`,
+    cumulative: a driver buffer that overflowed) are the app's; the rest the camera never delivered."""
+
+    def __init__(self, nominal_fps: float = 30.0, *, simulated: bool = False, clock=None):
+        import threading
+
+        self.nominal_fps = float(nominal_fps) if nominal_fps and nominal_fps > 0 else 30.0
+        self.simulated = simulated
+        self._lock = threading.Lock()
+        self._events: deque = deque()  # (t_s, processed, lost_by_camera, lost_in_processing)
+        self._intervals: deque = deque(maxlen=61)
+        self._t_last: float | None = None
+        self._processing_total = 0
+        self._start_s: float | None = None
+        self._since_start = [0, 0, 0]  # frames delivered, lost by camera, lost in processing
+
+    def _period_s(self) -> float:
+        if len(self._intervals) >= 10:
+            return float(np.median(self._intervals))
+        return 1.0 / self.nominal_fps
+
+    def add(self, t_s: float, *, processed: bool = True, lost_in_processing_total: int = 0) -> None:
+        """A frame delivered with timestamp t_s (s). lost_in_processing_total: the source's cumulative count of
+        frames it lost because they were not read in time (0 for a source that cannot tell)."""
+        with self._lock:
+            lost_cam = lost_proc = 0
+            if self._t_last is not None:
+                dt = t_s - self._t_last
+                period = self._period_s()
+                missing = int(round(dt / period)) - 1 if dt > 1.5 * period else 0
+                if dt > 0:
+                    self._intervals.append(dt)
+                new_proc = max(0, int(lost_in_processing_total) - self._processing_total)
+                lost_proc = min(new_proc, missing) if missing > 0 else 0
+                lost_cam = missing - lost_proc
+            self._processing_total = max(self._processing_total, int(lost_in_processing_total))
+            self._t_last = t_s
+            self._events.append((t_s, bool(processed), lost_cam, lost_proc))
+            while self._events and self._events[0][0] < t_s - RATE_WINDOW_S:
+                self._events.popleft()
+            if self._start_s is not None and t_s >= self._start_s:
+                self._since_start[0] += 1
+                self._since_start[1] += lost_cam
+                self._since_start[2] += lost_proc
+
+    def start(self, t_s: float) -> None:
+        """Count the *_since_start figures from frames stamped at t_s on (a recording)."""
+        with self._lock:
+            self._start_s = t_s
+            self._since_start = [0, 0, 0]
+
+    def counts(self) -> FrameCounts:
+        with self._lock:
+            events = list(self._events)
+            since = list(self._since_start)
+            period = self._period_s()
+        if len(events) >= 2:
+            span = events[-1][0] - events[0][0]
+            delivered = (len(events) - 1) / span if span > 0 else 0.0
+            processed = sum(1 for e in events[1:] if e[1]) / span if span > 0 else 0.0
+        else:
+            span, delivered, processed = 0.0, 0.0, 0.0
+        lost_cam = sum(e[2] for e in events[1:])
+        lost_proc = sum(e[3] for e in events[1:])
+        expected = len(events) - 1 + lost_cam + lost_proc if len(events) >= 2 else 0
+        return FrameCounts(delivered_fps=delivered, processed_fps=processed, lost_by_camera=lost_cam,
+                           lost_in_processing=lost_proc, expected=expected,
+                           expected_since_start=since[0] + since[1] + since[2] if since[0] else 0,
+                           lost_by_camera_since_start=since[1], lost_in_processing_since_start=since[2],
+                           simulated=self.simulated)
+
+
+def loss_warning(slot: int, counts: FrameCounts, not_recorded: int = 0) -> str:
+    """What to say at once when camera `slot` lost over LOSS_WARNING_SHARE of a recording's frames ('' when
+    it did not): how many, the cause the app can tell, and what to do."""
+    if counts.expected_since_start < MIN_FRAMES_JUDGED:
+        return ""
+    share = counts.lost_share_since_start(not_recorded)
+    if share <= LOSS_WARNING_SHARE:
+        return ""
+    busy = counts.lost_in_processing_since_start + not_recorded
+    head = f"Camera {slot} has lost {100 * share:.0f} % of this trial's frames"
+    if busy >= counts.lost_by_camera_since_start:
+        cause = ("the computer is too busy to keep up with it: close other programs (or wait until they finish), "
+                 "then press Stop and record the trial again")
+    elif counts.simulated:
+        cause = ("the computer is too busy to render the simulated camera in time (a webcam would not lose "
+                 "them): close other programs, then press Stop and record the trial again")
+    else:
+        cause = ("the camera itself sent too few (dim light halves many webcams' rate; two cameras on one USB "
+                 "controller starve each other): more light or its own USB port, then press Stop and record the "
+                 "trial again")
+    return f"{head}: {cause}. Over 5 % lost, the trial is flagged and may not be analysable."
