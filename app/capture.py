@@ -87,7 +87,7 @@ class CaptureWorker(QObject):
                         self._sink.put(frame, fix)
                 self.frames += 1
                 self.tally.add(frame.t_capture_s, processed=fix is not None,
-                               lost_in_processing_total=getattr(self.source, "frames_lost", 0))
+                               lost_in_processing_total=getattr(self.source, "lost_by_this_computer", 0))
                 if fix is None:
                     self.detections_skipped += 1
                     continue

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import html
 import math
+import re
 
 from PySide6.QtCore import Qt, Signal
 from PySide6.QtWidgets import (QAbstractItemView, QHBoxLayout, QHeaderView, QLabel, QLineEdit, QPushButton,
@@ -17,7 +18,15 @@ from core.study.report import FLAG_LEGEND, flag_codes
 from core.study.subject_stats import describe, shared_error_text
 
 COLUMNS = ["trial", "date", "state", "accepted", "k (N m/rad)", "k_s (N m/rad)", "b (N m s/rad)", "flags", "note"]
-FLAGS_TIP = "\n".join(f"{code}: {text}" for code, text in FLAG_LEGEND.items())
+
+
+def flag_words(code: str) -> str:
+    """A flag's meaning for the clinician: the report's legend without the spreadsheet's column names (a
+    bracket that names one, such as lost_cam*, is a CSV reader's aside)."""
+    return re.sub(r" \([^()]*[a-z]_[a-z*][^()]*\)", "", FLAG_LEGEND[code])
+
+
+FLAGS_TIP = "\n".join(f"{code}: {flag_words(code)}" for code in FLAG_LEGEND)
 
 
 def _value(t: dict, key: str, digits: int) -> str:
@@ -151,7 +160,7 @@ class TrialHistory(QWidget):
             for j, text in enumerate(cells):
                 item = QTableWidgetItem(text)
                 if COLUMNS[j] == "flags" and text:
-                    item.setToolTip("\n".join(f"{c}: {FLAG_LEGEND[c]}" for c in text.split()))
+                    item.setToolTip("\n".join(f"{c}: {flag_words(c)}" for c in text.split()))
                 if t["accepted"] == 0:
                     item.setForeground(Qt.gray)
                 self.table.setItem(i, j, item)

@@ -30,6 +30,7 @@ from core.markers.detection import tune_from_click, with_hsv
 from core.analysis.video_analysis import fitted_columns
 from core.capture.view_check import camera_record
 from core.geometry.calibration_io import calibration_verdict
+from core.study.report import frame_counts_text
 from core.study.report_pdf import report_page_images, write_report_of_study
 from core.study.subject_stats import pooled_estimate, read_fitted_record, subject_records
 from core.study.session import State
@@ -579,10 +580,10 @@ class MainWindow(QMainWindow):
             return
         self.progress.setValue(1)
         self.analysis = analysis
-        self.message.setText(f"trial {trial['number']} of {trial['subject_id']} analysed: Accept or Reject below act "
-                             "on it (a note helps)" if analysis.result is not None else
-                             f"trial {trial['number']} of {trial['subject_id']}: no estimate ({analysis.error}). "
-                             "Reject it, or record the trial again")
+        self.message.setText((f"trial {trial['number']} of {trial['subject_id']} analysed: Accept or Reject below act "
+                              "on it (a note helps)" if analysis.result is not None else
+                              f"trial {trial['number']} of {trial['subject_id']}: no estimate ({analysis.error}). "
+                              "Reject it, or record the trial again") + self._counts_of(trial))
         self._show_result(analysis)
         self.history.refresh()
         if self._reanalysis_queue is not None:  # a batch: stay on the list, go on with the next
@@ -592,6 +593,11 @@ class MainWindow(QMainWindow):
             self.history.message.setText("")
         self._update_pooled()
         self.trial_finished.emit(analysis)
+
+    def _counts_of(self, trial: dict) -> str:
+        """The trial's frame counts as the report gives them (core.study.report.frame_counts_text)."""
+        listed = next((t for t in self.study.trials(trial["subject_id"]) if t["id"] == trial["id"]), None)
+        return f". {frame_counts_text(listed)}." if listed else ""
 
     def _on_camera_opened(self, slot: int, info) -> None:
         """A camera that delivers another size than it was calibrated at cannot be measured with; another

@@ -36,6 +36,7 @@ class SubjectDialog(QDialog):
         self.error.setStyleSheet("color: #b00020")
         self.error.setMinimumWidth(360)  # room for a whole sentence: a range error is read, not clipped
         form.addRow(self.error)
+        self._refused = False  # OK was refused: from then on each edit says what is still wrong, or clears it
         for edit in (self.id_edit, self.mass, self.height):  # an error goes once what it named is corrected
             edit.textEdited.connect(self._recheck)
         buttons = QDialogButtonBox(QDialogButtonBox.Ok | QDialogButtonBox.Cancel)
@@ -57,8 +58,8 @@ class SubjectDialog(QDialog):
                 self._number(self.height.text(), "height in m"))
 
     def _recheck(self) -> None:
-        """After an edit, while an error is shown: say what is still wrong, or nothing once all is right."""
-        if not self.error.text():
+        """After an edit, once OK was refused: say what is still wrong, or nothing once all is right."""
+        if not self._refused:
             return
         try:
             validate_subject(*self._values())
@@ -71,6 +72,7 @@ class SubjectDialog(QDialog):
         try:
             self.saved = self.save(*self._values(), self.notes.text())
         except AnkleCamError as exc:
+            self._refused = True
             self.error.setText(str(exc))
             return
         super().accept()

@@ -12,7 +12,8 @@ import numpy as np
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 
 
-def open_simulated_window(study_dir: str, *, auto_stop_s: float | None = None, subject: str | None = None):
+def open_simulated_window(study_dir: str, *, auto_stop_s: float | None = None, subject: str | None = None,
+                          render_niceness: int | None = None, replay_frames: int | None = None):
     """(window, study, lab): two realtime virtual cameras, the lab's true cameras as the calibration."""
     from PySide6.QtWidgets import QApplication
 
@@ -33,7 +34,9 @@ def open_simulated_window(study_dir: str, *, auto_stop_s: float | None = None, s
     study.add_calibration(Calibration(cameras=[c.as_dlt_camera() for c in lab.cameras]))
     if subject:
         study.add_subject(subject, 75.0, 1.75)
-    window = MainWindow([ProcessLabCamera(lab, k) for k in range(2)], study, lab=lab,
+    niceness = {} if render_niceness is None else {"niceness": render_niceness}
+    niceness["replay_frames"] = replay_frames
+    window = MainWindow([ProcessLabCamera(lab, k, **niceness) for k in range(2)], study, lab=lab,
                         auto_stop_s=auto_stop_s)
     window.resize(1500, 950)
     window.show()

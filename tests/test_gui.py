@@ -171,6 +171,8 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     assert abs(est["b"] / truth.b - 1) < 0.15, diag
     assert est["marker_source"] == "live"  # the recorded live detection, no second pass over the videos
     qtbot.wait(300)
+    assert window.message.text().startswith("trial 1 of S01 analysed: Accept or Reject below act on it")
+    assert window.accept_button.text() == "Accept trial 1" and window.reject_button.text() == "Reject trial 1"
     _shot(window, "main-result")
     qtbot.keyClicks(window.note_edit, "=cmd|' /C calc'!A0")  # a note that a spreadsheet would run
     qtbot.mouseClick(window.accept_button, Qt.LeftButton)
@@ -260,8 +262,15 @@ def test_subjects_are_added_and_edited_by_clicks_and_mass_and_height_are_never_d
     qtbot.keyClicks(dlg.height, "1.8")
     qtbot.mouseClick(dlg.ok_button, Qt.LeftButton)
     assert dlg.isVisible() and "outside 20-250 kg" in dlg.error.text() and study.subjects() == []
-    dlg.mass.clear()
-    qtbot.keyClicks(dlg.mass, "72,5")  # a decimal comma is read too
+    _shot(dlg, "subject-range-error")
+    dlg.mass.setFocus()
+    qtbot.keyClick(dlg.mass, Qt.Key_End)
+    for _ in range(3):
+        qtbot.keyClick(dlg.mass, Qt.Key_Backspace)
+    qtbot.keyClicks(dlg.mass, "7")
+    assert "outside" in dlg.error.text()  # 7 kg: still out of range, said as it is typed
+    qtbot.keyClicks(dlg.mass, "2,5")  # a decimal comma is read too
+    assert dlg.error.text() == ""  # corrected: the error goes at once (issue 34, item 3)
     qtbot.mouseClick(dlg.ok_button, Qt.LeftButton)
     assert not dlg.isVisible() and window.subject_combo.currentText() == "S02"
     assert study.subject("S02").mass_kg == 72.5
@@ -553,6 +562,9 @@ def test_past_trials_are_looked_at_reviewed_reported_and_printed_by_clicks(windo
 
     window, study = window_with_history
     history = window.history
+    cover = window.findChild(type(window.message), "noTrialYet")  # no empty plot before there is a trial
+    assert window.tabs.currentWidget() is window.result_view and cover.isVisible()
+    assert cover.text().startswith("No trial yet") and cover.geometry() == window.result_view.rect()
     _click_tab(qtbot, window.tabs, "Subject's trials")
     assert history.table.rowCount() == 3
     assert [history.table.item(r, 3).text() for r in range(3)] == ["yes", "yes", "no"]
@@ -584,6 +596,13 @@ def test_past_trials_are_looked_at_reviewed_reported_and_printed_by_clicks(windo
     assert len(view.theta_estimated.getData()[0]) > 100 and len(view.residual_curve.getData()[0]) > 100
     assert f"{trials[1]['k']:.0f}" in view.label.text() and "95 % CI" in view.label.text()
     assert "residual RMS" in view.label.text() and "% from k" in view.label.text()
+    assert not cover.isVisible()
+    # the left panel says which trial is shown and where it is reviewed (issue 34, item 3)
+    assert window.message.text().startswith("Showing trial 2 of P01 (2026-06-02, done): accept or reject it in "
+                                            "the Subject's trials tab"), window.message.text()
+    assert window.accept_button.text() == "Accept" and not window.accept_button.isEnabled()
+    flags_tip = history.table.horizontalHeaderItem(7).toolTip()
+    assert "LOST: frames are missing" in flags_tip and "_" not in flags_tip.replace("k_s", "")  # no field names
     _shot(window, "main-past-trial")
 
     # Export PDF... and Print... (the dialogs answered as a person would)
@@ -625,11 +644,11 @@ def test_file_open_study_switches_to_another_folder_and_remembers_it(app_window,
     assert not switched and window.isVisible()
     assert "cannot be opened as a study" in window.last_notice.text() and "is a file" in window.last_notice.text()
     other = tmp_path / "other study"
+    Study(other).close()  # a study made elsewhere (anklecam subject add, another session)
     monkeypatch.setattr(QFileDialog, "getExistingDirectory", staticmethod(lambda *a, **k: str(other)))
     qtbot.keyClick(window, Qt.Key_O, Qt.ControlModifier)
     assert switched == [str(other)] and not window.isVisible()
-    assert (other / "study.sqlite").is_file()
-    Study(other).close()  # made, and let go: the app's next window can take it
+    Study(other).close()  # opened, and let go: the app's next window can take it
     assert recent_studies()[0] == str(other.resolve())
 
 
@@ -711,6 +730,148 @@ def test_camera_settings_are_set_live_read_back_and_remembered(qtbot, tmp_path, 
         assert "timed by the driver" in check and "0 frames lost" in check
         _shot(wizard, "wizard-1-camera-check")
         wizard.reject()
+    finally:
+        window.shutdown()
+        study.close()
+
+
+def _click_menu(qtbot, window, *path):
+    """File > Recent studies > ...: each menu opened by a click on its title, the last entry clicked."""
+    bar = window.menuBar()
+    action = next(a for a in bar.actions() if a.text().replace("&", "") == path[0])
+    qtbot.mouseClick(bar, Qt.LeftButton, pos=bar.actionGeometry(action).center())
+    menu = action.menu()
+    qtbot.waitUntil(menu.isVisible, timeout=3000)
+    for name in path[1:]:
+        action = next(a for a in menu.actions() if a.text().replace("&", "").startswith(name))
+        qtbot.mouseClick(menu, Qt.LeftButton, pos=menu.actionGeometry(action).center())
+        if action.menu() is not None:
+            menu = action.menu()
+            qtbot.waitUntil(menu.isVisible, timeout=3000)
+    return action
+
+
+def _calibrated_window(qtbot, tmp_path, lab, **kw):
+    """(window, study): a study with the lab's calibration and subject S01, the window at 1280x720 with both
+    cameras delivering."""
+    study = Study(tmp_path / "s")
+    study.add_calibration(_true_calibration(lab))
+    study.add_subject("S01", 75.0, 1.75)
+    window = MainWindow([ProcessLabCamera(lab, k) for k in range(2)], study, lab=lab, **kw)
+    qtbot.addWidget(window)
+    window.resize(1280, 720)
+    window.show()
+    qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=30000)
+    return window, study
+
+
+def test_frames_a_camera_loses_are_said_at_once_while_recording_and_drawn_as_gaps(qtbot, tmp_path, no_thread_left):
+    """Camera 1 drops 15 % of its frames (issue 34, item 1): the line under its view counts them, in red, and
+    during the recording the left panel says so at once, with the cause and what to do; the live plot shows
+    the missing pairs as gaps, not as a line across them."""
+    timing = (GUI_TEST_TIMING[0], replace(GUI_TEST_TIMING[1], drop_probability=0.15))
+    window, study = _calibrated_window(qtbot, tmp_path, VirtualLab(seed=8, timing=timing), auto_stop_s=30.0)
+    try:
+        qtbot.waitUntil(lambda: "by the camera" in window.views[1].stats.text(), timeout=10000)
+        qtbot.mouseClick(window.arm_button, Qt.LeftButton)
+        qtbot.mouseClick(window.record_button, Qt.LeftButton)
+        warning = window.findChild(type(window.message), "lossWarning")
+        qtbot.waitUntil(warning.isVisible, timeout=15000)
+        assert window.service.state == State.RECORDING
+        text = warning.text()
+        assert text.startswith("Camera 1 has lost") and "% of this trial's frames" in text, text
+        assert "the simulated camera drops frames itself" in text and "Stop and record the trial again" in text
+        assert "Camera 0" not in text
+        qtbot.waitUntil(lambda: "#c62828" in window.views[1].stats.text(), timeout=5000)
+        assert "#c62828" not in window.views[0].stats.text()
+        lost = int(window.views[1].stats.text().split("lost ")[1].split(" by the camera")[0])
+        assert lost > 0
+        qtbot.waitUntil(lambda: np.isnan(window.live_curve.getData()[1]).any(), timeout=10000)
+        _shot(window, "main-recording-frames-lost")
+        qtbot.mouseClick(window.stop_button, Qt.LeftButton)  # stopped at once, to be recorded again
+        assert window.service.state == State.ANALYSING
+        assert window.message.text().startswith("analysing trial 1 of S01..."), window.message.text()
+        assert warning.isVisible()  # still there after the stop, until the next trial is armed
+    finally:
+        window.shutdown()
+        study.close()
+
+
+def test_a_missing_recent_study_is_refused_with_its_path_and_never_created(app_window, qtbot, tmp_path):
+    from PySide6.QtCore import QSettings
+
+    from app.camera_picker import SETTINGS
+
+    window, study, _ = app_window
+    gone = tmp_path / "unplugged drive" / "clinic study"
+    QSettings(*SETTINGS).setValue("recent_studies", [str(study.folder.resolve()), str(gone)])
+    switched = []
+    window.study_switch_requested.connect(switched.append)
+    _click_menu(qtbot, window, "File", "Recent studies", str(gone))
+    qtbot.waitUntil(lambda: "not found" in window.message.text(), timeout=3000)
+    assert window.message.text().startswith(f"{gone}: not found: is the drive connected?")
+    assert not gone.exists() and not gone.parent.exists() and not switched and window.isVisible()
+    assert window.last_notice.windowTitle() == "Study not found"
+
+
+def test_file_new_study_makes_one_and_open_study_never_does(app_window, qtbot, tmp_path, monkeypatch):
+    from PySide6.QtCore import QSettings
+
+    from app.camera_picker import SETTINGS
+    from app.main_window import recent_studies
+
+    window, study, _ = app_window
+    QSettings(*SETTINGS).remove("last_folder")  # as on a first start
+    switched = []
+    window.study_switch_requested.connect(switched.append)
+    plain = tmp_path / "holiday photos"
+    plain.mkdir()
+    asked = []
+    monkeypatch.setattr(QFileDialog, "getExistingDirectory",
+                        staticmethod(lambda parent, title, start: asked.append(start) or str(plain)))
+    _click_menu(qtbot, window, "File", "Open study...")
+    assert not switched and "not an AnkleCam study" in window.last_notice.text()
+    assert "File > New study" in window.last_notice.text() and not (plain / "study.sqlite").exists()
+    new = tmp_path / "new clinic study"
+    monkeypatch.setattr(QFileDialog, "getSaveFileName",
+                        staticmethod(lambda parent, title, start, *a: asked.append(start) or (str(new), "")))
+    _click_menu(qtbot, window, "File", "New study...")
+    assert switched == [str(new)] and (new / "study.sqlite").is_file()
+    assert asked == [str(study.folder.parent), str(tmp_path)]  # the second starts where the first was answered
+    Study(new, create=False).close()  # a real study, and let go: the app's next window takes it
+    assert recent_studies()[0] == str(new.resolve())
+
+
+def test_closing_during_a_recording_ends_it_interrupted_as_the_question_says(qtbot, tmp_path, no_thread_left):
+    """Yes to "close anyway?" keeps the trial as interrupted with its CUT flag, even when the recording would
+    have stopped by itself while the question was open (it was then analysed, or half-analysed, and listed as
+    failed)."""
+    from PySide6.QtCore import QTimer
+    from PySide6.QtWidgets import QApplication, QMessageBox
+
+    from core.study.report import flag_codes
+
+    window, study = _calibrated_window(qtbot, tmp_path, VirtualLab(seed=9, timing=GUI_TEST_TIMING), auto_stop_s=3.0)
+    try:
+        qtbot.mouseClick(window.arm_button, Qt.LeftButton)
+        qtbot.mouseClick(window.record_button, Qt.LeftButton)
+        answered = []
+
+        def answer_yes_later():  # after the recording's 3 s have passed with the question open
+            box = QApplication.activeModalWidget()
+            if not isinstance(box, QMessageBox) or time.monotonic() < answered[0]:
+                QTimer.singleShot(200, answer_yes_later)
+                return
+            answered.append(box.text())
+            qtbot.mouseClick(box.button(QMessageBox.Yes), Qt.LeftButton)
+
+        answered.append(time.monotonic() + 4.0)
+        QTimer.singleShot(200, answer_yes_later)
+        window.close()
+        assert "listed as interrupted" in answered[1]
+        trial = study.trials("S01")[0]
+        assert trial["state"] == "interrupted" and trial["frames"] > 10, trial
+        assert "CUT" in flag_codes(trial)
     finally:
         window.shutdown()
         study.close()

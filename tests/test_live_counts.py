@@ -74,7 +74,7 @@ def test_the_warning_names_the_share_lost_its_cause_and_what_to_do():
     camera = loss_warning(0, counts(30, 0))
     assert "the camera itself sent too few" in camera and "USB" in camera and "light" in camera
     simulated = loss_warning(0, counts(30, 0, simulated=True))
-    assert "render the simulated camera" in simulated
+    assert "the simulated camera drops frames itself" in simulated
     # the recorder's queue overflowing is this computer's too, though the timestamps do not show it
     assert "too busy" in loss_warning(0, counts(0, 0), not_recorded=int(0.06 * 300))
     assert loss_warning(0, counts(0, 5, frames=15)) == ""  # too few frames yet to judge

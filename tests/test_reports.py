@@ -98,3 +98,47 @@ def test_a_trial_whose_record_is_gone_is_said_in_the_pdf_not_dropped_silently(st
         assert summary["pooled"] is None and "1 of 2 accepted have one" in summary["pooled_note"]
     finally:
         record.write_bytes(kept)
+
+
+def test_frame_counts_add_up_the_same_way_in_the_csv_the_pdf_and_on_screen(tmp_path, lab_calibration):
+    """Camera 1 loses an eighth of its frames (issue 34, item 8): the trial's recorded frames are camera 0's,
+    the camera the analysis pairs by, so the frames analysed never exceed them (the CSV once said 209 recorded
+    and 265 analysed), and analysed = with + without a 3D position, in the CSV and in the PDF's words."""
+    from dataclasses import replace
+
+    from core.sim.lab import DEFAULT_TIMING, SubjectSpec, VirtualLab
+    from core.study.report import frame_counts, frame_counts_text
+    from core.study.trials import AnalysisRequested
+    from test_trial_service import Clock, _record, _service
+    from core.sim.lab import CLOCK_BASE_S
+
+    _, calib = lab_calibration
+    timing = (DEFAULT_TIMING[0], replace(DEFAULT_TIMING[1], drop_probability=0.12))
+    lab = VirtualLab(subject=SubjectSpec(duration_s=12.0, zeta=0.4), seed=5, timing=timing)
+    clock = Clock(CLOCK_BASE_S)
+    study, service, events = _service(tmp_path, calib.calibration, clock)
+    service.max_record_s = 11.0
+    service.arm("S01")
+    _record(service, lab, clock, 12.0)
+    request = next(e.request for e in events if isinstance(e, AnalysisRequested))
+    service.analysis_finished(request, request.run())
+    out = tmp_path / "S01.csv"
+    write_subject_report(study, "S01", out)
+    rows = list(csv.reader(open(out, encoding="utf-8-sig")))
+    header = next(r for r in rows if r and r[0] == "subject" and len(r) > 5)
+    row = dict(zip(header, rows[rows.index(header) + 1]))
+    recorded, analysed, without = (int(row[c]) for c in ("frames_recorded", "frames_analysed", "frames_missing"))
+    lost0, lost1 = int(row["lost_cam0"]), int(row["lost_cam1"])
+    assert lost1 > 0.05 * recorded and lost0 == 0, row
+    assert without <= analysed <= recorded, row
+    trial = study.trials("S01")[0]
+    counts = frame_counts(trial)
+    assert (counts["recorded"], counts["analysed"], counts["without_3d"], counts["lost"]) == \
+           (recorded, analysed, without, [lost0, lost1])
+    assert counts["with_3d"] + counts["without_3d"] == counts["analysed"]
+    text = frame_counts_text(trial)
+    assert text == (f"Frames: camera 0 recorded {recorded} (camera 0 lost 0; camera 1 lost {lost1}); {analysed} "
+                    f"analysed = {analysed - without} with a 3D position + {without} without")
+    pages, _ = subject_report_pages(study, "S01")
+    assert text in " ".join(_texts(pages).split())  # the PDF wraps its lines
+    study.close()

@@ -34,6 +34,10 @@ SIM_RATE_HZ = 500.0
 CLOCK_BASE_S = 1000.0  # simulated monotonic clock at scene time 0
 RECENT_TRIALS = 8
 BUFFERED_FRAMES = 4  # a UVC driver queues a few frames for a reader that is briefly late
+# A realtime virtual camera keeping its own clock renders a late frame still, stamped when it was due, as a
+# webcam's hardware delivers its frames whatever the host is doing; only a renderer this far behind (the
+# machine has been starved for seconds) skips ahead to now, and counts the exposures it skipped.
+MAX_RENDER_LAG_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -473,9 +477,10 @@ class VirtualLabCamera(LabCameraBase):
 
     def __init__(self, lab: VirtualLab, index: int, camera_id: int | None = None, *, realtime: bool = False,
                  duration_s: float | None = None, seed: int | None = None, fail_after_frames: int | None = None,
-                 decode: bool = True):
+                 decode: bool = True, own_clock: bool = False):
         super().__init__(lab, index, camera_id, fail_after_frames)
         self.realtime = realtime
+        self.own_clock = own_clock  # realtime: late frames are rendered still (see MAX_RENDER_LAG_S)
         self.decode = decode
         self.duration_s = duration_s
         self._seed = lab.seed * 1000 + 17 * index + 1 if seed is None else seed
@@ -518,7 +523,7 @@ class VirtualLabCamera(LabCameraBase):
             wait = due - time.monotonic()
             if wait > 0:
                 time.sleep(wait)
-            elif wait < -BUFFERED_FRAMES / timing.fps:
+            elif wait < -(MAX_RENDER_LAG_S if self.own_clock else BUFFERED_FRAMES / timing.fps):
                 # the reader fell further behind than the driver's buffers hold: those frames are lost, as
                 # with a real camera; carry on from now
                 caught_up = int((time.monotonic() - self._t0_wall - timing.phase_s) * timing.fps) + 1

@@ -53,17 +53,46 @@ def _ring_views(shm, w: int, h: int):
     return header, images, jpeg_sizes, jpegs
 
 
-def _serve(lab: VirtualLab, index: int, seed, max_frames, shm_name: str, frame_conn, command_conn) -> None:
-    """The child: render camera `index` in real time into the ring until told to stop or orphaned."""
+class _Replay:
+    """A camera that costs its host nothing, as a webcam's hardware: `frames` frames rendered once, then
+    delivered over and over on the camera's own clock (the scene repeats; the timing is real). For measuring
+    the app's capture path apart from the simulator's rendering (benchmarks/bench_busy_machine.py)."""
+
+    def __init__(self, camera: VirtualLabCamera, frames: int):
+        self.camera = camera
+        self.frames = [camera.read() for _ in range(frames)]
+        self.fps = camera.timing.fps
+        self.t0 = time.monotonic() + 0.1
+        self.seq = 0
+        self.exposures_skipped = 0
+
+    def read(self) -> Frame:
+        due = self.t0 + self.seq / self.fps + self.camera.timing.latency_s
+        wait = due - time.monotonic()
+        if wait > 0:
+            time.sleep(wait)
+        frame = self.frames[self.seq % len(self.frames)]
+        self.seq += 1
+        return Frame(frame.camera_id, self.seq - 1, due, frame.image, encoded=frame.encoded)
+
+
+def _serve(lab: VirtualLab, index: int, seed, max_frames, shm_name: str, frame_conn, command_conn,
+           niceness: int = RENDER_NICENESS, replay_frames: int | None = None) -> None:
+    """The child: render camera `index` in real time into the ring until told to stop or orphaned (or, with
+    replay_frames, replay that many frames rendered first: `_Replay`)."""
     ignore_interrupts()
     if hasattr(os, "nice"):
-        os.nice(RENDER_NICENESS)
+        os.nice(niceness)
     shm = shared_memory.SharedMemory(name=shm_name)
     header = images = jpeg_sizes = jpegs = None
     try:
-        camera = VirtualLabCamera(lab, index, realtime=True, seed=seed)
+        camera = VirtualLabCamera(lab, index, realtime=True, seed=seed, own_clock=True)
         info = camera.open()
         lab.prepare(index)  # within the start timeout, so that the first frame is no slower than the next
+        if replay_frames:  # rendered as fast as it can, once
+            offline = VirtualLabCamera(lab, index, seed=seed)
+            offline.open()
+            camera = _Replay(offline, replay_frames)
         w, h = info.width, info.height
         header, images, jpeg_sizes, jpegs = _ring_views(shm, w, h)
         frame_conn.send(("ready", info))
@@ -105,9 +134,12 @@ class ProcessLabCamera(LabCameraBase):
     shortfall, which a webcam's hardware does not have)."""
 
     def __init__(self, lab: VirtualLab, index: int, camera_id: int | None = None, *, seed: int | None = None,
-                 max_frames: int | None = None, fail_after_frames: int | None = None):
+                 max_frames: int | None = None, fail_after_frames: int | None = None,
+                 niceness: int = RENDER_NICENESS, replay_frames: int | None = None):
         super().__init__(lab, index, camera_id, fail_after_frames)
         self.seed = seed
+        self.niceness = niceness  # of the rendering process (benchmarks/bench_busy_machine.py compares them)
+        self.replay_frames = replay_frames  # see _Replay
         self.max_frames = max_frames
         self.frames_lost = 0
         self.simulator_skipped = 0
@@ -127,8 +159,8 @@ class ProcessLabCamera(LabCameraBase):
         child_commands, self._commands = ctx.Pipe(duplex=False)
         self.lab.wall_origin()  # fix the shared scene clock before the lab is copied
         self._process = ctx.Process(target=_serve, name=f"virtual-camera-{self.index}", daemon=True,
-                                    args=(self.lab, self.index, self.seed, self.max_frames, self._shm.name, child_frames,
-                                          child_commands))
+                                    args=(self.lab, self.index, self.seed, self.max_frames, self._shm.name,
+                                          child_frames, child_commands, self.niceness, self.replay_frames))
         with children_ignore_interrupts():
             self._process.start()
         child_frames.close()
@@ -190,6 +222,12 @@ class ProcessLabCamera(LabCameraBase):
         frame = Frame(self.camera_id, self._delivered, t_capture, image, encoded=encoded)
         self._delivered += 1
         return frame
+
+    @property
+    def lost_by_this_computer(self) -> int:
+        """Frames lost to this computer's load: read too late (frames_lost) or not rendered in time
+        (simulator_skipped: a webcam's hardware would have delivered them)."""
+        return self.frames_lost + self.simulator_skipped
 
     @property
     def backlog(self) -> int:

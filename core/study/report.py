@@ -83,6 +83,30 @@ def k_freq_vs_k_percent(k_freq, k):
     return 100.0 * (k_freq - k) / k
 
 
+def frame_counts(trial: dict) -> dict:
+    """A trial's frame counts, one definition for the screen, the CSV and the PDF. recorded: camera 0's frames
+    in its video (the camera the analysis times the frame pairs by); lost: per camera, frames missing between
+    its recorded ones (gaps in its timestamps, what the recorder dropped included); analysed: the frame pairs,
+    camera 0's frames within both recordings, so never more than recorded; of them with_3d and without_3d
+    (a marker not seen by both cameras, or off its rays), which add up to analysed. None: not known (no
+    analysis yet)."""
+    analysed = trial.get("result_frames")
+    without = trial.get("frames_missing")
+    with_3d = analysed - without if analysed is not None and without is not None else None
+    return {"recorded": trial.get("frames"), "lost": list(trial.get("lost_frames") or []), "analysed": analysed,
+            "with_3d": with_3d, "without_3d": without}
+
+
+def frame_counts_text(trial: dict) -> str:
+    """frame_counts in words, the same sentence on screen and in the PDF."""
+    c = frame_counts(trial)
+    lost = "; ".join(f"camera {k} lost {n}" for k, n in enumerate(c["lost"]))
+    text = f"Frames: camera 0 recorded {c['recorded']}" + (f" ({lost})" if lost else "")
+    if c["analysed"] is not None:
+        text += (f"; {c['analysed']} analysed = {c['with_3d']} with a 3D position + {c['without_3d']} without")
+    return text
+
+
 def flag_codes(trial: dict) -> list[str]:
     """The trial's short flag codes (FLAG_LEGEND)."""
     codes = []

@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 from core.analysis.release import interval_text
 from core.errors import InputError
 from core.geometry.calibration_io import calibration_verdict, utc_now
-from core.study.report import FLAG_LEGEND, refuse_study_file, flag_codes, subject_report
+from core.study.report import FLAG_LEGEND, flag_codes, frame_counts_text, refuse_study_file, subject_report
 from core.study.store import Study
 from core.study.subject_stats import read_fitted_record, shared_error_text
 
@@ -216,10 +216,9 @@ def _flags_page(pages: list, subject_id: str, trials: list[dict], page: int, mis
         if "KF" in codes:
             parts.append(f"k_freq corrected for damping {t['k_freq_corrected']:.0f} against k {t['k']:.0f} N m/rad")
         words = "; ".join(dict.fromkeys(p for p in parts if p))
-        if not codes and not words:
-            continue
-        flagged += 1
-        words = f"trial {t['number']} [{' '.join(codes)}]: {words or FLAG_LEGEND[codes[0]]}"
+        flagged += bool(codes or words)
+        words = (f"trial {t['number']} [{' '.join(codes) or 'no flag'}]: {frame_counts_text(t)}"
+                 + (f". {words or FLAG_LEGEND[codes[0]]}" if codes or words else ""))
         for k, chunk in enumerate(textwrap.wrap(words, 120)):
             fig.text(0.07 if k == 0 else 0.1, y, chunk, fontsize=7.5)
             y -= 0.018

@@ -269,7 +269,8 @@ class TrialService:
         self.live.sway.hold_direction(False)
         written = [s.close() for s in rec.sinks]
         self._write_recording_notes(rec)
-        return (min(written) if written else 0), [s.dropped for s in rec.sinks], [s.error for s in rec.sinks if s.error]
+        # the trial's frames are camera 0's, the camera the analysis times its frame pairs by (report.frame_counts)
+        return (written[0] if written else 0), [s.dropped for s in rec.sinks], [s.error for s in rec.sinks if s.error]
 
     def _write_recording_notes(self, rec: _Recording) -> None:
         """recording.json beside the videos: per camera what it delivered, its clock and settings, the frames

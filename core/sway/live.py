@@ -141,7 +141,7 @@ class FrameCounts:
     whose markers were found), lost_by_camera and lost_in_processing (frames missing from the timestamps:
     never delivered by the camera, or delivered and lost because the app did not read them in time), expected
     (frames the camera's rate gives over the window). The same since `start` (the recording) in the
-    *_since_start fields. simulated: a virtual lab camera, whose own losses are its renderer's (the machine)."""
+    *_since_start fields. simulated: a virtual lab camera (its renderer falling behind counts as this computer's)."""
 
     delivered_fps: float
     processed_fps: float
@@ -259,8 +259,8 @@ def loss_warning(slot: int, counts: FrameCounts, not_recorded: int = 0) -> str:
         cause = ("the computer is too busy to keep up with it: close other programs (or wait until they finish), "
                  "then press Stop and record the trial again")
     elif counts.simulated:
-        cause = ("the computer is too busy to render the simulated camera in time (a webcam would not lose "
-                 "them): close other programs, then press Stop and record the trial again")
+        cause = ("the simulated camera drops frames itself, as a webcam in dim light or on a crowded USB "
+                 "controller does: press Stop and record the trial again")
     else:
         cause = ("the camera itself sent too few (dim light halves many webcams' rate; two cameras on one USB "
                  "controller starve each other): more light or its own USB port, then press Stop and record the "
