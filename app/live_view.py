@@ -72,7 +72,7 @@ def steady_range(lo: float, hi: float, current: tuple[float, float] | None,
     return (float(np.floor(lo / step) * step - step), float(np.ceil(hi / step) * step + step))
 
 
-def frame_counts_text(counts: FrameCounts, not_recorded: int = 0) -> str:
+def camera_line(counts: FrameCounts, not_recorded: int = 0) -> str:
     """The line under a camera's view: the rates delivered and measured, and the frames lost over the last
     seconds (by the camera; by this computer: not read or not recorded in time), coloured over a threshold."""
     lost_here = counts.lost_in_processing + not_recorded

@@ -21,7 +21,7 @@ from PySide6.QtWidgets import (QCheckBox, QComboBox, QDialog, QFileDialog,
 from app.camera_picker import SETTINGS
 from app.capture import CameraThread
 from app.history import TrialHistory
-from app.live_view import CameraView, SteadyLabel, frame_counts_text, set_text, steady_range, with_gaps
+from app.live_view import CameraView, SteadyLabel, camera_line, set_text, steady_range, with_gaps
 from app.result_view import LEVEL_COLOURS, ResultView
 from app.subject_dialog import SubjectDialog
 from app.workers import AnalysisProcess, JobThread
@@ -377,7 +377,7 @@ class MainWindow(QMainWindow):
                 view.show_frame(frame, fix)
                 info = w.source.info
                 notes = f" - {'; '.join(info.notes)}" if info is not None and info.notes and not info.simulated else ""
-                set_text(view.stats, frame_counts_text(counts, not_recorded) + notes)
+                set_text(view.stats, camera_line(counts, not_recorded) + notes)
             if self.service.state == State.RECORDING:
                 warnings.append(loss_warning(k, counts, not_recorded))
         if self.service.state == State.RECORDING:

@@ -25,7 +25,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
 from PySide6.QtCore import QEventLoop, QTimer  # noqa: E402
 
-HOG = "while True:\n    pass\n"
+# CPU-bound, and gone once the benchmark is (killed or not)
+HOG = ("import os\nparent = os.getppid()\nwhile os.getppid() == parent:\n    for _ in range(1_000_000):\n"
+       "        pass\n")
 
 
 def _wait(seconds: float) -> None:
