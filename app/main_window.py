@@ -560,10 +560,12 @@ class MainWindow(QMainWindow):
         self._start_job(job)
 
     def _on_analysed(self, analysis) -> None:
-        self.service.analysis_finished(self._analysing, analysis)
+        if not getattr(self, "_shut_down", False):  # the study is closed: it lists the trial to analyse again
+            self.service.analysis_finished(self._analysing, analysis)
 
     def _on_analysis_failed(self, message: str) -> None:
-        self.service.analysis_failed(self._analysing, message)
+        if not getattr(self, "_shut_down", False):
+            self.service.analysis_failed(self._analysing, message)
 
     def _on_trial_filed(self, event) -> None:
         self.progress.setRange(0, 1)

@@ -786,7 +786,12 @@ def test_frames_a_camera_loses_are_said_at_once_while_recording_and_drawn_as_gap
         assert "#c62828" not in window.views[0].stats.text()
         lost = int(window.views[1].stats.text().split("lost ")[1].split(" by the camera")[0])
         assert lost > 0
-        qtbot.waitUntil(lambda: np.isnan(window.live_curve.getData()[1]).any(), timeout=10000)
+
+        def a_gap_is_drawn():
+            y = window.live_curve.getData()[1]
+            return y is not None and bool(np.isnan(np.asarray(y, float)).any())
+
+        qtbot.waitUntil(a_gap_is_drawn, timeout=10000)
         _shot(window, "main-recording-frames-lost")
         qtbot.mouseClick(window.stop_button, Qt.LeftButton)  # stopped at once, to be recorded again
         assert window.service.state == State.ANALYSING
