@@ -15,12 +15,13 @@ class CameraView(QWidget):
 
     def __init__(self, title: str):
         super().__init__()
-        self.frame = FrameView(minimum_size=(400, 300), point_diameter_px=16.0, colour="#e040fb")
+        # small enough for a 1024x600 screen (two views and the live plot side by side); larger ones fill in
+        self.frame = FrameView(minimum_size=(200, 150), point_diameter_px=16.0, colour="#e040fb")
         self.clicked = self.frame.clicked
         self.title = QLabel(f"<b>{title}</b>")
-        self.stats = SteadyLabel("waiting for frames", "30.0 frames/s, 30.0 measured - lost 999 by the camera, "
-                                 "999 by this computer")
-        self.stats.setWordWrap(True)
+        # two lines: one would not fit beside the other view and the live plot on a small screen
+        self.stats = SteadyLabel("waiting for frames", "30.0 frames/s, 30.0 measured\nlost 999 by the camera, 999 "
+                                 "by this computer")
         self.stats.setToolTip(
             f"Over the last {RATE_WINDOW_S:g} s, from the frames' own timestamps: frames/s the camera delivered, "
             "and how many of them per second had their markers measured live (the rest are recorded and measured "
@@ -77,7 +78,7 @@ def camera_line(counts: FrameCounts, not_recorded: int = 0) -> str:
     seconds (by the camera; by this computer: not read or not recorded in time), coloured over a threshold."""
     lost_here = counts.lost_in_processing + not_recorded
     share = (counts.lost + not_recorded) / counts.expected if counts.expected else 0.0
-    text = (f"{counts.delivered_fps:.1f} frames/s, {counts.processed_fps:.1f} measured - lost "
+    text = (f"{counts.delivered_fps:.1f} frames/s, {counts.processed_fps:.1f} measured<br>lost "
             f"{counts.lost_by_camera} by the camera, {lost_here} by this computer")
     colour = "#c62828" if share > LOSS_WARNING_SHARE else "#ef6c00" if share > LOSS_SHOWN_SHARE else ""
     return f"<span style='color:{colour}'><b>{text}</b></span>" if colour else text

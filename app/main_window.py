@@ -223,6 +223,14 @@ class MainWindow(QMainWindow):
         self.reconnect_button.setVisible(False)
         top.addWidget(self.reconnect_button)
         root.addLayout(top)
+        self.loss_warning = QLabel("")
+        self.loss_warning.setObjectName("lossWarning")
+        self.loss_warning.setWordWrap(True)
+        self.loss_warning.setStyleSheet("background: #c62828; color: white; font-weight: bold; padding: 4px;")
+        self.loss_warning.setVisible(False)
+        self.loss_warning.setToolTip("Over 5 % of a camera's frames lost, the trial is flagged LOST and may have "
+                                     "too few frames with both markers in 3D to be analysed.")
+        root.addWidget(self.loss_warning)  # across the window: seen at once
 
         grid = QGridLayout()
         self.views = [CameraView("Camera 0"), CameraView("Camera 1")]
@@ -246,12 +254,11 @@ class MainWindow(QMainWindow):
         self.quality_light = QLabel()
         self.quality_light.setFixedSize(18, 18)
         row.addWidget(self.quality_light)
-        self.live_label = SteadyLabel("no markers yet", "sway +10.00 deg, COG marker 1.000 m up, 3D fit good")
-        self.live_label.setWordWrap(True)
+        self.live_label = SteadyLabel("no markers yet", "sway +10.00 deg, 3D fit good, COG 1.000 m")
         row.addWidget(self.live_label, 1)
         live_lay.addLayout(row)
         self.live_label.setToolTip("sway: the body's angle from the vertical (forward +), as the analysis measures "
-                                   "it. COG marker: its height above the ankle axis. 3D fit: whether the two "
+                                   "it. COG: the COG marker's height above the ankle axis. 3D fit: whether the two "
                                    f"cameras' sight lines to each marker meet (good under {GOOD_RESIDUAL_PX:g} px "
                                    "apart, which a good calibration gives; poor means check the calibration or a "
                                    "marker partly hidden). The light: green good, amber poor, red markers not seen.")
@@ -277,11 +284,11 @@ class MainWindow(QMainWindow):
         self.state_label.setStyleSheet("font-size: 18px; font-weight: bold;")
         s.addRow("State", self.state_label)
         buttons = QHBoxLayout()
-        self.arm_button = QPushButton("Arm")
+        self.arm_button = QPushButton("Arm (Space)")
         self.arm_button.clicked.connect(self.arm)
-        self.record_button = QPushButton("Record")
+        self.record_button = QPushButton("Record (Space)")
         self.record_button.clicked.connect(self.start_recording)
-        self.stop_button = QPushButton("Stop")
+        self.stop_button = QPushButton("Stop (Space)")
         self.stop_button.clicked.connect(self.stop_recording)
         for b in (self.arm_button, self.record_button, self.stop_button):
             buttons.addWidget(b)
@@ -290,7 +297,6 @@ class MainWindow(QMainWindow):
         self.auto_stop.setChecked(True)
         self.auto_stop.toggled.connect(lambda on: setattr(self.service, "auto_stop", on))
         s.addRow(self.auto_stop)
-        s.addRow(QLabel("Space: arm / record / stop"))
         self.progress = QProgressBar()
         self.progress.setRange(0, 1)
         self.progress.setValue(0)
@@ -307,12 +313,6 @@ class MainWindow(QMainWindow):
         review.addWidget(self.accept_button)
         review.addWidget(self.reject_button)
         s.addRow(review)
-        self.loss_warning = QLabel("")
-        self.loss_warning.setObjectName("lossWarning")
-        self.loss_warning.setWordWrap(True)
-        self.loss_warning.setStyleSheet("background: #c62828; color: white; font-weight: bold; padding: 4px;")
-        self.loss_warning.setVisible(False)
-        s.addRow(self.loss_warning)
         self.message = QLabel("")
         self.message.setObjectName("trialMessage")
         self.message.setWordWrap(True)
@@ -405,8 +405,8 @@ class MainWindow(QMainWindow):
         if point is not None:
             self._show_quality({"good": "#2e7d32", "poor": "#f9a825", "lost": "#c62828"}[point.quality])
             if np.isfinite(point.theta_rad):
-                set_text(self.live_label, f"sway {np.degrees(point.theta_rad):+.2f} deg, COG marker {point.h_m:.3f} "
-                                          f"m up, 3D fit {'good' if point.quality == 'good' else 'poor'}")
+                set_text(self.live_label, f"sway {np.degrees(point.theta_rad):+.2f} deg, 3D fit "
+                                          f"{'good' if point.quality == 'good' else 'poor'}, COG {point.h_m:.3f} m")
             elif point.quality == "lost":
                 set_text(self.live_label, "markers not seen in both cameras")
             elif self.service.calibration is None:

@@ -704,7 +704,7 @@ def test_camera_settings_are_set_live_read_back_and_remembered(qtbot, tmp_path, 
     try:
         qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=20000)
         assert all(a.isEnabled() for a in window.camera_settings_actions)
-        qtbot.waitUntil(lambda: "0 lost by the camera" in window.views[0].stats.text(), timeout=5000)
+        qtbot.waitUntil(lambda: "lost 0 by the camera" in window.views[0].stats.text(), timeout=5000)
         window.activateWindow()
         qtbot.keyClick(window, Qt.Key_1, Qt.ControlModifier | Qt.ShiftModifier)
         dialog = window.camera_settings

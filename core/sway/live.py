@@ -256,13 +256,13 @@ def loss_warning(slot: int, counts: FrameCounts, not_recorded: int = 0) -> str:
     busy = counts.lost_in_processing_since_start + not_recorded
     head = f"Camera {slot} has lost {100 * share:.0f} % of this trial's frames"
     if busy >= counts.lost_by_camera_since_start:
-        cause = ("the computer is too busy to keep up with it: close other programs (or wait until they finish), "
+        cause = ("the computer is too busy to keep up with it. Close other programs (or wait until they finish), "
                  "then press Stop and record the trial again")
     elif counts.simulated:
         cause = ("the simulated camera drops frames itself, as a webcam in dim light or on a crowded USB "
-                 "controller does: press Stop and record the trial again")
+                 "controller does. Press Stop and record the trial again")
     else:
         cause = ("the camera itself sent too few (dim light halves many webcams' rate; two cameras on one USB "
-                 "controller starve each other): more light or its own USB port, then press Stop and record the "
+                 "controller starve each other). More light or its own USB port, then press Stop and record the "
                  "trial again")
-    return f"{head}: {cause}. Over 5 % lost, the trial is flagged and may not be analysable."
+    return f"{head}: {cause}."
