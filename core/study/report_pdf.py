@@ -18,7 +18,7 @@ from matplotlib.patches import Patch
 from core.errors import InputError
 from core.files import atomic_write
 from core.geometry.calibration_io import calibration_verdict, utc_now
-from core.study.report import FLAG_LEGEND, refuse_study_file, flag_codes, subject_report
+from core.study.report import FLAG_LEGEND, flag_codes, frame_counts_text, refuse_study_file, subject_report
 from core.study.formatting import show_estimate, show_spread, trial_figures
 from core.study.pdf_text import PdfText, quiet_glyphs
 from core.study.sources import CALIBRATION_KEY, file_sha256, with_source_warnings
@@ -294,7 +294,7 @@ def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict]
 
 
 def _flag_lines(trials: list[dict], pt: PdfText) -> list[str]:
-    """One paragraph a flagged trial: its codes and, in words, why (the note too)."""
+    """One paragraph a trial: its codes, its frame counts and, in words, why it is flagged."""
     out = []
     for t in trials:
         codes = flag_codes(t)
@@ -306,8 +306,9 @@ def _flag_lines(trials: list[dict], pt: PdfText) -> list[str]:
             parts.append(f"k_freq corrected for damping {figures.fixed['k_freq_corrected'].text()} against k "
                          f"{figures.estimates['k'].shown.value} N m/rad")
         words = "; ".join(dict.fromkeys(p for p in parts if p))
-        if codes or words:
-            out.append(pt.text(f"trial {t['number']} [{' '.join(codes) or '-'}]: {words or FLAG_LEGEND[codes[0]]}"))
+        # every trial, with its frame counts (they add up as on screen and in the CSV), and why it is flagged
+        out.append(pt.text(f"trial {t['number']} [{' '.join(codes) or 'no flag'}]: {frame_counts_text(t)}"
+                           + (f". {words or FLAG_LEGEND[codes[0]]}" if codes or words else "")))
     return out
 
 

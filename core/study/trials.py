@@ -327,7 +327,8 @@ class TrialService:
         self.live.sway.hold_direction(False)
         written = [s.close() for s in rec.sinks]
         self._write_recording_notes(rec)
-        return (min(written) if written else 0), [s.dropped for s in rec.sinks], [s.error for s in rec.sinks if s.error]
+        # the trial's frames are camera 0's, the camera the analysis times its frame pairs by (report.frame_counts)
+        return (written[0] if written else 0), [s.dropped for s in rec.sinks], [s.error for s in rec.sinks if s.error]
 
     def _write_recording_notes(self, rec: _Recording) -> None:
         """recording.json beside the videos: per camera what it delivered, its clock and settings, the frames
@@ -352,13 +353,15 @@ class TrialService:
         """End the recording, keep it, and hand it to the analysis (AnalysisRequested)."""
         if self.state != State.RECORDING:
             raise SessionError(f"nothing is recording ({self.state.value})")
+        # frames whose markers were not found live (the machine was behind) are found from the videos
+        live_markers = not any(sink.unfixed for sink in self._recording.sinks)
         frames, drops, errors = self._close_recording()
         reason = ("recording stopped early: " + "; ".join(errors)) if errors else ""
         self.study.set_trial_state(self.trial["id"], State.ANALYSING, frames=frames, drops=drops,
                                    reason=reason or None)
         self.trial = self.study.trial(self.trial["id"])
         self.controller.stop_recording()
-        return self._request_analysis(live_markers=True)
+        return self._request_analysis(live_markers=live_markers)
 
     def interrupt(self, reason: str) -> None:
         """A camera failed or the app is closing while recording: every frame so far is kept."""
