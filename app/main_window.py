@@ -110,9 +110,11 @@ def study_not_found_text(folder: str | Path) -> str:
 class MainWindow(QMainWindow):
     trial_finished = Signal(object)  # the VideoAnalysis of the trial just analysed
     study_switch_requested = Signal(str)  # the study folder to open instead (the launcher reopens the app on it)
+    pooled_fitted = Signal(str, str, object)  # subject, key, (estimate, note): from the job's thread to this one
 
     def __init__(self, sources, study, *, lab=None, auto_stop_s: float | None = None):
         super().__init__()
+        self.pooled_fitted.connect(self._keep_pooled)  # a bound method: runs on the GUI thread, which owns the study
         self.sources = sources
         self.study = study
         self.lab = lab
@@ -793,11 +795,12 @@ class MainWindow(QMainWindow):
             return
         self.history.set_pooled(subject, None, "fitting...")
         job = JobThread(lambda: self.analysis_process.call(pooled_estimate, data), "pooled")
-        job.job.job_finished.connect(lambda result, subject=subject, key=key: self._pooled_fitted(subject, key, result))
+        job.job.job_finished.connect(lambda result, subject=subject, key=key: self.pooled_fitted.emit(subject, key,
+                                                                                                     result))
         job.job.job_failed.connect(lambda message, subject=subject: self.history.set_pooled(subject, None, message))
         self._start_job(job)
 
-    def _pooled_fitted(self, subject: str, key: str, result) -> None:
+    def _keep_pooled(self, subject: str, key: str, result) -> None:
         """Kept with the study (so an export never fits it again), then shown."""
         try:
             self.study.cache_pooled(subject, key, *result)

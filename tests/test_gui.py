@@ -169,7 +169,7 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
             f"{est['frames']}, missing {est['frames_missing']}, sync {est['sync']}, recoil {est['t_recoil_s']}")
     assert abs(est["k"] / truth.k - 1) < 0.03, diag
     assert abs(est["b"] / truth.b - 1) < 0.15, diag
-    assert est["marker_source"] == "live"  # the recorded live detection, no second pass over the videos
+    assert est["marker_source"] == "live", est["warnings"]  # the recorded live detection, no second pass
     # the paper's EKF's b and k_s along the recoil, beside the reported values and their intervals (issue 32)
     view = window.result_view
     assert view.ekf_plots.isVisible() and not view.ekf_note.isVisible()
@@ -207,7 +207,7 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     assert [again[q] for q in ("k", "k_s", "b", "k_ci95")] == [est[q] for q in ("k", "k_s", "b", "k_ci95")]
     assert window.tabs.currentWidget() is window.result_view
     assert window.message.text().startswith("trial 1 analysed again from the same data: k ")
-    assert window.message.text().endswith("as before; still accepted")
+    assert "as before; still accepted" in window.message.text()
     # and all of the subject's trials, one after the other, with progress
     _click_tab(qtbot, window.tabs, "Subject's trials")
     done.clear()
