@@ -316,6 +316,9 @@ class MainWindow(QMainWindow):
         self.message = QLabel("")
         self.message.setObjectName("trialMessage")
         self.message.setWordWrap(True)
+        self.message.setAlignment(Qt.AlignLeft | Qt.AlignTop)
+        # a form row gives a wrapped label one line's height: three, so that a message is read whole
+        self.message.setMinimumHeight(3 * self.message.fontMetrics().lineSpacing() + 4)
         s.addRow(self.message)
         bottom.addWidget(session_box, 2)
 
