@@ -115,3 +115,28 @@ def test_the_virtual_cameras_hand_over_their_jpeg_and_the_recorder_keeps_it(tmp_
     with VideoFileCamera(tmp_path / "cam0.avi", compressed=True) as video:
         stored = [f.encoded for f in iter(video.read, None)]
     assert stored == [f.encoded for f in frames]
+
+
+def test_markers_left_out_by_a_capture_thread_behind_are_found_by_the_writer(tmp_path):
+    """Issue 34, item 2: a capture thread behind its camera records a frame without finding its markers; the
+    writer finds them (on its low-priority thread), so the marker log still holds every frame and the
+    analysis need not track the videos again. Without a detector those frames are counted as unfixed."""
+    import numpy as np
+
+    from core.analysis.video_analysis import marker_log_path, read_marker_log
+    from core.markers.detection import MarkerTracker, detect_and_track
+
+    with VirtualLabCamera(VirtualLab(seed=1), 0) as cam:
+        frames = [cam.read() for _ in range(8)]
+    live = MarkerTracker()
+    writer = MarkerTracker()
+    sink = RecordingSink(tmp_path / "c.avi", (640, 480), 30.0, detect=lambda image: detect_and_track(image, writer))
+    for k, f in enumerate(frames):
+        sink.put(f, detect_and_track(f.image, live) if k % 2 == 0 else None)  # every other one left out
+    assert sink.close() == 8 and sink.deferred == 4 and sink.unfixed == 0
+    track = read_marker_log(marker_log_path(tmp_path / "c.avi"), 0)
+    assert track.frames == 8 and np.isfinite(track.positions).all()
+    bare = RecordingSink(tmp_path / "d.avi", (640, 480), 30.0)
+    for f in frames:
+        bare.put(f, None)
+    assert bare.close() == 8 and bare.unfixed == 8 and bare.deferred == 0

@@ -22,8 +22,12 @@ class RecordingSink:
     start_s: monotonic s; frames stamped earlier (still in the driver's buffers when Record was pressed) are
     not part of the trial."""
 
-    def __init__(self, path, size, fps, capacity: int = 90, start_s: float = float("-inf")):
+    def __init__(self, path, size, fps, capacity: int = 90, start_s: float = float("-inf"), detect=None):
+        """detect: image -> MarkerFix, for the frames that come without a live fix (the capture thread was
+        behind and left their markers out): found here, on the writer's low-priority thread, so that the
+        marker log still holds every frame."""
         self.start_s = start_s
+        self.detect = detect
         self.recorder = VideoRecorder(path, size=size, fps=fps)
         try:
             self.markers = MarkerLog(marker_log_path(path))
@@ -32,7 +36,8 @@ class RecordingSink:
             raise
         self.queue: queue.Queue = queue.Queue(maxsize=capacity)
         self.dropped = 0
-        self.unfixed = 0  # frames recorded without a live marker fix (the capture thread was behind)
+        self.deferred = 0  # frames whose markers the writer found (none came with them)
+        self.unfixed = 0  # frames recorded without a marker fix at all (no detect given, or it failed)
         self.error = ""
         self._closed = False
         self._thread = threading.Thread(target=self._drain, name=f"writer {path}", daemon=True)
@@ -47,9 +52,6 @@ class RecordingSink:
             self.queue.put_nowait((frame, fix))
         except queue.Full:
             self.dropped += 1
-            return
-        if fix is None:
-            self.unfixed += 1
 
     def _drain(self) -> None:
         lower_this_threads_priority(WRITER_NICENESS)
@@ -62,10 +64,22 @@ class RecordingSink:
             frame, fix = item
             try:
                 self.recorder.write(frame)
+                if fix is None and self.detect is not None:
+                    fix = self._detect_deferred(frame.image)
+                if fix is None:
+                    self.unfixed += 1
                 if fix is not None:
                     self.markers.write(frame.index, frame.t_capture_s, fix)
             except (AnkleCamError, OSError) as exc:  # disk full, unplugged drive: stop writing, keep what is there
                 self.error = str(exc)
+
+    def _detect_deferred(self, image):
+        try:
+            fix = self.detect(image)
+        except AnkleCamError:  # the frame is recorded; its markers are then tracked from the video
+            return None
+        self.deferred += 1
+        return fix
 
     def close(self) -> int:
         if self._closed:

@@ -28,7 +28,7 @@ from core.capture.view_check import compare_with_calibration
 from core.errors import AnkleCamError, InputError, SessionError
 from core.geometry.calibration_io import Calibration
 from core.jsonutil import jsonable
-from core.markers.detection import DetectorSettings
+from core.markers.detection import DetectorSettings, MarkerTracker, detect_and_track
 from core.study.recording import RecordingSink
 from core.study.session import SessionController, State
 from core.study.store import Study
@@ -115,6 +115,7 @@ class TrialService:
         self.trial: dict | None = None
         self.camera_errors: dict[int, list[str]] = {}
         self._recording: _Recording | None = None
+        self.sinks_closed: list[RecordingSink] = []  # the last recording's, once closed
         self._listeners = []
         self._adopt_latest_direction()
 
@@ -244,7 +245,8 @@ class TrialService:
         sinks = []
         try:
             for k, (size, fps) in enumerate(formats):
-                sinks.append(RecordingSink(Path(trial["path"]) / f"cam{k}.avi", size, fps or 30.0, start_s=start_s))
+                sinks.append(RecordingSink(Path(trial["path"]) / f"cam{k}.avi", size, fps or 30.0, start_s=start_s,
+                                           detect=self._deferred_detector()))
         except AnkleCamError as exc:
             for sink in sinks:
                 sink.close()
@@ -256,6 +258,12 @@ class TrialService:
         self.controller.start_recording()
         return sinks
 
+    def _deferred_detector(self):
+        """image -> MarkerFix with a tracker of its own: a sink's writer finds the markers of the frames the
+        capture thread left out (core.study.recording), apart from the live trackers."""
+        tracker, settings = MarkerTracker(), self.live.settings
+        return lambda image: detect_and_track(image, tracker, settings)
+
     def recording_s(self) -> float:
         """How long the recording in hand has run (0 when none is)."""
         return max(0.0, self.clock() - self._recording.started_s) if self._recording else 0.0
@@ -266,6 +274,7 @@ class TrialService:
 
     def _close_recording(self) -> tuple[int, list[int], list[str]]:
         rec, self._recording = self._recording, None
+        self.sinks_closed = rec.sinks
         self.live.sway.hold_direction(False)
         written = [s.close() for s in rec.sinks]
         self._write_recording_notes(rec)
@@ -295,9 +304,9 @@ class TrialService:
         """End the recording, keep it, and hand it to the analysis (AnalysisRequested)."""
         if self.state != State.RECORDING:
             raise SessionError(f"nothing is recording ({self.state.value})")
-        # frames whose markers were not found live (the machine was behind) are found from the videos
-        live_markers = not any(sink.unfixed for sink in self._recording.sinks)
         frames, drops, errors = self._close_recording()
+        # frames recorded without markers (none found live nor by the writer) are tracked from the videos
+        live_markers = not any(sink.unfixed for sink in self.sinks_closed)
         reason = ("recording stopped early: " + "; ".join(errors)) if errors else ""
         self.study.set_trial_state(self.trial["id"], State.ANALYSING, frames=frames, drops=drops,
                                    reason=reason or None)
