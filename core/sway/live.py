@@ -8,6 +8,7 @@ records they are held (`hold_direction`), so the trace never flips sign at the r
 
 from __future__ import annotations
 
+import threading
 from collections import deque
 from dataclasses import dataclass
 
@@ -176,9 +177,7 @@ class FrameTally:
     those, the ones the source itself says it lost because it was read too late (`lost_in_processing_total`,
     cumulative: a driver buffer that overflowed) are the app's; the rest the camera never delivered."""
 
-    def __init__(self, nominal_fps: float = 30.0, *, simulated: bool = False, clock=None):
-        import threading
-
+    def __init__(self, nominal_fps: float = 30.0, *, simulated: bool = False):
         self.nominal_fps = float(nominal_fps) if nominal_fps and nominal_fps > 0 else 30.0
         self.simulated = simulated
         self._lock = threading.Lock()
