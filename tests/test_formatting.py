@@ -254,3 +254,19 @@ def test_a_mean_and_sd_over_trials_print_alike_everywhere_to_the_sds_digits():
     assert show_spread(116.04, 1.04, 0.9).text() == "116.0 \u00b1 1.0 (CV 0.9 %)"
     assert show_spread(955.1, 19.4, 2.03).text() == "955 \u00b1 19 (CV 2.0 %)"
     assert show_spread(5.0, None).text() == "5.00" and show_spread(None, None).text() == "none"
+
+
+def test_a_record_cut_at_the_release_starts_there_and_one_that_begins_in_the_hold_does_not():
+    from core.analysis.pendulum import paper_synthetic_record
+    from core.analysis.recoil import recoil_from_first_sample
+
+    t, y, _ = paper_synthetic_record(0, 0.002)
+    phase = recoil_from_first_sample(t, y[:, 0])
+    assert phase is not None and phase.i_release == 0 and phase.t_release_s == t[0]
+    t, ankle, cog, m, _ = hold_release_trial(332, zeta=0.4, reaction_nm=0.0, mass=70.0, h=0.95, push=0.08)
+    theta = analyse_markers(t, ankle, cog, mass_kg=m).sway.theta_rad
+    assert recoil_from_first_sample(t, theta) is None  # standing first, then the push: the release is found
+    held = (t > 2.5) & (t < 3.2)  # the record's part while the subject is held still, before the release
+    assert np.ptp(theta[held]) < 0.01
+    start = int(np.argmax(t > 2.5))
+    assert recoil_from_first_sample(t[start:], theta[start:]) is None  # begins in the hold: not a release there

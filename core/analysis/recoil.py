@@ -148,13 +148,16 @@ def find_recoil(t_s: np.ndarray, theta: np.ndarray, *, max_duration_s: float = 3
 
 START_WINDOW_S = 0.2  # the record's first samples, averaged against the noise
 AT_START_FRACTION = 0.8  # of the largest displacement from the final angle
+MOVING_WITHIN_S = 1.0  # ... and by then it has moved MOVED_FRACTION of the way back (a held body has not)
+MOVED_FRACTION = 0.2
 
 
 def recoil_from_first_sample(t_s: np.ndarray, theta: np.ndarray, *, max_duration_s: float = 30.0
                              ) -> RecoilPhase | None:
     """A record that starts at the release (an angle CSV cut there, as the paper's synthetic records are):
     the release is its first sample when the record begins at (AT_START_FRACTION of) its largest displacement
-    from the final angle, either side, instead of near the standing angle a trial starts from before its push.
+    from the final angle, either side, instead of near the standing angle a trial starts from before its push,
+    and is on its way back within MOVING_WITHIN_S (a record that begins during a hold is not).
     None otherwise (find_recoil then looks for the release). t_s: (N,) s; theta: (N,) rad, NaN allowed."""
     t_s = np.asarray(t_s, float)
     theta = np.asarray(theta, float)
@@ -165,6 +168,10 @@ def recoil_from_first_sample(t_s: np.ndarray, theta: np.ndarray, *, max_duration
     settled = float(np.mean(th[t >= t[-1] - SETTLED_WINDOW_S]))
     start = float(np.mean(th[t <= t[0] + START_WINDOW_S]))
     if abs(start - settled) < AT_START_FRACTION * float(np.max(np.abs(th - settled))):
+        return None
+    # a record that begins during a hold stays there: its release comes later (find_recoil finds it)
+    within = th[(t >= t[0] + MOVING_WITHIN_S - START_WINDOW_S) & (t <= t[0] + MOVING_WITHIN_S)]
+    if within.size == 0 or abs(float(np.mean(within)) - start) < MOVED_FRACTION * abs(start - settled):
         return None
     end = int(np.searchsorted(t_s, t_s[0] + max_duration_s, side="right"))
     return RecoilPhase(i_release=0, i_start=0, i_end=end, t_release_s=float(t_s[0]), t_start_s=float(t_s[0]),

@@ -61,7 +61,8 @@ def check_mass(mass_kg: float) -> float:
 def analyse_markers(t_s: np.ndarray, ankle_mm: np.ndarray, cog_mm: np.ndarray, *, mass_kg: float,
                     method: str = "best") -> TrialResult:
     """t_s: (N,) s; ankle_mm, cog_mm: (N, 3) world mm, NaN = not triangulated in that frame."""
-    return analyse_angle(t_s, sway_angle(ankle_mm, cog_mm), mass_kg=mass_kg, method=method)
+    return analyse_angle(t_s, sway_angle(ankle_mm, cog_mm), mass_kg=mass_kg, method=method,
+                         release_may_start_it=False)
 
 
 def angle_only(theta_rad: np.ndarray, h_m: float) -> SwayAngle:
@@ -72,14 +73,15 @@ def angle_only(theta_rad: np.ndarray, h_m: float) -> SwayAngle:
 
 
 def analyse_angle(t_s: np.ndarray, sway: SwayAngle, *, mass_kg: float, method: str = "best",
-                  inertia_kgm2: float | None = None) -> TrialResult:
+                  inertia_kgm2: float | None = None, release_may_start_it: bool = True) -> TrialResult:
     """The one estimator of a trial, from its sway angle: t_s (N,) s; sway.theta_rad (N,) rad (NaN = not
     measured), from before the release (the hold) to the end. The release model's b and k_s are the reported
     estimate (method "best"); the paper's EKF runs over the recoil as a named cross-check (extra
     "ekf_cross_check"); method "paper" reports the paper's II.F itself."""
     mass_kg = check_mass(mass_kg)
     # an angle record cut at the release (no standing and hold before it) is a release at its first sample
-    recoil = recoil_from_first_sample(t_s, sway.theta_rad) or find_recoil(t_s, sway.theta_rad)
+    recoil = (recoil_from_first_sample(t_s, sway.theta_rad) if release_may_start_it else None) or \
+        find_recoil(t_s, sway.theta_rad)
     sl = slice(recoil.i_start, recoil.i_end)
     t_rec, th_rec = t_s[sl], sway.theta_rad[sl]
     inertia = inertia_from_mass(mass_kg, sway.h_m) if inertia_kgm2 is None else float(inertia_kgm2)
