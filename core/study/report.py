@@ -14,8 +14,7 @@ import numpy as np
 
 from core.errors import InputError
 from core.files import atomic_write
-from core.study.formatting import K_FREQ_DISAGREEMENT_FLAGGED, k_freq_flagged, percent_of, show_estimate, \
-    show_spread, trial_figures
+from core.study.formatting import k_freq_flagged, percent_of, show_estimate, show_spread, trial_figures
 from core.study.sources import with_source_warnings
 from core.tables import looks_like_formula
 from core.study.store import Study

@@ -191,8 +191,8 @@ def _calibration_edited(study: Study, cal_id: int, trials: list[dict], filed_mm,
                                                                                              rel_tol=1e-9))
 
 
-def _estimate_cell(t: dict, name: str) -> str:
-    e = trial_figures(t).estimates[name]
+def _estimate_cell(figures, name: str) -> str:
+    e = figures.estimates[name]
     return "-" if e.shown.value is None else f"{e.shown.value} ({e.shown.interval_text()})"
 
 
@@ -202,10 +202,11 @@ def _trial_pages(pages: list, subject_id: str, trials: list[dict], first_page: i
         fig = _page("Trials", subject_id, page)
         cells = []
         for t in trials[start:start + TRIALS_PER_TABLE_PAGE]:
-            zeta = trial_figures(t).fixed["zeta"].value
+            figures = trial_figures(t)  # once a row: its three estimates and zeta
+            zeta = figures.fixed["zeta"].value
             cells.append([str(t["number"]), pt.text(t["started_utc"][:10]), t["state"],
-                          {None: "-", 1: "yes", 0: "no"}[t["accepted"]], _estimate_cell(t, "k"),
-                          _estimate_cell(t, "k_s"), _estimate_cell(t, "b"), "-" if zeta is None else str(zeta),
+                          {None: "-", 1: "yes", 0: "no"}[t["accepted"]], _estimate_cell(figures, "k"),
+                          _estimate_cell(figures, "k_s"), _estimate_cell(figures, "b"), "-" if zeta is None else str(zeta),
                           "\n".join(textwrap.wrap(" ".join(flag_codes(t)), 12)) or "-"])
         _table(fig, [0.04, 0.1, 0.92, 0.84], cells, ["trial", "date", "state", "accepted", "k (95 % CI)",
                                                      "k_s (95 % CI)", "b (95 % CI)", "zeta", "flags"],
