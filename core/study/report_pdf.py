@@ -206,7 +206,8 @@ def _trial_pages(pages: list, subject_id: str, trials: list[dict], first_page: i
             zeta = figures.fixed["zeta"].value
             cells.append([str(t["number"]), pt.text(t["started_utc"][:10]), t["state"],
                           {None: "-", 1: "yes", 0: "no"}[t["accepted"]], _estimate_cell(figures, "k"),
-                          _estimate_cell(figures, "k_s"), _estimate_cell(figures, "b"), "-" if zeta is None else str(zeta),
+                          _estimate_cell(figures, "k_s"), _estimate_cell(figures, "b"),
+                          "-" if zeta is None else str(zeta),
                           "\n".join(textwrap.wrap(" ".join(flag_codes(t)), 12)) or "-"])
         _table(fig, [0.04, 0.1, 0.92, 0.84], cells, ["trial", "date", "state", "accepted", "k (95 % CI)",
                                                      "k_s (95 % CI)", "b (95 % CI)", "zeta", "flags"],
