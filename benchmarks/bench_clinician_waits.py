@@ -31,6 +31,7 @@ from core.geometry.calibration_io import Calibration
 from core.sim.lab import SubjectSpec, VirtualLab, record_trial
 from core.study.report_pdf import report_page_images, write_report_of_study
 from core.study.store import Study
+from core.study.trials import write_report_drawing
 from core.study.subject_stats import pooled_for_subject
 
 TARGETS_S = {"result after the stop": 1.5, "Analyse again": 2.0, "Export CSV": 1.0, "Export PDF": 3.0,
@@ -68,6 +69,7 @@ def file_trials(study: Study, analysis, n: int) -> None:
         trial = study.new_trial("B12", calibration_id=None, simulated=True)
         out = Path(trial["path"]) / "result"
         write_trial(analysis, out, plots=False)
+        write_report_drawing(analysis, out)  # the app's plots job, once the result is on screen
         study.add_result(trial["id"], {**analysis.summary(), "result_dir": "result"}, calibration_id=None)
         study.review_trial(trial["id"], accepted=True)
 

@@ -15,8 +15,9 @@ from app.result_view import result_html
 from app.history import summary_html
 from core.study.formatting import result_lines, show_estimate, trial_figures
 from core.study.report import write_subject_report
-from core.study.report_pdf import subject_report_pages
+from core.study.report_pdf import subject_report_pages, trial_block_figure, write_trial_block
 from core.study.store import Study
+from core.study.subject_stats import read_fitted_record
 from core.analysis.trial import analyse_markers
 
 from test_reports import _texts
@@ -136,14 +137,62 @@ def test_the_screen_the_csv_the_pdf_and_the_cli_show_the_same_figures(study, tmp
     assert f"{shown.value} ({shown.interval_text()})" in pdf
 
 
-def test_the_b_and_k_s_figure_is_in_the_pdf_for_each_accepted_trial(study):
+EKF_LABELS = ("b (N m s/rad)", "k_s (N m/rad)")
+
+
+def _ekf_axes_of(fig):
+    return [ax for ax in fig.axes if any(tx.get_text() in EKF_LABELS for tx in ax.texts)]
+
+
+def _plot_page(study):
     pages, _ = subject_report_pages(study, "P32")
-    plot_page = next(p for p in pages if "sway angle, fitted model, b and k_s" in _texts([p]))
-    ekf_axes = [ax for ax in plot_page.axes if ax.get_title() in ("b (N m s/rad)", "k_s (N m/rad)")]
-    assert len(ekf_axes) == 4  # b and k_s for each of the two accepted trials
+    return next(p for p in pages if "sway angle, fitted model, b and k_s" in _texts([p]))
+
+
+def _assert_ekf_beside_reported(ekf_axes):
     for ax in ekf_axes:
         assert [ln.get_label() for ln in ax.lines] == ["paper's EKF", "reported, 95 % CI"]
         assert len(ax.lines[0].get_xdata()) > 20  # the EKF's track along the recoil, not one point
+
+
+def test_the_b_and_k_s_figure_is_in_the_pdf_for_each_accepted_trial(study):
+    ekf_axes = _ekf_axes_of(_plot_page(study))  # (no kept drawing: drawn for the report)
+    assert len(ekf_axes) == 4  # b and k_s for each of the two accepted trials
+    _assert_ekf_beside_reported(ekf_axes)
+
+
+def test_the_report_embeds_each_trials_kept_drawing_only_while_it_shows_that_trial(study):
+    trials = [t for t in study.trials("P32") if t["accepted"] == 1]
+    folders = [study.folder / t["folder"] / t["result_dir"] for t in trials]
+    kept = [write_trial_block(t, folder) for t, folder in zip(trials, folders)]  # the analysis process's
+    frames = folders[0] / "frames.csv"
+    original = frames.read_bytes()
+    try:
+        # the kept drawing is the report's figure: the EKF's b and k_s beside the reported value, 3 axes a trial
+        drawing = trial_block_figure(trials[0], read_fitted_record(study, trials[0]))
+        assert len(drawing.axes) == 3
+        _assert_ekf_beside_reported(_ekf_axes_of(drawing))
+        page = _plot_page(study)
+        assert sum(len(ax.images) for ax in page.axes) == 2 and not _ekf_axes_of(page)  # embedded, not drawn
+        assert all(im.get_array().shape[:2] == (768, 1984) for ax in page.axes for im in ax.images)
+        # the record edited: its drawing is not the trial's any more, so the report draws it again
+        frames.write_bytes(original + b"\n")
+        page = _plot_page(study)
+        assert sum(len(ax.images) for ax in page.axes) == 1 and len(_ekf_axes_of(page)) == 2
+        frames.write_bytes(original)
+        # a link where the drawing was is never read through; a PNG whose header claims a huge image is never decoded
+        kept[0].unlink()
+        kept[0].symlink_to(kept[1])
+        big = bytearray(kept[1].read_bytes())
+        big[16:24] = (100_000).to_bytes(4, "big") * 2
+        kept[1].unlink()
+        kept[1].write_bytes(bytes(big))
+        page = _plot_page(study)
+        assert not any(ax.images for ax in page.axes) and len(_ekf_axes_of(page)) == 4
+    finally:
+        frames.write_bytes(original)
+        for path in kept:
+            path.unlink(missing_ok=True)
 
 
 def test_a_report_with_simulated_trials_says_so_on_every_page(study):

@@ -12,6 +12,7 @@ from core.errors import InputError, SessionError
 from core.sim.lab import CLOCK_BASE_S, SubjectSpec, VirtualLab, VirtualLabCamera, record_trial
 from core.sway.angle import angle_in_plane
 from core.study.session import STORED_STATES, SessionController, State
+from core.study.report_pdf import subject_report_pages
 from core.study.store import TRIAL_STATES, Study
 from core.study.trials import AUTO_STOP_MIN_S, AnalysisRequested, StateChanged, TrialFiled, TrialService
 
@@ -100,6 +101,10 @@ def test_a_trial_from_arming_to_filing(tmp_path, lab_calibration):
         service.start_recording([((640, 480), 30.0)] * 2)
     service.review(True, "good trial")
     assert study.trial(trial["id"])["note"] == "good trial"
+    # the report's drawing of the trial was made with its plots, once, and the PDF embeds it (issue 32)
+    assert len(list(Path(requests[0].out_dir).glob("report-trial-*.png"))) == 1
+    pages, _ = subject_report_pages(study, "S01")
+    assert sum(len(ax.images) for page in pages for ax in page.axes) == 1
     # the next trial starts without the last one's note and its own number
     service.arm("S01")
     assert service.trial is None and service.controller.session.trial_number == 2

@@ -5,25 +5,31 @@ flag explained in words. Matplotlib's PDF canvas only (no GUI toolkit is loaded)
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import struct
 import textwrap
 from pathlib import Path
 
+import cv2
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.backends.backend_pdf import PdfPages
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from core.errors import InputError
-from core.files import atomic_write
+from core.files import atomic_write, read_bytes_file
 from core.geometry.calibration_io import calibration_verdict, utc_now
 from core.study.report import FLAG_LEGEND, flag_codes, frame_counts_text, refuse_study_file, subject_report
 from core.study.formatting import show_estimate, show_spread, trial_figures
 from core.study.pdf_text import PdfText, quiet_glyphs
 from core.study.sources import CALIBRATION_KEY, file_sha256, with_source_warnings
 from core.study.store import Study
-from core.study.subject_stats import read_fitted_record, shared_error_text
+from core.study.subject_stats import (MAX_FRAMES_CSV_BYTES, FittedRecord, fitted_record_path, read_fitted_record_file,
+                                      shared_error_text)
 
 A4_IN = (8.27, 11.69)
 TRIALS_PER_TABLE_PAGE = 28
@@ -225,13 +231,14 @@ def _ekf_axes(fig: Figure, rect, t: dict, name: str, label: str, *, time_label: 
     ax = fig.add_axes(rect)
     ekf = t.get("ekf_cross_check")
     e = trial_figures(t).estimates[name]
-    ax.tick_params(labelsize=6)
-    ax.set_title(label, fontsize=7)
+    ax.tick_params(labelsize=6, labelbottom=time_label)
+    # a label above the axes, not a title: a title is placed by measuring the axes at every draw
+    ax.text(0, 1.04, label, transform=ax.transAxes, fontsize=7)
     if not ekf or e.shown.value is None:
         ax.axis("off")
         ax.text(0.5, 0.5, "no EKF track filed:\nanalyse the trial again", ha="center", va="center", fontsize=6.5)
         return
-    tt, x, sd = (np.asarray(ekf[k], float) for k in ("t_s", f"{name}_track", f"{name}_sd"))
+    tt, x, sd = (np.asarray(ekf[k], float) for k in ("t_s", f"{name}_track", f"{name}_sd"))  # in EKF_DRAWN
     ax.fill_between(tt, x - 1.96 * sd, x + 1.96 * sd, color="tab:blue", alpha=0.18, lw=0)
     ax.plot(tt, x, "-", color="tab:blue", lw=1.1, label="paper's EKF")
     value = float(e.shown.value)
@@ -246,43 +253,131 @@ def _ekf_axes(fig: Figure, rect, t: dict, name: str, label: str, *, time_label: 
     ax.set_ylim(lo - pad, hi + pad)
     if time_label:
         ax.set_xlabel("time (s)", fontsize=6.5)
-    ax.locator_params(nbins=4)  # few ticks: a tick is most of an axes' drawing time
-    ax.grid(alpha=0.3, axis="y")
+    ax.locator_params(nbins=3)  # few ticks and no grid: a tick's text is most of an axes' drawing time
 
 
-def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict], first_page: int, pt: PdfText
-                ) -> tuple[int, list]:
+# A trial's drawing on a plot page, in page coordinates below the trial's top: the sway angle, and the EKF's b and
+# k_s beside it. The same drawing is kept in the result folder as an image (TRIAL_BLOCK_*), made once in the
+# analysis process after the result: a report embeds it instead of drawing 3 axes a trial on every export.
+THETA_RECT = (0.09, 0.0, 0.5, 0.2)
+EKF_B_RECT = (0.66, 0.115, 0.28, 0.08)
+EKF_K_S_RECT = (0.66, 0.0, 0.28, 0.08)
+TRIAL_BLOCK_IN = (7.75, 3.0)  # the whole drawing with its labels; at TRIAL_BLOCK_DPI, whole pixels
+TRIAL_BLOCK_DPI = 256
+TRIAL_BLOCK_RECT = ((1 - TRIAL_BLOCK_IN[0] / A4_IN[0]) / 2, -0.045, TRIAL_BLOCK_IN[0] / A4_IN[0],
+                    TRIAL_BLOCK_IN[1] / A4_IN[1])
+TRIAL_BLOCK_VERSION = "1"  # bumped with any change of _draw_trial: a block of another version is drawn again
+MAX_TRIAL_BLOCK_BYTES = 8 * 1024 * 1024
+EKF_DRAWN = ("t_s", "b_track", "b_sd", "k_s_track", "k_s_sd")  # what _ekf_axes draws of the EKF's cross-check
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _draw_trial(fig: Figure, t: dict, rec: FittedRecord, place) -> None:
+    """Trial t's sway angle with the fitted model and the EKF's b and k_s; place maps a rect below the trial's
+    top (x, y, width, height on the page) to fig's coordinates."""
+    ax = fig.add_axes(place(THETA_RECT))
+    ax.plot(rec.t_s, np.degrees(rec.theta_rad), ".", ms=1.8, color="0.45", label="measured")
+    ax.plot(rec.t_s, np.degrees(rec.theta_model_rad), "-", lw=1.3, color="tab:red", label="fitted model")
+    if rec.in_release_fit.any():
+        ax.axvspan(rec.t_s[rec.in_release_fit][0], rec.t_s[rec.in_release_fit][-1], color="tab:orange",
+                   alpha=0.12, label="fitted from the release")
+    ax.set_xlabel("time (s)", fontsize=7.5)
+    ax.set_ylabel("theta (deg, forward +)", fontsize=7.5)
+    ax.tick_params(labelsize=6.5)
+    ax.locator_params(nbins=6)
+    ax.grid(alpha=0.3)
+    _ekf_axes(fig, place(EKF_B_RECT), t, "b", "b (N m s/rad)", time_label=False)
+    _ekf_axes(fig, place(EKF_K_S_RECT), t, "k_s", "k_s (N m/rad)")
+
+
+def _block_size_px() -> tuple[int, int]:
+    return round(TRIAL_BLOCK_IN[0] * TRIAL_BLOCK_DPI), round(TRIAL_BLOCK_IN[1] * TRIAL_BLOCK_DPI)
+
+
+def trial_block_figure(t: dict, rec: FittedRecord) -> Figure:
+    """The drawing of trial t as the report shows it, alone on a figure of the block's size."""
+    x0, y0, w, h = TRIAL_BLOCK_RECT
+    fig = Figure(figsize=TRIAL_BLOCK_IN)
+    _draw_trial(fig, t, rec, lambda r: [(r[0] - x0) / w, (r[1] - y0) / h, r[2] / w, r[3] / h])
+    return fig
+
+
+def trial_block_name(t: dict, frames_csv: bytes) -> str:
+    """The file name of trial t's kept drawing: it names what the drawing shows (the record's bytes, the reported
+    figures, the EKF's track, the drawing's version), so a drawing is used only for the trial it was made for."""
+    figures = trial_figures(t)
+    shown = [_estimate_cell(figures, name) for name in ("k", "k_s", "b")]
+    ekf = t.get("ekf_cross_check") or {}
+    drawn = {name: ekf.get(name) for name in EKF_DRAWN}
+    key = json.dumps([TRIAL_BLOCK_VERSION, hashlib.sha256(frames_csv).hexdigest(), shown, drawn], sort_keys=True,
+                     default=str)
+    return f"report-trial-{hashlib.sha256(key.encode()).hexdigest()[:24]}.png"
+
+
+def write_trial_block(t: dict, result_folder: str | Path) -> Path:
+    """For the analysis process, once the result is on screen: trial t's drawing (t: its summary, as filed) from
+    the result folder's frames.csv, kept there as a PNG for the reports. Returns its path."""
+    folder = Path(result_folder)
+    frames = folder / "frames.csv"
+    data = read_bytes_file(frames, "the trial's frames.csv", max_bytes=MAX_FRAMES_CSV_BYTES, follow_links=False)
+    fig = trial_block_figure(t, read_fitted_record_file(frames))
+    FigureCanvasAgg(fig)
+    path = folder / trial_block_name(t, data)
+    with atomic_write(path, "the report's drawing of the trial") as fh, quiet_glyphs():
+        fig.savefig(fh, format="png", dpi=TRIAL_BLOCK_DPI)
+    return path
+
+
+def _kept_block(study: Study, t: dict, frames_csv: bytes) -> np.ndarray | None:
+    """Trial t's kept drawing as an (H, W, 3) uint8 image, or None when there is none for what t shows now (not
+    made yet, made for other figures or records, or not a PNG of the block's size: then it is drawn here)."""
+    try:
+        path = study.inside(f"{t['folder']}/{t['result_dir']}/{trial_block_name(t, frames_csv)}",
+                            f"trial {t['number']} drawing")
+        data = read_bytes_file(path, "the trial's drawing", max_bytes=MAX_TRIAL_BLOCK_BYTES, follow_links=False)
+    except InputError:  # absent, a link, a FIFO: drawn here, nothing read through it
+        return None
+    # the PNG header's size before decoding: a small file that decodes to a huge image is never decoded
+    if len(data) < 24 or data[:8] != PNG_SIGNATURE or struct.unpack(">II", data[16:24]) != _block_size_px():
+        return None
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if image is None or image.shape[1::-1] != _block_size_px():
+        return None
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict], first_page: int, pt: PdfText,
+                raster: bool) -> tuple[int, list]:
     """Every accepted trial: its sway angle with the fitted model, and the paper's EKF's b and k_s beside the
-    reported values."""
+    reported values (the trial's kept drawing, or drawn here when it has none)."""
     page, missing = first_page, []
-    records = []
+    drawings = []
     for t in accepted:
         try:
-            records.append((t, read_fitted_record(study, t)))
+            path = fitted_record_path(study, t)
+            data = read_bytes_file(path, "the trial's frames.csv", max_bytes=MAX_FRAMES_CSV_BYTES,
+                                   follow_links=False)
+            kept = _kept_block(study, t, data)
+            drawings.append((t, kept if kept is not None else read_fitted_record_file(path)))
         except InputError as exc:
             missing.append(f"trial {t['number']}: {exc}")
-    for start in range(0, len(records), PLOTS_PER_PAGE):
+    x0, y0, w, h = TRIAL_BLOCK_RECT
+    for start in range(0, len(drawings), PLOTS_PER_PAGE):
         fig = _page("Accepted trials: sway angle, fitted model, b and k_s", subject_id, page)
-        for i, (t, rec) in enumerate(records[start:start + PLOTS_PER_PAGE]):
+        for i, (t, drawing) in enumerate(drawings[start:start + PLOTS_PER_PAGE]):
             top = 0.655 - i * 0.29
-            ax = fig.add_axes([0.09, top, 0.5, 0.2])
-            ax.plot(rec.t_s, np.degrees(rec.theta_rad), ".", ms=1.8, color="0.45", label="measured")
-            ax.plot(rec.t_s, np.degrees(rec.theta_model_rad), "-", lw=1.3, color="tab:red", label="fitted model")
-            if rec.in_release_fit.any():
-                ax.axvspan(rec.t_s[rec.in_release_fit][0], rec.t_s[rec.in_release_fit][-1], color="tab:orange",
-                           alpha=0.12, label="fitted from the release")
             figures = trial_figures(t)
             rms = figures.fixed["residual_rms_deg"]
             fig.text(0.06, top + 0.222, f"trial {t['number']} ({pt.text(t['started_utc'][:10])}): k "
                      f"{figures.estimates['k'].text()}, b {figures.estimates['b'].text()}"
                      + (f"; residual RMS {rms.text()}" if rms.value is not None else ""), fontsize=7.5)
-            ax.set_xlabel("time (s)", fontsize=7.5)
-            ax.set_ylabel("theta (deg, forward +)", fontsize=7.5)
-            ax.tick_params(labelsize=6.5)
-            ax.locator_params(nbins=6)
-            ax.grid(alpha=0.3)
-            _ekf_axes(fig, [0.66, top + 0.115, 0.28, 0.08], t, "b", "b (N m s/rad)", time_label=False)
-            _ekf_axes(fig, [0.66, top, 0.28, 0.08], t, "k_s", "k_s (N m/rad)")
+            if isinstance(drawing, np.ndarray):
+                ax = fig.add_axes([x0, top + y0, w, h])
+                ax.axis("off")
+                # a PDF keeps the image's own pixels ("none"); a printed page is resampled smoothly
+                ax.imshow(drawing, interpolation="antialiased" if raster else "none", aspect="auto")
+            else:
+                _draw_trial(fig, t, drawing, lambda r, top=top: [r[0], top + r[1], r[2], r[3]])
         # one legend a page, at a fixed place ("best" searches the data for a place: seconds for a report)
         fig.legend(handles=[Line2D([], [], ls="", marker=".", color="0.45"), Line2D([], [], color="tab:red"),
                             Patch(color="tab:orange", alpha=0.12), Line2D([], [], color="tab:blue"),
@@ -350,8 +445,9 @@ def _flags_pages(pages: list, subject_id: str, trials: list[dict], page: int, mi
     pages.append(fig)
 
 
-def subject_report_pages(study: Study, subject_id: str) -> tuple[list[Figure], dict]:
-    """The report's A4 pages as matplotlib figures, and the summary of core.study.report.subject_report."""
+def subject_report_pages(study: Study, subject_id: str, *, raster: bool = False) -> tuple[list[Figure], dict]:
+    """The report's A4 pages as matplotlib figures (raster: to be drawn as images, to print), and the summary of
+    core.study.report.subject_report."""
     _, summary = subject_report(study, subject_id)
     subject = study.subject(subject_id)
     trials = with_source_warnings(study, study.trials(subject_id))
@@ -365,7 +461,7 @@ def subject_report_pages(study: Study, subject_id: str) -> tuple[list[Figure], d
         shown_id = pt.text(subject.id)
         _summary_page(pages, study, subject, summary, trials, pt)
         page = _trial_pages(pages, shown_id, trials, 2, pt)
-        page, missing = _plot_pages(pages, study, shown_id, accepted, page, pt)
+        page, missing = _plot_pages(pages, study, shown_id, accepted, page, pt, raster)
         _flags_pages(pages, shown_id, trials, page, missing, pt)
     if any(t.get("simulated") for t in trials):
         for fig in pages:
@@ -403,15 +499,13 @@ def report_page_images(study_folder: str | Path, subject_id: str, dpi: int = 150
     """For a worker: the subject's report pages as PNG images (bytes), to print."""
     import io
 
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
     with Study(study_folder, read_only=True) as study:
-        pages, _ = subject_report_pages(study, subject_id)
+        pages, _ = subject_report_pages(study, subject_id, raster=True)
     images = []
     for fig in pages:
         FigureCanvasAgg(fig)
         buf = io.BytesIO()
         with quiet_glyphs():
-            fig.savefig(buf, format="png", dpi=dpi)
+            fig.savefig(buf, format="png", dpi=dpi, pil_kwargs={"compress_level": 1})  # printed at once: speed over size
         images.append(buf.getvalue())
     return images

@@ -57,15 +57,24 @@ class FittedRecord:
     in_release_fit: np.ndarray
 
 
-def read_fitted_record(study: Study, trial: dict) -> FittedRecord:
-    """The trial's current result's per-frame record. InputError when the result names no folder (analysed by
-    an older AnkleCam: analyse it again), the file is missing, outside the study, a link, too big or damaged."""
+def fitted_record_path(study: Study, trial: dict) -> Path:
+    """The trial's current result's frames.csv, checked to be inside the study and reached through no link.
+    InputError when the result names no folder (analysed by an older AnkleCam: analyse it again)."""
     if not trial.get("result_dir"):
         raise InputError(f"trial {trial['number']} of {trial['subject_id']} has no per-frame record filed with "
                          "its result (it was analysed by an older AnkleCam); analyse it again")
-    relative = f"{trial['folder']}/{trial['result_dir']}/frames.csv"
-    path = study.inside(relative, f"trial {trial['number']} result")
-    # one read, bounded: a link, a FIFO or a device there is refused, never read through or waited on
+    return study.inside(f"{trial['folder']}/{trial['result_dir']}/frames.csv", f"trial {trial['number']} result")
+
+
+def read_fitted_record(study: Study, trial: dict) -> FittedRecord:
+    """The trial's current result's per-frame record. InputError when the result names no folder (analysed by
+    an older AnkleCam: analyse it again), the file is missing, outside the study, a link, too big or damaged."""
+    return read_fitted_record_file(fitted_record_path(study, trial))
+
+
+def read_fitted_record_file(path: Path) -> FittedRecord:
+    """A result folder's frames.csv read back (untrusted: a link, a FIFO or a device there is refused, never
+    read through or waited on; bounded; parsed with our table reader). InputError when damaged."""
     rows, _ = read_csv_rows(path, ["t_s", "theta_rad", "theta_model_rad", "in_release_fit"], follow_links=False,
                             max_bytes=MAX_FRAMES_CSV_BYTES, what="the trial's frames.csv")
     t = np.array([parse_float(r["t_s"], path, r, "t_s") for r in rows])

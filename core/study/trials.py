@@ -85,10 +85,23 @@ class AnalysisRequest:
             if isinstance(exc, OSError) and is_disk_full(exc, self.out_dir):
                 raise disk_full_error(Path(self.out_dir).parent, "the trial's result") from exc
             raise
+        if plots:
+            write_report_drawing(analysis, self.out_dir)
         return replace(analysis, sources=sources)
 
     def write_plots(self, analysis: VideoAnalysis) -> dict:
-        return write_trial_plots(analysis, self.out_dir)
+        """The trial folder's PNG plots and the report's drawing of the trial, after the result is on screen."""
+        return {**write_trial_plots(analysis, self.out_dir), **write_report_drawing(analysis, self.out_dir)}
+
+
+def write_report_drawing(analysis: VideoAnalysis, out_dir: str | Path) -> dict:
+    """The drawing of the trial that its reports embed (core.study.report_pdf.write_trial_block), made once here
+    rather than on every export; {} without an estimate."""
+    from core.study.report_pdf import write_trial_block  # matplotlib's PDF side, loaded only when drawing
+
+    if analysis.result is None:
+        return {}
+    return {"report_drawing_png": str(write_trial_block(analysis.summary(), out_dir))}
 
 
 @dataclass(frozen=True)
