@@ -151,28 +151,11 @@ INERTIA = positive("inertia (kg m^2)", 1.0, 2000.0)  # a standing adult: about 1
 def cmd_calibrate(args) -> int:
     import numpy as np
 
-    from core import tables
-    from core.geometry import calibration_io, dlt
+    from core.geometry import calibration_io
+    from core.geometry.point_tables import calibrate_from_point_files
 
-    per_cam = [tables.read_calibration_points(p) for p in args.points]
-    for a in range(len(per_cam)):
-        for b in range(a + 1, len(per_cam)):
-            if np.array_equal(per_cam[a][2], per_cam[b][2]):
-                raise InputError(f"{args.points[a]} and {args.points[b]} hold the same image points: one camera's "
-                                 "file given twice? Give each camera's own points")
-    fits = []
-    for (ids, X, x), path in zip(per_cam, args.points):
-        try:
-            fits.append(dlt.fit_dlt(X, x, distortion=args.distortion, ids=ids))
-        except AnkleCamError as exc:
-            raise type(exc)(f"{path}: {exc}") from exc
-    loo = None
-    if len(per_cam) >= 2:
-        loo = dlt.leave_one_out([p[1] for p in per_cam], [p[2] for p in per_cam], [p[0] for p in per_cam],
-                                distortion=args.distortion).as_dict()
-    cal = calibration_io.Calibration(cameras=[f.camera for f in fits], rms_px=[f.rms_px for f in fits],
-                                     n_points=[len(p[0]) for p in per_cam], loo=loo,
-                                     source="anklecam calibrate " + " ".join(str(p) for p in args.points))
+    made = calibrate_from_point_files(args.points, distortion=args.distortion)
+    cal, loo = made.calibration, made.loo
     doc = calibration_io.calibration_to_json(cal)
     if args.out:
         calibration_io.save_calibration(cal, args.out)
@@ -182,7 +165,7 @@ def cmd_calibrate(args) -> int:
                                      image_height=args.image_height)
         doc["dlt_csv"] = str(args.dlt_csv)
     lines = [f"camera {i}: RMS {f.rms_px:.3f} px, centre {np.round(c['center'], 1).tolist()} mm"
-             for i, (f, c) in enumerate(zip(fits, doc["cameras"]))]
+             for i, (f, c) in enumerate(zip(made.fits, doc["cameras"]))]
     if loo:
         lines.append(f"leave-one-out 3D error: mean {loo['mean']:.3f}, SD {loo['sd']:.3f}, max {loo['max']:.3f} "
                      f"(n = {loo['n']}, world units)")
@@ -196,40 +179,17 @@ def cmd_calibrate(args) -> int:
 
 
 def cmd_triangulate(args) -> int:
-    import numpy as np
-
-    from core import tables
-    from core.geometry import calibration_io, dlt
+    from core.geometry import calibration_io
+    from core.geometry.point_tables import triangulate_point_files
 
     cal = calibration_io.load_calibration(args.calibration, image_origin=args.image_origin,
                                           image_height=args.image_height)
-    if len(args.points2d) != len(cal.cameras):
-        raise InputError(f"the calibration has {len(cal.cameras)} cameras but {len(args.points2d)} --points2d "
-                         "files were given; give one per camera, in the calibration's order")
-    per_cam = [tables.read_image_points(p) for p in args.points2d]
-    ids = []
-    for cam_ids, _ in per_cam:
-        ids += [i for i in cam_ids if i not in ids]
-    obs = np.full((len(per_cam), len(ids), 2), np.nan)
-    for c, (cam_ids, x) in enumerate(per_cam):
-        where = {pid: j for j, pid in enumerate(cam_ids)}
-        for n, pid in enumerate(ids):
-            if pid in where:
-                obs[c, n] = x[where[pid]]
-    tri = dlt.triangulate(cal.cameras, obs)
-    points = []
-    for n, pid in enumerate(ids):
-        X = tri.points_3d[n]
-        r = tri.residuals_px[n]
-        seen = np.isfinite(r)
-        points.append({"point": pid, "X": X[0], "Y": X[1], "Z": X[2],
-                       "residual_px": float(np.sqrt(np.mean(r[seen] ** 2))) if seen.any() and np.isfinite(X[0])
-                       else None, "residuals_px": r.tolist(), "cameras": int(tri.n_cameras[n])})
-    text = "\n".join(f"{p['point']}: " + (f"{p['X']:.2f} {p['Y']:.2f} {p['Z']:.2f}  (residual "
-                                           f"{p['residual_px']:.2f} px)" if np.isfinite(p["X"]) else
-                                           f"not triangulated (seen by {p['cameras']} camera(s), need 2)")
+    points = triangulate_point_files(cal, args.points2d)
+    text = "\n".join(f"{p.point}: " + (f"{p.X_mm[0]:.2f} {p.X_mm[1]:.2f} {p.X_mm[2]:.2f}  (residual "
+                                         f"{p.residual_px:.2f} px)" if p.triangulated else
+                                         f"not triangulated (seen by {p.cameras} camera(s), need 2)")
                      for p in points)
-    emit({"points": points}, args.json, text)
+    emit({"points": [p.as_dict() for p in points]}, args.json, text)
     return 0
 
 
@@ -245,7 +205,7 @@ def cmd_fit(args) -> int:
     from core.analysis.estimation import fit_record
     from core.analysis.pendulum import inertia_from_mass
     from core.analysis.release import log_interval
-    from core.study.formatting import show_estimate
+    from core.study.formatting import cross_check_text, fixed_text, trial_figures
 
     t, y, has_omega = tables.read_angle_record(args.angle_csv)
     if args.measure == "theta+omega" and not has_omega:
@@ -281,12 +241,6 @@ def cmd_fit(args) -> int:
                  "free-recoil output-error fit from the first sample (no --mass: no reaction bound, so not the "
                  "release model; give --mass and --h-m for it)")
     out["estimator"] = "paper EKF" if args.method == "paper" else "free-recoil output-error"
-    b_shown, k_s_shown = show_estimate(fit.b, b_ci, fit.b_se), show_estimate(fit.k_s, k_s_ci, fit.k_s_se)
-    lines = [f"b   = {b_shown.value} N m s/rad (95 % CI {b_shown.interval_text()}; SE {b_shown.se})",
-             f"k_s = {k_s_shown.value} N m/rad (95 % CI {k_s_shown.interval_text()}; SE {k_s_shown.se})",
-             f"theta_f = {fit.theta_f:.4f} rad, zeta = {fit.zeta:.3f}, omega_n = {fit.omega_n:.3f} rad/s",
-             f"estimator: {estimator}; {fit.iterations} EKF passes, converged: {fit.converged}; measured "
-             f"{'theta and omega' if fit.measure == 'theta+omega' else 'theta only'}"]
     if args.mass is not None:  # the paper's method with the subject's mass: k and the FFT cross-check
         from core.analysis.estimation import total_stiffness
         from core.analysis.frequency import frequency_check
@@ -295,12 +249,20 @@ def cmd_fit(args) -> int:
         fc = frequency_check(t, y[:, 0], mass_kg=args.mass, h_m=args.h_m, zeta=fit.zeta, inertia_kgm2=inertia,
                              model_theta=fit.theta_est, model_omega_n=fit.omega_n)
         out.update({"k": stiff.k, "k_se": stiff.k_se, "k_ci95": [v + stiff.mgh for v in k_s_ci],
-                    "k_over_mgh": stiff.k_over_mgh, "k_freq": fc.k_freq,
+                    "k_over_mgh": stiff.k_over_mgh, "h_m": args.h_m, "k_freq": fc.k_freq,
                     "k_freq_corrected": fc.k_freq_corrected, "freq_peak_hz": fc.peak_hz,
                     "k_freq_reason": fc.reason or None})
-        lines.append(f"k   = {stiff.k:.1f} +- {stiff.k_se:.1f} N m/rad (k/mgh {stiff.k_over_mgh:.3f})")
-        lines.append(f"k_freq (FFT peak) = {fc.k_freq:.1f}, k_freq corrected for damping "
-                     f"{fc.k_freq_corrected:.1f} N m/rad" if fc.available else f"k_freq: none ({fc.reason})")
+    figures = trial_figures(out)  # the one formatter's names, units and rounding
+    e, f = figures.estimates, figures.fixed
+    lines = [f"b   = {e['b'].text()}", f"k_s = {e['k_s'].text()}",
+             f"theta_f = {fit.theta_f:.4f} rad, zeta = {fixed_text('zeta', fit.zeta)}, omega_n = "
+             f"{fixed_text('omega_n', fit.omega_n)}",
+             f"estimator: {estimator}; {fit.iterations} EKF passes, converged: {fit.converged}; measured "
+             f"{'theta and omega' if fit.measure == 'theta+omega' else 'theta only'}"]
+    if args.mass is not None:
+        lines.append(f"k   = {e['k'].text()} (k/mgh {f['k_over_mgh'].value})")
+        checks = cross_check_text(figures)
+        lines += checks if checks else [f"k_freq: none ({fc.reason or 'no clear peak'})"]
     for note in fit.notes:
         lines.append(f"note: {note}")
     emit(out, args.json, "\n".join(lines))
@@ -412,14 +374,6 @@ def cmd_analyze(args) -> int:
     return 0
 
 
-def _interval(d: dict, key: str) -> str:
-    """'967.0 (95 % CI 966.9 to 967.1)': the one formatter's (core.study.formatting)."""
-    from core.study.formatting import show_estimate
-
-    shown = show_estimate(d[key], d[f"{key}_ci95"])
-    return f"{shown.value} (95 % CI {shown.interval_text()})"
-
-
 def cmd_report(args) -> int:
     from core.study.report import write_subject_report
     from core.study.store import Study
@@ -435,22 +389,9 @@ def cmd_report(args) -> int:
 
             summary = write_subject_pdf(study, args.subject, args.pdf)
     summary["out"] = [str(p) for p in (args.out, args.pdf) if p is not None]
-    from core.study.formatting import show_spread
+    from core.study.formatting import subject_lines
 
-    k = summary["k"]
-    lines = [f"{summary['trials']} trials, {summary['accepted']} accepted; k over accepted: "
-             + show_spread(k["mean"], k["sd"], k["cv_percent"]).text() + " N m/rad"]
-    pooled = summary.get("pooled")
-    shared_error = shared_error_text(pooled)
-    lines.append("pooled over accepted trials: " + (
-        f"k {_interval(pooled, 'k')} N m/rad, k_s {_interval(pooled, 'k_s')} N m/rad, "
-        f"b {_interval(pooled, 'b')} N m s/rad" + (f"; {shared_error}" if shared_error else "")
-        if pooled else summary.get("pooled_note") or "none"))
-    retest = summary.get("retest")
-    lines.append("test-retest: " + (
-        f"ICC(3,1) of k {retest['k']['icc']:.2f} ({retest['k']['icc_ci95'][0]:.2f} to "
-        f"{retest['k']['icc_ci95'][1]:.2f}), SEM {retest['k']['sem']:.1f}, MDC95 {retest['k']['mdc95']:.1f} N m/rad "
-        f"over {retest['k']['n_subjects']} subjects" if retest else summary.get("retest_note") or "none"))
+    lines = subject_lines(summary, shared_error_text(summary.get("pooled")))
     lines.append("written " + ", ".join(summary["out"]))
     emit(summary, args.json, "\n".join(lines))
     return 0
@@ -471,15 +412,11 @@ def cmd_subject(args) -> int:
     with Study(args.study, create=args.action == "add") as study:
         if args.action == "list":
             subjects = study.subjects()
-            counts = {}
-            for t in study.trials():
-                n = counts.setdefault(t["subject_id"], [0, 0])
-                n[0] += 1
-                n[1] += t["accepted"] == 1
-            listing = ({"subjects": [{**s.__dict__, "trials": counts.get(s.id, [0, 0])[0],
-                                      "accepted": counts.get(s.id, [0, 0])[1]} for s in subjects]},
-                       "\n".join(f"{_subject_text(s)}; {counts.get(s.id, [0, 0])[0]} trials, "
-                                 f"{counts.get(s.id, [0, 0])[1]} accepted" for s in subjects)
+            counts = study.trial_counts()
+            listing = ({"subjects": [{**s.__dict__, "trials": counts[s.id].trials, "accepted": counts[s.id].accepted}
+                                     for s in subjects]},
+                       "\n".join(f"{_subject_text(s)}; {counts[s.id].trials} trials, {counts[s.id].accepted} accepted"
+                                 for s in subjects)
                        or f"no subjects in {study.folder} yet; add one with `anklecam subject add`")
         elif args.action == "add":
             if args.mass_kg is None or args.height_m is None:
@@ -609,34 +546,34 @@ def cmd_demo(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="anklecam", description="Ankle stiffness and damping from two webcams.")
     sub = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
+    as_json = _Parser(add_help=False)
+    as_json.add_argument("--json", action="store_true", help="print the result as JSON")
+    dlt_csv_origin = _Parser(add_help=False)  # the commands that read or write a DLT coefficient CSV
+    dlt_csv_origin.add_argument("--image-origin", choices=IMAGE_ORIGINS, default="top-left",
+                                help="image origin of a DLT coefficient CSV (DLTdv8 and Argus: bottom-left); "
+                                     "AnkleCam's own image points are always top-left")
+    dlt_csv_origin.add_argument("--image-height", type=positive("image height (px)", 0, 1e5),
+                                help="image height in px, needed for a bottom-left DLT CSV")
 
-    p = sub.add_parser("calibrate", help="fit a DLT camera per points CSV (point,X,Y,Z,x,y) and the LOO error")
+    p = sub.add_parser("calibrate", help="fit a DLT camera per points CSV (point,X,Y,Z,x,y) and the LOO error",
+                       parents=[dlt_csv_origin, as_json])
     p.add_argument("--points", action="append", required=True, type=Path, metavar="CAM.csv",
                    help="one CSV per camera, header point,X,Y,Z,x,y (mm, px); repeat per camera")
     p.add_argument("--distortion", action="store_true", help="also fit radial distortion k1, k2")
     p.add_argument("--out", type=Path, metavar="CAL.json", help="write the calibration file")
     p.add_argument("--dlt-csv", type=Path, metavar="COEFS.csv",
                    help="also write the 11-row DLT coefficient CSV that DLTdv and Argus read")
-    p.add_argument("--image-origin", choices=IMAGE_ORIGINS, default="top-left",
-                   help="image origin of the --dlt-csv file (DLTdv8 and Argus: bottom-left)")
-    p.add_argument("--image-height", type=positive("image height (px)", 0, 1e5),
-                   help="image height in px, needed for a bottom-left --dlt-csv")
-    p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_calibrate)
 
-    p = sub.add_parser("triangulate", help="3D points from 2D points (point,x,y) in 2 or more cameras")
+    p = sub.add_parser("triangulate", help="3D points from 2D points (point,x,y) in 2 or more cameras",
+                       parents=[dlt_csv_origin, as_json])
     p.add_argument("--calibration", required=True, type=Path, metavar="CAL",
                    help="AnkleCam calibration JSON or DLT coefficient CSV (11 rows x cameras)")
     p.add_argument("--points2d", action="append", required=True, type=Path, metavar="CAM.csv")
-    p.add_argument("--image-origin", choices=IMAGE_ORIGINS, default="top-left",
-                   help="origin of a DLT CSV's image coordinates (DLTdv8 and Argus: bottom-left); the --points2d files "
-                        "are always top-left")
-    p.add_argument("--image-height", type=positive("image height (px)", 0, 1e5),
-                   help="image height in px, needed to convert a bottom-left DLT CSV")
-    p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_triangulate)
 
-    p = sub.add_parser("fit", help="b and k_s from an angle record (t_s,theta_rad[,omega_rad_s])")
+    p = sub.add_parser("fit", parents=[as_json],
+                       help="b and k_s from an angle record (t_s,theta_rad[,omega_rad_s])")
     p.add_argument("angle_csv", type=Path, metavar="ANGLE.csv")
     p.add_argument("--inertia", type=INERTIA, metavar="KGM2", help="I_h in kg m^2 (default m h^2)")
     p.add_argument("--mass", type=MASS, metavar="KG")
@@ -644,25 +581,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=METHODS, default="best")
     p.add_argument("--measure", choices=("auto", "theta", "theta+omega"), default="auto",
                    help="auto (default): theta and omega when the file has an omega_rad_s column, else theta")
-    p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_fit)
 
-    p = sub.add_parser("demo", help="the whole pipeline on the simulated virtual lab, true vs estimated")
+    p = sub.add_parser("demo", parents=[as_json],
+                       help="the whole pipeline on the simulated virtual lab, true vs estimated")
     p.add_argument("--out", type=Path, default=Path("demo-output"), metavar="DIR")
     p.add_argument("--seed", type=whole("--seed", 0, MAX_SEED), default=1)
     p.add_argument("--zeta", type=positive("zeta", 0.0, 5.0), default=0.4, help="true damping ratio")
     p.add_argument("--sway-deg", type=finite("--sway-deg"), default=135.0,
                    help="sway direction in world XY, degrees (135: side-on to both cameras)")
-    p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_demo)
 
-    p = sub.add_parser("markers", help="green markers in one image: sub-pixel centroids and areas")
+    p = sub.add_parser("markers", parents=[as_json],
+                       help="green markers in one image: sub-pixel centroids and areas")
     p.add_argument("image", type=Path, metavar="IMAGE")
     p.add_argument("--hsv", metavar="H1,H2,S1,S2,V1,V2", help="HSV range, OpenCV scale (default: green)")
-    p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_markers)
 
-    p = sub.add_parser("analyze", help="k, k_s and b from two videos of a hold-and-release trial")
+    p = sub.add_parser("analyze", help="k, k_s and b from two videos of a hold-and-release trial",
+                       parents=[dlt_csv_origin, as_json])
     p.add_argument("--calibration", required=True, type=Path, metavar="CAL",
                    help="AnkleCam calibration JSON or DLT coefficient CSV")
     p.add_argument("--video", action="append", required=True, type=Path, metavar="CAM.avi",
@@ -673,52 +610,49 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--subject", metavar="ID", help="the study's subject this trial belongs to")
     p.add_argument("--method", choices=METHODS, default="best")
     p.add_argument("--hsv", metavar="H1,H2,S1,S2,V1,V2", help="marker HSV range, OpenCV scale")
-    p.add_argument("--image-origin", choices=IMAGE_ORIGINS, default="top-left")
-    p.add_argument("--image-height", type=positive("image height (px)", 0, 1e5))
-    p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_analyze)
 
-    p = sub.add_parser("calibrate-rig", help="calibrate the cameras from images of the checkerboard rig")
+    p = sub.add_parser("calibrate-rig", parents=[as_json],
+                       help="calibrate the cameras from images of the checkerboard rig")
     p.add_argument("--camera", action="append", nargs="+", required=True, type=Path, metavar="IMAGE",
                    help="one or more still images of the rig from one camera (averaged); repeat per camera")
     p.add_argument("--rig", type=Path, metavar="RIG.json", help="rig file (default: the paper's rig)")
     p.add_argument("--distortion", action="store_true", help="also fit radial lens distortion")
     p.add_argument("--out", required=True, type=Path, metavar="CAL.json")
-    p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_calibrate_rig)
 
-    p = sub.add_parser("report", help="per-subject CSV and PDF report (every trial, mean, SD, CV, pooled estimate, "
-                                      "test-retest)")
+    p = sub.add_parser("report", parents=[as_json],
+                       help="per-subject CSV and PDF report (every trial, mean, SD, CV, pooled estimate, "
+                            "test-retest)")
     p.add_argument("--study", required=True, type=Path, metavar="DIR")
     p.add_argument("--subject", required=True, metavar="ID")
     p.add_argument("--out", type=Path, metavar="FILE.csv", help="the CSV report")
     p.add_argument("--pdf", type=Path, metavar="FILE.pdf", help="the printable PDF report")
-    p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_report)
 
-    p = sub.add_parser("subject", help="add, list or edit a study's subjects (ID, mass, height, notes)")
+    p = sub.add_parser("subject", parents=[as_json],
+                       help="add, list or edit a study's subjects (ID, mass, height, notes)")
     p.add_argument("action", choices=("add", "list", "edit"))
     p.add_argument("--study", required=True, type=Path, metavar="DIR")
     p.add_argument("--id", metavar="ID", help="the subject's pseudonymous ID (add, edit)")
     p.add_argument("--mass-kg", type=MASS, metavar="KG")
     p.add_argument("--height-m", type=within("height", "m", *HEIGHT_RANGE_M), metavar="M")
     p.add_argument("--notes", metavar="TEXT")
-    p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_subject)
 
-    p = sub.add_parser("reanalyze", help="re-run every stored trial of a study (earlier results are kept)")
+    p = sub.add_parser("reanalyze", parents=[as_json],
+                       help="re-run every stored trial of a study (earlier results are kept)")
     p.add_argument("--study", required=True, type=Path, metavar="DIR")
     p.add_argument("--calibration", type=Path, metavar="CAL", help="use this calibration instead of each trial's")
     p.add_argument("--jobs", type=whole("--jobs", 1, MAX_JOBS), default=2, metavar="N",
                    help=f"parallel processes, 1 to {MAX_JOBS} (default 2)")
     p.add_argument("--method", choices=METHODS, default="best")
-    p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_reanalyze)
 
-    p = sub.add_parser("boards", help="printable SVG boards of a rig, at exact scale with a 100 mm check bar")
+    p = sub.add_parser("boards", parents=[as_json],
+                       help="printable SVG boards of a rig, at exact scale with a 100 mm check bar")
     p.add_argument("--rig", type=Path, metavar="RIG.json")
     p.add_argument("--out", required=True, type=Path, metavar="DIR")
-    p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_boards)
 
     p = sub.add_parser("gui", help="the desktop app (--simulate: the virtual lab)")
@@ -730,15 +664,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="webcam device index, twice (default 0 and 1); see `anklecam cameras`")
     p.set_defaults(func=cmd_gui)
 
-    p = sub.add_parser("cameras", help="list the webcams OpenCV can open, with the backend and format each delivers "
-                                       "(--check: what each really does, and what to change)")
+    p = sub.add_parser("cameras", parents=[as_json],
+                       help="list the webcams OpenCV can open, with the backend and format each delivers "
+                            "(--check: what each really does, and what to change)")
     p.add_argument("--check", action="store_true",
                    help="read each camera for a while: backend and delivered format, measured frame rate, lost "
                         "frames, timestamp jitter, which settings could be locked, whether its own compressed "
                         "frames can be recorded, and what to change (another port or controller, more light)")
     p.add_argument("--seconds", type=positive("seconds", 0.0, 600.0), default=10.0, metavar="S",
                    help="how long --check reads each camera (default 10)")
-    p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_cameras)
     return parser
 

@@ -159,6 +159,11 @@ def _fixed(name: str, value) -> Fixed:
     return Fixed(name, label, unit, None if v is None else _quantized(v, decimals, ROUND_HALF_EVEN))
 
 
+def fixed_text(name: str, value) -> str:
+    """One FIXED figure with its unit ('0.45', '5.71 rad/s'), 'none' without a value."""
+    return _fixed(name, value).text()
+
+
 def percent_of(value, reference) -> float | None:
     """100 (value - reference) / reference, None when either is missing or the reference is 0."""
     v, r = _finite(value), _finite(reference)
@@ -312,3 +317,28 @@ def show_spread(mean, sd, cv_percent=None) -> ShownSpread:
         d = interval_decimals(m, None, None)
     return ShownSpread(_quantized(m, d, ROUND_HALF_EVEN), None if s is None else _quantized(s, d, ROUND_HALF_EVEN),
                        None if cv is None else _quantized(cv, 1, ROUND_HALF_EVEN))
+
+
+def _pooled_text(pooled: Mapping, key: str) -> str:
+    shown = show_estimate(pooled[key], pooled[f"{key}_ci95"])
+    return f"{shown.value} (95 % CI {shown.interval_text()})"
+
+
+def subject_lines(summary: Mapping, shared_error: str = "") -> list[str]:
+    """A subject's report summary (core.study.report.subject_report) as the command line prints it: the trials,
+    k's spread over the accepted ones, the pooled estimate (shared_error: what its interval also includes), and
+    the study's test-retest figures; the same rounding as the CSV and the PDF."""
+    k = summary["k"]
+    lines = [f"{summary['trials']} trials, {summary['accepted']} accepted; k over accepted: "
+             + show_spread(k["mean"], k["sd"], k["cv_percent"]).text() + " N m/rad"]
+    pooled = summary.get("pooled")
+    lines.append("pooled over accepted trials: " + (
+        f"k {_pooled_text(pooled, 'k')} N m/rad, k_s {_pooled_text(pooled, 'k_s')} N m/rad, "
+        f"b {_pooled_text(pooled, 'b')} N m s/rad" + (f"; {shared_error}" if shared_error else "")
+        if pooled else summary.get("pooled_note") or "none"))
+    retest = (summary.get("retest") or {}).get("k")
+    lines.append("test-retest: " + (
+        f"ICC(3,1) of k {retest['icc']:.2f} ({retest['icc_ci95'][0]:.2f} to {retest['icc_ci95'][1]:.2f}), SEM "
+        f"{retest['sem']:.1f}, MDC95 {retest['mdc95']:.1f} N m/rad over {retest['n_subjects']} subjects"
+        if retest else summary.get("retest_note") or "none"))
+    return lines

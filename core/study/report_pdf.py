@@ -506,6 +506,7 @@ def report_page_images(study_folder: str | Path, subject_id: str, dpi: int = 150
         FigureCanvasAgg(fig)
         buf = io.BytesIO()
         with quiet_glyphs():
-            fig.savefig(buf, format="png", dpi=dpi, pil_kwargs={"compress_level": 1})  # printed at once: speed over size
+            # printed at once: speed over size
+            fig.savefig(buf, format="png", dpi=dpi, pil_kwargs={"compress_level": 1})
         images.append(buf.getvalue())
     return images

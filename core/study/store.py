@@ -193,6 +193,14 @@ def _result_details(summary: dict) -> dict:
 
 
 @dataclass(frozen=True)
+class TrialCounts:
+    """A subject's trials: recorded (every state) and accepted at review."""
+
+    trials: int
+    accepted: int
+
+
+@dataclass(frozen=True)
 class Subject:
     id: str
     mass_kg: float
@@ -717,6 +725,12 @@ class Study:
 
     def subjects(self) -> list[Subject]:
         return [self._subject_from(r) for r in self.db.execute("SELECT * FROM subjects ORDER BY id")]
+
+    def trial_counts(self) -> dict[str, TrialCounts]:
+        """{subject ID: its trials recorded and accepted}, for every subject (0 and 0 for one without trials)."""
+        rows = self.db.execute("SELECT s.id, COUNT(t.id), COALESCE(SUM(t.accepted = 1), 0) FROM subjects s "
+                               "LEFT JOIN trials t ON t.subject_id = s.id GROUP BY s.id ORDER BY s.id")
+        return {self._checked_subject(sid): TrialCounts(trials=int(n), accepted=int(a)) for sid, n, a in rows}
 
     def _subject_from(self, row) -> Subject:
         self._checked_subject(row["id"])
