@@ -383,15 +383,15 @@ def cmd_report(args) -> int:
         raise InputError("give --out FILE.csv, --pdf FILE.pdf or both: where the report goes")
     with Study(args.study, read_only=True) as study:  # an archived, read-only study can be reported
         if args.out is not None:
-            summary = write_subject_report(study, args.subject, args.out)
+            written = write_subject_report(study, args.subject, args.out)
         if args.pdf is not None:
             from core.study.report_pdf import write_subject_pdf
 
-            summary = write_subject_pdf(study, args.subject, args.pdf)
-    summary["out"] = [str(p) for p in (args.out, args.pdf) if p is not None]
+            written = write_subject_pdf(study, args.subject, args.pdf)
+    summary = {**written.summary.as_dict(), "out": [str(p) for p in (args.out, args.pdf) if p is not None]}
     from core.study.formatting import subject_lines
 
-    lines = subject_lines(summary, shared_error_text(summary.get("pooled")))
+    lines = subject_lines(written.summary, shared_error_text(written.summary.pooled))
     lines.append("written " + ", ".join(summary["out"]))
     emit(summary, args.json, "\n".join(lines))
     return 0

@@ -916,7 +916,7 @@ class MainWindow(QMainWindow):
             remember_folder(Path(path).parent)
             job = JobThread(lambda: self.analysis_process.call(write_report_of_study, self.study.folder, subject,
                                                                path, kind), "report")
-            job.job.job_finished.connect(lambda summary: self._say_report(f"report written: {summary['out']}"))
+            job.job.job_finished.connect(lambda written: self._say_report(f"report written: {written.out}"))
         job.job.job_failed.connect(lambda message: self.notice("Report not written", message))
         self._say_report("making the report...")
         self._start_job(job)

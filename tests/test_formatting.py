@@ -128,7 +128,7 @@ def test_the_screen_the_csv_the_pdf_and_the_cli_show_the_same_figures(study, tmp
     assert "note of trial 1: calm, feet apart" in pdf and "note of trial 2" in pdf
     assert "+-" not in pdf
     # the subject: the pooled estimate on screen, in the CSV and in the PDF, from one formatter
-    pooled = summary["pooled"]
+    pooled = summary.pooled
     shown = show_estimate(pooled["k"], pooled["k_ci95"])
     assert f"k {shown.value} (95 % CI {shown.interval_text()})" in _plain(summary_html(study.trials("P32"), pooled, ""))
     k_row = rows[rows.index(["over accepted trials", "n", "mean", "sd", "cv_percent", "pooled", "pooled_ci95_low",
@@ -293,7 +293,7 @@ def test_an_archived_study_of_the_schema_before_the_pooled_cache_is_still_report
     db.close()
     with Study(copy, read_only=True) as archived:
         _, summary = subject_report(archived, "P32")
-    assert summary["pooled"] is not None and summary["accepted"] == 2
+    assert summary.pooled is not None and summary.accepted == 2
 
 
 def test_a_mean_and_sd_over_trials_print_alike_everywhere_to_the_sds_digits():

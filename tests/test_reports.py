@@ -43,7 +43,7 @@ def _texts(figures) -> str:
 
 def test_the_csv_names_each_quantity_once_with_its_unit_and_gives_the_pooled_estimate(study, tmp_path):
     out = tmp_path / "P07.csv"
-    summary = write_subject_report(study, "P07", out)
+    summary = write_subject_report(study, "P07", out).summary
     rows = list(csv.reader(open(out, encoding="utf-8-sig")))
     header = next(r for r in rows if r and r[0] == "subject" and len(r) > 5)
     assert "k_se_Nm_per_rad" in header and "b_ci95_low_Nms_per_rad" in header and "k_se" not in header
@@ -56,7 +56,7 @@ def test_the_csv_names_each_quantity_once_with_its_unit_and_gives_the_pooled_est
     k_row = rows[summary_header + 1]
     assert k_row[0] == "k_Nm_per_rad" and k_row[1] == "2"
     pooled, lo, hi = (float(v) for v in k_row[5:8])
-    assert lo < pooled < hi and summary["pooled"]["n_trials"] == 2
+    assert lo < pooled < hi and summary.pooled["n_trials"] == 2
     assert any(r and r[0] == "retest_note" and "needs two or more subjects" in r[1] for r in rows)
     legend = rows[rows.index(["flag", "meaning"]) + 1:]
     assert {r[0] for r in legend} == set(FLAG_LEGEND)
@@ -68,12 +68,12 @@ def test_the_pdf_has_identity_calibration_verdict_trials_plots_and_flags_in_word
     for expected in ("P07", "68.0 kg", "1.70 m", "2026-05-04", "3 recorded, 2 accepted", "pooled (95 % CI)",
                      "good", "k (95 % CI)", "Flags and notes", "k is the number to report"):
         assert expected in text, expected
-    assert str(show_estimate(summary["pooled"]["k"], summary["pooled"]["k_ci95"]).value) in text
+    assert str(show_estimate(summary.pooled["k"], summary.pooled["k_ci95"]).value) in text
     plot_page = next(p for p in pages if "sway angle, fitted model" in _texts([p]))
     theta_axes = [ax for ax in plot_page.axes if ax.get_ylabel().startswith("theta")]
     assert len(theta_axes) == 2  # one per accepted trial, measured and model drawn
     assert all(len(ax.lines) == 2 for ax in theta_axes)
-    out = write_subject_pdf(study, "P07", tmp_path / "P07.pdf")["out"]
+    out = write_subject_pdf(study, "P07", tmp_path / "P07.pdf").out
     data = open(out, "rb").read()
     assert data.startswith(b"%PDF") and data.count(b"/Type /Page\n") + data.count(b"/Type /Page ") >= len(pages)
     assert not list(tmp_path.glob("*.part"))
@@ -98,7 +98,7 @@ def test_a_trial_whose_record_is_gone_is_said_in_the_pdf_not_dropped_silently(st
         pages, summary = subject_report_pages(study, "P07")
         text = _texts(pages)
         assert f"no plot for trial {first['number']}" in text
-        assert summary["pooled"] is None and "1 of 2 accepted have one" in summary["pooled_note"]
+        assert summary.pooled is None and "1 of 2 accepted have one" in summary.pooled_note
     finally:
         record.write_bytes(kept)
 

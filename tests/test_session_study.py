@@ -64,8 +64,8 @@ def test_trials_results_and_crash_recovery(tmp_path):
         assert trials[0]["k"] == 1010.0 and trials[0]["k_freq"] is None
         assert len(st.results_history(t1["id"])) == 2
         out = tmp_path / "report S01.csv"
-        summary = write_subject_report(st, "S01", out)
-    assert summary["accepted"] == 1 and summary["k"]["mean"] == 1010.0
+        summary = write_subject_report(st, "S01", out).summary
+    assert summary.accepted == 1 and summary.spreads["k"].mean == 1010.0
     rows = list(csv.reader(open(out, encoding="utf-8-sig")))
     header = next(r for r in rows if r and r[0] == "subject" and len(r) > 5)
     first = dict(zip(header, rows[rows.index(header) + 1]))
@@ -80,7 +80,7 @@ def test_trials_results_and_crash_recovery(tmp_path):
     # one name per quantity: the summary rows use the trial columns' names
     labels = [r[0] for r in rows if r]
     assert "k_Nm_per_rad" in labels and "k_EKF_Nm_per_rad" not in labels
-    assert summary["pooled"] is None and "needs 2 or more" in summary["pooled_note"]
+    assert summary.pooled is None and "needs 2 or more" in summary.pooled_note
 
 
 def test_schema_version_and_newer_study_refused(tmp_path):

@@ -178,8 +178,8 @@ def test_the_pooled_fit_models_a_slowly_varying_error_the_trials_share(tmp_path)
     for the true 0.6 s (0.21-0.52 s over the 16 subjects), corrected 0.59 s (0.24-0.68 s)."""
     study, truths = _subject_with_trials(tmp_path, _slowly_varying_subject(13))
     rows, summary = subject_report(study, "S01")  # the CSV report's rows, with the pooled fit
-    pooled = summary["pooled"]
-    assert pooled is not None, summary["pooled_note"]
+    pooled = summary.pooled
+    assert pooled is not None, summary.pooled_note
     slow = pooled["slow_error"]
     assert slow is not None and 0.55 < slow["slow_fraction"] < 0.85 and 0.45 < slow["time_constant_s"] < 0.9, slow
     for name in ("k", "k_s", "b"):

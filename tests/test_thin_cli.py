@@ -51,3 +51,23 @@ def test_the_papers_fit_prints_through_the_one_formatter(tmp_path, capsys):
         assert e[name].text() in text, name
     assert "+-" not in text and "95 % CI" in text
     assert doc["k"] == pytest.approx(1000, rel=0.02)
+
+
+def test_a_subjects_report_is_one_typed_summary_whose_json_is_versioned(tmp_path, capsys):
+    from core.study.report import SUBJECT_SUMMARY_SCHEMA, SubjectSummary, subject_report
+
+    with Study(tmp_path / "s") as study:
+        study.add_subject("A01", 70.0, 1.7)
+        for k in (900.0, 960.0):
+            trial = study.new_trial("A01", calibration_id=None)
+            study.add_result(trial["id"], {"k": k, "k_s": k - 700, "b": 100.0}, calibration_id=None)
+            study.review_trial(trial["id"], accepted=True)
+        _, summary = subject_report(study, "A01", pooled=False)
+    assert isinstance(summary, SubjectSummary) and summary.spreads["k"].n == 2 and summary.spreads["k"].mean == 930
+    assert main(["report", "--study", str(tmp_path / "s"), "--subject", "A01", "--out", str(tmp_path / "r.csv"),
+                 "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["schema"] == SUBJECT_SUMMARY_SCHEMA and doc["k"]["n"] == 2 and doc["accepted"] == 2
+    assert doc["out"] == [str(tmp_path / "r.csv")]
+    assert main(["report", "--study", str(tmp_path / "s"), "--subject", "A01", "--out", str(tmp_path / "r.csv")]) == 0
+    assert "2 trials, 2 accepted; k over accepted: 930 ± 42 (CV 4.6 %) N m/rad" in capsys.readouterr().out

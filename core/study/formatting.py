@@ -324,21 +324,21 @@ def _pooled_text(pooled: Mapping, key: str) -> str:
     return f"{shown.value} (95 % CI {shown.interval_text()})"
 
 
-def subject_lines(summary: Mapping, shared_error: str = "") -> list[str]:
-    """A subject's report summary (core.study.report.subject_report) as the command line prints it: the trials,
-    k's spread over the accepted ones, the pooled estimate (shared_error: what its interval also includes), and
-    the study's test-retest figures; the same rounding as the CSV and the PDF."""
-    k = summary["k"]
-    lines = [f"{summary['trials']} trials, {summary['accepted']} accepted; k over accepted: "
-             + show_spread(k["mean"], k["sd"], k["cv_percent"]).text() + " N m/rad"]
-    pooled = summary.get("pooled")
+def subject_lines(summary, shared_error: str = "") -> list[str]:
+    """A subject's SubjectSummary (core.study.report) as the command line prints it: the trials, k's spread over
+    the accepted ones, the pooled estimate (shared_error: what its interval also includes), and the study's
+    test-retest figures; the same rounding as the CSV and the PDF."""
+    k = summary.spreads["k"]
+    lines = [f"{summary.trials} trials, {summary.accepted} accepted; k over accepted: "
+             + show_spread(k.mean, k.sd, k.cv_percent).text() + " N m/rad"]
+    pooled = summary.pooled
     lines.append("pooled over accepted trials: " + (
         f"k {_pooled_text(pooled, 'k')} N m/rad, k_s {_pooled_text(pooled, 'k_s')} N m/rad, "
         f"b {_pooled_text(pooled, 'b')} N m s/rad" + (f"; {shared_error}" if shared_error else "")
-        if pooled else summary.get("pooled_note") or "none"))
-    retest = (summary.get("retest") or {}).get("k")
+        if pooled else summary.pooled_note or "none"))
+    retest = summary.retest.get("k")
     lines.append("test-retest: " + (
         f"ICC(3,1) of k {retest['icc']:.2f} ({retest['icc_ci95'][0]:.2f} to {retest['icc_ci95'][1]:.2f}), SEM "
         f"{retest['sem']:.1f}, MDC95 {retest['mdc95']:.1f} N m/rad over {retest['n_subjects']} subjects"
-        if retest else summary.get("retest_note") or "none"))
+        if retest else summary.retest_note or "none"))
     return lines

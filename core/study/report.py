@@ -7,6 +7,8 @@ from __future__ import annotations
 import csv
 import io
 import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
 from decimal import Decimal
 from pathlib import Path
 
@@ -48,6 +50,52 @@ FLAG_LEGEND = {
     "W": "the analysis warned (see flag_details)",
 }
 MISSING_FRACTION_FLAGGED = 0.05
+SUBJECT_SUMMARY_SCHEMA = "anklecam-subject-summary/1"
+SPREAD_QUANTITIES = ("k", "k_s", "b", "k_freq", "k_freq_corrected", "zeta", "h_m")
+
+
+@dataclass(frozen=True)
+class Spread:
+    """One quantity over a subject's accepted trials: n, mean, SD (None under 2) and between-trial CV in %
+    (None without an SD or with a zero mean), in the quantity's unit."""
+
+    n: int
+    mean: float | None
+    sd: float | None
+    cv_percent: float | None
+
+
+@dataclass(frozen=True)
+class SubjectSummary:
+    """What a subject's report says over its trials, the one summary the CSV, the PDF and the command line
+    render. spreads: Spread by quantity (SPREAD_QUANTITIES) over the accepted trials; pooled: the pooled
+    estimate's JSON (core.analysis.pooled: k, k_s, b with _ci95, n_trials, ...) or None, pooled_note why not or
+    what to know; k_freq_vs_k_n and k_freq_vs_k_mean_abs_percent: the FFT cross-check's mean absolute
+    difference from k (None without any); retest: Reliability JSON by quantity over the study, retest_note
+    why there is none. as_dict() is its JSON, versioned SUBJECT_SUMMARY_SCHEMA (docs/result-schema.md)."""
+
+    subject: str
+    mass_kg: float
+    height_m: float
+    trials: int
+    accepted: int
+    dates: tuple[str, ...]
+    spreads: Mapping[str, Spread]
+    pooled: Mapping | None
+    pooled_note: str
+    k_freq_vs_k_n: int
+    k_freq_vs_k_mean_abs_percent: float | None
+    retest: Mapping[str, Mapping]
+    retest_note: str
+
+    def as_dict(self) -> dict:
+        return {"schema": SUBJECT_SUMMARY_SCHEMA, "subject": self.subject, "mass_kg": self.mass_kg,
+                "height_m": self.height_m, "trials": self.trials, "accepted": self.accepted,
+                "dates": list(self.dates), **{q: asdict(self.spreads[q]) for q in SPREAD_QUANTITIES},
+                "pooled": None if self.pooled is None else dict(self.pooled), "pooled_note": self.pooled_note,
+                "k_freq_corrected_vs_k_percent": {"n": self.k_freq_vs_k_n,
+                                                  "mean_abs": self.k_freq_vs_k_mean_abs_percent},
+                "retest": {q: dict(r) for q, r in self.retest.items()}, "retest_note": self.retest_note}
 
 
 def _rounded(column: str, value):
@@ -132,8 +180,8 @@ def _flag_details(trial: dict) -> str:
     return "; ".join(dict.fromkeys(p for p in parts if p))
 
 
-def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tuple[list[list], dict]:
-    """(rows for the CSV, summary dict): every trial; over the accepted ones n, mean, SD, CV and the pooled
+def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tuple[list[list], SubjectSummary]:
+    """(rows for the CSV, the SubjectSummary): every trial; over the accepted ones n, mean, SD, CV and the pooled
     estimate (core.study.subject_stats) with its 95 % interval; the study's test-retest reliability; the flag
     legend. pooled=False leaves the pooled fit out (it re-reads every accepted trial's record)."""
     subject = study.subject(subject_id)
@@ -162,32 +210,26 @@ def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tup
                      "flags": " ".join(flag_codes(t)), "flag_details": _flag_details(t), "note": t["note"]}
         rows.append([by_column[c] for c in TRIAL_COLUMNS])
     accepted = accepted_trials(study, subject_id)
-    summary = {"subject": subject.id, "mass_kg": subject.mass_kg, "height_m": subject.height_m,
-               "trials": len(trials), "accepted": len(accepted), "dates": dates}
     pooled_est, pooled_why = pooled_for_subject(study, subject_id) if pooled else (None, "not computed")
-    summary["pooled"], summary["pooled_note"] = pooled_est, pooled_why
     rows += [[], ["over accepted trials", "n", "mean", "sd", "cv_percent", "pooled", "pooled_ci95_low",
                   "pooled_ci95_high"]]
+    spreads = {}
     for key, label in (("k", "k_Nm_per_rad"), ("k_s", "k_s_Nm_per_rad"), ("b", "b_Nms_per_rad"),
                        ("k_freq", "k_freq_Nm_per_rad"), ("k_freq_corrected", "k_freq_corrected_Nm_per_rad"),
                        ("zeta", "zeta"), ("h_m", "h_m")):
-        d = describe(t[key] for t in accepted)
-        summary[key] = d
+        d = spreads[key] = Spread(**describe(t[key] for t in accepted))
         pooled_cells = (show_estimate(pooled_est.get(key), pooled_est[f"{key}_ci95"]).cells()
                         if pooled_est and key in QUANTITIES else (None, None, None))
-        spread = show_spread(d["mean"], d["sd"], d["cv_percent"])
-        rows.append([label, d["n"], spread.mean, spread.sd, spread.cv_percent] + list(pooled_cells))
+        spread = show_spread(d.mean, d.sd, d.cv_percent)
+        rows.append([label, d.n, spread.mean, spread.sd, spread.cv_percent] + list(pooled_cells))
     if pooled_why:
         rows.append(["pooled_note", pooled_why])
     if shared_error := shared_error_text(pooled_est):
         rows.append(["pooled_error", shared_error])
     errs = np.array([e for t in accepted if (e := percent_of(t["k_freq_corrected"], t["k"])) is not None], float)
-    summary["k_freq_corrected_vs_k_percent"] = {"n": int(errs.size),
-                                                "mean_abs": float(np.mean(np.abs(errs))) if errs.size else None}
     rows.append(["abs_k_freq_corrected_vs_k_percent", int(errs.size),
                  _rounded("percent", float(np.mean(np.abs(errs)))) if errs.size else None])
     reliability, why = retest_reliability(study)
-    summary["retest"], summary["retest_note"] = reliability, why
     rows += [[], ["test-retest over the study (first two days of each subject measured on two or more)", "icc_3_1",
                   "icc_ci95_low", "icc_ci95_high", "sem", "mdc95", "n_subjects"]]
     for key, label in (("k", "k_Nm_per_rad"), ("k_s", "k_s_Nm_per_rad"), ("b", "b_Nms_per_rad")):
@@ -198,7 +240,20 @@ def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tup
     if why:
         rows.append(["retest_note", why])
     rows += [[], ["flag", "meaning"]] + [[code, text] for code, text in FLAG_LEGEND.items()]
+    summary = SubjectSummary(subject=subject.id, mass_kg=subject.mass_kg, height_m=subject.height_m,
+                             trials=len(trials), accepted=len(accepted), dates=tuple(dates), spreads=spreads,
+                             pooled=pooled_est, pooled_note=pooled_why or "", k_freq_vs_k_n=int(errs.size),
+                             k_freq_vs_k_mean_abs_percent=float(np.mean(np.abs(errs))) if errs.size else None,
+                             retest=reliability, retest_note=why or "")
     return rows, summary
+
+
+@dataclass(frozen=True)
+class WrittenReport:
+    """A report written: its SubjectSummary and the file it went to."""
+
+    summary: SubjectSummary
+    out: str
 
 
 def refuse_study_file(study: Study, path: Path) -> None:
@@ -213,7 +268,8 @@ def refuse_study_file(study: Study, path: Path) -> None:
                          f"{root / 'reports'} or your documents folder)")
 
 
-def write_subject_report(study: Study, subject_id: str, path: str | Path) -> dict:
+def write_subject_report(study: Study, subject_id: str, path: str | Path) -> WrittenReport:
+    """Write the subject's CSV report to path (never over a file of the study)."""
     path = Path(path)
     refuse_study_file(study, path)
     rows, summary = subject_report(study, subject_id)
@@ -224,6 +280,5 @@ def write_subject_report(study: Study, subject_id: str, path: str | Path) -> dic
             w.writerow([safe_cell(v) for v in row])
         fh.flush()
         fh.detach()
-    summary["out"] = str(path)
-    return summary
+    return WrittenReport(summary, str(path))
 

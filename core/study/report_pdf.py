@@ -23,7 +23,8 @@ from matplotlib.patches import Patch
 from core.errors import InputError
 from core.files import atomic_write, read_bytes_file
 from core.geometry.calibration_io import calibration_verdict, utc_now
-from core.study.report import FLAG_LEGEND, flag_codes, frame_counts_text, refuse_study_file, subject_report
+from core.study.report import (FLAG_LEGEND, SubjectSummary, WrittenReport, flag_codes, frame_counts_text,
+                               refuse_study_file, subject_report)
 from core.study.formatting import show_estimate, show_spread, trial_figures
 from core.study.pdf_text import PdfText, quiet_glyphs
 from core.study.sources import CALIBRATION_KEY, file_sha256, with_source_warnings
@@ -93,13 +94,14 @@ def _table(fig: Figure, rect, cells, col_labels, *, font=8, col_widths=None):
     return ax
 
 
-def _summary_page(pages: list, study: Study, subject, summary: dict, trials: list[dict], pt: PdfText) -> None:
+def _summary_page(pages: list, study: Study, subject, summary: SubjectSummary, trials: list[dict], pt: PdfText
+                  ) -> None:
     fig = _page("Ankle stiffness and damping: subject report", pt.text(subject.id), 1)
-    dates = summary["dates"]
+    dates = summary.dates
     identity = [("Subject (pseudonymous ID)", pt.text(subject.id)), ("Mass", f"{subject.mass_kg:.1f} kg"),
                 ("Height", f"{subject.height_m:.2f} m"),
                 ("Trial dates", " to ".join(dict.fromkeys([dates[0], dates[-1]])) if dates else "no trials"),
-                ("Trials", f"{summary['trials']} recorded, {summary['accepted']} accepted"),
+                ("Trials", f"{summary.trials} recorded, {summary.accepted} accepted"),
                 ("Notes", pt.lines(subject.notes or "-", NOTE_WIDTH, NOTE_LINES)),
                 ("Study", pt.text(study.folder.name, 80)),
                 ("Report made", utc_now()[:16].replace("T", " ") + " UTC")]
@@ -112,17 +114,17 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
         y -= 0.004
     y -= 0.015
     fig.text(0.07, y, "Over the accepted trials", fontsize=11, weight="bold")
-    pooled = summary.get("pooled") or {}
+    pooled = summary.pooled or {}
     cells = []
     for key in ("k", "k_s", "b", "k_freq_corrected"):
-        d = summary[key]
+        d = summary.spreads[key]
         name, unit = LABELS[key]
-        spread = show_spread(d["mean"], d["sd"], d["cv_percent"])
+        spread = show_spread(d.mean, d.sd, d.cv_percent)
         mean_sd = "-" if spread.mean is None else (f"{spread.mean} \u00b1 {spread.sd}" if spread.sd is not None
                                                    else str(spread.mean))
         shown = show_estimate(pooled[key], pooled[f"{key}_ci95"]) if key in pooled else None
         pooled_text = f"{shown.value} ({shown.interval_text()})" if shown and shown.value is not None else "-"
-        cells.append([f"{name} ({unit})", str(d["n"]), mean_sd, "-" if spread.cv_percent is None else
+        cells.append([f"{name} ({unit})", str(d.n), mean_sd, "-" if spread.cv_percent is None else
                       str(spread.cv_percent), pooled_text])
     _table(fig, [0.07, y - 0.125, 0.86, 0.115], cells,
            ["quantity", "n", "mean \u00b1 SD", "CV %", "pooled (95 % CI)"], col_widths=[0.22, 0.06, 0.22, 0.1, 0.4])
@@ -133,10 +135,10 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
              "The pooled estimate fits one b and one k_s to all accepted trials at once; its interval includes the "
              "spread between trials" + (f"; {shared_error}." if shared_error else "."),
              "k_freq corrected for damping is the cross-check from the natural frequency (FFT); "
-             + (f"it differs from k by {summary['k_freq_corrected_vs_k_percent']['mean_abs']:.1f} % on average."
-                if summary["k_freq_corrected_vs_k_percent"]["mean_abs"] is not None else "it was not available.")]
-    if summary.get("pooled_note"):
-        lines.append("Pooled estimate: " + pt.text(summary["pooled_note"], 160))
+             + (f"it differs from k by {summary.k_freq_vs_k_mean_abs_percent:.1f} % on average."
+                if summary.k_freq_vs_k_mean_abs_percent is not None else "it was not available.")]
+    if summary.pooled_note:
+        lines.append("Pooled estimate: " + pt.text(summary.pooled_note, 160))
     for line in lines:
         for chunk in textwrap.wrap(line, 130):
             fig.text(0.07, y, chunk, fontsize=7.5)
@@ -144,7 +146,7 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
         y -= 0.006
     y -= 0.01
     fig.text(0.07, y, "Test-retest over the study", fontsize=11, weight="bold")
-    retest = summary.get("retest") or {}
+    retest = summary.retest
     if retest:
         cells = [[f"{LABELS[q][0]} ({LABELS[q][1]})", f"{r['icc']:.2f}",
                   f"{r['icc_ci95'][0]:.2f} to {r['icc_ci95'][1]:.2f}", _num(r["sem"]),
@@ -161,7 +163,7 @@ def _summary_page(pages: list, study: Study, subject, summary: dict, trials: lis
         y -= 0.01
     else:
         y -= 0.025
-        fig.text(0.07, y, pt.text(summary.get("retest_note") or "not available", 130), fontsize=8.5)
+        fig.text(0.07, y, pt.text(summary.retest_note or "not available", 130), fontsize=8.5)
         y -= 0.03
     y -= 0.015
     fig.text(0.07, y, "Calibrations used", fontsize=11, weight="bold")
@@ -445,7 +447,8 @@ def _flags_pages(pages: list, subject_id: str, trials: list[dict], page: int, mi
     pages.append(fig)
 
 
-def subject_report_pages(study: Study, subject_id: str, *, raster: bool = False) -> tuple[list[Figure], dict]:
+def subject_report_pages(study: Study, subject_id: str, *, raster: bool = False
+                         ) -> tuple[list[Figure], SubjectSummary]:
     """The report's A4 pages as matplotlib figures (raster: to be drawn as images, to print), and the summary of
     core.study.report.subject_report."""
     _, summary = subject_report(study, subject_id)
@@ -453,8 +456,7 @@ def subject_report_pages(study: Study, subject_id: str, *, raster: bool = False)
     trials = with_source_warnings(study, study.trials(subject_id))
     accepted = [t for t in trials if t["accepted"] == 1 and t["k"] is not None]
     pages: list[Figure] = []
-    pt = PdfText([subject.id, subject.notes, str(study.folder), summary.get("pooled_note") or "",
-                  summary.get("retest_note") or ""] +
+    pt = PdfText([subject.id, subject.notes, str(study.folder), summary.pooled_note, summary.retest_note] +
                  [str(t.get(key) or "") for t in trials for key in ("error", "reason", "started_utc", "note")] +
                  [w for t in trials for w in t.get("warnings") or []])
     with pt.drawing():  # each text made here is plain text in fonts that have its glyphs
@@ -469,9 +471,8 @@ def subject_report_pages(study: Study, subject_id: str, *, raster: bool = False)
     return pages, summary
 
 
-def write_subject_pdf(study: Study, subject_id: str, path: str | Path) -> dict:
-    """Write the subject's PDF report to path (never over a file of the study); returns the summary of
-    core.study.report.subject_report with "out"."""
+def write_subject_pdf(study: Study, subject_id: str, path: str | Path) -> WrittenReport:
+    """Write the subject's PDF report to path (never over a file of the study)."""
     path = Path(path)
     refuse_study_file(study, path)
     pages, summary = subject_report_pages(study, subject_id)
@@ -480,13 +481,13 @@ def write_subject_pdf(study: Study, subject_id: str, path: str | Path) -> dict:
                 quiet_glyphs():
             for fig in pages:
                 pdf.savefig(fig)
-    summary["out"] = str(path)
-    return summary
+    return WrittenReport(summary, str(path))
 
 
-def write_report_of_study(study_folder: str | Path, subject_id: str, path: str | Path, kind: str) -> dict:
+def write_report_of_study(study_folder: str | Path, subject_id: str, path: str | Path, kind: str
+                          ) -> WrittenReport:
     """For a worker process or thread: open the study read-only (no lock, its own connection), write the
-    subject's report of kind 'csv' or 'pdf' to path; returns the report's summary."""
+    subject's report of kind 'csv' or 'pdf' to path."""
     from core.study.report import write_subject_report
 
     with Study(study_folder, read_only=True) as study:
