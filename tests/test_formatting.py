@@ -174,7 +174,7 @@ def test_the_report_embeds_each_trials_kept_drawing_only_while_it_shows_that_tri
         _assert_ekf_beside_reported(_ekf_axes_of(drawing))
         page = _plot_page(study)
         assert sum(len(ax.images) for ax in page.axes) == 2 and not _ekf_axes_of(page)  # embedded, not drawn
-        assert all(im.get_array().shape[:2] == (768, 1984) for ax in page.axes for im in ax.images)
+        assert all(im.get_array().shape[:2] == (600, 1550) for ax in page.axes for im in ax.images)
         # the record edited: its drawing is not the trial's any more, so the report draws it again
         frames.write_bytes(original + b"\n")
         page = _plot_page(study)

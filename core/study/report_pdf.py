@@ -265,10 +265,10 @@ THETA_RECT = (0.09, 0.0, 0.5, 0.2)
 EKF_B_RECT = (0.66, 0.115, 0.28, 0.08)
 EKF_K_S_RECT = (0.66, 0.0, 0.28, 0.08)
 TRIAL_BLOCK_IN = (7.75, 3.0)  # the whole drawing with its labels; at TRIAL_BLOCK_DPI, whole pixels
-TRIAL_BLOCK_DPI = 256
+TRIAL_BLOCK_DPI = 200  # a printed plot stays sharp; 256 spent 60 % more of an export on pixels
 TRIAL_BLOCK_RECT = ((1 - TRIAL_BLOCK_IN[0] / A4_IN[0]) / 2, -0.045, TRIAL_BLOCK_IN[0] / A4_IN[0],
                     TRIAL_BLOCK_IN[1] / A4_IN[1])
-TRIAL_BLOCK_VERSION = "1"  # bumped with any change of _draw_trial: a block of another version is drawn again
+TRIAL_BLOCK_VERSION = "2"  # bumped with any change of _draw_trial: a block of another version is drawn again
 MAX_TRIAL_BLOCK_BYTES = 8 * 1024 * 1024
 EKF_DRAWN = ("t_s", "b_track", "b_sd", "k_s_track", "k_s_sd")  # what _ekf_axes draws of the EKF's cross-check
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
