@@ -312,6 +312,9 @@ def test_a_record_cut_at_the_release_starts_there_and_one_that_begins_in_the_hol
     t, y, _ = paper_synthetic_record(0, 0.002)
     phase = recoil_from_first_sample(t, y[:, 0])
     assert phase is not None and phase.i_release == 0 and phase.t_release_s == t[0]
+    for seed in range(4):  # at the paper's higher noise one sample's spike is larger than the start (it was refused)
+        t_noisy, y_noisy, _ = paper_synthetic_record(seed, 0.02, rate_hz=30.0)
+        assert recoil_from_first_sample(t_noisy, y_noisy[:, 0]) is not None, seed
     t, ankle, cog, m, _ = hold_release_trial(332, zeta=0.4, reaction_nm=0.0, mass=70.0, h=0.95, push=0.08)
     theta = analyse_markers(t, ankle, cog, mass_kg=m).sway.theta_rad
     assert recoil_from_first_sample(t, theta) is None  # standing first, then the push: the release is found

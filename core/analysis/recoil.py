@@ -167,7 +167,10 @@ def recoil_from_first_sample(t_s: np.ndarray, theta: np.ndarray, *, max_duration
     t, th = t_s[good], theta[good]
     settled = float(np.mean(th[t >= t[-1] - SETTLED_WINDOW_S]))
     start = float(np.mean(th[t <= t[0] + START_WINDOW_S]))
-    if abs(start - settled) < AT_START_FRACTION * float(np.max(np.abs(th - settled))):
+    # the largest displacement of the record averaged as its start is: one noisy sample is not a displacement
+    n = max(1, int(np.count_nonzero(t <= t[0] + START_WINDOW_S)))
+    smoothed = np.convolve(th - settled, np.full(n, 1.0 / n), mode="valid")
+    if abs(start - settled) < AT_START_FRACTION * float(np.max(np.abs(smoothed))):
         return None
     # a record that begins during a hold stays there: its release comes later (find_recoil finds it)
     within = th[(t >= t[0] + MOVING_WITHIN_S - START_WINDOW_S) & (t <= t[0] + MOVING_WITHIN_S)]
