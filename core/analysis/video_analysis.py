@@ -615,9 +615,11 @@ def write_trial(analysis: VideoAnalysis, out_dir: str | Path, *, plots: bool = T
     if plots:
         files.update(write_trial_plots(analysis, out))
     from core.analysis.c3d_export import write_c3d
+    from core.analysis.trc_export import write_trc
     if len(analysis.t_s) >= 2:
         files["c3d"] = str(write_c3d(out / "markers.c3d", analysis.t_s, analysis.ankle_mm, analysis.cog_mm,
                                      analysis.residual_px))
+        files["trc"] = str(write_trc(out / "markers.trc", analysis.t_s, analysis.ankle_mm, analysis.cog_mm))
     return files
 
 
