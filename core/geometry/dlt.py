@@ -38,10 +38,6 @@ class Decomposition:
     def focal_px(self) -> tuple[float, float]:
         return float(self.K[0, 0]), float(self.K[1, 1])
 
-    @property
-    def principal_point_px(self) -> tuple[float, float]:
-        return float(self.K[0, 2]), float(self.K[1, 2])
-
 
 @dataclass(frozen=True)
 class DltCamera:
@@ -104,14 +100,9 @@ def _project_dlt(dlt: np.ndarray, points_3d: np.ndarray) -> np.ndarray:
     return np.column_stack([u, v])
 
 
-def _principal_point_and_focal(dlt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Principal point (2,) and focal lengths (2,) in pixels straight from the coefficients (no RQ)."""
-    pp, f = _principal_points_and_focals(np.asarray(dlt, float)[None])
-    return pp[0], f[0]
-
-
 def _principal_points_and_focals(L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The same for M cameras at once. L: (M, 11). Returns (M, 2), (M, 2) px."""
+    """Principal points and focal lengths straight from the coefficients (no RQ). L: (M, 11). Returns (M, 2),
+    (M, 2) px."""
     a1, a2, a3 = L[:, 0:3], L[:, 4:7], L[:, 8:11]
     n2 = np.sum(a3 * a3, axis=1)
     px = np.sum(a1 * a3, axis=1) / n2
@@ -312,10 +303,6 @@ class DltFit:
     rms_px: float
     residuals_px: np.ndarray = field(repr=False)
 
-    @property
-    def residual_norms_px(self) -> np.ndarray:
-        return np.linalg.norm(self.residuals_px, axis=1)
-
 
 def fit_dlt(points_3d, points_2d, *, distortion: bool = False, image_size: tuple[int, int] | None = None,
             refine: bool = True, max_rms_px: float = DEFAULT_MAX_RMS_PX, ids: list | None = None,
@@ -399,26 +386,14 @@ def triangulate(cameras: list[DltCamera], points_2d, *, refine: bool = True, ite
         raise CalibrationError(f"{len(cameras)} cameras but observations for {C}")
     seen = np.all(np.isfinite(obs), axis=2)  # (C, N)
     n_cams = seen.sum(axis=0)
-    ideal = np.stack([cam.undistort(np.where(seen[c][:, None], obs[c], 0.0))
-                      for c, cam in enumerate(cameras)])
-    L = np.stack([cam.dlt for cam in cameras])  # (C, 11)
-    # rows: (C, N, 2, 3) and rhs (C, N, 2)
-    xs, ys = ideal[..., 0], ideal[..., 1]
-    A = np.empty((C, N, 2, 3))
-    A[:, :, 0, :] = L[:, None, 0:3] - xs[..., None] * L[:, None, 8:11]
-    A[:, :, 1, :] = L[:, None, 4:7] - ys[..., None] * L[:, None, 8:11]
-    rhs = np.stack([xs - L[:, None, 3], ys - L[:, None, 7]], axis=-1)
-    wmask = seen[..., None].astype(float)
-    A = A * wmask[..., None]
-    rhs = rhs * wmask
-    AtA = np.einsum("cnri,cnrj->nij", A, A)
-    Atb = np.einsum("cnri,cnr->ni", A, rhs)
     ok = n_cams >= 2
     X = np.full((N, 3), np.nan)
     if ok.any():
-        X[ok] = np.linalg.solve(AtA[ok], Atb[ok][..., None])[..., 0]
-        if refine:
-            X[ok] = _refine_points(cameras, obs[:, ok], seen[:, ok], X[ok], iterations)
+        M = int(ok.sum())
+        L = np.broadcast_to(np.stack([cam.dlt for cam in cameras]), (M, C, 11))
+        k = np.broadcast_to(np.array([[cam.k1, cam.k2] for cam in cameras]), (M, C, 2))
+        X[ok] = _triangulate_many(L, k, np.where(seen[..., None], obs, 0.0)[:, ok].transpose(1, 0, 2),
+                                  seen[:, ok].T, iterations if refine else 0)
     residuals = np.full((C, N), np.nan)
     for c, cam in enumerate(cameras):
         proj = cam.project(np.where(ok[:, None], X, 0.0))
@@ -427,25 +402,52 @@ def triangulate(cameras: list[DltCamera], points_2d, *, refine: bool = True, ite
     return Triangulation(points_3d=X, residuals_px=residuals.T, n_cameras=n_cams)
 
 
-def _refine_points(cameras, obs, seen, X, iterations):
-    """Batched Gauss-Newton on the reprojection error. obs: (C, M, 2), seen: (C, M), X: (M, 3)."""
-    step = 1e-3 * max(1.0, float(np.nanmax(np.abs(X))) * 1e-3)
-    eye = np.eye(3) * step
+def _triangulate_many(L: np.ndarray, k: np.ndarray, obs: np.ndarray, seen: np.ndarray,
+                      iterations: int) -> np.ndarray:
+    """The one triangulation: M points, each seen through its own C cameras (rows may share cameras).
+
+    L: (M, C, 11) DLT coefficients; k: (M, C, 2) [k1, k2]; obs: (M, C, 2) observed px (any finite value where
+    not seen); seen: (M, C) bool, at least 2 per point. The linear least squares of eq. 5 on undistorted
+    points, (c1 - x c9) X + (c2 - x c10) Y + (c3 - x c11) Z = x - c4 per camera and coordinate, then
+    `iterations` of Gauss-Newton on the reprojection error through each camera's full model (analytic
+    Jacobian, the distortion's included). Returns (M, 3) world points (mm)."""
+    M, C = seen.shape
+    mask = seen[..., None].astype(float)  # (M, C, 1)
+    distorted = bool(np.any(k))
+    if distorted:
+        pp, f = (a.reshape(M, C, 2) for a in _principal_points_and_focals(L.reshape(M * C, 11)))
+        ideal = _undistort_each(obs.reshape(M * C, 1, 2), L.reshape(M * C, 11), k.reshape(M * C, 2))
+        ideal = ideal.reshape(M, C, 2)
+    else:
+        ideal = obs
+    xs, ys = ideal[..., 0], ideal[..., 1]
+    A = np.concatenate([L[..., 0:3] - xs[..., None] * L[..., 8:11],
+                        L[..., 4:7] - ys[..., None] * L[..., 8:11]], axis=1) * np.tile(mask, (1, 2, 1))
+    rhs = np.concatenate([xs - L[..., 3], ys - L[..., 7]], axis=1) * np.tile(mask[..., 0], (1, 2))  # (M, 2C)
+    X = np.linalg.solve(np.einsum("mri,mrj->mij", A, A), np.einsum("mri,mr->mi", A, rhs)[..., None])[..., 0]
     for _ in range(iterations):
-        JtJ = np.zeros((len(X), 3, 3))
-        Jtr = np.zeros((len(X), 3))
-        for c, cam in enumerate(cameras):
-            m = seen[c][:, None].astype(float)
-            r0 = (cam.project(X) - obs[c]) * m
-            r0 = np.nan_to_num(r0)
-            J = np.stack([(np.nan_to_num(cam.project(X + eye[k]) - obs[c]) * m - r0) / step
-                          for k in range(3)], axis=-1)  # (M, 2, 3)
-            JtJ += np.einsum("mri,mrj->mij", J, J)
-            Jtr += np.einsum("mri,mr->mi", J, r0)
-        JtJ += np.eye(3) * 1e-9
-        delta = np.linalg.solve(JtJ, Jtr[..., None])[..., 0]
+        w = np.einsum("mk,mck->mc", X, L[..., 8:11]) + 1.0
+        uv = np.stack([np.einsum("mk,mck->mc", X, L[..., 0:3]) + L[..., 3],
+                       np.einsum("mk,mck->mc", X, L[..., 4:7]) + L[..., 7]], axis=-1) / w[..., None]
+        J = np.stack([L[..., 0:3] - uv[..., 0:1] * L[..., 8:11],
+                      L[..., 4:7] - uv[..., 1:2] * L[..., 8:11]], axis=2) / w[..., None, None]  # (M, C, 2, 3)
+        if distorted:
+            offset = uv - pp
+            r2 = np.sum(offset * offset / (f * f), axis=-1, keepdims=True)
+            scale = 1.0 + k[..., 0:1] * r2 + k[..., 1:2] * r2 * r2
+            slope = k[..., 0:1] + 2.0 * k[..., 1:2] * r2  # d scale / d r2
+            by_ideal = (scale[..., None] * np.eye(2)
+                        + (offset * slope)[..., :, None] * (2.0 * offset / (f * f))[..., None, :])
+            J = np.einsum("mcab,mcbi->mcai", by_ideal, J)
+            r = pp + offset * scale - obs
+        else:
+            r = uv - obs
+        J = (J * mask[..., None]).reshape(M, 2 * C, 3)
+        r = (r * mask).reshape(M, 2 * C)
+        delta = np.linalg.solve(np.einsum("mri,mrj->mij", J, J) + np.eye(3) * 1e-12,
+                                np.einsum("mri,mr->mi", J, r)[..., None])[..., 0]
         X = X - delta
-        if np.nanmax(np.abs(delta)) < 1e-3 * step:  # a thousandth of the differencing step: converged
+        if np.max(np.abs(delta)) < 1e-9 * max(1.0, float(np.max(np.abs(X)))):
             break
     return X
 
@@ -592,29 +594,9 @@ def _distorted_gauss_newton(X: np.ndarray, x: np.ndarray, p: np.ndarray, keep: n
 
 
 def _triangulate_each_distorted(params: np.ndarray, obs: np.ndarray, iterations: int = 5) -> np.ndarray:
-    """(M, 3) one point per set of cameras, as triangulate does it with distortion: the linear solution on
-    undistorted points, then Gauss-Newton on the reprojection error through each camera's full model.
-    params: (M, C, 13) [DLT, k1, k2]; obs: (M, C, 2) observed px."""
-    M, C = obs.shape[:2]
-    ideal = np.stack([_undistort_each(obs[:, c, None], params[:, c, :11], params[:, c, 11:13])[:, 0]
-                      for c in range(C)], axis=1)
-    X = _triangulate_each(params[..., :11], ideal, iterations=0)
-
-    def residuals(points):
-        return np.stack([_distort_each(_project_each(params[:, c, :11], points)[0][:, None],
-                                       params[:, c, :11], params[:, c, 11:13])[:, 0] - obs[:, c]
-                         for c in range(C)], axis=1).reshape(M, 2 * C)
-
-    step = 1e-3 * max(1.0, float(np.max(np.abs(X))) * 1e-3)
-    for _ in range(iterations):
-        r = residuals(X)
-        J = np.stack([(residuals(X + step * e) - r) / step for e in np.eye(3)], axis=-1)  # (M, 2C, 3)
-        delta = np.linalg.solve(np.matmul(J.transpose(0, 2, 1), J) + np.eye(3) * 1e-9,
-                                np.matmul(J.transpose(0, 2, 1), r[..., None]))[..., 0]
-        X = X - delta
-        if np.max(np.abs(delta)) < 1e-3 * step:
-            break
-    return X
+    """(M, 3) one point per set of cameras, as triangulate does it. params: (M, C, 13) [DLT, k1, k2];
+    obs: (M, C, 2) observed px."""
+    return _triangulate_many(params[..., :11], params[..., 11:13], obs, np.ones(obs.shape[:2], bool), iterations)
 
 
 def _project_each(L: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -657,26 +639,5 @@ def _refits_without_each(X: np.ndarray, x: np.ndarray, dlt_full: np.ndarray, lea
 
 
 def _triangulate_each(L: np.ndarray, obs: np.ndarray, iterations: int = 8) -> np.ndarray:
-    """(M, 3) points, each seen through its own cameras (no distortion). L: (M, C, 11); obs: (M, C, 2) px.
-    The linear solution of eq. 5, then Gauss-Newton on the reprojection error, as triangulate does."""
-    xs, ys = obs[..., 0], obs[..., 1]
-    A = np.concatenate([L[..., 0:3] - xs[..., None] * L[..., 8:11],
-                        L[..., 4:7] - ys[..., None] * L[..., 8:11]], axis=1)  # (M, 2C, 3)
-    rhs = np.concatenate([xs - L[..., 3], ys - L[..., 7]], axis=1)  # (M, 2C)
-    X = np.linalg.solve(np.einsum("mri,mrj->mij", A, A), np.einsum("mri,mr->mi", A, rhs)[..., None])[..., 0]
-    C = L.shape[1]
-    for _ in range(iterations):
-        J = np.zeros((len(X), C, 2, 3))
-        r = np.zeros((len(X), C, 2))
-        for c in range(C):
-            uv, w = _project_each(L[:, c], X)
-            r[:, c] = uv - obs[:, c]
-            J[:, c, 0] = (L[:, c, 0:3] - uv[:, [0]] * L[:, c, 8:11]) / w[:, None]
-            J[:, c, 1] = (L[:, c, 4:7] - uv[:, [1]] * L[:, c, 8:11]) / w[:, None]
-        J = J.reshape(len(X), 2 * C, 3)
-        delta = np.linalg.solve(np.einsum("mri,mrj->mij", J, J),
-                                np.einsum("mri,mr->mi", J, r.reshape(len(X), 2 * C))[..., None])[..., 0]
-        X = X - delta
-        if np.max(np.abs(delta)) < 1e-9 * max(1.0, float(np.max(np.abs(X)))):
-            break
-    return X
+    """(M, 3) points, each seen through its own cameras (no distortion). L: (M, C, 11); obs: (M, C, 2) px."""
+    return _triangulate_many(L, np.zeros(L.shape[:2] + (2,)), obs, np.ones(obs.shape[:2], bool), iterations)
