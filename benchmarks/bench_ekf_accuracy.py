@@ -17,9 +17,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the references: tests/oracles.py
 
 from core.analysis.estimation import fit_record, output_error_fit  # noqa: E402
-from core.analysis.pendulum import paper_synthetic_record  # noqa: E402
+from oracles import paper_synthetic_record  # noqa: E402
 
 SCENARIOS = [
     # name, noise SD, zeta (None = paper's 0.5), measure, theta_f offset

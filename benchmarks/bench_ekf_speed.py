@@ -13,6 +13,7 @@ default method end to end. Target: the iterated EKF at least 20x faster than sol
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 import time
 from pathlib import Path
@@ -20,10 +21,11 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the references: tests/oracles.py
 
 from core.analysis import ekf  # noqa: E402
 from core.analysis.estimation import fit_record  # noqa: E402
-from core.analysis.pendulum import paper_synthetic_record  # noqa: E402
+from oracles import paper_synthetic_record, propagate_reference, run_pass_filterpy  # noqa: E402
 
 
 def timed(fn, repeat=1):
@@ -43,6 +45,8 @@ def main() -> None:
                         help="skip the ~30 s solve_ivp run of the whole paper iteration")
     args = parser.parse_args()
     tuning = ekf.paper_tuning()
+    python_pass = functools.partial(run_pass_filterpy, propagator=ekf.propagate)
+    solve_ivp_pass = functools.partial(run_pass_filterpy, propagator=propagate_reference)
     t, y, _ = paper_synthetic_record(0, 0.02, rate_hz=30.0)
     ekf.warm_up()  # load the compiled kernels before timing
     for rate in (10.0, 30.0):
@@ -51,9 +55,9 @@ def main() -> None:
         steps = t.size * n
         fast, r_fast = timed(lambda: ekf.iterate(t, y, 100.0, tuning, max_passes=n, tol=-1), repeat=5)
         py, r_py = timed(lambda: ekf.iterate(t, y, 100.0, tuning, max_passes=n, tol=-1,
-                                             propagator=ekf.propagate))
+                                             pass_runner=python_pass))
         ref, r_ref = timed(lambda: ekf.iterate(t, y, 100.0, tuning, max_passes=n, tol=-1,
-                                               propagator=ekf.propagate_reference))
+                                               pass_runner=solve_ivp_pass))
         print(f"{rate:4.0f} Hz, {t.size} samples ({t[-1] - t[0]:.0f} s), {n} passes; per step: compiled "
               f"{fast / steps * 1e6:5.2f} us, python {py / steps * 1e6:5.1f} us, solve_ivp "
               f"{ref / steps * 1e6:5.1f} us")
@@ -66,7 +70,7 @@ def main() -> None:
               f"default method {best * 1e3:.0f} ms ({fit.iterations} EKF passes + output-error refinement)")
         if rate == 30.0 and not args.skip_full_reference:
             ref_full, it_ref = timed(lambda: ekf.iterate(t, y, 100.0, tuning, max_passes=1000,
-                                                         propagator=ekf.propagate_reference))
+                                                         pass_runner=solve_ivp_pass))
             print(f"      same iteration by solve_ivp: {it_ref.iterations} passes in {ref_full:.1f} s, ratio "
                   f"{ref_full / full:.0f}x; b, k_s {it.final.b:.3f}, {it.final.k_s:.3f} vs "
                   f"{it_ref.final.b:.3f}, {it_ref.final.k_s:.3f}")

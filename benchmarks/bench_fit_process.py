@@ -20,8 +20,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the references: tests/oracles.py
 
-from core.analysis.pendulum import paper_synthetic_record  # noqa: E402
+from oracles import paper_synthetic_record  # noqa: E402
 
 
 def wall_s(cmd: list[str]) -> float:

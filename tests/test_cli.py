@@ -8,7 +8,7 @@ import pytest
 
 from app.cli import main
 from core.errors import InputError
-from core.analysis.pendulum import paper_synthetic_record
+from oracles import paper_synthetic_record
 from core.geometry.rig import load_rig
 from core.sim.virtual_lab import paper_cameras
 
@@ -251,6 +251,7 @@ def test_boards_command(capsys, tmp_path):
 def test_study_from_the_cli(demo_run, capsys, tmp_path):
     from core.analysis.c3d_export import read_c3d_points
     from core.study.store import Study
+    from test_trc_export import read_trc
     out, rep = demo_run
     study = tmp_path / "my study"
     with Study(study) as st:
@@ -263,6 +264,11 @@ def test_study_from_the_cli(demo_run, capsys, tmp_path):
     assert filed["trial"]["number"] == 1
     rate, labels, pts = read_c3d_points(filed["files"]["c3d"])
     assert labels == ["ANKLE", "COG"] and rate == pytest.approx(30.0, rel=0.02) and len(pts) == filed["frames"]
+    header, names, _, _, xyz = read_trc(Path(filed["files"]["trc"]))  # the same markers, for OpenSim
+    assert names == labels and float(header["DataRate"]) == pytest.approx(rate, rel=1e-5)
+    seen = pts[..., 3] >= 0
+    np.testing.assert_allclose(xyz[seen], pts[..., :3][seen], rtol=1e-5, atol=1e-3)
+    assert np.isnan(xyz[~seen]).all()
     code, text, err = run(capsys, "reanalyze", "--study", str(study), "--jobs", "1", "--json")
     assert code == 0, err
     assert json.loads(text)["reanalysed"] == 1

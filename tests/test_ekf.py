@@ -4,7 +4,8 @@ from filterpy.kalman import ExtendedKalmanFilter
 
 from core.analysis import ekf
 from core.errors import EstimationError
-from core.analysis.pendulum import free_response, paper_synthetic_record
+from core.analysis.pendulum import free_response
+from oracles import paper_synthetic_record, propagate_reference, run_pass_filterpy
 
 
 @pytest.mark.parametrize("dt", [1 / 30, 0.1, 0.5, 2.0])
@@ -15,7 +16,7 @@ def test_propagation_matches_solve_ivp(dt, Q):
     x = np.array([0.1, -0.05, 146.7, 215.2])
     P = np.diag([1.0, 1.0, 100.0, 100.0]) + 0.1
     x1, P1 = ekf.propagate(x, P, dt, inertia, LQL)
-    x2, P2 = ekf.propagate_reference(x, P, dt, inertia, LQL)
+    x2, P2 = propagate_reference(x, P, dt, inertia, LQL)
     np.testing.assert_allclose(x1, x2, atol=1e-12)
     np.testing.assert_allclose(P1, P2, rtol=1e-9, atol=1e-9)
 
@@ -109,7 +110,7 @@ def test_compiled_pass_equals_filterpy_loop(measure):
     tun = ekf.paper_tuning(measure)
     Q = np.diag([5.0, 0.1, 0.2])
     fast = ekf.run_pass(t, y, 100.0, tun.x0, tun.P0, Q, tun.R)
-    slow = ekf.run_pass(t, y, 100.0, tun.x0, tun.P0, Q, tun.R, propagator=ekf.propagate)
+    slow = run_pass_filterpy(t, y, 100.0, tun.x0, tun.P0, Q, tun.R, propagator=ekf.propagate)
     np.testing.assert_allclose(fast.states, slow.states, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(fast.P_diag, slow.P_diag, rtol=1e-9, atol=1e-14)
     np.testing.assert_allclose(fast.P_final, slow.P_final, rtol=1e-9, atol=1e-14)

@@ -3,7 +3,7 @@ import pytest
 
 from core.errors import EstimationError, InputError
 from core.analysis.estimation import fit_record, output_error_fit, total_stiffness
-from core.analysis.pendulum import paper_synthetic_record
+from oracles import paper_synthetic_record
 
 
 def _errors(noise, n_seeds, **kw):

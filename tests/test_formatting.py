@@ -257,7 +257,7 @@ def test_a_mean_and_sd_over_trials_print_alike_everywhere_to_the_sds_digits():
 
 
 def test_a_record_cut_at_the_release_starts_there_and_one_that_begins_in_the_hold_does_not():
-    from core.analysis.pendulum import paper_synthetic_record
+    from oracles import paper_synthetic_record
     from core.analysis.recoil import recoil_from_first_sample
 
     t, y, _ = paper_synthetic_record(0, 0.002)

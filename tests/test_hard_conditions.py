@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core.analysis.pendulum import paper_synthetic_record
+from oracles import paper_synthetic_record
 from core.geometry.calibration_io import Calibration
 from core.sim.virtual_lab import paper_cameras
 from core.study.store import Study

@@ -3,17 +3,17 @@
 State x = [theta, omega, b, k_s] (rad, rad/s, N m s/rad, N m/rad); theta about the equilibrium theta_f.
     x1' = x2;  x2' = (w_s - x3 x2 - x4 x1) / I_h;  x3' = w_B;  x4' = w_Ks          (eq. 8)
 Between samples x' = f(x, 0) and P' = F P + P F^T + L Q L^T are integrated in continuous time (eq. 12);
-at each sample filterpy's ExtendedKalmanFilter.update does the Joseph-form update of eq. 13.
+at each sample the Joseph-form update of eq. 13 (filterpy's ExtendedKalmanFilter.update, fused and compiled).
 
 The propagation is exact for x (for fixed b, k_s the (theta, omega) flow is linear, so it is the matrix
 exponential, with the flow's sensitivities to b and k_s from the exponential of the block-triangular
 system) and the transition matrix; the process-noise integral uses Simpson's rule on the exact transition
-(error O(dt^5)). `propagate_reference` does the same by solve_ivp, for tests and the benchmark.
+(error O(dt^5)). tests/oracles.py holds the references it is checked against: the same by solve_ivp, and a
+pass in plain Python around filterpy's own `ExtendedKalmanFilter.update`.
 
 Speed: the propagation's scalar 2x2 blocks and a fused form of filterpy's Joseph update (H picks theta or
 theta and omega, so P H^T is a column slice) are compiled with numba, and a whole pass runs in one compiled
-loop. `run_pass(..., propagator=...)` with any other propagator takes the plain Python loop around filterpy's
-own `ExtendedKalmanFilter.update`; the tests hold the two to the same numbers.
+loop; the tests hold it to the same numbers as filterpy's.
 """
 
 from __future__ import annotations
@@ -291,31 +291,6 @@ def propagate(x: np.ndarray, P: np.ndarray, dt: float, inertia: float, LQL: np.n
     return x_new, P_new
 
 
-def propagate_reference(x: np.ndarray, P: np.ndarray, dt: float, inertia: float, LQL: np.ndarray,
-                        rtol: float = 1e-10, atol: float = 1e-12):
-    """The straightforward way: solve_ivp on the 4 + 16 states of eq. 12. For tests and benchmarks."""
-    from scipy.integrate import solve_ivp
-
-    if dt <= 0:
-        return x, P
-
-    def rhs(_t, z):
-        s = z[:4]
-        Pm = z[4:].reshape(4, 4)
-        F = np.array([[0.0, 1.0, 0.0, 0.0],
-                      [-s[3] / inertia, -s[2] / inertia, -s[1] / inertia, -s[0] / inertia],
-                      [0.0, 0.0, 0.0, 0.0],
-                      [0.0, 0.0, 0.0, 0.0]])
-        dx = [s[1], (-s[2] * s[1] - s[3] * s[0]) / inertia, 0.0, 0.0]
-        dP = F @ Pm + Pm @ F.T + LQL
-        return np.concatenate([dx, dP.reshape(-1)])
-
-    sol = solve_ivp(rhs, (0.0, dt), np.concatenate([x, P.reshape(-1)]), method="RK45", rtol=rtol, atol=atol)
-    z = sol.y[:, -1]
-    Pn = z[4:].reshape(4, 4)
-    return z[:4], 0.5 * (Pn + Pn.T)
-
-
 @dataclass(frozen=True)
 class EkfPass:
     """One filter pass over the record. states: (N, 4) posterior x at each sample; P_diag: (N, 4)."""
@@ -333,56 +308,19 @@ class EkfPass:
         return float(self.states[-1, 3])
 
 
-_H_FULL = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
-
-
 def run_pass(t_s: np.ndarray, y: np.ndarray, inertia: float, x0: np.ndarray, P0: np.ndarray, Q: np.ndarray,
-             R: np.ndarray, propagator=None) -> EkfPass:
-    """One pass of the hybrid EKF. t_s: (N,) s, strictly increasing; y: (N, m) measurements about theta_f
-    (m = 1: theta; m = 2: theta, omega), NaN = missing (propagated through, no update).
-
-    propagator=None runs the compiled pass; any other (e.g. propagate_reference) the Python loop around
-    filterpy's update."""
+             R: np.ndarray) -> EkfPass:
+    """One pass of the hybrid EKF, compiled. t_s: (N,) s, strictly increasing; y: (N, m) measurements about
+    theta_f (m = 1: theta; m = 2: theta, omega), NaN = missing (propagated through, no update)."""
     y = np.asarray(y, dtype=float)
     if y.ndim == 1:
         y = y[:, None]
     LQL = noise_intensity(Q, inertia)
     R = np.asarray(R, dtype=float)
-    if propagator is None:
-        states, pdiag, P_final = _pass_kernel(np.asarray(t_s, dtype=float), np.ascontiguousarray(y),
-                                              1.0 / inertia, np.asarray(x0, dtype=float),
-                                              np.asarray(P0, dtype=float), float(LQL[1, 1]),
-                                              float(LQL[2, 2]), float(LQL[3, 3]), R)
-        return EkfPass(states=states, P_diag=pdiag, P_final=P_final)
-    return _run_pass_filterpy(t_s, y, inertia, x0, P0, LQL, R, propagator)
-
-
-def _run_pass_filterpy(t_s, y, inertia, x0, P0, LQL, R, propagator) -> EkfPass:
-    from filterpy.kalman import ExtendedKalmanFilter
-
-    m = y.shape[1]
-    ekf = ExtendedKalmanFilter(dim_x=4, dim_z=m)
-    ekf.x = np.array(x0, dtype=float)
-    ekf.P = np.array(P0, dtype=float)
-    n = len(t_s)
-    states = np.empty((n, 4))
-    pdiag = np.empty((n, 4))
-    t_prev = t_s[0]
-    H_full = _H_FULL[:m]
-    for i in range(n):
-        ekf.x, ekf.P = propagator(ekf.x, ekf.P, t_s[i] - t_prev, inertia, LQL)
-        t_prev = t_s[i]
-        yi = y[i]
-        seen = np.isfinite(yi)
-        if seen.all():
-            H = H_full
-            ekf.update(yi, lambda _x, H=H: H, lambda x, H=H: H @ x, R=R)
-        elif seen.any():
-            H = H_full[seen]
-            ekf.update(yi[seen], lambda _x, H=H: H, lambda x, H=H: H @ x, R=R[np.ix_(seen, seen)])
-        states[i] = ekf.x
-        pdiag[i] = np.diag(ekf.P)
-    return EkfPass(states=states, P_diag=pdiag, P_final=ekf.P.copy())
+    states, pdiag, P_final = _pass_kernel(np.asarray(t_s, dtype=float), np.ascontiguousarray(y), 1.0 / inertia,
+                                          np.asarray(x0, dtype=float), np.asarray(P0, dtype=float),
+                                          float(LQL[1, 1]), float(LQL[2, 2]), float(LQL[3, 3]), R)
+    return EkfPass(states=states, P_diag=pdiag, P_final=P_final)
 
 
 @dataclass(frozen=True)
@@ -404,9 +342,11 @@ class IteratedEkf:
 
 
 def iterate(t_s, y, inertia: float, tuning: EkfTuning, *, tol: float = 0.01, max_passes: int = 100,
-            propagator=None, keep_passes: bool = False) -> IteratedEkf:
+            keep_passes: bool = False, pass_runner=run_pass) -> IteratedEkf:
     """Re-run the filter on the same record, each pass starting from the last pass's b and k_s, until both
-    change by less than `tol` (or max_passes). Only the final pass's states are kept unless keep_passes."""
+    change by less than `tol` (or max_passes). Only the final pass's states are kept unless keep_passes.
+    pass_runner: run_pass or another implementation of one pass with its signature (the benchmark's
+    references)."""
     t_s = np.asarray(t_s, dtype=float)
     if t_s.ndim != 1 or t_s.size < 5:
         raise EstimationError("the EKF needs at least 5 samples")
@@ -417,7 +357,7 @@ def iterate(t_s, y, inertia: float, tuning: EkfTuning, *, tol: float = 0.01, max
     history = []
     converged = False
     for _ in range(max_passes):
-        p = run_pass(t_s, y, inertia, x0, tuning.P0, tuning.Q, tuning.R, propagator=propagator)
+        p = pass_runner(t_s, y, inertia, x0, tuning.P0, tuning.Q, tuning.R)
         if not np.all(np.isfinite(p.states[-1])):
             raise EstimationError("the EKF diverged (non-finite state); the record may not be a recoil "
                                   "transient, or the noise settings are far off")

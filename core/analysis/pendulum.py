@@ -228,36 +228,3 @@ def simulate_hold_release(t_s, *, mass_kg: float, h_m: float, k: float, b: float
     truth = HoldReleaseTruth(mass_kg=mass_kg, h_m=h_m, inertia_kgm2=inertia, b=b, k=k, theta_f=theta_f,
                              t_release_s=t_release_s, t_recoil_s=t_recoil)
     return states, truth
-
-
-# --- the paper's synthetic test (section II.F) ------------------------------------------------------------
-
-PAPER_SYNTHETIC = {"inertia": 100.0, "mass_kg": 80.0, "h_m": 1.0, "k": 1000.0, "theta0": 0.1, "omega0": 0.0,
-                   "rate_hz": 10.0, "duration_s": 30.0}
-
-
-def paper_synthetic_truth() -> dict:
-    p = PAPER_SYNTHETIC
-    k_s = net_stiffness(p["k"], p["mass_kg"], p["h_m"])
-    return {"k_s": k_s, "b": float(np.sqrt(p["inertia"] * k_s)), **p}
-
-
-def paper_synthetic_record(seed: int, noise_sd: float = 0.02, *, zeta: float | None = None,
-                           rate_hz: float | None = None, theta_f: float = 0.0,
-                           duration_s: float | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
-    """The paper's synthetic data: eq. 7 from x0 = [0.1, 0], I = 100, k_s = 215.2, b = sqrt(I k_s)
-    (zeta 0.5) unless `zeta` is given, 10 Hz for 30 s, N(0, noise_sd) on theta and omega.
-
-    Returns t_s (N,), y (N, 2) [theta, omega] measured (theta about 0 plus theta_f), truth dict."""
-    truth = paper_synthetic_truth()
-    if zeta is not None:
-        truth["b"] = float(2 * zeta * np.sqrt(truth["inertia"] * truth["k_s"]))
-    rate = rate_hz or truth["rate_hz"]
-    duration = duration_s or truth["duration_s"]
-    t = np.arange(0.0, duration + 1e-9, 1.0 / rate)
-    theta, omega = free_response(t, truth["theta0"], truth["omega0"], truth["b"], truth["k_s"],
-                                 truth["inertia"])
-    rng = np.random.default_rng(seed)
-    y = np.column_stack([theta + theta_f, omega]) + rng.normal(0.0, noise_sd, (t.size, 2))
-    truth = {**truth, "theta_f": theta_f, "zeta": damping_ratio(truth["b"], truth["k_s"], truth["inertia"])}
-    return t, y, truth
