@@ -46,7 +46,7 @@ def test_every_stage_is_a_package_with_a_docstring():
         init = REPO / "core" / stage / "__init__.py"
         assert init.is_file() and init.read_text().startswith('"""'), stage
     loose = sorted(p.stem for p in (REPO / "core").glob("*.py") if p.stem != "__init__")
-    assert loose == ["compiled", "errors", "files", "jsonutil", "private_folder", "processes", "tables"], loose
+    assert loose == ["api", "compiled", "errors", "files", "jsonutil", "private_folder", "processes", "tables"], loose
 
 
 def test_the_tests_run_alone_are_the_gui_tests_that_make_test_runs_alone():
