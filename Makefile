@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test demo bench screenshots clean
+.PHONY: run test test-fast demo bench screenshots clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -30,12 +30,27 @@ test: $(STAMP)
 		$(BIN)/python -m pytest -q -n auto --dist worksteal -m "not alone"
 	QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -m alone tests/test_gui.py
 
+# The inner loop (under 90 s on 2 cores): the suite without the tests marked slow (statistics loops, rendered
+# trials, whole processes) or alone (the GUI's); make test runs them all
+test-fast: $(STAMP)
+	QT_QPA_PLATFORM=offscreen OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
+		$(BIN)/python -m pytest -q -n auto --dist worksteal -m "not slow and not alone"
+
 # The GUI tests, writing their screenshots into docs/screenshots/ (a plain `make test` writes them to a temp folder)
 screenshots: $(STAMP)
 	ANKLECAM_SCREENSHOTS=$(CURDIR)/docs/screenshots QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q tests/test_gui.py
 
+# Every benchmark, each one's output written, dated, to docs/benchmarks/<name>.txt (bench_clinician_waits.py
+# writes its own file); a benchmark that fails leaves the file it would have replaced as it was
 bench: $(STAMP)
-	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done
+	for f in benchmarks/bench_*.py; do \
+		name=$$(basename $$f .py | sed 's/^bench_//; s/_/-/g'); out=docs/benchmarks/$$name.txt; \
+		echo "== $$f"; \
+		if [ "$$name" = clinician-waits ]; then $(BIN)/python $$f || exit 1; continue; fi; \
+		{ echo "# $$f, $$(date -u +%Y-%m-%dT%H:%MZ), $$(nproc) cores, load average $$(cut -d' ' -f1 /proc/loadavg)"; \
+		  $(BIN)/python $$f 2>&1; } > $$out.part || { cat $$out.part; rm -f $$out.part; exit 1; }; \
+		mv $$out.part $$out; cat $$out; \
+	done
 
 clean:
 	rm -rf $(VENV) build *.egg-info
