@@ -49,6 +49,45 @@ def lab_calibration(rig_views):
     return lab, calibrate_from_images(views, lab.rig)
 
 
+@pytest.fixture(scope="session")
+def shared_demo(tmp_path_factory, worker_id):
+    """(folder, report): `anklecam demo`'s output (rig images' calibration, a 15 s trial's two videos) made once
+    per test run, however many xdist workers need it: the first to take the lock renders it, the others wait
+    for its report. Tests read it and write elsewhere."""
+    import io
+    import json
+    import time
+    from contextlib import redirect_stdout
+
+    root = tmp_path_factory.getbasetemp() if worker_id == "master" else tmp_path_factory.getbasetemp().parent
+    out, done, failed = root / "shared-demo", root / "shared-demo.json", root / "shared-demo.failed"
+    try:
+        os.close(os.open(root / "shared-demo.lock", os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+    except FileExistsError:
+        deadline = time.monotonic() + 1200
+        while not (done.exists() or failed.exists()):  # another worker renders it
+            if time.monotonic() > deadline:
+                pytest.fail("the shared demo was not made within 20 minutes by the worker that took it on")
+            time.sleep(0.5)
+        if failed.exists():
+            pytest.fail(f"the shared demo failed in another worker: {failed.read_text(encoding='utf-8')}")
+        return out, json.loads(done.read_text(encoding="utf-8"))
+    from app.cli import main
+    try:
+        buf = io.StringIO()
+        with redirect_stdout(buf):
+            code = main(["demo", "--out", str(out), "--json"])
+        assert code == 0, f"anklecam demo exited with {code}"
+        report = json.loads(buf.getvalue())
+    except BaseException as exc:
+        failed.write_text(repr(exc), encoding="utf-8")
+        raise
+    part = root / "shared-demo.json.part"
+    part.write_text(json.dumps(report), encoding="utf-8")
+    part.replace(done)
+    return out, report
+
+
 @pytest.fixture(autouse=True, scope="session")
 def _quiet_qt():
     from app import qt_messages

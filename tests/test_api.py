@@ -14,6 +14,7 @@ from core.errors import CalibrationError, InputError
 REPO = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.slow
 def test_the_quickstart_example_runs_and_recovers_the_simulated_trial():
     run = subprocess.run([sys.executable, str(REPO / "examples" / "quickstart.py")], capture_output=True, text=True,
                          timeout=300, cwd=REPO.parent)  # from anywhere, not only the repository

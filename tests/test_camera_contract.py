@@ -44,7 +44,8 @@ def _sources(kind, video):
     return OpenCvCamera(str(video), 0, capture=device(clock=clock), clock=clock)
 
 
-@pytest.mark.parametrize("kind", ["virtual", "virtual-process", "video", "opencv"] + [f"webcam-{p}" for p in PROFILES])
+@pytest.mark.parametrize("kind", ["virtual", pytest.param("virtual-process", marks=pytest.mark.slow), "video", "opencv"]
+                         + [f"webcam-{p}" for p in PROFILES])
 def test_contract(kind, recorded_video):
     source = _sources(kind, recorded_video)
     assert isinstance(source, CameraSource)
@@ -132,6 +133,7 @@ def test_realtime_virtual_camera_paces_to_the_clock():
     assert np.median(np.diff(t)) == pytest.approx(1 / 30, abs=0.012)
 
 
+@pytest.mark.slow
 def test_a_recording_cut_off_by_power_loss_is_readable(tmp_path):
     import subprocess
     import sys
@@ -225,6 +227,7 @@ def test_a_recording_is_synced_to_the_disk_when_it_ends(tmp_path, monkeypatch):
     assert str(path) in synced and str(timestamps_path(path)) in synced and str(tmp_path) in synced
 
 
+@pytest.mark.slow
 def test_process_camera_follows_the_lab_and_counts_what_a_slow_reader_loses():
     import time
 
@@ -247,6 +250,7 @@ def test_process_camera_follows_the_lab_and_counts_what_a_slow_reader_loses():
     assert not process.is_alive()
 
 
+@pytest.mark.slow
 def test_the_first_frame_of_a_new_scene_may_take_longer_than_a_frame(monkeypatch):
     """The rendering process draws the rig's still image when the scene changes to it (about 1.4 s of CPU):
     that frame is waited for, not taken for a dead camera, however short the wait for an ordinary frame."""
@@ -264,6 +268,7 @@ def test_the_first_frame_of_a_new_scene_may_take_longer_than_a_frame(monkeypatch
             cam.read()
 
 
+@pytest.mark.slow
 def test_process_camera_whose_renderer_dies_is_a_camera_error():
     lab = VirtualLab(seed=3)
     cam = ProcessLabCamera(lab, 1)

@@ -37,6 +37,7 @@ def points_csvs(tmp_path):
     return paths, p2d, X
 
 
+@pytest.mark.slow
 def test_calibrate_and_triangulate(points_csvs, tmp_path, capsys):
     paths, p2d, X = points_csvs
     out_file = tmp_path / "cal.json"
@@ -124,16 +125,10 @@ def test_console_script_runs_as_a_process(tmp_path):
     assert proc.returncode == 2 and proc.stderr.startswith("anklecam: error:")
 
 
-@pytest.fixture(scope="module")
-def demo_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demo")
-    import io
-    from contextlib import redirect_stdout
-    buf = io.StringIO()
-    with redirect_stdout(buf):
-        code = main(["demo", "--out", str(out), "--json"])
-    assert code == 0
-    return out, json.loads(buf.getvalue())
+@pytest.fixture
+def demo_run(shared_demo):
+    """`anklecam demo --out DIR --json`: the folder and the report it printed (made once per run, conftest)."""
+    return shared_demo
 
 
 @pytest.mark.slow
@@ -179,6 +174,7 @@ def test_analyze_the_demo_videos(demo_run, capsys, tmp_path):
         assert fitted[q] == pytest.approx(res[q], rel=2e-3), q
 
 
+@pytest.mark.slow
 def test_analyze_error_paths(capsys, tmp_path, demo_run):
     out, _ = demo_run
     code, _, err = run(capsys, "analyze", "--calibration", str(out / "calibration.json"), "--video",
@@ -352,6 +348,7 @@ def test_library_noise_stays_off_the_terminal():
     assert "WARN" not in proc.stdout + proc.stderr and proc.stderr == "", proc.stderr
 
 
+@pytest.mark.slow
 def test_a_damaged_video_gives_one_line_not_the_decoders_noise(tmp_path):
     """FFmpeg's decoder prints a line per damaged frame (67 for one corrupted trial) unless it is quietened;
     the CLI's answer is one line of its own."""

@@ -108,6 +108,7 @@ def test_refinement_reduces_reprojection_error(scene, rng):
     assert np.sum(ref.residuals_px ** 2) < np.sum(lin.residuals_px ** 2)
 
 
+@pytest.mark.slow
 def test_leave_one_out_at_paper_geometry_under_1mm():
     """Two cameras ~2.5 m from the 4-height rig, 640x480, ~4 mm/px, corner noise 0.1 px (paper: 1.89 mm)."""
     rng = np.random.default_rng(7)
@@ -143,6 +144,7 @@ def test_leave_one_out_is_the_refit_without_each_point():
         assert loo.errors_mm[loo.point_ids.index(pid)] == pytest.approx(expected, abs=1e-5)
 
 
+@pytest.mark.slow
 def test_leave_one_out_with_distortion_is_the_refit_without_each_point():
     """With lens distortion too: the batched refits and triangulations give, point by point, what fitting each
     camera (DLT, k1, k2) without the point and triangulating it through the refitted models gives."""

@@ -16,6 +16,7 @@ def _errors(noise, n_seeds, **kw):
     return np.array(rows), truth
 
 
+@pytest.mark.slow
 def test_default_method_on_the_paper_synthetic_test():
     errs, truth = _errors(0.02, 40)
     rel_b = np.abs(errs[:, 0]) / truth["b"]
@@ -24,6 +25,7 @@ def test_default_method_on_the_paper_synthetic_test():
     assert rel_b.mean() < 0.14 and rel_k.mean() < 0.12
 
 
+@pytest.mark.slow
 def test_default_method_is_as_good_as_the_least_squares_reference():
     """Within 1.3x of an LS fit of the exact free response started at the truth (theta_f known)."""
     ours, ref = [], []
@@ -37,6 +39,7 @@ def test_default_method_is_as_good_as_the_least_squares_reference():
     assert np.all(ratio < 1.3), ratio
 
 
+@pytest.mark.slow
 def test_standard_errors_are_honest():
     """|error| < 2 SE in 90-98 % of runs (nominal 95.4 %)."""
     errs, _ = _errors(0.02, 100)

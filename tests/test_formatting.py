@@ -85,6 +85,7 @@ def _plain(html_text: str) -> str:
         "&omega;", "omega")
 
 
+@pytest.mark.slow
 def test_the_screen_the_csv_the_pdf_and_the_cli_show_the_same_figures(study, tmp_path, capsys):
     trial = study.trials("P32")[0]
     figures = trial_figures(trial)
@@ -157,6 +158,7 @@ def test_a_report_with_simulated_trials_says_so_on_every_page(study):
     assert not any("SIMULATED" in _texts([p]) for p in pages)
 
 
+@pytest.mark.slow
 def test_fit_on_a_trials_angle_record_uses_the_one_estimator(tmp_path, capsys):
     """The angle record of a trial (hold, push, release) gives through `fit` what the trial's analysis gives:
     the release model's b and k_s, not a free response fitted from the first sample."""
@@ -204,6 +206,7 @@ def test_a_trial_analysed_again_from_other_markers_says_why_its_numbers_moved():
         "not reviewed yet: accept or reject it")
 
 
+@pytest.mark.slow
 def test_the_pooled_estimate_is_kept_with_the_study_and_fitted_again_only_when_its_trials_change(study,
                                                                                                 monkeypatch):
     import core.study.subject_stats as stats

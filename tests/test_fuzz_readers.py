@@ -44,6 +44,7 @@ def _only_our_errors(fn, *args, **kw):
 
 @FUZZ
 @given(text=st.one_of(csv_text, csv_like))
+@pytest.mark.slow
 def test_table_readers(tmp_path, text):
     path = tmp_path / "f.csv"
     path.write_text(text, encoding="utf-8", errors="surrogateescape")

@@ -80,6 +80,7 @@ def _everything_that_reads(folder: Path) -> dict:
 
 @FUZZ
 @given(table_column=st.sampled_from([(t, c) for t, cols in COLUMNS.items() for c in cols]), value=hostile)
+@pytest.mark.slow
 def test_a_study_row_holding_anything(tmp_path, template, table_column, value):
     table, column = table_column
     work = tmp_path / "w"
@@ -236,6 +237,7 @@ def argv(draw, files: Path, out: Path):
 @settings(max_examples=150, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
+@pytest.mark.slow
 def test_any_argument_list_ends_in_a_result_or_our_one_line_error(files, tmp_path, capsys, data, monkeypatch):
     monkeypatch.chdir(tmp_path)  # anything written by default goes here, not into the repository
     arguments = data.draw(argv(files, tmp_path))

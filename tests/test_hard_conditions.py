@@ -36,6 +36,7 @@ def archived_study(tmp_path):
     return folder
 
 
+@pytest.mark.slow
 def test_a_read_only_study_can_be_reported_and_is_never_called_damaged(archived_study, tmp_path, run_read_only):
     out = tmp_path / "report.csv"
     report = run_read_only([archived_study], CLI + ["report", "--study", archived_study, "--subject", "S01",
@@ -50,6 +51,7 @@ def test_a_read_only_study_can_be_reported_and_is_never_called_damaged(archived_
     assert write.stderr.count("\n") == 1
 
 
+@pytest.mark.slow
 def test_a_read_only_install_with_an_unwritable_home_still_fits(tmp_path, run_read_only):
     """numba keeps its compiled kernels beside the module or in the user's cache folder; with neither writable
     it uses a private temporary folder, and without that it compiles for this run only."""
@@ -93,6 +95,7 @@ except KeyboardInterrupt:
 """
 
 
+@pytest.mark.slow
 def test_ctrl_c_reaches_only_the_app_not_its_children():
     """The terminal sends SIGINT to the whole process group; the camera and analysis processes leave it to
     the app, which stops them in order: no KeyboardInterrupt traceback from any of them."""
@@ -117,6 +120,7 @@ def _catches(pid: int, signum: int) -> bool:
 
 
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads the signal mask from /proc")
+@pytest.mark.slow
 def test_the_start_up_error_dialog_closes_on_sigterm(tmp_path):
     study = tmp_path / "S"
     (study / "trials").mkdir(parents=True)

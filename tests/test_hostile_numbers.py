@@ -126,6 +126,7 @@ def _correspondences(scale_px=1.0, seed=11, noise_px=0.1):
 
 
 @pytest.mark.parametrize("scale_px", [800.0, 320.0, 1e4])
+@pytest.mark.slow
 def test_a_calibration_in_normalised_image_coordinates_calibrates_as_in_pixels(scale_px):
     """The degeneracy checks are against the points' own scale: x, y of order 1 (a focal length of 1) calibrate
     and give the 3D error the pixel calibration does."""

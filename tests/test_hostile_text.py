@@ -124,6 +124,7 @@ def _cli(args, **kw):
                           capture_output=True, text=True, timeout=120, **kw)
 
 
+@pytest.mark.slow
 def test_a_closed_or_full_standard_output_is_said_and_the_subject_is_added(tmp_path):
     study = tmp_path / "st"
     add = ["subject", "add", "--study", study, "--mass-kg", "70", "--height-m", "1.7"]
@@ -143,6 +144,7 @@ def test_a_closed_or_full_standard_output_is_said_and_the_subject_is_added(tmp_p
     assert listed.stdout.startswith("S01: 70 kg") and "S02: 70 kg" in listed.stdout
 
 
+@pytest.mark.slow
 def test_a_closed_standard_error_leaves_the_exit_status_as_it_is(tmp_path):
     args = ["report", "--study", tmp_path / "absent", "--subject", "S01", "--out", tmp_path / "r.csv"]
     shown = _cli(args)
@@ -153,6 +155,7 @@ def test_a_closed_standard_error_leaves_the_exit_status_as_it_is(tmp_path):
 
 @pytest.mark.parametrize("env", [{"PYTHONIOENCODING": "ascii"}, {"LC_ALL": "C", "PYTHONUTF8": "0",
                                                                  "PYTHONCOERCECLOCALE": "0"}])
+@pytest.mark.slow
 def test_an_ascii_terminal_gets_escapes_for_what_it_cannot_show(tmp_path, env):
     study = tmp_path / "st"
     add = _cli(["subject", "add", "--study", study, "--id", "S01", "--mass-kg", "70", "--height-m", "1.7",
@@ -165,6 +168,7 @@ def test_an_ascii_terminal_gets_escapes_for_what_it_cannot_show(tmp_path, env):
         assert st.subject("S01").notes == "\u00e9t\u00e9 \u4e2d"
 
 
+@pytest.mark.slow
 def test_an_unwritable_home_prints_no_matplotlib_warning(tmp_path, run_read_only):
     home = tmp_path / "home"
     home.mkdir()

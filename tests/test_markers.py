@@ -30,11 +30,13 @@ def _errors(lab):
     return np.array(errors)  # (frames, marker, xy)
 
 
+@pytest.mark.slow
 def test_centroids_within_a_tenth_of_a_pixel_on_the_virtual_lab():
     e = _errors(VirtualLab(subject=SubjectSpec(sway_deg=225.0), seed=2))  # facing: markers over the body
     assert np.sqrt(np.mean(e ** 2)) < 0.1
 
 
+@pytest.mark.slow
 def test_side_view_centroid_scatter():
     # seen side-on the COG marker sits on the body's outline (half over the trunk, half over the wall): a
     # steady bias of about 0.1 px remains (0.18 px when the background behind it was inpainted by Telea's

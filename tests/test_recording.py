@@ -91,6 +91,7 @@ def test_the_writer_thread_alone_yields_the_cpu(tmp_path):
 
 
 @pytest.mark.parametrize("in_a_process", [False, True])
+@pytest.mark.slow
 def test_the_virtual_cameras_hand_over_their_jpeg_and_the_recorder_keeps_it(tmp_path, in_a_process):
     """Like an MJPG webcam, a virtual camera's frame carries the JPEG its image was decoded from, and the
     recording holds those bytes as they came: nothing is encoded a second time (which cost the app a JPEG

@@ -49,6 +49,7 @@ def test_the_free_models_value_stays_out_when_the_data_prefer_the_reaction_model
 
 
 @pytest.mark.parametrize("seed", [10, 34])
+@pytest.mark.slow
 def test_a_fit_along_the_over_damped_ridge_is_followed_to_an_open_interval_not_refused(seed):
     """Near critical damping at the paper's noise the data say little more than a first-order return, and the
     fit walks the ridge where b and k_s grow together; scipy's default 100 evaluations per parameter ended
@@ -62,6 +63,7 @@ def test_a_fit_along_the_over_damped_ridge_is_followed_to_an_open_interval_not_r
     assert "over-damped" in d["poorly_determined_advice"] and "larger push" in d["poorly_determined_advice"]
 
 
+@pytest.mark.slow
 def test_an_unconverged_model_that_is_not_preferred_is_left_out_and_the_trial_kept():
     """Over-damped (zeta 1.6) without a reaction: the free model is preferred and converges, the reaction
     model's search runs out along the b-k_s ridge. The numbers come from the free model alone, say so, and
@@ -74,6 +76,7 @@ def test_an_unconverged_model_that_is_not_preferred_is_left_out_and_the_trial_ke
     assert d["poorly_determined"] and "over-damped" in d["poorly_determined_advice"]
 
 
+@pytest.mark.slow
 def test_a_fit_that_does_not_converge_gives_no_estimate_and_says_what_to_do():
     """Near critical damping at the paper's noise a release model's search can walk the ridge where b and k_s
     grow together for longer than it may (1 of 80 such trials); the numbers would come from it, so the trial
@@ -84,6 +87,7 @@ def test_a_fit_that_does_not_converge_gives_no_estimate_and_says_what_to_do():
         analyse_markers(t, ankle, cog, mass_kg=mass)
 
 
+@pytest.mark.slow
 def test_an_over_damped_subject_with_a_reaction_is_never_wrong_and_tight():
     """Over-damped (zeta 1.3) with a reaction at the release: the old rule (start 0.2 s after the fastest
     motion) gave k_s -73 % with a 5 % SE. Now each trial's interval contains the truth, or the trial is marked
@@ -153,6 +157,7 @@ def test_reaction_response_is_the_solution_of_the_forced_pendulum(b, k_s, hold_s
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("zeta, tau_s", [(0.8, 0.15), (1.0, 0.2)])
+@pytest.mark.slow
 def test_an_exponentially_fading_reaction_near_critical_damping_stays_inside_the_interval(seed, zeta, tau_s):
     """A 28 N m reaction that fades over 0.15-0.2 s looks, near critical damping, much like a stiffer and more
     damped subject: the reaction model has a second valley there. Fitted from one start and profiled along one
@@ -220,6 +225,7 @@ def test_a_slowly_varying_error_is_found_and_none_is_invented():
     assert slow_error(e[1:] - 0.9 * e[:-1], 1 / 30) is None
 
 
+@pytest.mark.slow
 def test_intervals_hold_when_most_of_the_marker_error_varies_slowly():
     """70 % of the marker error a first-order process of 0.6 s (twice the benchmark's time constant, most of
     its variance), under-damped subjects with a reaction: fitted as if the error were white, the intervals for

@@ -41,6 +41,7 @@ def _texts(figures) -> str:
     return "\n".join([t.get_text() for f in figures for t in f.findobj(Text)] + cells)
 
 
+@pytest.mark.slow
 def test_the_csv_names_each_quantity_once_with_its_unit_and_gives_the_pooled_estimate(study, tmp_path):
     out = tmp_path / "P07.csv"
     summary = write_subject_report(study, "P07", out)
@@ -62,6 +63,7 @@ def test_the_csv_names_each_quantity_once_with_its_unit_and_gives_the_pooled_est
     assert {r[0] for r in legend} == set(FLAG_LEGEND)
 
 
+@pytest.mark.slow
 def test_the_pdf_has_identity_calibration_verdict_trials_plots_and_flags_in_words(study, tmp_path):
     pages, summary = subject_report_pages(study, "P07")
     text = _texts(pages)
@@ -103,6 +105,7 @@ def test_a_trial_whose_record_is_gone_is_said_in_the_pdf_not_dropped_silently(st
         record.write_bytes(kept)
 
 
+@pytest.mark.slow
 def test_frame_counts_add_up_the_same_way_in_the_csv_the_pdf_and_on_screen(tmp_path, lab_calibration):
     """Camera 1 loses an eighth of its frames (issue 34, item 8): the trial's recorded frames are camera 0's,
     the camera the analysis pairs by, so the frames analysed never exceed them (the CSV once said 209 recorded

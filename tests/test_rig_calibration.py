@@ -64,6 +64,7 @@ def test_refuses_an_empty_view(rig_views):
         boards.detect_rig(blank, lab.rig)
 
 
+@pytest.mark.slow
 def test_refuses_a_view_with_boards_hidden(rig_views):
     lab, views = rig_views
     img = views[0][0].copy()
@@ -82,6 +83,7 @@ def test_refuses_a_view_with_boards_hidden(rig_views):
     assert "both faces" in str(info.value) or "more than one way" in str(info.value)
 
 
+@pytest.mark.slow
 def test_calibration_names_the_failing_camera(rig_views):
     lab, views = rig_views
     blank = np.full_like(views[0][0], 90)

@@ -57,6 +57,7 @@ def _subject_with_trials(tmp_path, worlds, *, mass=72.0, h=0.97):
     return study, truths
 
 
+@pytest.mark.slow
 def test_the_pooled_estimate_of_four_trials_holds_the_truth_and_is_tighter_than_one_trial(tmp_path):
     # another stiffness, damping, push and sway direction than the virtual lab's; reactions that stop within
     # 30 ms, so that each trial is well determined and pooling narrows the interval
@@ -80,6 +81,7 @@ def test_the_pooled_estimate_of_four_trials_holds_the_truth_and_is_tighter_than_
     assert abs(pooled["k"] - truths[0]["k"]) / truths[0]["k"] < 0.01
 
 
+@pytest.mark.slow
 def test_a_reaction_no_trial_of_an_over_damped_subject_shows_does_not_give_a_tight_wrong_pooled_interval(tmp_path):
     # zeta 1.2 and a 10 N m reaction fading over 0.15 s: every trial's own fit chooses the free model, whose b and
     # k_s the reaction biases the same way in all four; pooled in those models alone the interval was
@@ -97,6 +99,7 @@ def test_a_reaction_no_trial_of_an_over_damped_subject_shows_does_not_give_a_tig
 
 
 @pytest.mark.parametrize("subject", [5, 11])
+@pytest.mark.slow
 def test_over_damped_trials_that_cannot_tell_b_from_k_s_do_not_pool_to_a_tight_wrong_interval(tmp_path, subject):
     # zeta 1.6, no reaction, noise 0.01 rad: each trial's interval is wide or open, and the trials share a ridge
     # (b and k_s rising together) that pooling does not close. A Wald interval from the curvature at the optimum
@@ -112,6 +115,7 @@ def test_over_damped_trials_that_cannot_tell_b_from_k_s_do_not_pool_to_a_tight_w
         assert lo <= truths[0][name] <= hi, (name, pooled[name], (lo, hi), truths[0][name])
 
 
+@pytest.mark.slow
 def test_an_over_damped_subject_is_not_taken_for_a_stiff_body_held_by_an_impossible_reaction(tmp_path):
     """zeta 1.2 at the paper's noise, no reaction. Unbounded, the reaction model fitted one trial's return as a
     body 200 times too stiff held by -2974 N m that fades as the body would have moved: k_s 45683-68791 N m/rad
@@ -141,6 +145,7 @@ def test_an_over_damped_subject_is_not_taken_for_a_stiff_body_held_by_an_impossi
         assert 0.5 < pooled[name] / truth[name] < 2.0, (name, pooled[name], truth[name])
 
 
+@pytest.mark.slow
 def test_the_pooled_damping_is_never_negative():
     """Trials whose angle swings up a little after the release (b -3 N m s/rad, as noise can make a nearly
     undamped subject look): a subject's damping is not negative, so the pooled b stops at 0 and its interval's
@@ -169,6 +174,7 @@ def _slowly_varying_subject(subject):
                                           push=0.07 + 0.01 * j)) for j in range(4)]
 
 
+@pytest.mark.slow
 def test_the_pooled_fit_models_a_slowly_varying_error_the_trials_share(tmp_path):
     """The trials' residuals together show the slow error (one trial of 10 s says little of it), and the pooled
     fit whitens every trial by it. Taken as white (with only the sandwich to allow for it), this subject's
@@ -225,6 +231,7 @@ def test_the_slow_error_is_kept_as_estimated_when_no_simulated_subject_shows_one
     assert debiased_slow_error(white, _takes_up_the_slowest_part, [np.zeros(n)] * 4, [1.0] * 4, [dt_s] * 4) == white
 
 
+@pytest.mark.slow
 def test_trials_that_truly_differ_widen_the_pooled_interval(tmp_path):
     # the same subject stiffer on some trials than others (+-20 % k_s): the pooled interval is the subject's
     worlds = [(31 + i, dict(zeta=0.4, reaction_nm=0.0, k_s=k_s, noise_rad=0.0005))
@@ -239,6 +246,7 @@ def test_trials_that_truly_differ_widen_the_pooled_interval(tmp_path):
     assert (hi - lo) / 2 > 0.05 * pooled["k_s"]
 
 
+@pytest.mark.slow
 def test_a_pooled_estimate_needs_two_trials_with_records_and_says_which_are_left_out(tmp_path):
     study, _ = _subject_with_trials(tmp_path, [(41, dict(zeta=0.4, reaction_nm=0.0))])
     pooled, why = pooled_for_subject(study, "S01")
@@ -252,6 +260,7 @@ def test_a_pooled_estimate_needs_two_trials_with_records_and_says_which_are_left
     assert "1 of 2 accepted have one" in why and "frames.csv" in why and "does not exist" in why
 
 
+@pytest.mark.slow
 def test_a_record_edited_into_nonsense_or_replaced_by_a_link_is_refused_not_read(tmp_path):
     study, _ = _subject_with_trials(tmp_path, [(51, dict(zeta=0.4, reaction_nm=0.0)),
                                               (52, dict(zeta=0.4, reaction_nm=0.0))])

@@ -65,6 +65,7 @@ def test_the_stored_states_are_the_state_machines():
     assert set(TRIAL_STATES) <= {s.value for s in State}
 
 
+@pytest.mark.slow
 def test_a_trial_from_arming_to_filing(tmp_path, lab_calibration):
     lab, calib = lab_calibration
     lab = VirtualLab(subject=SubjectSpec(duration_s=14.0, zeta=0.4), seed=5)
@@ -123,6 +124,7 @@ def test_a_trial_from_arming_to_filing(tmp_path, lab_calibration):
     study.close()
 
 
+@pytest.mark.slow
 def test_a_camera_failure_keeps_the_recording_and_it_can_be_analysed(tmp_path, lab_calibration):
     lab, calib = lab_calibration
     lab = VirtualLab(subject=SubjectSpec(duration_s=12.0), seed=2)
@@ -200,6 +202,7 @@ def test_refusals_name_the_fix(tmp_path, lab_calibration):
     study.close()
 
 
+@pytest.mark.slow
 def test_an_imported_recording_is_filed_as_the_app_files_one(tmp_path, lab_calibration):
     lab, calib = lab_calibration
     lab = VirtualLab(subject=SubjectSpec(duration_s=12.0), seed=4)

@@ -176,6 +176,7 @@ def test_a_refused_analyze_into_a_study_files_no_calibration(tmp_path, capsys, b
 # ---- reads ------------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_fifo_as_frames_csv_is_named_and_never_waited_on(tmp_path):
     study = _study_with_results(tmp_path / "S")
     for frames in (study / "trials" / "S01").glob("trial-*/result/frames.csv"):
@@ -189,6 +190,7 @@ def test_a_fifo_as_frames_csv_is_named_and_never_waited_on(tmp_path):
     assert (tmp_path / "r.pdf").read_bytes().startswith(b"%PDF")
 
 
+@pytest.mark.slow
 def test_a_fifo_as_a_studys_calibration_is_named_by_every_command(tmp_path):
     study = _study_with_results(tmp_path / "S", n=1)
     cal = study / "calibrations" / "cal-0001.json"
@@ -211,6 +213,7 @@ def test_a_fifo_as_a_studys_calibration_is_named_by_every_command(tmp_path):
     assert code.returncode == 1 and "is a pipe (FIFO)" in code.stderr and "cal-0001.json" in code.stderr
 
 
+@pytest.mark.slow
 def test_a_fifo_given_as_a_calibration_or_video_is_refused(tmp_path):
     with Study(tmp_path / "S") as st:
         st.add_subject("S01", 75.0, 1.75)
@@ -249,6 +252,7 @@ def _recorded_trial(tmp_path):
 
 
 @pytest.mark.parametrize("name", ["cam0.avi.markers.csv", "cam1.avi.timestamps.csv", "recording.json"])
+@pytest.mark.slow
 def test_a_fifo_in_a_trial_folder_is_named_not_waited_on(tmp_path, name):
     study, request, folder = _recorded_trial(tmp_path)
     study.close()
@@ -332,6 +336,7 @@ linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="re
 
 
 @linux_only
+@pytest.mark.slow
 def test_a_forked_child_holds_no_copy_of_the_lock(tmp_path):
     """The mechanism under reanalyze's workers: a parent killed with -9 leaves no lock, however long the
     children it forked live on."""
@@ -390,14 +395,10 @@ def test_a_stale_lock_names_the_leftover_holding_it(tmp_path):
     assert _opens_within(folder, 5)
 
 
-@pytest.fixture(scope="module")
-def demo_trials(tmp_path_factory):
-    """Two short virtual-lab recordings (videos, timestamps) and their calibration."""
-    from core.sim.demo import run_demo
-
-    out = tmp_path_factory.mktemp("demo")
-    run_demo(out, duration_s=10.0)
-    return out
+@pytest.fixture
+def demo_trials(shared_demo):
+    """Two virtual-lab recordings (videos, timestamps) and their calibration: the demo's (conftest)."""
+    return shared_demo[0]
 
 
 @pytest.mark.slow
@@ -464,6 +465,7 @@ sys.exit(main(["subject", "add", "--study", sys.argv[1], "--id", "S01", "--mass-
 
 @linux_only
 @pytest.mark.parametrize("point", ["connect", "migrate"])
+@pytest.mark.slow
 def test_a_command_killed_while_it_creates_a_study_leaves_a_folder_that_opens(tmp_path, point):
     folder = tmp_path / "new study"
     proc = _python(KILL_AT, folder, point)
@@ -496,6 +498,7 @@ def test_a_database_that_never_held_data_is_built_again(tmp_path, leftover):
 
 
 @linux_only
+@pytest.mark.slow
 def test_two_commands_creating_one_study_at_once_never_call_it_empty(tmp_path):
     for pair in range(3):
         folder = tmp_path / f"new-{pair}"
@@ -529,6 +532,7 @@ sys.exit(main(["subject", "add", "--study", sys.argv[1], "--id", "S01", "--mass-
 
 
 @linux_only
+@pytest.mark.slow
 def test_a_second_command_while_a_study_is_being_created_is_told_to_wait_not_to_restore(tmp_path):
     folder = tmp_path / "new"
     go_on = tmp_path / "go on"
@@ -568,6 +572,7 @@ sys.exit(main(["analyze", "--calibration", sys.argv[2], "--video", a, "--video",
 
 
 @linux_only
+@pytest.mark.slow
 def test_a_command_killed_while_copying_videos_leaves_no_ghost_trial(tmp_path):
     folder = tmp_path / "S"
     with Study(folder) as st:
@@ -635,6 +640,7 @@ with Study(sys.argv[1], read_only=True) as st:
 
 @linux_only
 @pytest.mark.parametrize("kind", ["pdf", "csv"])
+@pytest.mark.slow
 def test_a_report_onto_a_full_disk_is_named_and_leaves_nothing(tmp_path, kind):
     study = _study_with_results(tmp_path / "S")
     out = tmp_path / "out"
@@ -648,6 +654,7 @@ def test_a_report_onto_a_full_disk_is_named_and_leaves_nothing(tmp_path, kind):
 
 
 @linux_only
+@pytest.mark.slow
 def test_a_read_only_command_on_a_full_disk_is_not_told_to_restore_a_backup(tmp_path):
     study = _study_with_results(tmp_path / "S")
     proc = subprocess.run(CLI + ["report", "--study", str(study), "--subject", "S01", "--out", str(tmp_path / "r.csv")],
@@ -660,6 +667,7 @@ def test_a_read_only_command_on_a_full_disk_is_not_told_to_restore_a_backup(tmp_
 
 
 @linux_only
+@pytest.mark.slow
 def test_a_blocked_output_holds_no_lock(tmp_path):
     folder = tmp_path / "S"
     with Study(folder) as st:

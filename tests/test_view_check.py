@@ -32,6 +32,7 @@ def _shifted(image, dx, dy):
                           borderMode=cv2.BORDER_REPLICATE)
 
 
+@pytest.mark.slow
 def test_an_unmoved_camera_passes_with_the_subject_moving_or_the_rig_gone(views):
     subject, later, rig = views
     record = camera_record(INFO, subject)

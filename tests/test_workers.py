@@ -10,6 +10,7 @@ from core.errors import AnalysisError, InputError
 from core.tables import read_angle_record
 
 
+@pytest.mark.slow
 def test_results_errors_and_a_dead_worker(tmp_path):
     worker = AnalysisProcess()
     worker.start()
