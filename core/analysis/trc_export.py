@@ -30,7 +30,8 @@ def _cell(value: float) -> str:
 
 
 def trc_text(file_name: str, t_s: np.ndarray, ankle_mm: np.ndarray, cog_mm: np.ndarray) -> str:
-    """The TRC file's text. t_s: (N,) s, N >= 2, finite, increasing at the median; ankle_mm, cog_mm: (N, 3) mm, NaN = missing."""
+    """The TRC file's text. t_s: (N,) s, N >= 2, finite, increasing at the median; ankle_mm, cog_mm: (N, 3) mm,
+    NaN = missing."""
     t = np.asarray(t_s, float).reshape(-1)
     markers = [np.asarray(ankle_mm, float), np.asarray(cog_mm, float)]
     if t.size < 2:
