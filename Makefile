@@ -41,16 +41,18 @@ screenshots: $(STAMP)
 	ANKLECAM_SCREENSHOTS=$(CURDIR)/docs/screenshots QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q tests/test_gui.py
 
 # Every benchmark, each one's output written, dated, to docs/benchmarks/<name>.txt (bench_clinician_waits.py
-# writes its own file); a benchmark that fails leaves the file it would have replaced as it was
+# writes its own file); a benchmark that fails leaves the file it would have replaced as it was, the others
+# still run, and the failures are named at the end
 bench: $(STAMP)
-	for f in benchmarks/bench_*.py; do \
+	failed=""; for f in benchmarks/bench_*.py; do \
 		name=$$(basename $$f .py | sed 's/^bench_//; s/_/-/g'); out=docs/benchmarks/$$name.txt; \
 		echo "== $$f"; \
-		if [ "$$name" = clinician-waits ]; then $(BIN)/python $$f || exit 1; continue; fi; \
-		{ echo "# $$f, $$(date -u +%Y-%m-%dT%H:%MZ), $$(nproc) cores, load average $$(cut -d' ' -f1 /proc/loadavg)"; \
-		  $(BIN)/python $$f 2>&1; } > $$out.part || { cat $$out.part; rm -f $$out.part; exit 1; }; \
-		mv $$out.part $$out; cat $$out; \
-	done
+		if [ "$$name" = clinician-waits ]; then $(BIN)/python $$f || failed="$$failed $$f"; continue; fi; \
+		if { echo "# $$f, $$(date -u +%Y-%m-%dT%H:%MZ), $$(nproc) cores, load average $$(cut -d' ' -f1 /proc/loadavg)"; \
+		     $(BIN)/python $$f 2>&1; } > $$out.part; then mv $$out.part $$out; cat $$out; \
+		else cat $$out.part; rm -f $$out.part; failed="$$failed $$f"; fi; \
+	done; \
+	if [ -n "$$failed" ]; then echo "benchmarks that failed:$$failed"; exit 1; fi
 
 clean:
 	rm -rf $(VENV) build *.egg-info
