@@ -8,7 +8,7 @@ import pytest
 
 from app.cli import main
 from core.errors import InputError
-from core.analysis.pendulum import paper_synthetic_record
+from oracles import paper_synthetic_record
 from core.geometry.rig import load_rig
 from core.sim.virtual_lab import paper_cameras
 
@@ -37,6 +37,7 @@ def points_csvs(tmp_path):
     return paths, p2d, X
 
 
+@pytest.mark.slow
 def test_calibrate_and_triangulate(points_csvs, tmp_path, capsys):
     paths, p2d, X = points_csvs
     out_file = tmp_path / "cal.json"
@@ -124,16 +125,10 @@ def test_console_script_runs_as_a_process(tmp_path):
     assert proc.returncode == 2 and proc.stderr.startswith("anklecam: error:")
 
 
-@pytest.fixture(scope="module")
-def demo_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demo")
-    import io
-    from contextlib import redirect_stdout
-    buf = io.StringIO()
-    with redirect_stdout(buf):
-        code = main(["demo", "--out", str(out), "--json"])
-    assert code == 0
-    return out, json.loads(buf.getvalue())
+@pytest.fixture
+def demo_run(shared_demo):
+    """`anklecam demo --out DIR --json`: the folder and the report it printed (made once per run, conftest)."""
+    return shared_demo
 
 
 @pytest.mark.slow
@@ -179,6 +174,7 @@ def test_analyze_the_demo_videos(demo_run, capsys, tmp_path):
         assert fitted[q] == pytest.approx(res[q], rel=2e-3), q
 
 
+@pytest.mark.slow
 def test_analyze_error_paths(capsys, tmp_path, demo_run):
     out, _ = demo_run
     code, _, err = run(capsys, "analyze", "--calibration", str(out / "calibration.json"), "--video",
@@ -251,6 +247,7 @@ def test_boards_command(capsys, tmp_path):
 def test_study_from_the_cli(demo_run, capsys, tmp_path):
     from core.analysis.c3d_export import read_c3d_points
     from core.study.store import Study
+    from test_trc_export import read_trc
     out, rep = demo_run
     study = tmp_path / "my study"
     with Study(study) as st:
@@ -263,6 +260,11 @@ def test_study_from_the_cli(demo_run, capsys, tmp_path):
     assert filed["trial"]["number"] == 1
     rate, labels, pts = read_c3d_points(filed["files"]["c3d"])
     assert labels == ["ANKLE", "COG"] and rate == pytest.approx(30.0, rel=0.02) and len(pts) == filed["frames"]
+    header, names, _, _, xyz = read_trc(Path(filed["files"]["trc"]))  # the same markers, for OpenSim
+    assert names == labels and float(header["DataRate"]) == pytest.approx(rate, rel=1e-5)
+    seen = pts[..., 3] >= 0
+    np.testing.assert_allclose(xyz[seen], pts[..., :3][seen], rtol=1e-5, atol=1e-3)
+    assert np.isnan(xyz[~seen]).all()
     code, text, err = run(capsys, "reanalyze", "--study", str(study), "--jobs", "1", "--json")
     assert code == 0, err
     assert json.loads(text)["reanalysed"] == 1
@@ -346,6 +348,7 @@ def test_library_noise_stays_off_the_terminal():
     assert "WARN" not in proc.stdout + proc.stderr and proc.stderr == "", proc.stderr
 
 
+@pytest.mark.slow
 def test_a_damaged_video_gives_one_line_not_the_decoders_noise(tmp_path):
     """FFmpeg's decoder prints a line per damaged frame (67 for one corrupted trial) unless it is quietened;
     the CLI's answer is one line of its own."""
