@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from core.analysis.pendulum import paper_synthetic_record
+from oracles import paper_synthetic_record
 from core.geometry.point_tables import joined_image_points
 from core.study.formatting import trial_figures
 from core.study.store import Study
