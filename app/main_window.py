@@ -22,6 +22,7 @@ from app.camera_picker import SETTINGS
 from app.capture import CameraThread
 from app.history import TrialHistory
 from app.live_view import CameraView, SteadyLabel, camera_line, set_text, steady_range, with_gaps
+from app.release_guidance_view import ReleaseGuidanceView
 from app.result_view import LEVEL_COLOURS, ResultView
 from app.subject_dialog import SubjectDialog
 from app.workers import AnalysisProcess, JobThread
@@ -32,7 +33,8 @@ from core.capture.view_check import camera_record
 from core.geometry.calibration_io import calibration_verdict
 from core.study.report import frame_counts_text
 from core.study.report_pdf import report_page_images, write_report_of_study
-from core.study.subject_stats import pooled_estimate, pooled_key, read_fitted_record, subject_records
+from core.study.subject_stats import guidance_history, pooled_estimate, pooled_key, read_fitted_record, \
+    subject_records
 from core.study.session import State
 from core.study.store import Study
 from core.sway.live import GOOD_RESIDUAL_PX, loss_warning
@@ -232,7 +234,18 @@ class MainWindow(QMainWindow):
         self.loss_warning.setVisible(False)
         self.loss_warning.setToolTip("Over 5 % of a camera's frames lost, the trial is flagged LOST and may have "
                                      "too few frames with both markers in 3D to be analysed.")
-        root.addWidget(self.loss_warning)  # across the window: seen at once
+        loss_row = QHBoxLayout()  # across the window: seen at once
+        loss_row.addWidget(self.loss_warning, 1)
+        # a trial that will not be analysable is stopped and recorded again at once (issue 34, item 1)
+        self.repeat_button = QPushButton("Stop and repeat trial")
+        self.repeat_button.setObjectName("repeatTrial")
+        self.repeat_button.setToolTip("Stop this recording and arm the trial again. What was recorded stays in the "
+                                      "trial's folder, listed as interrupted and rejected; it is not analysed.")
+        self.repeat_button.setStyleSheet("background: #c62828; color: white; font-weight: bold; padding: 4px;")
+        self.repeat_button.clicked.connect(self.stop_and_repeat)
+        self.repeat_button.setVisible(False)
+        loss_row.addWidget(self.repeat_button)
+        root.addLayout(loss_row)
 
         grid = QGridLayout()
         self.views = [CameraView("Camera 0"), CameraView("Camera 1")]
@@ -270,6 +283,8 @@ class MainWindow(QMainWindow):
                                    "difference costs nothing; over half a frame it says coarse (the live angle is "
                                    "then rougher than the analysed one).")
         live_lay.addWidget(self.sync_label)
+        self.release_guidance = ReleaseGuidanceView()  # issue 34, item 7: fed by _refresh while recording
+        live_lay.addWidget(self.release_guidance)
         grid.addWidget(live_box, 0, 2)
         grid.setColumnStretch(0, 3)
         grid.setColumnStretch(1, 3)
@@ -390,7 +405,9 @@ class MainWindow(QMainWindow):
             if text:
                 set_text(self.loss_warning, text)
                 self.loss_warning.setVisible(True)
+                self.repeat_button.setVisible(True)
         live_t, live_theta = self.service.live_t, self.service.live_theta
+        self._feed_release_guidance()
         if live_t:
             t = np.fromiter(live_t, float)
             t -= t[-1]
@@ -422,6 +439,22 @@ class MainWindow(QMainWindow):
             coarse = apart_ms > 500 * self._pair_gap_s() / 1.5
             set_text(self.sync_label, f"the two cameras' frames {apart_ms:.0f} ms apart"
                      + (" (coarse)" if coarse else ""))
+
+    def _feed_release_guidance(self) -> None:
+        """The release guidance from the live angle since Record, five times a second while recording."""
+        sinks = self.service.sinks
+        if self.service.state != State.RECORDING or not sinks:
+            if self.release_guidance.last is not None:
+                self.release_guidance.clear()
+            return
+        now = time.monotonic()
+        if now - getattr(self, "_guidance_fed_s", 0.0) < 0.2 or not self.service.live_t:
+            return
+        self._guidance_fed_s = now
+        t = np.fromiter(self.service.live_t, float)
+        since = t >= sinks[0].start_s
+        self.release_guidance.update_from(t[since], np.fromiter(self.service.live_theta, float)[since],
+                                          sinks[0].start_s)
 
     def _pair_gap_s(self) -> float:
         """Frame pairs further apart than this are drawn as a gap in the live plot: 1.5 of the slower camera's
@@ -517,6 +550,7 @@ class MainWindow(QMainWindow):
     def arm(self) -> None:
         try:
             self.service.arm(self._subject_id())
+            self.release_guidance.set_earlier(guidance_history(self.study, self._subject_id()))
             if self.lab is not None:
                 self.lab.prepare_trial()  # the virtual subject of the next trial, simulated before Record
             self.message.setText("armed: press Space or Record to start")
@@ -552,6 +586,21 @@ class MainWindow(QMainWindow):
     def stop_recording(self) -> None:
         if self.service.state == State.RECORDING:
             self.service.stop_recording()
+
+    def stop_and_repeat(self) -> None:
+        """The loss warning's button: the trial in hand is stopped, kept (not analysed) and armed again."""
+        if self.service.state != State.RECORDING:
+            return
+        try:
+            stopped = self.service.stop_to_repeat(self.loss_warning.text())
+        except AnkleCamError as exc:
+            self.message.setText(str(exc))
+            return
+        self.arm()
+        if self.service.state == State.ARMED:
+            self.message.setText(f"trial {stopped['number']} of {stopped['subject_id']} stopped to be repeated (its "
+                                 "frames are kept in its folder, listed as interrupted and rejected): press Record "
+                                 "or Space to record it again")
 
     def _analyse(self, event) -> None:
         request = event.request
@@ -665,6 +714,8 @@ class MainWindow(QMainWindow):
         if event.new == State.ARMED:
             self.note_edit.clear()
             self.loss_warning.setVisible(False)
+        if event.new != State.RECORDING:
+            self.repeat_button.setVisible(False)
         trial = event.trial
         named = f"trial {trial['number']} of {trial['subject_id']}" if trial else "the trial"
         if event.new == State.ANALYSING:

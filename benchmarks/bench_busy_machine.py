@@ -6,7 +6,8 @@ whose markers were found later from the video instead of live. Twice: with camer
 as webcams (the virtual lab's frames rendered once and replayed on each camera's own clock: the app's capture
 path alone), and with the virtual lab rendering every frame at its usual low priority (what `make run` does). The figures of one run are comparable with
 each other; the machine is shared, so absolute ones vary from run to run.
-Run: .venv/bin/python benchmarks/bench_busy_machine.py [seconds per recording, default 40]
+Run: .venv/bin/python benchmarks/bench_busy_machine.py [seconds per recording, default 40] [replayed]
+(replayed: the webcam-like cameras only)
 """
 
 from __future__ import annotations
@@ -83,7 +84,7 @@ def record_with_hogs(window, study, hogs: int, seconds: float) -> list[dict]:
 REPLAY_FRAMES = 90  # 3 s of each camera rendered once, then delivered on its clock at no cost (a webcam)
 
 
-def main(seconds: float = 40.0) -> None:
+def main(seconds: float = 40.0, only: str = "") -> None:
     from simulated_app import open_simulated_window
 
     from core.sim.lab_process import RENDER_NICENESS
@@ -95,6 +96,8 @@ def main(seconds: float = 40.0) -> None:
           "markers found later")
     for name, kw in (("replayed", {"replay_frames": REPLAY_FRAMES}),
                      (f"rendered, nice {RENDER_NICENESS}", {})):
+        if only and not name.startswith(only):
+            continue
         with tempfile.TemporaryDirectory() as d:
             window, study, _ = open_simulated_window(d, auto_stop_s=seconds, subject="B01", **kw)
             try:
@@ -119,4 +122,4 @@ def main(seconds: float = 40.0) -> None:
 
 
 if __name__ == "__main__":
-    main(float(sys.argv[1]) if len(sys.argv) > 1 else 40.0)
+    main(float(sys.argv[1]) if len(sys.argv) > 1 else 40.0, sys.argv[2] if len(sys.argv) > 2 else "")

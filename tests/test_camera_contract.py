@@ -238,11 +238,11 @@ def test_process_camera_follows_the_lab_and_counts_what_a_slow_reader_loses():
         assert diffs[-1] < 6  # sensor noise and JPEG only
         lost_before = cam.frames_lost
         before = cam.read()
-        time.sleep(0.5)  # a reader stalled for 15 frame periods: the driver keeps only the newest few
+        time.sleep(0.8)  # a reader stalled for 24 frame periods: the driver keeps only the newest 10
         after = cam.read()
         assert cam.frames_lost - lost_before >= 8
         assert after.index == before.index + 1
-        assert after.t_capture_s - before.t_capture_s > 0.3
+        assert after.t_capture_s - before.t_capture_s > 0.4
         process = cam._process
     assert not process.is_alive()
 

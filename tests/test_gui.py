@@ -819,6 +819,40 @@ def test_frames_a_camera_loses_are_said_at_once_while_recording_and_drawn_as_gap
         study.close()
 
 
+def test_a_trial_losing_frames_is_stopped_and_repeated_at_once_keeping_what_it_recorded(qtbot, tmp_path,
+                                                                                         no_thread_left):
+    """The loss warning's "Stop and repeat trial" (issue 34, item 1): clicked while camera 1 loses frames, the
+    trial ends without an analysis, its videos stay in its folder and it is listed as interrupted and rejected
+    with the warning as its reason; the next trial is armed at once."""
+    timing = (GUI_TEST_TIMING[0], replace(GUI_TEST_TIMING[1], drop_probability=0.15))
+    window, study = _calibrated_window(qtbot, tmp_path, VirtualLab(seed=8, timing=timing), auto_stop_s=30.0)
+    try:
+        repeat = window.findChild(type(window.arm_button), "repeatTrial")
+        assert not repeat.isVisible()  # only while a recording loses frames
+        qtbot.mouseClick(window.arm_button, Qt.LeftButton)
+        qtbot.mouseClick(window.record_button, Qt.LeftButton)
+        qtbot.waitUntil(repeat.isVisible, timeout=15000)
+        first = window.service.trial
+        _shot(window, "main-recording-stop-and-repeat")
+        qtbot.mouseClick(repeat, Qt.LeftButton)
+        assert window.service.state == State.ARMED
+        assert not repeat.isVisible() and not window.findChild(type(window.message), "lossWarning").isVisible()
+        stopped = next(t for t in study.trials("S01") if t["id"] == first["id"])
+        assert stopped["state"] == "interrupted" and stopped["accepted"] == 0
+        assert stopped["reason"].startswith("stopped to be repeated") and "Camera 1 has lost" in stopped["reason"]
+        assert stopped["frames"] > 0 and stopped["result_frames"] is None  # kept, never analysed
+        folder = Path(study.trial(first["id"])["path"])
+        assert (folder / "cam0.avi").stat().st_size > 0 and (folder / "cam1.avi").stat().st_size > 0
+        text = window.message.text()
+        assert text.startswith(f"trial {first['number']} of S01 stopped to be repeated") and "Record" in text, text
+        qtbot.mouseClick(window.record_button, Qt.LeftButton)  # the repeat is the next trial
+        assert window.service.state == State.RECORDING
+        assert window.service.trial["number"] == first["number"] + 1
+    finally:
+        window.shutdown()
+        study.close()
+
+
 def test_a_missing_recent_study_is_refused_with_its_path_and_never_created(app_window, qtbot, tmp_path):
     from PySide6.QtCore import QSettings
 

@@ -271,22 +271,23 @@ def test_a_camera_sending_only_undecodable_frames_is_an_error(frames):
                 cam.read()
 
 
-# ---- finding 6: V4L2's 4 buffers absorb a reader's hiccups ---------------------------------------------------
-def test_v4l2_keeps_its_four_buffers_so_a_hiccup_of_the_reader_loses_nothing(frames):
+# ---- finding 6: V4L2's buffers absorb a reader's hiccups -----------------------------------------------------
+def test_v4l2_is_asked_for_its_ten_buffers_so_a_busy_machines_pause_of_the_reader_loses_nothing(frames):
     """Measured on the fake V4L2 device (its driver drops a frame when no buffer is free): a 90 ms pause of the
-    reader every 10 frames loses a frame a pause with 1 buffer (what AnkleCam asked for before), none with
-    V4L2's default of 4."""
-    for buffers, lost in ((None, 0), (1, 5)):
+    reader every 10 frames loses a frame a pause with 1 buffer; a 250 ms pause (a capture thread waiting for a
+    core on a busy machine, issue 34) loses frames with V4L2's default of 4 and none with the 10 AnkleCam asks
+    for (MAX_V4L_BUFFERS)."""
+    for buffers, pause_s, lost in ((None, 0.090, 0), (1, 0.090, 5), (None, 0.250, 0), (4, 0.250, 15)):
         cam, clock, factory = _camera("v4l2", frames)
         with cam:
             if buffers:
                 factory.made.set(cv2.CAP_PROP_BUFFERSIZE, buffers)
-            assert factory.made.buffer_size == (buffers or 4)
+            assert factory.made.buffer_size == (buffers or 10)
             for n in range(60):
                 cam.read()
                 if n % 10 == 9:
-                    clock.advance(0.090)
-            assert cam.lost_frames == lost
+                    clock.advance(pause_s)
+            assert cam.lost_frames == lost, (buffers, pause_s)
 
 
 # ---- finding 8: errors as OpenCV really reports them ---------------------------------------------------------

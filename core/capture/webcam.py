@@ -71,6 +71,7 @@ class Backend:
 
 # cap_v4l.cpp: FOURCC and the size each reset the stream (setProperty / icvSetFrameSize -> v4l2_reset), FPS is
 # VIDIOC_S_PARM; EXPOSURE is V4L2_CID_EXPOSURE_ABSOLUTE, in 100 us
+V4L2_BUFFERS = 10  # MAX_V4L_BUFFERS of cap_v4l.cpp
 V4L2 = Backend("V4L2", "Video4Linux2", False, ("fourcc", "width", "height", "fps"), True, "x 0.1 ms", (1, 2000))
 # cap_dshow.cpp setProperty: a FOURCC set reconfigures at once at the current size; a later size set calls
 # setupDeviceFourcc(w, h, -1) and an FPS set setupDevice(w, h), both walking the subtypes from RGB24 (YUY2 before
@@ -331,8 +332,11 @@ class OpenCvCamera(CameraSourceBase):
                  "fps": (cv2.CAP_PROP_FPS, self.fps)}
         for name in self._rules.format_order:
             cap.set(*asked[name])
-        # CAP_PROP_BUFFERSIZE is left at V4L2's default of 4 (DEFAULT_V4L_BUFFERS): a reader's hiccup of up to
-        # three frame periods (decoding, markers, the interpreter lock) costs no frame, where 1 buffer loses one
+        # V4L2: the most buffers cap_v4l.cpp takes (CAP_PROP_BUFFERSIZE 1..MAX_V4L_BUFFERS, then v4l2_reset), not
+        # its default of 4 (DEFAULT_V4L_BUFFERS): on a busy machine the capture thread can wait a few hundred ms
+        # for a core or the interpreter lock; 10 buffers hold 0.33 s at 30 fps, where 4 lose what is over 0.13 s
+        if self._rules is V4L2:
+            cap.set(cv2.CAP_PROP_BUFFERSIZE, V4L2_BUFFERS)
 
     def _ask_passthrough(self, cap) -> bool:
         """Ask for the camera's own buffers (CONVERT_RGB off) where the backend hands them over and they are

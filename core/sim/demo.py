@@ -86,3 +86,89 @@ def demo_text(report: dict) -> str:
                  f"{1000 * (sync['skew_median_s'] or 0):.1f} ms")
     lines.append(f"recoil from t = {est['t_recoil_s']:.2f} s (true {tr['t_recoil_s']:.2f} s); files in {report['out']}")
     return "\n".join(lines)
+
+
+# ---- a simulated study over two days, through the app's own trial flow ------------------------------------------
+# id, mass kg, height m, COG height above the ankles m, k N m/rad, zeta
+DEMO_SUBJECTS = (("V01", 72.0, 1.74, 0.98, 980.0, 0.35), ("V02", 84.0, 1.81, 1.04, 1180.0, 0.45))
+WRITER_ROOM = 10  # frames fed to a recording while its writer's queue has fewer than its capacity minus this
+
+
+def record_service_trial(service, lab: VirtualLab, duration_s: float) -> dict:
+    """One trial of the lab's subject through the app's TrialService, as the capture threads and the GUI thread
+    drive it: armed by the caller, both cameras' frames fed in capture order to the recording's sinks and the
+    live processing for duration_s, stopped, analysed and filed, accepted when it has an estimate. Returns the
+    filed trial's row."""
+    from core.sim.lab import CLOCK_BASE_S
+    from core.study.session import State
+
+    service.auto_stop, service.max_record_s = False, None  # the whole trial, as long as asked
+    lab.start_trial(0.0)  # the offline cameras expose from scene time 0
+    sinks = service.start_recording([(lab.cameras[k].image_size, lab.timing[k].fps) for k in range(2)],
+                                    start_s=CLOCK_BASE_S)
+    cams = [VirtualLabCamera(lab, k, duration_s=duration_s) for k in range(2)]
+    for cam in cams:
+        cam.open()
+    try:
+        pending = [cam.read() for cam in cams]
+        while any(f is not None for f in pending):
+            slot = min((k for k in range(2) if pending[k] is not None), key=lambda k: pending[k].t_capture_s)
+            frame = pending[slot]
+            while sinks[slot].queue.qsize() > sinks[slot].queue.maxsize - WRITER_ROOM:
+                time.sleep(0.005)  # a real writer keeps up with 30 frames a second; offline frames come faster
+            fix = service.live.detect(slot, frame.image)
+            sinks[slot].put(frame, fix)
+            service.add_fix(slot, fix, frame.t_capture_s)
+            pending[slot] = cams[slot].read()
+    finally:
+        for cam in cams:
+            cam.close()
+    request = service.stop_recording()
+    trial = service.analysis_finished(request, request.run(plots=False))
+    if service.state == State.DONE:
+        service.review(True, "simulated")
+    return service.study.trial(trial["id"])
+
+
+def run_demo_study(folder: str | Path, *, days: int = 2, trials_per_day: int = 2, duration_s: float = 11.0,
+                   fps: float = 15.0, seed: int = 1, subjects=DEMO_SUBJECTS) -> dict:
+    """A SIMULATED study in `folder`: each of `subjects` (a person-like virtual subject: core.sim.lab's
+    PERSON_LIKE) measured on `days` days (`VirtualLab.next_day`, the trials stamped a day apart), trials_per_day
+    trials a day, each recorded, analysed, filed and accepted through the app's own TrialService; then the
+    study's report figures from those data: per subject n, mean, SD, CV and the pooled estimate, and the study's
+    test-retest reliability (core.study.report.subject_report). Returns {"subjects": {id: summary}, "retest",
+    "retest_note", "trials", "folder"}."""
+    from dataclasses import replace as _replace
+
+    from core.geometry.calibration_io import Calibration
+    from core.sim.lab import DEFAULT_TIMING, PERSON_LIKE
+    from core.study.report import subject_report
+    from core.study.store import Study
+    from core.study.trials import TrialService
+
+    timing = tuple(_replace(t, fps=fps) for t in DEFAULT_TIMING)
+    study = Study(folder)
+    try:
+        service = TrialService(study, simulated=True)
+        filed = []
+        for n, (subject_id, mass_kg, height_m, h_m, k, zeta) in enumerate(subjects):
+            spec = SubjectSpec(mass_kg=mass_kg, h_m=h_m, k=k, zeta=zeta, duration_s=duration_s)
+            lab = VirtualLab(subject=spec, seed=seed + n, variation=PERSON_LIKE, timing=timing)
+            if service.calibration is None:
+                service.set_calibration(Calibration(cameras=[c.as_dlt_camera() for c in lab.cameras],
+                                                    source="anklecam demo study (SIMULATED virtual lab)"))
+            if subject_id not in {s.id for s in study.subjects()}:
+                study.add_subject(subject_id, mass_kg, height_m, notes="SIMULATED virtual subject")
+            for day in range(days):
+                if day:
+                    lab.next_day()
+                service.simulated_days_later = day
+                for _ in range(trials_per_day):
+                    service.arm(subject_id)
+                    filed.append(record_service_trial(service, lab, duration_s))
+        summaries = {s.id: subject_report(study, s.id)[1] for s in study.subjects()}
+        first = next(iter(summaries.values()))
+        return {"subjects": summaries, "retest": first["retest"], "retest_note": first["retest_note"],
+                "trials": filed, "folder": str(study.folder)}
+    finally:
+        study.close()

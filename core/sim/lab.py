@@ -33,7 +33,7 @@ SIDE_ON_DEG = 135.0  # sagittal sway seen from the side by both cameras, as a la
 SIM_RATE_HZ = 500.0
 CLOCK_BASE_S = 1000.0  # simulated monotonic clock at scene time 0
 RECENT_TRIALS = 8
-BUFFERED_FRAMES = 4  # a UVC driver queues a few frames for a reader that is briefly late
+BUFFERED_FRAMES = 10  # a UVC driver queues frames for a reader that is late: the 10 buffers AnkleCam asks V4L2 for
 # A realtime virtual camera keeping its own clock renders a late frame still, stamped when it was due, as a
 # webcam's hardware delivers its frames whatever the host is doing; only a renderer this far behind (the
 # machine has been starved for seconds) skips ahead to now, and counts the exposures it skipped.

@@ -3,7 +3,8 @@
 
     idle -> armed -> recording -> analysing -> done
                   \\-> idle (disarm)   \\-> failed (the analysis gave no estimate)
-    recording -> interrupted (a camera failed or the app stopped: every frame so far is kept)
+    recording -> interrupted (a camera failed or the app stopped: every frame so far is kept; or the trial
+                              was stopped to be repeated, its frames kept too)
     done | failed | interrupted -> idle (next trial)
     idle | done | failed | interrupted -> analysing (a stored trial analysed again)
 
@@ -103,6 +104,13 @@ class SessionController:
     def interrupt(self, reason: str) -> None:
         self.session.stopped_monotonic_s = time.monotonic()
         self._go(State.INTERRUPTED, reason)
+
+    def stop_to_repeat(self, reason: str) -> None:
+        """The experimenter stops a trial that will not be analysable, to repeat it: it ends interrupted (its
+        frames kept) and is not analysed."""
+        if self.state != State.RECORDING:
+            raise SessionError(f"cannot stop to repeat: nothing is recording ({self.state.value})")
+        self.interrupt(reason)
 
     def analysis_finished(self, ok: bool, reason: str = "") -> None:
         self._go(State.DONE if ok else State.FAILED, reason)

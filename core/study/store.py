@@ -12,6 +12,7 @@ next opened was cut off (a crash or power loss) and becomes 'interrupted', its f
 
 from __future__ import annotations
 
+import datetime as _dt
 import errno
 import json
 import math
@@ -787,9 +788,15 @@ class Study:
         return int(row["n"] or 0) + 1
 
     def new_trial(self, subject_id: str, *, calibration_id: int | None, simulated: bool = False,
-                  importing: bool = False) -> dict:
+                  importing: bool = False, days_later: int = 0) -> dict:
         """A new trial row and folder, state 'recording'. importing: videos recorded elsewhere are to be copied
-        in; until its result is filed the trial says IMPORT_INCOMPLETE (and is removed if it never is)."""
+        in; until its result is filed the trial says IMPORT_INCOMPLETE (and is removed if it never is).
+        days_later: a simulated trial stamped that many days after now (the virtual lab's next session day);
+        a real trial is always stamped now."""
+        if days_later and not simulated:
+            raise InputError("only a simulated trial can be stamped on another day than today")
+        started = utc_now() if not days_later else (_dt.datetime.now(_dt.timezone.utc).replace(microsecond=0)
+                                                    + _dt.timedelta(days=int(days_later))).isoformat()
         self.subject(subject_id)
         self._checked_subject(subject_id)
         number = self.next_trial_number(subject_id)
@@ -811,7 +818,7 @@ class Study:
         try:
             cur = self.db.execute("INSERT INTO trials (subject_id, number, state, folder, calibration_id, "
                                   "started_utc, simulated, reason) VALUES (?,?,?,?,?,?,?,?)",
-                                  (subject_id, number, "recording", rel, calibration_id, utc_now(), int(simulated),
+                                  (subject_id, number, "recording", rel, calibration_id, started, int(simulated),
                                    IMPORT_INCOMPLETE if importing else ""))
         except BaseException:
             folder.rmdir()  # empty still: no row, no folder

@@ -46,6 +46,7 @@ AUTO_STOP_STILL_S = 3.0  # the subject has settled when theta stayed within AUTO
 AUTO_STOP_STILL_RAD = 0.003
 AUTO_STOP_MOVED_RAD = 0.03  # ... after a trial that moved at least this much (a push and release)
 LIVE_WINDOW_S = 12.0  # the live trace kept for display
+STOPPED_TO_REPEAT = "stopped to be repeated (it would not be analysable; its frames are kept)"
 
 
 @dataclass(frozen=True)
@@ -168,6 +169,7 @@ class TrialService:
         self._before_reanalysis: dict | None = None  # the trial's filed result, while it is analysed again
         self.auto_stop = True
         self.max_record_s: float | None = None  # stop after this long whatever the subject does (tests, soak)
+        self.simulated_days_later = 0  # simulated trials are stamped this many days on (the virtual lab's next day)
         self.trial: dict | None = None
         self.camera_errors: dict[int, list[str]] = {}
         self._recording: _Recording | None = None
@@ -298,7 +300,8 @@ class TrialService:
             raise SessionError("arm the trial first")
         session = self.controller.session
         trial = self.study.new_trial(session.subject_id, calibration_id=self.calibration_id,
-                                     simulated=self.simulated)
+                                     simulated=self.simulated,
+                                     days_later=self.simulated_days_later if self.simulated else 0)
         start_s = self.clock() if start_s is None else start_s
         sinks = []
         try:
@@ -380,6 +383,20 @@ class TrialService:
         self.study.set_trial_state(self.trial["id"], State.INTERRUPTED, frames=frames, drops=drops, reason=reason)
         self.trial = self.study.trial(self.trial["id"])
         self.controller.interrupt(reason)
+
+    def stop_to_repeat(self, why: str) -> dict:
+        """Stop the recording in hand to repeat the trial (it will not be analysable: `why`, e.g. the loss
+        warning). Nothing recorded is lost: its videos, timestamps and marker log stay in its folder; the trial is
+        kept interrupted, rejected, its reason starting with STOPPED_TO_REPEAT, and not analysed. Returns its row."""
+        if self.state != State.RECORDING:
+            raise SessionError(f"nothing is recording ({self.state.value})")
+        frames, drops, _ = self._close_recording()
+        reason = f"{STOPPED_TO_REPEAT}: {why}" if why else STOPPED_TO_REPEAT
+        self.study.set_trial_state(self.trial["id"], State.INTERRUPTED, frames=frames, drops=drops, reason=reason)
+        self.study.review_trial(self.trial["id"], accepted=False, note=STOPPED_TO_REPEAT)
+        self.trial = self.study.trial(self.trial["id"])
+        self.controller.stop_to_repeat(reason)
+        return self.trial
 
     def close(self) -> None:
         """The app is closing: a recording in progress is kept as interrupted."""
