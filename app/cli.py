@@ -596,8 +596,12 @@ def cmd_boards(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from core.sim.demo import demo_text, run_demo
+    from core.sim.demo import demo_study_text, demo_text, run_demo, run_demo_study
 
+    if args.study is not None:  # a simulated study over two days, through the app's own trial flow
+        report = run_demo_study(args.study, seed=args.seed)
+        emit(report, args.json, demo_study_text(report))
+        return 0
     report = run_demo(args.out, seed=args.seed, zeta=args.zeta, sway_deg=args.sway_deg)
     emit(report, args.json, demo_text(report))
     return 0
@@ -653,6 +657,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zeta", type=positive("zeta", 0.0, 5.0), default=0.4, help="true damping ratio")
     p.add_argument("--sway-deg", type=finite("--sway-deg"), default=135.0,
                    help="sway direction in world XY, degrees (135: side-on to both cameras)")
+    p.add_argument("--study", type=Path, metavar="DIR",
+                   help="instead: a SIMULATED study in DIR, two person-like subjects measured on two days, with "
+                        "each subject's CV and pooled estimate and the study's test-retest (a few minutes)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_demo)
 

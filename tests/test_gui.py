@@ -829,13 +829,19 @@ def test_a_trial_losing_frames_is_stopped_and_repeated_at_once_keeping_what_it_r
     try:
         repeat = window.findChild(type(window.arm_button), "repeatTrial")
         assert not repeat.isVisible()  # only while a recording loses frames
+        guidance = window.findChild(type(window.message), "releaseGuidanceText")
+        assert guidance.text() == "release guidance: shown while a trial records"
         qtbot.mouseClick(window.arm_button, Qt.LeftButton)
         qtbot.mouseClick(window.record_button, Qt.LeftButton)
+        # issue 34, item 7: while held, the angle the release needs, from the marker noise measured so far
+        qtbot.waitUntil(lambda: " deg" in guidance.text(), timeout=20000)
+        assert "marker noise" in guidance.toolTip().lower() and "C = " in guidance.toolTip()
         qtbot.waitUntil(repeat.isVisible, timeout=15000)
         first = window.service.trial
         _shot(window, "main-recording-stop-and-repeat")
         qtbot.mouseClick(repeat, Qt.LeftButton)
         assert window.service.state == State.ARMED
+        qtbot.waitUntil(lambda: guidance.text() == "release guidance: shown while a trial records", timeout=3000)
         assert not repeat.isVisible() and not window.findChild(type(window.message), "lossWarning").isVisible()
         stopped = next(t for t in study.trials("S01") if t["id"] == first["id"])
         assert stopped["state"] == "interrupted" and stopped["accepted"] == 0

@@ -140,3 +140,30 @@ def test_markers_left_out_by_a_capture_thread_behind_are_found_by_the_writer(tmp
     for f in frames:
         bare.put(f, None)
     assert bare.close() == 8 and bare.unfixed == 8 and bare.deferred == 0
+
+
+def test_a_writer_behind_leaves_marker_finding_to_the_analysis_and_never_drops_a_frame(tmp_path):
+    """Issue 34, item 2, with two CPU hogs: a writer whose marker finding is slow (starved) left frames to drop
+    once its queue filled; it now finds markers only while the queue has room, so every frame is recorded and
+    the ones it left out are counted unfixed (the analysis then tracks the videos)."""
+    import time
+    from dataclasses import replace
+
+    with VirtualLabCamera(VirtualLab(seed=1), 0) as cam:
+        frames = [cam.read() for _ in range(4)]
+
+    from core.markers.detection import MarkerTracker, detect_and_track
+
+    tracker = MarkerTracker()
+
+    def slow_detect(image):
+        time.sleep(0.04)  # a starved writer: 40 ms a frame, where frames come every 5 ms
+        return detect_and_track(image, tracker)
+
+    sink = RecordingSink(tmp_path / "c.avi", (640, 480), 30.0, capacity=30, detect=slow_detect)
+    for n in range(80):
+        f = frames[n % 4]
+        sink.put(replace(f, index=n, t_capture_s=f.t_capture_s + n / 30.0), None)
+        time.sleep(0.005)  # the camera's pace
+    assert sink.close() == 80 and sink.dropped == 0
+    assert 0 < sink.deferred and 0 < sink.unfixed and sink.deferred + sink.unfixed == 80

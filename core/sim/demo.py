@@ -172,3 +172,22 @@ def run_demo_study(folder: str | Path, *, days: int = 2, trials_per_day: int = 2
                 "trials": filed, "folder": str(study.folder)}
     finally:
         study.close()
+
+
+def demo_study_text(report: dict) -> str:
+    """run_demo_study's figures in words: per subject the trials, k's mean, SD and CV and the pooled k_s and b;
+    the study's test-retest of k."""
+    lines = [f"AnkleCam demo study on the SIMULATED virtual lab, in {report['folder']}"]
+    for subject, s in report["subjects"].items():
+        k, pooled = s["k"], s.get("pooled")
+        spread = (f"k {k['mean']:.0f} +- {k['sd']:.0f} N m/rad (CV {k['cv_percent']:.1f} %)"
+                  if k["sd"] is not None else f"k {k['mean']:.0f} N m/rad" if k["mean"] is not None else "no k")
+        pooled_text = (f"pooled k_s {pooled['k_s']:.0f}, b {pooled['b']:.0f}" if pooled else
+                       f"no pooled estimate ({s.get('pooled_note')})")
+        lines.append(f"{subject}: {s['accepted']} of {s['trials']} trials accepted on {len(s['dates'])} days; "
+                     f"{spread}; {pooled_text}")
+    r = (report.get("retest") or {}).get("k")
+    lines.append(f"test-retest of k: ICC(3,1) {r['icc']:.2f} ({r['icc_ci95'][0]:.2f} to {r['icc_ci95'][1]:.2f}), SEM "
+                 f"{r['sem']:.1f}, MDC95 {r['mdc95']:.1f} N m/rad over {r['n_subjects']} subjects" if r else
+                 f"test-retest: {report.get('retest_note') or 'none'}")
+    return "\n".join(lines)

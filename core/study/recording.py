@@ -14,6 +14,7 @@ from core.processes import lower_this_threads_priority
 # Encoding can fall behind for a while (the queue holds 3 s); the GUI and the capture threads cannot. So the
 # writers yield the CPU to them when the cores are busy.
 WRITER_NICENESS = 10
+DEFERRED_DETECTION_QUEUE = 15  # frames waiting beyond which the writer leaves marker finding to the analysis
 
 
 class RecordingSink:
@@ -64,7 +65,9 @@ class RecordingSink:
             frame, fix = item
             try:
                 self.recorder.write(frame)
-                if fix is None and self.detect is not None:
+                # the frames first: markers are found here only while the queue has room, else the analysis
+                # tracks them from the video (a starved writer that found them would drop frames instead)
+                if fix is None and self.detect is not None and self.queue.qsize() < DEFERRED_DETECTION_QUEUE:
                     fix = self._detect_deferred(frame.image)
                 if fix is None:
                     self.unfixed += 1
