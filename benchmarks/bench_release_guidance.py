@@ -12,7 +12,10 @@ a push a clinician would still give), and that trial is recorded instead. Prints
 and the model check: w against sigma / A over the unguided trials (the slope of log w on log(sigma / A), 1 in
 the model) and C's spread.
 
-    .venv/bin/python benchmarks/bench_release_guidance.py [--subjects 4] [--trials 6] [--jobs 2]
+    .venv/bin/python benchmarks/bench_release_guidance.py [--subjects 4] [--trials 6] [--jobs 2] [--world W]
+
+Worlds: "person" (PERSON_LIKE as the app's virtual lab has it) and "stiff-damped, noisy" (damping ratios 0.6-1.2
+and 4 x its marker noise: loose clothing, dim light), where poorly determined trials are common.
 """
 
 from __future__ import annotations
@@ -33,14 +36,25 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 DURATION_S = 12.0
 MAX_PUSH_RAD = 0.16  # about 9 deg: a push a clinician still gives a standing adult
+# world: (zeta range of the subjects, marker noise factor on PERSON_LIKE's)
+WORLDS = {"person": ((0.25, 0.6), 1.0),
+          "stiff-damped, noisy": ((0.6, 1.2), 4.0)}  # damping near critical, markers on loose clothing, dim light
 
 
-def _record_and_analyse(spec, seed: int, folder: Path):
+def _variation(world: str):
+    from core.sim.lab import PERSON_LIKE
+
+    f = WORLDS[world][1]
+    return replace(PERSON_LIKE, cog_white_mm=f * PERSON_LIKE.cog_white_mm, cog_slow_mm=f * PERSON_LIKE.cog_slow_mm,
+                   ankle_white_mm=f * PERSON_LIKE.ankle_white_mm, ankle_slow_mm=f * PERSON_LIKE.ankle_slow_mm)
+
+
+def _record_and_analyse(spec, seed: int, folder: Path, variation):
     from core.analysis.video_analysis import analyse_videos
     from core.geometry.calibration_io import Calibration
-    from core.sim.lab import PERSON_LIKE, VirtualLab, record_trial
+    from core.sim.lab import VirtualLab, record_trial
 
-    lab = VirtualLab(subject=spec, seed=seed, variation=PERSON_LIKE)
+    lab = VirtualLab(subject=spec, seed=seed, variation=variation)
     calibration = Calibration(cameras=[c.as_dlt_camera() for c in lab.cameras])
     folder.mkdir(parents=True, exist_ok=True)
     videos, _ = record_trial(lab, folder, duration_s=spec.duration_s)
@@ -71,20 +85,22 @@ def _held_record(analysis, t_release_s: float):
     return t[keep], np.asarray(theta, float)[keep], float(t[0])
 
 
-def run_subject(subject: int, trials: int, work: str) -> list[dict]:
+def run_subject(subject: int, trials: int, work: str, world: str = "person") -> list[dict]:
     from core.analysis.release_guidance import EarlierTrial, guidance
     from core.sim.lab import PERSON_LIKE, SubjectSpec, varied_subject
 
     rng = np.random.default_rng([2034, subject])
     base = SubjectSpec(mass_kg=float(rng.uniform(60, 90)), h_m=float(rng.uniform(0.9, 1.1)),
-                       k=float(rng.uniform(900, 1300)), zeta=float(rng.uniform(0.25, 0.6)), duration_s=DURATION_S)
+                       k=float(rng.uniform(900, 1300)), zeta=float(rng.uniform(*WORLDS[world][0])),
+                       duration_s=DURATION_S)
+    variation = _variation(world)
     earlier: list[EarlierTrial] = []
     rows = []
     for n in range(trials):
-        spec = varied_subject(base, PERSON_LIKE, np.random.default_rng([2034, subject, n]))
+        spec = varied_subject(base, variation, np.random.default_rng([2034, subject, n]))
         seed = 100 * subject + n
         t0 = time.perf_counter()
-        unguided = _record_and_analyse(spec, seed, Path(work) / f"s{subject}-t{n}-unguided")
+        unguided = _record_and_analyse(spec, seed, Path(work) / f"s{subject}-t{n}-unguided", variation)
         u = _outcome(unguided)
         row = {"subject": subject, "trial": n, "push_rad": spec.push_rad, "unguided": u}
         t_rel = u.get("t_release_s") or (spec.t_release_s + float(unguided.t_s[0]) if len(unguided.t_s) else 0.0)
@@ -99,7 +115,7 @@ def run_subject(subject: int, trials: int, work: str) -> list[dict]:
                 pushed = replace(spec, push_rad=spec.push_rad * factor,
                                  k=max(spec.k * factor ** PERSON_LIKE.k_amplitude_exponent,
                                        1.2 * spec.mass_kg * 9.81 * spec.h_m))
-                guided = _record_and_analyse(pushed, seed, Path(work) / f"s{subject}-t{n}-guided")
+                guided = _record_and_analyse(pushed, seed, Path(work) / f"s{subject}-t{n}-guided", variation)
                 row.update(pushed_further=True, capped=g.guided_rad > MAX_PUSH_RAD, guided=_outcome(guided))
             else:
                 row.update(pushed_further=False, capped=True, guided=u)
@@ -136,17 +152,21 @@ def main() -> None:
     parser.add_argument("--subjects", type=int, default=4)
     parser.add_argument("--trials", type=int, default=6)
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--world", choices=sorted(WORLDS), default="person")
     args = parser.parse_args()
     from core.analysis.release_guidance import DEFAULT_CONSTANT, MARGIN
 
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as work, ProcessPoolExecutor(max_workers=args.jobs) as pool:
         rows = [r for rs in pool.map(run_subject, range(args.subjects), [args.trials] * args.subjects,
-                                     [work] * args.subjects) for r in rs]
+                                     [work] * args.subjects, [args.world] * args.subjects) for r in rs]
     n = len(rows)
-    print(f"\n{args.subjects} virtual subjects x {args.trials} trials (PERSON_LIKE), {DURATION_S:g} s each, "
+    zetas, noise = WORLDS[args.world]
+    print(f"\nworld '{args.world}': zeta {zetas[0]:g}-{zetas[1]:g}, marker noise {noise:g} x PERSON_LIKE's; "
+          f"{args.subjects} virtual subjects x {args.trials} trials, {DURATION_S:g} s each, "
           f"guided angle = C sigma / 0.25 x {MARGIN} (DEFAULT_CONSTANT {DEFAULT_CONSTANT:g} before a subject's "
-          f"first analysed trial), pushes at most {math.degrees(MAX_PUSH_RAD):.1f} deg; {time.perf_counter() - t0:.0f} s")
+          f"first analysed trial), pushes at most {math.degrees(MAX_PUSH_RAD):.1f} deg; "
+          f"{time.perf_counter() - t0:.0f} s")
     for arm in ("unguided", "guided"):
         poorly = sum(r[arm]["poorly"] for r in rows)
         none = sum(not r[arm]["estimate"] for r in rows)

@@ -43,8 +43,9 @@ MIN_WINDOW_SAMPLES = 8
 QUIET_S = 0.6  # the quiet stance: the first still window of the recording, before the push
 MIN_HOLD_RAD = 0.01  # held: still and at least this far from the quiet stance (0.6 deg)
 MARGIN = 1.15  # the guided angle is this much beyond the needed one: C and sigma are estimates
-# C on the virtual lab (PERSON_LIKE subject, 30 fps, the hold's jitter), median of 24 unguided trials
-DEFAULT_CONSTANT = 60.0
+# C on the virtual lab (PERSON_LIKE subjects, 30 fps, the hold's jitter): median 5, quartiles 4-8, of 20 trials
+# (docs/benchmarks/release-guidance.txt)
+DEFAULT_CONSTANT = 5.0
 
 
 @dataclass(frozen=True)
