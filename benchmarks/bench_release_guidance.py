@@ -86,7 +86,7 @@ def _held_record(analysis, t_release_s: float):
 
 
 def run_subject(subject: int, trials: int, work: str, world: str = "person") -> list[dict]:
-    from core.analysis.release_guidance import EarlierTrial, guidance
+    from core.analysis.release_guidance import OPEN_INTERVAL_HALF_WIDTH, EarlierTrial, angle_jitter_rad, guidance
     from core.sim.lab import PERSON_LIKE, SubjectSpec, varied_subject
 
     rng = np.random.default_rng([2034, subject])
@@ -124,12 +124,11 @@ def run_subject(subject: int, trials: int, work: str, world: str = "person") -> 
             row.update(pushed_further=False, capped=False, guided=u)
             guided = unguided
         out = row["guided"]
-        if out["estimate"] and math.isfinite(out["w"]) and math.isfinite(out["A"]):
+        if out["estimate"] and not math.isnan(out["w"]) and math.isfinite(out["A"]):
             tg, thg, _ = _held_record(guided, out["t_release_s"])
-            from core.analysis.release_guidance import angle_jitter_rad
             noise = angle_jitter_rad(tg, thg)
-            if math.isfinite(noise) and noise > 0:
-                earlier.append(EarlierTrial(out["A"], noise, out["w"]))
+            if math.isfinite(noise) and noise > 0:  # as core.study.subject_stats.guidance_history has it
+                earlier.append(EarlierTrial(out["A"], noise, min(out["w"], OPEN_INTERVAL_HALF_WIDTH)))
         row["seconds"] = time.perf_counter() - t0
         rows.append(row)
         print(f"subject {subject} trial {n}: push {math.degrees(spec.push_rad):.1f} deg, noise "

@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from core.analysis.release_guidance import (DEFAULT_CONSTANT, MARGIN, EarlierTrial, angle_jitter_rad, constant_from,
-                                            earlier_trial, guidance, needed_amplitude_rad, relative_half_width)
+from core.analysis.release_guidance import (DEFAULT_CONSTANT, MARGIN, OPEN_INTERVAL_HALF_WIDTH, EarlierTrial,
+                                            angle_jitter_rad, constant_from, earlier_trial, guidance,
+                                            needed_amplitude_rad, relative_half_width)
 from core.analysis.trial import analyse_markers
 
 from worlds import hold_release_trial
@@ -25,7 +26,7 @@ def _held_record(hold_rad, noise_rad, *, seconds=4.0, seed=0, lean_rad=0.02):
 
 
 def test_a_hold_short_of_the_needed_angle_says_push_further_and_one_beyond_it_says_let_go():
-    noise = 0.0006
+    noise = 0.002  # a webcam in dim light: the guided angle is then some 2.6 deg
     t, theta = _held_record(0.03, noise)
     g = guidance(t, theta, t_start_s=0.0)
     assert g.state == "held" and g.from_trials == 0 and g.constant == DEFAULT_CONSTANT
@@ -86,7 +87,9 @@ def test_an_earlier_trial_is_read_from_its_row_and_angle_record():
     assert e.noise_rad == pytest.approx(0.0005, rel=0.3)
     assert earlier_trial({**row, "b": None}, t, theta) is None
     assert earlier_trial({**row, "release_amplitude_deg": None}, t, theta) is None
-    assert math.isnan(relative_half_width({**row, "k_s_ci95": [280.0, math.inf]}))
+    assert relative_half_width({**row, "k_s_ci95": [280.0, math.inf]}) == math.inf
+    assert earlier_trial({**row, "k_s_ci95": [280.0, math.inf]}, t, theta).half_width == OPEN_INTERVAL_HALF_WIDTH
+    assert math.isnan(relative_half_width({**row, "k_s": None}))
     assert math.isnan(angle_jitter_rad(t[:4], theta[:4]))
 
 

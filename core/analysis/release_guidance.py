@@ -19,8 +19,8 @@ POORLY_DETERMINED_HALF_WIDTH, 0.25) for b or k_s, so it needs
 sigma is the angle's jitter while it is still: the SD about a straight line over each still window of
 WINDOW_S (the quiet stance before the push, the hold), pooled over the windows seen so far. C is the median of
 C_i = w_i A_i / sigma_i over the subject's earlier trials (w_i the larger of b's and k_s's relative
-half-widths, A_i the release amplitude, sigma_i the same jitter over its own still windows before the
-release), which carries the subject's damping and the lab's noise; before any, DEFAULT_CONSTANT, measured on
+half-widths, OPEN_INTERVAL_HALF_WIDTH when an interval is open, A_i the release amplitude, sigma_i the same
+jitter over its own still windows before the release), which carries the subject's damping and the lab's noise; before any, DEFAULT_CONSTANT, measured on
 the virtual lab with a person-like subject (benchmarks/bench_release_guidance.py, docs/benchmarks/
 release-guidance.txt, where the model is checked: w against sigma / A over unguided trials). Stiffness falls
 slowly with the amplitude (Loram et al. 2007), which the model leaves out: it changes C by a few percent.
@@ -43,6 +43,8 @@ MIN_WINDOW_SAMPLES = 8
 QUIET_S = 0.6  # the quiet stance: the first still window of the recording, before the push
 MIN_HOLD_RAD = 0.01  # held: still and at least this far from the quiet stance (0.6 deg)
 MARGIN = 1.15  # the guided angle is this much beyond the needed one: C and sigma are estimates
+# an earlier trial whose interval is open (or wider than +-100 %) counts as +-100 %: C at least that (a bound)
+OPEN_INTERVAL_HALF_WIDTH = 1.0
 # C on the virtual lab (PERSON_LIKE subjects, 30 fps, the hold's jitter): median 5, quartiles 4-8, of 20 trials
 # (docs/benchmarks/release-guidance.txt)
 DEFAULT_CONSTANT = 5.0
@@ -196,13 +198,14 @@ def guidance(t_s, theta_rad, earlier: Sequence[EarlierTrial] = (), *, t_start_s:
 
 
 def relative_half_width(trial: dict) -> float:
-    """The larger relative 95 % half-width of b and k_s of a study's trial row (NaN when it has none)."""
+    """The larger relative 95 % half-width of b and k_s of a study's trial row: inf when an interval is open,
+    NaN when the trial has no estimate."""
     widths = []
     for key in ("b", "k_s"):
         value, ci = trial.get(key), trial.get(f"{key}_ci95")
-        if value is None or not ci or value <= 0 or not all(math.isfinite(v) for v in ci):
+        if value is None or not ci or not math.isfinite(value) or value <= 0 or any(math.isnan(v) for v in ci):
             return float("nan")
-        widths.append((ci[1] - ci[0]) / 2 / value)
+        widths.append((ci[1] - ci[0]) / 2 / value if all(math.isfinite(v) for v in ci) else math.inf)
     return max(widths)
 
 
@@ -213,11 +216,12 @@ def earlier_trial(trial: dict, t_s, theta_rad) -> EarlierTrial | None:
     amplitude = trial.get("release_amplitude_deg")
     t_release = trial.get("t_release_s")
     width = relative_half_width(trial)
-    if amplitude is None or t_release is None or not math.isfinite(width):
+    if amplitude is None or t_release is None or math.isnan(width):
         return None
     t = np.asarray(t_s, float)
     before = t < t_release - 0.1
     noise = angle_jitter_rad(t[before], np.asarray(theta_rad, float)[before])
     if not math.isfinite(noise) or noise <= 0:
         return None
-    return EarlierTrial(amplitude_rad=math.radians(amplitude), noise_rad=noise, half_width=width)
+    return EarlierTrial(amplitude_rad=math.radians(amplitude), noise_rad=noise,
+                        half_width=min(width, OPEN_INTERVAL_HALF_WIDTH))
