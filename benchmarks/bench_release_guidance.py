@@ -86,7 +86,7 @@ def _held_record(analysis, t_release_s: float):
 
 
 def run_subject(subject: int, trials: int, work: str, world: str = "person") -> list[dict]:
-    from core.analysis.release_guidance import OPEN_INTERVAL_HALF_WIDTH, EarlierTrial, angle_jitter_rad, guidance
+    from core.analysis.release_guidance import EarlierTrial, earlier_trial, guidance
     from core.sim.lab import PERSON_LIKE, SubjectSpec, varied_subject
 
     rng = np.random.default_rng([2034, subject])
@@ -124,11 +124,10 @@ def run_subject(subject: int, trials: int, work: str, world: str = "person") -> 
             row.update(pushed_further=False, capped=False, guided=u)
             guided = unguided
         out = row["guided"]
-        if out["estimate"] and not math.isnan(out["w"]) and math.isfinite(out["A"]):
-            tg, thg, _ = _held_record(guided, out["t_release_s"])
-            noise = angle_jitter_rad(tg, thg)
-            if math.isfinite(noise) and noise > 0:  # as core.study.subject_stats.guidance_history has it
-                earlier.append(EarlierTrial(out["A"], noise, min(out["w"], OPEN_INTERVAL_HALF_WIDTH)))
+        if out["estimate"]:  # as core.study.subject_stats.guidance_history has it
+            learnt = earlier_trial(guided.summary(), guided.t_s, guided.measured_theta_rad())
+            if learnt is not None:
+                earlier.append(learnt)
         row["seconds"] = time.perf_counter() - t0
         rows.append(row)
         print(f"subject {subject} trial {n}: push {math.degrees(spec.push_rad):.1f} deg, noise "

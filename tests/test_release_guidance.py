@@ -83,10 +83,14 @@ def test_an_earlier_trial_is_read_from_its_row_and_angle_record():
     row = {"release_amplitude_deg": math.degrees(0.05), "t_release_s": 4.5, "b": 200.0, "b_ci95": [150.0, 260.0],
            "k_s": 300.0, "k_s_ci95": [280.0, 330.0]}
     e = earlier_trial(row, t, theta)
-    assert e.half_width == pytest.approx(0.275) and e.amplitude_rad == pytest.approx(0.05)
+    assert e.half_width == pytest.approx(0.275) and e.amplitude_rad == pytest.approx(0.05, abs=0.002)
     assert e.noise_rad == pytest.approx(0.0005, rel=0.3)
     assert earlier_trial({**row, "b": None}, t, theta) is None
-    assert earlier_trial({**row, "release_amplitude_deg": None}, t, theta) is None
+    assert earlier_trial({**row, "t_release_s": None}, t, theta) is None
+    late = t > 2.6  # no quiet stance in the record: the reported release amplitude stands in for the hold's
+    assert earlier_trial({**row, "release_amplitude_deg": 4.0}, t[late], theta[late]).amplitude_rad == \
+        pytest.approx(math.radians(4.0))
+    assert earlier_trial({**row, "release_amplitude_deg": None}, t[late], theta[late]) is None
     assert relative_half_width({**row, "k_s_ci95": [280.0, math.inf]}) == math.inf
     assert earlier_trial({**row, "k_s_ci95": [280.0, math.inf]}, t, theta).half_width == OPEN_INTERVAL_HALF_WIDTH
     assert math.isnan(relative_half_width({**row, "k_s": None}))

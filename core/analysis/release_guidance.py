@@ -19,8 +19,8 @@ POORLY_DETERMINED_HALF_WIDTH, 0.25) for b or k_s, so it needs
 sigma is the angle's jitter while it is still: the SD about a straight line over each still window of
 WINDOW_S (the quiet stance before the push, the hold), pooled over the windows seen so far. C is the median of
 C_i = w_i A_i / sigma_i over the subject's earlier trials (w_i the larger of b's and k_s's relative
-half-widths, OPEN_INTERVAL_HALF_WIDTH when an interval is open, A_i the release amplitude, sigma_i the same
-jitter over its own still windows before the release), which carries the subject's damping and the lab's noise; before any, DEFAULT_CONSTANT, measured on
+half-widths, OPEN_INTERVAL_HALF_WIDTH when an interval is open, A_i its hold's distance from the quiet stance and
+sigma_i the jitter of its still windows before the release, both measured as live), which carries the subject's damping and the lab's noise; before any, DEFAULT_CONSTANT, measured on
 the virtual lab with a person-like subject (benchmarks/bench_release_guidance.py, docs/benchmarks/
 release-guidance.txt, where the model is checked: w against sigma / A over unguided trials). Stiffness falls
 slowly with the amplitude (Loram et al. 2007), which the model leaves out: it changes C by a few percent.
@@ -210,18 +210,23 @@ def relative_half_width(trial: dict) -> float:
 
 
 def earlier_trial(trial: dict, t_s, theta_rad) -> EarlierTrial | None:
-    """A trial row of the study (with its result) and its per-frame angle record (t_s (N,) s, theta_rad (N,)
-    rad, the analysis's frames.csv): what the guidance learns from it, or None when it has no estimate, no
-    release amplitude or no still window before its release."""
-    amplitude = trial.get("release_amplitude_deg")
+    """A trial row of the study (with its result) or an analysis's summary, and its per-frame angle record (t_s
+    (N,) s, theta_rad (N,) rad, the analysis's frames.csv): what the guidance learns from it, or None when it
+    has no estimate, no release or no still window before its release. Its amplitude is the hold's, measured as
+    the live guidance measures it (from the quiet stance; the reported release amplitude when no quiet stance is
+    in the record), so that C relates the same figures."""
     t_release = trial.get("t_release_s")
     width = relative_half_width(trial)
-    if amplitude is None or t_release is None or math.isnan(width):
+    if t_release is None or math.isnan(width):
         return None
     t = np.asarray(t_s, float)
     before = t < t_release - 0.1
-    noise = angle_jitter_rad(t[before], np.asarray(theta_rad, float)[before])
-    if not math.isfinite(noise) or noise <= 0:
+    if not before.any():
         return None
-    return EarlierTrial(amplitude_rad=math.radians(amplitude), noise_rad=noise,
+    held = guidance(t[before], np.asarray(theta_rad, float)[before], t_start_s=float(t[0]))
+    amplitude = held.hold_rad if held.state == "held" and math.isfinite(held.hold_rad) else (
+        math.radians(trial["release_amplitude_deg"]) if trial.get("release_amplitude_deg") is not None else math.nan)
+    if not (math.isfinite(held.noise_rad) and held.noise_rad > 0 and math.isfinite(amplitude) and amplitude > 0):
+        return None
+    return EarlierTrial(amplitude_rad=amplitude, noise_rad=held.noise_rad,
                         half_width=min(width, OPEN_INTERVAL_HALF_WIDTH))
