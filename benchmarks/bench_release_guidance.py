@@ -14,8 +14,9 @@ the model) and C's spread.
 
     .venv/bin/python benchmarks/bench_release_guidance.py [--subjects 4] [--trials 6] [--jobs 2] [--world W]
 
-Worlds: "person" (PERSON_LIKE as the app's virtual lab has it) and "stiff-damped, noisy" (damping ratios 0.6-1.2
-and 4 x its marker noise: loose clothing, dim light), where poorly determined trials are common.
+Worlds: "person" (PERSON_LIKE as the app's virtual lab has it), "damped, noisier" (damping ratios 0.4-0.9, twice
+its marker noise) and "stiff-damped, noisy" (0.6-1.2 and 4 x its marker noise: loose clothing, dim light), where
+poorly determined trials are common.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ DURATION_S = 12.0
 MAX_PUSH_RAD = 0.16  # about 9 deg: a push a clinician still gives a standing adult
 # world: (zeta range of the subjects, marker noise factor on PERSON_LIKE's)
 WORLDS = {"person": ((0.25, 0.6), 1.0),
+          "damped, noisier": ((0.4, 0.9), 2.0),
           "stiff-damped, noisy": ((0.6, 1.2), 4.0)}  # damping near critical, markers on loose clothing, dim light
 
 

@@ -19,11 +19,18 @@ POORLY_DETERMINED_HALF_WIDTH, 0.25) for b or k_s, so it needs
 sigma is the angle's jitter while it is still: the SD about a straight line over each still window of
 WINDOW_S (the quiet stance before the push, the hold), pooled over the windows seen so far. C is the median of
 C_i = w_i A_i / sigma_i over the subject's earlier trials (w_i the larger of b's and k_s's relative
-half-widths, OPEN_INTERVAL_HALF_WIDTH when an interval is open, A_i its hold's distance from the quiet stance and
-sigma_i the jitter of its still windows before the release, both measured as live), which carries the subject's damping and the lab's noise; before any, DEFAULT_CONSTANT, measured on
-the virtual lab with a person-like subject (benchmarks/bench_release_guidance.py, docs/benchmarks/
-release-guidance.txt, where the model is checked: w against sigma / A over unguided trials). Stiffness falls
-slowly with the amplitude (Loram et al. 2007), which the model leaves out: it changes C by a few percent.
+half-widths, OPEN_INTERVAL_HALF_WIDTH when an interval is open, A_i its hold's distance from the quiet stance
+and sigma_i the jitter of its still windows before the release, both measured as live), which carries the
+subject's damping and the lab's noise; before any, DEFAULT_CONSTANT, measured on the virtual lab with
+person-like subjects (benchmarks/bench_release_guidance.py, docs/benchmarks/release-guidance.txt).
+
+How far the model holds. Within one trial (the same subject and noise) it holds on the release fit: half the
+amplitude or twice the noise, twice the width (tests/test_release_guidance.py, within 25 %). Across trials C
+varies with the damping ratio (about 5 at zeta 0.3-0.6, tens near critical damping, where the recoil barely
+swings back and b and k_s trade off along a ridge) and with how slowly the noise varies, so the first trial of
+a subject is guided by the virtual lab's C and the later ones by the subject's own; near critical damping a
+larger push helps less than the model says. Stiffness falls slowly with the amplitude (Loram et al. 2007),
+which the model leaves out: a few percent of C.
 """
 
 from __future__ import annotations
