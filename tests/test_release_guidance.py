@@ -109,3 +109,16 @@ def test_the_models_scaling_holds_on_the_release_fit():
     w = _width(0.08, 0.002)
     assert _width(0.04, 0.002) / w == pytest.approx(2.0, rel=0.25)
     assert _width(0.08, 0.004) / w == pytest.approx(2.0, rel=0.25)
+
+
+def test_after_the_release_it_says_released_not_held():
+    t, theta = _held_record(0.05, 0.0006, seconds=4.4)
+    after = np.arange(4.4, 9.0, 1 / RATE_HZ)  # released at 4.4 s: a damped swing back to the lean, then still
+    swing = 0.02 - 0.05 * np.exp(-(after - 4.4) / 0.6) * np.cos(3.0 * (after - 4.4))
+    t_all, theta_all = np.concatenate([t, after]), np.concatenate([theta, swing])
+    assert guidance(t, theta, t_start_s=0.0).state == "held"
+    for cut in (5.0, 9.0):  # while it swings, and once it has settled
+        g = guidance(t_all[t_all < cut], theta_all[t_all < cut], t_start_s=0.0)
+        assert g.state == "released" and math.isnan(g.hold_rad) and g.text().startswith("released"), cut
+    late = t_all > 2.6  # no quiet stance seen: a hold, then motion, is still a release
+    assert guidance(t_all[late], theta_all[late], t_start_s=0.0).state == "released"

@@ -75,7 +75,7 @@ class EarlierTrial:
 @dataclass(frozen=True)
 class Guidance:
     """What to show while a trial records. state: 'waiting' (too few samples), 'quiet' (still, not pushed yet),
-    'moving', 'held'. hold_rad: the angle's distance from the quiet stance now (NaN when no quiet stance was
+    'moving', 'held', 'released' (a hold and motion after it). hold_rad: the angle's distance from the quiet stance now (NaN when no quiet stance was
     seen); noise_rad: the jitter so far (NaN when no still window yet); needed_rad: the release amplitude the
     trial needs (C sigma / W, NaN without sigma); guided_rad: needed_rad times MARGIN, the angle to hold;
     constant: C; from_trials: how many earlier trials C comes from (0: DEFAULT_CONSTANT)."""
@@ -100,6 +100,8 @@ class Guidance:
         if not math.isfinite(self.needed_rad):
             return "release guidance: measuring the marker noise (hold the subject still)"
         needed = f"{math.degrees(self.guided_rad):.1f} deg"
+        if self.state == "released":
+            return f"released ({needed} back was the guided hold)"
         if self.state != "held":
             return f"push the subject back at least {needed} before letting go"
         if not math.isfinite(self.hold_rad):
@@ -129,9 +131,8 @@ def _line_fit(t: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     return slope, float(np.sqrt(resid @ resid / max(len(y) - 2, 1)))
 
 
-def still_windows(t_s, theta_rad) -> list[tuple[float, float, float]]:
-    """t_s (N,) s, theta_rad (N,) rad (NaN = not measured). The consecutive WINDOW_S windows in which the angle
-    is still, as (end time s, mean rad, jitter rad), oldest first."""
+def _windows(t_s, theta_rad) -> list[tuple[float, float, float, bool]]:
+    """The consecutive WINDOW_S windows with samples enough, as (end time s, mean rad, jitter rad, still)."""
     t = np.asarray(t_s, float)
     th = np.asarray(theta_rad, float)
     ok = np.isfinite(t) & np.isfinite(th)
@@ -146,9 +147,15 @@ def still_windows(t_s, theta_rad) -> list[tuple[float, float, float]]:
         if i1 - i0 < MIN_WINDOW_SAMPLES or t[i1 - 1] - t[i0] < 0.75 * WINDOW_S:
             continue
         slope, jitter = _line_fit(t[i0:i1], th[i0:i1])
-        if abs(slope) < STILL_SLOPE_RAD_S and jitter < STILL_JITTER_RAD:
-            out.append((float(t[i1 - 1]), float(th[i0:i1].mean()), jitter))
+        still = abs(slope) < STILL_SLOPE_RAD_S and jitter < STILL_JITTER_RAD
+        out.append((float(t[i1 - 1]), float(th[i0:i1].mean()), jitter, bool(still)))
     return out
+
+
+def still_windows(t_s, theta_rad) -> list[tuple[float, float, float]]:
+    """t_s (N,) s, theta_rad (N,) rad (NaN = not measured). The consecutive WINDOW_S windows in which the angle
+    is still, as (end time s, mean rad, jitter rad), oldest first."""
+    return [w[:3] for w in _windows(t_s, theta_rad) if w[3]]
 
 
 def angle_jitter_rad(t_s, theta_rad) -> float:
@@ -195,7 +202,15 @@ def guidance(t_s, theta_rad, earlier: Sequence[EarlierTrial] = (), *, t_start_s:
     recent = tf > tf[-1] - WINDOW_S
     slope, jitter = _line_fit(tf[recent], thf[recent])
     still_now = recent.sum() >= MIN_WINDOW_SAMPLES and abs(slope) < STILL_SLOPE_RAD_S and jitter < STILL_JITTER_RAD
-    if not still_now:
+    # released: a still window away from the quiet stance (a hold) and motion after it
+    held_before = released = False
+    for _, mean, _, still in _windows(t, th):
+        away = not math.isfinite(quiet) or abs(mean - quiet) >= MIN_HOLD_RAD
+        held_before = held_before or (still and away)
+        released = released or (held_before and not still)
+    if released:
+        state, hold = "released", float("nan")
+    elif not still_now:
         state, hold = "moving", float("nan")
     else:
         hold = abs(float(thf[recent].mean()) - quiet) if math.isfinite(quiet) else float("nan")
