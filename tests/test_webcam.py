@@ -92,7 +92,7 @@ def test_the_fake_device_reads_a_file_as_cv2_videocapture_does(mjpg_video):
 def test_frames_are_timed_when_they_arrived_and_only_real_losses_count(frames, profile, hiccup_s):
     """10 ms of work a frame, and on every 5th frame a hiccup of 80 ms (more than two frame periods): each
     frame's time is its arrival (DirectShow's grab() does not wait: retrieve() does) and the losses counted are
-    the frames the backend really dropped (V4L2's 4 buffers and Media Foundation's queue of 3 drop none;
+    the frames the backend really dropped (V4L2's 10 buffers and Media Foundation's queue of 3 drop none;
     DirectShow's sample grabber and AVFoundation's delegate keep one frame)."""
     cam, clock, factory = _camera(profile, frames)
     with cam:
