@@ -62,13 +62,14 @@ def remember_settings(name: str, usb_path: str, settings: CameraSettings) -> Non
 
 
 class CameraSettingsDialog(QDialog):
-    """slot: which of the main window's cameras. Applied through the capture worker (its own thread)."""
+    """cameras: the window's RigController; service: its TrialService (the marker colour looked for); slot:
+    which camera. Applied through the capture worker (its own thread)."""
 
-    def __init__(self, main, slot: int):
-        super().__init__(main)
-        self.main, self.slot = main, slot
-        self.worker = main.cameras[slot].worker
-        info = main.camera_info.get(slot)
+    def __init__(self, parent, cameras, service, slot: int):
+        super().__init__(parent)
+        self.cameras, self.service, self.slot = cameras, service, slot
+        self.worker = cameras.worker(slot)
+        info = cameras.camera_info.get(slot)
         self.setWindowTitle(f"Camera {slot} settings")
         read = dict(info.settings) if info is not None else {}
         self.backend = info.backend if info is not None else ""
@@ -144,16 +145,16 @@ class CameraSettingsDialog(QDialog):
 
     def _remember(self) -> None:
         source = self.worker.source
-        name = self.main.camera_info[self.slot].name if self.slot in self.main.camera_info else f"camera {self.slot}"
+        info = self.cameras.camera_info.get(self.slot)
+        name = info.name if info is not None else f"camera {self.slot}"
         remember_settings(name, getattr(source, "usb_path", ""), self.settings())
         self.read_back.setText(self.read_back.text() + "<br>remembered for this camera")
 
     def _refresh(self) -> None:
-        newest = self.main.newest[self.slot]
-        if newest is None:
+        image = self.cameras.newest_image(self.slot)
+        if image is None:
             return
-        image = newest[0].image
-        mask = green_mask(image, self.main.service.live.settings.hsv)
+        mask = green_mask(image, self.service.live.settings.hsv)
         self.view.show_image(image)
         self.mask_view.show_image(cv2.cvtColor(mask, cv2.COLOR_GRAY2BGR))
         self.mask_count.setText(f"marker pixels: {int(np.count_nonzero(mask))}")

@@ -501,19 +501,9 @@ def cmd_subject(args) -> int:
     return 0
 
 
-def _reanalyse_one(request):
-    """One stored trial, in a worker process: (trial_id, VideoAnalysis or None, error)."""
-    try:
-        return request.trial_id, request.run(), ""
-    except AnkleCamError as exc:
-        return request.trial_id, None, str(exc)
-
-
 def cmd_reanalyze(args) -> int:
-    import concurrent.futures as cf
-
     from core.geometry import calibration_io
-    from core.processes import children_ignore_interrupts, die_with_parent
+    from core.study.batch import BatchReanalysis, dask_executor, local_executor
     from core.study.store import Study
     from core.study.trials import TrialService
 
@@ -523,31 +513,25 @@ def cmd_reanalyze(args) -> int:
         if args.calibration is not None:
             cal_id = study.add_calibration(calibration_io.load_calibration(args.calibration))
         requests, skipped = service.stored_requests(calibration_id=cal_id, method=args.method)
-        by_id = {r.trial_id: r for r in requests}
-        done, failed = 0, []
-        workers = max(1, min(args.jobs, len(requests) or 1))
+        batch = BatchReanalysis(service, requests)
+        executor = dask_executor(args.scheduler) if args.scheduler else \
+            local_executor(max(1, min(args.jobs, len(requests) or 1)))
 
-        # the workers die with this process (killed with -9 too), and hold no copy of the study's lock
-        with cf.ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent) as pool:
-            with children_ignore_interrupts():  # Ctrl+C stops the batch here, without a traceback per worker
-                futures = [pool.submit(_reanalyse_one, r) for r in requests]
+        def show(progress) -> None:
+            if not args.json:
+                say(f"\r[{'#' * int(30 * progress.done / progress.total):<30s}] {progress.done}/{progress.total} "
+                    "trials")
+
+        with executor:
             try:  # each result is filed as it comes, so an interrupted batch keeps what it finished
-                for fut in cf.as_completed(futures):
-                    trial_id, analysis, error = fut.result()
-                    if analysis is None:
-                        failed.append({"trial_id": trial_id, "error": error})
-                    else:
-                        service.file_result(by_id[trial_id], analysis)
-                    done += 1
-                    if not args.json:
-                        bar = "#" * int(30 * done / len(requests))
-                        say(f"\r[{bar:<30s}] {done}/{len(requests)} trials")
+                progress = batch.run(executor, on_progress=show)
             except KeyboardInterrupt:  # the trials not yet started are not started
-                pool.shutdown(wait=False, cancel_futures=True)
-                say(f"\n{done} of {len(requests)} trials were re-analysed and filed before the interruption\n")
+                say(f"\n{batch.progress.done} of {len(requests)} trials were re-analysed and filed before the "
+                    "interruption\n")
                 raise
         if not args.json and requests:
             say("\n")
+    done, failed = progress.done, list(progress.failed)
     out = {"trials": len(requests) + len(skipped), "reanalysed": done - len(failed), "failed": failed,
            "skipped": skipped}
     emit(out, args.json,
@@ -712,6 +696,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=whole("--jobs", 1, MAX_JOBS), default=2, metavar="N",
                    help=f"parallel processes, 1 to {MAX_JOBS} (default 2)")
     p.add_argument("--method", choices=METHODS, default="best")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="analyse on the Dask cluster whose scheduler is here (tcp://host:8786; every worker sees the "
+                        "study at the same path): pip install 'anklecam[cluster]'")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_reanalyze)
 

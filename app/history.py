@@ -15,6 +15,7 @@ from PySide6.QtWidgets import (QAbstractItemView, QHBoxLayout, QHeaderView, QLab
 from core.study.formatting import show_estimate, show_spread, trial_figures
 from core.study.report import FLAG_LEGEND, flag_codes
 from core.study.subject_stats import describe, shared_error_text
+from core.study.session import Action, allows
 
 COLUMNS = ["trial", "date", "state", "accepted", "k (N m/rad)", "k_s (N m/rad)", "b (N m s/rad)", "flags", "note"]
 
@@ -193,14 +194,13 @@ class TrialHistory(QWidget):
         t = self.selected_trial()
         self.show_button.setEnabled(t is not None)
         self.accept_button.setEnabled(t is not None and t["k"] is not None and t["accepted"] != 1)
-        self.reject_button.setEnabled(t is not None and t["accepted"] != 0 and t["state"] in ("done", "failed"))
-        self.reanalyse_button.setEnabled(t is not None and t["state"] in ("done", "failed", "interrupted"))
+        self.reject_button.setEnabled(t is not None and t["accepted"] != 0 and allows(t["state"], Action.REJECT))
+        self.reanalyse_button.setEnabled(t is not None and allows(t["state"], Action.REANALYSE))
         if t is not None:
             self.note_edit.setText(t["note"])
         for b in (self.csv_button, self.pdf_button, self.print_button):
             b.setEnabled(bool(self.subject_id))
-        self.reanalyse_all_button.setEnabled(any(t["state"] in ("done", "failed", "interrupted")
-                                                 for t in self.trials))
+        self.reanalyse_all_button.setEnabled(any(allows(t["state"], Action.REANALYSE) for t in self.trials))
 
     def _show(self, row: int) -> None:
         if 0 <= row < len(self.trials):

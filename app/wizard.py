@@ -80,8 +80,9 @@ class RigPage(QWizardPage):
         self._show_check()
 
     def _show_check(self) -> None:
-        self.check.setText("<br>".join(camera_check_text(slot, cam.worker, self.wiz.main.camera_info.get(slot))
-                                       for slot, cam in enumerate(self.wiz.main.cameras)))
+        cameras = self.wiz.cameras
+        self.check.setText("<br>".join(camera_check_text(slot, cameras.worker(slot), cameras.camera_info.get(slot))
+                                       for slot in range(len(cameras.threads))))
 
     def _browse(self) -> None:
         path, _ = QFileDialog.getOpenFileName(self, "Rig file", str(Path(self.path.text()).parent), "Rig (*.json)")
@@ -136,7 +137,7 @@ class CapturePage(QWizardPage):
 
     def _tick(self) -> None:
         for k, view in enumerate(self.views):
-            newest = self.wiz.main.newest[k]
+            newest = self.wiz.cameras.newest[k]
             if newest is not None:
                 frame = newest[0]
                 view.show_image(frame.image)
@@ -146,7 +147,7 @@ class CapturePage(QWizardPage):
             self._capturing = False
             self._fit()
         if self._fitting:  # the stage the fit is at, with the time it has taken so far
-            self._stage = self.wiz.main.analysis_process.progress_text() or self._stage
+            self._stage = self.wiz.jobs.analysis_process.progress_text() or self._stage
             if self._stage:
                 self._started = self._started or time.monotonic()
                 text = f"{self._stage}... ({time.monotonic() - self._started:.0f} s)"
@@ -165,14 +166,12 @@ class CapturePage(QWizardPage):
         views = [[img for _, img in frames[:FRAMES_TO_AVERAGE]] for frames in self._frames]
         rig = self.wiz.rig
         self.status.setText("finding the boards and fitting...")
-        analysis_process = self.wiz.main.analysis_process
         self._fitting, self._started, self._stage = True, None, ""
-        self.job = JobThread(lambda: analysis_process.call(calibrate_with_progress, views, rig,
-                                                           source="calibration wizard"), "calibration")
+        self.job = JobThread(lambda: self.wiz.jobs.analysis_process.call(calibrate_with_progress, views, rig,
+                                                                         source="calibration wizard"), "calibration")
         self.job.job.job_finished.connect(self._fitted)
         self.job.job.job_failed.connect(self._failed)
-        self.wiz.main.jobs.append(self.job)
-        self.job.start()
+        self.wiz.jobs.start(self.job)
 
     def _fitted(self, result) -> None:
         self._fitting = False
@@ -237,15 +236,19 @@ class ResultsPage(QWizardPage):
 
 
 class CalibrationWizard(QWizard):
-    def __init__(self, main):
-        super().__init__(main)
-        self.main = main
+    """cameras: the window's RigController (the live frames, what each camera delivers); jobs: app.workers.Jobs
+    (the fit runs in the analysis process); calibrated(calibration): files the result; lab: the virtual lab,
+    whose experimenter brings the rig in while the wizard is open."""
+
+    def __init__(self, parent, cameras, jobs, calibrated, *, lab=None):
+        super().__init__(parent)
+        self.cameras, self.jobs, self.calibrated, self.lab = cameras, jobs, calibrated, lab
         self.rig = None
         self.result = None
         self.setWindowTitle("Calibrate the cameras")
         self.resize(900, 640)
-        if main.lab is not None:
-            main.lab.set_scene("rig")  # the virtual experimenter brings the rig in
+        if lab is not None:
+            lab.set_scene("rig")  # the virtual experimenter brings the rig in
         self.rig_page = RigPage(self)
         self.addPage(self.rig_page)
         self.capture_page = CapturePage(self)
@@ -255,11 +258,11 @@ class CalibrationWizard(QWizard):
 
     def accept(self) -> None:
         if self.result is not None:  # kept with it: each camera's name, USB port, settings and view now
-            self.main.set_calibration(replace(self.result.calibration, hardware=self.main.camera_records()))
+            self.calibrated(replace(self.result.calibration, hardware=self.cameras.camera_records()))
         super().accept()
 
     def _done(self, _code: int) -> None:
         self.capture_page.timer.stop()
         self.rig_page.check_timer.stop()
-        if self.main.lab is not None:
-            self.main.lab.set_scene("subject")
+        if self.lab is not None:
+            self.lab.set_scene("subject")

@@ -12,7 +12,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import queue
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
 from PySide6.QtCore import QObject, Qt, QThread, Signal, Slot
@@ -103,12 +103,13 @@ def _ready() -> bool:
     return True
 
 
-class AnalysisProcess:
+class AnalysisProcess(Executor):
     """One worker process for heavy jobs, started (and warmed up) ahead of the first one.
 
     call(fn, *args, **kwargs) blocks until fn's result comes back (call it from a JobThread); fn and its
     arguments must pickle. A worker that dies is replaced on the next call, and the call that lost it fails
-    with an AnalysisError that says the recorded files are kept."""
+    with an AnalysisError that says the recorded files are kept. As an Executor (`submit`) it runs a batch
+    (core.study.batch) one trial after another at the same low priority."""
 
     def __init__(self):
         self._pool: ProcessPoolExecutor | None = None
@@ -132,6 +133,15 @@ class AnalysisProcess:
             raise AnalysisError("the analysis process stopped unexpectedly; the recorded videos are kept, "
                                 "re-analyse the trial (anklecam reanalyze --study DIR)") from exc
 
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        self.start()
+        try:
+            return self._pool.submit(fn, *args, **kwargs)
+        except BrokenProcessPool:  # the worker died since: a new one takes this job
+            self._pool = None
+            self.start()
+            return self._pool.submit(fn, *args, **kwargs)
+
     def progress_text(self) -> str | None:
         """The latest stage a job reported (report_progress), or None when none came since the last call."""
         text = None
@@ -142,10 +152,42 @@ class AnalysisProcess:
                 break
         return text
 
-    def shutdown(self) -> None:
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = True) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
         if self._progress is not None:
             self._progress.close()
             self._progress = None
+
+
+class Jobs:
+    """The window's background jobs: the one analysis process and the threads that wait on it. Presenters,
+    the wizard and the settings dialog start their jobs here; shutdown waits for them all."""
+
+    def __init__(self):
+        self.analysis_process = AnalysisProcess()
+        self.analysis_process.start()
+        self._threads: list[JobThread] = []
+
+    def start(self, job: JobThread) -> JobThread:
+        self._threads = [j for j in self._threads if j.thread.isRunning()]  # finished jobs need no keeping
+        self._threads.append(job)
+        job.start()
+        return job
+
+    def in_process(self, fn, *args, name: str = "job", finished=None, failed=None) -> JobThread:
+        """fn(*args) in the analysis process, waited on by a thread of its own; finished(result) and
+        failed(message) are called on the thread that owns their object (a bound method of a widget: the GUI's)."""
+        process = self.analysis_process
+        job = JobThread(lambda: process.call(fn, *args), name)
+        if finished is not None:
+            job.job.job_finished.connect(finished)
+        if failed is not None:
+            job.job.job_failed.connect(failed)
+        return self.start(job)
+
+    def shutdown(self) -> None:
+        for job in self._threads:
+            job.wait()
+        self.analysis_process.shutdown()

@@ -55,17 +55,17 @@ def record_with_hogs(window, study, hogs: int, seconds: float) -> list[dict]:
     try:
         _wait(3.0)  # the hogs under way
         before = [(cam.worker.source.frames_lost, cam.worker.source.simulator_skipped, cam.worker.detections_skipped)
-                  for cam in window.cameras]
-        window.arm()
-        window.start_recording()
+                  for cam in window.rig.threads]
+        window.trial.arm()
+        window.trial.start_recording()
         if window.service.state != State.RECORDING:
-            raise SystemExit(f"the trial did not start: {window.message.text()}")
+            raise SystemExit(f"the trial did not start: {window.trial.message.text()}")
         trial_id = window.service.trial["id"]
         deadline = time.monotonic() + seconds + 30
         while window.service.state == State.RECORDING and time.monotonic() < deadline:
             _wait(0.5)
         after = [(cam.worker.source.frames_lost, cam.worker.source.simulator_skipped, cam.worker.detections_skipped)
-                 for cam in window.cameras]
+                 for cam in window.rig.threads]
         trial = study.trial(trial_id)
     finally:
         for p in procs:
@@ -99,7 +99,7 @@ def main(seconds: float = 40.0) -> None:
             window, study, _ = open_simulated_window(d, auto_stop_s=seconds, subject="B01", **kw)
             try:
                 deadline = time.monotonic() + 300
-                while not all(n is not None for n in window.newest) and time.monotonic() < deadline:
+                while not all(n is not None for n in window.rig.newest) and time.monotonic() < deadline:
                     _wait(0.5)  # the cameras under way
                 _wait(3.0)
                 for hogs in (0, 1, 2):

@@ -25,7 +25,7 @@ def main(seconds: float = 20.0) -> None:
     with tempfile.TemporaryDirectory() as d:
         window, study, lab = open_simulated_window(d)
         gui_times, stamps = [], [[], []]
-        on_frame, refresh = window._on_frame, window._refresh
+        on_frame, refresh = window.rig._on_frame, window._refresh
 
         def timed_frame(frame, fix):
             t0 = time.perf_counter()
@@ -38,7 +38,7 @@ def main(seconds: float = 20.0) -> None:
             refresh()
             gui_times.append(time.perf_counter() - t0)
 
-        for cam in window.cameras:
+        for cam in window.rig.threads:
             cam.worker.frame_captured.disconnect()
             cam.worker.frame_captured.connect(timed_frame)
         window.timer.timeout.disconnect()
@@ -48,7 +48,7 @@ def main(seconds: float = 20.0) -> None:
         QTimer.singleShot(int(1000 * seconds), loop.quit)
         loop.exec()
         watch.stop()
-        reader_lost = [cam.worker.source.frames_lost for cam in window.cameras]
+        reader_lost = [cam.worker.source.frames_lost for cam in window.rig.threads]
         window.shutdown()
         study.close()
     for k in range(2):

@@ -42,7 +42,7 @@ def open_simulated_window(study_dir: str, *, auto_stop_s: float | None = None, s
     window.show()
     settle_garbage_collector()  # as app.launcher does
     if subject:
-        window._refresh_subjects(select=subject)
+        window.trial.refresh_subjects(select=subject)
     return window, study, lab
 
 

@@ -37,20 +37,20 @@ def main(minutes: float = 10.0) -> None:
     with tempfile.TemporaryDirectory() as d:
         window, study, lab = open_simulated_window(d, auto_stop_s=15.0, subject="SOAK")
         stamps = [[], []]
-        for cam in window.cameras:
+        for cam in window.rig.threads:
             cam.worker.frame_captured.connect(lambda f, fix: stamps[f.camera_id].append(f.t_capture_s))
         def keep_recording():
             if window.service.state in (State.IDLE, State.DONE, State.FAILED):
-                window.arm()
-                window.start_recording()
+                window.trial.arm()
+                window.trial.start_recording()
         # the probe's own start-up (an interpreter and Qt) must not fall into the measured minutes either
         probe = start_scheduling_probe(60.0 * minutes + 5.0)
         loop = QEventLoop()
         QTimer.singleShot(5000, loop.quit)  # start-up: the camera and analysis processes come up
         loop.exec()
         rss0, kids0 = rss_mb(), children_rss_mb()
-        lost0 = [cam.worker.source.frames_lost for cam in window.cameras]
-        skipped0 = [cam.worker.source.simulator_skipped for cam in window.cameras]
+        lost0 = [cam.worker.source.frames_lost for cam in window.rig.threads]
+        skipped0 = [cam.worker.source.simulator_skipped for cam in window.rig.threads]
         n0 = [len(s) for s in stamps]
         cpu = CpuMeter()
         watch = EventLoopWatch(on_beat=keep_recording,
@@ -61,9 +61,9 @@ def main(minutes: float = 10.0) -> None:
         rss1, kids1 = rss_mb(), children_rss_mb()
         cpu_figures = cpu.report()
         watch.stop()
-        reader_lost = [cam.worker.source.frames_lost - lost0[k] for k, cam in enumerate(window.cameras)]
+        reader_lost = [cam.worker.source.frames_lost - lost0[k] for k, cam in enumerate(window.rig.threads)]
         probe_figures = probe()
-        skipped = [cam.worker.source.simulator_skipped - skipped0[k] for k, cam in enumerate(window.cameras)]
+        skipped = [cam.worker.source.simulator_skipped - skipped0[k] for k, cam in enumerate(window.rig.threads)]
         trials = study.trials("SOAK")
         rec_drops = sum(sum(t["drops"]) for t in trials)
         window.shutdown()

@@ -46,6 +46,32 @@ def _true_calibration(lab, **kw):
                        loo={"mean": 0.5, "sd": 0.1, "max": 1.0, "n": 10}, **kw)
 
 
+class SteppedClock:
+    """The trial service's clock in a test: monotonic time, moved forward at once when the test says (a
+    recording's seconds pass without waiting for them)."""
+
+    def __init__(self):
+        self.offset_s = 0.0
+
+    def __call__(self) -> float:
+        return time.monotonic() + self.offset_s
+
+    def advance(self, s: float) -> None:
+        self.offset_s += s
+
+
+def _wait_for_frames(qtbot, window, n, timeout=30000):
+    """Until each camera has delivered n more frames: the frames' events, not a fixed wait."""
+    start = [f[0].index for f in window.rig.newest]
+    qtbot.waitUntil(lambda: all(f[0].index >= i + n for f, i in zip(window.rig.newest, start)), timeout=timeout)
+
+
+def _recorded_frames(window) -> int:
+    """Frames each camera's recorder has written so far in the trial recording (the fewest)."""
+    sinks = window.service.sinks
+    return min((s.recorder.frames_written for s in sinks), default=0)
+
+
 def _click_tab(qtbot, tabs, title):
     bar = tabs.tabBar()
     index = next(i for i in range(tabs.count()) if tabs.tabText(i) == title)
@@ -67,12 +93,12 @@ def _shot(widget, name):
 def _add_subject(qtbot, window, subject_id, mass_kg, height_m):
     """Add subject..., typed into the dialog and OK clicked, as a clinician does."""
     qtbot.mouseClick(window.subject_button, Qt.LeftButton)
-    qtbot.waitUntil(window.subject_dialog.isVisible, timeout=3000)
-    qtbot.keyClicks(window.subject_dialog.id_edit, subject_id)
-    qtbot.keyClicks(window.subject_dialog.mass, mass_kg)
-    qtbot.keyClicks(window.subject_dialog.height, height_m)
-    qtbot.mouseClick(window.subject_dialog.ok_button, Qt.LeftButton)
-    assert window.subject_combo.currentText() == subject_id, window.subject_dialog.error.text()
+    qtbot.waitUntil(window.trial.subject_dialog.isVisible, timeout=3000)
+    qtbot.keyClicks(window.trial.subject_dialog.id_edit, subject_id)
+    qtbot.keyClicks(window.trial.subject_dialog.mass, mass_kg)
+    qtbot.keyClicks(window.trial.subject_dialog.height, height_m)
+    qtbot.mouseClick(window.trial.subject_dialog.ok_button, Qt.LeftButton)
+    assert window.trial.subject_combo.currentText() == subject_id, window.trial.subject_dialog.error.text()
 
 
 @pytest.fixture
@@ -91,11 +117,11 @@ def app_window(qtbot, tmp_path, no_thread_left):
 
 def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch):
     window, study, lab = app_window
-    qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=30000)
-    assert window.findChild(type(window.state_label), "simulatedBanner").text().startswith("SIMULATED")
+    qtbot.waitUntil(lambda: all(n is not None for n in window.rig.newest), timeout=30000)
+    assert window.findChild(type(window.trial.state_label), "simulatedBanner").text().startswith("SIMULATED")
     assert "No calibration" in window.calibration_label.text()
-    qtbot.mouseClick(window.arm_button, Qt.LeftButton)  # refused: nothing is calibrated yet
-    assert window.service.state == State.IDLE and "calibrate" in window.message.text()
+    qtbot.mouseClick(window.trial.arm_button, Qt.LeftButton)  # refused: nothing is calibrated yet
+    assert window.service.state == State.IDLE and "calibrate" in window.trial.message.text()
 
     # calibration wizard: rig page -> capture and fit -> results -> finish
     qtbot.waitUntil(window.calibrate_button.isEnabled, timeout=3000)
@@ -109,9 +135,9 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     rig_views = [lab._rig_image(k).astype(np.float32) for k in range(2)]  # what the cameras will show
     qtbot.mouseClick(wiz.button(QWizard.NextButton), Qt.LeftButton)
     # the rig comes into the virtual cameras' view (rendered in their processes, first one takes a moment)
-    qtbot.waitUntil(lambda: all(np.abs(n[0].image - rig_views[k]).mean() < 8 for k, n in enumerate(window.newest)),
+    qtbot.waitUntil(lambda: all(np.abs(n[0].image - rig_views[k]).mean() < 8 for k, n in enumerate(window.rig.newest)),
                     timeout=90000)  # generous: a loaded machine renders slowly
-    qtbot.wait(300)
+    _wait_for_frames(qtbot, window, 4)  # the rig at rest
     stages = []
 
     def fitted_or_refused():  # and note each stage the fit says it is at (issue 11: the fit shows progress)
@@ -126,7 +152,7 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
         qtbot.waitUntil(fitted_or_refused, timeout=300000)
         if wiz.result is not None:
             break
-        qtbot.wait(500)
+        _wait_for_frames(qtbot, window, 8)
     assert wiz.result is not None, wiz.capture_page.status.text()
     assert "both cameras: finding and naming the 8 boards" in stages, stages
     assert any(s.startswith("leave-one-out check") for s in stages), stages
@@ -148,19 +174,19 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     # a subject, then a trial
     _add_subject(qtbot, window, "S01", "75", "1.75")
     assert study.subject("S01").mass_kg == 75.0
-    qtbot.wait(1500)
+    _wait_for_frames(qtbot, window, 20)
     _shot(window, "main-live")
     done = []
     window.trial_finished.connect(done.append)
-    qtbot.mouseClick(window.arm_button, Qt.LeftButton)
+    qtbot.mouseClick(window.trial.arm_button, Qt.LeftButton)
     assert window.service.state == State.ARMED
-    qtbot.mouseClick(window.record_button, Qt.LeftButton)
+    qtbot.mouseClick(window.trial.record_button, Qt.LeftButton)
     assert window.service.state == State.RECORDING
-    qtbot.wait(2500)
+    qtbot.waitUntil(lambda: _recorded_frames(window) >= 35, timeout=30000)  # the push, on screen
     _shot(window, "main-recording")
     qtbot.waitUntil(lambda: bool(done), timeout=60000)
     analysis = done[0]
-    assert window.service.state == State.DONE, window.message.text()
+    assert window.service.state == State.DONE, window.trial.message.text()
     truth = lab.truth
     est = analysis.summary()
     diag = (f"k {est['k']:.1f}+-{est['k_se']:.1f} (true {truth.k}), b {est['b']:.1f} (true {truth.b:.1f}), h "
@@ -171,7 +197,7 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     assert abs(est["b"] / truth.b - 1) < 0.15, diag
     assert est["marker_source"] == "live", est["warnings"]  # the recorded live detection, no second pass
     # the paper's EKF's b and k_s along the recoil, beside the reported values and their intervals (issue 32)
-    view = window.result_view
+    view = window.results.result_view
     assert view.ekf_plots.isVisible() and not view.ekf_note.isVisible()
     for name in ("b", "k_s"):
         panel = view.ekf_panels[name]
@@ -179,18 +205,18 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
         assert panel.reported.value() == pytest.approx(
             float(trial_figures(est).estimates[name].shown.value))
     assert "paper's EKF: b " in view.label.text()
-    qtbot.wait(300)
-    assert window.message.text().startswith("trial 1 of S01 analysed: Accept or Reject below act on it")
-    assert window.accept_button.text() == "Accept trial 1" and window.reject_button.text() == "Reject trial 1"
+    assert window.trial.message.text().startswith("trial 1 of S01 analysed: Accept or Reject below act on it")
+    assert window.trial.accept_button.text() == "Accept trial 1"
+    assert window.trial.reject_button.text() == "Reject trial 1"
     _shot(window, "main-result")
-    qtbot.keyClicks(window.note_edit, "=cmd|' /C calc'!A0")  # a note that a spreadsheet would run
-    qtbot.mouseClick(window.accept_button, Qt.LeftButton)
-    assert window.note_edit.text() == "", "a note belongs to its trial (issue 11, bug 2)"
+    qtbot.keyClicks(window.trial.note_edit, "=cmd|' /C calc'!A0")  # a note that a spreadsheet would run
+    qtbot.mouseClick(window.trial.accept_button, Qt.LeftButton)
+    assert window.trial.note_edit.text() == "", "a note belongs to its trial (issue 11, bug 2)"
     assert study.trials("S01")[0]["note"] == "=cmd|' /C calc'!A0"
 
     # the subject's trials: the one just accepted is listed with its note
-    _click_tab(qtbot, window.tabs, "Subject's trials")
-    history = window.history
+    _click_tab(qtbot, window.results.tabs, "Subject's trials")
+    history = window.results.history
     assert history.table.rowCount() == 1 and history.table.item(0, 3).text() == "yes"
     assert history.table.item(0, 8).text() == "=cmd|' /C calc'!A0"
     # Analyse again, by clicks: the earlier result is kept, the new one shown
@@ -205,26 +231,26 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     again = json.loads(history_rows[-1]["summary"])
     assert again["marker_source"] == "live"
     assert [again[q] for q in ("k", "k_s", "b", "k_ci95")] == [est[q] for q in ("k", "k_s", "b", "k_ci95")]
-    assert window.tabs.currentWidget() is window.result_view
-    assert window.message.text().startswith("trial 1 analysed again from the same data: k ")
-    assert "as before; still accepted" in window.message.text()
+    assert window.results.tabs.currentWidget() is window.results.result_view
+    assert window.trial.message.text().startswith("trial 1 analysed again from the same data: k ")
+    assert "as before; still accepted" in window.trial.message.text()
     # and all of the subject's trials, one after the other, with progress
-    _click_tab(qtbot, window.tabs, "Subject's trials")
+    _click_tab(qtbot, window.results.tabs, "Subject's trials")
     done.clear()
     qtbot.mouseClick(history.reanalyse_all_button, Qt.LeftButton)
-    assert history.message.text() == "analysing again: 1 of 1..."
+    assert history.message.text() == "analysing again: 0 of 1 done..."
     qtbot.waitUntil(lambda: history.message.text().startswith("1 trial analysed again"), timeout=120000)
     assert len(study.results_history(study.trials("S01")[0]["id"])) == 3
 
     # Export CSV... opens the save dialog and writes what the clinician named (issue 11, bug 1)
-    _click_tab(qtbot, window.tabs, "Subject's trials")
+    _click_tab(qtbot, window.results.tabs, "Subject's trials")
     report = tmp_path / "réport S01.csv"
     asked = []
     monkeypatch.setattr(QFileDialog, "getSaveFileName",
                         staticmethod(lambda *a, **k: (asked.append(a) or str(report), "CSV (*.csv)")))
     qtbot.mouseClick(history.csv_button, Qt.LeftButton)
     qtbot.waitUntil(lambda: report.is_file(), timeout=60000)
-    qtbot.waitUntil(lambda: "report written" in window.message.text(), timeout=10000)
+    qtbot.waitUntil(lambda: "report written" in window.trial.message.text(), timeout=10000)
     assert asked
     rows = list(csv.reader(open(report, encoding="utf-8-sig")))
     header = next(r for r in rows if r and r[0] == "subject" and len(r) > 5)
@@ -236,7 +262,7 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     assert record["accepted"] == "yes"
     assert record["note"].startswith("'=")  # neutralised
     # the screen and the report count frames alike (issue 11, bug 6)
-    label = window.result_view.label.text()
+    label = window.results.result_view.label.text()
     assert "&plusmn;" not in label and f"{shown_k.shown.value} N m/rad" in label
     assert f"(95 % CI {shown_k.shown.interval_text()})" in label
     assert f"frames {record['frames_analysed']} analysed, {record['frames_missing']} without a 3D position" in label
@@ -252,12 +278,12 @@ def test_calibrate_waits_for_both_cameras(app_window, qtbot):
     """Calibrate... clicked before the cameras deliver would capture nothing (issue 11, bug 5): it opens once
     both cameras show frames, and says why until then."""
     window, _, _ = app_window
-    assert window.newest == [None, None]  # no event has been processed yet: no frame has reached the window
+    assert window.rig.newest == [None, None]  # no event has been processed yet: no frame has reached the window
     assert not window.calibrate_button.isEnabled()
     assert "waiting for both cameras" in window.calibrate_button.toolTip()
     qtbot.mouseClick(window.calibrate_button, Qt.LeftButton)
     assert getattr(window, "wizard", None) is None
-    qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=20000)
+    qtbot.waitUntil(lambda: all(n is not None for n in window.rig.newest), timeout=20000)
     qtbot.waitUntil(window.calibrate_button.isEnabled, timeout=2000)
     assert window.calibrate_button.toolTip() == ""
 
@@ -265,7 +291,7 @@ def test_calibrate_waits_for_both_cameras(app_window, qtbot):
 def test_subjects_are_added_and_edited_by_clicks_and_mass_and_height_are_never_defaulted(app_window, qtbot):
     window, study, _ = app_window
     qtbot.mouseClick(window.subject_button, Qt.LeftButton)
-    dlg = window.subject_dialog
+    dlg = window.trial.subject_dialog
     qtbot.waitUntil(dlg.isVisible, timeout=3000)
     assert dlg.mass.text() == "" and dlg.height.text() == ""  # nothing filled in for the clinician
     qtbot.keyClicks(dlg.id_edit, "S02")
@@ -285,17 +311,17 @@ def test_subjects_are_added_and_edited_by_clicks_and_mass_and_height_are_never_d
     qtbot.keyClicks(dlg.mass, "2,5")  # a decimal comma is read too
     assert dlg.error.text() == ""  # corrected: the error goes at once (issue 34, item 3)
     qtbot.mouseClick(dlg.ok_button, Qt.LeftButton)
-    assert not dlg.isVisible() and window.subject_combo.currentText() == "S02"
+    assert not dlg.isVisible() and window.trial.subject_combo.currentText() == "S02"
     assert study.subject("S02").mass_kg == 72.5
     qtbot.mouseClick(window.edit_subject_button, Qt.LeftButton)
-    edit = window.subject_dialog
+    edit = window.trial.subject_dialog
     assert edit.id_edit.isReadOnly() and edit.mass.text() == "72.5" and edit.height.text() == "1.8"
     edit.mass.clear()
     qtbot.keyClicks(edit.mass, "74")
     qtbot.keyClicks(edit.notes, "left ankle")
     qtbot.mouseClick(edit.ok_button, Qt.LeftButton)
     assert not edit.isVisible() and study.subject("S02").mass_kg == 74.0
-    assert study.subject("S02").notes == "left ankle" and "74 kg, 1.8 m saved" in window.message.text()
+    assert study.subject("S02").notes == "left ankle" and "74 kg, 1.8 m saved" in window.trial.message.text()
 
 
 def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, no_thread_left):
@@ -308,12 +334,12 @@ def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, n
     qtbot.addWidget(window)
     window.resize(1500, 950)  # as the app opens it
     window.show()
-    assert window.subject_combo.currentText() == "S01"  # the study's subject, listed at start
-    qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=30000)
-    qtbot.mouseClick(window.arm_button, Qt.LeftButton)
-    qtbot.mouseClick(window.record_button, Qt.LeftButton)
+    assert window.trial.subject_combo.currentText() == "S01"  # the study's subject, listed at start
+    qtbot.waitUntil(lambda: all(n is not None for n in window.rig.newest), timeout=30000)
+    qtbot.mouseClick(window.trial.arm_button, Qt.LeftButton)
+    qtbot.mouseClick(window.trial.record_button, Qt.LeftButton)
     qtbot.waitUntil(lambda: window.service.state == State.INTERRUPTED, timeout=20000)
-    assert "camera 0" in window.message.text() and "kept" in window.message.text()
+    assert "camera 0" in window.trial.message.text() and "kept" in window.trial.message.text()
     _shot(window, "main-camera-failed")
     trial = study.trials("S01")[0]
     assert trial["state"] == "interrupted" and trial["frames"] > 10
@@ -321,9 +347,9 @@ def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, n
     # plugged back in: reconnect, and frames flow again
     assert window.reconnect_button.isVisibleTo(window)
     qtbot.mouseClick(window.reconnect_button, Qt.LeftButton)
-    qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=30000)
-    assert "reconnected" in window.message.text()
-    qtbot.mouseClick(window.arm_button, Qt.LeftButton)
+    qtbot.waitUntil(lambda: all(n is not None for n in window.rig.newest), timeout=30000)
+    assert "reconnected" in window.trial.message.text()
+    qtbot.mouseClick(window.trial.arm_button, Qt.LeftButton)
     assert window.service.state == State.ARMED
     window.shutdown()
     study.close()
@@ -331,16 +357,16 @@ def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, n
 
 def test_click_a_marker_to_tune_its_colour(app_window, qtbot):
     window, _, lab = app_window
-    qtbot.waitUntil(lambda: window.newest[0] is not None, timeout=30000)
+    qtbot.waitUntil(lambda: window.rig.newest[0] is not None, timeout=30000)
     view = window.views[0].frame
     qtbot.waitExposed(view)
-    qtbot.wait(500)  # a few frames on screen
-    frame = window.newest[0][0]
+    _wait_for_frames(qtbot, window, 5)  # a few frames on screen
+    frame = window.rig.newest[0][0]
     x, y = lab.true_marker_pixels(0, frame.t_capture_s - lab.wall_origin())[1]
     qtbot.mouseClick(view, Qt.LeftButton, pos=view.to_widget(x, y).toPoint())
-    assert "marker colour set" in window.message.text()
+    assert "marker colour set" in window.trial.message.text()
     qtbot.mouseClick(view, Qt.LeftButton, pos=view.to_widget(20.0, 20.0).toPoint())  # the wall
-    assert "not a coloured marker" in window.message.text()
+    assert "not a coloured marker" in window.trial.message.text()
     assert frame.image.shape == (480, 640, 3)
 
 
@@ -390,13 +416,13 @@ def test_a_camera_of_another_size_than_calibrated_is_said_and_blocks_recording(q
     study.add_subject("S01", 70.0, 1.7)
     window = MainWindow([ProcessLabCamera(lab, k) for k in range(2)], study, lab=lab)
     qtbot.addWidget(window)
-    assert window.subject_combo.currentText() == "S01"
-    qtbot.waitUntil(lambda: len(window.camera_info) == 2, timeout=20000)
+    assert window.trial.subject_combo.currentText() == "S01"
+    qtbot.waitUntil(lambda: len(window.rig.camera_info) == 2, timeout=20000)
     assert said and said[0][0] == "Camera format"
     assert "gives 640x480 images but was calibrated at 1280x720" in said[-1][1]
-    qtbot.mouseClick(window.arm_button, Qt.LeftButton)
+    qtbot.mouseClick(window.trial.arm_button, Qt.LeftButton)
     assert window.service.state == State.IDLE
-    assert "calibrated at 1280x720" in window.message.text()
+    assert "calibrated at 1280x720" in window.trial.message.text()
     window.shutdown()
     study.close()
 
@@ -464,19 +490,19 @@ def test_a_trial_without_an_estimate_shows_its_record_and_nothing_of_the_last_es
         analyses.append(analysis)
     good, cut = analyses
     assert good.result is not None and cut.result is None
-    view = window.result_view
-    _click_tab(qtbot, window.tabs, "Subject's trials")  # lists what was filed meanwhile
-    history = window.history
+    view = window.results.result_view
+    _click_tab(qtbot, window.results.tabs, "Subject's trials")  # lists what was filed meanwhile
+    history = window.results.history
     assert history.table.rowCount() == 2
     _click_row(qtbot, history.table, 0)
     qtbot.mouseClick(history.show_button, Qt.LeftButton)
-    qtbot.waitUntil(lambda: window.tabs.currentWidget() is view, timeout=10000)
+    qtbot.waitUntil(lambda: window.results.tabs.currentWidget() is view, timeout=10000)
     assert len(view.theta_estimated.getData()[0]) > 0 and view.fitted_region.isVisible()
     assert len(view.residual_curve.getData()[0]) > 0 and view.residual_plot.isVisible()
-    _click_tab(qtbot, window.tabs, "Subject's trials")
+    _click_tab(qtbot, window.results.tabs, "Subject's trials")
     _click_row(qtbot, history.table, 1)
     qtbot.mouseClick(history.show_button, Qt.LeftButton)
-    qtbot.waitUntil(lambda: window.tabs.currentWidget() is view, timeout=10000)
+    qtbot.waitUntil(lambda: window.results.tabs.currentWidget() is view, timeout=10000)
     x, y = view.theta_measured.getData()
     assert len(x) == len(cut.t_s) and np.nanmax(np.abs(y)) > 3.0  # the record, in degrees
     assert view.theta_estimated.getData()[0] is None or len(view.theta_estimated.getData()[0]) == 0
@@ -488,41 +514,47 @@ def test_a_trial_without_an_estimate_shows_its_record_and_nothing_of_the_last_es
     _shot(window, "main-no-estimate")
 
 
-def test_space_presses_in_a_burst_never_make_an_empty_trial_and_ctrl_q_quits(app_window, qtbot):
+def test_space_presses_in_a_burst_never_make_an_empty_trial_and_ctrl_q_quits(qtbot, tmp_path, no_thread_left):
     """Eight quick presses of Space once gave a failed trial with 0 frames and used up a trial number (issue 11,
-    bugs 7 and 9): a burst arms and records one trial; Ctrl+Q closes the app, keeping that trial as interrupted."""
-    window, study, lab = app_window
-    _add_subject(qtbot, window, "S01", "75", "1.75")
-    window.service.set_calibration(_true_calibration(lab, source="test"))
-    qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=20000)
-    window.activateWindow()
-    qtbot.waitExposed(window)
-    for _ in range(8):
-        qtbot.keyClick(window, Qt.Key_Space)
-        qtbot.wait(130)
-    assert window.service.state == State.RECORDING, window.message.text()  # not stopped by the same burst
-    qtbot.wait(1500)
-    # closing mid-recording asks first: No keeps recording, Yes closes and keeps the trial as interrupted
+    bugs 7 and 9): a burst arms and records one trial; Ctrl+Q closes the app, keeping that trial as interrupted.
+    The burst is 0.15 s a press on the trial service's clock (core's Space policy), with no wait."""
+    clock = SteppedClock()
+    window, study = _calibrated_window(qtbot, tmp_path, VirtualLab(seed=5, timing=GUI_TEST_TIMING),
+                                       auto_stop_s=13.0, clock=clock)
     from PySide6.QtCore import QTimer
     from PySide6.QtWidgets import QApplication, QMessageBox
 
-    def answer(button):
-        QTimer.singleShot(400, lambda: qtbot.mouseClick(window.close_question.button(button), Qt.LeftButton))
+    try:
+        window.activateWindow()
+        qtbot.waitExposed(window)
+        for _ in range(8):
+            qtbot.keyClick(window, Qt.Key_Space)
+            clock.advance(0.15)
+        assert window.service.state == State.RECORDING, window.trial.message.text()  # not stopped by the same burst
+        assert window.trial.message.text() == "recording: Space stops it after 2 s (or press Stop)"
+        qtbot.waitUntil(lambda: _recorded_frames(window) > 10, timeout=20000)
 
-    answer(QMessageBox.No)
-    qtbot.keyClick(window, Qt.Key_Q, Qt.ControlModifier)
-    assert "is recording. Close AnkleCam anyway?" in window.close_question.text()
-    assert window.isVisible() and window.service.state == State.RECORDING
-    first_question = window.close_question
-    answer(QMessageBox.Yes)
-    window.activateWindow()  # the question had the focus
-    qtbot.waitUntil(lambda: QApplication.activeWindow() is window, timeout=5000)
-    qtbot.keyClick(window, Qt.Key_Q, Qt.ControlModifier)
-    assert window.close_question is not first_question
-    qtbot.waitUntil(lambda: not window.isVisible(), timeout=10000)
-    trials = study.trials("S01")
-    assert len(trials) == 1 and trials[0]["number"] == 1
-    assert trials[0]["state"] == "interrupted" and trials[0]["frames"] > 10, trials[0]
+        # closing mid-recording asks first: No keeps recording, Yes closes and keeps the trial as interrupted
+        def answer(button):
+            QTimer.singleShot(400, lambda: qtbot.mouseClick(window.close_question.button(button), Qt.LeftButton))
+
+        answer(QMessageBox.No)
+        qtbot.keyClick(window, Qt.Key_Q, Qt.ControlModifier)
+        assert "is recording. Close AnkleCam anyway?" in window.close_question.text()
+        assert window.isVisible() and window.service.state == State.RECORDING
+        first_question = window.close_question
+        answer(QMessageBox.Yes)
+        window.activateWindow()  # the question had the focus
+        qtbot.waitUntil(lambda: QApplication.activeWindow() is window, timeout=5000)
+        qtbot.keyClick(window, Qt.Key_Q, Qt.ControlModifier)
+        assert window.close_question is not first_question
+        qtbot.waitUntil(lambda: not window.isVisible(), timeout=10000)
+        trials = study.trials("S01")
+        assert len(trials) == 1 and trials[0]["number"] == 1
+        assert trials[0]["state"] == "interrupted" and trials[0]["frames"] > 10, trials[0]
+    finally:
+        window.shutdown()
+        study.close()
 
 
 def test_a_trial_cut_off_last_time_is_said_at_start(qtbot, tmp_path, no_thread_left):
@@ -536,7 +568,7 @@ def test_a_trial_cut_off_last_time_is_said_at_start(qtbot, tmp_path, no_thread_l
     window = MainWindow([ProcessLabCamera(lab, k) for k in range(2)], study, lab=lab)
     qtbot.addWidget(window)
     try:
-        text = window.message.text()
+        text = window.trial.message.text()
         assert "AnkleCam stopped during trial 1 of S01 last time" in text and "interrupted" in text
         assert study.trial(1)["state"] == "interrupted"
         window.resize(1500, 950)
@@ -572,15 +604,15 @@ def window_with_history(qtbot, tmp_path, no_thread_left):
 
 def test_past_trials_are_looked_at_reviewed_reported_and_printed_by_clicks(window_with_history, qtbot, tmp_path,
                                                                            monkeypatch):
-    import app.main_window as main_window_module
+    import app.reports_presenter as reports_module
     from PySide6.QtWidgets import QDialog
 
     window, study = window_with_history
-    history = window.history
-    cover = window.findChild(type(window.message), "noTrialYet")  # no empty plot before there is a trial
-    assert window.tabs.currentWidget() is window.result_view and cover.isVisible()
-    assert cover.text().startswith("No trial yet") and cover.geometry() == window.result_view.rect()
-    _click_tab(qtbot, window.tabs, "Subject's trials")
+    history = window.results.history
+    cover = window.findChild(type(window.trial.message), "noTrialYet")  # no empty plot before there is a trial
+    assert window.results.tabs.currentWidget() is window.results.result_view and cover.isVisible()
+    assert cover.text().startswith("No trial yet") and cover.geometry() == window.results.result_view.rect()
+    _click_tab(qtbot, window.results.tabs, "Subject's trials")
     assert history.table.rowCount() == 3
     assert [history.table.item(r, 3).text() for r in range(3)] == ["yes", "yes", "no"]
     assert "95 % CI" not in history.table.item(0, 4).text() and " to " in history.table.item(0, 4).text()
@@ -606,8 +638,8 @@ def test_past_trials_are_looked_at_reviewed_reported_and_printed_by_clicks(windo
     # a past trial shown as after its recording
     _click_row(qtbot, history.table, 1)
     qtbot.mouseClick(history.show_button, Qt.LeftButton)
-    view = window.result_view
-    assert window.tabs.currentWidget() is view and view.title().startswith("Trial 2 of P01, 2026-06-02")
+    view = window.results.result_view
+    assert window.results.tabs.currentWidget() is view and view.title().startswith("Trial 2 of P01, 2026-06-02")
     assert len(view.theta_estimated.getData()[0]) > 100 and len(view.residual_curve.getData()[0]) > 100
     assert trial_figures(trials[1]).estimates["k"].text().replace(" (95", " <span style='color:#555'>(95") \
         in view.label.text()
@@ -615,15 +647,15 @@ def test_past_trials_are_looked_at_reviewed_reported_and_printed_by_clicks(windo
     assert "residual RMS" in view.label.text() and "% from k" in view.label.text()
     assert not cover.isVisible()
     # the left panel says which trial is shown and where it is reviewed (issue 34, item 3)
-    assert window.message.text().startswith("Showing trial 2 of P01 (2026-06-02, done): accept or reject it in "
-                                            "the Subject's trials tab"), window.message.text()
-    assert window.accept_button.text() == "Accept" and not window.accept_button.isEnabled()
+    assert window.trial.message.text().startswith("Showing trial 2 of P01 (2026-06-02, done): accept or reject it in "
+                                            "the Subject's trials tab"), window.trial.message.text()
+    assert window.trial.accept_button.text() == "Accept" and not window.trial.accept_button.isEnabled()
     flags_tip = history.table.horizontalHeaderItem(7).toolTip()
     assert "LOST: frames are missing" in flags_tip and "_" not in flags_tip.replace("k_s", "")  # no field names
     _shot(window, "main-past-trial")
 
     # Export PDF... and Print... (the dialogs answered as a person would)
-    _click_tab(qtbot, window.tabs, "Subject's trials")
+    _click_tab(qtbot, window.results.tabs, "Subject's trials")
     pdf = tmp_path / "P01 report.pdf"
     monkeypatch.setattr(QFileDialog, "getSaveFileName", staticmethod(lambda *a, **k: (str(pdf), "PDF (*.pdf)")))
     qtbot.mouseClick(history.pdf_button, Qt.LeftButton)
@@ -640,14 +672,14 @@ def test_past_trials_are_looked_at_reviewed_reported_and_printed_by_clicks(windo
             self.printer.setOutputFileName(str(printed))
             return QDialog.Accepted
 
-    monkeypatch.setattr(main_window_module, "QPrintDialog", PrintDialog)
+    monkeypatch.setattr(reports_module, "QPrintDialog", PrintDialog)
     qtbot.mouseClick(history.print_button, Qt.LeftButton)
     qtbot.waitUntil(lambda: "sent to the printer" in history.message.text(), timeout=60000)
     assert printed.stat().st_size > 10000
 
 
 def test_file_open_study_switches_to_another_folder_and_remembers_it(app_window, qtbot, tmp_path, monkeypatch):
-    from app.main_window import recent_studies
+    from app.study_menu import recent_studies
 
     window, study, _ = app_window
     assert str(study.folder.resolve()) in recent_studies()
@@ -687,8 +719,8 @@ def test_a_camera_moved_since_its_calibration_is_said_at_start(qtbot, tmp_path, 
     qtbot.addWidget(window)
     window.show()
     try:
-        qtbot.waitUntil(lambda: "view has moved" in window.message.text(), timeout=30000)
-        text = window.message.text()
+        qtbot.waitUntil(lambda: "view has moved" in window.trial.message.text(), timeout=30000)
+        text = window.trial.message.text()
         assert text.startswith("camera 0's view has moved by 10 px") and text.endswith("calibrate again")
         assert window.last_notice.windowTitle() == "Camera changed since calibration"
         assert "camera 1" not in window.last_notice.text()  # no record of camera 1: nothing claimed
@@ -719,7 +751,7 @@ def test_camera_settings_are_set_live_read_back_and_remembered(qtbot, tmp_path, 
     qtbot.addWidget(window)
     window.show()
     try:
-        qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=20000)
+        qtbot.waitUntil(lambda: all(n is not None for n in window.rig.newest), timeout=20000)
         assert all(a.isEnabled() for a in window.camera_settings_actions)
         qtbot.waitUntil(lambda: "lost 0 by the camera" in window.views[0].stats.text(), timeout=5000)
         window.activateWindow()
@@ -778,7 +810,7 @@ def _calibrated_window(qtbot, tmp_path, lab, **kw):
     qtbot.addWidget(window)
     window.resize(1280, 720)
     window.show()
-    qtbot.waitUntil(lambda: all(n is not None for n in window.newest), timeout=30000)
+    qtbot.waitUntil(lambda: all(n is not None for n in window.rig.newest), timeout=30000)
     return window, study
 
 
@@ -790,9 +822,9 @@ def test_frames_a_camera_loses_are_said_at_once_while_recording_and_drawn_as_gap
     window, study = _calibrated_window(qtbot, tmp_path, VirtualLab(seed=8, timing=timing), auto_stop_s=30.0)
     try:
         qtbot.waitUntil(lambda: "by the camera" in window.views[1].stats.text(), timeout=10000)
-        qtbot.mouseClick(window.arm_button, Qt.LeftButton)
-        qtbot.mouseClick(window.record_button, Qt.LeftButton)
-        warning = window.findChild(type(window.message), "lossWarning")
+        qtbot.mouseClick(window.trial.arm_button, Qt.LeftButton)
+        qtbot.mouseClick(window.trial.record_button, Qt.LeftButton)
+        warning = window.findChild(type(window.trial.message), "lossWarning")
         qtbot.waitUntil(warning.isVisible, timeout=15000)
         assert window.service.state == State.RECORDING
         text = warning.text()
@@ -805,14 +837,14 @@ def test_frames_a_camera_loses_are_said_at_once_while_recording_and_drawn_as_gap
         assert lost > 0
 
         def a_gap_is_drawn():
-            y = window.live_curve.getData()[1]
+            y = window.live.curve.getData()[1]
             return y is not None and bool(np.isnan(np.asarray(y, float)).any())
 
         qtbot.waitUntil(a_gap_is_drawn, timeout=10000)
         _shot(window, "main-recording-frames-lost")
-        qtbot.mouseClick(window.stop_button, Qt.LeftButton)  # stopped at once, to be recorded again
+        qtbot.mouseClick(window.trial.stop_button, Qt.LeftButton)  # stopped at once, to be recorded again
         assert window.service.state == State.ANALYSING
-        assert window.message.text().startswith("analysing trial 1 of S01..."), window.message.text()
+        assert window.trial.message.text().startswith("analysing trial 1 of S01..."), window.trial.message.text()
         assert warning.isVisible()  # still there after the stop, until the next trial is armed
     finally:
         window.shutdown()
@@ -830,8 +862,8 @@ def test_a_missing_recent_study_is_refused_with_its_path_and_never_created(app_w
     switched = []
     window.study_switch_requested.connect(switched.append)
     _click_menu(qtbot, window, "File", "Recent studies", str(gone))
-    qtbot.waitUntil(lambda: "not found" in window.message.text(), timeout=3000)
-    assert window.message.text().startswith(f"{gone}: not found: is the drive connected?")
+    qtbot.waitUntil(lambda: "not found" in window.trial.message.text(), timeout=3000)
+    assert window.trial.message.text().startswith(f"{gone}: not found: is the drive connected?")
     assert not gone.exists() and not gone.parent.exists() and not switched and window.isVisible()
     assert window.last_notice.windowTitle() == "Study not found"
 
@@ -840,7 +872,7 @@ def test_file_new_study_makes_one_and_open_study_never_does(app_window, qtbot, t
     from PySide6.QtCore import QSettings
 
     from app.camera_picker import SETTINGS
-    from app.main_window import recent_studies
+    from app.study_menu import recent_studies
 
     window, study, _ = app_window
     QSettings(*SETTINGS).remove("last_folder")  # as on a first start
@@ -873,22 +905,26 @@ def test_closing_during_a_recording_ends_it_interrupted_as_the_question_says(qtb
 
     from core.study.report import flag_codes
 
-    window, study = _calibrated_window(qtbot, tmp_path, VirtualLab(seed=9, timing=GUI_TEST_TIMING), auto_stop_s=3.0)
+    clock = SteppedClock()
+    window, study = _calibrated_window(qtbot, tmp_path, VirtualLab(seed=9, timing=GUI_TEST_TIMING), auto_stop_s=3.0,
+                                       clock=clock)
     try:
-        qtbot.mouseClick(window.arm_button, Qt.LeftButton)
-        qtbot.mouseClick(window.record_button, Qt.LeftButton)
+        qtbot.mouseClick(window.trial.arm_button, Qt.LeftButton)
+        qtbot.mouseClick(window.trial.record_button, Qt.LeftButton)
         answered = []
 
-        def answer_yes_later():  # after the recording's 3 s have passed with the question open
+        def answer_yes_later():  # once the recording's 3 s have passed with the question open, and a frame since
             box = QApplication.activeModalWidget()
-            if not isinstance(box, QMessageBox) or time.monotonic() < answered[0]:
-                QTimer.singleShot(200, answer_yes_later)
+            if isinstance(box, QMessageBox) and not answered:
+                clock.advance(4.0)  # the 3 s pass at once
+                answered.append(window.service.last_point)
+            if not answered or window.service.last_point is answered[0] or _recorded_frames(window) <= 10:
+                QTimer.singleShot(50, answer_yes_later)
                 return
             answered.append(box.text())
             qtbot.mouseClick(box.button(QMessageBox.Yes), Qt.LeftButton)
 
-        answered.append(time.monotonic() + 4.0)
-        QTimer.singleShot(200, answer_yes_later)
+        QTimer.singleShot(50, answer_yes_later)
         window.close()
         assert "listed as interrupted" in answered[1]
         trial = study.trials("S01")[0]

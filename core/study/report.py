@@ -16,6 +16,7 @@ from core.errors import InputError
 from core.files import atomic_write
 from core.study.formatting import k_freq_flagged, percent_of, show_estimate, show_spread, trial_figures
 from core.study.sources import with_source_warnings
+from core.study.session import State, analysed, as_state
 from core.tables import looks_like_formula
 from core.study.store import Study
 from core.study.subject_stats import QUANTITIES, accepted_trials, describe, pooled_for_subject, retest_reliability, \
@@ -104,7 +105,7 @@ def frame_counts_text(trial: dict) -> str:
 def flag_codes(trial: dict) -> list[str]:
     """The trial's short flag codes (FLAG_LEGEND)."""
     codes = []
-    if trial["k"] is None and trial["state"] in ("done", "failed"):
+    if trial["k"] is None and analysed(trial["state"]):
         codes.append("NE")
     if trial.get("poorly_determined"):
         codes.append("PD")
@@ -117,7 +118,7 @@ def flag_codes(trial: dict) -> list[str]:
     # against the damping-corrected frequency: the FFT peak is the damped one, low by design (READING-NOTES)
     if k_freq_flagged(trial_figures(trial)):
         codes.append("KF")
-    if trial["state"] == "interrupted":
+    if as_state(trial["state"]) == State.INTERRUPTED:
         codes.append("CUT")
     if trial.get("simulated"):
         codes.append("SIM")

@@ -34,7 +34,7 @@ from core.jsonutil import jsonable
 from core.markers.detection import DetectorSettings, MarkerTracker, detect_and_track
 from core.study.recording import RecordingSink
 from core.study.formatting import trial_figures
-from core.study.session import SessionController, State
+from core.study.session import Action, SessionController, SpaceKey, SpacePress, State, allows
 from core.study.sources import changed_sources, changed_text, checksums
 from core.study.store import Study
 from core.sway.angle import angle_in_plane
@@ -153,6 +153,7 @@ class TrialService:
         self.simulated = simulated
         self.clock = clock
         self.controller = SessionController()
+        self.space = SpaceKey(clock)
         self.controller.add_listener(self._on_transition)
         self.calibration_problem = ""  # why the study's latest calibration could not be read, if it could not
         try:
@@ -168,6 +169,9 @@ class TrialService:
         self._before_reanalysis: dict | None = None  # the trial's filed result, while it is analysed again
         self.auto_stop = True
         self.max_record_s: float | None = None  # stop after this long whatever the subject does (tests, soak)
+        # () -> the monotonic s a new recording begins at, when something other than now decides it (the virtual
+        # lab's experimenter, core.sim.experimenter, starts the push then); called once per Record
+        self.recording_begins = None
         self.trial: dict | None = None
         self.camera_errors: dict[int, list[str]] = {}
         self._recording: _Recording | None = None
@@ -294,8 +298,10 @@ class TrialService:
         (default now); frames stamped earlier are not recorded. cameras: each camera's CameraInfo (what it
         delivers, its clock, its settings), kept with the recording. Returns the sinks, one per camera, that the
         capture threads put their frames into."""
-        if self.state != State.ARMED:
+        if not allows(self.state, Action.RECORD):
             raise SessionError("arm the trial first")
+        if start_s is None and self.recording_begins is not None:
+            start_s = self.recording_begins()
         session = self.controller.session
         trial = self.study.new_trial(session.subject_id, calibration_id=self.calibration_id,
                                      simulated=self.simulated)
@@ -388,7 +394,7 @@ class TrialService:
     def reanalyse(self, trial_id: int | None = None, *, calibration_id: int | None = None) -> AnalysisRequest:
         """Analyse a stored trial again (the current one by default), with its own calibration or another of
         the study's; the earlier results are kept."""
-        if self.state not in (State.IDLE, State.DONE, State.FAILED, State.INTERRUPTED):
+        if not allows(self.state, Action.REANALYSE):
             raise SessionError(f"busy ({self.state.value}); wait for the trial in hand to finish")
         if trial_id is None:
             if self.trial is None:
@@ -448,16 +454,23 @@ class TrialService:
             self._adopt_direction(analysis.result.sway.direction)
         return self.study.trial(request.trial_id)
 
-    def stored_requests(self, *, calibration_id: int | None = None, method: str = "best"
+    def stored_requests(self, *, calibration_id: int | None = None, method: str = "best",
+                        subject_id: str | None = None, same_markers: bool = False
                         ) -> tuple[list[AnalysisRequest], list[dict]]:
-        """Every stored trial of the study, to analyse again in a batch (`anklecam reanalyze`), each with its
-        own calibration or calibration_id's: (requests, skipped), skipped = [{trial_id, subject, number,
-        reason}] for the trials that cannot be (no videos, no calibration, files changed since its result)."""
+        """Every stored trial of the study (of subject_id, if given) that has been recorded, to analyse again in
+        a batch (core.study.batch), each with its own calibration or calibration_id's: (requests, skipped),
+        skipped = [{trial_id, subject, number, reason}] for the trials that cannot be (no videos, no
+        calibration, files changed since its result). same_markers: from the live view's marker fixes when the
+        current result was (as Analyse again does), else the markers are tracked again in the videos."""
         requests, skipped = [], []
-        for t in self.study.trials():
+        for t in self.study.trials(subject_id) if subject_id is not None else self.study.trials():
+            if not allows(t["state"], Action.REANALYSE):
+                continue  # recording or analysing in another window: not a stored recording yet
             cal_id = calibration_id if calibration_id is not None else t["calibration_id"]
+            live = same_markers and t.get("marker_source") == "live"
             try:  # its calibration unreadable (a link, a FIFO, damaged): this trial is skipped, saying why
-                request = self._request_for(t, cal_id, method=method, dated=True) if cal_id is not None else None
+                request = self._request_for(t, cal_id, method=method, dated=True, live_markers=live) \
+                    if cal_id is not None else None
                 unreadable = ""
             except InputError as exc:
                 request, unreadable = None, str(exc)
@@ -472,6 +485,30 @@ class TrialService:
             else:
                 requests.append(request)
         return requests, skipped
+
+    def listed_trial(self, trial_id: int) -> dict | None:
+        """The trial as the study lists it, with its current result's figures (Study.trials)."""
+        subject = self.study.trial(trial_id)["subject_id"]
+        return next((t for t in self.study.trials(subject) if t["id"] == trial_id), None)
+
+    def begin_batch(self, trial_id: int) -> None:
+        """A batch of stored trials is analysed again (core.study.batch), from `trial_id` on: the service is
+        analysing until end_batch."""
+        if not allows(self.state, Action.REANALYSE):
+            raise SessionError(f"busy ({self.state.value}); wait for the trial in hand to finish")
+        trial = self.study.trial(trial_id)
+        self.trial = trial
+        self.controller.reanalyse(trial["subject_id"], trial["number"])
+
+    def end_batch(self, last_filed: int | None) -> None:
+        """The batch is over: the service holds its last trial filed (done or failed, as the study lists it),
+        as after one trial analysed again; failed when none was filed."""
+        if self.state != State.ANALYSING:
+            return
+        if last_filed is not None:
+            self.trial = self.study.trial(last_filed)
+        ok = last_filed is not None and self.trial["state"] == State.DONE
+        self.controller.analysis_finished(ok, "" if ok else "no estimate from the batch's last trial")
 
     def analysis_finished(self, request: AnalysisRequest, analysis: VideoAnalysis) -> dict:
         """File the analysis of the trial in hand; its state goes to done (an estimate) or failed (none, with
@@ -496,23 +533,17 @@ class TrialService:
         return self.trial
 
     def review(self, accepted: bool, note: str = "") -> None:
-        if self.trial is None or self.state not in (State.DONE, State.FAILED):
+        if self.trial is None or not allows(self.state, Action.REJECT):
             raise SessionError("no analysed trial to review")
-        if accepted and self.state != State.DONE:
+        if accepted and not allows(self.state, Action.ACCEPT):
             raise SessionError("a trial without an estimate can be rejected, not accepted")
         self.study.review_trial(self.trial["id"], accepted=accepted, note=note)
         self.trial = self.study.trial(self.trial["id"])
 
-    def toggle(self, subject_id: str) -> State:
-        """The Space key: arm, record, stop, and from a finished trial arm the next."""
-        state = self.state
-        if state in (State.IDLE, State.DONE, State.FAILED, State.INTERRUPTED):
-            self.arm(subject_id)
-        elif state == State.RECORDING:
-            self.stop_recording()
-        elif state == State.ANALYSING:
-            raise SessionError("busy: the last trial is being analysed")
-        return self.state
+    def press_space(self) -> SpacePress:
+        """The Space key, by the one policy (core.study.session.SpaceKey, on this service's clock): what it asks
+        for now. The caller does it (arming and recording need the cameras, which the caller holds)."""
+        return self.space.press(self.state, self.recording_s())
 
     # ---- a recording made elsewhere ----------------------------------------------------------------------
     def import_recording(self, subject_id: str, videos: list[str | Path], calibration: Calibration, *,

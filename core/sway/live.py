@@ -265,3 +265,47 @@ def loss_warning(slot: int, counts: FrameCounts, not_recorded: int = 0) -> str:
                  "controller starve each other). More light or its own USB port, then press Stop and record the "
                  "trial again")
     return f"{head}: {cause}."
+
+
+# ---- what the live panel says ----------------------------------------------------------------------------
+STALE_PAIR_S = 1.0  # the last frame pair is this much older than the newest frame: the live figures are stale
+
+
+def pair_gap_s(fps_values) -> float:
+    """Frame pairs further apart than this are drawn as a gap in the live plot: 1.5 of the slower camera's
+    frame periods (0.05 s before any camera said its rate)."""
+    rates = [fps for fps in fps_values if fps]
+    return 1.5 / min(rates) if rates else 0.05
+
+
+@dataclass(frozen=True)
+class LiveStatus:
+    """What the live panel shows of the newest frame pair. light: 'good', 'poor' or 'lost' (the quality light);
+    text: the sway line; sync_text: how far apart the two cameras took the pair, None to leave it as it is."""
+
+    light: str
+    text: str
+    sync_text: str | None
+
+
+def live_status(point: LivePoint | None, newest_frame_t_s: float | None, *, calibrated: bool,
+                gap_s: float) -> LiveStatus | None:
+    """The live panel's status from the last frame pair (`point`) and the newest frame of either camera (s,
+    monotonic): stale pairs are said as such; None while there is nothing to say (no pair yet)."""
+    if point is None or newest_frame_t_s is None:
+        return None
+    if newest_frame_t_s - point.t_s > STALE_PAIR_S:
+        return LiveStatus("lost", "no frame pairs: the two cameras' frames do not come together", None)
+    if np.isfinite(point.theta_rad):
+        text = (f"sway {np.degrees(point.theta_rad):+.2f} deg, 3D fit "
+                f"{'good' if point.quality == 'good' else 'poor'}, COG {point.h_m:.3f} m")
+    elif point.quality == "lost":
+        text = "markers not seen in both cameras"
+    elif not calibrated:
+        text = "no calibration: run the calibration wizard"
+    else:
+        text = "theta shows once the subject sways (plane of sway not yet seen)"
+    apart_ms = abs(1000 * point.skew_s)
+    coarse = apart_ms > 500 * gap_s / 1.5  # over half the slower camera's frame period
+    return LiveStatus(point.quality, text, f"the two cameras' frames {apart_ms:.0f} ms apart"
+                      + (" (coarse)" if coarse else ""))
