@@ -62,6 +62,7 @@ class SteppedClock:
 
 def _wait_for_frames(qtbot, window, n, timeout=30000):
     """Until each camera has delivered n more frames: the frames' events, not a fixed wait."""
+    qtbot.waitUntil(window.rig.ready, timeout=timeout)
     start = [f[0].index for f in window.rig.newest]
     qtbot.waitUntil(lambda: all(f[0].index >= i + n for f, i in zip(window.rig.newest, start)), timeout=timeout)
 
@@ -86,6 +87,11 @@ def _click_row(qtbot, table, row):
 
 
 def _shot(widget, name):
+    """widget as it is on screen once the layout has taken in what just changed (its posted events handled)."""
+    from PySide6.QtWidgets import QApplication
+
+    for _ in range(3):  # a relayout posts the resizes of the widgets it moves
+        QApplication.processEvents()
     SHOTS.mkdir(parents=True, exist_ok=True)
     widget.grab().save(str(SHOTS / f"{name}.png"))
 
@@ -615,6 +621,13 @@ def test_past_trials_are_looked_at_reviewed_reported_and_printed_by_clicks(windo
     _click_tab(qtbot, window.results.tabs, "Subject's trials")
     assert history.table.rowCount() == 3
     assert [history.table.item(r, 3).text() for r in range(3)] == ["yes", "yes", "no"]
+    # Analyse all again: trials filed without a calibration are skipped, each said, and nothing is counted as
+    # analysed again (the window's own queue once said "3 trials analysed again")
+    qtbot.mouseClick(history.reanalyse_all_button, Qt.LeftButton)
+    text = history.message.text()
+    assert text.startswith("0 trials analysed again (the earlier results are kept); skipped: trial 1: it has no "
+                           "calibration"), text
+    assert "trial 3: it has no calibration" in text and window.service.state == State.IDLE
     assert "95 % CI" not in history.table.item(0, 4).text() and " to " in history.table.item(0, 4).text()
     # the subject's summary: n, mean +- SD, CV, and the pooled estimate once its fit comes back
     qtbot.waitUntil(lambda: "pooled</b>" in history.summary.text(), timeout=60000)

@@ -91,7 +91,7 @@ def test_the_trial_service_presses_space_on_its_own_clock(tmp_path):
         service = TrialService(study, clock=clock)
         assert service.press_space().action == Action.ARM
         assert service.press_space().action is None  # the same instant: one press
-        clock.advance(SpaceKey(clock).repeat_s)
+        clock.advance(0.5)  # past the repeat time (0.4 s)
         assert service.press_space().action == Action.ARM  # still idle: the caller did not arm
         assert not hasattr(service, "toggle")  # the second Space policy is gone
 
