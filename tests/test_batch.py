@@ -175,3 +175,15 @@ def test_the_local_pool_and_the_cluster_file_the_same_numbers(study_of_two_recor
     if all(before):  # analysed on the cluster first (the test above): the same data, the same numbers
         assert after == before
     assert all(after)
+
+
+def test_a_trial_still_recording_is_skipped_and_said(tmp_path):
+    """Only finished recordings are analysed again; one still recording (another window has it) is named."""
+    with Study(tmp_path / "s") as study:
+        _stored_trials(study, 1)
+        recording = study.new_trial("S01", calibration_id=None)
+        requests, skipped = TrialService(study).stored_requests(subject_id="S01")
+        assert requests == []
+        assert {"trial_id": recording["id"], "subject": "S01", "number": 2,
+                "reason": "it is recording, not a finished recording"} in skipped
+        assert [s["reason"] for s in skipped if s["number"] == 1] == ["it has no calibration (give --calibration)"]

@@ -26,6 +26,21 @@ def test_results_errors_and_a_dead_worker(tmp_path):
         worker.shutdown()
 
 
+def test_as_an_executor_a_dead_worker_fails_its_job_and_the_next_submit_gets_a_new_one():
+    """The batch re-analysis submits to the analysis process (core.study.batch): the job that lost the worker
+    fails (that trial's failure), and the next job is taken by a new worker instead of failing too."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    worker = AnalysisProcess()
+    try:
+        lost = worker.submit(os._exit, 3)
+        with pytest.raises(BrokenProcessPool):
+            lost.result(timeout=60)
+        assert worker.submit(math.hypot, 6.0, 8.0).result(timeout=60) == 10.0
+    finally:
+        worker.shutdown()
+
+
 def test_the_gui_process_runs_opencv_on_its_own_threads_and_switches_the_gil_often():
     import subprocess
     import sys

@@ -34,7 +34,7 @@ from core.jsonutil import jsonable
 from core.markers.detection import DetectorSettings, MarkerTracker, detect_and_track
 from core.study.recording import RecordingSink
 from core.study.formatting import trial_figures
-from core.study.session import Action, SessionController, SpaceKey, SpacePress, State, allows
+from core.study.session import Action, SessionController, SpaceKey, SpacePress, State, allows, as_state
 from core.study.sources import changed_sources, changed_text, checksums
 from core.study.store import Study
 from core.sway.angle import angle_in_plane
@@ -464,8 +464,12 @@ class TrialService:
         current result was (as Analyse again does), else the markers are tracked again in the videos."""
         requests, skipped = [], []
         for t in self.study.trials(subject_id) if subject_id is not None else self.study.trials():
-            if not allows(t["state"], Action.REANALYSE):
-                continue  # recording or analysing in another window: not a stored recording yet
+            if not allows(t["state"], Action.REANALYSE):  # still recording or analysing: not a finished recording
+                state = as_state(t["state"])  # the study's text, untrusted: only a known state is named
+                skipped.append({"trial_id": t["id"], "subject": t["subject_id"], "number": t["number"],
+                                "reason": f"it is {state.value if state else 'in no known state'}, not a finished "
+                                          "recording"})
+                continue
             cal_id = calibration_id if calibration_id is not None else t["calibration_id"]
             live = same_markers and t.get("marker_source") == "live"
             try:  # its calibration unreadable (a link, a FIFO, damaged): this trial is skipped, saying why
