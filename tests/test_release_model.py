@@ -35,9 +35,10 @@ def test_under_damped_trials_keep_k_within_one_percent_and_inside_the_interval(r
 
 def test_the_free_models_value_stays_out_when_the_data_prefer_the_reaction_model():
     """At the paper's noise, a 15 N m fading reaction: the AICc prefers the reaction model, but the free one is
-    only 3 behind and, taking the reaction for stiffness, puts k_s at 11 times the truth. Its interval is not
-    united with the reaction model's, nor its value averaged into the estimate: the estimate lies inside its
-    own interval, and the interval holds the truth but not the free model's value."""
+    only 3 behind and, taking the reaction for stiffness, puts k_s at 11 times the truth. Its value is not
+    averaged into the estimate, which lies inside its own interval with the truth. The interval reaches the free
+    model's value only because the reaction model itself has a valley there (a stiffer, more damped body with a
+    push) that the data do not exclude: then the trial is poorly determined and says so, with both readings."""
     t, ankle, cog, mass, truth = _trial(17, zeta=0.6, reaction_nm=15.0, noise_rad=0.02)
     d = analyse_markers(t, ankle, cog, mass_kg=mass).as_dict()
     assert d["release_model"] == "reaction" and d["release_models_used"] == ["reaction"]
@@ -45,7 +46,11 @@ def test_the_free_models_value_stays_out_when_the_data_prefer_the_reaction_model
     lo, hi = d["k_s_ci95"]
     free_k_s = d["release_model_estimates"]["free"]["k_s"]
     assert lo <= truth["k_s"] <= hi and lo <= d["k_s"] <= hi
-    assert not lo <= free_k_s <= hi, (free_k_s, lo, hi)
+    assert d["k_s"] == d["release_model_estimates"]["reaction"]["k_s"]
+    if lo <= free_k_s <= hi:
+        assert d["poorly_determined"] == ["damping b", "net stiffness k_s"]
+        assert "a push after the release and a stiffer, more damped body explain the record equally well" in \
+            d["poorly_determined_advice"]
 
 
 @pytest.mark.parametrize("seed", [10, 34])

@@ -174,6 +174,10 @@ class ModelFit:
     # residuals whitened by it
     slow_error: "SlowError | None" = None
     max_reaction_nm: float = math.inf  # the bound the reaction was fitted under (max_reaction_nm())
+    # every distinct local optimum the global search found, lowest first: (rss, nonlinear parameters (_nonlinear's
+    # order)); the first is this fit's own. Near critical damping a fading push and a stiffer, more damped body
+    # can explain one record equally well: two valleys, and the intervals span every one the data do not exclude
+    valleys: tuple = field(default=(), repr=False)
 
     def se(self, name: str) -> float:
         i = list(self.params).index(name)
@@ -390,6 +394,7 @@ def warm_up() -> None:
     for q, model in (([20.0, 300.0, 0.0], "free"), ([20.0, 300.0, 0.0, 0.1, 0.2], "reaction")):
         _solve(t, theta, 70.0, q, model)
     reaction_response(t[t >= 0], 20.0, 300.0, 70.0, 0.1, 0.2)
+    _valley_starts(t, theta, 70.0, 3.0, float(t[1] - t[0]), 0.0, (-0.1, 0.1), 200.0)
 
 
 def _full_params(q, coef, model) -> dict:
@@ -490,17 +495,25 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
     def residuals(o, v):
         return _residual(t, theta, inertia, np.insert(o, index, v), fit.model, slow_dt_s, fit.max_reaction_nm)
 
+    valley_others = [np.delete(q, index) for _, q in fit.valleys[1:]]
+
     def deviance_at(v, q_start):
-        # a reaction's hold and fade trade against b, k_s and the release time: the profile has other
-        # valleys than the one it walks along, so each step also tries the reaction's other shapes
-        starts = [np.delete(q_start, index), np.delete(q_hat, index)]
+        # a reaction's hold and fade trade against b, k_s and the release time: the profile has other valleys
+        # than the one it walks along, so each step starts from every valley the fit found and tries every
+        # shape of the reaction's global grid as well
+        starts = [np.delete(q_start, index), np.delete(q_hat, index)] + valley_others
         if fit.model == "reaction":  # hold and fade are 2 and 3 of the others
             starts += [np.concatenate([np.delete(q_start, index)[:2], [d, T], np.delete(q_start, index)[4:]])
-                       for d in (0.0, 0.15, 0.3) for T in (0.01, 0.05, 0.2)]
+                       for d, T in SHAPE_GRID]
         starts = [np.clip(o, np.array(lo_o) + 1e-9, np.array(hi_o) - 1e-9) for o in starts]
         costs = [float(np.sum(residuals(o, v) ** 2)) for o in starts]
+        order = [int(i) for i in np.argsort(costs)]
+        # the two lowest distinct starts refined (the other valley, at twice the cost); a start within
+        # VALLEY_SEPARATION of the lowest in every parameter would end where it does
+        picked = [order[0]] + [i for i in order[1:] if not np.allclose(starts[i], starts[order[0]],
+                                                                        rtol=VALLEY_SEPARATION, atol=1e-9)][:1]
         best = None
-        for i in np.argsort(costs)[:2]:  # the two lowest refined: the other valley, at twice the cost
+        for i in picked:
             # the deviance needs the RSS to a small part of s^2, about 1/n of it: 1e-6 is ample
             res = scipy.optimize.least_squares(residuals, starts[i], args=(v,), bounds=(lo_o, hi_o),
                                                method="trf", x_scale="jac", max_nfev=25, ftol=1e-6, xtol=1e-6)
@@ -508,7 +521,22 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
                 best = res
         return (2.0 * float(best.cost) - rss_min) / scale, np.insert(best.x, index, v)
 
-    return walk_profile(value, fit.se(name) / value, deviance_at, q_hat, lowest=lo_all[1] if index == 1 else 0.0)
+    # walked out from the fit's own optimum and from every other valley the data do not exclude: the interval
+    # spans them all
+    ends = []
+    for q in [q_hat] + [q for q in valleys_not_excluded(fit, name)[1:] if q[index] > 0]:
+        ends.append(walk_profile(q[index], fit.se(name) / value, deviance_at, q,
+                                 lowest=lo_all[1] if index == 1 else 0.0))
+    return (min(e[0] for e in ends), max(e[1] for e in ends))
+
+
+def valleys_not_excluded(fit: "ModelFit", name: str) -> list:
+    """The nonlinear parameters (_nonlinear's order) of the fit's own optimum and of every other valley whose
+    deviance for b or k_s (name; profile_interval's scale) is under the chi-square(1) 95 % point: readings of the
+    record the data do not exclude."""
+    rss_min = fit.valleys[0][0] if fit.valleys else fit.rss
+    scale = fit.rss / max(fit.n - len(fit.params), 1) * fit.widening.get(name, 1.0)
+    return [_nonlinear(fit)] + [q for rss, q in fit.valleys[1:] if (rss - rss_min) / scale < CHI2_1_95]
 
 
 def walk_profile(value: float, relative_se: float, deviance_at, state, *, lowest: float = 0.0
@@ -543,11 +571,12 @@ def walk_profile(value: float, relative_se: float, deviance_at, state, *, lowest
 
 
 def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[float, float],
-              max_reaction_nm: float, slow_error: "SlowError | None" = None) -> ModelFit:
+              max_reaction_nm: float, slow_error: "SlowError | None" = None, valley_starts=()) -> ModelFit:
     """t: (N,) s (0 near the detected release); theta: (N,) rad, no NaN. starts: [(b, k_s, t_release[, hold_s,
     fade_s])]; release_range_s: where the release may lie; max_reaction_nm: the bound on the reaction.
     slow_error: None for ordinary least squares; else a white-plus-slow error is fitted with the model (its
-    conditional likelihood: the residuals whitened by it), from this one."""
+    conditional likelihood: the residuals whitened by it), from this one. valley_starts: [(b, k_s, t_release[,
+    hold_s, fade_s][, rho, slow_fraction])], each refined on its own (the global search's candidates)."""
     slow_dt_s = slow_error.dt_s if slow_error is not None else None
     lo, hi = _bounds(inertia, model, release_range_s, slow_dt_s)
     if slow_error is not None:
@@ -561,16 +590,25 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
     if not scored:
         raise EstimationError("no usable start for the release-model fit")
     scored.sort(key=lambda c: c[0])
-    res = None
-    # the reaction model has several valleys (its hold and fade trade against b, k_s and the release time):
-    # the best few starts are each refined and the lowest end kept
-    for _, q0 in scored[:REFINED_STARTS if model == "reaction" else 1]:
+    # the reaction model has several valleys (its hold and fade trade against b, k_s and the release time): the
+    # best few starts and every valley's start (valley_starts: the global search's, _valley_starts) are each
+    # refined; the lowest end is the fit, the distinct ends its valleys
+    chosen = [q0 for _, q0 in scored[:REFINED_STARTS if model == "reaction" else 1]]
+    for q0 in valley_starts:
+        q0 = np.asarray(q0, float)
+        if slow_error is not None and len(q0) == len(lo) - 2:
+            q0 = np.r_[q0, slow_error.rho, slow_error.slow_fraction]
+        chosen.append(np.clip(q0, np.array(lo) + 1e-9, np.array(hi) - 1e-9))
+    ends = []
+    for q0 in chosen:
         trial = scipy.optimize.least_squares(lambda q: _residual(t, theta, inertia, q, model, slow_dt_s,
                                                                  max_reaction_nm), q0,
                                              bounds=(lo, hi), method="trf", x_scale="jac",
                                              max_nfev=FIT_EVALUATIONS_PER_PARAMETER * len(q0))
-        if res is None or trial.cost < res.cost:
-            res = trial
+        ends.append(trial)
+    ends.sort(key=lambda r: r.cost)
+    res = ends[0]
+    valleys = _distinct_valleys([(2.0 * float(r.cost), r.x) for r in ends if np.isfinite(r.cost)])
     q = res.x
     if slow_error is not None:
         slow_error = SlowError(float(q[-2]), float(q[-1]), slow_dt_s)
@@ -609,7 +647,113 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
     return ModelFit(model=model, params=params, cov=cov, rss=rss, n=n, n_eff=float(n_eff), aicc=float(aicc),
                     theta_model=base, converged=bool(res.success),
                     widening={name: float(max(w, floor[name])) for name, w in zip(names, widening)},
-                    slow_error=slow_error, max_reaction_nm=float(max_reaction_nm))
+                    slow_error=slow_error, max_reaction_nm=float(max_reaction_nm), valleys=valleys)
+
+
+VALLEY_SEPARATION = 0.05  # two optima whose b and k_s both agree within 5 % are one valley
+
+
+def _distinct_valleys(ends: list) -> tuple:
+    """ends: [(rss, q)] refined optima; those whose b or k_s (q[0], q[1]) differs from every lower one's by more
+    than VALLEY_SEPARATION of it, lowest first."""
+    def same(q, o):
+        return all(abs(q[i] - o[i]) <= VALLEY_SEPARATION * max(abs(q[i]), abs(o[i]), 1e-9) for i in (0, 1))
+
+    out = []
+    for rss, q in sorted(ends, key=lambda e: e[0]):
+        if not any(same(q, o) for _, o in out):
+            out.append((float(rss), np.asarray(q, float)))
+    return tuple(out)
+
+
+# The global search over the reaction's shape: every (natural frequency, damping ratio) of a grid with every
+# (hold, fade) of SHAPE_GRID, at the release the velocity shows; the local minima of the best cost over the
+# shapes, on the (omega_n, zeta) map, start the valleys' refinement
+SHAPE_GRID = tuple((d, T) for d in (0.0, 0.12, 0.3, 0.5) for T in (0.02, 0.1, 0.4))
+VALLEY_ZETAS = (0.1, 0.25, 0.45, 0.65, 0.85, 1.05, 1.4, 2.0, 3.0)
+VALLEY_OMEGAS = 12
+MAX_VALLEY_STARTS = 4
+
+
+@compiled(error_model="numpy")
+def _shape_grid_costs(t, theta, inertia, bs, ks, t_release, holds, fades, max_reaction, costs):
+    """The reaction model's RSS (white error) into costs (G, S) for G bodies (bs, ks (G,)) and S shapes (holds,
+    fades (S,)), the release at t_release: _solve_into's solve by normal equations (for ranking a grid; the
+    chosen starts are refined by _solve), the transition terms computed once per body. inf where a response is
+    not finite or the equations singular."""
+    since = np.maximum(t - t_release, 0.0)
+    n = since.size
+    ec, es = np.empty(n), np.empty(n)
+    x0, x2 = np.empty(n), np.empty(n)
+    for g in range(bs.size):
+        b, k_s = bs[g], ks[g]
+        c = b / inertia
+        transition_terms_into(since, k_s / inertia, c, ec, es)
+        for i in range(n):
+            x0[i] = ec[i] + 0.5 * c * es[i]
+        s00, s01, s11, t0_, t1_ = 0.0, 0.0, float(n), 0.0, 0.0
+        for i in range(n):
+            s00 += x0[i] * x0[i]
+            s01 += x0[i]
+            t0_ += x0[i] * theta[i]
+            t1_ += theta[i]
+        yy = 0.0
+        for i in range(n):
+            yy += theta[i] * theta[i]
+        for j in range(holds.size):
+            _reaction_into(since, ec, es, b, k_s, inertia, holds[j], fades[j], x2)
+            s02, s12, s22, t2_ = 0.0, 0.0, 0.0, 0.0
+            for i in range(n):
+                s02 += x0[i] * x2[i]
+                s12 += x2[i]
+                s22 += x2[i] * x2[i]
+                t2_ += x2[i] * theta[i]
+            A = np.array([[s00, s01, s02], [s01, s11, s12], [s02, s12, s22]])
+            rhs = np.array([t0_, t1_, t2_])
+            if not (np.all(np.isfinite(A)) and np.all(np.isfinite(rhs))) or abs(np.linalg.det(A)) < 1e-300:
+                costs[g, j] = np.inf
+                continue
+            coef = np.linalg.solve(A, rhs)
+            if abs(coef[2]) > max_reaction:  # the reaction on its bound, the other two solved again
+                coef[2] = max_reaction if coef[2] > 0 else -max_reaction
+                det = s00 * s11 - s01 * s01
+                r0, r1 = t0_ - coef[2] * s02, t1_ - coef[2] * s12
+                coef[0] = (s11 * r0 - s01 * r1) / det
+                coef[1] = (s00 * r1 - s01 * r0) / det
+            # RSS = y'y - 2 coef'X'y + coef'X'X coef
+            cost = yy - 2.0 * (coef[0] * t0_ + coef[1] * t1_ + coef[2] * t2_)
+            for p in range(3):
+                for q in range(3):
+                    cost += coef[p] * A[p, q] * coef[q]
+            costs[g, j] = cost if cost > 0 else 0.0
+
+
+def _valley_starts(t, theta, inertia, duration_s, dt_s, t_release, release_range_s, max_reaction_nm) -> list:
+    """[(b, k_s, t_release, hold_s, fade_s)], at most MAX_VALLEY_STARTS: the discrete local minima (8 neighbours)
+    of min over SHAPE_GRID of the reaction model's cost on an (omega_n, zeta) grid, lowest first."""
+    wns = np.geomspace(max(2 * np.pi / max(duration_s, 1.0) * 0.5, 0.3), min(np.pi / dt_s, 30.0), VALLEY_OMEGAS)
+    zetas = VALLEY_ZETAS
+    t0 = float(np.clip(t_release, release_range_s[0], release_range_s[1]))
+    bs = np.array([2 * zeta * inertia * wn for wn in wns for zeta in zetas])
+    ks = np.array([inertia * wn * wn for wn in wns for zeta in zetas])
+    holds = np.array([d for d, _ in SHAPE_GRID])
+    fades = np.array([T for _, T in SHAPE_GRID])
+    costs = np.empty((len(bs), len(SHAPE_GRID)))
+    _shape_grid_costs(np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(theta, dtype=float),
+                      float(inertia), bs, ks, t0, holds, fades, float(max_reaction_nm), costs)
+    costs[~(ks >= MIN_OMEGA_N ** 2 * inertia)] = np.inf
+    costs = np.where(np.isfinite(costs), costs, np.inf)
+    cost = costs.min(axis=1).reshape(len(wns), len(zetas))
+    shape = costs.argmin(axis=1).reshape(len(wns), len(zetas))
+    best_shape = {(i, j): (bs[i * len(zetas) + j], ks[i * len(zetas) + j], t0, *SHAPE_GRID[shape[i, j]])
+                  for i in range(len(wns)) for j in range(len(zetas)) if np.isfinite(cost[i, j])}
+    minima = []
+    for (i, j), q in best_shape.items():
+        neighbours = cost[max(i - 1, 0):i + 2, max(j - 1, 0):j + 2]
+        if np.isfinite(cost[i, j]) and cost[i, j] <= neighbours.min():
+            minima.append((cost[i, j], q))
+    minima.sort(key=lambda m: m[0])
+    return [q for _, q in minima[:MAX_VALLEY_STARTS]]
 
 
 @dataclass(frozen=True)
@@ -635,6 +779,12 @@ class ReleaseEstimate:
     t_release_s: float = float("nan")  # absolute, as the chosen model places it
     poorly_determined: tuple = ()
     used: tuple = MODELS
+    # why the trial is poorly determined when readings in different valleys explain it alike ('' when none do)
+    ambiguity: str = ""
+    # under a slowly varying error: the white model's intervals {"b": (lo, hi), "k_s": ...}, which the reported
+    # ones hold; None when the error is white
+    white_error_ci95: dict | None = None
+    slow_error_ci95: dict | None = None  # and the white-plus-slow models' own, before the white ones are held
 
     @property
     def chosen(self) -> ModelFit:
@@ -650,7 +800,12 @@ class ReleaseEstimate:
                 "reaction_fade_s": chosen.get("fade_s"),
                 "b_ci95": list(self.ci95["b"]), "k_s_ci95": list(self.ci95["k_s"]),
                 "slow_error": self.chosen.slow_error.as_dict() if self.chosen.slow_error is not None else None,
-                "poorly_determined": list(self.poorly_determined) or None}
+                "poorly_determined": list(self.poorly_determined) or None,
+                "ambiguity": self.ambiguity or None,
+                "white_error_ci95": {q: list(v) for q, v in self.white_error_ci95.items()}
+                if self.white_error_ci95 is not None else None,
+                "slow_error_ci95": {q: list(v) for q, v in self.slow_error_ci95.items()}
+                if self.slow_error_ci95 is not None else None}
 
 
 def log_interval(value: float, se: float) -> tuple[float, float]:
@@ -699,7 +854,10 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
     rstarts = [(p["b"], p["k_s"], r, d, T) for r in (p["t_release_s"], 0.5 * window[0])
                for d in (0.0, 0.1, 0.2, 0.3, 0.45) for T in (0.03, 0.1, 0.3, 0.8)] + \
         _starts(inertia, duration, dt, "reaction", 0.0)[::3]
-    reaction = fit_model(t, th, inertia, "reaction", rstarts, **bound)
+    # and from the valleys of the global search over its hold and fade (_valley_starts), each refined on its own
+    valley_starts = _valley_starts(t, th, inertia, duration, dt, p["t_release_s"], window, max_reaction_nm)
+    reaction = fit_model(t, th, inertia, "reaction", rstarts, valley_starts=valley_starts, **bound)
+    white_fits = {"free": free, "reaction": reaction}
     # video errors vary slowly as well as from frame to frame: when the larger model's residuals show it, both
     # models are fitted again with a white-plus-slow error (its conditional likelihood, by least squares of the
     # residuals whitened by it), the error's two parameters with the model's, and profiled with them: slow error
@@ -708,7 +866,8 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
     if error is not None:
         free = fit_model(t, th, inertia, "free", [_nonlinear(free)] + _starts(inertia, duration, dt, "free", 0.0),
                          slow_error=error, **bound)
-        reaction = fit_model(t, th, inertia, "reaction", [_nonlinear(reaction)] + rstarts, slow_error=error, **bound)
+        reaction = fit_model(t, th, inertia, "reaction", [_nonlinear(reaction)] + rstarts, slow_error=error,
+                             valley_starts=[q for _, q in reaction.valleys[1:]], **bound)
     # one noise model for both: the effective sample count from the larger model's residuals (a misfit's
     # autocorrelation is evidence against that model, not noise to discount it by)
     n_eff = reaction.n_eff
@@ -739,21 +898,63 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
         spread = sum(w * math.sqrt(max(fits[m].se(name), 0.0) ** 2 + (fits[m].params[name] - mean) ** 2)
                      for m, w in used_weights.items())
         est[name], se[name] = float(mean), float(spread)
-    # intervals: each used model's profile likelihood, and their hull (so it holds the average too)
+    # intervals: each used model's profile likelihood, and their hull (so it holds the average too); each spans
+    # every valley of its model the data do not exclude
     for name in ("b", "k_s"):
         ends = [profile_interval(t, th, inertia, fits[m], name, release_range_s=window) for m in used]
         ci[name] = (min(e[0] for e in ends), max(e[1] for e in ends))
+    white_ci, slow_ci = None, None
+    if error is not None:
+        slow_ci = dict(ci)
+        # the slow error is modelled to widen an interval where the residuals are correlated, never to narrow
+        # it: the white model's interval (the same models, ordinary least squares) stays inside the reported one
+        white_ci = {}
+        for name in ("b", "k_s"):
+            ends = [profile_interval(t, th, inertia, white_fits[m], name, release_range_s=window) for m in used]
+            white_ci[name] = (min(e[0] for e in ends), max(e[1] for e in ends))
+            ci[name] = (min(ci[name][0], white_ci[name][0]), max(ci[name][1], white_ci[name][1]))
     theta_model = sum(w * fits[m].theta_model for m, w in used_weights.items())
+    ambiguity = _ambiguity(t, th, inertia, [fits[m] for m in used] +
+                           ([white_fits[m] for m in used] if error is not None else []))
     poorly = []
     for name, label in (("b", "damping b"), ("k_s", "net stiffness k_s")):
         lo, hi = ci[name]
         value = est[name]
         if not (np.isfinite(lo) and np.isfinite(hi)) or value <= 0 or \
-                (hi - lo) / 2 > POORLY_DETERMINED_HALF_WIDTH * abs(value):
+                (hi - lo) / 2 > POORLY_DETERMINED_HALF_WIDTH * abs(value) or ambiguity:
             poorly.append(label)
     full_theta = np.full(len(t_s), np.nan)
     full_theta[good] = theta_model
     return ReleaseEstimate(b=est["b"], k_s=est["k_s"], theta_f=est["theta_f"], se=se, ci95=ci, weights=weights,
                            fits=fits, t_s=t_s, theta_model=full_theta, inertia_kgm2=float(inertia),
                            t_release_s=float(t_release_s + fits[preferred].params["t_release_s"]),
-                           poorly_determined=tuple(poorly), used=used)
+                           poorly_determined=tuple(poorly), used=used, ambiguity=ambiguity,
+                           white_error_ci95=white_ci, slow_error_ci95=slow_ci)
+
+
+def _ambiguity(t, theta, inertia, fits: list) -> str:
+    """'' when in every fit the data exclude every valley but the optimum's (for b and for k_s); else the readings
+    the data allow, as a reason: near critical damping a push after the release and a stiffer, more damped body
+    explain the same record."""
+    for fit in fits:
+        readings = []
+        for name in ("b", "k_s"):
+            for q in valleys_not_excluded(fit, name):
+                if not any(np.allclose(q[:2], r[:2]) for r in readings):
+                    readings.append(q)
+        if len(readings) < 2:
+            continue
+        noise = fit.slow_error.arma if fit.slow_error is not None else WHITE
+        said = []
+        for q in readings:
+            coef, _ = _solve(t, theta, inertia, q[:len(q) - (2 if fit.slow_error is not None else 0)], fit.model,
+                             noise, fit.max_reaction_nm)
+            push = f" with a push of {coef[2]:.0f} N m after the release" if len(coef) > 2 and abs(coef[2]) > 0.5 \
+                else " without a push"
+            said.append(f"k_s {q[1]:.0f} N m/rad and b {q[0]:.0f} N m s/rad{push}")
+        stiffer = max(readings, key=lambda q: q[1])
+        kind = ("a push after the release and a stiffer, more damped body explain the record equally well"
+                if stiffer[0] >= min(q[0] for q in readings) else "readings in different valleys explain the record "
+                "equally well")
+        return f"{kind} ({'; '.join(said)}), so the intervals span every reading"
+    return ""
