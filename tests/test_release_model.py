@@ -168,15 +168,29 @@ def test_an_exponentially_fading_reaction_near_critical_damping_stays_inside_the
         assert _inside(d, truth, name), (name, d[name], d[f"{name}_ci95"], truth[name])
 
 
-def test_a_recoil_window_fit_without_standard_errors_says_nothing_of_the_reported_ones(b_variance_negative):
-    """The EKF/output-error fit of the recoil window is only a cross-check: when its covariance is not
-    positive, the trial's reported b and k_s (from the release models) keep their SEs and no note says
-    otherwise."""
+def test_the_reported_estimate_comes_from_the_release_model_and_nothing_is_computed_then_overwritten(monkeypatch):
+    """A trial runs the release model for its reported numbers and the paper's EKF beside it as the named
+    cross-check, and no output-error fit of the recoil window whose numbers the release model would overwrite:
+    the run does not call it, the reported b and k_s are the release model's, and the window's figures are the
+    EKF's own."""
     from core.analysis import estimation
+
+    def not_run(*args, **kwargs):
+        raise AssertionError("the recoil window's output-error fit ran in a trial's analysis")
+
+    monkeypatch.setattr(estimation, "output_error_fit", not_run)
     t, ankle, cog, mass, truth = _trial(3, zeta=0.4, reaction_nm=0.0)
     d = analyse_markers(t, ankle, cog, mass_kg=mass).as_dict()
-    assert d["recoil_window_fit"]["b_se"] is None or np.isnan(d["recoil_window_fit"]["b_se"])  # the window's: none
+    assert d["method"] == "best" and d["estimator"] == "release model"
+    used = d["release_models_used"]
+    total = sum(d["release_model_weights"][m] for m in used)
+    weights = {m: d["release_model_weights"][m] / total for m in used}
+    assert d["b"] == pytest.approx(sum(w * d["release_model_estimates"][m]["b"] for m, w in weights.items()))
+    assert d["k_s"] == pytest.approx(sum(w * d["release_model_estimates"][m]["k_s"] for m, w in weights.items()))
     assert np.isfinite(d["b_se"]) and np.isfinite(d["k_s_se"])
+    assert d["recoil_window_fit"]["b"] == d["ekf_cross_check"]["b"]
+    assert d["recoil_window_fit"]["k_s"] == d["ekf_cross_check"]["k_s"]
+    assert d["iterations"] == d["ekf_cross_check"]["passes"]
     assert not any(note == estimation.NO_STANDARD_ERROR_NOTE for note in d["notes"])
 
 

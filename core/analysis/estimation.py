@@ -57,15 +57,7 @@ class FitResult:
         """The paper's EKF (its last pass) over the fitted samples: final b (N m s/rad) and k_s (N m/rad), and
         their estimates along the record with the filter's 1-sigma, at most max_points samples (for the plot).
         None when the EKF gave no pass."""
-        if self.ekf_track is None or len(self.ekf_track) == 0:
-            return None
-        track = self.ekf_track
-        step = max(1, int(math.ceil(len(track) / max_points)))
-        keep = np.r_[np.arange(0, len(track) - 1, step), len(track) - 1]
-        return {"b": float(track[-1, 1]), "k_s": float(track[-1, 3]), "passes": int(self.iterations),
-                "converged": bool(self.converged), "t_s": track[keep, 0].tolist(), "b_track": track[keep, 1].tolist(),
-                "b_sd": track[keep, 2].tolist(), "k_s_track": track[keep, 3].tolist(),
-                "k_s_sd": track[keep, 4].tolist()}
+        return _track_dict(self.ekf_track, self.iterations, self.converged, max_points)
 
     @property
     def zeta(self) -> float:
@@ -408,11 +400,63 @@ def _grid_starts(inertia: float, duration_s: float, dt_s: float):
     return starts
 
 
-def _fit_best(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResult:
+@dataclass(frozen=True)
+class EkfCrossCheck:
+    """The paper's augmented-state hybrid EKF over a recoil record, noise tuned from the data: the named
+    cross-check beside the release model's reported estimate. b (N m s/rad), k_s (N m/rad) and their SDs from
+    the filter's final covariance (its own, not calibrated); pass_history: (passes, 2) b and k_s after each
+    pass; track: (N, 5) t_s, b, b's SD, k_s, k_s's SD along the last pass, or None when the EKF diverged
+    (b and k_s are then NaN)."""
+
+    b: float
+    k_s: float
+    b_sd: float
+    k_s_sd: float
+    iterations: int
+    converged: bool
+    pass_history: np.ndarray = field(repr=False)
+    track: np.ndarray | None = field(default=None, repr=False)
+    notes: tuple = ()
+
+    def as_dict(self, max_points: int = 240) -> dict | None:
+        """As FitResult.ekf_cross_check: None when the EKF gave no pass."""
+        return _track_dict(self.track, self.iterations, self.converged, max_points)
+
+
+def _track_dict(track, iterations: int, converged: bool, max_points: int) -> dict | None:
+    if track is None or len(track) == 0:
+        return None
+    step = max(1, int(math.ceil(len(track) / max_points)))
+    keep = np.r_[np.arange(0, len(track) - 1, step), len(track) - 1]
+    return {"b": float(track[-1, 1]), "k_s": float(track[-1, 3]), "passes": int(iterations),
+            "converged": bool(converged), "t_s": track[keep, 0].tolist(), "b_track": track[keep, 1].tolist(),
+            "b_sd": track[keep, 2].tolist(), "k_s_track": track[keep, 3].tolist(), "k_s_sd": track[keep, 4].tolist()}
+
+
+def data_tuned_ekf(t_s, theta, inertia_kgm2: float, *, max_passes: int = 30) -> EkfCrossCheck:
+    """The EKF of method "best" alone, without the output-error refinement: t_s (N,) s, theta (N,) rad (NaN =
+    missing) over the recoil. What a trial runs beside the release model (core.analysis.trial)."""
+    t_s, y = validate_record(t_s, theta, "theta")
+    t_rel = t_s - t_s[0]
+    ekf = _data_tuned_ekf(t_rel, t_s, y, float(inertia_kgm2), None, max_passes)
+    if ekf["track"] is None:
+        return EkfCrossCheck(b=float("nan"), k_s=float("nan"), b_sd=float("nan"), k_s_sd=float("nan"),
+                             iterations=0, converged=False, pass_history=np.empty((0, 2)), track=None,
+                             notes=("the paper's EKF (the cross-check) diverged on this recoil",))
+    track = ekf["track"]
+    return EkfCrossCheck(b=float(track[-1, 1]), k_s=float(track[-1, 3]), b_sd=float(track[-1, 2]),
+                         k_s_sd=float(track[-1, 4]), iterations=ekf["iterations"], converged=ekf["converged"],
+                         pass_history=ekf["history"], track=track)
+
+
+def _data_tuned_ekf(t_rel, t_s, y, inertia, theta_f, max_passes) -> dict:
+    """Step 1 of method "best": the hybrid EKF with noise from the data (R from the measured scatter, a small
+    random walk on b and k_s), started from the best point of an (omega_n, zeta) grid. Returns its b, k_s,
+    pass history, passes, convergence and track (None when it diverged; b and k_s are then the grid's), with
+    the grid's solution, the weights and the complete samples the output-error step needs."""
     channels = y.shape[1]
     th_f0 = _tail_mean(t_rel, y[:, 0]) if theta_f is None else float(theta_f)
     sd = [_noise_sd(y[:, j]) for j in range(channels)]
-    # 1) hybrid EKF, noise from the data: R from the measured scatter, small random walk on b and k_s
     yy = y.copy()
     yy[:, 0] -= th_f0
     grid = _grid_starts(inertia, float(t_rel[-1]), float(np.median(np.diff(t_rel))))
@@ -432,18 +476,25 @@ def _fit_best(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResult
                            (0.5 * scale_b) ** 2, (0.5 * scale_k) ** 2]),
         Q=np.diag([1e-6 * inertia ** 2, 1e-6 * scale_b ** 2, 1e-6 * scale_k ** 2]),
         R=np.diag(np.square(sd)))
-    notes = []
+    out = {"p_grid": p_grid, "w": w, "good": good}
     try:
         it = ekf_mod.iterate(t_rel, yy, inertia, tuning, max_passes=max_passes,
                              tol=0.001 * max(scale_b, scale_k))
-        ekf_b, ekf_k = it.final.b, it.final.k_s
-        history, iterations, converged = it.history, it.iterations, it.converged
-        ekf_track = _ekf_track(t_s, it.final)
+        return {**out, "b": it.final.b, "k_s": it.final.k_s, "history": it.history, "iterations": it.iterations,
+                "converged": it.converged, "track": _ekf_track(t_s, it.final)}
     except EstimationError:
-        notes.append("the EKF diverged; the output-error fit started from the grid alone")
-        ekf_b, ekf_k = p_grid[2], p_grid[3]
-        history, iterations, converged = np.empty((0, 2)), 0, False
-        ekf_track = None
+        return {**out, "b": p_grid[2], "k_s": p_grid[3], "history": np.empty((0, 2)), "iterations": 0,
+                "converged": False, "track": None}
+
+
+def _fit_best(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResult:
+    channels = y.shape[1]
+    # 1) hybrid EKF, noise from the data
+    ekf = _data_tuned_ekf(t_rel, t_s, y, inertia, theta_f, max_passes)
+    p_grid, w, good = ekf["p_grid"], ekf["w"], ekf["good"]
+    ekf_b, ekf_k = ekf["b"], ekf["k_s"]
+    history, iterations, converged, ekf_track = ekf["history"], ekf["iterations"], ekf["converged"], ekf["track"]
+    notes = [] if ekf_track is not None else ["the EKF diverged; the output-error fit started from the grid alone"]
     # 2) output-error refinement: weighted LS of the exact free response, two rounds of noise weights
     starts = [(ekf_b, ekf_k), (p_grid[2], p_grid[3])]
     params, cov, sds = output_error_fit(t_rel[good], y[good], inertia, starts=starts, theta_f=theta_f,

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from core.analysis.estimation import NO_STANDARD_ERROR_NOTE, FitResult, fit_record, total_stiffness
+from core.analysis.estimation import EkfCrossCheck, FitResult, data_tuned_ekf, fit_record, total_stiffness
 from core.errors import EstimationError, InputError
 from core.analysis.frequency import FrequencyCheck, frequency_check
 from core.sway.angle import SwayAngle, sway_angle
@@ -85,12 +85,9 @@ def analyse_angle(t_s: np.ndarray, sway: SwayAngle, *, mass_kg: float, method: s
     sl = slice(recoil.i_start, recoil.i_end)
     t_rec, th_rec = t_s[sl], sway.theta_rad[sl]
     inertia = inertia_from_mass(mass_kg, sway.h_m) if inertia_kgm2 is None else float(inertia_kgm2)
-    fit = fit_record(t_rec, th_rec, inertia, method=method, measure="theta")
-    # the paper's EKF over the recoil, kept as a named cross-check beside whatever estimate is reported
-    extra = {"ekf_cross_check": fit.ekf_cross_check()}
-    model_on_recoil = fit.theta_est
     if method == "best":  # the release modelled: b and k_s from the release on (core.analysis.release)
-        window = fit
+        # the paper's EKF over the recoil, the named cross-check beside the reported estimate
+        ekf = data_tuned_ekf(t_rec, th_rec, inertia)
         # from a little before the release the velocity shows: the fit places the release itself
         i_from = int(np.searchsorted(t_s, recoil.t_release_s - RELEASE_SEARCH_S))
         release = fit_from_release(t_s[i_from:recoil.i_end], sway.theta_rad[i_from:recoil.i_end], inertia,
@@ -102,14 +99,23 @@ def analyse_angle(t_s: np.ndarray, sway: SwayAngle, *, mass_kg: float, method: s
             raise EstimationError(f"the fit of the {unconverged[0]} release model did not converge, so it "
                                   "gives no estimate; look at the theta plot (a clean release, a still hold?) and "
                                   "record the trial again")
-        fit = _release_fit_result(window, release)
+        missing_rec = int(np.sum(~np.isfinite(th_rec)))
+        fit = release_fit_result(release, ekf, missing_note=(
+            f"{missing_rec} of {len(th_rec)} theta samples are missing (NaN); the estimate rests on the other "
+            "samples") if missing_rec else "")
         model_on_recoil = release.theta_model[recoil.i_start - i_from:]
         mgh = mass_kg * G_M_S2 * sway.h_m
-        extra = {**extra, **release.as_dict(), "k_ci95": [v + mgh for v in release.ci95["k_s"]],
+        extra = {"ekf_cross_check": ekf.as_dict(), **release.as_dict(),
+                 "k_ci95": [v + mgh for v in release.ci95["k_s"]],
                  "release_fit_from_s": float(t_s[i_from]),
                  "poorly_determined_advice": poorly_determined_advice(release) if release.poorly_determined else None,
-                 "recoil_window_fit": {"b": window.b, "b_se": window.b_se, "k_s": window.k_s,
-                                       "k_s_se": window.k_s_se, "t_start_s": recoil.t_start_s}}
+                 # the EKF's final estimate over the recoil window, with the filter's own SDs
+                 "recoil_window_fit": {"b": ekf.b, "b_se": ekf.b_sd, "k_s": ekf.k_s, "k_s_se": ekf.k_s_sd,
+                                       "t_start_s": recoil.t_start_s}}
+    else:  # the paper's II.F itself
+        fit = fit_record(t_rec, th_rec, inertia, method=method, measure="theta")
+        extra = {"ekf_cross_check": fit.ekf_cross_check()}
+        model_on_recoil = fit.theta_est
     stiff = total_stiffness(fit, mass_kg, sway.h_m)
     freq = frequency_check(t_rec, th_rec, mass_kg=mass_kg, h_m=sway.h_m, zeta=fit.zeta, inertia_kgm2=inertia,
                            model_theta=model_on_recoil, model_omega_n=fit.omega_n)
@@ -122,21 +128,23 @@ def analyse_angle(t_s: np.ndarray, sway: SwayAngle, *, mass_kg: float, method: s
                        t_s=np.asarray(t_s, float), extra=extra)
 
 
-def _release_fit_result(window: FitResult, release: ReleaseEstimate) -> FitResult:
-    """The reported fit: b, k_s and theta_f from the release models, the EKF's passes (over the recoil) kept
-    for the convergence plot."""
+def release_fit_result(release: ReleaseEstimate, ekf: EkfCrossCheck, *, missing_note: str = "") -> FitResult:
+    """The reported fit, from the release models alone: b, k_s, theta_f, their SEs and the model's angle over
+    the fitted samples; the EKF's passes and track (over the recoil) ride along for its convergence plot and the
+    cross-check, under their own names (iterations, pass_history, ekf_track)."""
     good = np.isfinite(release.theta_model)
     t, theta = release.t_s[good], release.theta_model[good]
     chosen = release.chosen
-    # the window fit's own SEs are not the ones reported: a note about them would mislead
-    notes = [note for note in window.notes if note != NO_STANDARD_ERROR_NOTE] + [
+    notes = [note for note in (missing_note,) if note] + list(ekf.notes) + [
         f"b and k_s from the release on, {chosen.model} model (Akaike weight {release.weights[chosen.model]:.2f}); "
         f"estimates and intervals over the {' and '.join(release.used)} model{'s' if len(release.used) > 1 else ''}; "
         "SEs model-averaged, widened for correlated residuals"]
-    return replace(window, b=release.b, b_se=release.se["b"], k_s=release.k_s, k_s_se=release.se["k_s"],
-                   theta_f=release.theta_f, theta_f_se=release.se["theta_f"],
-                   converged=all(release.fits[m].converged for m in release.used), t_s=t, theta_est=theta,
-                   omega_est=np.gradient(theta, t), notes=tuple(notes))
+    return FitResult(method="best", measure="theta", inertia_kgm2=release.inertia_kgm2, b=release.b,
+                     b_se=release.se["b"], k_s=release.k_s, k_s_se=release.se["k_s"], theta_f=release.theta_f,
+                     theta_f_se=release.se["theta_f"], iterations=ekf.iterations,
+                     converged=all(release.fits[m].converged for m in release.used), t_s=t, theta_est=theta,
+                     omega_est=np.gradient(theta, t), pass_history=ekf.pass_history, notes=tuple(notes),
+                     ekf_track=ekf.track)
 
 
 def poorly_determined_advice(release: ReleaseEstimate) -> str:
