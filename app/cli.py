@@ -244,7 +244,7 @@ def cmd_fit(args) -> int:
     from core import tables
     from core.analysis.estimation import fit_record
     from core.analysis.pendulum import inertia_from_mass
-    from core.analysis.release import log_interval
+    from core.analysis.inference import log_interval
     from core.study.formatting import show_estimate
 
     t, y, has_omega = tables.read_angle_record(args.angle_csv)

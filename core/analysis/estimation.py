@@ -21,6 +21,9 @@ import scipy.optimize
 
 from core.analysis import ekf as ekf_mod
 from core.errors import EstimationError, InputError
+from core.analysis.inference import hac_covariance, standard_error
+# re-exported: callers that import them from here keep working
+from core.analysis.inference import newey_west_meat, normal_pseudo_inverse  # noqa: F401
 from core.analysis.pendulum import G_M_S2, damping_ratio, free_response, natural_frequency, transition_terms_many
 
 METHODS = ("paper", "best")
@@ -313,83 +316,6 @@ def output_error_fit(t_rel, y, inertia, *, starts, theta_f=None, weights=(1.0, 1
     return params, cov, tuple(sds)
 
 
-def hac_covariance(J: np.ndarray, r: np.ndarray, *, t_s: np.ndarray, n_channels: int = 1,
-                   window_s: float = 1.0, pseudo_inverse: bool = False, prewhiten: bool = False) -> np.ndarray:
-    """(k, k) covariance of least-squares parameters from the Jacobian J (n_channels * N, k) of the residuals
-    r at the optimum: the white-noise s^2 (J^T J)^-1, each SE widened (never narrowed) to its Newey-West value
-    for residuals correlated over window_s. pseudo_inverse: for a model with parameters the data cannot tell
-    (they get no variance instead of making every other one undefined)."""
-    n, k = J.shape
-    s2 = float(r @ r) / max(n - k, 1)
-    # parameters of very different sizes (radians beside N m/rad): invert with unit columns, so that a
-    # pseudo-inverse drops only what the data cannot tell, not what is merely small in these units
-    scale = np.linalg.norm(J, axis=0)
-    scale[~(scale > 0)] = 1.0
-    Js = J / scale
-    try:
-        inverse = np.linalg.pinv(Js.T @ Js, rcond=1e-10) if pseudo_inverse else np.linalg.inv(Js.T @ Js)
-    except np.linalg.LinAlgError:
-        return np.full((k, k), np.nan)
-    cov = _widen_for_correlation(inverse * s2, np.ones(k, dtype=bool), Js, r, n_channels=n_channels, t_s=t_s,
-                                 window_s=window_s, pseudo_inverse=pseudo_inverse, prewhiten=prewhiten)
-    return cov / np.outer(scale, scale)
-
-
-def normal_pseudo_inverse(J: np.ndarray) -> np.ndarray:
-    """(J^T J)^+ (k, k) of a Jacobian J (N, k), inverted with unit columns (parameters of very different sizes)
-    and a pseudo-inverse (a direction the data cannot tell gets no variance): times s^2, the white-noise
-    covariance."""
-    scale = np.linalg.norm(J, axis=0)
-    scale[~(scale > 0)] = 1.0
-    Js = J / scale
-    return np.linalg.pinv(Js.T @ Js, rcond=1e-10) / np.outer(scale, scale)
-
-
-def newey_west_meat(scores: np.ndarray, r: np.ndarray, *, lags: int, prewhiten: bool = True) -> np.ndarray:
-    """(k, k) long-run covariance of per-sample scores (N, k) (Jacobian rows times residuals r (N,)), Bartlett
-    weights over `lags`. prewhiten: Andrews & Monahan (1992): the scores are whitened by the residuals' AR(1)
-    before the kernel estimate and recoloured after, which a persistent (slowly varying) error needs."""
-    g = scores
-    recolour = 1.0
-    if prewhiten:
-        rho = float(np.clip((r[1:] @ r[:-1]) / max(r @ r, 1e-300), 0.0, 0.97))
-        g = g[1:] - rho * g[:-1]
-        recolour = 1.0 / (1.0 - rho) ** 2
-    part = g.T @ g
-    for lag in range(1, lags + 1):
-        gamma = g[lag:].T @ g[:-lag]
-        part += (1.0 - lag / (lags + 1.0)) * (gamma + gamma.T)
-    return part * recolour
-
-
-def _widen_for_correlation(cov: np.ndarray, free: np.ndarray, J: np.ndarray, r: np.ndarray, *, n_channels: int,
-                           t_s: np.ndarray, window_s: float = 1.0, pseudo_inverse: bool = False,
-                           prewhiten: bool = False) -> np.ndarray:
-    """cov: (5, 5) white-noise covariance; J: (n_channels * N, k) Jacobian of the weighted residuals r.
-    prewhiten: see newey_west_meat."""
-    N = len(t_s)
-    if N < 10 or not np.all(np.isfinite(cov[np.ix_(free, free)])):
-        return cov
-    dt = float(np.median(np.diff(t_s)))
-    lags = int(min(max(2, round(window_s / dt)), N // 4))
-    try:
-        bread = np.linalg.pinv(J.T @ J, rcond=1e-10) if pseudo_inverse else np.linalg.inv(J.T @ J)
-    except np.linalg.LinAlgError:
-        return cov
-    k = J.shape[1]
-    meat = np.zeros((k, k))
-    for c in range(n_channels):
-        rc = r[c * N:(c + 1) * N]
-        meat += newey_west_meat(J[c * N:(c + 1) * N] * rc[:, None], rc, lags=lags, prewhiten=prewhiten)
-    hac = bread @ meat @ bread * N / max(N - k, 1)
-    white = cov[np.ix_(free, free)]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        factor = np.sqrt(np.maximum(1.0, np.nan_to_num(np.diag(hac) / np.diag(white), nan=1.0, posinf=1.0)))
-    out = cov.copy()
-    out[np.ix_(free, free)] = white * np.outer(factor, factor)
-    return out
-
-
 def _grid_starts(inertia: float, duration_s: float, dt_s: float):
     w_lo = 2 * np.pi / max(duration_s, 1.0) * 0.5
     w_hi = min(np.pi / dt_s, 40.0)
@@ -520,11 +446,6 @@ def _fit_best(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResult
 
 NO_STANDARD_ERROR_NOTE = ("the fit's covariance is not positive for b or k_s (the record cannot tell them apart): "
                           "no standard error for it")
-
-
-def standard_error(variance: float) -> float:
-    """sqrt of a variance; NaN (without numpy's warning) where it is not a finite non-negative number."""
-    return float(math.sqrt(variance)) if np.isfinite(variance) and variance >= 0 else float("nan")
 
 
 @dataclass(frozen=True)

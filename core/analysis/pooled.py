@@ -15,9 +15,9 @@ around the pooled pair, Q = sum ((x_i - x_pooled) / se_i)^2 over n - 1, widens i
 multiplicative heterogeneity model, Thompson & Sharp 1999), so the interval is the subject's, not only that of
 the measurements. Which release model: see pooled_fit.
 
-The error: white, unless the trials' residuals show a slowly varying part (release.shared_slow_error, at 1 %);
+The error: white, unless the trials' residuals show a slowly varying part (inference.shared_slow_error, at 1 %);
 then one such error for all the trials (the same cameras and lighting), corrected for what the fit takes up of
-it (release.debiased_slow_error) and held, and each trial's residuals whitened by it (generalised least
+it (inference.debiased_slow_error) and held, and each trial's residuals whitened by it (generalised least
 squares): one trial of 10 s says little of an error correlated over a third of a second, a subject's trials
 together say more.
 """
@@ -30,10 +30,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import scipy.optimize
 
-from core.analysis.estimation import newey_west_meat, normal_pseudo_inverse
-from core.analysis.release import FADE_RANGE_S, HAC_WINDOW_S, MAX_HOLD_S, MIN_OMEGA_N, RELEASE_SEARCH_S, \
-    WHITE, SlowError, _long_run_factor, _solve, debiased_slow_error, log_interval, shared_slow_error, \
-    walk_profile, whiten
+from core.analysis.inference import WHITE, SlowError, debiased_slow_error, log_interval, long_run_factor, \
+    newey_west_meat, normal_pseudo_inverse, shared_slow_error, walk_profile, whiten
+from core.analysis.release import FADE_RANGE_S, HAC_WINDOW_S, MAX_HOLD_S, MIN_OMEGA_N, RELEASE_SEARCH_S, _solve
 from core.errors import EstimationError
 
 MIN_TRIALS = 2
@@ -126,7 +125,7 @@ def _separate_fit(rec: TrialRecord, q0: np.ndarray, lo: np.ndarray, hi: np.ndarr
     r, J = res.fun, res.jac
     n_linear = 3 if rec.model == "reaction" else 2
     s2 = float(r @ r) / max(len(r) - len(q0) - n_linear, 1)
-    factor = _long_run_factor(r, float(np.median(np.diff(rec.t_s))))
+    factor = long_run_factor(r, float(np.median(np.diff(rec.t_s))))
     cov = normal_pseudo_inverse(J) * s2 * factor
     return res.x[:2], np.sqrt(np.maximum(np.diag(cov)[:2], 0.0))
 
@@ -187,6 +186,21 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
         return residuals
 
     residuals = residuals_for([rec.theta_rad for rec in records])
+    # the shared pair starts where the pooled cost is lowest among the trials' weighted mean, each trial's own
+    # estimate and an (omega_n, zeta) grid: near critical damping a trial's own estimate can lie in another
+    # valley (a stiffer, more damped body with a push), and the trials' mean with it
+    inertia = float(np.mean([r.inertia_kgm2 for r in records]))
+    candidates = [(b0, k0)] + [(r.b, r.k_s) for r in records] + [
+        (2 * zeta * inertia * wn, inertia * wn * wn) for wn in np.geomspace(0.5, 15.0, 8)
+        for zeta in (0.3, 0.7, 1.0, 1.4, 2.0)]
+    starts = [np.clip(np.array([b, max(k, k_min * 1.01)] + own_x0), lo + 1e-9, hi - 1e-9) for b, k in candidates
+              if np.isfinite(b) and np.isfinite(k)]
+
+    def pooled_cost(x) -> float:
+        r = residuals(x)
+        return float(r @ r) if np.all(np.isfinite(r)) else math.inf
+
+    x0 = min(starts, key=pooled_cost)
 
     def trial_cost(x, j):
         rec, part = records[j], parts[j]

@@ -17,6 +17,14 @@ free model), from a grid of starts. The reaction is the subject's own torque, so
 standing subject can add at the ankle: |a| <= m g REACTION_LEVER_M (the centre of pressure moved the length of
 a large adult's foot).
 
+Near critical damping a fading push and a stiffer, more damped body explain one record nearly alike: the
+reaction model's cost has more than one valley. So its search is global over the reaction's hold and fade: the
+cost on an (omega_n, zeta) grid times a (hold, fade) grid (SHAPE_GRID; one compiled pass), whose local minima
+over (omega_n, zeta) are each refined beside the best starts; every distinct optimum is kept (ModelFit.valleys).
+Each step of a profile starts from every valley and every shape of the grid, the profile is walked out from every
+valley the data do not exclude (its deviance under the chi-square(1) 95 % point), and the interval spans them
+all; a trial with two such readings is poorly determined, and says which (ReleaseEstimate.ambiguity).
+
 Which model: AICc with one effective number of samples for both (n over the larger model's residual long-run
 variance factor, so correlated video errors do not make a tiny improvement look decisive). The models used:
 the reaction model always (it holds the free one, a = 0, so its interval holds with or without a reaction),
@@ -28,7 +36,9 @@ likelihoods (profile_interval) united over the same models.
 
 The error: white, unless the residuals show a slowly varying part as well (slow_error, a likelihood ratio at
 1 %); then both models are fitted again with that error's two parameters beside their own, by least squares of
-the residuals whitened by it (its conditional likelihood), and the profiles re-fit them too.
+the residuals whitened by it (its conditional likelihood), and the profiles re-fit them too. Modelling that
+error may widen an interval, never narrow it: the white model's interval is kept inside the reported one.
+The statistics (HAC, AICc, the slow-error model, the profile walk) are core.analysis.inference.
 """
 
 from __future__ import annotations
@@ -38,9 +48,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.optimize
-import scipy.signal
 
-from core.analysis.estimation import hac_covariance, normal_pseudo_inverse, standard_error
+from core.analysis.inference import CHI2_1_95, SLOW_ERROR_MAX_TAU_S, WHITE, Z95, SlowError, _whiten_into, aicc, \
+    hac_covariance, long_run_factor, normal_pseudo_inverse, slow_error, standard_error, walk_profile, whiten
+# re-exported: modules and tests that import the inference machinery from here keep working
+from core.analysis.inference import PROFILE_REACH, debiased_slow_error, log_interval, shared_slow_error, \
+    slow_plus_white  # noqa: F401
 from core.analysis.pendulum import G_M_S2, free_response, transition_terms
 from core.analysis.responses import transition_terms_into
 from core.compiled import compiled
@@ -50,7 +63,6 @@ MODELS = ("free", "reaction")
 MAX_HOLD_S = 0.6  # a reaction held longer than this is no reaction to a release
 FADE_RANGE_S = (0.01, 1.5)
 MIN_OMEGA_N = 0.15  # rad/s: a natural period over 40 s is no standing subject's (and no record tells it)
-Z95 = 1.959963984540054
 POORLY_DETERMINED_HALF_WIDTH = 0.25  # of the value: a 95 % interval wider than +-25 % is poorly determined
 MODEL_DELTA_KEPT = 10.0  # AICc above the best's: under a slowly varying error the free model is used within it
 HAC_WINDOW_S = 2.0  # s: the Newey-West window of the covariance's widening for correlated residuals
@@ -67,7 +79,6 @@ def max_reaction_nm(mass_kg: float) -> float:
     return float(mass_kg) * G_M_S2 * REACTION_LEVER_M
 
 
-WHITE = (0.0, 0.0)  # the error model (phi, psi) of ordinary least squares
 RESONANCE_MARGIN = 1e-5  # |D| / (I l^2 + |b| l + k_s) below this the fade matches a double pole too closely
 
 
@@ -184,18 +195,6 @@ class ModelFit:
         return standard_error(self.cov[i, i])
 
 
-@compiled
-def _whiten_into(x, phi, psi, out):
-    """x (N,) through the inverse of an ARMA(1,1) error, x_i = phi x_{i-1} + e_i + psi e_{i-1}, into out:
-    e_i = x_i - phi x_{i-1} - psi e_{i-1}, from e_-1 = x_-1 = 0 (the conditional form). phi = psi = 0 is the
-    identity. A missing frame is skipped, as if its neighbours were one frame apart."""
-    prev_x, prev_e = 0.0, 0.0
-    for i in range(x.size):
-        e = x[i] - phi * prev_x - psi * prev_e
-        prev_x, prev_e = x[i], e
-        out[i] = e
-
-
 @compiled(error_model="numpy")
 def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, phi, psi, max_reaction, coef,
                 residual):
@@ -252,141 +251,6 @@ def _solve(t, theta, inertia, q, model, noise=WHITE, max_reaction_nm=math.inf):
     return coef, residual
 
 
-def whiten(x: np.ndarray, noise) -> np.ndarray:
-    """x (N,) or (N, k) (column by column) through the inverse of the ARMA(1,1) error noise = (phi, psi)."""
-    x = np.asarray(x, float)
-    if tuple(noise) == WHITE:
-        return x.copy()
-    columns = x.reshape(len(x), -1).T
-    out = np.empty_like(columns)
-    for j in range(columns.shape[0]):
-        _whiten_into(np.ascontiguousarray(columns[j]), float(noise[0]), float(noise[1]), out[j])
-    return out.T.reshape(x.shape)
-
-
-CHI2_2_99 = 9.21034037197618  # the slow error is modelled when it explains the residuals at the 1 % level
-SLOW_ERROR_MAX_TAU_S = 2.0  # s: an error slower than this is drift of the equilibrium, not of the markers
-
-
-@dataclass(frozen=True)
-class SlowError:
-    """The angle's error as white noise plus a slowly varying part (a first-order Gauss-Markov process, as video
-    errors from lighting, clothing and the marker's outline are): rho, the slow part's correlation from one
-    sample to the next; slow_fraction, its share of the error variance; dt_s, the sample interval (s)."""
-
-    rho: float
-    slow_fraction: float
-    dt_s: float
-
-    @property
-    def arma(self) -> tuple[float, float]:
-        """(phi, psi) of the same error written as an ARMA(1,1) (see _whiten_into): phi = rho, and psi the
-        invertible root of the MA(1) that (1 - rho L) leaves, psi / (1 + psi^2) = gamma1 / gamma0."""
-        rho, f = self.rho, self.slow_fraction
-        gamma0 = f * (1.0 - rho * rho) + (1.0 - f) * (1.0 + rho * rho)
-        r = -rho * (1.0 - f) / gamma0 if gamma0 > 0 else 0.0
-        psi = (1.0 - math.sqrt(max(1.0 - 4.0 * r * r, 0.0))) / (2.0 * r) if r != 0 else 0.0
-        return (float(rho), float(psi))
-
-    @property
-    def time_constant_s(self) -> float:
-        return float(-self.dt_s / math.log(self.rho)) if 0 < self.rho < 1 else 0.0
-
-    def as_dict(self) -> dict:
-        return {"slow_fraction": self.slow_fraction, "time_constant_s": self.time_constant_s}
-
-
-def slow_error(r: np.ndarray, dt_s: float) -> SlowError | None:
-    """The white-plus-slow error of residuals r (N,) at dt_s s a sample, by conditional least squares of its
-    innovations, or None when it does not explain them better than white noise by a likelihood ratio at the
-    1 % level (chi-square, 2 degrees). Only positively correlated, slower-than-a-frame errors are looked for:
-    a flexible model that absorbs slow error leaves residuals that look anti-persistent, and an error model
-    fitted to that would weight the slow part of the motion, where an over-damped subject's b is, many times
-    over."""
-    return shared_slow_error([r], [dt_s])
-
-
-def shared_slow_error(pieces: list, dts_s: list) -> SlowError | None:
-    """slow_error of one error process behind several records (a subject's trials: the same cameras and
-    lighting): pieces, [(N_i,)] residuals, each of unit scale or scaled alike; dts_s, [s] each one's sample
-    interval. Each record is whitened from its own start; one time constant (rho at the first record's
-    interval) and slow fraction for all; the likelihood ratio counts every sample. None: white, as for one."""
-    pieces = [np.asarray(r, float) - float(np.mean(r)) for r in pieces]
-    n = sum(len(r) for r in pieces)
-    total = sum(float(r @ r) for r in pieces)
-    dt_s = float(dts_s[0])
-    if n < 30 or not total > 0 or not all(dt > 0 for dt in dts_s):
-        return None
-    rho_max = math.exp(-dt_s / SLOW_ERROR_MAX_TAU_S)
-
-    def innovations(p):
-        return np.concatenate([whiten(r, SlowError(p[0] ** (dt / dt_s), p[1], dt).arma)
-                               for r, dt in zip(pieces, dts_s)])
-
-    best = None
-    for start in ((0.5 * rho_max, 0.5), (0.9 * rho_max, 0.5), (0.9 * rho_max, 0.95)):
-        res = scipy.optimize.least_squares(innovations, start, bounds=([0.0, 0.0], [rho_max, 1.0]),
-                                           method="trf", xtol=1e-6, ftol=1e-8)
-        if best is None or res.cost < best.cost:
-            best = res
-    if not n * math.log(total / max(2.0 * best.cost, 1e-300)) > CHI2_2_99:
-        return None
-    return SlowError(float(best.x[0]), float(best.x[1]), dt_s)
-
-
-DEBIAS_DRAWS = 5  # simulated records (or subjects) per round of debiased_slow_error
-DEBIAS_ROUNDS = 2
-DEBIAS_SEED = 20261217  # the same draws every round and every time: a subject's figures do not change on a rerun
-
-
-def slow_plus_white(rng: np.random.Generator, n: int, rho: float, slow_fraction: float) -> np.ndarray:
-    """(n,) an error of unit variance: a stationary first-order process of sample-to-sample correlation rho
-    carrying slow_fraction of the variance, plus white noise."""
-    innovations = rng.normal(0.0, math.sqrt(slow_fraction * (1.0 - rho * rho)), n)
-    first = rng.normal(0.0, math.sqrt(slow_fraction))
-    slow = scipy.signal.lfilter([1.0], [1.0, -rho], innovations, zi=[rho * first])[0]
-    return slow + rng.normal(0.0, math.sqrt(1.0 - slow_fraction), n)
-
-
-def debiased_slow_error(error: SlowError, refit, means: list, scales: list, dts_s: list) -> SlowError:
-    """A slow error estimated from a fit's residuals (shared_slow_error), corrected for what the fit takes up of
-    it. A trial's own parameters (release time, reaction, equilibrium, initial angle) follow the slow part of the
-    error, so the residuals are the error less its slowest part: on the pooled benchmark's slowly varying
-    subjects (0.3 s) the residuals gave 0.13-0.24 s, the same trials' own angle error 0.21-0.38 s, and held
-    there the pooled interval covered k_s in 82 % of subjects. So the estimator is run through the whole fit on
-    simulated records (indirect inference, as a parametric bootstrap's bias correction iterated): means, [(N_i,)
-    rad] the fitted angles of each record (one trial's, or a subject's trials), plus an error of the record's
-    scale [rad] (scales) with the candidate's time constant and slow fraction at dts_s [s] a sample;
-    refit(thetas) -> the residual pieces of the same white fit to them; shared_slow_error of those. The
-    candidate moves by how far the data's estimate is from the simulated estimates' mean (on the log time
-    constant and the slow fraction's log-odds), DEBIAS_ROUNDS times over DEBIAS_DRAWS simulations. Simulations
-    that show no slow error are left out; none left: error as it was."""
-    def coordinates(e: SlowError) -> np.ndarray:
-        f = min(max(e.slow_fraction, 1e-3), 1.0 - 1e-3)
-        return np.array([math.log(e.time_constant_s), math.log(f / (1.0 - f))])
-
-    if not error.rho > 0:
-        return error
-    observed = coordinates(error)
-    candidate = observed.copy()
-    for _ in range(DEBIAS_ROUNDS):
-        tau_s, slow_fraction = math.exp(candidate[0]), 1.0 / (1.0 + math.exp(-candidate[1]))
-        rho = math.exp(-dts_s[0] / tau_s)
-        rng = np.random.default_rng(DEBIAS_SEED)
-        estimates = []
-        for _ in range(DEBIAS_DRAWS):
-            thetas = [m + s * slow_plus_white(rng, len(m), rho ** (dt / dts_s[0]), slow_fraction)
-                      for m, s, dt in zip(means, scales, dts_s)]
-            found = shared_slow_error(refit(thetas), dts_s)
-            if found is not None and found.rho > 0:
-                estimates.append(coordinates(found))
-        if not estimates:
-            break
-        candidate = candidate + observed - np.mean(estimates, axis=0)
-    tau_s = float(np.clip(math.exp(candidate[0]), dts_s[0], SLOW_ERROR_MAX_TAU_S))
-    return SlowError(math.exp(-dts_s[0] / tau_s), 1.0 / (1.0 + math.exp(-candidate[1])), dts_s[0])
-
-
 def warm_up() -> None:
     """Compile (or load from numba's cache) the release model's kernels now rather than on the first trial."""
     t = np.linspace(-0.2, 3.0, 40)
@@ -411,25 +275,6 @@ def _model_theta(t, inertia, p: dict) -> np.ndarray:
         theta = theta + p["reaction_nm"] * reaction_response(since, p["b"], p["k_s"], inertia, p["hold_s"],
                                                              p["fade_s"])
     return theta
-
-
-def _long_run_factor(r: np.ndarray, dt_s: float) -> float:
-    """Long-run variance over variance of the residuals r (N,) at dt_s s a sample (Bartlett weights over 1 s,
-    at most N / 4 lags): 1 for white noise."""
-    lags = int(min(max(2, round(1.0 / dt_s)), len(r) // 4))
-    r = r - r.mean()
-    var = float(r @ r) / len(r)
-    if var <= 0:
-        return 1.0
-    total = 1.0
-    for lag in range(1, lags + 1):
-        total += 2.0 * (1.0 - lag / (lags + 1.0)) * float(r[lag:] @ r[:-lag]) / len(r) / var
-    return max(1.0, total)
-
-
-def _aicc(rss: float, n: int, n_eff: float, k: int) -> float:
-    """AICc of a least-squares fit with Gaussian errors, counting n_eff independent samples."""
-    return float(n_eff * math.log(max(rss / n, 1e-300)) + 2 * k + 2 * k * (k + 1) / max(n_eff - k - 1, 1.0))
 
 
 def _bounds(inertia: float, model: str, release_range_s, slow_dt_s: float | None = None) -> tuple[list, list]:
@@ -465,12 +310,10 @@ def _residual(t, theta, inertia, q, model, slow_dt_s, max_reaction_nm):
     return _solve(t, theta, inertia, q[:m], model, SlowError(q[m], q[m + 1], slow_dt_s).arma, max_reaction_nm)[1]
 
 
-CHI2_1_95 = 3.841458820694124
 REFINED_STARTS = 3
 # scipy's default is 100 per parameter; an over-damped trial at the paper's noise walks a long, flat ridge (b and
 # k_s growing together) before it converges, and open intervals there are an answer where a refusal is none
 FIT_EVALUATIONS_PER_PARAMETER = 400
-PROFILE_REACH = 30.0  # an interval that reaches 30x (or 1/30) of the estimate is open on that side
 
 
 def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_range_s) -> tuple[float, float]:
@@ -539,37 +382,6 @@ def valleys_not_excluded(fit: "ModelFit", name: str) -> list:
     return [_nonlinear(fit)] + [q for rss, q in fit.valleys[1:] if (rss - rss_min) / scale < CHI2_1_95]
 
 
-def walk_profile(value: float, relative_se: float, deviance_at, state, *, lowest: float = 0.0
-                 ) -> tuple[float, float]:
-    """The 95 % interval of a positive parameter from its profile deviance: stepped out on the log scale from
-    the estimate value (the first step a quarter of relative_se, so that a wide profile is not walked out in
-    steps made for a narrow one; each next 1.6x longer) until deviance_at(v, state) -> (deviance, state) (the
-    state: where the previous step's re-fit ended, to start the next from) crosses the chi-square(1) 95 %
-    point. A side that does not within PROFILE_REACH (or goes below lowest) is open: 0 or infinity."""
-    first_step = min(max(0.015, 0.25 * relative_se), 0.1) if math.isfinite(relative_se) else 0.015
-    ends = []
-    for direction in (-1.0, 1.0):
-        at, step, log_v, prev = state, first_step, math.log(value), (math.log(value), 0.0)
-        end = 0.0 if direction < 0 else math.inf
-        while abs(log_v - math.log(value)) < math.log(PROFILE_REACH):
-            log_v += direction * step
-            v = math.exp(log_v)
-            if v < lowest:
-                break
-            deviance, at = deviance_at(v, at)
-            if deviance >= CHI2_1_95:  # crossed: the signed root of the deviance is nearly linear in the value
-                root, prev_root = math.sqrt(deviance), math.sqrt(prev[1])
-                frac = (math.sqrt(CHI2_1_95) - prev_root) / max(root - prev_root, 1e-12)
-                crossing = prev[0] + frac * (log_v - prev[0])
-                if abs(crossing - math.log(value)) < math.log(PROFILE_REACH):  # else open on that side
-                    end = math.exp(crossing)
-                break
-            prev = (log_v, max(deviance, 0.0))
-            step *= 1.6
-        ends.append(end)
-    return (float(ends[0]), float(ends[1]))
-
-
 def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[float, float],
               max_reaction_nm: float, slow_error: "SlowError | None" = None, valley_starts=()) -> ModelFit:
     """t: (N,) s (0 near the detected release); theta: (N,) rad, no NaN. starts: [(b, k_s, t_release[, hold_s,
@@ -636,15 +448,15 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
     white = normal_pseudo_inverse(J) * float(r @ r) / max(n - len(names), 1)
     with np.errstate(divide="ignore", invalid="ignore"):
         widening = np.nan_to_num(np.diag(cov) / np.diag(white), nan=1.0, posinf=1.0)
-    long_run = _long_run_factor(r, dt)
+    long_run = long_run_factor(r, dt)
     n_eff = n / long_run
     rss = float(r @ r)
-    aicc = _aicc(rss, n, n_eff, len(names))
+    criterion = aicc(rss, n, n_eff, len(names))
     # a flexible model absorbs the slow part of the error in the directions of its own parameters, so the
     # sandwich can see no correlation there while the residuals still show it: b's and k_s's widening is at
     # least the residuals' own long-run variance factor
     floor = {name: long_run if name in ("b", "k_s") else 1.0 for name in names}
-    return ModelFit(model=model, params=params, cov=cov, rss=rss, n=n, n_eff=float(n_eff), aicc=float(aicc),
+    return ModelFit(model=model, params=params, cov=cov, rss=rss, n=n, n_eff=float(n_eff), aicc=float(criterion),
                     theta_model=base, converged=bool(res.success),
                     widening={name: float(max(w, floor[name])) for name, w in zip(names, widening)},
                     slow_error=slow_error, max_reaction_nm=float(max_reaction_nm), valleys=valleys)
@@ -808,16 +620,6 @@ class ReleaseEstimate:
                 if self.slow_error_ci95 is not None else None}
 
 
-def log_interval(value: float, se: float) -> tuple[float, float]:
-    """95 % interval of a positive quantity on the log scale; a symmetric one when it is not positive."""
-    if not (np.isfinite(value) and np.isfinite(se)):
-        return (float("nan"), float("nan"))
-    if value <= 0:
-        return (value - Z95 * se, value + Z95 * se)
-    f = math.exp(min(Z95 * se / value, 700.0))  # an SE hundreds of times the value: an interval of (0, inf)
-    return (value / f, value * f)
-
-
 def _starts(inertia, duration_s, dt_s, model, t_release):
     out = []
     for wn in np.geomspace(max(2 * np.pi / max(duration_s, 1.0) * 0.5, 0.3), min(np.pi / dt_s, 30.0), 14):
@@ -871,7 +673,7 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
     # one noise model for both: the effective sample count from the larger model's residuals (a misfit's
     # autocorrelation is evidence against that model, not noise to discount it by)
     n_eff = reaction.n_eff
-    free, reaction = (replace(f, n_eff=n_eff, aicc=_aicc(f.rss, f.n, n_eff, len(f.params))) for f in (free, reaction))
+    free, reaction = (replace(f, n_eff=n_eff, aicc=aicc(f.rss, f.n, n_eff, len(f.params))) for f in (free, reaction))
     fits = {"free": free, "reaction": reaction}
     best = min(f.aicc for f in fits.values())
     raw = {m: math.exp(-0.5 * (f.aicc - best)) for m, f in fits.items()}
