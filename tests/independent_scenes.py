@@ -212,7 +212,7 @@ def look_at(centre: np.ndarray, target: np.ndarray, focal_px: float) -> Pinhole:
     return Pinhole(K=K, R=np.vstack([x, y, z]), centre_mm=np.asarray(centre, float))
 
 
-def cameras_for(scene: Scene, rng, ankle: np.ndarray, fwd: np.ndarray) -> list[Pinhole]:
+def cameras_for(scene: Scene, rng, ankle: np.ndarray) -> list[Pinhole]:
     """Two cameras 2-3.5 m from the subject, 0.8-1.3 m high, each 35-90 degrees off the line of sway (a side
     view; never end-on), on the same or opposite sides."""
     target = ankle + [0.0, 0.0, 0.5 * scene.h_m * 1000.0]
@@ -269,7 +269,7 @@ def pixel_record(scene: Scene):
     rng = np.random.default_rng([3702, scene.seed])
     sim = simulate(scene)
     ankle, fwd = _ankle_and_axis(scene, rng)
-    cams = cameras_for(scene, rng, ankle, fwd)
+    cams = cameras_for(scene, rng, ankle)
     radius_mm = rng.uniform(15, 25)
     exposure_s = rng.uniform(0.008, 0.03)
     blur_px = rng.uniform(0.4, 1.2)
@@ -309,6 +309,8 @@ def pixel_record(scene: Scene):
             image += bank[i % len(bank), dy:dy + IMAGE_SIZE[1], dx:dx + IMAGE_SIZE[0]]
             raw = np.clip(image, 0, 255).astype(np.uint8)
             ok, jpeg = cv2.imencode(".jpg", raw, [cv2.IMWRITE_JPEG_QUALITY, quality])
+            if not ok:
+                raise RuntimeError(f"cv2.imencode refused frame {i} of camera {k}")
             frames.append(Frame(camera_id=k, index=i, t_capture_s=float(t), image=cv2.imdecode(jpeg, cv2.IMREAD_COLOR)))
         streams.append(frames)
     cal = Calibration(cameras=[DltCamera(dlt=c.P.reshape(-1)[:11], image_size=IMAGE_SIZE) for c in cams],
