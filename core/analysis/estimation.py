@@ -21,6 +21,9 @@ import scipy.optimize
 
 from core.analysis import ekf as ekf_mod
 from core.errors import EstimationError, InputError
+from core.analysis.inference import hac_covariance, standard_error
+# re-exported: callers that import them from here keep working
+from core.analysis.inference import newey_west_meat, normal_pseudo_inverse  # noqa: F401
 from core.analysis.pendulum import G_M_S2, damping_ratio, free_response, natural_frequency, transition_terms_many
 
 METHODS = ("paper", "best")
@@ -57,15 +60,7 @@ class FitResult:
         """The paper's EKF (its last pass) over the fitted samples: final b (N m s/rad) and k_s (N m/rad), and
         their estimates along the record with the filter's 1-sigma, at most max_points samples (for the plot).
         None when the EKF gave no pass."""
-        if self.ekf_track is None or len(self.ekf_track) == 0:
-            return None
-        track = self.ekf_track
-        step = max(1, int(math.ceil(len(track) / max_points)))
-        keep = np.r_[np.arange(0, len(track) - 1, step), len(track) - 1]
-        return {"b": float(track[-1, 1]), "k_s": float(track[-1, 3]), "passes": int(self.iterations),
-                "converged": bool(self.converged), "t_s": track[keep, 0].tolist(), "b_track": track[keep, 1].tolist(),
-                "b_sd": track[keep, 2].tolist(), "k_s_track": track[keep, 3].tolist(),
-                "k_s_sd": track[keep, 4].tolist()}
+        return _track_dict(self.ekf_track, self.iterations, self.converged, max_points)
 
     @property
     def zeta(self) -> float:
@@ -321,83 +316,6 @@ def output_error_fit(t_rel, y, inertia, *, starts, theta_f=None, weights=(1.0, 1
     return params, cov, tuple(sds)
 
 
-def hac_covariance(J: np.ndarray, r: np.ndarray, *, t_s: np.ndarray, n_channels: int = 1,
-                   window_s: float = 1.0, pseudo_inverse: bool = False, prewhiten: bool = False) -> np.ndarray:
-    """(k, k) covariance of least-squares parameters from the Jacobian J (n_channels * N, k) of the residuals
-    r at the optimum: the white-noise s^2 (J^T J)^-1, each SE widened (never narrowed) to its Newey-West value
-    for residuals correlated over window_s. pseudo_inverse: for a model with parameters the data cannot tell
-    (they get no variance instead of making every other one undefined)."""
-    n, k = J.shape
-    s2 = float(r @ r) / max(n - k, 1)
-    # parameters of very different sizes (radians beside N m/rad): invert with unit columns, so that a
-    # pseudo-inverse drops only what the data cannot tell, not what is merely small in these units
-    scale = np.linalg.norm(J, axis=0)
-    scale[~(scale > 0)] = 1.0
-    Js = J / scale
-    try:
-        inverse = np.linalg.pinv(Js.T @ Js, rcond=1e-10) if pseudo_inverse else np.linalg.inv(Js.T @ Js)
-    except np.linalg.LinAlgError:
-        return np.full((k, k), np.nan)
-    cov = _widen_for_correlation(inverse * s2, np.ones(k, dtype=bool), Js, r, n_channels=n_channels, t_s=t_s,
-                                 window_s=window_s, pseudo_inverse=pseudo_inverse, prewhiten=prewhiten)
-    return cov / np.outer(scale, scale)
-
-
-def normal_pseudo_inverse(J: np.ndarray) -> np.ndarray:
-    """(J^T J)^+ (k, k) of a Jacobian J (N, k), inverted with unit columns (parameters of very different sizes)
-    and a pseudo-inverse (a direction the data cannot tell gets no variance): times s^2, the white-noise
-    covariance."""
-    scale = np.linalg.norm(J, axis=0)
-    scale[~(scale > 0)] = 1.0
-    Js = J / scale
-    return np.linalg.pinv(Js.T @ Js, rcond=1e-10) / np.outer(scale, scale)
-
-
-def newey_west_meat(scores: np.ndarray, r: np.ndarray, *, lags: int, prewhiten: bool = True) -> np.ndarray:
-    """(k, k) long-run covariance of per-sample scores (N, k) (Jacobian rows times residuals r (N,)), Bartlett
-    weights over `lags`. prewhiten: Andrews & Monahan (1992): the scores are whitened by the residuals' AR(1)
-    before the kernel estimate and recoloured after, which a persistent (slowly varying) error needs."""
-    g = scores
-    recolour = 1.0
-    if prewhiten:
-        rho = float(np.clip((r[1:] @ r[:-1]) / max(r @ r, 1e-300), 0.0, 0.97))
-        g = g[1:] - rho * g[:-1]
-        recolour = 1.0 / (1.0 - rho) ** 2
-    part = g.T @ g
-    for lag in range(1, lags + 1):
-        gamma = g[lag:].T @ g[:-lag]
-        part += (1.0 - lag / (lags + 1.0)) * (gamma + gamma.T)
-    return part * recolour
-
-
-def _widen_for_correlation(cov: np.ndarray, free: np.ndarray, J: np.ndarray, r: np.ndarray, *, n_channels: int,
-                           t_s: np.ndarray, window_s: float = 1.0, pseudo_inverse: bool = False,
-                           prewhiten: bool = False) -> np.ndarray:
-    """cov: (5, 5) white-noise covariance; J: (n_channels * N, k) Jacobian of the weighted residuals r.
-    prewhiten: see newey_west_meat."""
-    N = len(t_s)
-    if N < 10 or not np.all(np.isfinite(cov[np.ix_(free, free)])):
-        return cov
-    dt = float(np.median(np.diff(t_s)))
-    lags = int(min(max(2, round(window_s / dt)), N // 4))
-    try:
-        bread = np.linalg.pinv(J.T @ J, rcond=1e-10) if pseudo_inverse else np.linalg.inv(J.T @ J)
-    except np.linalg.LinAlgError:
-        return cov
-    k = J.shape[1]
-    meat = np.zeros((k, k))
-    for c in range(n_channels):
-        rc = r[c * N:(c + 1) * N]
-        meat += newey_west_meat(J[c * N:(c + 1) * N] * rc[:, None], rc, lags=lags, prewhiten=prewhiten)
-    hac = bread @ meat @ bread * N / max(N - k, 1)
-    white = cov[np.ix_(free, free)]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        factor = np.sqrt(np.maximum(1.0, np.nan_to_num(np.diag(hac) / np.diag(white), nan=1.0, posinf=1.0)))
-    out = cov.copy()
-    out[np.ix_(free, free)] = white * np.outer(factor, factor)
-    return out
-
-
 def _grid_starts(inertia: float, duration_s: float, dt_s: float):
     w_lo = 2 * np.pi / max(duration_s, 1.0) * 0.5
     w_hi = min(np.pi / dt_s, 40.0)
@@ -408,11 +326,63 @@ def _grid_starts(inertia: float, duration_s: float, dt_s: float):
     return starts
 
 
-def _fit_best(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResult:
+@dataclass(frozen=True)
+class EkfCrossCheck:
+    """The paper's augmented-state hybrid EKF over a recoil record, noise tuned from the data: the named
+    cross-check beside the release model's reported estimate. b (N m s/rad), k_s (N m/rad) and their SDs from
+    the filter's final covariance (its own, not calibrated); pass_history: (passes, 2) b and k_s after each
+    pass; track: (N, 5) t_s, b, b's SD, k_s, k_s's SD along the last pass, or None when the EKF diverged
+    (b and k_s are then NaN)."""
+
+    b: float
+    k_s: float
+    b_sd: float
+    k_s_sd: float
+    iterations: int
+    converged: bool
+    pass_history: np.ndarray = field(repr=False)
+    track: np.ndarray | None = field(default=None, repr=False)
+    notes: tuple = ()
+
+    def as_dict(self, max_points: int = 240) -> dict | None:
+        """As FitResult.ekf_cross_check: None when the EKF gave no pass."""
+        return _track_dict(self.track, self.iterations, self.converged, max_points)
+
+
+def _track_dict(track, iterations: int, converged: bool, max_points: int) -> dict | None:
+    if track is None or len(track) == 0:
+        return None
+    step = max(1, int(math.ceil(len(track) / max_points)))
+    keep = np.r_[np.arange(0, len(track) - 1, step), len(track) - 1]
+    return {"b": float(track[-1, 1]), "k_s": float(track[-1, 3]), "passes": int(iterations),
+            "converged": bool(converged), "t_s": track[keep, 0].tolist(), "b_track": track[keep, 1].tolist(),
+            "b_sd": track[keep, 2].tolist(), "k_s_track": track[keep, 3].tolist(), "k_s_sd": track[keep, 4].tolist()}
+
+
+def data_tuned_ekf(t_s, theta, inertia_kgm2: float, *, max_passes: int = 30) -> EkfCrossCheck:
+    """The EKF of method "best" alone, without the output-error refinement: t_s (N,) s, theta (N,) rad (NaN =
+    missing) over the recoil. What a trial runs beside the release model (core.analysis.trial)."""
+    t_s, y = validate_record(t_s, theta, "theta")
+    t_rel = t_s - t_s[0]
+    ekf = _data_tuned_ekf(t_rel, t_s, y, float(inertia_kgm2), None, max_passes)
+    if ekf["track"] is None:
+        return EkfCrossCheck(b=float("nan"), k_s=float("nan"), b_sd=float("nan"), k_s_sd=float("nan"),
+                             iterations=0, converged=False, pass_history=np.empty((0, 2)), track=None,
+                             notes=("the paper's EKF (the cross-check) diverged on this recoil",))
+    track = ekf["track"]
+    return EkfCrossCheck(b=float(track[-1, 1]), k_s=float(track[-1, 3]), b_sd=float(track[-1, 2]),
+                         k_s_sd=float(track[-1, 4]), iterations=ekf["iterations"], converged=ekf["converged"],
+                         pass_history=ekf["history"], track=track)
+
+
+def _data_tuned_ekf(t_rel, t_s, y, inertia, theta_f, max_passes) -> dict:
+    """Step 1 of method "best": the hybrid EKF with noise from the data (R from the measured scatter, a small
+    random walk on b and k_s), started from the best point of an (omega_n, zeta) grid. Returns its b, k_s,
+    pass history, passes, convergence and track (None when it diverged; b and k_s are then the grid's), with
+    the grid's solution, the weights and the complete samples the output-error step needs."""
     channels = y.shape[1]
     th_f0 = _tail_mean(t_rel, y[:, 0]) if theta_f is None else float(theta_f)
     sd = [_noise_sd(y[:, j]) for j in range(channels)]
-    # 1) hybrid EKF, noise from the data: R from the measured scatter, small random walk on b and k_s
     yy = y.copy()
     yy[:, 0] -= th_f0
     grid = _grid_starts(inertia, float(t_rel[-1]), float(np.median(np.diff(t_rel))))
@@ -432,18 +402,25 @@ def _fit_best(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResult
                            (0.5 * scale_b) ** 2, (0.5 * scale_k) ** 2]),
         Q=np.diag([1e-6 * inertia ** 2, 1e-6 * scale_b ** 2, 1e-6 * scale_k ** 2]),
         R=np.diag(np.square(sd)))
-    notes = []
+    out = {"p_grid": p_grid, "w": w, "good": good}
     try:
         it = ekf_mod.iterate(t_rel, yy, inertia, tuning, max_passes=max_passes,
                              tol=0.001 * max(scale_b, scale_k))
-        ekf_b, ekf_k = it.final.b, it.final.k_s
-        history, iterations, converged = it.history, it.iterations, it.converged
-        ekf_track = _ekf_track(t_s, it.final)
+        return {**out, "b": it.final.b, "k_s": it.final.k_s, "history": it.history, "iterations": it.iterations,
+                "converged": it.converged, "track": _ekf_track(t_s, it.final)}
     except EstimationError:
-        notes.append("the EKF diverged; the output-error fit started from the grid alone")
-        ekf_b, ekf_k = p_grid[2], p_grid[3]
-        history, iterations, converged = np.empty((0, 2)), 0, False
-        ekf_track = None
+        return {**out, "b": p_grid[2], "k_s": p_grid[3], "history": np.empty((0, 2)), "iterations": 0,
+                "converged": False, "track": None}
+
+
+def _fit_best(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResult:
+    channels = y.shape[1]
+    # 1) hybrid EKF, noise from the data
+    ekf = _data_tuned_ekf(t_rel, t_s, y, inertia, theta_f, max_passes)
+    p_grid, w, good = ekf["p_grid"], ekf["w"], ekf["good"]
+    ekf_b, ekf_k = ekf["b"], ekf["k_s"]
+    history, iterations, converged, ekf_track = ekf["history"], ekf["iterations"], ekf["converged"], ekf["track"]
+    notes = [] if ekf_track is not None else ["the EKF diverged; the output-error fit started from the grid alone"]
     # 2) output-error refinement: weighted LS of the exact free response, two rounds of noise weights
     starts = [(ekf_b, ekf_k), (p_grid[2], p_grid[3])]
     params, cov, sds = output_error_fit(t_rel[good], y[good], inertia, starts=starts, theta_f=theta_f,
@@ -469,11 +446,6 @@ def _fit_best(t_rel, t_s, y, inertia, measure, theta_f, max_passes) -> FitResult
 
 NO_STANDARD_ERROR_NOTE = ("the fit's covariance is not positive for b or k_s (the record cannot tell them apart): "
                           "no standard error for it")
-
-
-def standard_error(variance: float) -> float:
-    """sqrt of a variance; NaN (without numpy's warning) where it is not a finite non-negative number."""
-    return float(math.sqrt(variance)) if np.isfinite(variance) and variance >= 0 else float("nan")
 
 
 @dataclass(frozen=True)
