@@ -87,7 +87,10 @@ analysis.start()
 analysis.call(int, 1)
 try:  # "ready" inside: the signal may come while print is still returning
     print("ready", flush=True)
-    time.sleep(120)
+    # short sleeps, as the app's event loop wakes: the kernel may hand the signal to a worker-feeding thread,
+    # and one long sleep of the main thread is then never interrupted (Python runs handlers between sleeps)
+    for _ in range(1200):
+        time.sleep(0.1)
 except KeyboardInterrupt:
     camera.close()
     analysis.shutdown()
