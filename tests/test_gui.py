@@ -842,7 +842,7 @@ def test_frames_a_camera_loses_are_said_at_once_while_recording_and_drawn_as_gap
         assert window.service.state == State.RECORDING
         text = warning.text()
         assert text.startswith("Camera 1 has lost") and "% of this trial's frames" in text, text
-        assert "the simulated camera drops frames itself" in text and "Stop and record the trial again" in text
+        assert "the simulated camera drops frames itself" in text and "press Stop and repeat trial" in text
         assert "Camera 0" not in text
         qtbot.waitUntil(lambda: "#c62828" in window.views[1].stats.text(), timeout=5000)
         assert "#c62828" not in window.views[0].stats.text()

@@ -70,7 +70,7 @@ def test_the_warning_names_the_share_lost_its_cause_and_what_to_do():
     assert loss_warning(1, counts(3, 0)) == ""  # 1 % is no reason to stop
     busy = loss_warning(1, counts(0, 30))
     assert busy.startswith("Camera 1 has lost 10 % of this trial's frames") and "computer is too busy" in busy
-    assert "Stop and record the trial again" in busy
+    assert "press Stop and repeat trial" in busy
     camera = loss_warning(0, counts(30, 0))
     assert "the camera itself sent too few" in camera and "USB" in camera and "light" in camera
     simulated = loss_warning(0, counts(30, 0, simulated=True))

@@ -256,14 +256,14 @@ def loss_warning(slot: int, counts: FrameCounts, not_recorded: int = 0) -> str:
     head = f"Camera {slot} has lost {100 * share:.0f} % of this trial's frames"
     if busy >= counts.lost_by_camera_since_start:
         cause = ("the computer is too busy to keep up with it. Close other programs (or wait until they finish), "
-                 "then press Stop and record the trial again")
+                 "then press Stop and repeat trial")
     elif counts.simulated:
         cause = ("the simulated camera drops frames itself, as a webcam in dim light or on a crowded USB "
-                 "controller does. Press Stop and record the trial again")
+                 "controller does; press Stop and repeat trial")
     else:
         cause = ("the camera itself sent too few (dim light halves many webcams' rate; two cameras on one USB "
-                 "controller starve each other). More light or its own USB port, then press Stop and record the "
-                 "trial again")
+                 "controller starve each other). More light or its own USB port, then press Stop and repeat "
+                 "trial")
     return f"{head}: {cause}."
 
 
