@@ -312,8 +312,6 @@ def cmd_markers(args) -> int:
 
 
 def cmd_analyze(args) -> int:
-    import numpy as np
-
     from core.geometry import calibration_io
     from core.analysis.trial import check_mass
     from core.analysis.video_analysis import analyse_videos
@@ -722,8 +720,6 @@ def private_matplotlib_folder() -> None:
     """matplotlib warns on every command when its config or cache folder cannot be written (an unwritable
     HOME) and makes a new temporary one each time: it is given a private temporary folder of this user's
     instead (0700, not a link, ours), as numba's cache is. A user's MPLCONFIGDIR wins."""
-    import tempfile
-
     if os.environ.get("MPLCONFIGDIR"):
         return
     home = os.path.expanduser("~")
