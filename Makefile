@@ -12,7 +12,7 @@ $(BIN)/python:
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
-	$(BIN)/python -c "from core.analysis.video_analysis import warm_up; warm_up()"  # compile the numba kernels once, into numba's cache
+	$(BIN)/python -c "from core.analysis.video_analysis import compile_kernels; compile_kernels()"  # numba's kernels into its cache, two at once
 	$(BIN)/python -m compileall -q core app  # an editable install byte-compiles none of the project's modules
 	touch $(STAMP)
 

@@ -21,7 +21,7 @@ class ReportsPresenter(QObject):
     """window: the main window (the dialogs' parent, its notice()); controls and history: where it is said."""
 
     _written = Signal(str)  # the report's text, from the job's thread to this one
-    _pages = Signal(object)  # the pages to print (PNG bytes each)
+    _pages = Signal(object)  # the pages to print (core.study.report_pdf.PageImage each)
     _failed = Signal(str)  # why the report was not made
 
     def __init__(self, window, study, controls, history, jobs):
@@ -72,10 +72,10 @@ class ReportsPresenter(QObject):
         if not painter.begin(printer):
             self.window.notice("Not printed", "the printer could not be started; check it is on and chosen")
             return
-        for i, data in enumerate(images):
+        for i, page_image in enumerate(images):
             if i:
                 printer.newPage()
-            image = QImage.fromData(data, "PNG")
+            image = QImage(page_image.rgba, page_image.width_px, page_image.height_px, QImage.Format_RGBA8888)
             page = painter.viewport()
             size = image.size().scaled(page.size(), Qt.KeepAspectRatio)
             painter.drawImage(QRect(page.x(), page.y(), size.width(), size.height()), image)

@@ -9,6 +9,7 @@ interpolated to camera 0's timestamps. Frames too far from any camera-1 sample s
 from __future__ import annotations
 
 import csv
+import importlib
 import json
 import threading
 import time
@@ -72,6 +73,26 @@ def warm_up() -> None:
     ekf.warm_up()
     release.warm_up()
     detection.warm_up()
+
+
+# the modules whose warm_up compiles a kernel, the slowest to compile first
+KERNEL_MODULES = ("core.analysis.release", "core.analysis.ekf", "core.markers.detection")
+
+
+def _warm_up_module(name: str) -> None:
+    importlib.import_module(name).warm_up()
+
+
+def compile_kernels(processes: int = 2) -> None:
+    """warm_up's kernels compiled into numba's cache by `processes` processes at once (make runs it at install):
+    numba compiles on one core, and the release model's kernels alone take about as long as the others."""
+    import multiprocessing
+
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=processes, mp_context=multiprocessing.get_context("spawn")) as pool:
+        for done in [pool.submit(_warm_up_module, name) for name in KERNEL_MODULES]:
+            done.result()
 
 
 def track_frames(frames, camera_id: int = 0, settings: DetectorSettings = DetectorSettings(),

@@ -10,6 +10,7 @@ import json
 import math
 import struct
 import textwrap
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -35,6 +36,7 @@ from core.study.subject_stats import (MAX_FRAMES_CSV_BYTES, FittedRecord, fitted
 A4_IN = (8.27, 11.69)
 TRIALS_PER_TABLE_PAGE = 28
 PLOTS_PER_PAGE = 3
+PRINT_DPI = 150  # a printed page: sharp enough for text at 7 pt, and drawn in a second
 LABELS = {"k": ("k", "N m/rad"), "k_s": ("k_s", "N m/rad"), "b": ("b", "N m s/rad"), "k_freq": ("k_freq", "N m/rad"),
           "k_freq_corrected": ("k_freq corr.", "N m/rad")}
 
@@ -376,8 +378,10 @@ def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict]
             if isinstance(drawing, np.ndarray):
                 ax = fig.add_axes([x0, top + y0, w, h])
                 ax.axis("off")
-                # a PDF keeps the image's own pixels ("none"); a printed page is resampled smoothly
-                ax.imshow(drawing, interpolation="antialiased" if raster else "none", aspect="auto")
+                if raster:  # to its printed pixels once here (cv2's area average): drawn 1:1, not resampled
+                    drawing = cv2.resize(drawing, (round(w * A4_IN[0] * PRINT_DPI), round(h * A4_IN[1] * PRINT_DPI)),
+                                         interpolation=cv2.INTER_AREA)
+                ax.imshow(drawing, interpolation="none", aspect="auto")  # a PDF keeps the image's own pixels
             else:
                 _draw_trial(fig, t, drawing, lambda r, top=top: [r[0], top + r[1], r[2], r[3]])
         # one legend a page, at a fixed place ("best" searches the data for a place: seconds for a report)
@@ -496,18 +500,26 @@ def write_report_of_study(study_folder: str | Path, subject_id: str, path: str |
         return write_subject_report(study, subject_id, path)
 
 
-def report_page_images(study_folder: str | Path, subject_id: str, dpi: int = 150) -> list[bytes]:
-    """For a worker: the subject's report pages as PNG images (bytes), to print."""
-    import io
+@dataclass(frozen=True)
+class PageImage:
+    """A printed page: (height_px, width_px) RGBA, 8 bits a channel, rows top to bottom, at PRINT_DPI."""
 
+    width_px: int
+    height_px: int
+    rgba: bytes = field(repr=False)
+
+
+def report_page_images(study_folder: str | Path, subject_id: str) -> list[PageImage]:
+    """For a worker: the subject's report pages drawn at PRINT_DPI, to print. Raw pixels, not PNG: the page goes
+    to the printer at once, and encoding and decoding it took a tenth of the wait."""
     with Study(study_folder, read_only=True) as study:
         pages, _ = subject_report_pages(study, subject_id, raster=True)
     images = []
     for fig in pages:
-        FigureCanvasAgg(fig)
-        buf = io.BytesIO()
+        fig.set_dpi(PRINT_DPI)
+        canvas = FigureCanvasAgg(fig)
         with quiet_glyphs():
-            # printed at once: speed over size
-            fig.savefig(buf, format="png", dpi=dpi, pil_kwargs={"compress_level": 1})
-        images.append(buf.getvalue())
+            canvas.draw()
+        width, height = canvas.get_width_height()
+        images.append(PageImage(width, height, bytes(canvas.buffer_rgba())))
     return images
