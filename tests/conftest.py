@@ -1,4 +1,6 @@
+import atexit
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -8,7 +10,8 @@ import pytest
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 os.environ.setdefault("QT_LOGGING_RULES", "qt.qpa.*=false")  # the offscreen plugin's size-hint chatter
 # the app's remembered settings (cameras, recent studies) go to a folder of the test run, not the user's
-os.environ["XDG_CONFIG_HOME"] = tempfile.mkdtemp(prefix="anklecam-test-config-")
+os.environ["XDG_CONFIG_HOME"] = _CONFIG_HOME = tempfile.mkdtemp(prefix="anklecam-test-config-")
+atexit.register(shutil.rmtree, _CONFIG_HOME, ignore_errors=True)  # each run's (and xdist worker's) own, then gone
 
 REPO = Path(__file__).resolve().parent.parent
 REALDATA = REPO.parent / "shared" / "realdata"

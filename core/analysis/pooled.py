@@ -280,7 +280,7 @@ def _fit_pooled(records: list[TrialRecord]) -> PooledEstimate:
 
         def deviance_at(v, x_start, i=i, others=others, deviance_scale=deviance_scale):
             def fixed(o):
-                return residuals(np.insert(o, i, v))
+                return residuals(np.concatenate((o[:i], (v,), o[i:])))  # np.insert's generality costs here
             starts = [np.clip(x[others], lo[others] + 1e-9, hi[others] - 1e-9) for x in (x_start, res.x)]
             start = min(starts, key=lambda o: float(np.sum(fixed(o) ** 2)))
             # a reaction's hold and fade trade against b and k_s: each trial's has other valleys than the one

@@ -310,6 +310,43 @@ def _residual(t, theta, inertia, q, model, slow_dt_s, max_reaction_nm):
     return _solve(t, theta, inertia, q[:m], model, SlowError(q[m], q[m + 1], slow_dt_s).arma, max_reaction_nm)[1]
 
 
+_ROOT_EPS = float(np.finfo(float).eps) ** 0.5  # scipy's relative step for '2-point' differences
+
+
+class _ForwardDifferences:
+    """Residuals (fun) and their Jacobian (jac) for least_squares, the Jacobian by scipy's own '2-point' rule
+    step for step (the same steps, turned or shortened at the bounds as scipy's _adjust_scheme_to_bounds does,
+    the same column order and memory layout), so a fit ends exactly where scipy's would, without
+    approx_derivative's per-call work: a seventh of a near-critical trial's analysis. The residual at x comes
+    from fun's last call there (least_squares evaluates a point before its Jacobian). lo, hi: (n,) bounds."""
+
+    def __init__(self, residuals, lo, hi):
+        self._residuals, self._lo, self._hi = residuals, np.asarray(lo, float), np.asarray(hi, float)
+        self._x = self._args = self._f = None
+
+    def fun(self, x, *args):
+        f = self._residuals(x, *args)
+        self._x, self._args, self._f = np.array(x, float), args, f
+        return f
+
+    def jac(self, x, *args):
+        x = np.asarray(x, float)
+        known = self._x is not None and self._args == args and np.array_equal(x, self._x)
+        f0 = self._f if known else self._residuals(x, *args)
+        h = _ROOT_EPS * np.where(x >= 0, 1.0, -1.0) * np.maximum(1.0, np.abs(x))
+        below, above = x - self._lo, self._hi - x
+        fits = np.abs(h) <= np.maximum(below, above)
+        h = np.where((((x + h) < self._lo) | ((x + h) > self._hi)) & fits, -h, h)
+        h = np.where(~fits & (above >= below), above, h)
+        h = np.where(~fits & (above < below), -below, h)
+        jac_t = np.empty((x.size, np.size(f0)))
+        for i in range(x.size):
+            x1 = x.copy()
+            x1[i] = x[i] + h[i]
+            jac_t[i] = (self._residuals(x1, *args) - f0) / ((x[i] + h[i]) - x[i])
+        return jac_t.T
+
+
 REFINED_STARTS = 3
 # scipy's default is 100 per parameter; an over-damped trial at the paper's noise walks a long, flat ridge (b and
 # k_s growing together) before it converges, and open intervals there are an answer where a refusal is none
@@ -336,7 +373,9 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
     scale = rss_min / max(fit.n - len(fit.params), 1) * fit.widening.get(name, 1.0)
 
     def residuals(o, v):
-        return _residual(t, theta, inertia, np.insert(o, index, v), fit.model, slow_dt_s, fit.max_reaction_nm)
+        # np.insert's generality cost a tenth of a profile's time: it runs once per residual
+        return _residual(t, theta, inertia, np.concatenate((o[:index], (v,), o[index:])), fit.model, slow_dt_s,
+                         fit.max_reaction_nm)
 
     valley_others = [np.delete(q, index) for _, q in fit.valleys[1:]]
 
@@ -358,7 +397,8 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
         best = None
         for i in picked:
             # the deviance needs the RSS to a small part of s^2, about 1/n of it: 1e-6 is ample
-            res = scipy.optimize.least_squares(residuals, starts[i], args=(v,), bounds=(lo_o, hi_o),
+            steps = _ForwardDifferences(residuals, lo_o, hi_o)
+            res = scipy.optimize.least_squares(steps.fun, starts[i], jac=steps.jac, args=(v,), bounds=(lo_o, hi_o),
                                                method="trf", x_scale="jac", max_nfev=25, ftol=1e-6, xtol=1e-6)
             if best is None or res.cost < best.cost:
                 best = res
@@ -413,10 +453,10 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
         chosen.append(np.clip(q0, np.array(lo) + 1e-9, np.array(hi) - 1e-9))
     ends = []
     for q0 in chosen:
-        trial = scipy.optimize.least_squares(lambda q: _residual(t, theta, inertia, q, model, slow_dt_s,
-                                                                 max_reaction_nm), q0,
-                                             bounds=(lo, hi), method="trf", x_scale="jac",
-                                             max_nfev=FIT_EVALUATIONS_PER_PARAMETER * len(q0))
+        steps = _ForwardDifferences(lambda q: _residual(t, theta, inertia, q, model, slow_dt_s, max_reaction_nm),
+                                    lo, hi)
+        trial = scipy.optimize.least_squares(steps.fun, q0, jac=steps.jac, bounds=(lo, hi), method="trf",
+                                             x_scale="jac", max_nfev=FIT_EVALUATIONS_PER_PARAMETER * len(q0))
         ends.append(trial)
     ends.sort(key=lambda r: r.cost)
     res = ends[0]
