@@ -206,6 +206,7 @@ def cmd_fit(args) -> int:
     from core.analysis.pendulum import inertia_from_mass
     from core.analysis.inference import log_interval
     from core.study.formatting import cross_check_text, fixed_text, trial_figures
+    from core.study.records import result_from_summary
 
     t, y, has_omega = tables.read_angle_record(args.angle_csv)
     if args.measure == "theta+omega" and not has_omega:
@@ -224,7 +225,7 @@ def cmd_fit(args) -> int:
                                inertia_kgm2=args.inertia)
         out = result.as_dict()
         out["estimator"] = "release model"
-        lines = result_lines(out)
+        lines = result_lines(result_from_summary(out))
         if args.measure == "theta+omega":
             note = "the release model fits theta; the record's omega_rad_s was not used (--method paper uses it)"
             out["notes"] = list(out["notes"]) + [note]
@@ -252,7 +253,7 @@ def cmd_fit(args) -> int:
                     "k_over_mgh": stiff.k_over_mgh, "h_m": args.h_m, "k_freq": fc.k_freq,
                     "k_freq_corrected": fc.k_freq_corrected, "freq_peak_hz": fc.peak_hz,
                     "k_freq_reason": fc.reason or None})
-    figures = trial_figures(out)  # the one formatter's names, units and rounding
+    figures = trial_figures(result_from_summary(out))  # the one formatter's names, units and rounding
     e, f = figures.estimates, figures.fixed
     lines = [f"b   = {e['b'].text()}", f"k_s = {e['k_s'].text()}",
              f"theta_f = {fit.theta_f:.4f} rad, zeta = {fixed_text('zeta', fit.zeta)}, omega_n = "
@@ -350,12 +351,13 @@ def cmd_analyze(args) -> int:
     out = analysis.summary()
     out["files"] = analysis.files
     if trial is not None:
-        out["trial"] = {"subject": trial["subject_id"], "number": trial["number"], "folder": trial["path"]}
+        out["trial"] = {"subject": trial.subject_id, "number": trial.number, "folder": trial.path}
     if analysis.result is None:
         raise InputError(f"no estimate from these videos: {analysis.error}")
     from core.study.formatting import result_lines
+    from core.study.records import result_from_summary
 
-    lines = [*result_lines(out),
+    lines = [*result_lines(result_from_summary(out)),
              f"I = {out['inertia_kgm2']:.1f} kg m^2, theta_f = {out['theta_f']:.4f} rad",
              *([f"marker error: {100 * out['slow_error']['slow_fraction']:.0f} % of it correlated over time (time "
                 f"constant {out['slow_error']['time_constant_s']:.2f} s); fitted with the model"]
@@ -365,7 +367,7 @@ def cmd_analyze(args) -> int:
     # the text says what the JSON says
     lines += [f"warning: {terminal_text(w, lines=False)}" for w in out.get("warnings") or []]
     if trial is not None:
-        lines.append(f"filed as trial {trial['number']} of subject {trial['subject_id']} in the study {args.study}")
+        lines.append(f"filed as trial {trial.number} of subject {trial.subject_id} in the study {args.study}")
     if analysis.files:
         lines.append(f"files: {', '.join(Path(p).name for p in analysis.files.values())} in {out_dir}")
     emit(out, args.json, "\n".join(lines))

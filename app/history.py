@@ -13,6 +13,7 @@ from PySide6.QtWidgets import (QAbstractItemView, QHBoxLayout, QHeaderView, QLab
                                QTableWidget, QTableWidgetItem, QVBoxLayout, QWidget)
 
 from core.study.formatting import show_estimate, show_spread, trial_figures
+from core.study.records import FiledTrial
 from core.study.report import FLAG_LEGEND, flag_codes
 from core.study.subject_stats import describe, shared_error_text
 from core.study.session import Action, allows
@@ -29,7 +30,7 @@ def flag_words(code: str) -> str:
 FLAGS_TIP = "\n".join(f"{code}: {flag_words(code)}" for code in FLAG_LEGEND)
 
 
-def _value(t: dict, key: str) -> str:
+def _value(t: FiledTrial, key: str) -> str:
     """The one formatter's value and 95 % interval (core.study.formatting), as the result view shows them."""
     e = trial_figures(t).estimates[key]
     return "-" if e.shown.value is None else f"{e.shown.value} ({e.shown.interval_text()})"
@@ -40,12 +41,12 @@ def _pooled(pooled: dict, key: str) -> str:
     return f"{shown.value} (95 % CI {shown.interval_text()})"
 
 
-def summary_html(trials: list[dict], pooled: dict | None, pooled_note: str) -> str:
+def summary_html(trials: list[FiledTrial], pooled: dict | None, pooled_note: str) -> str:
     """n, mean +- SD and CV of k, k_s and b over the accepted trials, and the pooled estimate (or why not)."""
-    accepted = [t for t in trials if t["accepted"] == 1 and t["k"] is not None]
+    accepted = [t for t in trials if t.accepted == 1 and t.has_estimate]
     parts = [f"<b>{len(accepted)}</b> of {len(trials)} trials accepted"]
     for key, label, unit in (("k", "k", "N m/rad"), ("k_s", "k<sub>s</sub>", "N m/rad"), ("b", "b", "N m s/rad")):
-        d = describe(t[key] for t in accepted)
+        d = describe(getattr(t.result, key) for t in accepted)
         spread = show_spread(d["mean"], d["sd"], d["cv_percent"])
         if spread.mean is None:
             continue
@@ -78,7 +79,7 @@ class TrialHistory(QWidget):
         super().__init__()
         self.study = study
         self.subject_id = ""
-        self.trials: list[dict] = []
+        self.trials: list[FiledTrial] = []
         self.pooled: tuple[dict | None, str] = (None, "")
         lay = QVBoxLayout(self)
         self.summary = QLabel("no subject")
@@ -157,19 +158,19 @@ class TrialHistory(QWidget):
         self.trials = self.study.trials(self.subject_id) if self.subject_id else []
         self.table.setRowCount(len(self.trials))
         for i, t in enumerate(self.trials):
-            cells = [str(t["number"]), t["started_utc"][:16].replace("T", " "), t["state"],
-                     {None: "", 1: "yes", 0: "no"}[t["accepted"]], _value(t, "k"), _value(t, "k_s"),
-                     _value(t, "b"), " ".join(flag_codes(t)), t["note"]]
+            cells = [str(t.number), t.started_utc[:16].replace("T", " "), t.state,
+                     {None: "", 1: "yes", 0: "no"}[t.accepted], _value(t, "k"), _value(t, "k_s"),
+                     _value(t, "b"), " ".join(flag_codes(t)), t.note]
             for j, text in enumerate(cells):
                 item = QTableWidgetItem(text)
                 if COLUMNS[j] == "flags" and text:
                     item.setToolTip("\n".join(f"{c}: {flag_words(c)}" for c in text.split()))
-                if t["accepted"] == 0:
+                if t.accepted == 0:
                     item.setForeground(Qt.gray)
                 self.table.setItem(i, j, item)
         if selected is not None:
             for i, t in enumerate(self.trials):
-                if t["id"] == selected["id"]:
+                if t.id == selected.id:
                     self.table.selectRow(i)
         self._show_summary()
         self._update_buttons()
@@ -186,21 +187,21 @@ class TrialHistory(QWidget):
         rows = self.table.selectionModel().selectedRows()
         return rows[0].row() if rows else -1
 
-    def selected_trial(self) -> dict | None:
+    def selected_trial(self) -> FiledTrial | None:
         row = self._row()
         return self.trials[row] if 0 <= row < len(self.trials) else None
 
     def _update_buttons(self) -> None:
         t = self.selected_trial()
         self.show_button.setEnabled(t is not None)
-        self.accept_button.setEnabled(t is not None and t["k"] is not None and t["accepted"] != 1)
-        self.reject_button.setEnabled(t is not None and t["accepted"] != 0 and allows(t["state"], Action.REJECT))
-        self.reanalyse_button.setEnabled(t is not None and allows(t["state"], Action.REANALYSE))
+        self.accept_button.setEnabled(t is not None and t.has_estimate and t.accepted != 1)
+        self.reject_button.setEnabled(t is not None and t.accepted != 0 and allows(t.state, Action.REJECT))
+        self.reanalyse_button.setEnabled(t is not None and allows(t.state, Action.REANALYSE))
         if t is not None:
-            self.note_edit.setText(t["note"])
+            self.note_edit.setText(t.note)
         for b in (self.csv_button, self.pdf_button, self.print_button):
             b.setEnabled(bool(self.subject_id))
-        self.reanalyse_all_button.setEnabled(any(allows(t["state"], Action.REANALYSE) for t in self.trials))
+        self.reanalyse_all_button.setEnabled(any(allows(t.state, Action.REANALYSE) for t in self.trials))
 
     def _show(self, row: int) -> None:
         if 0 <= row < len(self.trials):
@@ -210,8 +211,8 @@ class TrialHistory(QWidget):
         t = self.selected_trial()
         if t is None:
             return
-        self.study.review_trial(t["id"], accepted=accepted, note=self.note_edit.text())
-        self.message.setText(f"trial {t['number']} {'accepted' if accepted else 'rejected (its data is kept)'}")
+        self.study.review_trial(t.id, accepted=accepted, note=self.note_edit.text())
+        self.message.setText(f"trial {t.number} {'accepted' if accepted else 'rejected (its data is kept)'}")
         self.pooled = (None, "")
         self.refresh()
         self.reviewed.emit()
@@ -219,4 +220,4 @@ class TrialHistory(QWidget):
     def _reanalyse(self) -> None:
         t = self.selected_trial()
         if t is not None:
-            self.reanalyse_requested.emit(t["id"])
+            self.reanalyse_requested.emit(t.id)

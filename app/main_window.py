@@ -169,7 +169,7 @@ class MainWindow(QMainWindow):
                 trial = self.study.trial(trial_id)
             except AnkleCamError:
                 continue
-            names.append(f"trial {trial['number']} of {trial['subject_id']}")
+            names.append(f"trial {trial.number} of {trial.subject_id}")
         if names:
             self.trial.message.setText(f"AnkleCam stopped during {', '.join(names)} last time: the frames recorded "
                                        "are kept and the trial is listed as interrupted (it can be analysed from its "
@@ -273,7 +273,7 @@ class MainWindow(QMainWindow):
         if allows(self.service.state, Action.STOP) and not TERMINATION_SIGNALS_RECEIVED:
             trial = self.service.trial
             box = QMessageBox(QMessageBox.Question, "A trial is recording",
-                              f"Trial {trial['number']} of {trial['subject_id']} is recording. Close AnkleCam "
+                              f"Trial {trial.number} of {trial.subject_id} is recording. Close AnkleCam "
                               "anyway? The frames recorded so far are kept and the trial is listed as "
                               "interrupted.", QMessageBox.Yes | QMessageBox.No, self)
             box.setObjectName("closeWhileRecording")

@@ -12,6 +12,7 @@ from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QGridLayout, QGroupBox, QLabel
 
 from core.study.formatting import trial_figures
+from core.study.records import FiledResult, FiledTrial, result_of
 
 LEVEL_COLOURS = {"good": "#2e7d32", "acceptable": "#ef6c00", "redo": "#c62828"}  # a calibration's verdict
 K_FREQ_AGREEMENT_TIP = ("k_freq: the stiffness from the natural frequency of the sway (FFT), corrected for damping: "
@@ -34,15 +35,20 @@ def _estimate_html(e) -> str:
             f"<span style='color:#555'>(95 % CI {e.shown.interval_text()})</span>")
 
 
-def result_html(d: dict) -> str:
+def result_html(source: FiledTrial | FiledResult | None, recorder_drops=None) -> str:
     """The result's text: verdict, label, k (the number to report) with its interval, k_s, b, the two
     cross-checks (FFT natural frequency, the paper's EKF) with their agreement, the residual figures, frames
-    and drops, warnings. Every figure is the one formatter's (core.study.formatting)."""
-    figures = trial_figures(d)
+    and drops, warnings. source: a trial as the study returns it, or a fresh analysis' result
+    (core.study.records.result_from_summary); recorder_drops: the frames each camera's recorder dropped (the
+    trial's drops), None when not known. Every figure is the one formatter's (core.study.formatting)."""
+    figures = trial_figures(source)
     f = figures.fixed
-    warn = "".join(f"<br><span style='color:#e65100'>{html.escape(w)}</span>" for w in d.get("warnings") or [])
-    counts = f"frames {d.get('frames_analysed')} analysed, {d.get('frames_missing')} without a 3D position"
-    lost, dropped = d.get("lost_frames"), d.get("recorder_drops")
+    d = result_of(source)
+    warnings = d.warnings if d is not None else ()
+    warn = "".join(f"<br><span style='color:#e65100'>{html.escape(w)}</span>" for w in warnings)
+    frames, missing = (d.frames, d.frames_missing) if d is not None else (None, None)
+    counts = f"frames {frames} analysed, {missing} without a 3D position"
+    lost, dropped = d.lost_frames if d is not None else None, recorder_drops
     if lost and any(lost):
         counts += f"; lost {' / '.join(str(x) for x in lost)}"
         if dropped and any(dropped):
@@ -70,7 +76,7 @@ def result_html(d: dict) -> str:
                      f"({f['k_freq_corrected_vs_k_percent'].value:+} % from k); FFT peak "
                      f"{f['k_freq'].text()}")
     else:
-        lines.append(f"k<sub>freq</sub>: none ({html.escape(d.get('k_freq_reason') or 'no clear peak')})")
+        lines.append(f"k<sub>freq</sub>: none ({html.escape(d.k_freq_reason or 'no clear peak')})")
     if f["ekf_b"].value is not None:
         lines.append(f"paper's EKF: b {f['ekf_b'].text()} ({f['ekf_b_vs_b_percent'].value:+} %), "
                      f"k<sub>s</sub> {f['ekf_k_s'].text()} ({f['ekf_k_s_vs_k_s_percent'].value:+} %)")
@@ -195,9 +201,11 @@ class ResultView(QGroupBox):
         r.setColumnStretch(0, 1)
         r.setColumnStretch(1, 0)
 
-    def show_trial(self, title: str, t_s, theta_rad, theta_model_rad, in_fit, d: dict) -> None:
+    def show_trial(self, title: str, t_s, theta_rad, theta_model_rad, in_fit, source: FiledTrial | FiledResult,
+                   recorder_drops=None) -> None:
         """t_s, theta_rad, theta_model_rad: (N,) s and rad (NaN = none); in_fit: (N,) bool, the samples the
-        reported b and k_s were fitted to; d: the result's figures (a trial row or an analysis summary)."""
+        reported b and k_s were fitted to; source: the result's figures (a trial as the study returns it, or a
+        fresh analysis' result: core.study.records.result_from_summary); recorder_drops: as result_html's."""
         self.setTitle(title)
         self.theta_plot.setVisible(True)
         t_s = np.asarray(t_s, float)
@@ -207,7 +215,9 @@ class ResultView(QGroupBox):
             self.theta_measured.setData(t_s, np.degrees(theta_rad))
         model = np.asarray(theta_model_rad if theta_model_rad is not None else np.full(len(t_s), np.nan), float)
         has_model = np.isfinite(model)
-        if d.get("k") is None or not has_model.any():  # nothing of another trial's fit may stay beside this one
+        result = result_of(source)
+        # nothing of another trial's fit may stay beside this one
+        if result is None or result.k is None or not has_model.any():
             self.theta_estimated.setData([], [])
             self.residual_curve.setData([], [])
             self.fitted_region.setVisible(False)
@@ -223,14 +233,15 @@ class ResultView(QGroupBox):
             if fitted.any():
                 self.fitted_region.setRegion((t_s[fitted][0], t_s[fitted][-1]))
             self.fitted_region.setVisible(bool(fitted.any()))
-        self._show_estimates(d)
-        self.label.setText(result_html(d))
+        self._show_estimates(source)
+        self.label.setText(result_html(source, recorder_drops))
 
-    def _show_estimates(self, d: dict) -> None:
+    def _show_estimates(self, source: FiledTrial | FiledResult) -> None:
         """The paper's EKF b and k_s along the recoil (with the filter's 95 % band) beside the reported value and
         its 95 % interval; without them, the reason in words instead of empty axes."""
-        figures = trial_figures(d)
-        ekf = d.get("ekf_cross_check")
+        figures = trial_figures(source)
+        result = result_of(source)
+        ekf = result.ekf_cross_check if result is not None else None
         if not figures.has_estimate:
             why = f"no b and k_s plot: no estimate ({figures.no_estimate_reason or 'see above'})"
         elif not ekf:
@@ -247,6 +258,6 @@ class ResultView(QGroupBox):
                 panel.clear()
             else:
                 e = figures.estimates[name]
-                panel.show(ekf["t_s"], ekf[f"{name}_track"], ekf[f"{name}_sd"], float(e.shown.value),
+                panel.show(ekf.t_s, getattr(ekf, f"{name}_track"), getattr(ekf, f"{name}_sd"), float(e.shown.value),
                            None if e.shown.low is None else float(e.shown.low),
                            None if e.shown.high is None else float(e.shown.high))

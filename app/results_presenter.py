@@ -13,6 +13,7 @@ from app.result_view import ResultView
 from core.analysis.video_analysis import fitted_columns
 from core.errors import AnkleCamError
 from core.study.batch import BatchReanalysis
+from core.study.records import FiledTrial, result_from_summary
 from core.study.session import Action, allows
 from core.study.subject_stats import pooled_estimate, pooled_key, read_fitted_record, subject_records
 
@@ -68,40 +69,38 @@ class ResultsPresenter(QObject):
         self.no_trial_yet.setVisible(False)
         self.result_view.show_trial(*args)
 
-    def show_analysis(self, analysis, trial: dict | None) -> None:
-        """A trial just analysed (its VideoAnalysis), with the counts the study and the report give."""
-        d = dict(analysis.summary())
-        d.update(frames_analysed=d["frames"], lost_frames=[c["drops"] for c in d["sync"]["cameras"]],
-                 recorder_drops=trial["drops"] if trial else None)
+    def show_analysis(self, analysis, trial: FiledTrial | None) -> None:
+        """A trial just analysed (its VideoAnalysis), with the counts the study and the report give: its result
+        read as the study reads it once filed (core.study.records.result_from_summary)."""
         model, in_fit = fitted_columns(analysis.result, analysis.t_s)
-        self._show_trial_view(f"Result of trial {trial['number']} of {trial['subject_id']}" if trial else
+        self._show_trial_view(f"Result of trial {trial.number} of {trial.subject_id}" if trial else
                               "Result of the last trial", analysis.t_s, analysis.measured_theta_rad(), model,
-                              in_fit, d)
+                              in_fit, result_from_summary(analysis.summary()), trial.drops if trial else None)
 
-    def show_past_trial(self, trial: dict) -> None:
+    def show_past_trial(self, trial: FiledTrial) -> None:
         """A trial picked in the history, shown as after its recording (from its filed record)."""
-        title = f"Trial {trial['number']} of {trial['subject_id']}, {trial['started_utc'][:10]}"
-        trial = {**trial, "frames_analysed": trial.get("result_frames"), "recorder_drops": trial["drops"]}
+        title = f"Trial {trial.number} of {trial.subject_id}, {trial.started_utc[:10]}"
         try:
             rec = read_fitted_record(self.study, trial)
         except AnkleCamError as exc:
-            self._show_trial_view(title, [], None, None, [], trial)
-            self.history.message.setText(f"no plot for trial {trial['number']}: {exc}")
+            self._show_trial_view(title, [], None, None, [], trial, trial.drops)
+            self.history.message.setText(f"no plot for trial {trial.number}: {exc}")
         else:
-            self._show_trial_view(title, rec.t_s, rec.theta_rad, rec.theta_model_rad, rec.in_release_fit, trial)
+            self._show_trial_view(title, rec.t_s, rec.theta_rad, rec.theta_model_rad, rec.in_release_fit, trial,
+                                  trial.drops)
         self.tabs.setCurrentWidget(self.result_view)
         self._say(self.past_trial_text(trial))
 
-    def past_trial_text(self, shown: dict) -> str:
+    def past_trial_text(self, shown: FiledTrial) -> str:
         """The left panel's words while a past trial is shown: which one, and what its buttons act on."""
-        text = (f"Showing trial {shown['number']} of {shown['subject_id']} ({shown['started_utc'][:10]}, "
-                f"{shown['state']}): accept or reject it in the Subject's trials tab.")
+        text = (f"Showing trial {shown.number} of {shown.subject_id} ({shown.started_utc[:10]}, "
+                f"{shown.state}): accept or reject it in the Subject's trials tab.")
         current = self.service.trial
         if current is not None and allows(self.service.state, Action.REJECT):
-            if current["id"] == shown["id"]:
-                return (f"Showing trial {shown['number']} of {shown['subject_id']}, the one just recorded: Accept "
+            if current.id == shown.id:
+                return (f"Showing trial {shown.number} of {shown.subject_id}, the one just recorded: Accept "
                         "and Reject below act on it.")
-            text += (f" Accept and Reject below act on trial {current['number']} of {current['subject_id']}, the "
+            text += (f" Accept and Reject below act on trial {current.number} of {current.subject_id}, the "
                      "one just recorded.")
         return text
 

@@ -11,6 +11,7 @@ from PySide6.QtWidgets import QCheckBox, QComboBox, QFormLayout, QGroupBox, QHBo
 
 from app.subject_dialog import SubjectDialog
 from core.errors import AnkleCamError
+from core.study.records import FiledTrial
 from core.study.report import frame_counts_text
 from core.study.subject_stats import guidance_history
 from core.study.session import Action, State, allows
@@ -141,7 +142,7 @@ class TrialControls(QGroupBox):
             return
         self.arm()
         if allows(self.service.state, Action.RECORD):
-            self.message.setText(f"trial {stopped['number']} of {stopped['subject_id']} stopped to be repeated (its "
+            self.message.setText(f"trial {stopped.number} of {stopped.subject_id} stopped to be repeated (its "
                                  "frames are kept in its folder, listed as interrupted and rejected): press Record "
                                  "or Space to record it again")
 
@@ -150,7 +151,7 @@ class TrialControls(QGroupBox):
             sinks = self.service.start_recording(self.rig.formats(), cameras=self.rig.infos())
             self.rig.attach(sinks)
             trial = self.service.trial
-            self.message.setText(f"recording trial {trial['number']} of {trial['subject_id']}")
+            self.message.setText(f"recording trial {trial.number} of {trial.subject_id}")
         except AnkleCamError as exc:
             self.message.setText(str(exc))
 
@@ -166,7 +167,7 @@ class TrialControls(QGroupBox):
             return
         self.note_edit.clear()  # a note belongs to its trial
         trial = self.service.trial
-        self.message.setText(f"trial {trial['number']} {'accepted' if accepted else 'rejected'}")
+        self.message.setText(f"trial {trial.number} {'accepted' if accepted else 'rejected'}")
         self.window.results.trial_reviewed()
 
     def _on_state_changed(self, event) -> None:
@@ -176,7 +177,7 @@ class TrialControls(QGroupBox):
             self.note_edit.clear()
             self.window.loss_warning.setVisible(False)
         trial = event.trial
-        named = f"trial {trial['number']} of {trial['subject_id']}" if trial else "the trial"
+        named = f"trial {trial.number} of {trial.subject_id}" if trial else "the trial"
         if event.new == State.ANALYSING:
             self.message.setText(f"analysing {named}... (a few seconds; the cameras stay live)")
         elif event.new == State.INTERRUPTED and event.old == State.RECORDING:
@@ -191,7 +192,7 @@ class TrialControls(QGroupBox):
                                (self.reject_button, Action.REJECT)):
             button.setEnabled(allows(state, action))
         trial = self.service.trial
-        suffix = f" trial {trial['number']}" if trial and allows(state, Action.REJECT) else ""
+        suffix = f" trial {trial.number}" if trial and allows(state, Action.REJECT) else ""
         self.accept_button.setText("Accept" + suffix)
         self.reject_button.setText("Reject" + suffix)
         self.window.update_calibrate_button()
@@ -227,7 +228,7 @@ class TrialControls(QGroupBox):
         self.progress.setRange(0, 1)
         trial, analysis = event.trial, event.analysis
         self.progress.setValue(0 if analysis is None else 1)
-        named = f"trial {trial['number']} of {trial['subject_id']}"
+        named = f"trial {trial.number} of {trial.subject_id}"
         if analysis is None:
             self.message.setText(f"analysis of {named} failed: {event.reason}. Its videos are kept: Analyse again "
                                  "from the Subject's trials tab, or arm the next trial")
@@ -241,9 +242,9 @@ class TrialControls(QGroupBox):
                                  + self.counts_of(trial))
         self.filed.emit(event)
 
-    def counts_of(self, trial: dict) -> str:
+    def counts_of(self, trial: FiledTrial) -> str:
         """The trial's frame counts as the report gives them (core.study.report.frame_counts_text)."""
-        listed = self.service.listed_trial(trial["id"])
+        listed = self.service.listed_trial(trial.id)
         return f". {frame_counts_text(listed)}." if listed else ""
 
 

@@ -61,7 +61,7 @@ def record_with_hogs(window, study, hogs: int, seconds: float) -> list[dict]:
         window.trial.start_recording()
         if window.service.state != State.RECORDING:
             raise SystemExit(f"the trial did not start: {window.trial.message.text()}")
-        trial_id = window.service.trial["id"]
+        trial_id = window.service.trial.id
         deadline = time.monotonic() + seconds + 30
         while window.service.state == State.RECORDING and time.monotonic() < deadline:
             _wait(0.5)
@@ -74,10 +74,10 @@ def record_with_hogs(window, study, hogs: int, seconds: float) -> list[dict]:
             p.wait()
     rows = []
     for k in range(2):
-        recorded, missing = _missing_in_recording(Path(trial["path"]) / f"cam{k}.avi.timestamps.csv", 30.0)
+        recorded, missing = _missing_in_recording(Path(trial.path) / f"cam{k}.avi.timestamps.csv", 30.0)
         rows.append({"camera": k, "recorded": recorded, "missing": missing,
                      "reader_lost": after[k][0] - before[k][0], "not_rendered": after[k][1] - before[k][1],
-                     "markers_later": after[k][2] - before[k][2], "recorder_dropped": trial["drops"][k]})
+                     "markers_later": after[k][2] - before[k][2], "recorder_dropped": trial.drops[k]})
     return rows
 
 

@@ -67,11 +67,11 @@ def record(seed: int, folder: Path):
 def file_trials(study: Study, analysis, n: int) -> None:
     for _ in range(n):
         trial = study.new_trial("B12", calibration_id=None, simulated=True)
-        out = Path(trial["path"]) / "result"
+        out = Path(trial.path) / "result"
         write_trial(analysis, out, plots=False)
         write_report_drawing(analysis, out)  # the app's plots job, once the result is on screen
-        study.add_result(trial["id"], {**analysis.summary(), "result_dir": "result"}, calibration_id=None)
-        study.review_trial(trial["id"], accepted=True)
+        study.add_result(trial.id, {**analysis.summary(), "result_dir": "result"}, calibration_id=None)
+        study.review_trial(trial.id, accepted=True)
 
 
 def main() -> None:

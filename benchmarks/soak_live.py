@@ -65,7 +65,7 @@ def main(minutes: float = 10.0) -> None:
         probe_figures = probe()
         skipped = [cam.worker.source.simulator_skipped - skipped0[k] for k, cam in enumerate(window.rig.threads)]
         trials = study.trials("SOAK")
-        rec_drops = sum(sum(t["drops"]) for t in trials)
+        rec_drops = sum(sum(t.drops) for t in trials)
         window.shutdown()
         study.close()
     for k in range(2):
@@ -74,11 +74,12 @@ def main(minutes: float = 10.0) -> None:
         print(f"camera {k}: {len(t)} frames; {reader_lost[k]} lost to processing (the reader fell behind the "
               f"driver's buffer), {skipped[k]} not rendered in time by the simulated camera; {gaps} missing in "
               f"the timestamps ({100 * gaps / (len(t) + gaps):.2f} %)")
-    print(f"{len(trials)} trials recorded and analysed ({sum(t['state'] == 'done' for t in trials)} with an "
+    print(f"{len(trials)} trials recorded and analysed ({sum(t.state == 'done' for t in trials)} with an "
           f"estimate); {rec_drops} frames dropped by the recording queues")
     for t in trials:
-        if t["state"] != "done":
-            print(f"  trial {t['number']}: {t['state']} ({t.get('error') or t.get('reason') or 'no reason stored'})")
+        if t.state != "done":
+            why = (t.result.error if t.result else None) or t.reason or 'no reason stored'
+            print(f"  trial {t.number}: {t.state} ({why})")
     print(f"memory: {rss0:.0f} MB after start-up, {rss1:.0f} MB at the end (growth {rss1 - rss0:+.0f} MB; target < 50)")
     for name in kids1:
         print(f"  child {name}: {kids0.get(name, float('nan')):.0f} -> {kids1[name]:.0f} MB")

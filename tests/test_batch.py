@@ -42,9 +42,9 @@ def _stored_trials(study: Study, n: int) -> list[AnalysisRequest]:
     requests = []
     for _ in range(n):
         trial = study.new_trial("S01", calibration_id=None)
-        study.set_trial_state(trial["id"], State.FAILED, reason="not analysed yet")
-        requests.append(AnalysisRequest(trial_id=trial["id"], calibration_id=None, calibration=None, videos=(),
-                                        mass_kg=75.0, out_dir=Path(trial["path"]) / "result"))
+        study.set_trial_state(trial.id, State.FAILED, reason="not analysed yet")
+        requests.append(AnalysisRequest(trial_id=trial.id, calibration_id=None, calibration=None, videos=(),
+                                        mass_kg=75.0, out_dir=Path(trial.path) / "result"))
     return requests
 
 
@@ -76,7 +76,7 @@ def test_progress_counts_what_came_back_keeps_each_failure_and_a_cancel_stops_th
                                           "started; not analysed again: trial id 2: its videos are unreadable")
         assert service.state == State.FAILED and states[-1] == State.FAILED  # none filed: no estimate in hand
         assert batch.cancel() == 0 and states.count(State.FAILED) == 1  # ended once
-        assert [t["state"] for t in study.trials("S01")] == ["failed"] * 3  # each keeps what it had
+        assert [t.state for t in study.trials("S01")] == ["failed"] * 3  # each keeps what it had
 
 
 def test_a_batch_is_refused_while_a_trial_is_in_hand(tmp_path):
@@ -98,7 +98,7 @@ def test_a_trial_whose_videos_cannot_be_read_is_that_trials_failure(tmp_path):
 
     with Study(tmp_path / "s") as study:
         request = _stored_trials(study, 1)[0]
-        folder = Path(study.trial(request.trial_id)["path"])
+        folder = Path(study.trial(request.trial_id).path)
         videos = (folder / "cam0.avi", folder / "cam1.avi")
         for video in videos:
             video.write_bytes(b"not a video" * 100)
@@ -155,14 +155,14 @@ def test_reanalyze_runs_on_a_local_dask_cluster(study_of_two_recordings):
     assert (out["trials"], out["reanalysed"], out["failed"], out["skipped"]) == (2, 2, [], [])
     with Study(study_of_two_recordings, create=False) as study:
         trials = study.trials("S01")
-        assert [t["state"] for t in trials] == ["done", "done"] and all(t["k"] for t in trials)
+        assert [t.state for t in trials] == ["done", "done"] and all(t.result.k for t in trials)
 
 
 @pytest.mark.slow
 def test_the_local_pool_and_the_cluster_file_the_same_numbers(study_of_two_recordings):
     """The default executor (a local process pool) gives what the cluster gave: one runner, two executors."""
     with Study(study_of_two_recordings, create=False) as study:
-        before = [t["k"] for t in study.trials("S01")]
+        before = [t.result.k for t in study.trials("S01")]
         service = TrialService(study)
         requests, skipped = service.stored_requests()
         assert len(requests) == 2 and not skipped
@@ -171,7 +171,7 @@ def test_the_local_pool_and_the_cluster_file_the_same_numbers(study_of_two_recor
             progress = BatchReanalysis(service, requests).run(executor, on_progress=progress_seen.append)
         assert [p.done for p in progress_seen] == [1, 2] and progress.filed == 2 and progress.finished
         assert service.state == State.DONE
-        after = [t["k"] for t in study.trials("S01")]
+        after = [t.result.k for t in study.trials("S01")]
     if all(before):  # analysed on the cluster first (the test above): the same data, the same numbers
         assert after == before
     assert all(after)
@@ -184,6 +184,6 @@ def test_a_trial_still_recording_is_skipped_and_said(tmp_path):
         recording = study.new_trial("S01", calibration_id=None)
         requests, skipped = TrialService(study).stored_requests(subject_id="S01")
         assert requests == []
-        assert {"trial_id": recording["id"], "subject": "S01", "number": 2,
+        assert {"trial_id": recording.id, "subject": "S01", "number": 2,
                 "reason": "it is recording, not a finished recording"} in skipped
         assert [s["reason"] for s in skipped if s["number"] == 1] == ["it has no calibration (give --calibration)"]

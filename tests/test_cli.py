@@ -458,8 +458,8 @@ def test_swapped_tampered_and_one_camera_inputs_are_said(demo_run, capsys, tmp_p
             "calibration"} <= set(kept)
     with Study(study) as st:
         trial = st.trials("S01")[0]
-        cal_file = st.calibration_file(trial["result_cal"])
-    folder = Path(trial["path"])
+        cal_file = st.calibration_file(trial.result.calibration_id)
+    folder = Path(trial.path)
 
     def tampered(path: Path, new: bytes, said: str):
         original = path.read_bytes()

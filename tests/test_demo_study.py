@@ -38,7 +38,7 @@ def test_a_real_trial_is_never_stamped_on_another_day(tmp_path):
             study.new_trial("S01", calibration_id=None, days_later=1)
         assert study.trials() == []
         later = study.new_trial("S01", calibration_id=None, simulated=True, days_later=1)
-        assert dt.date.fromisoformat(later["started_utc"][:10]) == \
+        assert dt.date.fromisoformat(later.started_utc[:10]) == \
             dt.datetime.now(dt.timezone.utc).date() + dt.timedelta(days=1)
     finally:
         study.close()

@@ -4,6 +4,7 @@ subject rendered on the screen, in the CSV, in the PDF and by the command line, 
 import csv
 import json
 import re
+from dataclasses import replace
 from decimal import Decimal
 
 import numpy as np
@@ -14,6 +15,7 @@ from app.cli import main
 from app.result_view import result_html
 from app.history import summary_html
 from core.study.formatting import result_lines, show_estimate, trial_figures
+from core.study.records import FiledTrial, result_from_summary
 from core.study.report import write_subject_report
 from core.study.report_pdf import subject_report_pages, trial_block_figure, write_trial_block
 from core.study.store import Study
@@ -73,7 +75,7 @@ def study(tmp_path_factory):
         trial = _file_trial(st_, "P32", analyse_markers(t, ankle, cog, mass_kg=m), t, accepted=accepted,
                             day="2026-12-01")
         st_.db.execute("UPDATE trials SET calibration_id=?, note=? WHERE id=?",
-                       (cal_id, f"note of trial {i + 1}: calm, feet apart", trial["id"]))
+                       (cal_id, f"note of trial {i + 1}: calm, feet apart", trial.id))
     st_.db.commit()
     yield st_
     st_.close()
@@ -93,7 +95,7 @@ def test_the_screen_the_csv_the_pdf_and_the_cli_show_the_same_figures(study, tmp
     assert figures.has_estimate and figures.fixed["ekf_b"].value is not None
     e = figures.estimates
     # the screen
-    screen = _plain(result_html({**trial, "frames_analysed": trial["result_frames"]}))
+    screen = _plain(result_html(trial, trial.drops))
     for est in e.values():
         assert f"{est.shown.value} {est.unit} (95 % CI {est.shown.interval_text()})" in screen, est.name
     for name in ("k_freq", "k_freq_corrected", "ekf_b", "ekf_k_s", "h_m", "residual_rms_deg"):
@@ -163,8 +165,8 @@ def test_the_b_and_k_s_figure_is_in_the_pdf_for_each_accepted_trial(study):
 
 
 def test_the_report_embeds_each_trials_kept_drawing_only_while_it_shows_that_trial(study):
-    trials = [t for t in study.trials("P32") if t["accepted"] == 1]
-    folders = [study.folder / t["folder"] / t["result_dir"] for t in trials]
+    trials = [t for t in study.trials("P32") if t.accepted == 1]
+    folders = [study.folder / t.folder / t.result.result_dir for t in trials]
     kept = [write_trial_block(t, folder) for t, folder in zip(trials, folders)]  # the analysis process's
     frames = folders[0] / "frames.csv"
     original = frames.read_bytes()
@@ -225,33 +227,40 @@ def test_fit_on_a_trials_angle_record_uses_the_one_estimator(tmp_path, capsys):
     assert out["ekf_cross_check"]["b"] == pytest.approx(result.extra["ekf_cross_check"]["b"], rel=1e-9)
     main(["fit", str(path), "--mass", str(m), "--h-m", repr(result.sway.h_m)])
     text = capsys.readouterr().out
-    assert "release model" in text and trial_figures(out).estimates["k"].text() in text
+    assert "release model" in text and trial_figures(result_from_summary(out)).estimates["k"].text() in text
 
 
 def test_fit_reads_a_filed_trials_frames_csv_and_agrees_with_its_result(study, capsys):
     """A trial's own frames.csv (every column, 6 significant digits) through `fit`: the filed result again."""
     trial = study.trials("P32")[1]
-    frames = study.folder / trial["folder"] / trial["result_dir"] / "frames.csv"
-    code = main(["fit", str(frames), "--mass", "72", "--h-m", repr(trial["h_m"]), "--json"])
+    frames = study.folder / trial.folder / trial.result.result_dir / "frames.csv"
+    code = main(["fit", str(frames), "--mass", "72", "--h-m", repr(trial.result.h_m), "--json"])
     out = json.loads(capsys.readouterr().out)
     assert code == 0 and out["estimator"] == "release model"
     for q in ("k", "k_s", "b"):
-        assert out[q] == pytest.approx(trial[q], rel=2e-3), q
+        assert out[q] == pytest.approx(getattr(trial.result, q), rel=2e-3), q
 
 
 def test_a_trial_analysed_again_from_other_markers_says_why_its_numbers_moved():
     from core.study.trials import reanalysis_note
 
-    before = {"number": 10, "accepted": 1, "k": 966.8, "k_ci95": [965.5, 968.1], "marker_source": "live",
-              "result_cal": 1}
-    after = {**before, "k": 967.3, "k_ci95": [966.0, 968.6], "marker_source": "video"}
+    def listed(accepted=1, result_cal=1, **summary) -> FiledTrial:
+        result = replace(result_from_summary({"k": 966.8, "k_ci95": [965.5, 968.1], "marker_source": "live",
+                                              **summary}), calibration_id=result_cal)
+        return FiledTrial(id=1, subject_id="S01", number=10, state="done", folder="trials/S01/trial-010",
+                          path="/study/trials/S01/trial-010", calibration_id=1, started_utc="2026-12-01T09:00:00",
+                          frames=300, drops=(0, 0), simulated=0, accepted=accepted, note="", reason="",
+                          result=result)
+
+    before = listed()
+    after = listed(k=967.3, k_ci95=[966.0, 968.6], marker_source="video")
     note = reanalysis_note(before, after)
     assert note == ("trial 10 analysed again from the markers tracked again in the videos (before: the live view's "
                     "marker fixes): k 966.8 N m/rad (95 % CI 965.5 to 968.1) before, 967.3 N m/rad (95 % CI 966.0 "
                     "to 968.6) now; still accepted")
-    assert reanalysis_note(before, {**before, "result_cal": 2}).startswith(
+    assert reanalysis_note(before, listed(result_cal=2)).startswith(
         "trial 10 analysed again with calibration 2 (before: 1): k 966.8 N m/rad (95 % CI 965.5 to 968.1), as before")
-    assert reanalysis_note({**before, "accepted": None}, {**before, "accepted": None}).endswith(
+    assert reanalysis_note(listed(accepted=None), listed(accepted=None)).endswith(
         "not reviewed yet: accept or reject it")
 
 
@@ -271,13 +280,13 @@ def test_the_pooled_estimate_is_kept_with_the_study_and_fitted_again_only_when_i
     assert stats.pooled_for_subject(study, "P32")[0]["k"] == pytest.approx(first[0]["k"]) and len(calls) == 1
     # another set of trials (one rejected): another key, fitted again, and kept for that set
     trial = study.trials("P32")[1]
-    study.review_trial(trial["id"], accepted=False)
+    study.review_trial(trial.id, accepted=False)
     try:
         estimate, note = stats.pooled_for_subject(study, "P32")
         assert estimate is None and "needs 2 or more accepted trials" in note and len(calls) == 2
         assert stats.pooled_for_subject(study, "P32") == (estimate, note) and len(calls) == 2
     finally:
-        study.review_trial(trial["id"], accepted=True)
+        study.review_trial(trial.id, accepted=True)
     assert stats.pooled_for_subject(study, "P32")[0]["k"] == pytest.approx(first[0]["k"])
 
 

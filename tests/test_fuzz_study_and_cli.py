@@ -50,11 +50,11 @@ def template(tmp_path_factory):
         cal_id = study.add_calibration(Calibration(cameras=[c.as_dlt_camera() for c in paper_cameras()],
                                                    loo={"mean": 0.6, "sd": 0.3, "max": 1.7, "n": 28}))
         trial = study.new_trial("S01", calibration_id=cal_id)
-        study.set_trial_state(trial["id"], "analysing", frames=450, drops=[0, 1])
-        study.add_result(trial["id"], {"k": 1000.0, "k_se": 5.0, "k_s": 264.0, "k_s_se": 5.0, "b": 112.0,
+        study.set_trial_state(trial.id, "analysing", frames=450, drops=[0, 1])
+        study.add_result(trial.id, {"k": 1000.0, "k_se": 5.0, "k_s": 264.0, "k_s_se": 5.0, "b": 112.0,
                                        "b_se": 2.0, "h_m": 1.0, "zeta": 0.4, "frames": 450, "frames_missing": 0,
                                        "sway_direction_xy": [1.0, 0.0]}, calibration_id=cal_id)
-        study.set_trial_state(trial["id"], "done")
+        study.set_trial_state(trial.id, "done")
         study.new_trial("S01", calibration_id=cal_id)
     return folder
 
@@ -64,8 +64,8 @@ def _everything_that_reads(folder: Path) -> dict:
         subjects = study.subjects()
         trials = study.trials()
         for t in trials:
-            study.trial(t["id"])
-            study.results_history(t["id"])
+            study.trial(t.id)
+            study.results_history(t.id)
         study.latest_calibration()
         study.latest_sway_direction()
         for s in subjects:
@@ -74,7 +74,7 @@ def _everything_that_reads(folder: Path) -> dict:
         seen = {"subjects": [s.id for s in subjects], "trials": len(trials)}
         # and what writes where the database says: a new trial's folder, an import undone (its folder deleted)
         study.new_trial("S01", calibration_id=None)
-        study.discard_import(trials[-1]["id"])
+        study.discard_import(trials[-1].id)
         return seen
 
 

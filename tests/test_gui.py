@@ -22,6 +22,7 @@ from PySide6.QtWidgets import QFileDialog, QWizard  # noqa: E402
 
 from app.main_window import MainWindow  # noqa: E402
 from core.study.formatting import trial_figures  # noqa: E402
+from core.study.records import result_from_summary  # noqa: E402
 from core.sim.lab import DEFAULT_TIMING, VirtualLab  # noqa: E402
 from core.sim.lab_process import ProcessLabCamera  # noqa: E402
 from core.study.session import State  # noqa: E402
@@ -209,7 +210,7 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
         panel = view.ekf_panels[name]
         assert len(panel.track.getData()[0]) > 20 and panel.reported.isVisible()
         assert panel.reported.value() == pytest.approx(
-            float(trial_figures(est).estimates[name].shown.value))
+            float(trial_figures(result_from_summary(est)).estimates[name].shown.value))
     assert "paper's EKF: b " in view.label.text()
     assert window.trial.message.text().startswith("trial 1 of S01 analysed: Accept or Reject below act on it")
     assert window.trial.accept_button.text() == "Accept trial 1"
@@ -218,7 +219,7 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     qtbot.keyClicks(window.trial.note_edit, "=cmd|' /C calc'!A0")  # a note that a spreadsheet would run
     qtbot.mouseClick(window.trial.accept_button, Qt.LeftButton)
     assert window.trial.note_edit.text() == "", "a note belongs to its trial (issue 11, bug 2)"
-    assert study.trials("S01")[0]["note"] == "=cmd|' /C calc'!A0"
+    assert study.trials("S01")[0].note == "=cmd|' /C calc'!A0"
 
     # the subject's trials: the one just accepted is listed with its note
     _click_tab(qtbot, window.results.tabs, "Subject's trials")
@@ -230,7 +231,7 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     done.clear()
     qtbot.mouseClick(history.reanalyse_button, Qt.LeftButton)
     qtbot.waitUntil(lambda: bool(done), timeout=120000)
-    history_rows = study.results_history(study.trials("S01")[0]["id"])
+    history_rows = study.results_history(study.trials("S01")[0].id)
     assert len(history_rows) == 2
     # analysed again from the same data (the live fixes it was filed from): the same numbers, said so, and the
     # accepted trial is not asked to be reviewed again (issue 32)
@@ -246,7 +247,7 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     qtbot.mouseClick(history.reanalyse_all_button, Qt.LeftButton)
     assert history.message.text() == "analysing again: 0 of 1 done..."
     qtbot.waitUntil(lambda: history.message.text().startswith("1 trial analysed again"), timeout=120000)
-    assert len(study.results_history(study.trials("S01")[0]["id"])) == 3
+    assert len(study.results_history(study.trials("S01")[0].id)) == 3
 
     # Export CSV... opens the save dialog and writes what the clinician named (issue 11, bug 1)
     _click_tab(qtbot, window.results.tabs, "Subject's trials")
@@ -276,8 +277,8 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     assert (f"lost {lost[0]} / {lost[1]}" in label) == any(lost)
     assert int(record["recorder_drops_cam0"]) <= lost[0] and int(record["recorder_drops_cam1"]) <= lost[1]
     trials = study.trials("S01")
-    assert trials[0]["state"] == "done" and trials[0]["calibration_id"] == window.calibration_id
-    assert (Path(trials[0]["path"]) / "cam0.avi").stat().st_size > 100000
+    assert trials[0].state == "done" and trials[0].calibration_id == window.calibration_id
+    assert (Path(trials[0].path) / "cam0.avi").stat().st_size > 100000
 
 
 def test_calibrate_waits_for_both_cameras(app_window, qtbot):
@@ -348,8 +349,8 @@ def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, n
     assert "camera 0" in window.trial.message.text() and "kept" in window.trial.message.text()
     _shot(window, "main-camera-failed")
     trial = study.trials("S01")[0]
-    assert trial["state"] == "interrupted" and trial["frames"] > 10
-    assert (Path(trial["path"]) / "cam0.avi.timestamps.csv").read_text().count("\n") > 10
+    assert trial.state == "interrupted" and trial.frames > 10
+    assert (Path(trial.path) / "cam0.avi.timestamps.csv").read_text().count("\n") > 10
     # plugged back in: reconnect, and frames flow again
     assert window.reconnect_button.isVisibleTo(window)
     qtbot.mouseClick(window.reconnect_button, Qt.LeftButton)
@@ -556,8 +557,8 @@ def test_space_presses_in_a_burst_never_make_an_empty_trial_and_ctrl_q_quits(qtb
         assert window.close_question is not first_question
         qtbot.waitUntil(lambda: not window.isVisible(), timeout=10000)
         trials = study.trials("S01")
-        assert len(trials) == 1 and trials[0]["number"] == 1
-        assert trials[0]["state"] == "interrupted" and trials[0]["frames"] > 10, trials[0]
+        assert len(trials) == 1 and trials[0].number == 1
+        assert trials[0].state == "interrupted" and trials[0].frames > 10, trials[0]
     finally:
         window.shutdown()
         study.close()
@@ -576,7 +577,7 @@ def test_a_trial_cut_off_last_time_is_said_at_start(qtbot, tmp_path, no_thread_l
     try:
         text = window.trial.message.text()
         assert "AnkleCam stopped during trial 1 of S01 last time" in text and "interrupted" in text
-        assert study.trial(1)["state"] == "interrupted"
+        assert study.trial(1).state == "interrupted"
         window.resize(1500, 950)
         _shot(window, "main-interrupted-last-time")
     finally:
@@ -643,8 +644,8 @@ def test_past_trials_are_looked_at_reviewed_reported_and_printed_by_clicks(windo
     qtbot.keyClicks(history.note_edit, "subject stepped")
     qtbot.mouseClick(history.reject_button, Qt.LeftButton)
     trials = study.trials("P01")
-    assert [t["accepted"] for t in trials] == [0, 1, 1] and trials[0]["note"] == "subject stepped"
-    assert trials[0]["k"] is not None  # rejected, not deleted
+    assert [t.accepted for t in trials] == [0, 1, 1] and trials[0].note == "subject stepped"
+    assert trials[0].result.k is not None  # rejected, not deleted
     qtbot.waitUntil(lambda: "pooled</b>" in history.summary.text(), timeout=60000)
     assert "2</b> of 3 trials accepted" in history.summary.text()
 
@@ -888,17 +889,17 @@ def test_a_trial_losing_frames_is_stopped_and_repeated_at_once_keeping_what_it_r
         assert window.service.state == State.ARMED
         qtbot.waitUntil(lambda: guidance.text() == "release guidance: shown while a trial records", timeout=3000)
         assert not repeat.isVisible() and not window.findChild(type(window.trial.message), "lossWarning").isVisible()
-        stopped = next(t for t in study.trials("S01") if t["id"] == first["id"])
-        assert stopped["state"] == "interrupted" and stopped["accepted"] == 0
-        assert stopped["reason"].startswith("stopped to be repeated") and "Camera 1 has lost" in stopped["reason"]
-        assert stopped["frames"] > 0 and stopped["result_frames"] is None  # kept, never analysed
-        folder = Path(study.trial(first["id"])["path"])
+        stopped = next(t for t in study.trials("S01") if t.id == first.id)
+        assert stopped.state == "interrupted" and stopped.accepted == 0
+        assert stopped.reason.startswith("stopped to be repeated") and "Camera 1 has lost" in stopped.reason
+        assert stopped.frames > 0 and stopped.result is None  # kept, never analysed
+        folder = Path(study.trial(first.id).path)
         assert (folder / "cam0.avi").stat().st_size > 0 and (folder / "cam1.avi").stat().st_size > 0
         text = window.trial.message.text()
-        assert text.startswith(f"trial {first['number']} of S01 stopped to be repeated") and "Record" in text, text
+        assert text.startswith(f"trial {first.number} of S01 stopped to be repeated") and "Record" in text, text
         qtbot.mouseClick(window.trial.record_button, Qt.LeftButton)  # the repeat is the next trial
         assert window.service.state == State.RECORDING
-        assert window.service.trial["number"] == first["number"] + 1
+        assert window.service.trial.number == first.number + 1
     finally:
         window.shutdown()
         study.close()
@@ -981,7 +982,7 @@ def test_closing_during_a_recording_ends_it_interrupted_as_the_question_says(qtb
         window.close()
         assert "listed as interrupted" in answered[1]
         trial = study.trials("S01")[0]
-        assert trial["state"] == "interrupted" and trial["frames"] > 10, trial
+        assert trial.state == "interrupted" and trial.frames > 10, trial
         assert "CUT" in flag_codes(trial)
     finally:
         window.shutdown()

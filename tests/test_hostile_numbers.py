@@ -219,17 +219,17 @@ def test_the_trial_service_refuses_to_reanalyse_a_trial_whose_files_changed(tmp_
         st.add_subject("S01", 70.0, 1.7)
         cal_id = st.add_calibration(Calibration(cameras=[c.as_dlt_camera() for c in paper_cameras()]))
         trial = st.new_trial("S01", calibration_id=cal_id)
-        folder = Path(trial["path"])
+        folder = Path(trial.path)
         for name in ("cam0.avi", "cam1.avi", "cam0.avi.timestamps.csv"):
             (folder / name).write_bytes(name.encode() * 50)
         videos = [folder / "cam0.avi", folder / "cam1.avi"]
-        st.add_result(trial["id"], {"k": 900.0, "sources": sources.checksums(videos, st.calibration_file(cal_id))},
+        st.add_result(trial.id, {"k": 900.0, "sources": sources.checksums(videos, st.calibration_file(cal_id))},
                       calibration_id=cal_id)
         service = TrialService(st)
         assert service.stored_requests()[1] == []
         (folder / "cam0.avi.timestamps.csv").write_bytes(b"index,t_capture_s\n0,1.1\n")
         with pytest.raises(InputError, match="cam0.avi.timestamps.csv changed since this result was computed"):
-            service.reanalyse(trial["id"])
+            service.reanalyse(trial.id)
         skipped = service.stored_requests()[1]
         assert len(skipped) == 1 and "cam0.avi.timestamps.csv changed" in skipped[0]["reason"]
         (folder / "cam0.avi.timestamps.csv").write_bytes(b"cam0.avi.timestamps.csv" * 50)
@@ -237,5 +237,5 @@ def test_the_trial_service_refuses_to_reanalyse_a_trial_whose_files_changed(tmp_
         assert "the calibration file changed" in service.stored_requests()[1][0]["reason"]
         other = st.add_calibration(Calibration(cameras=[c.as_dlt_camera() for c in paper_cameras()]))
         assert service.stored_requests(calibration_id=other)[1] == []
-        st.add_result(trial["id"], {"k": 900.0}, calibration_id=cal_id)  # no checksums kept: nothing to compare
+        st.add_result(trial.id, {"k": 900.0}, calibration_id=cal_id)  # no checksums kept: nothing to compare
         assert service.stored_requests()[1] == []

@@ -30,7 +30,7 @@ def study(tmp_path_factory):
                                                   push=0.06 + 0.01 * i)
         trial = _file_trial(st, "P07", analyse_markers(t, ankle, cog, mass_kg=m), t, accepted=accepted,
                             day="2026-05-04")
-        st.db.execute("UPDATE trials SET calibration_id=? WHERE id=?", (cal_id, trial["id"]))
+        st.db.execute("UPDATE trials SET calibration_id=? WHERE id=?", (cal_id, trial.id))
     yield st
     st.close()
 
@@ -92,14 +92,14 @@ def test_a_pdf_over_a_study_file_or_into_an_unwritable_place_is_refused(study, t
 
 
 def test_a_trial_whose_record_is_gone_is_said_in_the_pdf_not_dropped_silently(study, tmp_path):
-    first = next(t for t in study.trials("P07") if t["accepted"] == 1)
-    record = study.folder / first["folder"] / "result" / "frames.csv"
+    first = next(t for t in study.trials("P07") if t.accepted == 1)
+    record = study.folder / first.folder / "result" / "frames.csv"
     kept = record.read_bytes()
     record.unlink()
     try:
         pages, summary = subject_report_pages(study, "P07")
         text = _texts(pages)
-        assert f"no plot for trial {first['number']}" in text
+        assert f"no plot for trial {first.number}" in text
         assert summary.pooled is None and "1 of 2 accepted have one" in summary.pooled_note
     finally:
         record.write_bytes(kept)

@@ -48,21 +48,21 @@ def test_trials_results_and_crash_recovery(tmp_path):
         cal_id = st.add_calibration(_cal())
         st.add_subject("S01", 80, 1.8)
         t1 = st.new_trial("S01", calibration_id=cal_id, simulated=True)
-        st.add_result(t1["id"], {"k": 1000.0, "k_se": 5.0, "k_s": 215.0, "b": 140.0, "k_freq": 950.0, "frames": 450,
+        st.add_result(t1.id, {"k": 1000.0, "k_se": 5.0, "k_s": 215.0, "b": 140.0, "k_freq": 950.0, "frames": 450,
                                  "frames_missing": 3, "zeta": 0.5, "h_m": 1.0}, calibration_id=cal_id)
-        st.add_result(t1["id"], {"k": 1010.0, "k_se": 5.0, "k_s": 225.0, "b": 141.0, "k_freq": float("nan"),
+        st.add_result(t1.id, {"k": 1010.0, "k_se": 5.0, "k_s": 225.0, "b": 141.0, "k_freq": float("nan"),
                                  "warnings": ["camera 1 lost 40 frames (9 %)"]},
                       calibration_id=cal_id, method="paper")  # re-analysis keeps the old result
-        st.review_trial(t1["id"], accepted=True, note="+SUM(A1)")
+        st.review_trial(t1.id, accepted=True, note="+SUM(A1)")
         t2 = st.new_trial("S01", calibration_id=cal_id)  # the power goes off while recording
-        assert t2["number"] == 2 and t2["state"] == "recording"
+        assert t2.number == 2 and t2.state == "recording"
         assert st.latest_calibration()[1].loo["mean"] == 0.6
     with Study(folder) as st:
-        assert st.recovered == [t2["id"]]
+        assert st.recovered == [t2.id]
         trials = st.trials("S01")
-        assert [t["state"] for t in trials] == ["done", "interrupted"]
-        assert trials[0]["k"] == 1010.0 and trials[0]["k_freq"] is None
-        assert len(st.results_history(t1["id"])) == 2
+        assert [t.state for t in trials] == ["done", "interrupted"]
+        assert trials[0].result.k == 1010.0 and trials[0].result.k_freq is None
+        assert len(st.results_history(t1.id)) == 2
         out = tmp_path / "report S01.csv"
         summary = write_subject_report(st, "S01", out).summary
     assert summary.accepted == 1 and summary.spreads["k"].mean == 1010.0

@@ -94,7 +94,7 @@ def test_a_new_trial_never_reuses_a_folder(study_dir):
     _sql(study_dir, "DELETE FROM trials")  # the database restored from a backup older than the trial
     with Study(study_dir) as st:
         trial = st.new_trial("S01", calibration_id=None)
-    assert trial["number"] == 2 and trial["path"].endswith("trial-002")
+    assert trial.number == 2 and trial.path.endswith("trial-002")
     assert (first / "cam0.avi").read_bytes() == b"the only copy of a recording"
 
 
@@ -157,14 +157,14 @@ def test_the_old_schema_is_migrated_with_its_states(tmp_path):
         a = st.new_trial("S01", calibration_id=None)
         b = st.new_trial("S01", calibration_id=None)
     db = sqlite3.connect(folder / "study.sqlite")
-    db.execute("UPDATE trials SET state='analysed' WHERE id=?", (a["id"],))
-    db.execute("UPDATE trials SET state='recorded' WHERE id=?", (b["id"],))
+    db.execute("UPDATE trials SET state='analysed' WHERE id=?", (a.id,))
+    db.execute("UPDATE trials SET state='recorded' WHERE id=?", (b.id,))
     db.execute("UPDATE meta SET value='1' WHERE key='schema_version'")
     db.execute("DELETE FROM meta WHERE key='format'")
     db.commit()
     db.close()
     with Study(folder) as st:
-        states = [t["state"] for t in st.trials("S01")]
+        states = [t.state for t in st.trials("S01")]
     # analysed -> done; recorded -> analysing, and one left analysing without a result is said as failed
     assert states == ["done", "failed"]
 

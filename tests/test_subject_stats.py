@@ -26,7 +26,7 @@ from worlds import hold_release_trial
 def _file_trial(study, subject, result, t_s, *, day=None, accepted=True, result_dir="result"):
     """File an analysed trial as the app does: its frames.csv in the trial's result folder, its summary."""
     trial = study.new_trial(subject, calibration_id=None)
-    out = study.folder / trial["folder"] / result_dir
+    out = study.folder / trial.folder / result_dir
     out.mkdir()
     model, in_fit = fitted_columns(result, t_s)
     with open(out / "frames.csv", "w", newline="", encoding="utf-8") as fh:
@@ -38,10 +38,10 @@ def _file_trial(study, subject, result, t_s, *, day=None, accepted=True, result_
                        theta_model_rad="" if not np.isfinite(model[i]) else f"{model[i]:.6g}",
                        in_release_fit=int(in_fit[i]), in_recoil=0, missing=0)
             w.writerow([row[c] for c in FRAME_COLUMNS])
-    study.add_result(trial["id"], {**result.as_dict(), "result_dir": result_dir}, calibration_id=None)
-    study.review_trial(trial["id"], accepted=accepted)
+    study.add_result(trial.id, {**result.as_dict(), "result_dir": result_dir}, calibration_id=None)
+    study.review_trial(trial.id, accepted=accepted)
     if day:
-        study.db.execute("UPDATE trials SET started_utc=? WHERE id=?", (f"{day}T10:00:00Z", trial["id"]))
+        study.db.execute("UPDATE trials SET started_utc=? WHERE id=?", (f"{day}T10:00:00Z", trial.id))
     return trial
 
 
@@ -76,7 +76,7 @@ def test_the_pooled_estimate_of_four_trials_holds_the_truth_and_is_tighter_than_
         # measures its coverage over many subjects)
         assert abs(pooled[name] - truths[0][name]) < 3 * pooled[f"{name}_se"], (name, pooled[name], (lo, hi))
         width = hi - lo
-        widths = [t[f"{name}_ci95"][1] - t[f"{name}_ci95"][0] for t in single]
+        widths = [getattr(t.result, f"{name}_ci95")[1] - getattr(t.result, f"{name}_ci95")[0] for t in single]
         assert width < np.median(widths), (name, width, widths)
     assert abs(pooled["k"] - truths[0]["k"]) / truths[0]["k"] < 0.01
 
@@ -90,7 +90,7 @@ def test_a_reaction_no_trial_of_an_over_damped_subject_shows_does_not_give_a_tig
     worlds = [(300 + j, dict(zeta=1.2, reaction_nm=10.0, tau_s=0.15, noise_rad=0.002, push=0.08 * (0.8 + 0.1 * j),
                              direction_deg=-20.0 + 15.0 * j)) for j in range(4)]
     study, truths = _subject_with_trials(tmp_path, worlds)
-    assert [t["release_model"] for t in study.trials("S01")] == ["free"] * 4
+    assert [t.result.release_model for t in study.trials("S01")] == ["free"] * 4
     pooled, why = pooled_for_subject(study, "S01")
     assert pooled is not None, why
     for name in ("b", "k_s"):
@@ -254,7 +254,7 @@ def test_a_pooled_estimate_needs_two_trials_with_records_and_says_which_are_left
     # a second accepted trial whose record is gone: left out, and said so
     t, ankle, cog, m, _ = hold_release_trial(42, zeta=0.4, reaction_nm=0.0)
     trial = _file_trial(study, "S01", analyse_markers(t, ankle, cog, mass_kg=m), t)
-    (study.folder / trial["folder"] / "result" / "frames.csv").unlink()
+    (study.folder / trial.folder / "result" / "frames.csv").unlink()
     pooled, why = pooled_for_subject(study, "S01")
     assert pooled is None
     assert "1 of 2 accepted have one" in why and "frames.csv" in why and "does not exist" in why
@@ -265,13 +265,13 @@ def test_a_record_edited_into_nonsense_or_replaced_by_a_link_is_refused_not_read
     study, _ = _subject_with_trials(tmp_path, [(51, dict(zeta=0.4, reaction_nm=0.0)),
                                               (52, dict(zeta=0.4, reaction_nm=0.0))])
     first, second = study.trials("S01")
-    path = study.folder / first["folder"] / "result" / "frames.csv"
+    path = study.folder / first.folder / "result" / "frames.csv"
     text = path.read_text().splitlines()
     text[5] = text[5].rsplit(",", 1)[0] + ",yes"
     path.write_text("\n".join(text) + "\n")
     pooled, why = pooled_for_subject(study, "S01")
     assert pooled is None and "'in_release_fit' holds something other than 0 and 1" in why
-    other = study.folder / second["folder"] / "result" / "frames.csv"
+    other = study.folder / second.folder / "result" / "frames.csv"
     path.unlink()
     path.symlink_to(other)
     pooled, why = pooled_for_subject(study, "S01")
@@ -309,10 +309,10 @@ def test_retest_reliability_over_a_study_uses_each_subjects_first_two_days(tmp_p
             for _ in range(2):
                 trial = study.new_trial(sid, calibration_id=None)
                 kk = k + rng.normal(0, 15.0)
-                study.add_result(trial["id"], {"k": kk, "k_s": kk - 650.0, "b": 0.0 * kk + 150 + rng.normal(0, 30)},
+                study.add_result(trial.id, {"k": kk, "k_s": kk - 650.0, "b": 0.0 * kk + 150 + rng.normal(0, 30)},
                                  calibration_id=None)
-                study.review_trial(trial["id"], accepted=True)
-                study.db.execute("UPDATE trials SET started_utc=? WHERE id=?", (f"{day}T10:00:00Z", trial["id"]))
+                study.review_trial(trial.id, accepted=True)
+                study.db.execute("UPDATE trials SET started_utc=? WHERE id=?", (f"{day}T10:00:00Z", trial.id))
     rel, why = retest_reliability(study)
     assert why == ""
     assert rel["k"]["n_subjects"] == 10 and rel["k"]["n_sessions"] == 2

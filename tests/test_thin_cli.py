@@ -10,6 +10,7 @@ from app.cli import main
 from oracles import paper_synthetic_record
 from core.geometry.point_tables import joined_image_points
 from core.study.formatting import trial_figures
+from core.study.records import result_from_summary
 from core.study.store import Study
 
 
@@ -28,8 +29,8 @@ def test_trial_counts_come_from_the_study_and_the_cli_prints_them(tmp_path, caps
         for accepted in (True, False, None):
             trial = study.new_trial("A01", calibration_id=None)
             if accepted is not None:
-                study.add_result(trial["id"], {"k": 900.0, "k_s": 200.0, "b": 100.0}, calibration_id=None)
-                study.review_trial(trial["id"], accepted=accepted)
+                study.add_result(trial.id, {"k": 900.0, "k_s": 200.0, "b": 100.0}, calibration_id=None)
+                study.review_trial(trial.id, accepted=accepted)
         counts = study.trial_counts()
     assert {s: (c.trials, c.accepted) for s, c in counts.items()} == {"A01": (3, 1), "B02": (0, 0)}
     assert main(["subject", "list", "--study", str(tmp_path / "s")]) == 0
@@ -46,7 +47,7 @@ def test_the_papers_fit_prints_through_the_one_formatter(tmp_path, capsys):
     doc = json.loads(capsys.readouterr().out)
     assert main(argv) == 0
     text = capsys.readouterr().out
-    e = trial_figures(doc).estimates
+    e = trial_figures(result_from_summary(doc)).estimates
     for name in ("k", "k_s", "b"):  # the screen's, the CSV's and the PDF's text of the same numbers
         assert e[name].text() in text, name
     assert "+-" not in text and "95 % CI" in text
@@ -60,8 +61,8 @@ def test_a_subjects_report_is_one_typed_summary_whose_json_is_versioned(tmp_path
         study.add_subject("A01", 70.0, 1.7)
         for k in (900.0, 960.0):
             trial = study.new_trial("A01", calibration_id=None)
-            study.add_result(trial["id"], {"k": k, "k_s": k - 700, "b": 100.0}, calibration_id=None)
-            study.review_trial(trial["id"], accepted=True)
+            study.add_result(trial.id, {"k": k, "k_s": k - 700, "b": 100.0}, calibration_id=None)
+            study.review_trial(trial.id, accepted=True)
         _, summary = subject_report(study, "A01", pooled=False)
     assert isinstance(summary, SubjectSummary) and summary.spreads["k"].n == 2 and summary.spreads["k"].mean == 930
     assert main(["report", "--study", str(tmp_path / "s"), "--subject", "A01", "--out", str(tmp_path / "r.csv"),

@@ -122,7 +122,7 @@ def test_no_state_rule_is_written_outside_the_state_machine(folder):
 
 def test_the_literal_check_finds_a_state_compared_as_a_string(tmp_path):
     bad = tmp_path / "bad.py"
-    bad.write_text("def f(t):\n    return t['state'] in ('done', 'failed') or t['state'] == 'armed'\n")
+    bad.write_text("def f(t):\n    return t.state in ('done', 'failed') or t.state == 'armed'\n")
     assert [re.sub(r".*: ", "", h) for h in _state_literals_compared(bad)] == ["'done'", "'failed'", "'armed'"]
 
 
@@ -166,4 +166,4 @@ def test_the_simulated_experimenter_reacts_to_the_trial_services_events(tmp_path
         assert lab.calls == ["prepare", "prepare", ("start", 5.1)]
         assert [s.start_s for s in sinks] == [pytest.approx(1005.1)] * 2
         service.interrupt("the test is over")
-        assert study.trials("S01")[0]["simulated"]
+        assert study.trials("S01")[0].simulated

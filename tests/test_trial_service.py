@@ -82,14 +82,14 @@ def test_a_trial_from_arming_to_filing(tmp_path, lab_calibration):
     requests = [e.request for e in events if isinstance(e, AnalysisRequested)]
     assert len(requests) == 1 and requests[0].live_markers
     trial = study.trial(requests[0].trial_id)
-    assert trial["state"] == "analysing" and trial["frames"] > 30 * AUTO_STOP_MIN_S
+    assert trial.state == "analysing" and trial.frames > 30 * AUTO_STOP_MIN_S
     assert clock.t_s - CLOCK_BASE_S < 14.0, "stopped by the auto-stop rule, before the cameras ran out"
     analysis = requests[0].run()
     filed = service.analysis_finished(requests[0], analysis)
-    assert filed["state"] == "done" and service.state == State.DONE
-    k = study.trials("S01")[0]["k"]
+    assert filed.state == "done" and service.state == State.DONE
+    k = study.trials("S01")[0].result.k
     assert k == pytest.approx(lab.truth.k, rel=0.03)
-    assert [e.trial["id"] for e in events if isinstance(e, TrialFiled)] == [trial["id"]]
+    assert [e.trial.id for e in events if isinstance(e, TrialFiled)] == [trial.id]
     # the live view now reads theta in the trial's plane and sign
     np.testing.assert_allclose(service.live.sway.direction, analysis.result.sway.direction)
     assert service.live.sway.direction_source == "trial"
@@ -101,7 +101,7 @@ def test_a_trial_from_arming_to_filing(tmp_path, lab_calibration):
     with pytest.raises(SessionError, match="arm the trial first"):
         service.start_recording([((640, 480), 30.0)] * 2)
     service.review(True, "good trial")
-    assert study.trial(trial["id"])["note"] == "good trial"
+    assert study.trial(trial.id).note == "good trial"
     # the report's drawing of the trial was made with its plots, once, and the PDF embeds it (issue 32)
     assert len(list(Path(requests[0].out_dir).glob("report-trial-*.png"))) == 1
     pages, _ = subject_report_pages(study, "S01")
@@ -114,17 +114,17 @@ def test_a_trial_from_arming_to_filing(tmp_path, lab_calibration):
                     ("done", "idle"), ("idle", "armed")]
     # re-analysis of the filed trial from the study: a new current result, the old one kept
     service.disarm()
-    before = next(t for t in study.trials("S01") if t["id"] == trial["id"])
-    request = service.reanalyse(trial["id"])
+    before = next(t for t in study.trials("S01") if t.id == trial.id)
+    request = service.reanalyse(trial.id)
     # the same data as the filed result (its live marker fixes), so the same numbers (issue 32)
     assert service.state == State.ANALYSING and request.live_markers and request.out_dir.name.startswith("result-")
     service.analysis_finished(request, request.run())
-    assert len(study.results_history(trial["id"])) == 2
-    after = next(t for t in study.trials("S01") if t["id"] == trial["id"])
-    assert [after[q] for q in ("k", "k_s", "b", "k_ci95", "b_ci95")] == \
-        [before[q] for q in ("k", "k_s", "b", "k_ci95", "b_ci95")]
+    assert len(study.results_history(trial.id)) == 2
+    after = next(t for t in study.trials("S01") if t.id == trial.id)
+    assert [getattr(after.result, q) for q in ("k", "k_s", "b", "k_ci95", "b_ci95")] == \
+        [getattr(before.result, q) for q in ("k", "k_s", "b", "k_ci95", "b_ci95")]
     filed = [e for e in events if isinstance(e, TrialFiled)][-1]
-    assert filed.reanalysis.startswith(f"trial {trial['number']} analysed again from the same data: k ")
+    assert filed.reanalysis.startswith(f"trial {trial.number} analysed again from the same data: k ")
     assert "as before; still accepted" in filed.reanalysis and "accept or reject" not in filed.reanalysis
     study.close()
 
@@ -138,17 +138,17 @@ def test_a_camera_failure_keeps_the_recording_and_it_can_be_analysed(tmp_path, l
     service.arm("S01")
     sinks = _record(service, lab, clock, 12.0, fail_camera_after_s=2.0)
     assert service.state == State.INTERRUPTED
-    trial = study.trial(service.trial["id"])
-    assert trial["state"] == "interrupted" and "unplugged" in trial["reason"] and trial["frames"] >= 55
+    trial = study.trial(service.trial.id)
+    assert trial.state == "interrupted" and "unplugged" in trial.reason and trial.frames >= 55
     frame = VirtualLabCamera(lab, 0, duration_s=1.0)
     frame.open()
     sinks[0].put(frame.read(), None)  # a capture thread that has not let go yet: ignored, nothing breaks
     frame.close()
-    assert sinks[0].recorder.frames_written == trial["frames"] or sinks[0].recorder.frames_written >= 55
+    assert sinks[0].recorder.frames_written == trial.frames or sinks[0].recorder.frames_written >= 55
     request = service.reanalyse()
     assert service.state == State.ANALYSING
     service.analysis_failed(request, "no release in 2 s of recording")
-    assert study.trial(trial["id"])["state"] == "failed" and service.state == State.FAILED
+    assert study.trial(trial.id).state == "failed" and service.state == State.FAILED
     with pytest.raises(SessionError, match="can be rejected, not accepted"):
         service.review(True)
     service.review(False, "camera cable")
@@ -163,7 +163,7 @@ def test_closing_the_app_mid_trial_keeps_it_as_interrupted_and_says_so_on_reopen
     service.start_recording([((640, 480), 30.0)] * 2)
     service.close()
     trial = study.trials("S01")[0]
-    assert trial["state"] == "interrupted" and "closed while recording" in trial["reason"]
+    assert trial.state == "interrupted" and "closed while recording" in trial.reason
     study.close()
 
 
@@ -176,7 +176,7 @@ def test_a_crash_mid_analysis_is_said_on_reopening(tmp_path, lab_calibration):
     study.close()  # the app died while the analysis ran
     with Study(tmp_path / "study") as again:
         trial = again.trials("S01")[0]
-        assert trial["state"] == "failed" and "analyse it again" in trial["reason"]
+        assert trial.state == "failed" and "analyse it again" in trial.reason
 
 
 def test_refusals_name_the_fix(tmp_path, lab_calibration):
@@ -215,12 +215,12 @@ def test_an_imported_recording_is_filed_as_the_app_files_one(tmp_path, lab_calib
     study, service, events = _service(tmp_path, calib.calibration)
     request = service.import_recording("S01", videos, calib.calibration)
     trial = study.trial(request.trial_id)
-    assert trial["state"] == "analysing" and sorted(p.name for p in request.videos) == ["cam0.avi", "cam1.avi"]
+    assert trial.state == "analysing" and sorted(p.name for p in request.videos) == ["cam0.avi", "cam1.avi"]
     assert all(p.with_name(p.name + ".timestamps.csv").is_file() for p in request.videos)
     service.analysis_finished(request, request.run())
     row = study.trials("S01")[0]
-    assert row["state"] == "done" and row["k"] == pytest.approx(truth.truth.k, rel=0.03)
-    summary = json.loads(study.results_history(row["id"])[-1]["summary"])
+    assert row.state == "done" and row.result.k == pytest.approx(truth.truth.k, rel=0.03)
+    summary = json.loads(study.results_history(row.id)[-1]["summary"])
     assert len(summary["sway_direction_xy"]) == 2
     study.close()
     # a new service on the study reads theta live as that trial did
@@ -267,11 +267,11 @@ def test_a_batch_reanalysis_lists_the_trials_it_cannot_do(tmp_path):
         service.start_recording([((640, 480), 30.0)] * 2)
         service.analysis_failed(service.stop_recording(), "not analysed in this test")
     first, second = study.trials("S01")
-    for video in Path(second["path"]).glob("cam*.avi"):
+    for video in Path(second.path).glob("cam*.avi"):
         video.unlink()  # the videos of a trial lost (a disk restored without them)
     requests, skipped = service.stored_requests()
-    assert [r.trial_id for r in requests] == [first["id"]]
+    assert [r.trial_id for r in requests] == [first.id]
     assert requests[0].out_dir.name.startswith("result-") and not requests[0].live_markers
-    assert skipped == [{"trial_id": second["id"], "subject": "S01", "number": 2,
-                        "reason": f"its videos are not in {second['path']}"}]
+    assert skipped == [{"trial_id": second.id, "subject": "S01", "number": 2,
+                        "reason": f"its videos are not in {second.path}"}]
     study.close()

@@ -68,13 +68,13 @@ def _study_with_results(folder: Path, n: int = 2) -> Path:
         cal_id = st.add_calibration(_cal())
         for _ in range(n):
             t = st.new_trial("S01", calibration_id=cal_id)
-            st.set_trial_state(t["id"], "analysing", frames=90, drops=[0, 0])
-            st.add_result(t["id"], {"k": 1000.0, "k_se": 20.0, "k_s": 300.0, "k_s_se": 20.0, "b": 50.0, "b_se": 5.0,
+            st.set_trial_state(t.id, "analysing", frames=90, drops=[0, 0])
+            st.add_result(t.id, {"k": 1000.0, "k_se": 20.0, "k_s": 300.0, "k_s_se": 20.0, "b": 50.0, "b_se": 5.0,
                                     "h_m": 1.0, "frames": 90, "frames_missing": 0, "result_dir": "result"},
                           calibration_id=cal_id)
-            st.review_trial(t["id"], accepted=True)
-            (Path(t["path"]) / "result").mkdir()
-            (Path(t["path"]) / "result" / "frames.csv").write_text(FRAMES_CSV)
+            st.review_trial(t.id, accepted=True)
+            (Path(t.path) / "result").mkdir()
+            (Path(t.path) / "result" / "frames.csv").write_text(FRAMES_CSV)
     return folder
 
 
@@ -243,7 +243,7 @@ def _recorded_trial(tmp_path):
     service.arm("S01")
     service.start_recording([((64, 48), 30.0)] * 2)
     request = service.stop_recording()
-    folder = Path(service.trial["path"])
+    folder = Path(service.trial.path)
     for k in range(2):
         _tiny_video(folder / f"cam{k}.avi")
         (folder / f"cam{k}.avi.timestamps.csv").write_text("index,t_capture_s\n" + "".join(
@@ -441,7 +441,7 @@ def test_a_killed_reanalyze_leaves_the_study_unlocked_and_no_worker_behind(demo_
                 if _alive(w):
                     os.kill(w, signal.SIGKILL)
     with Study(folder) as st:
-        assert [t["state"] for t in st.trials()] == ["failed", "failed"]  # nothing half-filed
+        assert [t.state for t in st.trials()] == ["failed", "failed"]  # nothing half-filed
 
 
 KILL_AT = """
@@ -582,7 +582,7 @@ def test_a_command_killed_while_copying_videos_leaves_no_ghost_trial(tmp_path):
     proc = _python(COPY_KILLED, folder, tmp_path / "cal.json", *videos)
     assert proc.returncode == -signal.SIGKILL
     with Study(folder, read_only=True) as st:  # before any recovery: the row says what it is
-        assert [(t["state"], t["reason"]) for t in st.trials()] == [("recording", IMPORT_INCOMPLETE)]
+        assert [(t.state, t.reason) for t in st.trials()] == [("recording", IMPORT_INCOMPLETE)]
     with Study(folder) as st:
         assert st.trials() == [] and st.recovered == []  # not a recording cut off: a copy that never finished
     assert _files(folder / "trials" / "S01") == []
@@ -594,15 +594,15 @@ def test_a_full_disk_at_filing_is_named_and_keeps_nothing_half_done(tmp_path):
         st.add_subject("S01", 75.0, 1.75)
         cal_id = st.add_calibration(_cal())
         trial = st.new_trial("S01", calibration_id=cal_id)
-        st.set_trial_state(trial["id"], "analysing")
+        st.set_trial_state(trial.id, "analysing")
         pages = st.db.execute("PRAGMA page_count").fetchone()[0]
         st.db.execute(f"PRAGMA max_page_count = {pages}")  # SQLite's own full disk: SQLITE_FULL
         summary = {"k": 1000.0, "error": None, "big": "x" * 200_000}
         with pytest.raises(DiskFullError) as info:
-            st.add_result(trial["id"], summary, calibration_id=cal_id)
+            st.add_result(trial.id, summary, calibration_id=cal_id)
         message = str(info.value)
         assert "is full" in message and "free some space" in message and "do not restore a backup" in message
-        assert st.results_history(trial["id"]) == [] and st.trial(trial["id"])["state"] == "analysing"
+        assert st.results_history(trial.id) == [] and st.trial(trial.id).state == "analysing"
 
 
 def test_a_full_disk_while_copying_videos_is_named_and_leaves_nothing(tmp_path, capsys, monkeypatch):

@@ -460,7 +460,7 @@ def test_a_trial_recorded_from_webcams_says_how_it_was_recorded(frames, tmp_path
             for cam, sink in zip((passthrough, stubborn), sinks):
                 sink.put(cam.read())
         service.interrupt("test ends the recording")
-        folder = Path(service.trial["path"])
+        folder = Path(service.trial.path)
     notes = recording_notes(folder)
     assert any(n.startswith("camera 1: 8 of 8 frames were re-encoded") for n in notes)
     assert not any(n.startswith("camera 0: ") and "re-encoded" in n for n in notes)

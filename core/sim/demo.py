@@ -94,11 +94,11 @@ DEMO_SUBJECTS = (("V01", 72.0, 1.74, 0.98, 980.0, 0.35), ("V02", 84.0, 1.81, 1.0
 WRITER_ROOM = 10  # frames fed to a recording while its writer's queue has fewer than its capacity minus this
 
 
-def record_service_trial(service, lab: VirtualLab, duration_s: float) -> dict:
+def record_service_trial(service, lab: VirtualLab, duration_s: float):
     """One trial of the lab's subject through the app's TrialService, as the capture threads and the GUI thread
     drive it: armed by the caller, both cameras' frames fed in capture order to the recording's sinks and the
     live processing for duration_s, stopped, analysed and filed, accepted when it has an estimate. Returns the
-    filed trial's row."""
+    filed trial (core.study.records.FiledTrial)."""
     from core.sim.lab import CLOCK_BASE_S
     from core.study.session import State
 
@@ -127,7 +127,7 @@ def record_service_trial(service, lab: VirtualLab, duration_s: float) -> dict:
     trial = service.analysis_finished(request, request.run(plots=False))
     if service.state == State.DONE:
         service.review(True, "simulated")
-    return service.study.trial(trial["id"])
+    return service.study.trial(trial.id)
 
 
 def run_demo_study(folder: str | Path, *, days: int = 2, trials_per_day: int = 2, duration_s: float = 11.0,
@@ -165,7 +165,7 @@ def run_demo_study(folder: str | Path, *, days: int = 2, trials_per_day: int = 2
                 service.simulated_days_later = day
                 for _ in range(trials_per_day):
                     service.arm(subject_id)
-                    filed.append(record_service_trial(service, lab, duration_s))
+                    filed.append(record_service_trial(service, lab, duration_s).row_json())
         summaries = {s.id: subject_report(study, s.id)[1].as_dict() for s in study.subjects()}
         first = next(iter(summaries.values()))
         return {"subjects": summaries, "retest": first["retest"], "retest_note": first["retest_note"],

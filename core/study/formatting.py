@@ -7,8 +7,9 @@ labelled), to the decimals that give the interval's nearer half-width two signif
 high end up). So a printed interval never collapses to one number and a printed value never lies outside its
 printed interval, whatever the interval (`tests/test_formatting.py` holds both over many random intervals).
 
-`trial_figures(d)` reads a result once, from a fresh analysis' summary or from a trial as the study returns
-it, into a frozen `TrialFigures`; every output renders that."""
+`trial_figures(source)` reads a result once, typed (core.study.records: a trial as the study returns it, or a
+fresh analysis' summary read into the same `FiledResult` by `result_from_summary`), into a frozen
+`TrialFigures`; every output renders that."""
 
 from __future__ import annotations
 
@@ -16,6 +17,8 @@ import math
 from dataclasses import dataclass
 from decimal import ROUND_CEILING, ROUND_FLOOR, ROUND_HALF_EVEN, Decimal
 from typing import Mapping
+
+from core.study.records import FiledResult, FiledTrial, result_of
 
 MAX_DECIMALS = 6
 SIGNIFICANT_DIGITS_OF_HALF_WIDTH = 2
@@ -207,34 +210,36 @@ class TrialFigures:
         return out
 
 
-def trial_figures(d: Mapping) -> TrialFigures:
-    """d: a fresh analysis' summary (VideoAnalysis.summary()) or a trial as Study.trials() returns it."""
+def trial_figures(source: FiledTrial | FiledResult | None) -> TrialFigures:
+    """source: a trial as the study returns it (its current result; the trial's reason when it has no
+    estimate), or a result: a fresh analysis' summary read by core.study.records.result_from_summary, or a
+    stored one."""
+    d = result_of(source)
     estimates = {}
     for name, (label, unit, csv_unit) in ESTIMATES.items():
-        ci = d.get(f"{name}_ci95")
         estimates[name] = Estimate(name, label, unit, csv_unit,
-                                   show_estimate(d.get(name), ci if isinstance(ci, (list, tuple)) and len(ci) == 2
-                                                 else None, d.get(f"{name}_se")))
-    ekf = d.get("ekf_cross_check") if isinstance(d.get("ekf_cross_check"), Mapping) else {}
-    k, kfc = d.get("k"), d.get("k_freq_corrected")
-    raw = {name: d.get(name) for name in FIXED}
-    raw.update(ekf_b=ekf.get("b"), ekf_k_s=ekf.get("k_s"), k_freq_corrected_vs_k_percent=percent_of(kfc, k),
-               ekf_b_vs_b_percent=percent_of(ekf.get("b"), d.get("b")),
-               ekf_k_s_vs_k_s_percent=percent_of(ekf.get("k_s"), d.get("k_s")))
+                                   show_estimate(getattr(d, name, None), getattr(d, f"{name}_ci95", None),
+                                                 getattr(d, f"{name}_se", None)))
+    ekf = d.ekf_cross_check if d is not None else None
+    ekf_b, ekf_k_s = (ekf.b, ekf.k_s) if ekf is not None else (None, None)
+    k = d.k if d is not None else None
+    kfc = d.k_freq_corrected if d is not None else None
+    raw = {name: getattr(d, name, None) for name in FIXED}
+    raw.update(ekf_b=ekf_b, ekf_k_s=ekf_k_s, k_freq_corrected_vs_k_percent=percent_of(kfc, k),
+               ekf_b_vs_b_percent=percent_of(ekf_b, d.b if d is not None else None),
+               ekf_k_s_vs_k_s_percent=percent_of(ekf_k_s, d.k_s if d is not None else None))
     if _finite(k) is None:  # without an estimate no derived figure stands
         raw = {name: None for name in raw}
     fixed = {name: _fixed(name, raw[name]) for name in FIXED}
-    poorly = d.get("poorly_determined") or []
     if _finite(k) is None:
         determined = None
     else:
-        determined = "poorly: " + " and ".join(poorly) if poorly else "well"
-    reason = str(d.get("error") or d.get("reason") or "") if _finite(k) is None else ""
-    source = d.get("marker_source")
-    model = d.get("release_model")
+        determined = "poorly: " + " and ".join(d.poorly_determined) if d.poorly_determined else "well"
+    trial_reason = source.reason if isinstance(source, FiledTrial) else ""
+    reason = str((d.error if d is not None else None) or trial_reason or "") if _finite(k) is None else ""
     return TrialFigures(estimates=estimates, fixed=fixed, determined=determined, no_estimate_reason=reason,
-                        marker_source=source if source in ("video", "live") else None,
-                        release_model=model if isinstance(model, str) else None)
+                        marker_source=d.marker_source if d is not None else None,
+                        release_model=d.release_model if d is not None else None)
 
 
 def k_freq_flagged(figures: TrialFigures) -> bool:
@@ -258,10 +263,11 @@ def cross_check_text(figures: TrialFigures) -> list[str]:
     return lines
 
 
-def result_lines(d: Mapping) -> list[str]:
-    """A trial's result as plain text lines (the command line's): the same figures, names, units and rounding
-    as the screen, the CSV and the PDF."""
-    figures = trial_figures(d)
+def result_lines(source: FiledTrial | FiledResult | None) -> list[str]:
+    """A trial's result (as trial_figures takes it) as plain text lines (the command line's): the same figures,
+    names, units and rounding as the screen, the CSV and the PDF."""
+    figures = trial_figures(source)
+    d = result_of(source)
     if not figures.has_estimate:
         return [f"no estimate: {figures.no_estimate_reason or 'see the warnings'}"]
     f, e = figures.fixed, figures.estimates
@@ -280,7 +286,7 @@ def result_lines(d: Mapping) -> list[str]:
         lines.append(f"zeta = {f['zeta'].value}, omega_n = {f['omega_n'].text()}")
     lines.append(f"k/mgh = {f['k_over_mgh'].value}, h = {f['h_m'].text()}")
     checks = cross_check_text(figures)
-    lines += checks if checks else [f"k_freq: none ({d.get('k_freq_reason') or 'no clear peak'})"]
+    lines += checks if checks else [f"k_freq: none ({d.k_freq_reason or 'no clear peak'})"]
     residual = [p for p in (f"RMS {f['residual_rms_deg'].text()}" if f["residual_rms_deg"].value is not None else "",
                             f"autocorrelation at 1 s {f['residual_autocorrelation_1s'].value:+}"
                             if f["residual_autocorrelation_1s"].value is not None else "") if p]

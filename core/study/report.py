@@ -17,6 +17,7 @@ import numpy as np
 from core.errors import InputError
 from core.files import atomic_write
 from core.study.formatting import k_freq_flagged, percent_of, show_estimate, show_spread, trial_figures
+from core.study.records import FiledTrial
 from core.study.sources import with_source_warnings
 from core.study.session import State, analysed, as_state
 from core.tables import looks_like_formula
@@ -126,21 +127,23 @@ def safe_cell(value):
     return text
 
 
-def frame_counts(trial: dict) -> dict:
+def frame_counts(trial: FiledTrial) -> dict:
     """A trial's frame counts, one definition for the screen, the CSV and the PDF. recorded: camera 0's frames
     in its video (the camera the analysis times the frame pairs by); lost: per camera, frames missing between
     its recorded ones (gaps in its timestamps, what the recorder dropped included); analysed: the frame pairs,
     camera 0's frames within both recordings, so never more than recorded; of them with_3d and without_3d
     (a marker not seen by both cameras, or off its rays), which add up to analysed. None: not known (no
     analysis yet)."""
-    analysed = trial.get("result_frames")
-    without = trial.get("frames_missing")
+    r = trial.result
+    analysed = r.frames if r is not None else None
+    without = r.frames_missing if r is not None else None
     with_3d = analysed - without if analysed is not None and without is not None else None
-    return {"recorded": trial.get("frames"), "lost": list(trial.get("lost_frames") or []), "analysed": analysed,
+    return {"recorded": trial.frames, "lost": list((r.lost_frames or ()) if r is not None else ()),
+            "analysed": analysed,
             "with_3d": with_3d, "without_3d": without}
 
 
-def frame_counts_text(trial: dict) -> str:
+def frame_counts_text(trial: FiledTrial) -> str:
     """frame_counts in words, the same sentence on screen and in the PDF."""
     c = frame_counts(trial)
     lost = "; ".join(f"camera {k} lost {n}" for k, n in enumerate(c["lost"]))
@@ -150,34 +153,35 @@ def frame_counts_text(trial: dict) -> str:
     return text
 
 
-def flag_codes(trial: dict) -> list[str]:
+def flag_codes(trial: FiledTrial) -> list[str]:
     """The trial's short flag codes (FLAG_LEGEND)."""
     codes = []
-    if trial["k"] is None and analysed(trial["state"]):
+    r = trial.result
+    if not trial.has_estimate and analysed(trial.state):
         codes.append("NE")
-    if trial.get("poorly_determined"):
+    if r is not None and r.poorly_determined:
         codes.append("PD")
-    if any(trial["drops"]) or any(trial.get("lost_frames") or []) or \
-            any("lost" in w for w in trial.get("warnings") or []):
+    if any(trial.drops) or (r is not None and any(r.lost_frames or [])) or any("lost" in w for w in trial.warnings):
         codes.append("LOST")
-    frames = trial.get("result_frames") or trial["frames"]
-    if frames and (trial.get("frames_missing") or 0) > MISSING_FRACTION_FLAGGED * frames:
+    frames = (r.frames if r is not None else None) or trial.frames
+    if frames and ((r.frames_missing if r is not None else None) or 0) > MISSING_FRACTION_FLAGGED * frames:
         codes.append("GAP")
     # against the damping-corrected frequency: the FFT peak is the damped one, low by design (READING-NOTES)
     if k_freq_flagged(trial_figures(trial)):
         codes.append("KF")
-    if as_state(trial["state"]) == State.INTERRUPTED:
+    if as_state(trial.state) == State.INTERRUPTED:
         codes.append("CUT")
-    if trial.get("simulated"):
+    if trial.simulated:
         codes.append("SIM")
-    if trial.get("warnings"):
+    if trial.warnings:
         codes.append("W")
     return codes
 
 
-def _flag_details(trial: dict) -> str:
+def _flag_details(trial: FiledTrial) -> str:
     """Why a trial has no estimate, or what to doubt about the one it has (drops, end-on views, ...)."""
-    parts = [trial.get("error"), trial.get("reason")] + list(trial.get("warnings") or [])
+    r = trial.result
+    parts = [r.error if r is not None else None, trial.reason, *trial.warnings]
     return "; ".join(dict.fromkeys(p for p in parts if p))
 
 
@@ -187,28 +191,32 @@ def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tup
     legend. pooled=False leaves the pooled fit out (it re-reads every accepted trial's record)."""
     subject = study.subject(subject_id)
     trials = with_source_warnings(study, study.trials(subject_id))  # a file changed since its result is said
-    dates = sorted({t["started_utc"][:10] for t in trials})
+    dates = sorted({t.started_utc[:10] for t in trials})
     rows = [["AnkleCam subject report"], ["subject", subject.id], ["mass_kg", subject.mass_kg],
             ["height_m", subject.height_m], ["notes", subject.notes],
             ["trial_dates", " to ".join(dict.fromkeys([dates[0], dates[-1]])) if dates else ""], [], TRIAL_COLUMNS]
     loo = {}
     for t in trials:
-        drops = t["drops"] + [None, None]
-        lost = (t.get("lost_frames") or []) + [None, None]
+        r = t.result
+        drops = list(t.drops) + [None, None]
+        lost = list((r.lost_frames or ()) if r is not None else ()) + [None, None]
         figures = trial_figures(t)  # the one formatter: the screen, the PDF and the CLI show these same figures
-        cal = t.get("result_cal") if t.get("result_cal") is not None else t["calibration_id"]
+        cal = t.used_calibration_id
         if cal not in loo:
             loo[cal] = study.calibration_loo_mm(cal)
         by_column = {**figures.csv_values(),
-                     "subject": subject.id, "trial": t["number"], "started_utc": t["started_utc"], "state": t["state"],
-                     "accepted": {None: "", 1: "yes", 0: "no"}[t["accepted"]], "determined": figures.determined or "",
-                     "release_model": t.get("release_model"), "t_recoil_s": _rounded("t_recoil_s", t["t_recoil_s"]),
-                     "frames_recorded": t["frames"], "frames_analysed": t.get("result_frames"),
-                     "frames_missing": t["frames_missing"], "lost_cam0": lost[0], "lost_cam1": lost[1],
+                     "subject": subject.id, "trial": t.number, "started_utc": t.started_utc, "state": t.state,
+                     "accepted": {None: "", 1: "yes", 0: "no"}[t.accepted], "determined": figures.determined or "",
+                     "release_model": figures.release_model,
+                     "t_recoil_s": _rounded("t_recoil_s", r.t_recoil_s if r is not None else None),
+                     "frames_recorded": t.frames, "frames_analysed": r.frames if r is not None else None,
+                     "frames_missing": r.frames_missing if r is not None else None, "lost_cam0": lost[0],
+                     "lost_cam1": lost[1],
                      "recorder_drops_cam0": drops[0], "recorder_drops_cam1": drops[1],
                      "marker_source": figures.marker_source, "calibration": cal,
-                     "calibration_loo_mm": _rounded("calibration_loo_mm", loo[cal]), "method": t["method"],
-                     "flags": " ".join(flag_codes(t)), "flag_details": _flag_details(t), "note": t["note"]}
+                     "calibration_loo_mm": _rounded("calibration_loo_mm", loo[cal]),
+                     "method": r.method if r is not None else None,
+                     "flags": " ".join(flag_codes(t)), "flag_details": _flag_details(t), "note": t.note}
         rows.append([by_column[c] for c in TRIAL_COLUMNS])
     accepted = accepted_trials(study, subject_id)
     pooled_est, pooled_why = pooled_for_subject(study, subject_id) if pooled else (None, "not computed")
@@ -218,7 +226,7 @@ def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tup
     for key, label in (("k", "k_Nm_per_rad"), ("k_s", "k_s_Nm_per_rad"), ("b", "b_Nms_per_rad"),
                        ("k_freq", "k_freq_Nm_per_rad"), ("k_freq_corrected", "k_freq_corrected_Nm_per_rad"),
                        ("zeta", "zeta"), ("h_m", "h_m")):
-        d = spreads[key] = Spread(**describe(t[key] for t in accepted))
+        d = spreads[key] = Spread(**describe(getattr(t.result, key) for t in accepted))
         pooled_cells = (show_estimate(pooled_est.get(key), pooled_est[f"{key}_ci95"]).cells()
                         if pooled_est and key in QUANTITIES else (None, None, None))
         spread = show_spread(d.mean, d.sd, d.cv_percent)
@@ -227,7 +235,8 @@ def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tup
         rows.append(["pooled_note", pooled_why])
     if shared_error := shared_error_text(pooled_est):
         rows.append(["pooled_error", shared_error])
-    errs = np.array([e for t in accepted if (e := percent_of(t["k_freq_corrected"], t["k"])) is not None], float)
+    errs = np.array([e for t in accepted if (e := percent_of(t.result.k_freq_corrected, t.result.k)) is not None],
+                    float)
     rows.append(["abs_k_freq_corrected_vs_k_percent", int(errs.size),
                  _rounded("percent", float(np.mean(np.abs(errs)))) if errs.size else None])
     reliability, why = retest_reliability(study)

@@ -27,6 +27,7 @@ from core.study.report import (FLAG_LEGEND, SubjectSummary, WrittenReport, flag_
                                refuse_study_file, subject_report)
 from core.study.formatting import show_estimate, show_spread, trial_figures
 from core.study.pdf_text import PdfText, quiet_glyphs
+from core.study.records import FiledResult, FiledTrial, result_of
 from core.study.sources import CALIBRATION_KEY, file_sha256, with_source_warnings
 from core.study.store import Study
 from core.study.subject_stats import (MAX_FRAMES_CSV_BYTES, FittedRecord, fitted_record_path, read_fitted_record_file,
@@ -94,7 +95,7 @@ def _table(fig: Figure, rect, cells, col_labels, *, font=8, col_widths=None):
     return ax
 
 
-def _summary_page(pages: list, study: Study, subject, summary: SubjectSummary, trials: list[dict], pt: PdfText
+def _summary_page(pages: list, study: Study, subject, summary: SubjectSummary, trials: list[FiledTrial], pt: PdfText
                   ) -> None:
     fig = _page("Ankle stiffness and damping: subject report", pt.text(subject.id), 1)
     dates = summary.dates
@@ -168,8 +169,7 @@ def _summary_page(pages: list, study: Study, subject, summary: SubjectSummary, t
     y -= 0.015
     fig.text(0.07, y, "Calibrations used", fontsize=11, weight="bold")
     cells = []
-    for cal_id in sorted({t["result_cal"] if t.get("result_cal") is not None else t["calibration_id"]
-                          for t in trials} - {None}):
+    for cal_id in sorted({t.used_calibration_id for t in trials} - {None}):
         try:
             cal = study.calibration(cal_id)
         except InputError as exc:
@@ -188,11 +188,11 @@ def _summary_page(pages: list, study: Study, subject, summary: SubjectSummary, t
     pages.append(fig)
 
 
-def _calibration_edited(study: Study, cal_id: int, trials: list[dict], filed_mm, file_mean) -> bool:
+def _calibration_edited(study: Study, cal_id: int, trials: list[FiledTrial], filed_mm, file_mean) -> bool:
     """Whether calibration cal_id's file differs from what was filed: its checksum is not the one a result
     kept, or its LOO mean is not the one the study recorded (the CSV's)."""
-    kept = {t["sources"].get(CALIBRATION_KEY) for t in trials if t.get("result_cal") == cal_id
-            and t.get("sources")} - {None}
+    kept = {t.result.sources.get(CALIBRATION_KEY) for t in trials if t.result is not None
+            and t.result.calibration_id == cal_id and t.result.sources} - {None}
     if kept and file_sha256(study.calibration_file(cal_id)) not in kept:
         return True
     return filed_mm is not None and not (isinstance(file_mean, (int, float)) and math.isclose(file_mean, filed_mm,
@@ -204,7 +204,7 @@ def _estimate_cell(figures, name: str) -> str:
     return "-" if e.shown.value is None else f"{e.shown.value} ({e.shown.interval_text()})"
 
 
-def _trial_pages(pages: list, subject_id: str, trials: list[dict], first_page: int, pt: PdfText) -> int:
+def _trial_pages(pages: list, subject_id: str, trials: list[FiledTrial], first_page: int, pt: PdfText) -> int:
     page = first_page
     for start in range(0, max(len(trials), 1), TRIALS_PER_TABLE_PAGE):
         fig = _page("Trials", subject_id, page)
@@ -212,8 +212,8 @@ def _trial_pages(pages: list, subject_id: str, trials: list[dict], first_page: i
         for t in trials[start:start + TRIALS_PER_TABLE_PAGE]:
             figures = trial_figures(t)  # once a row: its three estimates and zeta
             zeta = figures.fixed["zeta"].value
-            cells.append([str(t["number"]), pt.text(t["started_utc"][:10]), t["state"],
-                          {None: "-", 1: "yes", 0: "no"}[t["accepted"]], _estimate_cell(figures, "k"),
+            cells.append([str(t.number), pt.text(t.started_utc[:10]), t.state,
+                          {None: "-", 1: "yes", 0: "no"}[t.accepted], _estimate_cell(figures, "k"),
                           _estimate_cell(figures, "k_s"), _estimate_cell(figures, "b"),
                           "-" if zeta is None else str(zeta),
                           "\n".join(textwrap.wrap(" ".join(flag_codes(t)), 12)) or "-"])
@@ -227,11 +227,13 @@ def _trial_pages(pages: list, subject_id: str, trials: list[dict], first_page: i
     return page
 
 
-def _ekf_axes(fig: Figure, rect, t: dict, name: str, label: str, *, time_label: bool = True) -> None:
+def _ekf_axes(fig: Figure, rect, t: FiledTrial | FiledResult, name: str, label: str, *, time_label: bool = True
+              ) -> None:
     """The paper's EKF's estimate of b or k_s along the recoil (95 % band) beside the reported value and its
     95 % interval: the figure the result view shows."""
     ax = fig.add_axes(rect)
-    ekf = t.get("ekf_cross_check")
+    result = result_of(t)
+    ekf = result.ekf_cross_check if result is not None else None
     e = trial_figures(t).estimates[name]
     ax.tick_params(labelsize=6, labelbottom=time_label)
     # a label above the axes, not a title: a title is placed by measuring the axes at every draw
@@ -240,7 +242,7 @@ def _ekf_axes(fig: Figure, rect, t: dict, name: str, label: str, *, time_label: 
         ax.axis("off")
         ax.text(0.5, 0.5, "no EKF track filed:\nanalyse the trial again", ha="center", va="center", fontsize=6.5)
         return
-    tt, x, sd = (np.asarray(ekf[k], float) for k in ("t_s", f"{name}_track", f"{name}_sd"))  # in EKF_DRAWN
+    tt, x, sd = (np.asarray(getattr(ekf, k), float) for k in ("t_s", f"{name}_track", f"{name}_sd"))  # EKF_DRAWN
     ax.fill_between(tt, x - 1.96 * sd, x + 1.96 * sd, color="tab:blue", alpha=0.18, lw=0)
     ax.plot(tt, x, "-", color="tab:blue", lw=1.1, label="paper's EKF")
     value = float(e.shown.value)
@@ -274,7 +276,7 @@ EKF_DRAWN = ("t_s", "b_track", "b_sd", "k_s_track", "k_s_sd")  # what _ekf_axes 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-def _draw_trial(fig: Figure, t: dict, rec: FittedRecord, place) -> None:
+def _draw_trial(fig: Figure, t: FiledTrial | FiledResult, rec: FittedRecord, place) -> None:
     """Trial t's sway angle with the fitted model and the EKF's b and k_s; place maps a rect below the trial's
     top (x, y, width, height on the page) to fig's coordinates."""
     ax = fig.add_axes(place(THETA_RECT))
@@ -296,7 +298,7 @@ def _block_size_px() -> tuple[int, int]:
     return round(TRIAL_BLOCK_IN[0] * TRIAL_BLOCK_DPI), round(TRIAL_BLOCK_IN[1] * TRIAL_BLOCK_DPI)
 
 
-def trial_block_figure(t: dict, rec: FittedRecord) -> Figure:
+def trial_block_figure(t: FiledTrial | FiledResult, rec: FittedRecord) -> Figure:
     """The drawing of trial t as the report shows it, alone on a figure of the block's size."""
     x0, y0, w, h = TRIAL_BLOCK_RECT
     fig = Figure(figsize=TRIAL_BLOCK_IN)
@@ -304,20 +306,22 @@ def trial_block_figure(t: dict, rec: FittedRecord) -> Figure:
     return fig
 
 
-def trial_block_name(t: dict, frames_csv: bytes) -> str:
+def trial_block_name(t: FiledTrial | FiledResult, frames_csv: bytes) -> str:
     """The file name of trial t's kept drawing: it names what the drawing shows (the record's bytes, the reported
     figures, the EKF's track, the drawing's version), so a drawing is used only for the trial it was made for."""
     figures = trial_figures(t)
     shown = [_estimate_cell(figures, name) for name in ("k", "k_s", "b")]
-    ekf = t.get("ekf_cross_check") or {}
-    drawn = {name: ekf.get(name) for name in EKF_DRAWN}
+    result = result_of(t)
+    ekf = result.ekf_cross_check if result is not None else None
+    drawn = {name: None if ekf is None else list(getattr(ekf, name)) for name in EKF_DRAWN}
     key = json.dumps([TRIAL_BLOCK_VERSION, hashlib.sha256(frames_csv).hexdigest(), shown, drawn], sort_keys=True,
                      default=str)
     return f"report-trial-{hashlib.sha256(key.encode()).hexdigest()[:24]}.png"
 
 
-def write_trial_block(t: dict, result_folder: str | Path) -> Path:
-    """For the analysis process, once the result is on screen: trial t's drawing (t: its summary, as filed) from
+def write_trial_block(t: FiledTrial | FiledResult, result_folder: str | Path) -> Path:
+    """For the analysis process, once the result is on screen: trial t's drawing (t: its result, as it is filed:
+    core.study.records.result_from_summary of its summary) from
     the result folder's frames.csv, kept there as a PNG for the reports. Returns its path."""
     folder = Path(result_folder)
     frames = folder / "frames.csv"
@@ -330,12 +334,12 @@ def write_trial_block(t: dict, result_folder: str | Path) -> Path:
     return path
 
 
-def _kept_block(study: Study, t: dict, frames_csv: bytes) -> np.ndarray | None:
+def _kept_block(study: Study, t: FiledTrial, frames_csv: bytes) -> np.ndarray | None:
     """Trial t's kept drawing as an (H, W, 3) uint8 image, or None when there is none for what t shows now (not
     made yet, made for other figures or records, or not a PNG of the block's size: then it is drawn here)."""
     try:
-        path = study.inside(f"{t['folder']}/{t['result_dir']}/{trial_block_name(t, frames_csv)}",
-                            f"trial {t['number']} drawing")
+        path = study.inside(f"{t.folder}/{t.result.result_dir}/{trial_block_name(t, frames_csv)}",
+                            f"trial {t.number} drawing")
         data = read_bytes_file(path, "the trial's drawing", max_bytes=MAX_TRIAL_BLOCK_BYTES, follow_links=False)
     except InputError:  # absent, a link, a FIFO: drawn here, nothing read through it
         return None
@@ -348,7 +352,7 @@ def _kept_block(study: Study, t: dict, frames_csv: bytes) -> np.ndarray | None:
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
-def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict], first_page: int, pt: PdfText,
+def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[FiledTrial], first_page: int, pt: PdfText,
                 raster: bool) -> tuple[int, list]:
     """Every accepted trial: its sway angle with the fitted model, and the paper's EKF's b and k_s beside the
     reported values (the trial's kept drawing, or drawn here when it has none)."""
@@ -362,7 +366,7 @@ def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict]
             kept = _kept_block(study, t, data)
             drawings.append((t, kept if kept is not None else read_fitted_record_file(path)))
         except InputError as exc:
-            missing.append(f"trial {t['number']}: {exc}")
+            missing.append(f"trial {t.number}: {exc}")
     x0, y0, w, h = TRIAL_BLOCK_RECT
     for start in range(0, len(drawings), PLOTS_PER_PAGE):
         fig = _page("Accepted trials: sway angle, fitted model, b and k_s", subject_id, page)
@@ -370,7 +374,7 @@ def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict]
             top = 0.655 - i * 0.29
             figures = trial_figures(t)
             rms = figures.fixed["residual_rms_deg"]
-            fig.text(0.06, top + 0.222, f"trial {t['number']} ({pt.text(t['started_utc'][:10])}): k "
+            fig.text(0.06, top + 0.222, f"trial {t.number} ({pt.text(t.started_utc[:10])}): k "
                      f"{figures.estimates['k'].text()}, b {figures.estimates['b'].text()}"
                      + (f"; residual RMS {rms.text()}" if rms.value is not None else ""), fontsize=7.5)
             if isinstance(drawing, np.ndarray):
@@ -392,26 +396,26 @@ def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[dict]
     return page, missing
 
 
-def _flag_lines(trials: list[dict], pt: PdfText) -> list[str]:
+def _flag_lines(trials: list[FiledTrial], pt: PdfText) -> list[str]:
     """One paragraph a trial: its codes, its frame counts and, in words, why it is flagged."""
     out = []
     for t in trials:
         codes = flag_codes(t)
         figures = trial_figures(t)
-        parts = [t.get("error"), t.get("reason")] + list(t.get("warnings") or [])
-        if t.get("poorly_determined"):
-            parts.append("poorly determined: " + " and ".join(t["poorly_determined"]))
+        parts = [t.result.error if t.result is not None else None, t.reason, *t.warnings]
+        if t.result is not None and t.result.poorly_determined:
+            parts.append("poorly determined: " + " and ".join(t.result.poorly_determined))
         if "KF" in codes:
             parts.append(f"k_freq corrected for damping {figures.fixed['k_freq_corrected'].text()} against k "
                          f"{figures.estimates['k'].shown.value} N m/rad")
         words = "; ".join(dict.fromkeys(p for p in parts if p))
         # every trial, with its frame counts (they add up as on screen and in the CSV), and why it is flagged
-        out.append(pt.text(f"trial {t['number']} [{' '.join(codes) or 'no flag'}]: {frame_counts_text(t)}"
+        out.append(pt.text(f"trial {t.number} [{' '.join(codes) or 'no flag'}]: {frame_counts_text(t)}"
                            + (f". {words or FLAG_LEGEND[codes[0]]}" if codes or words else "")))
     return out
 
 
-def _flags_pages(pages: list, subject_id: str, trials: list[dict], page: int, missing_plots: list[str],
+def _flags_pages(pages: list, subject_id: str, trials: list[FiledTrial], page: int, missing_plots: list[str],
                  pt: PdfText) -> None:
     """The flag legend, then every flagged trial and every trial's note, on as many pages as they need."""
     fig = _page("Flags and notes", subject_id, page)
@@ -423,7 +427,7 @@ def _flags_pages(pages: list, subject_id: str, trials: list[dict], page: int, mi
             y -= 0.018
         y -= 0.004
     paragraphs = [("Per trial", _flag_lines(trials, pt) or ["No trial has a flag."]),
-                  ("Notes", [pt.text(f"trial {t['number']}: {t['note']}") for t in trials if t.get("note")]
+                  ("Notes", [pt.text(f"trial {t.number}: {t.note}") for t in trials if t.note]
                    or ["No notes."]),
                   ("Plots", [pt.text("no plot for " + line) for line in missing_plots])]
     for heading, lines in paragraphs:
@@ -454,18 +458,19 @@ def subject_report_pages(study: Study, subject_id: str, *, raster: bool = False
     _, summary = subject_report(study, subject_id)
     subject = study.subject(subject_id)
     trials = with_source_warnings(study, study.trials(subject_id))
-    accepted = [t for t in trials if t["accepted"] == 1 and t["k"] is not None]
+    accepted = [t for t in trials if t.accepted == 1 and t.has_estimate]
     pages: list[Figure] = []
     pt = PdfText([subject.id, subject.notes, str(study.folder), summary.pooled_note, summary.retest_note] +
-                 [str(t.get(key) or "") for t in trials for key in ("error", "reason", "started_utc", "note")] +
-                 [w for t in trials for w in t.get("warnings") or []])
+                 [str(v or "") for t in trials
+                  for v in (t.result.error if t.result is not None else None, t.reason, t.started_utc, t.note)] +
+                 [w for t in trials for w in t.warnings])
     with pt.drawing():  # each text made here is plain text in fonts that have its glyphs
         shown_id = pt.text(subject.id)
         _summary_page(pages, study, subject, summary, trials, pt)
         page = _trial_pages(pages, shown_id, trials, 2, pt)
         page, missing = _plot_pages(pages, study, shown_id, accepted, page, pt, raster)
         _flags_pages(pages, shown_id, trials, page, missing, pt)
-    if any(t.get("simulated") for t in trials):
+    if any(t.simulated for t in trials):
         for fig in pages:
             _mark_simulated(fig)
     return pages, summary

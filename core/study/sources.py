@@ -9,9 +9,14 @@ import hashlib
 import os
 import re
 import stat
+from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from core.errors import InputError
+
+if TYPE_CHECKING:
+    from core.study.records import FiledTrial
 
 CALIBRATION_KEY = "calibration"  # the calibration file's checksum, beside the trial folder's file names
 _SHA256_RE = re.compile(r"^[0-9a-f]{64}$")
@@ -84,26 +89,28 @@ def changed_text(changed: list[str]) -> str:
             "or replaced, so the result may not be what was measured; restore them from a backup")
 
 
-def changed_sources(study, trial: dict, *, check_calibration: bool = True) -> list[str]:
-    """What of the files a trial's current result came from (trial: a row of Study.trials) differs now;
+def changed_sources(study, trial: FiledTrial, *, check_calibration: bool = True) -> list[str]:
+    """What of the files a trial's current result came from (trial: as Study.trials returns it) differs now;
     check_calibration=False leaves the calibration file out (a re-analysis with another calibration)."""
-    kept = trial.get("sources") or {}
+    result = trial.result
+    kept = result.sources if result is not None else {}
     if not kept:
         return []  # a result filed before checksums were kept, or none
     cal_file = None
-    if check_calibration and trial.get("result_cal") is not None:
+    if check_calibration and result.calibration_id is not None:
         try:
-            cal_file = study.calibration_file(trial["result_cal"])
+            cal_file = study.calibration_file(result.calibration_id)
         except InputError:  # the calibration's row or path is damaged: said where it is read
             cal_file = None
-    return changed_files(kept, trial["path"], cal_file)
+    return changed_files(kept, trial.path, cal_file)
 
 
-def with_source_warnings(study, trials: list[dict]) -> list[dict]:
+def with_source_warnings(study, trials: list[FiledTrial]) -> list[FiledTrial]:
     """The trials, each whose files changed since its result with that said among its warnings (the report's
     W flag and its details)."""
     out = []
     for t in trials:
         changed = changed_sources(study, t)
-        out.append({**t, "warnings": list(t.get("warnings") or []) + [changed_text(changed)]} if changed else t)
+        out.append(replace(t, result=replace(t.result, warnings=(*t.result.warnings, changed_text(changed))))
+                   if changed else t)
     return out

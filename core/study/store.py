@@ -15,7 +15,6 @@ from __future__ import annotations
 import datetime as _dt
 import errno
 import json
-import math
 import os
 import re
 import sqlite3
@@ -28,10 +27,9 @@ from core.geometry.calibration_io import Calibration, load_calibration_json, sav
 from core.errors import InputError, SessionError
 from core.files import disk_full_error, is_disk_full
 from core.jsonutil import jsonable, parse_json
-from core.analysis.release import MODELS as RELEASE_MODELS
 from core.analysis.trial import MASS_RANGE_KG
 from core.study.session import STORED_STATES, State
-from core.study.sources import stored_checksums
+from core.study.records import FiledTrial, filed_result, holds as _holds, interval
 
 DB_NAME = "study.sqlite"
 LOCK_NAME = "study.lock"
@@ -98,14 +96,6 @@ _RESULT_COLUMNS = {**{c: ("number", True) for c in ("k", "k_se", "k_s", "k_s_se"
 _KIND_TEXT = {"text": "text", "number": "a finite number", "whole": "a whole number"}
 
 
-def _holds(value, kind: str) -> bool:
-    if kind == "text":
-        return isinstance(value, str)
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return False
-    return math.isfinite(value) and (kind == "number" or isinstance(value, int))
-
-
 def _checked_row(row, columns: dict, what: str) -> dict:
     """The row as a dict, each column of `columns` holding its kind; else InputError naming the first that does
     not (the database was edited or damaged)."""
@@ -135,62 +125,6 @@ def _summary(text, what: str) -> dict:
         raise InputError(f"{what} is not a stored result summary: the database was edited or damaged; restore it "
                          "from a backup")
     return summary
-
-
-RESULT_INTERVALS = ("k_ci95", "k_s_ci95", "b_ci95")
-RESULT_DETAILS = ("release_amplitude_deg", "peak_velocity_deg_s", "inertia_kgm2", "t_release_s", "reaction_hold_s",
-                  "reaction_fade_s", "theta_f", "k_freq_corrected", "residual_rms_deg",
-                  "residual_autocorrelation_1s")
-RESULT_DIR_RE = re.compile(r"^result(-\d{8}-\d{6})?$")
-
-
-EKF_TRACKS = ("t_s", "b_track", "b_sd", "k_s_track", "k_s_sd")
-MAX_EKF_TRACK_POINTS = 2000
-
-
-def _ekf_cross_check(v) -> dict | None:
-    """The paper's EKF's final b, k_s and its tracks from a stored summary, or None when any part is not well
-    formed (numbers; tracks of one length, at most MAX_EKF_TRACK_POINTS; times increasing)."""
-    if not isinstance(v, dict) or not all(_holds(v.get(q), "number") for q in ("b", "k_s")):
-        return None
-    tracks = [v.get(name) for name in EKF_TRACKS]
-    if not all(isinstance(t, list) and 2 <= len(t) <= MAX_EKF_TRACK_POINTS and len(t) == len(tracks[0])
-               and all(_holds(x, "number") for x in t) for t in tracks):
-        return None
-    if any(b <= a for a, b in zip(tracks[0], tracks[0][1:])):
-        return None
-    return {"b": float(v["b"]), "k_s": float(v["k_s"]), **{n: [float(x) for x in t] for n, t in zip(EKF_TRACKS, tracks)}}
-
-
-def _result_details(summary: dict) -> dict:
-    """The result's intervals, release size and model from its stored summary; what is not well formed is left
-    out (None), never trusted."""
-    out = {}
-    for key in RESULT_INTERVALS:
-        v = summary.get(key)  # JSON has no infinity: an open upper end is stored as null
-        ok = isinstance(v, list) and len(v) == 2 and _holds(v[0], "number") and (v[1] is None or _holds(v[1], "number"))
-        out[key] = [float(v[0]), math.inf if v[1] is None else float(v[1])] if ok else None
-    for key in RESULT_DETAILS:
-        v = summary.get(key)
-        out[key] = float(v) if _holds(v, "number") else None
-    folder = summary.get("result_dir")
-    out["result_dir"] = folder if isinstance(folder, str) and RESULT_DIR_RE.match(folder) else None
-    model = summary.get("release_model")
-    out["release_model"] = model if model in RELEASE_MODELS else None
-    # frames missing from each camera's recorded timestamps (whatever lost them: the camera, the capture, the
-    # recorder), as the analysis counted them
-    sync = summary.get("sync")
-    cameras = sync.get("cameras") if isinstance(sync, dict) else None
-    lost = [c.get("drops") for c in cameras if isinstance(c, dict)] if isinstance(cameras, list) else []
-    out["lost_frames"] = [int(v) for v in lost] if lost and all(_holds(v, "whole") and v >= 0 for v in lost) \
-        else None
-    out["ekf_cross_check"] = _ekf_cross_check(summary.get("ekf_cross_check"))
-    source = summary.get("marker_source")
-    out["marker_source"] = source if source in ("video", "live") else None
-    out["sources"] = stored_checksums(summary.get("sources"))  # what the result came from (core.study.sources)
-    poorly = summary.get("poorly_determined")
-    out["poorly_determined"] = [p for p in poorly if isinstance(p, str)] if isinstance(poorly, list) else []
-    return out
 
 
 @dataclass(frozen=True)
@@ -802,7 +736,7 @@ class Study:
         return int(row["n"] or 0) + 1
 
     def new_trial(self, subject_id: str, *, calibration_id: int | None, simulated: bool = False,
-                  importing: bool = False, days_later: int = 0) -> dict:
+                  importing: bool = False, days_later: int = 0) -> FiledTrial:
         """A new trial row and folder, state 'recording'. importing: videos recorded elsewhere are to be copied
         in; until its result is filed the trial says IMPORT_INCOMPLETE (and is removed if it never is).
         days_later: a simulated trial stamped that many days after now (the virtual lab's next session day);
@@ -839,15 +773,16 @@ class Study:
             raise
         return self.trial(int(cur.lastrowid))
 
-    def trial(self, trial_id: int) -> dict:
-        row = self.db.execute("SELECT * FROM trials WHERE id=?", (trial_id,)).fetchone()
-        if row is None:
+    def trial(self, trial_id: int) -> FiledTrial:
+        """The trial with its current result (None when it has none)."""
+        rows = self._trial_rows("WHERE t.id=?", (trial_id,))
+        if not rows:
             raise InputError(f"no trial {trial_id} in this study")
-        return self._trial_from(row)
+        return rows[0]
 
-    def _trial_from(self, row, columns: dict = _TRIAL_COLUMNS) -> dict:
+    def _trial_from(self, row, columns: dict = _TRIAL_COLUMNS) -> FiledTrial:
         """A trial row read back, checked: its columns' kinds, its subject ID, its state, its folder inside
-        the study, its drop counts."""
+        the study, its drop counts; and its current result's columns and summary when the row has them."""
         out = _checked_row(row, columns, f"trial {row['id']}")
         self._checked_subject(out["subject_id"])
         if out["state"] not in TRIAL_STATES:
@@ -856,9 +791,17 @@ class Study:
         if out["accepted"] not in (None, 0, 1):
             raise InputError(f"trial {row['id']} is stored as accepted = {out['accepted']!r}, neither yes nor no: "
                              "the database is damaged; restore it from a backup")
-        out["path"] = str(self.inside(out["folder"], f"trial {row['id']} folder"))
-        out["drops"] = _drops(out["drops"])
-        return out
+        path = str(self.inside(out["folder"], f"trial {row['id']} folder"))
+        result = None
+        if out.get("result_id") is not None:
+            summary = _summary(out["result_summary"], f"trial {row['id']}'s result")
+            result = filed_result({**out, "id": out["result_id"], "calibration_id": out["result_cal"],
+                                   "frames": out["result_frames"]}, summary)
+        return FiledTrial(id=out["id"], subject_id=out["subject_id"], number=out["number"], state=out["state"],
+                          folder=out["folder"], path=path, calibration_id=out["calibration_id"],
+                          started_utc=out["started_utc"], frames=out["frames"], drops=tuple(_drops(out["drops"])),
+                          simulated=out["simulated"], accepted=out["accepted"], note=out["note"],
+                          reason=out["reason"], result=result)
 
     def set_trial_state(self, trial_id: int, state: State | str, *, frames: int | None = None, drops=None,
                         reason: str | None = None) -> None:
@@ -882,10 +825,10 @@ class Study:
         and the copies in its folder go (the videos it was copied from are untouched). Recordings made by the
         app are never discarded."""
         trial = self.trial(trial_id)
-        if trial["reason"] != IMPORT_INCOMPLETE:
-            raise SessionError(f"trial {trial['number']} of {trial['subject_id']} is not an import in progress; "
+        if trial.reason != IMPORT_INCOMPLETE:
+            raise SessionError(f"trial {trial.number} of {trial.subject_id} is not an import in progress; "
                                "a filed recording is never discarded")
-        folder = Path(trial["path"])
+        folder = Path(trial.path)
         self.db.execute("BEGIN IMMEDIATE")
         try:
             self.db.execute("DELETE FROM results WHERE trial_id=?", (trial_id,))
@@ -928,26 +871,19 @@ class Study:
             raise
         return int(cur.lastrowid)
 
-    def trials(self, subject_id: str | None = None) -> list[dict]:
-        """Trials with their current result (result fields None when not analysed)."""
+    def trials(self, subject_id: str | None = None) -> list[FiledTrial]:
+        """Trials with their current result (None when not analysed), by subject and number."""
+        if subject_id is None:
+            return self._trial_rows("", ())
+        return self._trial_rows("WHERE t.subject_id=?", (subject_id,))
+
+    def _trial_rows(self, where: str, args: tuple) -> list[FiledTrial]:
         sql = ("SELECT t.*, r.k, r.k_se, r.k_s, r.k_s_se, r.b, r.b_se, r.h_m, r.zeta, r.omega_n, r.k_freq, "
                "r.k_over_mgh, r.t_recoil_s, r.frames AS result_frames, r.frames_missing, r.error, r.method, "
                "r.calibration_id AS result_cal, "
                "r.id AS result_id, r.summary AS result_summary FROM trials t LEFT JOIN results r ON r.trial_id = t.id AND r.current = 1")
-        args = ()
-        if subject_id is not None:
-            sql += " WHERE t.subject_id=?"
-            args = (subject_id,)
-        sql += " ORDER BY t.subject_id, t.number"
-        out = []
-        for row in self.db.execute(sql, args):
-            d = self._trial_from(row, {**_TRIAL_COLUMNS, **_RESULT_COLUMNS})
-            summary = _summary(d.pop("result_summary"), f"trial {row['id']}'s result")
-            warnings = summary.get("warnings") or []
-            d["warnings"] = [w for w in warnings if isinstance(w, str)] if isinstance(warnings, list) else []
-            d.update(_result_details(summary))
-            out.append(d)
-        return out
+        sql += f" {where} ORDER BY t.subject_id, t.number"
+        return [self._trial_from(row, {**_TRIAL_COLUMNS, **_RESULT_COLUMNS}) for row in self.db.execute(sql, args)]
 
     def cached_pooled(self, subject_id: str, key: str) -> tuple[dict | None, str] | None:
         """The subject's pooled estimate (estimate or None, note) as kept for `key`, or None when none is kept
@@ -967,7 +903,7 @@ class Study:
             return None
         numbers = ("k", "k_s", "b")
         if not all(_holds(estimate.get(q), "number") for q in numbers) or not all(
-                _result_details({f"{q}_ci95": estimate.get(f"{q}_ci95")})[f"{q}_ci95"] for q in numbers):
+                interval(estimate.get(f"{q}_ci95")) for q in numbers):
             return None
         return estimate, row["note"]
 

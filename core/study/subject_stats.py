@@ -14,7 +14,7 @@ import json
 import math
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +26,7 @@ from core.analysis.pendulum import G_M_S2
 from core.analysis.release import max_reaction_nm
 from core.analysis.release_guidance import EarlierTrial, earlier_trial
 from core.errors import AnkleCamError, EstimationError, InputError
+from core.study.records import FiledTrial
 from core.study.store import Study
 from core.tables import parse_float, read_csv_rows
 
@@ -33,9 +34,9 @@ QUANTITIES = ("k", "k_s", "b")
 MAX_FRAMES_CSV_BYTES = 32 * 1024 * 1024  # an hour at 30 frames/s is ~ 20 MB
 
 
-def accepted_trials(study: Study, subject_id: str) -> list[dict]:
-    """The subject's accepted trials with an estimate."""
-    return [t for t in study.trials(subject_id) if t["accepted"] == 1 and t["k"] is not None]
+def accepted_trials(study: Study, subject_id: str) -> list[FiledTrial]:
+    """The subject's accepted trials with an estimate (so each has a result)."""
+    return [t for t in study.trials(subject_id) if t.accepted == 1 and t.has_estimate]
 
 
 def describe(values) -> dict:
@@ -58,16 +59,16 @@ class FittedRecord:
     in_release_fit: np.ndarray
 
 
-def fitted_record_path(study: Study, trial: dict) -> Path:
+def fitted_record_path(study: Study, trial: FiledTrial) -> Path:
     """The trial's current result's frames.csv, checked to be inside the study and reached through no link.
     InputError when the result names no folder (analysed by an older AnkleCam: analyse it again)."""
-    if not trial.get("result_dir"):
-        raise InputError(f"trial {trial['number']} of {trial['subject_id']} has no per-frame record filed with "
+    if trial.result is None or not trial.result.result_dir:
+        raise InputError(f"trial {trial.number} of {trial.subject_id} has no per-frame record filed with "
                          "its result (it was analysed by an older AnkleCam); analyse it again")
-    return study.inside(f"{trial['folder']}/{trial['result_dir']}/frames.csv", f"trial {trial['number']} result")
+    return study.inside(f"{trial.folder}/{trial.result.result_dir}/frames.csv", f"trial {trial.number} result")
 
 
-def read_fitted_record(study: Study, trial: dict) -> FittedRecord:
+def read_fitted_record(study: Study, trial: FiledTrial) -> FittedRecord:
     """The trial's current result's per-frame record. InputError when the result names no folder (analysed by
     an older AnkleCam: analyse it again), the file is missing, outside the study, a link, too big or damaged."""
     return read_fitted_record_file(fitted_record_path(study, trial))
@@ -92,19 +93,20 @@ def read_fitted_record_file(path: Path) -> FittedRecord:
     return FittedRecord(t_s=t, theta_rad=theta, theta_model_rad=model, in_release_fit=np.array(flags) == "1")
 
 
-def _trial_record(study: Study, trial: dict, mass_kg: float) -> TrialRecord:
+def _trial_record(study: Study, trial: FiledTrial, mass_kg: float) -> TrialRecord:
     rec = read_fitted_record(study, trial)
     use = rec.in_release_fit & np.isfinite(rec.theta_rad)
-    needed = ("inertia_kgm2", "t_release_s", "b_se", "k_s_se")
-    if use.sum() < 20 or trial.get("release_model") is None or any(trial.get(k) is None for k in needed):
-        raise InputError(f"trial {trial['number']} of {trial['subject_id']} has no release-model fit filed; "
+    r = trial.result
+    needed = (r.inertia_kgm2, r.t_release_s, r.b_se, r.k_s_se)
+    if use.sum() < 20 or r.release_model is None or any(v is None for v in needed):
+        raise InputError(f"trial {trial.number} of {trial.subject_id} has no release-model fit filed; "
                          "analyse it again")
-    return TrialRecord(t_s=rec.t_s[use] - trial["t_release_s"], theta_rad=rec.theta_rad[use],
-                       inertia_kgm2=trial["inertia_kgm2"], model=trial["release_model"], b=trial["b"],
-                       b_se=trial["b_se"], k_s=trial["k_s"], k_s_se=trial["k_s_se"],
-                       max_reaction_nm=max_reaction_nm(mass_kg), hold_s=trial.get("reaction_hold_s") or 0.1,
-                       fade_s=trial.get("reaction_fade_s") or 0.2,
-                       label=f"trial {trial['number']}")
+    return TrialRecord(t_s=rec.t_s[use] - r.t_release_s, theta_rad=rec.theta_rad[use],
+                       inertia_kgm2=r.inertia_kgm2, model=r.release_model, b=r.b,
+                       b_se=r.b_se, k_s=r.k_s, k_s_se=r.k_s_se,
+                       max_reaction_nm=max_reaction_nm(mass_kg), hold_s=r.reaction_hold_s or 0.1,
+                       fade_s=r.reaction_fade_s or 0.2,
+                       label=f"trial {trial.number}")
 
 
 @dataclass(frozen=True)
@@ -128,7 +130,7 @@ def subject_records(study: Study, subject_id: str) -> SubjectRecords:
             records.append(_trial_record(study, t, subject.mass_kg))
         except InputError as exc:
             left_out.append(str(exc))
-    heights = [t["h_m"] for t in trials if t.get("h_m") is not None]
+    heights = [t.result.h_m for t in trials if t.result.h_m is not None]
     mgh = float(np.mean([subject.mass_kg * G_M_S2 * h for h in heights])) if heights else float("nan")
     return SubjectRecords(tuple(records), tuple(left_out), mgh, len(trials))
 
@@ -173,13 +175,13 @@ def _code_version() -> str:
 POOLED_CODE_VERSION = _code_version()
 
 
-def _record_identity(study: Study, trial: dict) -> list | None:
+def _record_identity(study: Study, trial: FiledTrial) -> list | None:
     """The trial's frames.csv as a file (size, modification time, inode), not followed if a link: an edited or
     replaced record is another input to the pooled fit."""
-    if not trial.get("result_dir"):
+    if trial.result is None or not trial.result.result_dir:
         return None
     try:
-        path = study.inside(f"{trial['folder']}/{trial['result_dir']}/frames.csv", f"trial {trial['number']} result")
+        path = fitted_record_path(study, trial)
         st = os.lstat(path)
     except (InputError, OSError):
         return None
@@ -189,7 +191,7 @@ def _record_identity(study: Study, trial: dict) -> list | None:
 def pooled_key(study: Study, subject_id: str) -> str:
     """What a subject's pooled estimate depends on: the current results of the accepted trials and their
     records (frames.csv as files), the subject's mass, and the code (POOLED_CODE_VERSION). A kept estimate is used only under the same key."""
-    used = [(t["id"], t.get("result_id"), _record_identity(study, t)) for t in accepted_trials(study, subject_id)]
+    used = [(t.id, t.result.id, _record_identity(study, t)) for t in accepted_trials(study, subject_id)]
     mass = study.subject(subject_id).mass_kg
     return hashlib.sha256(json.dumps([used, mass, POOLED_CODE_VERSION]).encode()).hexdigest()
 
@@ -256,8 +258,8 @@ def session_means(study: Study) -> dict:
     for subject in study.subjects():
         days: dict = {}
         for t in accepted_trials(study, subject.id):
-            days.setdefault(t["started_utc"][:10], []).append(t)
-        out[subject.id] = {day: {q: float(np.mean([t[q] for t in ts])) for q in QUANTITIES}
+            days.setdefault(t.started_utc[:10], []).append(t)
+        out[subject.id] = {day: {q: float(np.mean([getattr(t.result, q) for t in ts])) for q in QUANTITIES}
                            for day, ts in sorted(days.items())}
     return out
 
@@ -286,13 +288,14 @@ def guidance_history(study: Study, subject_id: str) -> list[EarlierTrial]:
     their reasons are the trial list's)."""
     out = []
     for trial in study.trials(subject_id):
-        if trial["k"] is None or trial.get("release_amplitude_deg") is None:
+        if not trial.has_estimate or trial.result.release_amplitude_deg is None:
             continue
         try:
             record = read_fitted_record(study, trial)
         except AnkleCamError:
             continue
-        earlier = earlier_trial(trial, record.t_s, record.theta_rad)
+        # release_guidance reads a summary's keys (a fresh analysis' or a filed one's): the result's fields are them
+        earlier = earlier_trial(asdict(trial.result), record.t_s, record.theta_rad)
         if earlier is not None:
             out.append(earlier)
     return out

@@ -34,6 +34,7 @@ from core.jsonutil import jsonable
 from core.markers.detection import DetectorSettings, MarkerTracker, detect_and_track
 from core.study.recording import RecordingSink
 from core.study.formatting import trial_figures
+from core.study.records import FiledTrial, result_from_summary
 from core.study.session import Action, SessionController, SpaceKey, SpacePress, State, allows, as_state
 from core.study.sources import changed_sources, changed_text, checksums
 from core.study.store import Study
@@ -102,14 +103,14 @@ def write_report_drawing(analysis: VideoAnalysis, out_dir: str | Path) -> dict:
 
     if analysis.result is None:
         return {}
-    return {"report_drawing_png": str(write_trial_block(analysis.summary(), out_dir))}
+    return {"report_drawing_png": str(write_trial_block(result_from_summary(analysis.summary()), out_dir))}
 
 
 @dataclass(frozen=True)
 class StateChanged:
     old: State
     new: State
-    trial: dict | None
+    trial: FiledTrial | None
     reason: str = ""
 
 
@@ -118,32 +119,41 @@ class AnalysisRequested:
     request: AnalysisRequest
 
 
-def reanalysis_note(before: dict, after: dict) -> str:
+def _marker_source(trial: FiledTrial) -> str | None:
+    return trial.result.marker_source if trial.result is not None else None
+
+
+def _result_calibration(trial: FiledTrial) -> int | None:
+    return trial.result.calibration_id if trial.result is not None else None
+
+
+def reanalysis_note(before: FiledTrial, after: FiledTrial) -> str:
     """A trial analysed again, in words: its review kept, k before and after (the one formatter's), and, when
     they differ, why: another marker source (the live view's fixes, or the markers tracked again in the
     videos), another calibration, or the same data (then the numbers are the same)."""
     k_before, k_after = (trial_figures(t).estimates["k"] for t in (before, after))
     review = {1: "still accepted", 0: "still rejected", None: "not reviewed yet: accept or reject it"}[
-        after["accepted"]]
+        after.accepted]
     moved = f"k {k_before.text()} before, {k_after.text()} now" if k_before.shown.value != k_after.shown.value \
         else f"k {k_after.text()}, as before"
     sources = {"live": "the live view's marker fixes", "video": "the markers tracked again in the videos"}
     why = []
-    if before.get("marker_source") != after.get("marker_source") and after.get("marker_source") in sources:
-        why.append(f"from {sources[after['marker_source']]} (before: "
-                   f"{sources.get(before.get('marker_source'), 'an older AnkleCam')})")
-    if before.get("result_cal") != after.get("result_cal"):
-        why.append(f"with calibration {after.get('result_cal')} (before: {before.get('result_cal')})")
+    source_before, source_after = _marker_source(before), _marker_source(after)
+    if source_before != source_after and source_after in sources:
+        why.append(f"from {sources[source_after]} (before: {sources.get(source_before, 'an older AnkleCam')})")
+    cal_before, cal_after = _result_calibration(before), _result_calibration(after)
+    if cal_before != cal_after:
+        why.append(f"with calibration {cal_after} (before: {cal_before})")
     if not why:
         why.append("from the same data")
-    return f"trial {after['number']} analysed again {' and '.join(why)}: {moved}; {review}"
+    return f"trial {after.number} analysed again {' and '.join(why)}: {moved}; {review}"
 
 
 @dataclass(frozen=True)
 class TrialFiled:
     """An analysis was filed: analysis is the VideoAnalysis, or None when it failed (reason says why)."""
 
-    trial: dict
+    trial: FiledTrial
     analysis: VideoAnalysis | None
     reason: str = ""
     reanalysis: str = ""  # for a trial analysed again: what moved and why (reanalysis_note), else ""
@@ -180,14 +190,14 @@ class TrialService:
         self.live_theta: deque = deque()
         self._live_vectors: deque = deque()  # (3,) ankle->COG mm behind each live theta, to re-read it in a new plane
         self.last_point: LivePoint | None = None
-        self._before_reanalysis: dict | None = None  # the trial's filed result, while it is analysed again
+        self._before_reanalysis: FiledTrial | None = None  # the trial's filed result, while it is analysed again
         self.auto_stop = True
         self.max_record_s: float | None = None  # stop after this long whatever the subject does (tests, soak)
         self.simulated_days_later = 0  # simulated trials are stamped this many days on (the virtual lab's next day)
         # () -> the monotonic s a new recording begins at, when something other than now decides it (the virtual
         # lab's experimenter, core.sim.experimenter, starts the push then); called once per Record
         self.recording_begins = None
-        self.trial: dict | None = None
+        self.trial: FiledTrial | None = None
         self.camera_errors: dict[int, list[str]] = {}
         self._recording: _Recording | None = None
         self.sinks_closed: list[RecordingSink] = []  # the last recording's, once closed
@@ -325,12 +335,12 @@ class TrialService:
         sinks = []
         try:
             for k, (size, fps) in enumerate(formats):
-                sinks.append(RecordingSink(Path(trial["path"]) / f"cam{k}.avi", size, fps or 30.0, start_s=start_s,
+                sinks.append(RecordingSink(Path(trial.path) / f"cam{k}.avi", size, fps or 30.0, start_s=start_s,
                                            detect=self._deferred_detector()))
         except AnkleCamError as exc:
             for sink in sinks:
                 sink.close()
-            self.study.set_trial_state(trial["id"], State.FAILED, reason=str(exc))
+            self.study.set_trial_state(trial.id, State.FAILED, reason=str(exc))
             raise
         self.trial = trial
         self._recording = _Recording(sinks=sinks, started_s=start_s, cameras=list(cameras or []))
@@ -374,7 +384,7 @@ class TrialService:
                             "notes": list(getattr(info, "notes", ()) or ()),
                             "frames_written": sink.recorder.frames_written,
                             "frames_reencoded": sink.recorder.frames_reencoded, "recorder_drops": sink.dropped})
-        path = Path(self.trial["path"]) / RECORDING_NOTES
+        path = Path(self.trial.path) / RECORDING_NOTES
         try:
             write_text_atomic(path, json.dumps(jsonable({"cameras": cameras}), indent=2), "the recording notes")
         except InputError:  # the frames and timestamps are kept either way; these notes only explain them
@@ -388,9 +398,9 @@ class TrialService:
         # frames recorded without markers (none found live nor by the writer) are tracked from the videos
         live_markers = not any(sink.unfixed for sink in self.sinks_closed)
         reason = ("recording stopped early: " + "; ".join(errors)) if errors else ""
-        self.study.set_trial_state(self.trial["id"], State.ANALYSING, frames=frames, drops=drops,
+        self.study.set_trial_state(self.trial.id, State.ANALYSING, frames=frames, drops=drops,
                                    reason=reason or None)
-        self.trial = self.study.trial(self.trial["id"])
+        self.trial = self.study.trial(self.trial.id)
         self.controller.stop_recording()
         return self._request_analysis(live_markers=live_markers)
 
@@ -399,11 +409,11 @@ class TrialService:
         if self.state != State.RECORDING:
             return
         frames, drops, _ = self._close_recording()
-        self.study.set_trial_state(self.trial["id"], State.INTERRUPTED, frames=frames, drops=drops, reason=reason)
-        self.trial = self.study.trial(self.trial["id"])
+        self.study.set_trial_state(self.trial.id, State.INTERRUPTED, frames=frames, drops=drops, reason=reason)
+        self.trial = self.study.trial(self.trial.id)
         self.controller.interrupt(reason)
 
-    def stop_to_repeat(self, why: str) -> dict:
+    def stop_to_repeat(self, why: str) -> FiledTrial:
         """Stop the recording in hand to repeat the trial (it will not be analysable: `why`, e.g. the loss
         warning). Nothing recorded is lost: its videos, timestamps and marker log stay in its folder; the trial is
         kept interrupted, rejected, its reason starting with STOPPED_TO_REPEAT, and not analysed. Returns its row."""
@@ -411,9 +421,9 @@ class TrialService:
             raise SessionError(f"nothing is recording ({self.state.value})")
         frames, drops, _ = self._close_recording()
         reason = f"{STOPPED_TO_REPEAT}: {why}" if why else STOPPED_TO_REPEAT
-        self.study.set_trial_state(self.trial["id"], State.INTERRUPTED, frames=frames, drops=drops, reason=reason)
-        self.study.review_trial(self.trial["id"], accepted=False, note=STOPPED_TO_REPEAT)
-        self.trial = self.study.trial(self.trial["id"])
+        self.study.set_trial_state(self.trial.id, State.INTERRUPTED, frames=frames, drops=drops, reason=reason)
+        self.study.review_trial(self.trial.id, accepted=False, note=STOPPED_TO_REPEAT)
+        self.trial = self.study.trial(self.trial.id)
         self.controller.stop_to_repeat(reason)
         return self.trial
 
@@ -429,23 +439,20 @@ class TrialService:
         if trial_id is None:
             if self.trial is None:
                 raise SessionError("no trial to analyse again")
-            trial_id = self.trial["id"]
+            trial_id = self.trial.id
         trial = self.study.trial(trial_id)
-        cal_id = calibration_id if calibration_id is not None else trial["calibration_id"]
+        cal_id = calibration_id if calibration_id is not None else trial.calibration_id
         if cal_id is None:
-            raise InputError(f"trial {trial['number']} of {trial['subject_id']} has no calibration; give one")
-        current = next((t for t in self.study.trials(trial["subject_id"]) if t["id"] == trial_id), None)
-        changed = changed_sources(self.study, current, check_calibration=cal_id == current.get("result_cal")) \
-            if current else []
+            raise InputError(f"trial {trial.number} of {trial.subject_id} has no calibration; give one")
+        changed = changed_sources(self.study, trial, check_calibration=cal_id == _result_calibration(trial))
         if changed:
-            raise InputError(f"trial {trial['number']} of {trial['subject_id']}: {changed_text(changed)}")
+            raise InputError(f"trial {trial.number} of {trial.subject_id}: {changed_text(changed)}")
         self.trial = trial
-        self._before_reanalysis = next((t for t in self.study.trials(trial["subject_id"]) if t["id"] == trial_id),
-                                       None)
-        self.controller.reanalyse(trial["subject_id"], trial["number"])
+        self._before_reanalysis = trial
+        self.controller.reanalyse(trial.subject_id, trial.number)
         # the same data as the result it replaces, so the same numbers: the live fixes when those were used
         # (tracking the videos again finds the markers a little differently, and is said)
-        same_source = bool(self._before_reanalysis) and self._before_reanalysis.get("marker_source") == "live"
+        same_source = _marker_source(trial) == "live"
         return self._request_analysis(live_markers=same_source, calibration_id=cal_id)
 
     def _request_analysis(self, *, live_markers: bool, calibration_id: int | None = None) -> AnalysisRequest:
@@ -455,23 +462,23 @@ class TrialService:
         self._emit(AnalysisRequested(request))
         return request
 
-    def _request_for(self, trial: dict, calibration_id: int, *, live_markers: bool = False, method: str = "best",
+    def _request_for(self, trial: FiledTrial, calibration_id: int, *, live_markers: bool = False, method: str = "best",
                      calibration: Calibration | None = None, dated: bool = False) -> AnalysisRequest:
         """The analysis of a stored trial: its videos, its subject's mass, a new result folder (`result/`
         first, then `result-<time>`, always dated when `dated`), so an earlier result is never overwritten."""
-        folder = Path(trial["path"])
+        folder = Path(trial.path)
         out = folder / "result"
         if dated or out.exists():
             out = folder / f"result-{time.strftime('%Y%m%d-%H%M%S')}"
-        return AnalysisRequest(trial_id=trial["id"], calibration_id=calibration_id,
+        return AnalysisRequest(trial_id=trial.id, calibration_id=calibration_id,
                                calibration=calibration or self.study.calibration(calibration_id),
                                videos=tuple(sorted(folder.glob("cam*.avi"))),
-                               mass_kg=self.study.subject(trial["subject_id"]).mass_kg, out_dir=out, method=method,
+                               mass_kg=self.study.subject(trial.subject_id).mass_kg, out_dir=out, method=method,
                                settings=self.live.settings, live_markers=live_markers,
                                calibration_file=self.study.calibration_file(calibration_id)
                                if calibration_id is not None else None)
 
-    def file_result(self, request: AnalysisRequest, analysis: VideoAnalysis) -> dict:
+    def file_result(self, request: AnalysisRequest, analysis: VideoAnalysis) -> FiledTrial:
         """File an analysis's result in the study (the trial becomes done with an estimate, failed without);
         earlier results are kept. The live view takes the trial's plane and sign of sway from now on. Returns
         the trial's row."""
@@ -494,36 +501,35 @@ class TrialService:
         current result was (as Analyse again does), else the markers are tracked again in the videos."""
         requests, skipped = [], []
         for t in self.study.trials(subject_id) if subject_id is not None else self.study.trials():
-            if not allows(t["state"], Action.REANALYSE):  # still recording or analysing: not a finished recording
-                state = as_state(t["state"])  # the study's text, untrusted: only a known state is named
-                skipped.append({"trial_id": t["id"], "subject": t["subject_id"], "number": t["number"],
+            if not allows(t.state, Action.REANALYSE):  # still recording or analysing: not a finished recording
+                state = as_state(t.state)  # the study's text, untrusted: only a known state is named
+                skipped.append({"trial_id": t.id, "subject": t.subject_id, "number": t.number,
                                 "reason": f"it is {state.value if state else 'in no known state'}, not a finished "
                                           "recording"})
                 continue
-            cal_id = calibration_id if calibration_id is not None else t["calibration_id"]
-            live = same_markers and t.get("marker_source") == "live"
+            cal_id = calibration_id if calibration_id is not None else t.calibration_id
+            live = same_markers and _marker_source(t) == "live"
             try:  # its calibration unreadable (a link, a FIFO, damaged): this trial is skipped, saying why
                 request = self._request_for(t, cal_id, method=method, dated=True, live_markers=live) \
                     if cal_id is not None else None
                 unreadable = ""
             except InputError as exc:
                 request, unreadable = None, str(exc)
-            changed = changed_sources(self.study, t, check_calibration=cal_id == t.get("result_cal")) \
+            changed = changed_sources(self.study, t, check_calibration=cal_id == _result_calibration(t)) \
                 if request is not None else []
             reason = (unreadable or "it has no calibration (give --calibration)" if request is None else
-                      f"its videos are not in {t['path']}" if len(request.videos) < 2 else
+                      f"its videos are not in {t.path}" if len(request.videos) < 2 else
                       changed_text(changed) if changed else "")
             if reason:
-                skipped.append({"trial_id": t["id"], "subject": t["subject_id"], "number": t["number"],
+                skipped.append({"trial_id": t.id, "subject": t.subject_id, "number": t.number,
                                 "reason": reason})
             else:
                 requests.append(request)
         return requests, skipped
 
-    def listed_trial(self, trial_id: int) -> dict | None:
-        """The trial as the study lists it, with its current result's figures (Study.trials)."""
-        subject = self.study.trial(trial_id)["subject_id"]
-        return next((t for t in self.study.trials(subject) if t["id"] == trial_id), None)
+    def listed_trial(self, trial_id: int) -> FiledTrial:
+        """The trial as the study lists it, with its current result (Study.trial)."""
+        return self.study.trial(trial_id)
 
     def begin_batch(self, trial_id: int) -> None:
         """A batch of stored trials is analysed again (core.study.batch), from `trial_id` on: the service is
@@ -532,7 +538,7 @@ class TrialService:
             raise SessionError(f"busy ({self.state.value}); wait for the trial in hand to finish")
         trial = self.study.trial(trial_id)
         self.trial = trial
-        self.controller.reanalyse(trial["subject_id"], trial["number"])
+        self.controller.reanalyse(trial.subject_id, trial.number)
 
     def end_batch(self, last_filed: int | None) -> None:
         """The batch is over: the service holds its last trial filed (done or failed, as the study lists it),
@@ -541,10 +547,10 @@ class TrialService:
             return
         if last_filed is not None:
             self.trial = self.study.trial(last_filed)
-        ok = last_filed is not None and self.trial["state"] == State.DONE
+        ok = last_filed is not None and self.trial.state == State.DONE
         self.controller.analysis_finished(ok, "" if ok else "no estimate from the batch's last trial")
 
-    def analysis_finished(self, request: AnalysisRequest, analysis: VideoAnalysis) -> dict:
+    def analysis_finished(self, request: AnalysisRequest, analysis: VideoAnalysis) -> FiledTrial:
         """File the analysis of the trial in hand; its state goes to done (an estimate) or failed (none, with
         the reason)."""
         ok = analysis.result is not None
@@ -552,13 +558,12 @@ class TrialService:
         self.controller.analysis_finished(ok, analysis.error or "")
         before, self._before_reanalysis = self._before_reanalysis, None
         note = ""
-        if before is not None and before["id"] == request.trial_id:
-            after = next(t for t in self.study.trials(before["subject_id"]) if t["id"] == request.trial_id)
-            note = reanalysis_note(before, after)
+        if before is not None and before.id == request.trial_id:
+            note = reanalysis_note(before, self.study.trial(request.trial_id))
         self._emit(TrialFiled(self.trial, analysis, analysis.error or "", note))
         return self.trial
 
-    def analysis_failed(self, request: AnalysisRequest, message: str) -> dict:
+    def analysis_failed(self, request: AnalysisRequest, message: str) -> FiledTrial:
         """The analysis itself failed (a worker died, a file was unreadable): the recording is kept."""
         self.study.set_trial_state(request.trial_id, State.FAILED, reason=message)
         self.trial = self.study.trial(request.trial_id)
@@ -571,8 +576,8 @@ class TrialService:
             raise SessionError("no analysed trial to review")
         if accepted and not allows(self.state, Action.ACCEPT):
             raise SessionError("a trial without an estimate can be rejected, not accepted")
-        self.study.review_trial(self.trial["id"], accepted=accepted, note=note)
-        self.trial = self.study.trial(self.trial["id"])
+        self.study.review_trial(self.trial.id, accepted=accepted, note=note)
+        self.trial = self.study.trial(self.trial.id)
 
     def press_space(self) -> SpacePress:
         """The Space key, by the one policy (core.study.session.SpaceKey, on this service's clock): what it asks
@@ -604,7 +609,7 @@ class TrialService:
         except BaseException:
             self.study.remove_unused_calibration(cal_id)
             raise
-        folder = Path(trial["path"])
+        folder = Path(trial.path)
         try:
             for k, src in enumerate(sources):
                 dst = folder / f"cam{k}{src.suffix or '.avi'}"
@@ -612,20 +617,20 @@ class TrialService:
                 if timestamps_path(src).is_file():
                     _copy_whole(timestamps_path(src), timestamps_path(dst), "timestamp file")
         except BaseException:  # a copy that did not finish is no recording: nothing of it stays
-            self.study.discard_import(trial["id"])
+            self.study.discard_import(trial.id)
             self.study.remove_unused_calibration(cal_id)
             raise
         self.calibration_id = cal_id
         self.calibration = calibration
         self.live.calibration = calibration
-        self.controller.arm(subject_id, trial["number"])
+        self.controller.arm(subject_id, trial.number)
         self.trial = trial
         self.controller.start_recording()
-        self.study.set_trial_state(trial["id"], State.ANALYSING)
-        self.trial = self.study.trial(trial["id"])
+        self.study.set_trial_state(trial.id, State.ANALYSING)
+        self.trial = self.study.trial(trial.id)
         self.controller.stop_recording()
         folder_videos = tuple(folder / f"cam{k}{s.suffix or '.avi'}" for k, s in enumerate(sources))
-        request = AnalysisRequest(trial_id=trial["id"], calibration_id=self.calibration_id, calibration=calibration,
+        request = AnalysisRequest(trial_id=trial.id, calibration_id=self.calibration_id, calibration=calibration,
                                   videos=folder_videos, mass_kg=mass_kg,
                                   out_dir=folder / "result", method=method, settings=settings,
                                   calibration_file=self.study.calibration_file(self.calibration_id))
