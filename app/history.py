@@ -72,6 +72,7 @@ class TrialHistory(QWidget):
     trial_chosen = Signal(object)
     reanalyse_requested = Signal(int)
     reanalyse_all_requested = Signal(str)  # the subject
+    batch_stop_requested = Signal()  # Stop analysing, while Analyse all again runs
     report_requested = Signal(str)
     reviewed = Signal()
 
@@ -123,8 +124,13 @@ class TrialHistory(QWidget):
                                              "other (after a change of mass or calibration); earlier results are "
                                              "kept")
         self.reanalyse_all_button.clicked.connect(lambda: self.reanalyse_all_requested.emit(self.subject_id))
+        self.stop_batch_button = QPushButton("Stop analysing")
+        self.stop_batch_button.setToolTip("the trials not yet started are left as they are; the one being analysed "
+                                          "is finished and filed")
+        self.stop_batch_button.clicked.connect(self.batch_stop_requested)
+        self.stop_batch_button.hide()  # only while Analyse all again runs
         for w in (self.show_button, self.note_edit, self.accept_button, self.reject_button, self.reanalyse_button,
-                  self.reanalyse_all_button):
+                  self.reanalyse_all_button, self.stop_batch_button):
             row.addWidget(w, 1 if w is self.note_edit else 0)
         lay.addLayout(row)
         row = QHBoxLayout()
@@ -151,6 +157,12 @@ class TrialHistory(QWidget):
         if subject_id == self.subject_id:
             self.pooled = (pooled, note)
             self._show_summary()
+
+    def set_batch_running(self, running: bool) -> None:
+        """Analyse all again is under way (Stop analysing shown, Analyse all again not) or over."""
+        self.stop_batch_button.setVisible(running)
+        self.stop_batch_button.setEnabled(running)
+        self.reanalyse_all_button.setVisible(not running)
 
     def refresh(self) -> None:
         """Read the subject's trials again (after a trial was filed, reviewed or analysed again)."""

@@ -45,6 +45,7 @@ class ResultsPresenter(QObject):
         self.history.trial_chosen.connect(self.show_past_trial)
         self.history.reanalyse_requested.connect(self.reanalyse)
         self.history.reanalyse_all_requested.connect(self.reanalyse_subject)
+        self.history.batch_stop_requested.connect(self.stop_batch_by_request)
         self.history.reviewed.connect(self.update_pooled)
         self.tabs = QTabWidget()
         self.tabs.addTab(self.result_view, "Result")
@@ -182,6 +183,8 @@ class ResultsPresenter(QObject):
         self._show_batch_progress(batch.progress)
         if batch.progress.finished:  # nothing to analyse again
             self.batch = None
+        else:
+            self.history.set_batch_running(True)
 
     def _file_batch_outcome(self, outcome) -> None:
         batch = self.batch
@@ -195,6 +198,7 @@ class ResultsPresenter(QObject):
         self._show_batch_progress(progress)
         if progress.finished:
             self.batch = None
+            self.history.set_batch_running(False)
             self.update_pooled()
 
     def _show_batch_progress(self, progress) -> None:
@@ -205,6 +209,19 @@ class ResultsPresenter(QObject):
         self.history.message.setText(text)
         if progress.finished or progress.note:
             self._say(text if progress.finished else progress.note)
+
+    def stop_batch_by_request(self) -> None:
+        """Stop analysing: the trials not started are not; the ones under way are filed as they come back."""
+        batch = self.batch
+        if batch is None:
+            return
+        self.history.stop_batch_button.setEnabled(False)
+        batch.cancel()
+        self._show_batch_progress(batch.progress)
+        if batch.progress.finished:
+            self.batch = None
+            self.history.set_batch_running(False)
+            self.update_pooled()
 
     def stop_batch(self) -> None:
         """The window is closing: the trials not started are not; the study keeps what was filed."""

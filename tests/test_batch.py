@@ -13,7 +13,7 @@ import pytest
 from core.study.batch import BatchReanalysis, TrialOutcome, analyse_request, local_executor
 from core.study.session import State
 from core.study.store import Study
-from core.study.trials import AnalysisRequest, TrialService
+from core.study.trials import NO_CALIBRATION, AnalysisRequest, TrialService
 
 
 class HeldExecutor(cf.Executor):
@@ -186,4 +186,4 @@ def test_a_trial_still_recording_is_skipped_and_said(tmp_path):
         assert requests == []
         assert {"trial_id": recording.id, "subject": "S01", "number": 2,
                 "reason": "it is recording, not a finished recording"} in skipped
-        assert [s["reason"] for s in skipped if s["number"] == 1] == ["it has no calibration (give --calibration)"]
+        assert [s["reason"] for s in skipped if s["number"] == 1] == [NO_CALIBRATION]

@@ -6,6 +6,7 @@ on purpose (looked at when the GUI changes), so a test run never rewrites tracke
 import csv
 import json
 import os
+import re
 import tempfile
 import time
 from dataclasses import replace
@@ -690,6 +691,55 @@ def test_past_trials_are_looked_at_reviewed_reported_and_printed_by_clicks(windo
     qtbot.mouseClick(history.print_button, Qt.LeftButton)
     qtbot.waitUntil(lambda: "sent to the printer" in history.message.text(), timeout=60000)
     assert printed.stat().st_size > 10000
+
+
+@pytest.fixture
+def window_with_recordings(qtbot, tmp_path, no_thread_left):
+    """The app opened on a study with three recorded trials of one subject, each with its two videos: one short
+    virtual-lab recording filed three times, as `anklecam analyze --study` files videos recorded elsewhere."""
+    from core.sim.lab import SubjectSpec, record_trial
+    from core.study.trials import TrialService
+
+    lab = VirtualLab(subject=SubjectSpec(duration_s=8.0), seed=4, timing=GUI_TEST_TIMING)
+    videos, _ = record_trial(lab, tmp_path / "recorded elsewhere")
+    study = Study(tmp_path / "study")
+    study.add_subject("R01", 75.0, 1.75)
+    for _ in range(3):
+        service = TrialService(study)  # as each `anklecam analyze --study` does
+        request = service.import_recording("R01", videos, _true_calibration(lab))
+        service.analysis_finished(request, request.run(plots=False))
+    window = MainWindow([ProcessLabCamera(lab, k) for k in range(2)], study, lab=lab)
+    qtbot.addWidget(window)
+    window.resize(1500, 950)
+    window.show()
+    yield window, study
+    window.shutdown()
+    study.close()
+
+
+def test_analyse_all_again_is_stopped_by_a_click_and_keeps_what_it_filed(window_with_recordings, qtbot):
+    window, study = window_with_recordings
+    history = window.results.history
+    _click_tab(qtbot, window.results.tabs, "Subject's trials")
+    assert history.table.rowCount() == 3 and not history.stop_batch_button.isVisible()
+    results_before = [len(study.results_history(t.id)) for t in study.trials("R01")]
+    qtbot.mouseClick(history.reanalyse_all_button, Qt.LeftButton)
+    assert history.stop_batch_button.isVisible() and not history.reanalyse_all_button.isVisible()
+    _shot(window, "main-analyse-all-again-stop")
+    qtbot.mouseClick(history.stop_batch_button, Qt.LeftButton)
+    # the trials under way are finished and filed, the others never started (how many the analysis process had
+    # taken on when Stop came depends on its queue)
+    qtbot.waitUntil(lambda: "analysed again (the earlier results are kept)" in history.message.text(), timeout=120000)
+    text = history.message.text()
+    stopped = re.search(r"(\d+) trials? analysed again .*; stopped, (\d+) not started", text)
+    assert stopped, text
+    filed, not_started = int(stopped.group(1)), int(stopped.group(2))
+    assert not_started >= 1 and filed + not_started == 3, text
+    results_after = [len(study.results_history(t.id)) for t in study.trials("R01")]
+    assert sum(a - b for a, b in zip(results_after, results_before)) == filed
+    assert results_after[-1] == results_before[-1]  # the last in the queue was never started
+    assert not history.stop_batch_button.isVisible() and history.reanalyse_all_button.isVisible()
+    assert window.service.state != State.ANALYSING  # the batch is over: a trial can be recorded
 
 
 def test_file_open_study_switches_to_another_folder_and_remembers_it(app_window, qtbot, tmp_path, monkeypatch):

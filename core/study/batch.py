@@ -55,6 +55,9 @@ class BatchProgress:
     def text(self) -> str:
         """The progress in words, as the trial list shows it: 'analysing again: 3 of 7 done...' until the end, then
         how many were analysed again, and which were not."""
+        if not self.finished and self.cancelled:
+            return (f"stopping: {self.done} of {self.total} done, {self.cancelled} not to be started; the trials "
+                    "under way are filed as they come back...")
         if not self.finished:
             return f"analysing again: {self.done} of {self.total} done..."
         text = f"{self.filed} trial{'s' if self.filed != 1 else ''} analysed again (the earlier results are kept)"

@@ -47,6 +47,10 @@ AUTO_STOP_STILL_S = 3.0  # the subject has settled when theta stayed within AUTO
 AUTO_STOP_STILL_RAD = 0.003
 AUTO_STOP_MOVED_RAD = 0.03  # ... after a trial that moved at least this much (a push and release)
 LIVE_WINDOW_S = 12.0  # the live trace kept for display
+# why a trial filed without a calibration is not analysed again, and what does it (the app's batch and
+# `anklecam reanalyze` both say it)
+NO_CALIBRATION = ("it has no calibration: it was filed without one; analyse it with one by "
+                  "anklecam reanalyze --study DIR --calibration CAL.json")
 STOPPED_TO_REPEAT = "stopped to be repeated (it would not be analysable; its frames are kept)"
 
 
@@ -517,7 +521,7 @@ class TrialService:
                 request, unreadable = None, str(exc)
             changed = changed_sources(self.study, t, check_calibration=cal_id == _result_calibration(t)) \
                 if request is not None else []
-            reason = (unreadable or "it has no calibration (give --calibration)" if request is None else
+            reason = (unreadable or NO_CALIBRATION if request is None else
                       f"its videos are not in {t.path}" if len(request.videos) < 2 else
                       changed_text(changed) if changed else "")
             if reason:
