@@ -586,6 +586,17 @@ def test_a_trial_cut_off_last_time_is_said_at_start(qtbot, tmp_path, no_thread_l
         study.close()
 
 
+def _window_on(qtbot, study, lab):
+    """For a fixture: the app shown on `study` with `lab`'s cameras, (window, study) yielded, then both closed."""
+    window = MainWindow([ProcessLabCamera(lab, k) for k in range(2)], study, lab=lab)
+    qtbot.addWidget(window)
+    window.resize(1500, 950)
+    window.show()
+    yield window, study
+    window.shutdown()
+    study.close()
+
+
 @pytest.fixture
 def window_with_history(qtbot, tmp_path, no_thread_left):
     """The app opened on a study that already holds a subject's three analysed trials (written by
@@ -601,13 +612,7 @@ def window_with_history(qtbot, tmp_path, no_thread_left):
         _file_trial(study, "P01", analyse_markers(t, ankle, cog, mass_kg=m), t, accepted=accepted,
                     day=f"2026-06-0{i + 1}")
     lab = VirtualLab(seed=5, timing=GUI_TEST_TIMING)
-    window = MainWindow([ProcessLabCamera(lab, k) for k in range(2)], study, lab=lab)
-    qtbot.addWidget(window)
-    window.resize(1500, 950)
-    window.show()
-    yield window, study
-    window.shutdown()
-    study.close()
+    yield from _window_on(qtbot, study, lab)
 
 
 def test_past_trials_are_looked_at_reviewed_reported_and_printed_by_clicks(window_with_history, qtbot, tmp_path,
@@ -708,13 +713,7 @@ def window_with_recordings(qtbot, tmp_path, no_thread_left):
         service = TrialService(study)  # as each `anklecam analyze --study` does
         request = service.import_recording("R01", videos, _true_calibration(lab))
         service.analysis_finished(request, request.run(plots=False))
-    window = MainWindow([ProcessLabCamera(lab, k) for k in range(2)], study, lab=lab)
-    qtbot.addWidget(window)
-    window.resize(1500, 950)
-    window.show()
-    yield window, study
-    window.shutdown()
-    study.close()
+    yield from _window_on(qtbot, study, lab)
 
 
 def test_analyse_all_again_is_stopped_by_a_click_and_keeps_what_it_filed(window_with_recordings, qtbot):
