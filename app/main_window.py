@@ -20,6 +20,7 @@ from app.result_view import LEVEL_COLOURS
 from app.results_presenter import ResultsPresenter
 from app.rig_controller import RigController
 from app.study_menu import StudyMenu
+from app.virtual_lab_menu import VirtualLabMenu
 from app.trial_controls import QtTrialService, TrialControls
 from app.workers import Jobs
 from core.errors import AnkleCamError
@@ -63,6 +64,8 @@ class MainWindow(QMainWindow):
         QShortcut(QKeySequence(Qt.Key_Space), self, activated=self.trial.press_space)
         self.study_menu = StudyMenu(self, study, self.service, self.reports, self.trial.message.setText)
         self._build_camera_menu()
+        if lab is not None:
+            self.virtual_lab_menu = VirtualLabMenu(self, self.experimenter, self.service, self.trial.message.setText)
         self.trial.refresh_subjects()
         self._show_calibration()
         self._say_what_was_cut_off()

@@ -42,3 +42,15 @@ def test_a_real_trial_is_never_stamped_on_another_day(tmp_path):
             dt.datetime.now(dt.timezone.utc).date() + dt.timedelta(days=1)
     finally:
         study.close()
+
+
+def test_only_a_simulated_study_has_a_next_day(tmp_path):
+    from core.errors import SessionError
+    from core.study.trials import TrialService
+
+    with Study(tmp_path / "s") as study:
+        with pytest.raises(SessionError, match="only a simulated study has another day"):
+            TrialService(study).next_simulated_day()
+        service = TrialService(study, simulated=True)
+        tomorrow = dt.datetime.now(dt.timezone.utc).date() + dt.timedelta(days=1)
+        assert service.next_simulated_day() == tomorrow.isoformat()

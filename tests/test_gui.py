@@ -1036,3 +1036,28 @@ def test_closing_during_a_recording_ends_it_interrupted_as_the_question_says(qtb
     finally:
         window.shutdown()
         study.close()
+
+
+def test_the_virtual_labs_next_day_stamps_the_subjects_next_trials_a_day_later(qtbot, tmp_path, no_thread_left):
+    """Virtual lab > Next day (issue 34, item 6): the trials recorded after it are the next day's, so that a
+    study's test-retest can be tried in the app; refused during a trial, which stays today's."""
+    import datetime as dt
+
+    from core.sim.lab import PERSON_LIKE
+
+    window, study = _calibrated_window(qtbot, tmp_path, VirtualLab(seed=9, timing=GUI_TEST_TIMING,
+                                                                    variation=PERSON_LIKE), auto_stop_s=9.0)
+    try:
+        tomorrow = (dt.datetime.now(dt.timezone.utc) + dt.timedelta(days=1)).date().isoformat()
+        _click_menu(qtbot, window, "Virtual lab", "Next day")
+        assert window.trial.message.text().startswith(f"the virtual lab's next day, {tomorrow}"), \
+            window.trial.message.text()
+        qtbot.mouseClick(window.trial.arm_button, Qt.LeftButton)
+        qtbot.mouseClick(window.trial.record_button, Qt.LeftButton)
+        assert window.service.state == State.RECORDING
+        assert window.service.trial.started_utc.startswith(tomorrow)
+        _click_menu(qtbot, window, "Virtual lab", "Next day")
+        assert window.trial.message.text().startswith("not during a trial (recording)")
+    finally:
+        window.shutdown()
+        study.close()

@@ -30,3 +30,10 @@ class SimulatedExperimenter:
         origin = self.lab.scene_now() + self.lead_s
         self.lab.start_trial(origin)
         return self.lab.wall_origin() + origin
+
+    def next_day(self, service: TrialService) -> str:
+        """The subject comes back the next day (its stiffness shifts as a person's does from day to day, and its
+        trials are stamped a day later), so that test-retest can be tried in the app. Returns the new day."""
+        day = service.next_simulated_day()  # refused during a trial: the subject stays the same then
+        self.lab.next_day()
+        return day

@@ -12,6 +12,7 @@ called on the thread that called the service (the GUI thread in the app).
 
 from __future__ import annotations
 
+import datetime as _dt
 import json
 import shutil
 import time
@@ -530,6 +531,17 @@ class TrialService:
             else:
                 requests.append(request)
         return requests, skipped
+
+    def next_simulated_day(self) -> str:
+        """The virtual lab's subject comes back the next day: its trials from now on are stamped a day later.
+        Returns that day (ISO date). Only on the virtual lab, and only between trials (where a trial may be
+        armed), never during one."""
+        if not self.simulated:
+            raise SessionError("only a simulated study has another day: a real trial is stamped when it is recorded")
+        if not allows(self.state, Action.ARM):
+            raise SessionError(f"not during a trial ({self.state.value}): finish it first")
+        self.simulated_days_later += 1
+        return (_dt.datetime.now(_dt.timezone.utc) + _dt.timedelta(days=self.simulated_days_later)).date().isoformat()
 
     def listed_trial(self, trial_id: int) -> FiledTrial:
         """The trial as the study lists it, with its current result (Study.trial)."""
