@@ -11,7 +11,7 @@ import pyqtgraph as pg
 from PySide6.QtWidgets import QGroupBox, QHBoxLayout, QLabel, QVBoxLayout
 
 from app.live_view import SteadyLabel, camera_line, set_text, steady_range, with_gaps
-from app.release_guidance_view import ReleaseGuidanceView
+from app.hold_view import HoldView
 from core.study.session import Action, allows
 from core.study.trials import LIVE_WINDOW_S
 from core.sway.live import GOOD_RESIDUAL_PX, live_status, loss_warning
@@ -54,24 +54,24 @@ class LivePanel(QGroupBox):
                                    "difference costs nothing; over half a frame it says coarse (the live angle is "
                                    "then rougher than the analysed one).")
         lay.addWidget(self.sync_label)
-        self.release_guidance = ReleaseGuidanceView()  # issue 34, item 7: fed while a trial records
-        lay.addWidget(self.release_guidance)
-        self._guidance_fed_s = 0.0
+        self.hold = HoldView()  # issue 34, item 7: fed while a trial records
+        lay.addWidget(self.hold)
+        self._hold_fed_s = 0.0
 
-    def feed_release_guidance(self, service) -> None:
-        """The release guidance from the live angle since Record, five times a second while recording."""
+    def feed_hold(self, service) -> None:
+        """The hold's reading from the live angle since Record, five times a second while recording."""
         sinks = service.sinks
         if not allows(service.state, Action.STOP) or not sinks:
-            if self.release_guidance.last is not None:
-                self.release_guidance.clear()
+            if self.hold.last is not None:
+                self.hold.clear()
             return
         now = time.monotonic()
-        if now - self._guidance_fed_s < 0.2 or not service.live_t:
+        if now - self._hold_fed_s < 0.2 or not service.live_t:
             return
-        self._guidance_fed_s = now
+        self._hold_fed_s = now
         t = np.fromiter(service.live_t, float)
         since = t >= sinks[0].start_s
-        self.release_guidance.update_from(t[since], np.fromiter(service.live_theta, float)[since], sinks[0].start_s)
+        self.hold.update_from(t[since], np.fromiter(service.live_theta, float)[since], sinks[0].start_s)
 
     def show_trace(self, live_t, live_theta, gap_s: float) -> None:
         """live_t, live_theta: the service's live trace (monotonic s, rad), drawn in degrees up to now."""
@@ -123,7 +123,7 @@ def refresh_live(rig, service, views, panel: LivePanel, loss_label: QLabel) -> N
         set_text(loss_label, text)
         loss_label.setVisible(True)
     gap_s = rig.gap_s()
-    panel.feed_release_guidance(service)
+    panel.feed_hold(service)
     panel.show_trace(service.live_t, service.live_theta, gap_s)
     panel.show_status(live_status(service.last_point, rig.newest_frame_t_s(),
                                   calibrated=service.calibration is not None, gap_s=gap_s))

@@ -12,7 +12,6 @@ from PySide6.QtWidgets import QCheckBox, QComboBox, QFormLayout, QGroupBox, QHBo
 from app.subject_dialog import SubjectDialog
 from core.errors import AnkleCamError
 from core.study.report import frame_counts_text
-from core.study.subject_stats import guidance_history
 from core.study.session import Action, State, allows
 from core.study.trials import AnalysisRequest, AnalysisRequested, StateChanged, TrialFiled
 
@@ -125,7 +124,6 @@ class TrialControls(QGroupBox):
     def arm(self) -> None:
         try:
             self.service.arm(self.subject_id())
-            self.window.live.release_guidance.set_earlier(guidance_history(self.study, self.subject_id()))
             self.message.setText("armed: press Space or Record to start")
         except AnkleCamError as exc:
             self.message.setText(str(exc))

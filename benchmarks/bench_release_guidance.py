@@ -1,22 +1,23 @@
-"""Guidance before the release (issue 34, item 7): how much it lowers the share of poorly determined trials, on
-the virtual lab (rendered frames, two MJPG videos, the app's analysis), with a person-like subject (PERSON_LIKE:
-pushes from 0.35 to 1.3 times 0.1 rad, k falling with the amplitude, between-trial and marker-on-clothing
-variation).
+"""Guidance before the release (issue 34, item 7): what makes a virtual-lab trial poorly determined, and whether
+pushing further helps, on rendered trials (two MJPG videos, the app's own analysis).
 
-Each trial is recorded twice over: as the simulated experimenter pushes unguided (the push drawn), and guided:
-the guidance (core.analysis.release_guidance) is read from that trial's angle while held, before the release
-(the marker noise of its still windows, C from the subject's earlier guided trials, DEFAULT_CONSTANT before
-any); when the hold is short of the guided angle the experimenter pushes further, to it (at most MAX_PUSH_RAD,
-a push a clinician would still give), and that trial is recorded instead. Prints the share poorly determined
-(b or k_s's 95 % interval wider than +-25 %) or without an estimate in each arm, with exact 95 % intervals,
-and the model check: w against sigma / A over the unguided trials (the slope of log w on log(sigma / A), 1 in
-the model) and C's spread.
+Subjects are drawn with damping ratios across 0.3-1.1 (stratified, before the drawn push moves k) and marker
+noise 1-2 x PERSON_LIKE's. Each is recorded at its drawn push (PERSON_LIKE's push factor), then pushed twice as
+far (at most MAX_PUSH_RAD) with its stiffness following the amplitude as PERSON_LIKE has it (k ~ push^-0.15, b
+unchanged: Loram et al. 2007), and pushed twice as far with k unchanged (a linear subject, the model's assumption). Prints per trial the true
+zeta, the hold's jitter sigma (read live, core.analysis.hold_reading) and the release amplitude A, and the
+larger relative 95 % half-width w of b and k_s; then how well log zeta and log(sigma / A) each explain log w (the
+guidance's model said w = C sigma / A), and the share poorly determined (w > 0.25, an open interval or no
+estimate) in each arm, with exact 95 % intervals.
 
-    .venv/bin/python benchmarks/bench_release_guidance.py [--subjects 4] [--trials 6] [--jobs 2] [--world W]
+    .venv/bin/python benchmarks/bench_release_guidance.py [--subjects 12] [--jobs 2]
+    .venv/bin/python benchmarks/bench_release_guidance.py --angle-records 240
 
-Worlds: "person" (PERSON_LIKE as the app's virtual lab has it), "damped, noisier" (damping ratios 0.4-0.9, twice
-its marker noise) and "stiff-damped, noisy" (0.6-1.2 and 4 x its marker noise: loose clothing, dim light), where
-poorly determined trials are common.
+--angle-records N: the exploration, on N cheap trials (the virtual subject's angle and its markers' motion on
+the body sampled at 30 fps, no rendering, the same analysis): every factor drawn at random (zeta 0.25-1.2, push
+0.35-1.8 x 0.1 rad with k fixed, marker noise 1-4 x PERSON_LIKE's, the subject's own torque after the release
+0-60 N m held 0.15-0.4 s, 8-20 s recorded), then how much of log w each explains, and the share poorly
+determined by zeta.
 """
 
 from __future__ import annotations
@@ -37,21 +38,43 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 DURATION_S = 12.0
 MAX_PUSH_RAD = 0.16  # about 9 deg: a push a clinician still gives a standing adult
-# world: (zeta range of the subjects, marker noise factor on PERSON_LIKE's)
-WORLDS = {"person": ((0.25, 0.6), 1.0),
-          "damped, noisier": ((0.4, 0.9), 2.0),
-          "stiff-damped, noisy": ((0.6, 1.2), 4.0)}  # damping near critical, markers on loose clothing, dim light
+ZETA_RANGE = (0.3, 1.1)
+NOISE_RANGE = (1.0, 2.0)  # marker noise, times PERSON_LIKE's
+ARMS = ("drawn push", "2 x, k falls", "2 x, k fixed")
+POORLY = 0.25  # core.analysis.release.POORLY_DETERMINED_HALF_WIDTH
 
 
-def _variation(world: str):
+def relative_half_width(trial: dict) -> float:
+    """The larger relative 95 % half-width of b and k_s of a trial's summary: inf when an interval is open, NaN
+    when the trial has no estimate."""
+    widths = []
+    for key in ("b", "k_s"):
+        value, ci = trial.get(key), trial.get(f"{key}_ci95")
+        if value is None or not ci or not math.isfinite(value) or value <= 0 or any(math.isnan(v) for v in ci):
+            return float("nan")
+        widths.append((ci[1] - ci[0]) / 2 / value if all(math.isfinite(v) for v in ci) else math.inf)
+    return max(widths)
+
+
+def true_zeta(spec) -> float:
+    from core.analysis.pendulum import inertia_from_mass
+
+    k_s = spec.k - spec.mass_kg * 9.81 * spec.h_m
+    return spec.damping() / (2 * math.sqrt(inertia_from_mass(spec.mass_kg, spec.h_m) * k_s))
+
+
+def _variation(noise_factor: float):
     from core.sim.lab import PERSON_LIKE
 
-    f = WORLDS[world][1]
+    f = noise_factor
     return replace(PERSON_LIKE, cog_white_mm=f * PERSON_LIKE.cog_white_mm, cog_slow_mm=f * PERSON_LIKE.cog_slow_mm,
                    ankle_white_mm=f * PERSON_LIKE.ankle_white_mm, ankle_slow_mm=f * PERSON_LIKE.ankle_slow_mm)
 
 
-def _record_and_analyse(spec, seed: int, folder: Path, variation):
+def record_and_measure(spec, seed: int, folder: Path, variation) -> dict:
+    """One rendered trial: w, poorly, A (rad) and the hold's jitter sigma (rad) read from the angle before the
+    release as the live panel reads it."""
+    from core.analysis.hold_reading import hold_reading
     from core.analysis.video_analysis import analyse_videos
     from core.geometry.calibration_io import Calibration
     from core.sim.lab import VirtualLab, record_trial
@@ -60,85 +83,48 @@ def _record_and_analyse(spec, seed: int, folder: Path, variation):
     calibration = Calibration(cameras=[c.as_dlt_camera() for c in lab.cameras])
     folder.mkdir(parents=True, exist_ok=True)
     videos, _ = record_trial(lab, folder, duration_s=spec.duration_s)
-    return analyse_videos(calibration, videos, mass_kg=spec.mass_kg, out_dir=folder, plots=False)
-
-
-def _outcome(analysis) -> dict:
-    """poorly: poorly determined or no estimate; w, A, the hold's record for the guidance."""
-    from core.analysis.release_guidance import relative_half_width
-
-    r = analysis.result
-    if r is None:
-        return {"poorly": True, "estimate": False, "w": math.nan, "A": math.nan}
-    d = analysis.summary()
-    trial = {"b": d.get("b"), "k_s": d.get("k_s"), "b_ci95": d.get("b_ci95"), "k_s_ci95": d.get("k_s_ci95")}
-    return {"poorly": bool(d.get("poorly_determined")), "estimate": True, "w": relative_half_width(trial),
-            "A": math.radians(d["release_amplitude_deg"]) if d.get("release_amplitude_deg") else math.nan,
-            "t_release_s": d.get("t_release_s"), "k": d.get("k")}
-
-
-def _held_record(analysis, t_release_s: float):
-    """The angle up to just before the release, as the experimenter saw it live (t from the recording's start)."""
+    analysis = analyse_videos(calibration, videos, mass_kg=spec.mass_kg, out_dir=folder, plots=False)
+    out = {"zeta": true_zeta(spec), "push_rad": spec.push_rad, "w": math.nan, "poorly": True, "A": math.nan,
+           "sigma": math.nan}
     t = np.asarray(analysis.t_s, float)
     theta = analysis.measured_theta_rad()
-    if theta is None or not t.size:
-        return np.array([]), np.array([]), float("nan")
-    keep = t < t_release_s - 0.15
-    return t[keep], np.asarray(theta, float)[keep], float(t[0])
+    if theta is not None and t.size:
+        before = t < t[0] + spec.t_release_s - 0.15
+        out["sigma"] = hold_reading(t[before], np.asarray(theta, float)[before], t_start_s=float(t[0])).noise_rad
+    if analysis.result is not None:
+        d = analysis.summary()
+        out.update(w=relative_half_width(d), poorly=bool(d.get("poorly_determined")),
+                   A=math.radians(d["release_amplitude_deg"]) if d.get("release_amplitude_deg") else math.nan)
+    return out
 
 
-def run_subject(subject: int, trials: int, work: str, world: str = "person") -> list[dict]:
-    from core.analysis.release_guidance import EarlierTrial, earlier_trial, guidance
+def run_subject(subject: int, n_subjects: int, work: str) -> dict:
     from core.sim.lab import PERSON_LIKE, SubjectSpec, varied_subject
 
-    rng = np.random.default_rng([2034, subject])
+    rng = np.random.default_rng([2034, 7, subject])
+    lo, hi = ZETA_RANGE
+    zeta = lo + (hi - lo) * (subject + rng.uniform()) / n_subjects  # stratified over the range
+    noise = float(rng.uniform(*NOISE_RANGE))
     base = SubjectSpec(mass_kg=float(rng.uniform(60, 90)), h_m=float(rng.uniform(0.9, 1.1)),
-                       k=float(rng.uniform(900, 1300)), zeta=float(rng.uniform(*WORLDS[world][0])),
-                       duration_s=DURATION_S)
-    variation = _variation(world)
-    earlier: list[EarlierTrial] = []
-    rows = []
-    for n in range(trials):
-        spec = varied_subject(base, variation, np.random.default_rng([2034, subject, n]))
-        seed = 100 * subject + n
-        t0 = time.perf_counter()
-        unguided = _record_and_analyse(spec, seed, Path(work) / f"s{subject}-t{n}-unguided", variation)
-        u = _outcome(unguided)
-        row = {"subject": subject, "trial": n, "push_rad": spec.push_rad, "unguided": u}
-        t_rel = u.get("t_release_s") or (spec.t_release_s + float(unguided.t_s[0]) if len(unguided.t_s) else 0.0)
-        t, theta, t_start = _held_record(unguided, t_rel)
-        g = guidance(t, theta, earlier, t_start_s=t_start)
-        row.update(noise_rad=g.noise_rad, hold_rad=g.hold_rad, guided_rad=g.guided_rad, state=g.state,
-                   from_trials=g.from_trials)
-        if g.state == "held" and math.isfinite(g.guided_rad) and g.hold_rad < g.guided_rad:
-            factor = min(g.guided_rad, MAX_PUSH_RAD) / g.hold_rad
-            if factor > 1.0:
-                # pushed further: the same subject, k falling with the amplitude as PERSON_LIKE has it
-                pushed = replace(spec, push_rad=spec.push_rad * factor,
-                                 k=max(spec.k * factor ** PERSON_LIKE.k_amplitude_exponent,
-                                       1.2 * spec.mass_kg * 9.81 * spec.h_m))
-                guided = _record_and_analyse(pushed, seed, Path(work) / f"s{subject}-t{n}-guided", variation)
-                row.update(pushed_further=True, capped=g.guided_rad > MAX_PUSH_RAD, guided=_outcome(guided))
-            else:
-                row.update(pushed_further=False, capped=True, guided=u)
-                guided = unguided
-        else:
-            row.update(pushed_further=False, capped=False, guided=u)
-            guided = unguided
-        out = row["guided"]
-        if out["estimate"]:  # as core.study.subject_stats.guidance_history has it
-            learnt = earlier_trial(guided.summary(), guided.t_s, guided.measured_theta_rad())
-            if learnt is not None:
-                earlier.append(learnt)
-        row["seconds"] = time.perf_counter() - t0
-        rows.append(row)
-        print(f"subject {subject} trial {n}: push {math.degrees(spec.push_rad):.1f} deg, noise "
-              f"{math.degrees(g.noise_rad):.3f} deg, guided {math.degrees(g.guided_rad):.1f} deg (C from "
-              f"{g.from_trials}), unguided {'poorly' if u['poorly'] else 'well'} (w {u['w']:.2f}, A "
-              f"{math.degrees(u['A']):.1f} deg), guided {'poorly' if out['poorly'] else 'well'} (w {out['w']:.2f}, "
-              f"A {math.degrees(out['A']):.1f} deg){', pushed further' if row['pushed_further'] else ''} "
-              f"[{row['seconds']:.0f} s]", flush=True)
-    return rows
+                       k=float(rng.uniform(900, 1300)), zeta=zeta, duration_s=DURATION_S)
+    variation = _variation(noise)
+    spec = varied_subject(base, variation, rng)
+    factor = min(2.0, MAX_PUSH_RAD / spec.push_rad)
+    mgh = spec.mass_kg * 9.81 * spec.h_m
+    specs = {"drawn push": spec,
+             "2 x, k falls": replace(spec, push_rad=spec.push_rad * factor,
+                                     k=max(spec.k * factor ** PERSON_LIKE.k_amplitude_exponent, 1.2 * mgh)),
+             "2 x, k fixed": replace(spec, push_rad=spec.push_rad * factor)}
+    t0 = time.perf_counter()
+    row = {"subject": subject, "noise_factor": noise}
+    for i, arm in enumerate(ARMS):
+        row[arm] = record_and_measure(specs[arm], 100 * subject + 1, Path(work) / f"s{subject}-{i}", variation)
+    row["seconds"] = time.perf_counter() - t0
+    parts = [f"{arm}: push {math.degrees(r['push_rad']):.1f} deg, zeta {r['zeta']:.2f}, w {r['w']:.2f}"
+             for arm, r in ((a, row[a]) for a in ARMS)]
+    print(f"subject {subject} (noise {noise:.1f} x, sigma {math.degrees(row[ARMS[0]]['sigma']):.3f} deg): "
+          f"{'; '.join(parts)} [{row['seconds']:.0f} s]", flush=True)
+    return row
 
 
 def share_text(k: int, n: int) -> str:
@@ -147,53 +133,123 @@ def share_text(k: int, n: int) -> str:
     return f"{k}/{n} = {100 * k / n:.0f} % (95 % interval {100 * lo:.0f}-{100 * hi:.0f} %)"
 
 
+def r_squared(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """(R^2, slope) of the least-squares line of y on x."""
+    slope, intercept = np.polyfit(x, y, 1)
+    return 1.0 - np.var(y - slope * x - intercept) / np.var(y), float(slope)
+
+
+def angle_record_trial(spec, variation, seed: int, fps: float = 30.0) -> dict:
+    """A trial without rendering: the subject's angle (SubjectMotion) and the markers' motion on the body sampled
+    at fps, analysed as a recording's markers are."""
+    from core.analysis.hold_reading import hold_reading
+    from core.analysis.trial import analyse_markers
+    from core.errors import AnkleCamError
+    from core.sim.lab import SIM_RATE_HZ, SubjectMotion, marker_positions
+    from core.sway.angle import sway_angle
+
+    motion = SubjectMotion(spec, seed=seed, variation=variation)
+    t = np.arange(0.0, spec.duration_s, 1.0 / fps)
+    ankle, cog = marker_positions(spec, motion.theta_at(t))
+    i = np.clip(np.round(t * SIM_RATE_HZ).astype(int), 0, motion.t_s.size - 1)
+    ankle, cog = ankle + motion.marker_noise_mm[i, 0], cog + motion.marker_noise_mm[i, 1]
+    before = t < spec.t_release_s - 0.15
+    sigma = hold_reading(t[before], sway_angle(ankle, cog).theta_rad[before], t_start_s=0.0).noise_rad
+    try:
+        d = analyse_markers(t, ankle, cog, mass_kg=spec.mass_kg).as_dict()
+    except AnkleCamError:
+        return {"w": math.inf, "poorly": True, "sigma": sigma}
+    return {"w": relative_half_width(d), "poorly": bool(d.get("poorly_determined")), "sigma": sigma}
+
+
+def explore_angle_records(n: int) -> None:
+    from core.sim.lab import SubjectSpec
+
+    rng = np.random.default_rng(34)
+    rows = []
+    t0 = time.perf_counter()
+    for i in range(n):
+        p = dict(zeta=rng.uniform(0.25, 1.2), push=0.1 * rng.uniform(0.35, 1.8),
+                 noise=float(np.exp(rng.uniform(0, np.log(4)))), active=rng.uniform(0, 60),
+                 reaction=rng.uniform(0.15, 0.4), duration=rng.uniform(8, 20), k=rng.uniform(900, 1300),
+                 mass=rng.uniform(60, 90), h=rng.uniform(0.9, 1.1))
+        spec = SubjectSpec(mass_kg=p["mass"], h_m=p["h"], k=p["k"], zeta=p["zeta"], push_rad=p["push"],
+                           active_nm=p["active"], reaction_s=p["reaction"], duration_s=p["duration"])
+        rows.append({**p, "zeta": true_zeta(spec), **angle_record_trial(spec, _variation(p["noise"]), 1000 + i)})
+    print(f"{n} angle-record trials (no rendering), every factor drawn at random; {time.perf_counter() - t0:.0f} s")
+    print(f"poorly determined or no estimate: {share_text(sum(r['poorly'] for r in rows), n)}")
+    finite = [r for r in rows if math.isfinite(r["w"]) and r["w"] > 0 and math.isfinite(r["sigma"])]
+    w = np.log([r["w"] for r in finite])
+    factors = {"log zeta": np.log([r["zeta"] for r in finite]),
+               "log(sigma / push)": np.log([r["sigma"] / r["push"] for r in finite]),
+               "log marker noise": np.log([r["sigma"] for r in finite]),
+               "log push": np.log([r["push"] for r in finite]),
+               "reaction torque (N m)": np.array([r["active"] for r in finite]),
+               "reaction time (s)": np.array([r["reaction"] for r in finite]),
+               "log duration": np.log([r["duration"] for r in finite])}
+    print(f"log w over the {len(finite)} trials with finite intervals (w: the larger relative 95 % half-width of b "
+          f"and k_s), each factor alone:")
+    for name, x in factors.items():
+        r2, slope = r_squared(x, w)
+        print(f"  {name:22s} R^2 {r2:.2f}, slope {slope:+.2f}, Spearman rho {scipy.stats.spearmanr(x, w)[0]:+.2f}")
+    m = np.column_stack([np.ones_like(w)] + [factors[k] for k in ("log zeta", "log(sigma / push)",
+                                                                   "reaction torque (N m)")])
+    coef, *_ = np.linalg.lstsq(m, w, rcond=None)
+    print(f"  log zeta, log(sigma / push) and the reaction torque together: R^2 "
+          f"{1 - np.var(w - m @ coef) / np.var(w):.2f}, slopes {coef[1]:+.2f}, {coef[2]:+.2f}, {coef[3]:+.3f} per N m")
+    for lo, hi in ((0.0, 0.5), (0.5, 0.7), (0.7, 0.85), (0.85, 1.0), (1.0, 9.0)):
+        band = [r for r in rows if lo <= r["zeta"] < hi]
+        if band:
+            print(f"  zeta {lo:g}-{hi:g}: poorly {share_text(sum(r['poorly'] for r in band), len(band))}, median w "
+                  f"{np.median([r['w'] for r in band]):.2f}")
+    band = [r for r in rows if 0.5 <= r["zeta"] < 0.85]
+    for name, key in (("sigma / push", None), ("reaction torque", "active")):
+        x = np.array([r["sigma"] / r["push"] if key is None else r[key] for r in band])
+        q = np.quantile(x, [1 / 3, 2 / 3])
+        parts = [[r for r, v in zip(band, x) if sel(v)] for sel in (lambda v: v < q[0],
+                                                                  lambda v: q[0] <= v < q[1], lambda v: v >= q[1])]
+        counts = ", ".join(f"{sum(r['poorly'] for r in part)}/{len(part)}" for part in parts)
+        print(f"  zeta 0.5-0.85, by {name} tertile (low, middle, high): poorly {counts}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--subjects", type=int, default=4)
-    parser.add_argument("--trials", type=int, default=6)
+    parser.add_argument("--subjects", type=int, default=12)
     parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--world", choices=sorted(WORLDS), default="person")
+    parser.add_argument("--angle-records", type=int, default=0, help="run the exploration on this many cheap trials")
     args = parser.parse_args()
-    from core.analysis.release_guidance import DEFAULT_CONSTANT, MARGIN
-
+    if args.angle_records:
+        explore_angle_records(args.angle_records)
+        return
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as work, ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        rows = [r for rs in pool.map(run_subject, range(args.subjects), [args.trials] * args.subjects,
-                                     [work] * args.subjects, [args.world] * args.subjects) for r in rs]
+        rows = list(pool.map(run_subject, range(args.subjects), [args.subjects] * args.subjects,
+                             [work] * args.subjects))
     n = len(rows)
-    zetas, noise = WORLDS[args.world]
-    print(f"\nworld '{args.world}': zeta {zetas[0]:g}-{zetas[1]:g}, marker noise {noise:g} x PERSON_LIKE's; "
-          f"{args.subjects} virtual subjects x {args.trials} trials, {DURATION_S:g} s each, "
-          f"guided angle = C sigma / 0.25 x {MARGIN} (DEFAULT_CONSTANT {DEFAULT_CONSTANT:g} before a subject's "
-          f"first analysed trial), pushes at most {math.degrees(MAX_PUSH_RAD):.1f} deg; "
-          f"{time.perf_counter() - t0:.0f} s")
-    for arm in ("unguided", "guided"):
-        poorly = sum(r[arm]["poorly"] for r in rows)
-        none = sum(not r[arm]["estimate"] for r in rows)
-        print(f"{arm:9s} poorly determined or no estimate: {share_text(poorly, n)}; of them without an estimate "
-              f"{none}")
-    pushed = sum(r["pushed_further"] for r in rows)
-    capped = sum(r["capped"] for r in rows)
-    print(f"guided: pushed further in {pushed} of {n} trials ({capped} of them short of the guided angle at the "
-          f"{math.degrees(MAX_PUSH_RAD):.1f} deg limit)")
-    fixed = sum(r["unguided"]["poorly"] and not r["guided"]["poorly"] for r in rows)
-    spoilt = sum(not r["unguided"]["poorly"] and r["guided"]["poorly"] for r in rows)
-    print(f"trials poorly determined unguided and well guided: {fixed}; the other way round: {spoilt}")
-    # the model: w = C sigma / A
-    pts = [(r["unguided"]["w"], r["noise_rad"] / r["unguided"]["A"]) for r in rows
-           if r["unguided"]["estimate"] and all(math.isfinite(v) and v > 0 for v in
-                                                (r["unguided"]["w"], r["noise_rad"], r["unguided"]["A"]))]
-    pts += [(r["guided"]["w"], r["noise_rad"] / r["guided"]["A"]) for r in rows
-            if r["pushed_further"] and r["guided"]["estimate"] and all(
-                math.isfinite(v) and v > 0 for v in (r["guided"]["w"], r["noise_rad"], r["guided"]["A"]))]
-    if len(pts) >= 3:
-        w, x = np.log(np.array(pts)).T
-        slope, intercept = np.polyfit(x, w, 1)
-        c = np.exp(w - x)
-        print(f"model check over {len(pts)} analysed trials: log w = {slope:.2f} log(sigma / A) + {intercept:.2f} "
-              f"(the model: slope 1); C = w A / sigma median {np.median(c):.0f}, quartiles {np.percentile(c, 25):.0f}"
-              f"-{np.percentile(c, 75):.0f}; Spearman rho of w and sigma / A "
-              f"{scipy.stats.spearmanr(np.exp(w), np.exp(x))[0]:.2f}")
+    print(f"\n{n} virtual subjects, zeta {ZETA_RANGE[0]:g}-{ZETA_RANGE[1]:g} (stratified), marker noise "
+          f"{NOISE_RANGE[0]:g}-{NOISE_RANGE[1]:g} x PERSON_LIKE's, {DURATION_S:g} s trials, pushed further at most "
+          f"{math.degrees(MAX_PUSH_RAD):.1f} deg; {time.perf_counter() - t0:.0f} s")
+    for arm in ARMS:
+        print(f"{arm:13s} poorly determined or no estimate: {share_text(sum(r[arm]['poorly'] for r in rows), n)}")
+    for arm in ARMS[1:]:
+        worse = sum(r[arm]["poorly"] and not r[ARMS[0]]["poorly"] for r in rows)
+        better = sum(r[ARMS[0]]["poorly"] and not r[arm]["poorly"] for r in rows)
+        wider = sum(r[arm]["w"] > r[ARMS[0]]["w"] for r in rows if math.isfinite(r[ARMS[0]]["w"]))
+        dz = np.median([r[arm]["zeta"] / r[ARMS[0]]["zeta"] for r in rows])
+        print(f"{arm}: well -> poorly {worse}, poorly -> well {better}, interval wider than at the drawn push in "
+              f"{wider} of {n}; zeta x {dz:.2f} (median)")
+    pts = [(r[a]["w"], r[a]["zeta"], r[a]["sigma"] / r[a]["A"]) for r in rows for a in ARMS
+           if all(math.isfinite(v) and v > 0 for v in (r[a]["w"], r[a]["sigma"], r[a]["A"]))]
+    if len(pts) >= 4:
+        w, z, s = np.log(np.array(pts)).T
+        r2z, slope_z = r_squared(z, w)
+        r2s, slope_s = r_squared(s, w)
+        both, *_ = np.linalg.lstsq(np.column_stack([np.ones_like(w), z, s]), w, rcond=None)
+        r2b = 1.0 - np.var(w - np.column_stack([np.ones_like(w), z, s]) @ both) / np.var(w)
+        print(f"over {len(pts)} trials with a finite interval: log w on log zeta R^2 {r2z:.2f} (slope {slope_z:.1f}); "
+              f"on log(sigma / A) R^2 {r2s:.2f} (slope {slope_s:.2f}, the guidance's model: 1); both R^2 {r2b:.2f} "
+              f"(slopes {both[1]:.1f}, {both[2]:.2f}); Spearman rho of w and zeta "
+              f"{scipy.stats.spearmanr(w, z)[0]:.2f}, of w and sigma / A {scipy.stats.spearmanr(w, s)[0]:.2f}")
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.alone]
 # missed exposures would fail the trials for a reason that is the simulator's, not the app's. The 30 fps load
 # is measured by benchmarks/soak_live.py.
 GUI_TEST_TIMING = tuple(replace(t, fps=15.0) for t in DEFAULT_TIMING)
+TARGET_WORDS = ("needed", "push", "let go", "far enough")  # what the release guidance said; the hold reading does not
 
 
 def _true_calibration(lab, **kw):
@@ -874,19 +875,24 @@ def test_a_trial_losing_frames_is_stopped_and_repeated_at_once_keeping_what_it_r
     try:
         repeat = window.findChild(type(window.trial.arm_button), "repeatTrial")
         assert not repeat.isVisible()  # only while a recording loses frames
-        guidance = window.findChild(type(window.trial.message), "releaseGuidanceText")
-        assert guidance.text() == "release guidance: shown while a trial records"
+        hold = window.findChild(type(window.trial.message), "holdReading")
+        assert hold.text() == "hold: shown while a trial records"
         qtbot.mouseClick(window.trial.arm_button, Qt.LeftButton)
         qtbot.mouseClick(window.trial.record_button, Qt.LeftButton)
-        # issue 34, item 7: while held, the angle the release needs, from the marker noise measured so far
-        qtbot.waitUntil(lambda: " deg" in guidance.text(), timeout=20000)
-        assert "marker noise" in guidance.toolTip().lower() and "C = " in guidance.toolTip()
+        # issue 34, item 7: while held, the marker jitter, and no target angle to push to (the evidence does not
+        # support one: docs/release-guidance.md); the first trial's plane of sway is found during the push, so
+        # how far back the hold is from the quiet stance is not known in it
+        qtbot.waitUntil(lambda: hold.text().startswith("held "), timeout=20000)
+        text = hold.text()
+        assert text.startswith("held how far back is not known (the quiet stance was not seen); marker jitter "), text
+        assert not any(word in text for word in TARGET_WORDS), text
+        assert "No target angle" in hold.toolTip()
         qtbot.waitUntil(repeat.isVisible, timeout=15000)
         first = window.service.trial
         _shot(window, "main-recording-stop-and-repeat")
         qtbot.mouseClick(repeat, Qt.LeftButton)
         assert window.service.state == State.ARMED
-        qtbot.waitUntil(lambda: guidance.text() == "release guidance: shown while a trial records", timeout=3000)
+        qtbot.waitUntil(lambda: hold.text() == "hold: shown while a trial records", timeout=3000)
         assert not repeat.isVisible() and not window.findChild(type(window.trial.message), "lossWarning").isVisible()
         stopped = next(t for t in study.trials("S01") if t["id"] == first["id"])
         assert stopped["state"] == "interrupted" and stopped["accepted"] == 0
@@ -899,6 +905,10 @@ def test_a_trial_losing_frames_is_stopped_and_repeated_at_once_keeping_what_it_r
         qtbot.mouseClick(window.trial.record_button, Qt.LeftButton)  # the repeat is the next trial
         assert window.service.state == State.RECORDING
         assert window.service.trial["number"] == first["number"] + 1
+        # the plane of sway now known from the start, the hold reads how far back it is from the quiet stance
+        qtbot.waitUntil(lambda: "deg back from the quiet stance; marker jitter" in hold.text(), timeout=20000)
+        assert hold.text().startswith("held ") and not any(word in hold.text() for word in TARGET_WORDS)
+        _shot(window, "main-recording-held")
     finally:
         window.shutdown()
         study.close()

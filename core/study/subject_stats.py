@@ -24,7 +24,6 @@ from core.analysis import pooled as pooled_module, release as release_module
 from core.analysis.pooled import MIN_TRIALS, PooledEstimate, TrialRecord, pooled_fit
 from core.analysis.pendulum import G_M_S2
 from core.analysis.release import max_reaction_nm
-from core.analysis.release_guidance import EarlierTrial, earlier_trial
 from core.errors import AnkleCamError, EstimationError, InputError
 from core.study.store import Study
 from core.tables import parse_float, read_csv_rows
@@ -279,20 +278,3 @@ def retest_reliability(study: Study) -> tuple[dict, str]:
             return {}, str(exc)
     return out, ""
 
-
-def guidance_history(study: Study, subject_id: str) -> list[EarlierTrial]:
-    """What the release guidance (core.analysis.release_guidance) learns from the subject's analysed trials:
-    an EarlierTrial per trial with an estimate whose per-frame record can be read (the others are left out;
-    their reasons are the trial list's)."""
-    out = []
-    for trial in study.trials(subject_id):
-        if trial["k"] is None or trial.get("release_amplitude_deg") is None:
-            continue
-        try:
-            record = read_fitted_record(study, trial)
-        except AnkleCamError:
-            continue
-        earlier = earlier_trial(trial, record.t_s, record.theta_rad)
-        if earlier is not None:
-            out.append(earlier)
-    return out
