@@ -906,7 +906,8 @@ def test_a_trial_losing_frames_is_stopped_and_repeated_at_once_keeping_what_it_r
         assert window.service.state == State.RECORDING
         assert window.service.trial["number"] == first["number"] + 1
         # the plane of sway now known from the start, the hold reads how far back it is from the quiet stance
-        qtbot.waitUntil(lambda: "deg back from the quiet stance; marker jitter" in hold.text(), timeout=20000)
+        qtbot.waitUntil(lambda: hold.text().startswith("held "), timeout=20000)
+        assert "deg back from the quiet stance; marker jitter" in hold.text(), hold.text()
         assert hold.text().startswith("held ") and not any(word in hold.text() for word in TARGET_WORDS)
         _shot(window, "main-recording-held")
     finally:

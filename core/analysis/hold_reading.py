@@ -5,10 +5,11 @@ jitters while the angle is still. Qt-free; the app shows it under the live plot 
 It shows no target angle. A guidance that did (the hold against C x jitter / 0.25, the release amplitude the
 model w = C sigma / A says a trial needs for a +-25 % interval, C learnt from the subject's earlier trials) was
 measured on the virtual lab and did not lower the share of poorly determined trials: there the width of b's and
-k_s's intervals is set by the subject's damping ratio (log w on log zeta: R^2 0.65, slope 3.9 over 240 trials),
-hardly by jitter over amplitude (R^2 0.03), and pushing further made trials worse, because stiffness falls
-with the sway amplitude, so k_s = k - m g h falls several times faster and zeta rises towards 1
-(docs/release-guidance.md, docs/benchmarks/release-guidance.txt, benchmarks/bench_release_guidance.py).
+k_s's intervals is set by the subject's damping ratio (log w on log zeta: R^2 0.56, slope 3, over 198 trials
+with every factor drawn at random), hardly by jitter over amplitude (R^2 0.02), and pushing further made trials
+worse, because stiffness falls with the sway amplitude, so k_s = k - m g h falls several times faster and zeta
+rises towards 1 (docs/release-guidance.md, docs/benchmarks/release-guidance.txt,
+benchmarks/bench_release_guidance.py).
 
 sigma is the angle's jitter while it is still: the SD about a straight line over each still window of
 WINDOW_S (the quiet stance before the push, the hold), pooled over the windows seen so far.
@@ -24,7 +25,7 @@ import numpy as np
 WINDOW_S = 0.8  # a still window: long enough for a jitter, short beside a 2 s hold
 STILL_SLOPE_RAD_S = 0.01  # still: the line through the window moves less than this (0.6 deg/s)...
 STILL_JITTER_RAD = 0.006  # ... and the angle stays within this SD of it (0.34 deg)
-MIN_WINDOW_SAMPLES = 8
+MIN_WINDOW_SAMPLES = 6  # a 0.8 s window holds 8 at 10 frame pairs a second (15 fps, a camera losing a third)
 QUIET_S = 0.6  # the quiet stance: the first still window of the recording, before the push
 MIN_HOLD_RAD = 0.01  # held: still and at least this far from the quiet stance (0.6 deg)
 STATES = ("waiting", "quiet", "moving", "held", "released")
@@ -84,7 +85,7 @@ def _windows(t: np.ndarray, th: np.ndarray) -> list[tuple[float, float, float, b
     starts = np.searchsorted(t, edges)
     ends = np.searchsorted(t, edges + WINDOW_S)
     for i0, i1 in zip(starts, ends):
-        if i1 - i0 < MIN_WINDOW_SAMPLES or t[i1 - 1] - t[i0] < 0.75 * WINDOW_S:
+        if i1 - i0 < MIN_WINDOW_SAMPLES or t[i1 - 1] - t[i0] < 0.6 * WINDOW_S:
             continue
         slope, jitter = _line_fit(t[i0:i1], th[i0:i1])
         still = abs(slope) < STILL_SLOPE_RAD_S and jitter < STILL_JITTER_RAD
