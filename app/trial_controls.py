@@ -13,7 +13,6 @@ from app.subject_dialog import SubjectDialog
 from core.errors import AnkleCamError
 from core.study.records import FiledTrial
 from core.study.report import frame_counts_text
-from core.study.subject_stats import guidance_history
 from core.study.session import Action, State, allows
 from core.study.trials import AnalysisRequest, AnalysisRequested, StateChanged, TrialFiled
 
@@ -126,7 +125,6 @@ class TrialControls(QGroupBox):
     def arm(self) -> None:
         try:
             self.service.arm(self.subject_id())
-            self.window.live.release_guidance.set_earlier(guidance_history(self.study, self.subject_id()))
             self.message.setText("armed: press Space or Record to start")
         except AnkleCamError as exc:
             self.message.setText(str(exc))
