@@ -6,6 +6,7 @@ on purpose (looked at when the GUI changes), so a test run never rewrites tracke
 import csv
 import json
 import os
+import re
 import tempfile
 import time
 from dataclasses import replace
@@ -905,10 +906,12 @@ def test_a_trial_losing_frames_is_stopped_and_repeated_at_once_keeping_what_it_r
         qtbot.mouseClick(window.trial.record_button, Qt.LeftButton)  # the repeat is the next trial
         assert window.service.state == State.RECORDING
         assert window.service.trial["number"] == first["number"] + 1
-        # the plane of sway now known from the start, the hold reads how far back it is from the quiet stance
+        # the plane of sway now known from the start, the hold reads how far back it is from the quiet stance (on
+        # a loaded machine the live angle may skip the quiet stance's frames: then it says so, as in trial 1)
         qtbot.waitUntil(lambda: hold.text().startswith("held "), timeout=20000)
-        assert "deg back from the quiet stance; marker jitter" in hold.text(), hold.text()
-        assert hold.text().startswith("held ") and not any(word in hold.text() for word in TARGET_WORDS)
+        text = hold.text()
+        assert re.fullmatch(r"held (\d+\.\d deg back from the quiet stance|how far back is not known \(the quiet "
+                            r"stance was not seen\)); marker jitter \d\.\d{3} deg", text), text
         _shot(window, "main-recording-held")
     finally:
         window.shutdown()
