@@ -12,7 +12,7 @@ Two outputs of a scene:
 - angle_record(scene, rng): markers in 3D (t_s (N,), ankle_mm (N, 3), cog_mm (N, 3)) with white noise at jittered
   30 Hz frame times, for core.analysis.trial.analyse_markers: many trials, fast.
 - pixel_record(scene, rng): two cameras of its own (pinhole, 640x480, 2-3.5 m away, any side view), green
-  sphere markers drawn anti-aliased at their projected size over a textured background with a leg between
+  sphere markers (each pixel's share of rays meeting the sphere) over a textured background with a leg between
   them, motion blur (sub-frame renders over the exposure), optical blur, Gaussian pixel noise, and MJPG
   compression through cv2.imencode / cv2.imdecode; returns (Calibration of the true cameras, [Frame lists]),
   which core.analysis.video_analysis.track_frames and analyse_tracks take as the app's videos.
@@ -243,20 +243,58 @@ LEG_BGR = (0.25, 0.2, 0.45)
 SUBFRAMES = 4
 
 
+SPHERE_SAMPLES = 8  # per pixel side where a sphere's outline crosses the pixel
+
+
+def sphere_coverage(cam: Pinhole, centre_mm: np.ndarray, radius_mm: float, x0: int, y0: int, w: int, h: int,
+                    samples: int = SPHERE_SAMPLES) -> np.ndarray:
+    """(h, w) the share of each pixel of the region whose top-left pixel is (x0, y0) that sees the sphere: the rays
+    through the pixel that meet it, from samples x samples rays on a grid where its outline crosses the pixel (its
+    four corners disagree), one ray elsewhere. This is the sphere's true image (an ellipse off the axis) at its
+    true place: cv2.circle's anti-aliased disc put its own centroid up to 0.25 px (RMS 0.1 px at a radius of
+    3.5-7 px) from the centre it was given, varying with the sub-pixel position, and its area 10-25 % too large."""
+    c = cam.R @ (np.asarray(centre_mm, float) - cam.centre_mm)  # the centre in camera coordinates, mm
+    reach2 = c @ c - radius_mm ** 2
+    fx, fy, px, py = cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2]
+
+    def sees(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Whether the rays through pixel positions u, v (broadcast) meet the sphere."""
+        dx, dy = (u - px) / fx, (v - py) / fy
+        along = dx * c[0] + dy * c[1] + c[2]
+        return (along > 0) & (along * along >= (dx * dx + dy * dy + 1.0) * reach2)
+
+    corners = sees(x0 - 0.5 + np.arange(w + 1)[None, :], y0 - 0.5 + np.arange(h + 1)[:, None]).astype(np.int8)
+    count = corners[:-1, :-1] + corners[1:, :-1] + corners[:-1, 1:] + corners[1:, 1:]
+    alpha = (count == 4).astype(np.float32)
+    rows, cols = np.nonzero((count > 0) & (count < 4))
+    if rows.size:
+        offsets = (np.arange(samples) + 0.5) / samples - 0.5
+        u = (x0 + cols)[:, None, None] + offsets[None, None, :]
+        v = (y0 + rows)[:, None, None] + offsets[None, :, None]
+        alpha[rows, cols] = sees(u, v).mean(axis=(1, 2))
+    return alpha
+
+
 def _draw(image: np.ndarray, cam: Pinhole, ankle: np.ndarray, cog: np.ndarray, radius_mm: float, gain: float,
           offset: np.ndarray) -> None:
-    """The leg and both markers into image (a region of the frame whose top-left pixel is offset (2,)), anti-aliased
-    at 1/16 px (cv2's fixed-point shift), colours scaled by gain."""
+    """The leg (anti-aliased at 1/16 px, cv2's fixed-point shift) and over it both marker spheres
+    (sphere_coverage), into image: a region of the frame whose top-left pixel is offset (2,); colours scaled by
+    gain."""
     (a, c), depth = cam.project(np.vstack([ankle, cog]))
-    a, c = a - offset, c - offset
     shift = 4
     scale = 1 << shift
-    cv2.line(image, tuple(int(round(v * scale)) for v in a), tuple(int(round(v * scale)) for v in c),
+    cv2.line(image, tuple(int(round(v * scale)) for v in a - offset), tuple(int(round(v * scale)) for v in c - offset),
              tuple(gain * v for v in LEG_BGR), max(2, int(cam.K[0, 0] * 60 / depth[1])), cv2.LINE_AA, shift)
-    for p, d in ((a, depth[0]), (c, depth[1])):
-        r = cam.K[0, 0] * radius_mm / d
-        cv2.circle(image, tuple(int(round(v * scale)) for v in p), int(round(r * scale)),
-                   tuple(gain * v for v in MARKER_BGR), -1, cv2.LINE_AA, shift)
+    colour = gain * np.array(MARKER_BGR, np.float32)
+    for centre, p, d in ((ankle, a, depth[0]), (cog, c, depth[1])):
+        reach = cam.K[0, 0] * radius_mm / d + 3  # px around the projected centre; the ellipse is barely larger
+        x0, y0 = (np.floor(p - reach).astype(int) - offset.astype(int)).clip(0)
+        x1, y1 = np.minimum(np.ceil(p + reach).astype(int) - offset.astype(int) + 1, image.shape[1::-1])
+        if x1 <= x0 or y1 <= y0:
+            continue
+        alpha = sphere_coverage(cam, centre, radius_mm, x0 + int(offset[0]), y0 + int(offset[1]), x1 - x0, y1 - y0)
+        region = image[y0:y1, x0:x1]
+        region += alpha[..., None] * (colour - region)
 
 
 def pixel_record(scene: Scene):
