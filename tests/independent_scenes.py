@@ -276,15 +276,15 @@ def sphere_coverage(cam: Pinhole, centre_mm: np.ndarray, radius_mm: float, x0: i
 
 
 def _draw(image: np.ndarray, cam: Pinhole, ankle: np.ndarray, cog: np.ndarray, radius_mm: float, gain: float,
-          offset: np.ndarray) -> None:
+          offset: np.ndarray, leg_bgr: tuple = LEG_BGR) -> None:
     """The leg (anti-aliased at 1/16 px, cv2's fixed-point shift) and over it both marker spheres
-    (sphere_coverage), into image: a region of the frame whose top-left pixel is offset (2,); colours scaled by
-    gain."""
+    (sphere_coverage), into image: a region of the frame whose top-left pixel is offset (2,); colours (0-1)
+    scaled by gain."""
     (a, c), depth = cam.project(np.vstack([ankle, cog]))
     shift = 4
     scale = 1 << shift
     cv2.line(image, tuple(int(round(v * scale)) for v in a - offset), tuple(int(round(v * scale)) for v in c - offset),
-             tuple(gain * v for v in LEG_BGR), max(2, int(cam.K[0, 0] * 60 / depth[1])), cv2.LINE_AA, shift)
+             tuple(gain * v for v in leg_bgr), max(2, int(cam.K[0, 0] * 60 / depth[1])), cv2.LINE_AA, shift)
     colour = gain * np.array(MARKER_BGR, np.float32)
     for centre, p, d in ((ankle, a, depth[0]), (cog, c, depth[1])):
         reach = cam.K[0, 0] * radius_mm / d + 3  # px around the projected centre; the ellipse is barely larger

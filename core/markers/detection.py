@@ -111,42 +111,68 @@ _TO_YCC = np.array([[0.114, 0.587, 0.299],
 _BACKGROUND_SIGMA_PX = 2.0
 _BACKGROUND_TAPS = np.exp(-0.5 * (np.arange(-8, 9) / _BACKGROUND_SIGMA_PX) ** 2)  # to 4 sigma, as OpenCV's
 _BACKGROUND_TAPS /= _BACKGROUND_TAPS.sum()
+# The mix is measured within 2 px of the cluster (a 3 px reach was worse on the virtual lab's side view: other
+# edges of the body come into it).
+_NEAR_PX = 2
+# Each channel of the mix is weighted by how well it is known: 1 / (its floor^2 + the variance of the background
+# in a ring 4 px wide around the marker). The floor is the error of a channel on a plain background: MJPG
+# halves chroma and quantises it more coarsely than luma (with the background known, the chroma's centroid of
+# rendered markers at quality 60-90 scattered about 5x the luma's). A background of two colours (the marker at
+# the end of a limb, on the body's outline) is not known behind the marker in the channels where they differ, and
+# the ring's variance says so. On rendered spheres of 3.5-8 px radius at the end of a limb of any colour, with
+# blur, noise and MJPG 60-95, these weights took the centroid's RMS error from 0.23-0.24 px (equal weights) to
+# 0.14-0.15 px, and without MJPG from 0.09-0.17 px to 0.04-0.07 px (tests/test_markers.py holds one). On the
+# virtual lab's side view the steady bias fell from 0.09 to 0.08 px and the frame-to-frame scatter rose from 0.05
+# to 0.06 px: where the trunk and the wall differ, that channel counts less.
+_RING_PX = 4
+_CHANNEL_FLOOR = np.array([2.0, 6.0, 6.0])  # Y, Cb, Cr: DN
 _MIN_CONTRAST2 = 25.0  # squared YCC distance of marker to background below which the mix cannot be told
 
 
 @compiled(nogil=True)
-def _alpha_sums(patch, inside, to_ycc, taps, min_contrast2):
-    """Alpha-weighted sums over a patch around one cluster: (sum alpha, sum alpha x, sum alpha y), x and y the
-    patch's column and row. patch: (h, w, 3) uint8 BGR; inside: (h, w) uint8, 1 = the cluster's pixels.
-
-    Each pixel near the cluster (within 2 px: a 5x5 dilation) is a mix alpha M + (1 - alpha) B of the marker's
-    colour M (the median of the cluster's core, a 3x3 erosion) and the background B behind it, filled in from
-    the pixels beyond `near` (so a marker in front of an edge between two colours is still measured right)."""
-    h, w = inside.shape
-    near = np.zeros((h, w), np.bool_)
-    core = np.zeros((h, w), np.bool_)
-    n_core = 0
+def _dilate(mask, radius):
+    """(h, w) bool: within radius px (a square) of a True of mask (h, w), by a row pass and a column pass."""
+    h, w = mask.shape
+    rows = np.zeros((h, w), np.bool_)
     for i in range(h):
         for j in range(w):
-            hit, full = False, True
-            for di in range(-2, 3):
-                for dj in range(-2, 3):
-                    ii, jj = i + di, j + dj
-                    if 0 <= ii < h and 0 <= jj < w:
-                        if inside[ii, jj]:
-                            hit = True
-                        elif -1 <= di <= 1 and -1 <= dj <= 1:
-                            full = False
-            near[i, j] = hit
-            if full and inside[i, j]:
+            if mask[i, j]:
+                for jj in range(max(j - radius, 0), min(j + radius + 1, w)):
+                    rows[i, jj] = True
+    out = np.zeros((h, w), np.bool_)
+    for i in range(h):
+        for j in range(w):
+            if rows[i, j]:
+                for ii in range(max(i - radius, 0), min(i + radius + 1, h)):
+                    out[ii, j] = True
+    return out
+
+
+@compiled(nogil=True)
+def _alpha_sums(patch, inside, to_ycc, taps, floor, near_px, ring_px, min_contrast2):
+    """Alpha-weighted sums over a patch around one cluster: (sum alpha, sum alpha x, sum alpha y), x and y the
+    patch's column and row. patch: (h, w, 3) uint8 BGR; inside: (h, w) uint8, 1 = the cluster's pixels;
+    floor: (3,) the channels' error on a plain background (Y, Cb, Cr DN).
+
+    Each pixel near the cluster (within near_px) is a mix alpha M + (1 - alpha) B of the marker's colour M (the
+    median of the cluster's core, a 3x3 erosion) and the background B behind it, filled in from the pixels beyond
+    `near` (so a marker in front of an edge between two colours is still measured right); alpha is the weighted
+    least-squares mix, each channel weighted by 1 / (floor^2 + the variance of the background in a ring ring_px
+    wide beyond `near`)."""
+    h, w = inside.shape
+    cluster = inside > 0
+    near = _dilate(cluster, near_px)
+    ring = _dilate(cluster, near_px + ring_px)
+    core = np.zeros((h, w), np.bool_)
+    n_core = 0
+    for i in range(1, h - 1):
+        for j in range(1, w - 1):
+            if cluster[i - 1:i + 2, j - 1:j + 2].all():
                 core[i, j] = True
                 n_core += 1
     if n_core == 0:  # a cluster too thin to erode: all of it is its core
-        for i in range(h):
-            for j in range(w):
-                if inside[i, j]:
-                    core[i, j] = True
-                    n_core += 1
+        core = cluster.copy()
+        n_core = int(cluster.sum())
     pix = np.empty((h, w, 3))
     for i in range(h):
         for j in range(w):
@@ -162,10 +188,23 @@ def _alpha_sums(patch, inside, to_ycc, taps, min_contrast2):
                     core_pix[c, n] = pix[i, j, c]
                 n += 1
     marker = np.array([np.median(core_pix[0]), np.median(core_pix[1]), np.median(core_pix[2])])
-    r = taps.size // 2
-    rows = np.zeros((h, w, 4))  # the convolution along rows of (background pixels, their weight); 0 beyond
+    ring_sum, ring_sq, n_ring = np.zeros(3), np.zeros(3), 0
     for i in range(h):
         for j in range(w):
+            if ring[i, j] and not near[i, j]:
+                n_ring += 1
+                for c in range(3):
+                    ring_sum[c] += pix[i, j, c]
+                    ring_sq[c] += pix[i, j, c] * pix[i, j, c]
+    weight_c = np.empty(3)
+    for c in range(3):
+        spread = ring_sq[c] / n_ring - (ring_sum[c] / n_ring) ** 2 if n_ring > 3 else 0.0
+        weight_c[c] = 1.0 / (floor[c] * floor[c] + max(spread, 0.0))
+    r = taps.size // 2
+    near_cols = np.nonzero(near.sum(axis=0))[0]
+    rows = np.zeros((h, w, 4))  # the convolution along rows of (background pixels, their weight); 0 beyond
+    for i in range(h):
+        for j in range(near_cols[0], near_cols[-1] + 1):  # only where a near pixel's column pass reads it
             for k in range(-r, r + 1):
                 jj = j + k
                 if 0 <= jj < w and not near[i, jj]:
@@ -186,13 +225,14 @@ def _alpha_sums(patch, inside, to_ycc, taps, min_contrast2):
                     for c in range(4):
                         acc[c] += taps[k + r] * rows[ii, j, c]
             weight = max(acc[3], 1e-3)
-            contrast2 = mix = 0.0
+            contrast2 = weighted2 = mix = 0.0
             for c in range(3):
                 background[c] = acc[c] / weight
                 diff = marker[c] - background[c]
                 contrast2 += diff * diff
-                mix += (pix[i, j, c] - background[c]) * diff
-            alpha = mix / contrast2 if contrast2 > min_contrast2 else float(inside[i, j])
+                weighted2 += weight_c[c] * diff * diff
+                mix += weight_c[c] * (pix[i, j, c] - background[c]) * diff
+            alpha = mix / weighted2 if contrast2 > min_contrast2 else float(inside[i, j])
             alpha = min(max(alpha, 0.0), 1.0)
             total += alpha
             sum_x += alpha * j
@@ -202,14 +242,15 @@ def _alpha_sums(patch, inside, to_ycc, taps, min_contrast2):
 
 def _subpixel_centroid(image: np.ndarray, labels: np.ndarray, label: int, bbox) -> tuple[float, float]:
     """Alpha-weighted centroid (x, y) px of cluster `label` with bounding box bbox (x, y, w, h), from a patch
-    4 px beyond the box (_alpha_sums)."""
+    beyond the box by the mix's reach and the background ring (_alpha_sums)."""
     x, y, w, h = bbox
-    m = 4
+    m = _NEAR_PX + _RING_PX + 1
     H, W = labels.shape
     x0, y0, x1, y1 = max(x - m, 0), max(y - m, 0), min(x + w + m, W), min(y + h + m, H)
     inside = (labels[y0:y1, x0:x1] == label).view(np.uint8)
     patch = np.array(image[y0:y1, x0:x1], order="C")  # a writable C copy: one compiled signature for any frame
-    total, sum_x, sum_y = _alpha_sums(patch, inside, _TO_YCC, _BACKGROUND_TAPS, _MIN_CONTRAST2)
+    total, sum_x, sum_y = _alpha_sums(patch, inside, _TO_YCC, _BACKGROUND_TAPS, _CHANNEL_FLOOR, _NEAR_PX, _RING_PX,
+                                      _MIN_CONTRAST2)
     if not total > 0:  # no contrast anywhere: the cluster's own pixels
         ys, xs = np.nonzero(inside)
         return float(x0 + xs.mean()), float(y0 + ys.mean())
