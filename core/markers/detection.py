@@ -130,22 +130,21 @@ _MIN_CONTRAST2 = 25.0  # squared YCC distance of marker to background below whic
 
 
 @compiled(nogil=True)
-def _dilate(mask, radius):
-    """(h, w) bool: within radius px (a square) of a True of mask (h, w), by a row pass and a column pass."""
+def _dilate_rows(mask, radius):
+    """(h, w) bool: within radius px along its row of a True of mask (h, w)."""
     h, w = mask.shape
-    rows = np.zeros((h, w), np.bool_)
-    for i in range(h):
-        for j in range(w):
-            if mask[i, j]:
-                for jj in range(max(j - radius, 0), min(j + radius + 1, w)):
-                    rows[i, jj] = True
     out = np.zeros((h, w), np.bool_)
     for i in range(h):
         for j in range(w):
-            if rows[i, j]:
-                for ii in range(max(i - radius, 0), min(i + radius + 1, h)):
-                    out[ii, j] = True
+            if mask[i, j]:
+                out[i, max(j - radius, 0):min(j + radius + 1, w)] = True
     return out
+
+
+@compiled(nogil=True)
+def _dilate(mask, radius):
+    """(h, w) bool: within radius px (a square) of a True of mask (h, w): a row pass, then one over the columns."""
+    return _dilate_rows(np.ascontiguousarray(_dilate_rows(mask, radius).T), radius).T
 
 
 @compiled(nogil=True)
