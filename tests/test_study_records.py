@@ -87,3 +87,16 @@ def test_a_damaged_result_row_is_refused_by_the_trial_too(study):
     db.close()
     with pytest.raises(InputError, match="stored k reads 'nine hundred', not a finite number"):
         study.trial(trial.id)
+
+
+def test_a_read_only_view_reads_its_trials_once_so_a_report_is_one_snapshot(tmp_path):
+    with Study(tmp_path / "s") as study:
+        study.add_subject("S01", 75.0, 1.75)
+        study.new_trial("S01", calibration_id=None)
+        with Study(tmp_path / "s", read_only=True) as view:
+            first = view.trials("S01")
+            study.new_trial("S01", calibration_id=None)  # filed while the report is being made
+            assert [t.number for t in view.trials("S01")] == [1] and view.trials("S01") == first
+            assert [t.number for t in study.trials("S01")] == [1, 2]  # the study itself reads what is there
+        with Study(tmp_path / "s", read_only=True) as view:  # the next report sees it
+            assert [t.number for t in view.trials("S01")] == [1, 2]

@@ -379,12 +379,15 @@ def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[Filed
             fig.text(0.06, top + 0.222, f"trial {t.number} ({pt.text(t.started_utc[:10])}): k "
                      f"{figures.estimates['k'].text()}, b {figures.estimates['b'].text()}"
                      + (f"; residual RMS {rms.text()}" if rms.value is not None else ""), fontsize=7.5)
-            if isinstance(drawing, np.ndarray):
+            if isinstance(drawing, np.ndarray) and raster:
+                # to its printed pixels once here (cv2's area average), then put on the page as they are: an
+                # axes' image is resampled however well its pixels already fit
+                size_px = (round(w * A4_IN[0] * PRINT_DPI), round(h * A4_IN[1] * PRINT_DPI))
+                fig.figimage(cv2.resize(drawing, size_px, interpolation=cv2.INTER_AREA),
+                             round(x0 * A4_IN[0] * PRINT_DPI), round((top + y0) * A4_IN[1] * PRINT_DPI))
+            elif isinstance(drawing, np.ndarray):
                 ax = fig.add_axes([x0, top + y0, w, h])
                 ax.axis("off")
-                if raster:  # to its printed pixels once here (cv2's area average): drawn 1:1, not resampled
-                    drawing = cv2.resize(drawing, (round(w * A4_IN[0] * PRINT_DPI), round(h * A4_IN[1] * PRINT_DPI)),
-                                         interpolation=cv2.INTER_AREA)
                 ax.imshow(drawing, interpolation="none", aspect="auto")  # a PDF keeps the image's own pixels
             else:
                 _draw_trial(fig, t, drawing, lambda r, top=top: [r[0], top + r[1], r[2], r[3]])

@@ -385,9 +385,11 @@ class Study:
 
     def __init__(self, folder: str | Path, *, create: bool = True, read_only: bool = False):
         """read_only: only read (reports): no lock, no migration, no recovery, and a study on a read-only
-        disk or folder (an archive) opens too."""
+        disk or folder (an archive) opens too; its trials are read once, so a report is one snapshot of them
+        (each of its parts read them again: a fifth of a printed report's wait)."""
         self.folder = Path(folder)
         self.read_only = read_only
+        self._trials_read: dict = {}  # read_only: subject (or None) -> the trials as read
         create = create and not read_only
         if not self.folder.exists():
             if not create:
@@ -873,9 +875,13 @@ class Study:
 
     def trials(self, subject_id: str | None = None) -> list[FiledTrial]:
         """Trials with their current result (None when not analysed), by subject and number."""
-        if subject_id is None:
-            return self._trial_rows("", ())
-        return self._trial_rows("WHERE t.subject_id=?", (subject_id,))
+        if self.read_only and subject_id in self._trials_read:
+            return list(self._trials_read[subject_id])
+        trials = self._trial_rows("", ()) if subject_id is None else \
+            self._trial_rows("WHERE t.subject_id=?", (subject_id,))
+        if self.read_only:
+            self._trials_read[subject_id] = tuple(trials)
+        return trials
 
     def _trial_rows(self, where: str, args: tuple) -> list[FiledTrial]:
         sql = ("SELECT t.*, r.k, r.k_se, r.k_s, r.k_s_se, r.b, r.b_se, r.h_m, r.zeta, r.omega_n, r.k_freq, "
