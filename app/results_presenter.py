@@ -197,9 +197,12 @@ class ResultsPresenter(QObject):
         self.history.refresh()
         self._show_batch_progress(progress)
         if progress.finished:
-            self.batch = None
-            self.history.set_batch_running(False)
-            self.update_pooled()
+            self._batch_ended()
+
+    def _batch_ended(self) -> None:
+        self.batch = None
+        self.history.set_batch_running(False)
+        self.update_pooled()
 
     def _show_batch_progress(self, progress) -> None:
         """On the trial list, and on the left panel the last trial's note (what moved and why), then the end."""
@@ -219,9 +222,7 @@ class ResultsPresenter(QObject):
         batch.cancel()
         self._show_batch_progress(batch.progress)
         if batch.progress.finished:
-            self.batch = None
-            self.history.set_batch_running(False)
-            self.update_pooled()
+            self._batch_ended()
 
     def stop_batch(self) -> None:
         """The window is closing: the trials not started are not; the study keeps what was filed."""

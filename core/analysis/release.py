@@ -317,7 +317,7 @@ class _ForwardDifferences:
     """Residuals (fun) and their Jacobian (jac) for least_squares, the Jacobian by scipy's own '2-point' rule
     step for step (the same steps, turned or shortened at the bounds as scipy's _adjust_scheme_to_bounds does,
     the same column order and memory layout), so a fit ends exactly where scipy's would, without
-    approx_derivative's per-call work: a seventh of a near-critical trial's analysis. The residual at x comes
+    approx_derivative's per-call work (about a tenth of a trial's analysis). The residual at x comes
     from fun's last call there (least_squares evaluates a point before its Jacobian). lo, hi: (n,) bounds."""
 
     def __init__(self, residuals, lo, hi):
