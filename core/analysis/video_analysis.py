@@ -64,23 +64,20 @@ class MarkerTrack:
         return int(self.t_s.size)
 
 
-def warm_up() -> None:
-    """Compile (or load from numba's cache) every kernel an analysis of videos runs: the marker centroid, the
-    release model's solve and the EKF (make runs it at install; the analysis process at its start)."""
-    from core.analysis import ekf, release
-    from core.markers import detection
-
-    ekf.warm_up()
-    release.warm_up()
-    detection.warm_up()
-
-
-# the modules whose warm_up compiles a kernel, the slowest to compile first
+# the modules whose warm_up compiles a kernel (the release model's solve, the EKF, the marker centroid), the
+# slowest to compile first
 KERNEL_MODULES = ("core.analysis.release", "core.analysis.ekf", "core.markers.detection")
 
 
 def _warm_up_module(name: str) -> None:
     importlib.import_module(name).warm_up()
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every kernel an analysis of videos runs (the analysis process at its
+    start; make compiles them at install, compile_kernels)."""
+    for name in KERNEL_MODULES:
+        _warm_up_module(name)
 
 
 def compile_kernels(processes: int = 2) -> None:
