@@ -1077,8 +1077,9 @@ def test_the_virtual_labs_next_day_stamps_the_subjects_next_trials_a_day_later(q
 
 
 def test_a_busy_computer_is_said_at_once_while_recording_with_what_to_do(qtbot, tmp_path, no_thread_left):
-    """Two CPU-bound programs start beside the app during a recording (issue 34, item 1): the virtual cameras'
-    renderers, which yield to them as the app's analysis does, fall behind, and the left panel says at once
+    """Four CPU-bound programs per core start beside the app during a recording (issue 34, item 1): the virtual
+    cameras' renderers, which yield to them as the app's analysis does, fall behind (one per core was not enough
+    on a fast machine: the renderers kept up on the share a nice process keeps), and the left panel says at once
     that this computer is too busy to keep up, what to do, and offers Stop and repeat trial."""
     import subprocess
     import sys
@@ -1093,7 +1094,7 @@ def test_a_busy_computer_is_said_at_once_while_recording_with_what_to_do(qtbot, 
         qtbot.mouseClick(window.trial.arm_button, Qt.LeftButton)
         qtbot.mouseClick(window.trial.record_button, Qt.LeftButton)
         assert window.service.state == State.RECORDING and not warning.isVisible()
-        hogs = [subprocess.Popen([sys.executable, "-c", hog]) for _ in range(os.cpu_count() or 2)]
+        hogs = [subprocess.Popen([sys.executable, "-c", hog]) for _ in range(4 * (os.cpu_count() or 2))]
         qtbot.waitUntil(warning.isVisible, timeout=30000)
         assert "the computer is too busy to keep up with it" in warning.text(), warning.text()
         assert "Close other programs" in warning.text() and repeat.isVisible()
