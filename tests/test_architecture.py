@@ -32,6 +32,17 @@ def test_cli_loads_only_the_standard_library_until_a_command_runs():
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
+def test_an_analysis_or_a_report_does_not_import_scipy_signal_or_stats():
+    """With scipy 1.17 importing scipy.signal or scipy.stats parses hundreds of docstrings: 0.7 s of every
+    command's and every analysis process's start-up, for one filter and one quantile written out instead."""
+    code = ("import sys, core.analysis.trial, core.analysis.video_analysis, core.study.report_pdf, "
+            "core.study.subject_stats, core.study.batch, core.analysis.pooled; "
+            "heavy = [m for m in ('scipy.signal', 'scipy.stats') if m in sys.modules]; "
+            "print(heavy); sys.exit(bool(heavy))")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
 def test_parser_choices_are_the_cores():
     import app.cli
     from core.analysis.estimation import METHODS

@@ -26,7 +26,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.optimize
-import scipy.signal
 
 from core.compiled import compiled
 
@@ -161,6 +160,17 @@ def _whiten_into(x, phi, psi, out):
         out[i] = e
 
 
+@compiled
+def _first_order_into(innovations, rho, before, out):
+    """out_i = rho out_{i-1} + innovations_i from out_-1 = before: a first-order autoregression, what
+    scipy.signal.lfilter([1], [1, -rho], innovations, zi=[rho * before]) gives, without importing scipy.signal
+    (0.7 s of every command's start-up with scipy 1.17)."""
+    prev = before
+    for i in range(innovations.size):
+        prev = rho * prev + innovations[i]
+        out[i] = prev
+
+
 def whiten(x: np.ndarray, noise) -> np.ndarray:
     """x (N,) or (N, k) (column by column) through the inverse of the ARMA(1,1) error noise = (phi, psi)."""
     x = np.asarray(x, float)
@@ -252,7 +262,8 @@ def slow_plus_white(rng: np.random.Generator, n: int, rho: float, slow_fraction:
     carrying slow_fraction of the variance, plus white noise."""
     innovations = rng.normal(0.0, math.sqrt(slow_fraction * (1.0 - rho * rho)), n)
     first = rng.normal(0.0, math.sqrt(slow_fraction))
-    slow = scipy.signal.lfilter([1.0], [1.0, -rho], innovations, zi=[rho * first])[0]
+    slow = np.empty(n)
+    _first_order_into(innovations, rho, first, slow)
     return slow + rng.normal(0.0, math.sqrt(1.0 - slow_fraction), n)
 
 

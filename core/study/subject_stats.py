@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import scipy.stats
+import scipy.special  # fdtri is the F quantile; scipy.stats costs a command 0.4 s to import
 
 from core.analysis import pooled as pooled_module, release as release_module
 from core.analysis.pooled import MIN_TRIALS, PooledEstimate, TrialRecord, pooled_fit
@@ -241,8 +241,8 @@ def icc_3_1(scores: np.ndarray) -> Reliability:
     icc = (ms_rows - ms_err) / (ms_rows + (k - 1) * ms_err) if ms_rows + (k - 1) * ms_err > 0 else float("nan")
     if ms_err > 0:
         f0 = ms_rows / ms_err
-        f_lo = f0 / scipy.stats.f.ppf(0.975, df_rows, df_err)
-        f_hi = f0 * scipy.stats.f.ppf(0.975, df_err, df_rows)
+        f_lo = f0 / scipy.special.fdtri(df_rows, df_err, 0.975)
+        f_hi = f0 * scipy.special.fdtri(df_err, df_rows, 0.975)
         ci = ((f_lo - 1) / (f_lo + k - 1), (f_hi - 1) / (f_hi + k - 1))
     else:
         ci = (1.0, 1.0)
