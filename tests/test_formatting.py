@@ -7,6 +7,7 @@ import re
 from dataclasses import replace
 from decimal import Decimal
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -17,7 +18,8 @@ from app.history import summary_html
 from core.study.formatting import result_lines, show_estimate, trial_figures
 from core.study.records import FiledTrial, result_from_summary
 from core.study.report import write_subject_report
-from core.study.report_pdf import subject_report_pages, trial_block_figure, write_trial_block
+from core.study.report_pdf import (PRINT_DPI, TRIAL_BLOCK_RECT, report_page_images, subject_report_pages,
+                                   trial_block_figure, write_trial_block)
 from core.study.store import Study
 from core.study.subject_stats import read_fitted_record
 from core.analysis.trial import analyse_markers
@@ -178,6 +180,18 @@ def test_the_report_embeds_each_trials_kept_drawing_only_while_it_shows_that_tri
         page = _plot_page(study)
         assert sum(len(ax.images) for ax in page.axes) == 2 and not _ekf_axes_of(page)  # embedded, not drawn
         assert all(im.get_array().shape[:2] == (600, 1550) for ax in page.axes for im in ax.images)
+        # printed: each kept drawing's pixels, area-averaged to the printed size, are on the page as they are
+        printed = report_page_images(study.folder, "P32")
+        assert {(p.width_px, p.height_px) for p in printed} == {(int(8.27 * PRINT_DPI), int(11.69 * PRINT_DPI))}  # A4, whole pixels
+        pixels = [np.frombuffer(p.rgba, np.uint8).reshape(p.height_px, p.width_px, 4)[..., :3] for p in printed]
+        _, _, w, h = TRIAL_BLOCK_RECT
+        for path in kept:
+            block = cv2.resize(cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB),
+                               (round(w * 8.27 * PRINT_DPI), round(h * 11.69 * PRINT_DPI)), interpolation=cv2.INTER_AREA)
+            found = [cv2.matchTemplate(np.ascontiguousarray(rgb), block, cv2.TM_SQDIFF).min() for rgb in pixels]
+            assert min(found) == 0, (path.name, found)
+            # the page's own title and caption above it are drawn too
+            assert (pixels[int(np.argmin(found))][:250] < 100).any()
         # the record edited: its drawing is not the trial's any more, so the report draws it again
         frames.write_bytes(original + b"\n")
         page = _plot_page(study)

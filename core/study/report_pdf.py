@@ -355,9 +355,10 @@ def _kept_block(study: Study, t: FiledTrial, frames_csv: bytes) -> np.ndarray | 
 
 
 def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[FiledTrial], first_page: int, pt: PdfText,
-                raster: bool) -> tuple[int, list]:
+                raster: list | None) -> tuple[int, list]:
     """Every accepted trial: its sway angle with the fitted model, and the paper's EKF's b and k_s beside the
-    reported values (the trial's kept drawing, or drawn here when it has none)."""
+    reported values (the trial's kept drawing, or drawn here when it has none). raster: None for a PDF; else
+    the kept drawings are not put on the page but listed in it as Overlay, to be copied onto the drawn page."""
     page, missing = first_page, []
     drawings = []
     for t in accepted:
@@ -379,12 +380,13 @@ def _plot_pages(pages: list, study: Study, subject_id: str, accepted: list[Filed
             fig.text(0.06, top + 0.222, f"trial {t.number} ({pt.text(t.started_utc[:10])}): k "
                      f"{figures.estimates['k'].text()}, b {figures.estimates['b'].text()}"
                      + (f"; residual RMS {rms.text()}" if rms.value is not None else ""), fontsize=7.5)
-            if isinstance(drawing, np.ndarray) and raster:
-                # to its printed pixels once here (cv2's area average), then put on the page as they are: an
-                # axes' image is resampled however well its pixels already fit
+            if isinstance(drawing, np.ndarray) and raster is not None:
+                # to its printed pixels once here (cv2's area average), then copied onto the drawn page: matplotlib
+                # resamples a figure's image however well its pixels already fit (a tenth of the wait to print)
                 size_px = (round(w * A4_IN[0] * PRINT_DPI), round(h * A4_IN[1] * PRINT_DPI))
-                fig.figimage(cv2.resize(drawing, size_px, interpolation=cv2.INTER_AREA),
-                             round(x0 * A4_IN[0] * PRINT_DPI), round((top + y0) * A4_IN[1] * PRINT_DPI))
+                raster.append(Overlay(fig, cv2.resize(drawing, size_px, interpolation=cv2.INTER_AREA),
+                                      round(x0 * A4_IN[0] * PRINT_DPI),
+                                      round((1 - top - y0 - h) * A4_IN[1] * PRINT_DPI)))
             elif isinstance(drawing, np.ndarray):
                 ax = fig.add_axes([x0, top + y0, w, h])
                 ax.axis("off")
@@ -458,10 +460,22 @@ def _flags_pages(pages: list, subject_id: str, trials: list[FiledTrial], page: i
     pages.append(fig)
 
 
-def subject_report_pages(study: Study, subject_id: str, *, raster: bool = False
+@dataclass(frozen=True, eq=False)
+class Overlay:
+    """A kept drawing to copy onto a page drawn at PRINT_DPI: image (H, W, 3) uint8 RGB at its printed size,
+    its top-left corner at (x_px, y_px) from the page's top-left corner (over nothing that the page draws)."""
+
+    page: Figure
+    image: np.ndarray = field(repr=False)
+    x_px: int
+    y_px: int
+
+
+def subject_report_pages(study: Study, subject_id: str, *, raster: list | None = None
                          ) -> tuple[list[Figure], SubjectSummary]:
-    """The report's A4 pages as matplotlib figures (raster: to be drawn as images, to print), and the summary of
-    core.study.report.subject_report."""
+    """The report's A4 pages as matplotlib figures, and the summary of core.study.report.subject_report.
+    raster: a list, to print: the pages are to be drawn at PRINT_DPI, and the kept drawings of trials are
+    appended to it as Overlay instead of being put on the pages."""
     _, summary = subject_report(study, subject_id)
     subject = study.subject(subject_id)
     trials = with_source_warnings(study, study.trials(subject_id))
@@ -520,8 +534,9 @@ class PageImage:
 def report_page_images(study_folder: str | Path, subject_id: str) -> list[PageImage]:
     """For a worker: the subject's report pages drawn at PRINT_DPI, to print. Raw pixels, not PNG: the page goes
     to the printer at once, and encoding and decoding it took a tenth of the wait."""
+    overlays: list[Overlay] = []
     with Study(study_folder, read_only=True) as study:
-        pages, _ = subject_report_pages(study, subject_id, raster=True)
+        pages, _ = subject_report_pages(study, subject_id, raster=overlays)
     images = []
     for fig in pages:
         fig.set_dpi(PRINT_DPI)
@@ -529,5 +544,10 @@ def report_page_images(study_folder: str | Path, subject_id: str) -> list[PageIm
         with quiet_glyphs():
             canvas.draw()
         width, height = canvas.get_width_height()
-        images.append(PageImage(width, height, bytes(canvas.buffer_rgba())))
+        rgba = np.asarray(canvas.buffer_rgba())  # (height, width, 4), rows top to bottom
+        for overlay in (o for o in overlays if o.page is fig):
+            h, w = overlay.image.shape[:2]
+            rgba[overlay.y_px:overlay.y_px + h, overlay.x_px:overlay.x_px + w, :3] = overlay.image
+            rgba[overlay.y_px:overlay.y_px + h, overlay.x_px:overlay.x_px + w, 3] = 255
+        images.append(PageImage(width, height, rgba.tobytes()))
     return images
