@@ -4,7 +4,6 @@ Screenshots of each main screen go to a temporary folder; `make screenshots` wri
 on purpose (looked at when the GUI changes), so a test run never rewrites tracked files."""
 
 import csv
-import json
 import os
 import re
 import tempfile
@@ -237,9 +236,12 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     assert len(history_rows) == 2
     # analysed again from the same data (the live fixes it was filed from): the same numbers, said so, and the
     # accepted trial is not asked to be reviewed again (issue 32)
-    again = json.loads(history_rows[-1]["summary"])
-    assert again["marker_source"] == "live"
-    assert [again[q] for q in ("k", "k_s", "b", "k_ci95")] == [est[q] for q in ("k", "k_s", "b", "k_ci95")]
+    first, again = (past.result for past in history_rows)
+    assert [past.current for past in history_rows] == [False, True]
+    assert again.marker_source == "live"
+    assert [getattr(again, q) for q in ("k", "k_s", "b", "k_ci95")] == [getattr(first, q) for q in
+                                                                         ("k", "k_s", "b", "k_ci95")]
+    assert again.k == pytest.approx(est["k"], rel=1e-12)
     assert window.results.tabs.currentWidget() is window.results.result_view
     assert window.trial.message.text().startswith("trial 1 analysed again from the same data: k ")
     assert "as before; still accepted" in window.trial.message.text()

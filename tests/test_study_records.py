@@ -100,3 +100,19 @@ def test_a_read_only_view_reads_its_trials_once_so_a_report_is_one_snapshot(tmp_
             assert [t.number for t in study.trials("S01")] == [1, 2]  # the study itself reads what is there
         with Study(tmp_path / "s", read_only=True) as view:  # the next report sees it
             assert [t.number for t in view.trials("S01")] == [1, 2]
+
+
+def test_every_result_of_a_trial_is_kept_typed_and_the_current_one_is_what_the_trial_shows(study):
+    new = study.new_trial("S01", calibration_id=None, simulated=True)
+    study.add_result(new.id, SUMMARY, calibration_id=None)
+    study.add_result(new.id, {**SUMMARY, "k": 970.2, "marker_source": "video"}, calibration_id=None)
+    past = study.results_history(new.id)
+    assert [p.current for p in past] == [False, True]
+    assert [(p.result.k, p.result.marker_source) for p in past] == [(966.8, "live"), (970.2, "video")]
+    assert past[1].result == study.trial(new.id).result and past[0].created_utc <= past[1].created_utc
+    db = sqlite3.connect(study.folder / "study.sqlite")
+    with db:
+        db.execute("UPDATE results SET k='soft' WHERE trial_id=? AND current=0", (new.id,))
+    db.close()
+    with pytest.raises(InputError, match=r"result 1's stored k reads 'soft'.*restore it from a backup"):
+        study.results_history(new.id)

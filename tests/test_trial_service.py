@@ -2,7 +2,6 @@
 processing as the app), stop, analysis, filing, review, interruption by a camera failure and by closing the
 app, re-analysis, and the one state machine that the study stores."""
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -220,8 +219,8 @@ def test_an_imported_recording_is_filed_as_the_app_files_one(tmp_path, lab_calib
     service.analysis_finished(request, request.run())
     row = study.trials("S01")[0]
     assert row.state == "done" and row.result.k == pytest.approx(truth.truth.k, rel=0.03)
-    summary = json.loads(study.results_history(row.id)[-1]["summary"])
-    assert len(summary["sway_direction_xy"]) == 2
+    assert [past.current for past in study.results_history(row.id)] == [True]
+    assert len(study.latest_sway_direction()) == 2  # the filed result's plane of sway
     study.close()
     # a new service on the study reads theta live as that trial did
     with Study(tmp_path / "study") as again:

@@ -185,6 +185,17 @@ def result_from_summary(summary: Mapping) -> FiledResult:
 
 
 @dataclass(frozen=True)
+class PastResult:
+    """One of a trial's results as the study keeps them all (Analyse again never deletes one): result, the
+    result as FiledResult; created_utc, when it was filed (ISO 8601, UTC); current, whether it is the one the
+    trial shows now."""
+
+    result: FiledResult
+    created_utc: str
+    current: bool
+
+
+@dataclass(frozen=True)
 class FiledTrial:
     """A trial as the study holds it. id: its row; subject_id; number: the subject's trial number (1, 2, ...);
     state: core.study.session.State's value ('recording', 'analysing', 'done', 'failed', 'interrupted'...);

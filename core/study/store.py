@@ -29,7 +29,7 @@ from core.files import disk_full_error, is_disk_full
 from core.jsonutil import jsonable, parse_json
 from core.analysis.trial import MASS_RANGE_KG
 from core.study.session import STORED_STATES, State
-from core.study.records import FiledTrial, filed_result, holds as _holds, interval
+from core.study.records import FiledTrial, PastResult, filed_result, holds as _holds, interval
 
 DB_NAME = "study.sqlite"
 LOCK_NAME = "study.lock"
@@ -936,6 +936,18 @@ class Study:
             return None
         return [float(v) for v in direction]
 
-    def results_history(self, trial_id: int) -> list[dict]:
-        return [dict(r) for r in self.db.execute("SELECT * FROM results WHERE trial_id=? ORDER BY id", (trial_id,))]
+    def results_history(self, trial_id: int) -> list[PastResult]:
+        """Every result of the trial, oldest first, each checked as the trial's current one is."""
+        sql = ("SELECT id, created_utc, current, method, calibration_id AS result_cal, k, k_se, k_s, k_s_se, b, b_se, "
+               "h_m, zeta, omega_n, k_freq, k_over_mgh, t_recoil_s, frames AS result_frames, frames_missing, error, "
+               "summary AS result_summary FROM results WHERE trial_id=? ORDER BY id")
+        past = []
+        for row in self.db.execute(sql, (trial_id,)):
+            what = f"trial {trial_id}'s result {row['id']}"
+            out = _checked_row(row, {**_RESULT_COLUMNS, "created_utc": ("text", False), "current": ("whole", False)},
+                               what)
+            result = filed_result({**out, "calibration_id": out["result_cal"], "frames": out["result_frames"]},
+                                  _summary(out["result_summary"], what))
+            past.append(PastResult(result, out["created_utc"], out["current"] == 1))
+        return past
 
