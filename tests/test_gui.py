@@ -338,7 +338,7 @@ def test_subjects_are_added_and_edited_by_clicks_and_mass_and_height_are_never_d
 def test_camera_failure_interrupts_the_trial_and_keeps_frames(qtbot, tmp_path, no_thread_left):
     study = Study(tmp_path / "s")
     lab = VirtualLab(seed=6, timing=GUI_TEST_TIMING)
-    cams = [ProcessLabCamera(lab, 0, fail_after_frames=120), ProcessLabCamera(lab, 1)]
+    cams = [ProcessLabCamera(lab, 0, fail_after_frames=60), ProcessLabCamera(lab, 1)]
     study.add_calibration(_true_calibration(lab))
     study.add_subject("S01", 70.0, 1.7)
     window = MainWindow(cams, study, lab=lab)
@@ -450,9 +450,8 @@ def test_sigterm_closes_the_app_in_order(tmp_path):
                             text=True, cwd=Path(__file__).resolve().parents[1])
     try:
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not list((tmp_path / "study").glob("*.sqlite")):
+        while time.monotonic() < deadline and not _both_cameras_delivering(proc.pid):
             time.sleep(0.2)
-        time.sleep(6)  # the camera processes are up and delivering
         assert proc.poll() is None, proc.communicate()
         children = _children(proc.pid)
         proc.send_signal(signal.SIGTERM)
@@ -468,6 +467,24 @@ def test_sigterm_closes_the_app_in_order(tmp_path):
         while time.monotonic() < deadline and any(Path(f"/proc/{pid}").exists() for pid in children):
             time.sleep(0.2)
         assert not [pid for pid in children if Path(f"/proc/{pid}").exists()]
+
+
+def _both_cameras_delivering(pid: int) -> bool:
+    """The app has its camera and analysis processes and both cameras' frame rings are written: each ring is a
+    shared-memory segment the app maps, and a camera process's CPU time grows as it renders frames into it."""
+    try:
+        maps = Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+    rings = {line.split()[-1] for line in maps.splitlines() if "/dev/shm/" in line}
+    busy = 0
+    for child in _children(pid):
+        try:
+            fields = Path(f"/proc/{child}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        busy += int(fields[11]) + int(fields[12]) > 50  # utime + stime in clock ticks: over 0.5 s of work
+    return len(_children(pid)) >= 3 and len(rings) >= 2 and busy >= 2
 
 
 def _children(pid: int) -> list[int]:

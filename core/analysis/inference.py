@@ -183,6 +183,13 @@ def whiten(x: np.ndarray, noise) -> np.ndarray:
     return out.T.reshape(x.shape)
 
 
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the error model's kernels now rather than in a trial's analysis."""
+    x = np.linspace(0.0, 1.0, 8)
+    whiten(x, (0.5, 0.1))
+    _first_order_into(x, 0.5, 0.0, np.empty(8))
+
+
 SLOW_ERROR_MAX_TAU_S = 2.0  # s: an error slower than this is drift of the equilibrium, not of the markers
 
 

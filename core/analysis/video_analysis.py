@@ -64,9 +64,9 @@ class MarkerTrack:
         return int(self.t_s.size)
 
 
-# the modules whose warm_up compiles a kernel (the release model's solve, the EKF, the marker centroid), the
-# slowest to compile first
-KERNEL_MODULES = ("core.analysis.release", "core.analysis.ekf", "core.markers.detection")
+# the modules whose warm_up compiles a kernel (the release model's solve, the EKF, the marker centroid, the error
+# model's filters), the slowest to compile first
+KERNEL_MODULES = ("core.analysis.release", "core.analysis.ekf", "core.markers.detection", "core.analysis.inference")
 
 
 def _warm_up_module(name: str) -> None:
