@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -40,6 +42,22 @@ def test_an_analysis_or_a_report_does_not_import_scipy_signal_or_stats():
             "heavy = [m for m in ('scipy.signal', 'scipy.stats') if m in sys.modules]; "
             "print(heavy); sys.exit(bool(heavy))")
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_virtual_cameras_process_renders_without_scipy():
+    """A virtual camera's process (two per app start) renders the subject, a trial its parent started and the
+    rig with numpy and OpenCV: scipy's optimize and linalg, which only the DLT's fit needs, took half a second
+    of each one's start. Seen from the outside: no scipy library is mapped into the camera's process."""
+    code = ("import os, pathlib; from core.sim.lab import VirtualLab; from core.sim.lab_process import ProcessLabCamera\n"
+            "lab = VirtualLab(seed=2); cam = ProcessLabCamera(lab, 0); cam.open(); cam.read()\n"
+            "lab.start_trial(lab.scene_now() + 0.05); [cam.read() for _ in range(5)]; lab.set_scene('rig'); cam.read()\n"
+            "kids = [p.parent for p in pathlib.Path('/proc').glob('[0-9]*/stat')\n"
+            "        if p.read_text().rsplit(')', 1)[1].split()[1] == str(os.getpid())]\n"
+            "mapped = [m for k in kids for m in (k / 'maps').read_text().splitlines() if '/scipy/' in m]\n"
+            "cam.close(); print(len(kids), mapped[:3]); raise SystemExit(bool(mapped) or not kids)\n")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 

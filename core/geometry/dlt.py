@@ -16,8 +16,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg
-import scipy.optimize
 
 from core.errors import CalibrationError
 
@@ -142,6 +140,15 @@ def _undistort_each(observed: np.ndarray, L: np.ndarray, k: np.ndarray, iteratio
     return ideal + pp[:, None]
 
 
+def _rq(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """M (3, 3) = K R with K upper triangular and R orthogonal (scipy.linalg.rq's factors, up to the signs
+    decompose_projection fixes), by numpy's QR of the row-reversed transpose: a camera process that only
+    projects never imports scipy (half a second of its start)."""
+    flip = np.eye(3)[::-1]
+    q, r = np.linalg.qr((flip @ M).T)
+    return flip @ r.T @ flip, flip @ q.T
+
+
 def decompose_projection(P: np.ndarray) -> Decomposition:
     """RQ-decompose a (3, 4) projection matrix into K (positive diagonal, K[2,2] = 1), a proper rotation R
     and the camera centre D (eq. 1)."""
@@ -150,7 +157,7 @@ def decompose_projection(P: np.ndarray) -> Decomposition:
     if np.linalg.det(M) < 0:
         P = -P
         M = P[:, :3]
-    K, R = scipy.linalg.rq(M)
+    K, R = _rq(M)
     signs = np.diag(np.sign(np.diag(K)))
     K = K @ signs
     R = signs @ R
@@ -326,6 +333,8 @@ def fit_dlt(points_3d, points_2d, *, distortion: bool = False, image_size: tuple
         raise CalibrationError("fitting lens distortion needs at least 8 points; add points or fit without "
                                "distortion")
     if refine and len(X) > MIN_POINTS:
+        import scipy.optimize  # here, not at the top: the camera and rendering processes never fit
+
         if distortion and initial is not None and initial.has_distortion:
             start = np.concatenate([dlt0, [initial.k1, initial.k2]])
         else:

@@ -124,13 +124,16 @@ PERSON_LIKE = SubjectVariation()
 
 def gauss_markov(rng: np.random.Generator, n: int, dt_s: float, sd: float, tau_s: float) -> np.ndarray:
     """(n,) a stationary first-order Gauss-Markov sequence sampled every dt_s: SD sd, time constant tau_s."""
-    from scipy.signal import lfilter
-
     a = np.exp(-dt_s / tau_s)
     e = rng.normal(0.0, 1.0, n)
-    # started from a draw of the stationary law, not from rest, so that the whole sequence has SD sd
-    x, _ = lfilter([np.sqrt(1 - a * a) * sd], [1.0, -a], e[1:], zi=[a * sd * e[0]])
-    return np.concatenate([[sd * e[0]], x])
+    # started from a draw of the stationary law, not from rest, so that the whole sequence has SD sd; the
+    # recursion written out (scipy.signal's lfilter costs a camera process 1.4 s to import)
+    x = np.empty(n)
+    x[0] = sd * e[0]
+    gain = np.sqrt(1 - a * a) * sd
+    for i in range(1, n):
+        x[i] = gain * e[i] + a * x[i - 1]
+    return x
 
 
 class SubjectMotion:
