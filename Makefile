@@ -24,11 +24,14 @@ demo: $(STAMP)
 	$(BIN)/anklecam demo --out demo-output
 
 # On every core (pytest-xdist, each worker single-threaded so that the workers do not fight over the cores),
-# then the tests marked `alone` (the GUI's: its virtual cameras yield the CPU to anything busy beside them)
+# then the tests marked `alone` (the GUI's, whose virtual cameras run in real time and yield the CPU to anything
+# busy beside them) two at a time, then the one that loads the machine itself, by itself
 test: $(STAMP)
 	QT_QPA_PLATFORM=offscreen OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
 		$(BIN)/python -m pytest -q -n auto --dist worksteal -m "not alone"
-	QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -m alone tests/test_gui.py
+	QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -n 2 --dist worksteal -m "alone and not loads_the_machine" \
+		tests/test_gui.py
+	QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -m "alone and loads_the_machine" tests/test_gui.py
 
 # The inner loop (under 90 s on 2 cores): the suite without the tests marked slow (statistics loops, rendered
 # trials, whole processes) or alone (the GUI's); make test runs them all

@@ -80,9 +80,16 @@ def test_every_stage_is_a_package_with_a_docstring():
 
 def test_the_tests_run_alone_are_the_gui_tests_that_make_test_runs_alone():
     """make test's second part runs `-m alone` in tests/test_gui.py only (collecting the whole suite again
-    would cost seconds): a test marked alone anywhere else would run in neither part."""
+    would cost seconds), two at a time but for the ones marked loads_the_machine, which run last by themselves:
+    a test marked alone anywhere else would run in neither part, and one that loads the machine anywhere else
+    would run beside the others."""
     import re
     elsewhere = [p.name for p in (REPO / "tests").glob("*.py")
                  if p.name != "test_gui.py" and re.search(r"mark\.alone\b", p.read_text(encoding="utf-8"))]
     assert not elsewhere, f"{elsewhere} mark tests alone: move them to tests/test_gui.py or widen the Makefile"
-    assert "-m alone tests/test_gui.py" in (REPO / "Makefile").read_text(encoding="utf-8")
+    makefile = (REPO / "Makefile").read_text(encoding="utf-8")
+    assert '-m "alone and not loads_the_machine"' in makefile and '-m "alone and loads_the_machine" tests/test_gui.py' \
+        in makefile
+    hogs = [p.name for p in (REPO / "tests").glob("*.py")
+            if p.name != "test_gui.py" and re.search(r"mark\.loads_the_machine\b", p.read_text(encoding="utf-8"))]
+    assert not hogs, f"{hogs} mark tests loads_the_machine outside tests/test_gui.py: make test runs them beside others"

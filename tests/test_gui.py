@@ -1095,6 +1095,7 @@ def test_the_virtual_labs_next_day_stamps_the_subjects_next_trials_a_day_later(q
         study.close()
 
 
+@pytest.mark.loads_the_machine
 def test_a_busy_computer_is_said_at_once_while_recording_with_what_to_do(qtbot, tmp_path, no_thread_left):
     """Four CPU-bound programs per core start beside the app during a recording (issue 34, item 1): the virtual
     cameras' renderers, which yield to them as the app's analysis does, fall behind (one per core was not enough
