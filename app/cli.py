@@ -200,13 +200,10 @@ def cmd_fit(args) -> int:
     """An angle record fitted by the one estimator a trial's videos get (core.analysis.trial.analyse_angle:
     the release model, the paper's EKF beside it) when the subject's mass and COG height are given; --method
     paper gives the paper's II.F; with only --inertia there is no reaction bound nor k, and the free-recoil
-    output-error fit from the first sample is used, said so."""
+    output-error fit from the first sample is used, said so (core.analysis.trial.fit_angle_record)."""
     from core import tables
-    from core.analysis.estimation import fit_record
-    from core.analysis.pendulum import inertia_from_mass
-    from core.analysis.inference import log_interval
-    from core.study.formatting import cross_check_text, fixed_text, trial_figures
-    from core.study.records import result_from_summary
+    from core.analysis.trial import fit_angle_record
+    from core.study.formatting import record_fit_lines
 
     t, y, has_omega = tables.read_angle_record(args.angle_csv)
     if args.measure == "theta+omega" and not has_omega:
@@ -217,56 +214,9 @@ def cmd_fit(args) -> int:
         raise InputError("give --inertia KGM2, or --mass KG with --h-m M (then I = m h^2)")
     if (args.mass is None) != (args.h_m is None):
         raise InputError("--mass and --h-m go together (k = k_s + m g h needs both)")
-    if args.method == "best" and args.mass is not None:
-        from core.analysis.trial import analyse_angle, angle_only
-        from core.study.formatting import result_lines
-
-        result = analyse_angle(t, angle_only(y[:, 0], args.h_m), mass_kg=args.mass, method="best",
-                               inertia_kgm2=args.inertia)
-        out = result.as_dict()
-        out["estimator"] = "release model"
-        lines = result_lines(result_from_summary(out))
-        if args.measure == "theta+omega":
-            note = "the release model fits theta; the record's omega_rad_s was not used (--method paper uses it)"
-            out["notes"] = list(out["notes"]) + [note]
-        lines += [f"note: {n}" for n in out["notes"]]
-        emit(out, args.json, "\n".join(lines))
-        return 0
-    inertia = args.inertia if args.inertia is not None else inertia_from_mass(args.mass, args.h_m)
-    yy = y if args.measure == "theta+omega" else y[:, 0]
-    fit = fit_record(t, yy, inertia, method=args.method, measure=args.measure)
-    out = fit.as_dict()
-    b_ci, k_s_ci = log_interval(fit.b, fit.b_se), log_interval(fit.k_s, fit.k_s_se)
-    out.update({"b_ci95": list(b_ci), "k_s_ci95": list(k_s_ci)})
-    estimator = ("the paper's iterated EKF (II.F)" if args.method == "paper" else
-                 "free-recoil output-error fit from the first sample (no --mass: no reaction bound, so not the "
-                 "release model; give --mass and --h-m for it)")
-    out["estimator"] = "paper EKF" if args.method == "paper" else "free-recoil output-error"
-    if args.mass is not None:  # the paper's method with the subject's mass: k and the FFT cross-check
-        from core.analysis.estimation import total_stiffness
-        from core.analysis.frequency import frequency_check
-
-        stiff = total_stiffness(fit, args.mass, args.h_m)
-        fc = frequency_check(t, y[:, 0], mass_kg=args.mass, h_m=args.h_m, zeta=fit.zeta, inertia_kgm2=inertia,
-                             model_theta=fit.theta_est, model_omega_n=fit.omega_n)
-        out.update({"k": stiff.k, "k_se": stiff.k_se, "k_ci95": [v + stiff.mgh for v in k_s_ci],
-                    "k_over_mgh": stiff.k_over_mgh, "h_m": args.h_m, "k_freq": fc.k_freq,
-                    "k_freq_corrected": fc.k_freq_corrected, "freq_peak_hz": fc.peak_hz,
-                    "k_freq_reason": fc.reason or None})
-    figures = trial_figures(result_from_summary(out))  # the one formatter's names, units and rounding
-    e, f = figures.estimates, figures.fixed
-    lines = [f"b   = {e['b'].text()}", f"k_s = {e['k_s'].text()}",
-             f"theta_f = {fit.theta_f:.4f} rad, zeta = {fixed_text('zeta', fit.zeta)}, omega_n = "
-             f"{fixed_text('omega_n', fit.omega_n)}",
-             f"estimator: {estimator}; {fit.iterations} EKF passes, converged: {fit.converged}; measured "
-             f"{'theta and omega' if fit.measure == 'theta+omega' else 'theta only'}"]
-    if args.mass is not None:
-        lines.append(f"k   = {e['k'].text()} (k/mgh {f['k_over_mgh'].value})")
-        checks = cross_check_text(figures)
-        lines += checks if checks else [f"k_freq: none ({fc.reason or 'no clear peak'})"]
-    for note in fit.notes:
-        lines.append(f"note: {note}")
-    emit(out, args.json, "\n".join(lines))
+    record = fit_angle_record(t, y if args.measure == "theta+omega" else y[:, 0], measure=args.measure,
+                              method=args.method, mass_kg=args.mass, h_m=args.h_m, inertia_kgm2=args.inertia)
+    emit(record.summary, args.json, "\n".join(record_fit_lines(record)))
     return 0
 
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from core.analysis.estimation import EkfCrossCheck, FitResult, data_tuned_ekf, fit_record, total_stiffness
+from core.analysis.inference import log_interval
 from core.errors import EstimationError, InputError
 from core.analysis.frequency import FrequencyCheck, frequency_check
 from core.sway.angle import SwayAngle, sway_angle
@@ -126,6 +127,57 @@ def analyse_angle(t_s: np.ndarray, sway: SwayAngle, *, mass_kg: float, method: s
     return TrialResult(fit=fit, sway=sway, recoil=recoil, freq=freq, mass_kg=mass_kg, k=stiff.k,
                        k_se=stiff.k_se, k_over_mgh=stiff.k_over_mgh, frames=len(t_s), frames_missing=missing,
                        t_s=np.asarray(t_s, float), extra=extra)
+
+
+@dataclass(frozen=True)
+class RecordFit:
+    """An angle record fitted as `anklecam fit` reports it. estimator: 'release model' (the one estimator of a
+    trial, analyse_angle), 'paper EKF' (II.F) or 'free-recoil output-error' (no mass: no reaction bound, so not
+    the release model); fit: the FitResult the figures come from; summary: the result's JSON (for the release
+    model TrialResult.as_dict(); else the fit's, with its 95 % intervals, and k and the FFT cross-check when the
+    mass is known); mass_known: whether k and the cross-checks are in it; notes: how it was fitted (the
+    summary's "notes" too)."""
+
+    estimator: str
+    fit: FitResult
+    summary: dict
+    mass_known: bool
+    notes: tuple[str, ...]
+
+
+def fit_angle_record(t_s: np.ndarray, y: np.ndarray, *, measure: str, method: str = "best",
+                     mass_kg: float | None = None, h_m: float | None = None,
+                     inertia_kgm2: float | None = None) -> RecordFit:
+    """t_s: (N,) s; y: (N,) theta or (N, 2) [theta, omega] in rad and rad/s (NaN = missing); measure: 'theta'
+    or 'theta+omega' (what y holds and the paper's EKF measures). With mass_kg and h_m (m) and method 'best':
+    the release model (the record may start at the release or hold it first); else the paper's II.F (method
+    'paper') or, with only inertia_kgm2 (kg m^2), the free-recoil output-error fit from the first sample."""
+    y = np.asarray(y, float)
+    theta = y if y.ndim == 1 else y[:, 0]
+    if method == "best" and mass_kg is not None:
+        result = analyse_angle(t_s, angle_only(theta, h_m), mass_kg=mass_kg, method="best",
+                               inertia_kgm2=inertia_kgm2)
+        summary = result.as_dict()
+        summary["estimator"] = "release model"
+        if measure == "theta+omega":
+            summary["notes"] = list(summary["notes"]) + [
+                "the release model fits theta; the record's omega_rad_s was not used (--method paper uses it)"]
+        return RecordFit("release model", result.fit, summary, True, tuple(summary["notes"]))
+    inertia = inertia_kgm2 if inertia_kgm2 is not None else inertia_from_mass(mass_kg, h_m)
+    fit = fit_record(t_s, y, inertia, method=method, measure=measure)
+    summary = fit.as_dict()
+    summary.update({"b_ci95": list(log_interval(fit.b, fit.b_se)),
+                    "k_s_ci95": list(log_interval(fit.k_s, fit.k_s_se)),
+                    "estimator": "paper EKF" if method == "paper" else "free-recoil output-error"})
+    if mass_kg is not None:  # the paper's method with the subject's mass: k and the FFT cross-check
+        stiff = total_stiffness(fit, mass_kg, h_m)
+        fc = frequency_check(t_s, theta, mass_kg=mass_kg, h_m=h_m, zeta=fit.zeta, inertia_kgm2=inertia,
+                             model_theta=fit.theta_est, model_omega_n=fit.omega_n)
+        summary.update({"k": stiff.k, "k_se": stiff.k_se, "k_ci95": [v + stiff.mgh for v in summary["k_s_ci95"]],
+                        "k_over_mgh": stiff.k_over_mgh, "h_m": h_m, "k_freq": fc.k_freq,
+                        "k_freq_corrected": fc.k_freq_corrected, "freq_peak_hz": fc.peak_hz,
+                        "k_freq_reason": fc.reason or None})
+    return RecordFit(summary["estimator"], fit, summary, mass_kg is not None, tuple(fit.notes))
 
 
 def release_fit_result(release: ReleaseEstimate, ekf: EkfCrossCheck, *, missing_note: str = "") -> FitResult:

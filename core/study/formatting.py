@@ -263,6 +263,35 @@ def cross_check_text(figures: TrialFigures) -> list[str]:
     return lines
 
 
+ESTIMATOR_TEXT = {"paper EKF": "the paper's iterated EKF (II.F)",
+                  "free-recoil output-error": "free-recoil output-error fit from the first sample (no --mass: no "
+                                              "reaction bound, so not the release model; give --mass and --h-m for "
+                                              "it)"}
+
+
+def record_fit_lines(record) -> list[str]:
+    """An angle record's fit (core.analysis.trial.RecordFit) as the command line prints it, through the one
+    formatter's names, units and rounding; its notes last."""
+    from core.study.records import result_from_summary
+
+    result = result_from_summary(record.summary)
+    notes = [f"note: {n}" for n in record.notes]
+    if record.estimator == "release model":
+        return result_lines(result) + notes
+    figures = trial_figures(result)
+    fit, e, f = record.fit, figures.estimates, figures.fixed
+    lines = [f"b   = {e['b'].text()}", f"k_s = {e['k_s'].text()}",
+             f"theta_f = {fit.theta_f:.4f} rad, zeta = {fixed_text('zeta', fit.zeta)}, omega_n = "
+             f"{fixed_text('omega_n', fit.omega_n)}",
+             f"estimator: {ESTIMATOR_TEXT[record.estimator]}; {fit.iterations} EKF passes, converged: "
+             f"{fit.converged}; measured {'theta and omega' if fit.measure == 'theta+omega' else 'theta only'}"]
+    if record.mass_known:
+        lines.append(f"k   = {e['k'].text()} (k/mgh {f['k_over_mgh'].value})")
+        checks = cross_check_text(figures)
+        lines += checks if checks else [f"k_freq: none ({result.k_freq_reason or 'no clear peak'})"]
+    return lines + notes
+
+
 def result_lines(source: FiledTrial | FiledResult | None) -> list[str]:
     """A trial's result (as trial_figures takes it) as plain text lines (the command line's): the same figures,
     names, units and rounding as the screen, the CSV and the PDF."""
