@@ -278,18 +278,8 @@ def cmd_analyze(args) -> int:
         from core.study.trials import TrialService
 
         with Study(args.study) as study:  # filed as the app files a trial, through the trial service
-            service = TrialService(study)
-            request = service.import_recording(args.subject, args.video, cal, mass_kg=args.mass,
-                                               method=args.method, settings=settings)
-            try:
-                analysis = request.run()
-                trial = service.analysis_finished(request, analysis)
-            except Exception as exc:  # nothing of a refused import stays in the study
-                try:
-                    service.discard_import(request, str(exc))
-                except AnkleCamError:  # (a full disk) it still says import incomplete: the next open takes it out
-                    pass
-                raise
+            request, analysis, trial = TrialService(study).import_and_analyse(
+                args.subject, args.video, cal, mass_kg=args.mass, method=args.method, settings=settings)
         out_dir = request.out_dir
     else:
         if args.mass is None:
@@ -304,16 +294,10 @@ def cmd_analyze(args) -> int:
         out["trial"] = {"subject": trial.subject_id, "number": trial.number, "folder": trial.path}
     if analysis.result is None:
         raise InputError(f"no estimate from these videos: {analysis.error}")
-    from core.study.formatting import result_lines
+    from core.study.formatting import analysis_lines
     from core.study.records import result_from_summary
 
-    lines = [*result_lines(result_from_summary(out)),
-             f"I = {out['inertia_kgm2']:.1f} kg m^2, theta_f = {out['theta_f']:.4f} rad",
-             *([f"marker error: {100 * out['slow_error']['slow_fraction']:.0f} % of it correlated over time (time "
-                f"constant {out['slow_error']['time_constant_s']:.2f} s); fitted with the model"]
-               if out.get("slow_error") else []),
-             f"recoil from t = {out['t_recoil_s']:.2f} s; {out['frames']} frames, {out['frames_missing']} missing; "
-             f"camera drops {out['sync']['cameras'][0]['drops']} / {out['sync']['cameras'][1]['drops']}"]
+    lines = analysis_lines(result_from_summary(out), out.get("slow_error"))
     # the text says what the JSON says
     lines += [f"warning: {terminal_text(w, lines=False)}" for w in out.get("warnings") or []]
     if trial is not None:

@@ -663,6 +663,25 @@ class TrialService:
         self.controller.analysis_finished(False, reason)
         self.controller.next_trial()
 
+    def import_and_analyse(self, subject_id: str, videos: list[str | Path], calibration: Calibration, *,
+                           mass_kg: float | None = None, method: str = "best",
+                           settings: DetectorSettings = DetectorSettings()) -> tuple[AnalysisRequest, VideoAnalysis,
+                                                                                     FiledTrial]:
+        """import_recording, its analysis here and now, and the result filed (`anklecam analyze --study`); a
+        recording whose analysis fails or is refused is taken out of the study again (discard_import) and the
+        error raised: nothing of a refused import stays."""
+        request = self.import_recording(subject_id, videos, calibration, mass_kg=mass_kg, method=method,
+                                        settings=settings)
+        try:
+            analysis = request.run()
+            return request, analysis, self.analysis_finished(request, analysis)
+        except Exception as exc:  # whatever stopped it, the import is undone and the error goes on
+            try:
+                self.discard_import(request, str(exc))
+            except AnkleCamError:  # (a full disk) it still says import incomplete: the next open takes it out
+                pass
+            raise
+
     # ---- start-up ----------------------------------------------------------------------------------------
     def _adopt_latest_direction(self) -> None:
         """The live view reads theta as the study's last analysed trial did (its plane and sign)."""
