@@ -403,12 +403,12 @@ def cmd_reanalyze(args) -> int:
         if not args.json and requests:
             say("\n")
     done, failed = progress.done, list(progress.failed)
-    out = {"trials": len(requests) + len(skipped), "reanalysed": done - len(failed), "failed": failed,
-           "skipped": skipped}
+    out = {"trials": len(requests) + len(skipped), "reanalysed": done - len(failed),
+           "failed": [f.as_dict() for f in failed], "skipped": [s.as_dict() for s in skipped]}
     emit(out, args.json,
          f"re-analysed {done - len(failed)} of {len(requests) + len(skipped)} trials (earlier results kept)" +
-         "".join(f"\n  trial {f['trial_id']}: failed: {terminal_text(f['error'], lines=False)}" for f in failed) +
-         "".join(f"\n  trial {s['number']} of {s['subject']}: skipped: {terminal_text(s['reason'], lines=False)}"
+         "".join(f"\n  trial {f.trial_id}: failed: {terminal_text(f.error, lines=False)}" for f in failed) +
+         "".join(f"\n  trial {s.number} of {s.subject_id}: skipped: {terminal_text(s.reason, lines=False)}"
                  for s in skipped))
     if failed or skipped:
         say(f"anklecam: error: {len(failed) + len(skipped)} trial(s) were not re-analysed (listed above, with "

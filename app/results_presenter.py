@@ -29,7 +29,7 @@ class ResultsPresenter(QObject):
         super().__init__()
         self.service, self.study, self.controls, self.jobs = service, study, controls, jobs
         self.batch: BatchReanalysis | None = None
-        self._skipped: list[dict] = []
+        self._skipped: list = []  # core.study.trials.SkippedTrial
         self.pooled_fitted.connect(self._keep_pooled)  # a bound method: runs on the GUI thread, owner of the study
         self.batch_outcome.connect(self._file_batch_outcome)
         self.result_view = ResultView()
@@ -208,7 +208,7 @@ class ResultsPresenter(QObject):
         """On the trial list, and on the left panel the last trial's note (what moved and why), then the end."""
         text = progress.text()
         if progress.finished and self._skipped:
-            text += "; skipped: " + "; ".join(f"trial {s['number']}: {s['reason']}" for s in self._skipped)
+            text += "; skipped: " + "; ".join(f"trial {s.number}: {s.reason}" for s in self._skipped)
         self.history.message.setText(text)
         if progress.finished or progress.note:
             self._say(text if progress.finished else progress.note)

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from core.study.batch import BatchReanalysis, TrialOutcome, analyse_request, local_executor
+from core.study.batch import BatchReanalysis, FailedTrial, TrialOutcome, analyse_request, local_executor
 from core.study.session import State
 from core.study.store import Study
-from core.study.trials import NO_CALIBRATION, AnalysisRequest, TrialService
+from core.study.trials import NO_CALIBRATION, AnalysisRequest, SkippedTrial, TrialService
 
 
 class HeldExecutor(cf.Executor):
@@ -65,8 +65,8 @@ def test_progress_counts_what_came_back_keeps_each_failure_and_a_cancel_stops_th
         assert progress.text() == "analysing again: 1 of 3 done..." and not progress.finished
         executor.finish(0, error=RuntimeError("worker lost"))  # the executor's own failure: this trial's
         progress = batch.file(came_back[-1])
-        assert progress.failed == ({"trial_id": requests[1].trial_id, "error": "its videos are unreadable"},
-                                   {"trial_id": requests[0].trial_id, "error": "RuntimeError: worker lost"})
+        assert progress.failed == (FailedTrial(requests[1].trial_id, "its videos are unreadable"),
+                                   FailedTrial(requests[0].trial_id, "RuntimeError: worker lost"))
         assert service.state == State.ANALYSING
         assert batch.cancel() == 1  # the third never started
         assert came_back[-1].cancelled and batch.file(came_back[-1]) == batch.progress  # counted once
@@ -184,6 +184,5 @@ def test_a_trial_still_recording_is_skipped_and_said(tmp_path):
         recording = study.new_trial("S01", calibration_id=None)
         requests, skipped = TrialService(study).stored_requests(subject_id="S01")
         assert requests == []
-        assert {"trial_id": recording.id, "subject": "S01", "number": 2,
-                "reason": "it is recording, not a finished recording"} in skipped
-        assert [s["reason"] for s in skipped if s["number"] == 1] == [NO_CALIBRATION]
+        assert SkippedTrial(recording.id, "S01", 2, "it is recording, not a finished recording") in skipped
+        assert [s.reason for s in skipped if s.number == 1] == [NO_CALIBRATION]

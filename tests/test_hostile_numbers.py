@@ -231,10 +231,10 @@ def test_the_trial_service_refuses_to_reanalyse_a_trial_whose_files_changed(tmp_
         with pytest.raises(InputError, match="cam0.avi.timestamps.csv changed since this result was computed"):
             service.reanalyse(trial.id)
         skipped = service.stored_requests()[1]
-        assert len(skipped) == 1 and "cam0.avi.timestamps.csv changed" in skipped[0]["reason"]
+        assert len(skipped) == 1 and "cam0.avi.timestamps.csv changed" in skipped[0].reason
         (folder / "cam0.avi.timestamps.csv").write_bytes(b"cam0.avi.timestamps.csv" * 50)
         st.calibration_file(cal_id).write_text(st.calibration_file(cal_id).read_text() + " ")
-        assert "the calibration file changed" in service.stored_requests()[1][0]["reason"]
+        assert "the calibration file changed" in service.stored_requests()[1][0].reason
         other = st.add_calibration(Calibration(cameras=[c.as_dlt_camera() for c in paper_cameras()]))
         assert service.stored_requests(calibration_id=other)[1] == []
         st.add_result(trial.id, {"k": 900.0}, calibration_id=cal_id)  # no checksums kept: nothing to compare

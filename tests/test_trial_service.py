@@ -13,7 +13,7 @@ from core.sway.angle import angle_in_plane
 from core.study.session import STORED_STATES, SessionController, State
 from core.study.report_pdf import subject_report_pages
 from core.study.store import TRIAL_STATES, Study
-from core.study.trials import AUTO_STOP_MIN_S, AnalysisRequested, StateChanged, TrialFiled, TrialService
+from core.study.trials import AUTO_STOP_MIN_S, AnalysisRequested, SkippedTrial, StateChanged, TrialFiled, TrialService
 
 
 class Clock:
@@ -271,6 +271,5 @@ def test_a_batch_reanalysis_lists_the_trials_it_cannot_do(tmp_path):
     requests, skipped = service.stored_requests()
     assert [r.trial_id for r in requests] == [first.id]
     assert requests[0].out_dir.name.startswith("result-") and not requests[0].live_markers
-    assert skipped == [{"trial_id": second.id, "subject": "S01", "number": 2,
-                        "reason": f"its videos are not in {second.path}"}]
+    assert skipped == [SkippedTrial(second.id, "S01", 2, f"its videos are not in {second.path}")]
     study.close()

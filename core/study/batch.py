@@ -33,14 +33,26 @@ class TrialOutcome:
 
 
 @dataclass(frozen=True)
+class FailedTrial:
+    """A trial of a batch that came back without a result filed (its earlier results are kept): why. As JSON
+    (`reanalyze --json`): {trial_id, error}."""
+
+    trial_id: int
+    error: str
+
+    def as_dict(self) -> dict:
+        return {"trial_id": self.trial_id, "error": self.error}
+
+
+@dataclass(frozen=True)
 class BatchProgress:
-    """Where a batch is. done: trials come back (filed or failed) of total; failed: ({trial_id, error}, ...);
+    """Where a batch is. done: trials come back (filed or failed) of total; failed: a FailedTrial each;
     cancelled: trials never started (the batch was stopped); note: the last trial's, in words
     (core.study.trials.reanalysis_note), '' for a failure."""
 
     total: int
     done: int = 0
-    failed: tuple[dict, ...] = ()
+    failed: tuple[FailedTrial, ...] = ()
     cancelled: int = 0
     note: str = ""
 
@@ -64,8 +76,7 @@ class BatchProgress:
         if self.cancelled:
             text += f"; stopped, {self.cancelled} not started"
         if self.failed:
-            text += "; not analysed again: " + "; ".join(f"trial id {f['trial_id']}: {f['error']}"
-                                                          for f in self.failed)
+            text += "; not analysed again: " + "; ".join(f"trial id {f.trial_id}: {f.error}" for f in self.failed)
         return text
 
 
@@ -173,7 +184,7 @@ class BatchReanalysis:
         note, failed = "", self.progress.failed
         request = self._by_id[outcome.trial_id]
         if outcome.analysis is None:
-            failed += ({"trial_id": outcome.trial_id, "error": outcome.error},)
+            failed += (FailedTrial(outcome.trial_id, outcome.error),)
         else:
             try:
                 before = self.service.listed_trial(outcome.trial_id)
@@ -181,7 +192,7 @@ class BatchReanalysis:
                 note = reanalysis_note(before, self.service.listed_trial(outcome.trial_id)) if before else ""
                 self._last_filed = outcome.trial_id
             except AnkleCamError as exc:
-                failed += ({"trial_id": outcome.trial_id, "error": str(exc)},)
+                failed += (FailedTrial(outcome.trial_id, str(exc)),)
         self.progress = BatchProgress(self.progress.total, self.progress.done + 1, failed,
                                       self.progress.cancelled, note)
         self._end_if_finished()

@@ -56,6 +56,20 @@ STOPPED_TO_REPEAT = "stopped to be repeated (it would not be analysable; its fra
 
 
 @dataclass(frozen=True)
+class SkippedTrial:
+    """A stored trial a batch does not analyse again, and why (no videos, no calibration, files changed since
+    its result, still recording). As JSON (`reanalyze --json`): {trial_id, subject, number, reason}."""
+
+    trial_id: int
+    subject_id: str
+    number: int
+    reason: str
+
+    def as_dict(self) -> dict:
+        return {"trial_id": self.trial_id, "subject": self.subject_id, "number": self.number, "reason": self.reason}
+
+
+@dataclass(frozen=True)
 class AnalysisRequest:
     """Everything the analysis of one trial needs, picklable for a worker process."""
 
@@ -498,19 +512,18 @@ class TrialService:
 
     def stored_requests(self, *, calibration_id: int | None = None, method: str = "best",
                         subject_id: str | None = None, same_markers: bool = False
-                        ) -> tuple[list[AnalysisRequest], list[dict]]:
+                        ) -> tuple[list[AnalysisRequest], list[SkippedTrial]]:
         """Every stored trial of the study (of subject_id, if given) that has been recorded, to analyse again in
         a batch (core.study.batch), each with its own calibration or calibration_id's: (requests, skipped),
-        skipped = [{trial_id, subject, number, reason}] for the trials that cannot be (no videos, no
+        skipped: a SkippedTrial for each trial that cannot be (no videos, no
         calibration, files changed since its result). same_markers: from the live view's marker fixes when the
         current result was (as Analyse again does), else the markers are tracked again in the videos."""
         requests, skipped = [], []
         for t in self.study.trials(subject_id) if subject_id is not None else self.study.trials():
             if not allows(t.state, Action.REANALYSE):  # still recording or analysing: not a finished recording
                 state = as_state(t.state)  # the study's text, untrusted: only a known state is named
-                skipped.append({"trial_id": t.id, "subject": t.subject_id, "number": t.number,
-                                "reason": f"it is {state.value if state else 'in no known state'}, not a finished "
-                                          "recording"})
+                named = state.value if state else "in no known state"
+                skipped.append(SkippedTrial(t.id, t.subject_id, t.number, f"it is {named}, not a finished recording"))
                 continue
             cal_id = calibration_id if calibration_id is not None else t.calibration_id
             live = same_markers and _marker_source(t) == "live"
@@ -526,8 +539,7 @@ class TrialService:
                       f"its videos are not in {t.path}" if len(request.videos) < 2 else
                       changed_text(changed) if changed else "")
             if reason:
-                skipped.append({"trial_id": t.id, "subject": t.subject_id, "number": t.number,
-                                "reason": reason})
+                skipped.append(SkippedTrial(t.id, t.subject_id, t.number, reason))
             else:
                 requests.append(request)
         return requests, skipped
