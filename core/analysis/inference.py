@@ -242,6 +242,67 @@ def shared_slow_error(pieces: list, dts_s: list) -> SlowError | None:
     return SlowError(float(best.x[0]), float(best.x[1]), dt_s)
 
 
+# the error tied to the measured value (a random effect on a smooth basis) is modelled when it explains the
+# residuals at the 1 % level: its variance is on the boundary (0) under white noise, so the likelihood ratio is
+# a 50:50 mixture of 0 and chi-square(1), whose 99 % point this is
+CHIBAR2_1_99 = 5.411894431054342
+
+
+@dataclass(frozen=True)
+class RandomEffect:
+    """Residuals r (N,) explained as white noise of variance sigma2 plus B u, u ~ N(0, ratio sigma2 I), for a
+    basis B (N, m) (restricted likelihood: the fit's own directions projected out): ratio, tau^2 / sigma^2;
+    sigma2, the white variance; deviance, twice the restricted log likelihood's gain over ratio = 0."""
+
+    ratio: float
+    sigma2: float
+    deviance: float
+
+
+def random_effect_variance(r: np.ndarray, basis: np.ndarray, fit_jacobian: np.ndarray, *,
+                           max_sd: float = math.inf) -> RandomEffect:
+    """The variance of a random effect on a basis behind residuals, by restricted maximum likelihood: r (N,), the
+    residuals of a least-squares fit whose Jacobian is fit_jacobian (N, p); basis (N, m). The fit's directions are
+    projected out of the basis first (what the fit absorbed of the effect is not evidence against it), and the
+    restricted likelihood of N - p samples, -(N - p)/2 log RSS(g) - 1/2 log det(I + g B'B) with B the projected
+    basis and RSS(g) = r' (I + g B B')^-1 r, is maximised over g = tau^2 / sigma^2 (a log grid, then refined),
+    with tau at most max_sd (in r's units; sigma taken as the residuals' own SD for the bound)."""
+    r = np.asarray(r, float)
+    n = r.size
+    scale = np.linalg.norm(fit_jacobian, axis=0)
+    scale[~(scale > 0)] = 1.0
+    u, sv, _ = np.linalg.svd(fit_jacobian / scale, full_matrices=False)
+    q = u[:, sv > sv[0] * 1e-10] if sv.size and sv[0] > 0 else u[:, :0]
+    b = basis - q @ (q.T @ basis)
+    dof = n - q.shape[1]
+    s, v = np.linalg.eigh(b.T @ b)
+    s = np.maximum(s, 0.0)
+    z2 = (v.T @ (b.T @ r)) ** 2
+    rr = float(r @ r)
+
+    def loglik(log_g: float) -> float:
+        g = math.exp(log_g)
+        rss = rr - g * float(np.sum(z2 / (1.0 + g * s)))
+        return -0.5 * dof * math.log(max(rss, 1e-300)) - 0.5 * float(np.sum(np.log1p(g * s)))
+
+    base = -0.5 * dof * math.log(max(rr, 1e-300))
+    top = math.log(1e4)
+    if math.isfinite(max_sd):
+        top = min(top, math.log(max(max_sd ** 2 / max(rr / max(dof, 1), 1e-300), 2e-4)))
+    grid = np.linspace(math.log(1e-4), top, 41)
+    values = [loglik(x) for x in grid]
+    i = int(np.argmax(values))
+    best_x, best = float(grid[i]), values[i]
+    if 0 < i < len(grid) - 1:
+        res = scipy.optimize.minimize_scalar(lambda x: -loglik(x), bounds=(grid[i - 1], grid[i + 1]),
+                                             method="bounded", options={"xatol": 1e-3})
+        if -res.fun > best:
+            best_x, best = float(res.x), float(-res.fun)
+    g = math.exp(best_x)
+    rss = rr - g * float(np.sum(z2 / (1.0 + g * s)))
+    return RandomEffect(ratio=g, sigma2=max(rss, 0.0) / max(dof, 1), deviance=max(2.0 * (best - base), 0.0))
+
+
 DEBIAS_DRAWS = 5  # simulated records (or subjects) per round of debiased_slow_error
 DEBIAS_ROUNDS = 2
 DEBIAS_SEED = 20261217  # the same draws every round and every time: a subject's figures do not change on a rerun

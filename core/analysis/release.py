@@ -47,10 +47,12 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import scipy.interpolate
 import scipy.optimize
 
-from core.analysis.inference import CHI2_1_95, SLOW_ERROR_MAX_TAU_S, WHITE, Z95, SlowError, _whiten_into, aicc, \
-    hac_covariance, long_run_factor, normal_pseudo_inverse, slow_error, standard_error, walk_profile, whiten
+from core.analysis.inference import CHI2_1_95, CHIBAR2_1_99, SLOW_ERROR_MAX_TAU_S, WHITE, Z95, SlowError, \
+    _whiten_into, aicc, hac_covariance, long_run_factor, normal_pseudo_inverse, random_effect_variance, \
+    slow_error, standard_error, walk_profile, whiten
 # re-exported: modules and tests that import the inference machinery from here keep working
 from core.analysis.inference import PROFILE_REACH, debiased_slow_error, log_interval, shared_slow_error, \
     slow_plus_white  # noqa: F401
@@ -166,6 +168,85 @@ def _fade_into(sigma, ec, es, b, k_s, inertia, rate, out):
     return True
 
 
+DISTORTION_KNOT_STEP_RAD = math.radians(0.5)
+# the distortion's smooth part over the record's whole range (a polynomial of up to this degree in theta) is left
+# out: a gain that bends over the swing is indistinguishable from the dynamics in one record (with only the
+# constant and linear parts left out, or up to degree 3, the intervals of 3 of 4 rendered scenes were open), and
+# MJPG's error is not one: it repeats with the block grid (8 and 16 px, 2-4 degrees of sway at these cameras)
+DISTORTION_SMOOTH_DEGREE = 5
+# rad: the largest SD of a distortion coefficient (an RMS distortion of the angle of about two thirds of it):
+# MJPG moves a marker's centroid by 0.1-0.15 px, which at a few pixels per degree of sway is 0.2-0.8 mrad of
+# theta (measured against the independent generator's truth, the part a spline in theta explains). One record
+# cannot tell its distortion from its dynamics, so the restricted likelihood's estimate is held to this
+DISTORTION_MAX_SD_RAD = 1.0e-3
+
+
+@dataclass(frozen=True)
+class ThetaDistortion:
+    """An error of the measured angle that is a function of the angle itself: theta_measured = theta(t) +
+    columns.T @ u + white noise, u ~ N(0, tau_rad^2 I). Video gives it: a marker's centroid under MJPG is off
+    by a function of its place on the 8x8 / 16x16 block grid (0.1-0.15 px), and in a sway the marker's place is
+    a function of theta, so the error comes back whenever the swing does (neither white nor slowly varying in
+    time). columns: (m, N) cubic B-splines in the measured angle (distortion_basis); sigma_rad, the white
+    error's SD beside it; deviance, the restricted likelihood ratio that switched it on. In a fit's profiles u is
+    concentrated out (variable projection) under its prior, as m rows ridge * u of the residual."""
+
+    columns: np.ndarray = field(repr=False)
+    tau_rad: float
+    sigma_rad: float
+    deviance: float
+    ridge: float = 0.0  # the prior's rows' weight in a fit's residual (_with_distortion)
+
+    def as_dict(self) -> dict:
+        return {"tau_mrad": 1e3 * self.tau_rad, "white_mrad": 1e3 * self.sigma_rad, "functions": int(len(self.columns)),
+                "knot_step_deg": math.degrees(DISTORTION_KNOT_STEP_RAD), "deviance": self.deviance}
+
+
+def distortion_basis(theta: np.ndarray, knot_step_rad: float = DISTORTION_KNOT_STEP_RAD,
+                     smooth_degree: int = DISTORTION_SMOOTH_DEGREE) -> np.ndarray:
+    """(m, N) cubic B-splines of the measured angle theta (N,) rad, knots knot_step_rad apart over its range,
+    less their least-squares projection on the polynomials in theta up to smooth_degree; (0, N) where that
+    leaves nothing (a range of under smooth_degree knot steps)."""
+    theta = np.asarray(theta, float)
+    lo, hi = float(theta.min()), float(theta.max())
+    spans = int(math.ceil((hi - lo) / knot_step_rad))
+    if spans + 3 <= smooth_degree + 1:
+        return np.empty((0, theta.size))
+    pad = 1e-9 + 0.5 * (spans * knot_step_rad - (hi - lo))
+    inner = np.linspace(lo - pad, hi + pad, spans + 1)
+    knots = np.r_[[inner[0]] * 3, inner, [inner[-1]] * 3]
+    b = scipy.interpolate.BSpline.design_matrix(theta, knots, 3).toarray()
+    x = (theta - 0.5 * (lo + hi)) / max(hi - lo, 1e-12)
+    smooth = np.column_stack([x ** j for j in range(smooth_degree + 1)])
+    b = b - smooth @ np.linalg.lstsq(smooth, b, rcond=None)[0]
+    return np.ascontiguousarray(b.T)
+
+
+def find_distortion(t, theta, inertia, fit: "ModelFit", release_range_s) -> "ThetaDistortion | None":
+    """The ThetaDistortion behind a fit's (white-error) residuals, or None when its restricted likelihood ratio
+    (random_effect_variance, the fit's own directions projected out; its SD held to DISTORTION_MAX_SD_RAD) is
+    under the 1 % point: t, theta (N,) the fitted samples."""
+    columns = distortion_basis(theta)
+    if len(columns) == 0:
+        return None
+    effect = random_effect_variance(fit.theta_model - theta, columns.T, _jacobian(t, inertia, fit.params,
+                                                                                   release_range_s),
+                                    max_sd=DISTORTION_MAX_SD_RAD)
+    if not (effect.deviance > CHIBAR2_1_99 and effect.sigma2 > 0):
+        return None
+    sigma = math.sqrt(effect.sigma2)
+    return ThetaDistortion(columns=columns, tau_rad=sigma * math.sqrt(effect.ratio), sigma_rad=sigma,
+                           deviance=float(effect.deviance))
+
+
+def _with_distortion(fit: "ModelFit", distortion: ThetaDistortion) -> "ModelFit":
+    """The fit, its profiles to allow for the distortion: its prior's weight (ridge) the fit's residual SD (of the
+    whitened residuals under a slow error) over tau_rad, the generalised least-squares criterion times the
+    residual variance."""
+    s = math.sqrt(fit.rss / max(fit.n - len(fit.params), 1))
+    return replace(fit, distortion=replace(distortion, ridge=s / distortion.tau_rad))
+
+
 @dataclass(frozen=True)
 class ModelFit:
     """One release model fitted. params: theta0, b, k_s, theta_f, t_release_s[, reaction_nm, hold_s, fade_s];
@@ -189,6 +270,7 @@ class ModelFit:
     # order)); the first is this fit's own. Near critical damping a fading push and a stiffer, more damped body
     # can explain one record equally well: two valleys, and the intervals span every one the data do not exclude
     valleys: tuple = field(default=(), repr=False)
+    distortion: ThetaDistortion | None = field(default=None, repr=False)  # allowed for in the profiles
 
     def se(self, name: str) -> float:
         i = list(self.params).index(name)
@@ -196,59 +278,89 @@ class ModelFit:
 
 
 @compiled(error_model="numpy")
-def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, phi, psi, max_reaction, coef,
-                residual):
-    """The variable projection's inner solve, into coef (2 or 3,) and residual (N,): the columns of the linear
-    part are theta0 - theta_f, theta_f[, a], with |a| <= max_reaction (N m; where the unbounded a is beyond it,
-    the bounded optimum has a on the bound, the other two solved again). The held body is still when it is let
-    go, and a velocity cannot jump, so the motion starts from rest: omega0 = 0 (a free initial velocity would
-    mimic the reaction's push and confound it with b and k_s). phi, psi: the error's ARMA(1,1) (0, 0: white);
-    the columns and the angle are whitened by it before the solve (generalised least squares) and the residual
-    is the whitened one. False when a column is not finite (a system so stiff its response overflows: far from
-    any fit)."""
+def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, phi, psi, max_reaction, extra, ridge,
+                coef, residual):
+    """The variable projection's inner solve, into coef (2 or 3, then m,) and residual (N + m,): the columns of
+    the linear part are theta0 - theta_f, theta_f[, a], with |a| <= max_reaction (N m; where the unbounded a is
+    beyond it, the bounded optimum has a on the bound, the others solved again), then the m columns of extra
+    (m, N) (a distortion of the measured angle, ThetaDistortion; m = 0 without one), their coefficients held
+    to their prior by m rows of ridge (the residual's last m entries are ridge times them). The held body is
+    still when it is let go, and a velocity cannot jump, so the motion starts from rest: omega0 = 0 (a free
+    initial velocity would mimic the reaction's push and confound it with b and k_s). phi, psi: the error's
+    ARMA(1,1) (0, 0: white); the columns and the angle are whitened by it before the solve (generalised least
+    squares) and the residual is the whitened one. False when a column is not finite (a system so stiff its
+    response overflows: far from any fit)."""
     since = np.maximum(t - t_release, 0.0)
     a, c = k_s / inertia, b / inertia
     ec, es = np.empty_like(since), np.empty_like(since)
     transition_terms_into(since, a, c, ec, es)
-    design = np.empty((coef.size, since.size))  # column j is design[j]: the transpose is Fortran-ordered
+    m = extra.shape[0]
+    n_lin = coef.size - m
+    n = since.size
+    design = np.empty((coef.size, n))  # column j is design[j]: the transpose is Fortran-ordered
     design[0] = ec + 0.5 * c * es  # the response to a unit displacement, from rest
     design[1] = 1.0
     if reaction:
         _reaction_into(since, ec, es, b, k_s, inertia, hold_s, fade_s, design[2])
-    if not np.all(np.isfinite(design)):
+    if not np.all(np.isfinite(design[:n_lin])):
         return False
+    for j in range(m):
+        design[n_lin + j] = extra[j]
     target = theta
     if phi != 0.0 or psi != 0.0:
         for j in range(coef.size):
             _whiten_into(design[j].copy(), phi, psi, design[j])
         target = np.empty_like(theta)
         _whiten_into(theta, phi, psi, target)
-    A = design.T
-    rcond = 2.220446049250313e-16 * since.size  # numpy's rcond=None
-    coef[:] = np.linalg.lstsq(A, target, rcond)[0]
+    rcond = 2.220446049250313e-16 * (n + m)  # numpy's rcond=None
+    if m == 0:
+        A = design.T
+        coef[:] = np.linalg.lstsq(A, target, rcond)[0]
+        if reaction and abs(coef[2]) > max_reaction:
+            coef[2] = max_reaction if coef[2] > 0 else -max_reaction
+            coef[:2] = np.linalg.lstsq(np.ascontiguousarray(design[:2].T), target - coef[2] * design[2], rcond)[0]
+        residual[:] = A @ coef - target
+        return True
+    A = np.zeros((n + m, coef.size))
+    A[:n] = design.T
+    for j in range(m):
+        A[n + j, n_lin + j] = ridge
+    y = np.zeros(n + m)
+    y[:n] = target
+    coef[:] = np.linalg.lstsq(A, y, rcond)[0]
     if reaction and abs(coef[2]) > max_reaction:
         coef[2] = max_reaction if coef[2] > 0 else -max_reaction
-        coef[:2] = np.linalg.lstsq(np.ascontiguousarray(design[:2].T), target - coef[2] * design[2], rcond)[0]
-    residual[:] = A @ coef - target
+        keep = np.array([j for j in range(coef.size) if j != 2])
+        y2 = y - coef[2] * A[:, 2]
+        coef[keep] = np.linalg.lstsq(np.ascontiguousarray(A[:, keep]), y2, rcond)[0]
+    residual[:] = A @ coef - y
     return True
 
 
-def _solve(t, theta, inertia, q, model, noise=WHITE, max_reaction_nm=math.inf):
+def _solve(t, theta, inertia, q, model, noise=WHITE, max_reaction_nm=math.inf, distortion=None):
     """q: (b, k_s, t_release[, hold_s, fade_s]); before the release the body is held at theta0. noise: the
-    error's (phi, psi), see _whiten_into; max_reaction_nm: the bound on the reaction a. Returns the linear part's
-    coefficients (2 or 3,) and the (whitened) residual (N,) (NaN and ones far from any fit)."""
+    error's (phi, psi), see _whiten_into; max_reaction_nm: the bound on the reaction a; distortion: a
+    ThetaDistortion of the measured angle, or None. Returns the linear part's coefficients (2 or 3, then the
+    distortion's m) and the (whitened) residual (N + m,: the last m its prior's rows) (NaN and ones far from
+    any fit)."""
     reaction = model == "reaction"
     theta = np.ascontiguousarray(theta, dtype=float)
-    coef, residual = np.empty(3 if reaction else 2), np.empty_like(theta)
+    extra, ridge = (distortion.columns, distortion.ridge) if distortion is not None else (_NO_COLUMNS, 0.0)
+    m = extra.shape[0]
+    coef, residual = np.empty((3 if reaction else 2) + m), np.empty(theta.size + m)
     try:
         ok = _solve_into(np.ascontiguousarray(t, dtype=float), theta, float(inertia), float(q[0]), float(q[1]),
                          float(q[2]), float(q[3]) if reaction else 0.0, float(q[4]) if reaction else 1.0, reaction,
-                         float(noise[0]), float(noise[1]), float(max_reaction_nm), coef, residual)
+                         float(noise[0]), float(noise[1]), float(max_reaction_nm), extra, float(ridge), coef,
+                         residual)
     except np.linalg.LinAlgError:
         ok = False
     if not ok:
-        return np.full(coef.size, np.nan), np.ones_like(theta)
+        return np.full(coef.size, np.nan), np.ones(theta.size + m)
     return coef, residual
+
+
+_NO_COLUMNS = np.empty((0, 1))
 
 
 def warm_up() -> None:
@@ -302,12 +414,14 @@ def _nonlinear(fit: "ModelFit") -> np.ndarray:
     return np.array(q, float)
 
 
-def _residual(t, theta, inertia, q, model, slow_dt_s, max_reaction_nm):
-    """The (whitened) residual at the nonlinear parameters q (_bounds' order)."""
+def _residual(t, theta, inertia, q, model, slow_dt_s, max_reaction_nm, distortion=None):
+    """The (whitened) residual at the nonlinear parameters q (_bounds' order), with a distortion's prior rows
+    last when one is given."""
     if slow_dt_s is None:
-        return _solve(t, theta, inertia, q, model, max_reaction_nm=max_reaction_nm)[1]
+        return _solve(t, theta, inertia, q, model, max_reaction_nm=max_reaction_nm, distortion=distortion)[1]
     m = len(q) - 2
-    return _solve(t, theta, inertia, q[:m], model, SlowError(q[m], q[m + 1], slow_dt_s).arma, max_reaction_nm)[1]
+    return _solve(t, theta, inertia, q[:m], model, SlowError(q[m], q[m + 1], slow_dt_s).arma, max_reaction_nm,
+                  distortion)[1]
 
 
 _ROOT_EPS = float(np.finfo(float).eps) ** 0.5  # scipy's relative step for '2-point' differences
@@ -358,7 +472,11 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
     with every other parameter re-fitted, stays under the chi-square(1) 95 % point. s^2 is the residual
     variance and c the parameter's own HAC widening (its sandwich variance over the white-noise one), so the
     profile's curvature matches the variance that allows for correlated residuals (a curvature-adjusted
-    profile, as Chandler & Bate 2007 adjust composite likelihoods), walked out by walk_profile."""
+    profile, as Chandler & Bate 2007 adjust composite likelihoods), walked out by walk_profile. A fit with a
+    distortion (ThetaDistortion) re-fits it at every step too, under its prior, against the same RSS_min (the
+    fit's own, without it): a value is excluded only where no distortion the prior allows makes it explain the
+    record as well as the optimum does, so the interval holds the one without the distortion and the distortion
+    model's own."""
     index = {"b": 0, "k_s": 1}[name]
     q_hat = _nonlinear(fit)
     value = q_hat[index]
@@ -375,7 +493,7 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
     def residuals(o, v):
         # np.insert's generality cost a tenth of a profile's time: it runs once per residual
         return _residual(t, theta, inertia, np.concatenate((o[:index], (v,), o[index:])), fit.model, slow_dt_s,
-                         fit.max_reaction_nm)
+                         fit.max_reaction_nm, fit.distortion)
 
     valley_others = [np.delete(q, index) for _, q in fit.valleys[1:]]
 
@@ -420,6 +538,21 @@ def valleys_not_excluded(fit: "ModelFit", name: str) -> list:
     rss_min = fit.valleys[0][0] if fit.valleys else fit.rss
     scale = fit.rss / max(fit.n - len(fit.params), 1) * fit.widening.get(name, 1.0)
     return [_nonlinear(fit)] + [q for rss, q in fit.valleys[1:] if (rss - rss_min) / scale < CHI2_1_95]
+
+
+def _jacobian(t, inertia, params: dict, release_range_s) -> np.ndarray:
+    """(N, p) the model angle's derivatives by every parameter of params (linear and nonlinear, in its order), by
+    forward differences (backward at an upper bound)."""
+    base = _model_theta(t, inertia, params)
+    J = np.empty((len(t), len(params)))
+    for j, name in enumerate(params):
+        h = 1e-6 * max(abs(params[name]), 1e-3)
+        if (name == "hold_s" and params[name] + h > MAX_HOLD_S) or \
+                (name == "t_release_s" and params[name] + h > release_range_s[1]):
+            h = -h
+        bumped = dict(params, **{name: params[name] + h})
+        J[:, j] = (_model_theta(t, inertia, bumped) - base) / h
+    return J
 
 
 def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[float, float],
@@ -471,14 +604,7 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
     # the full Jacobian (linear and nonlinear parameters together) for the covariance
     names = list(params)
     base = _model_theta(t, inertia, params)
-    J = np.empty((len(t), len(names)))
-    for j, name in enumerate(names):
-        h = 1e-6 * max(abs(params[name]), 1e-3)
-        if (name == "hold_s" and params[name] + h > MAX_HOLD_S) or \
-                (name == "t_release_s" and params[name] + h > release_range_s[1]):
-            h = -h
-        bumped = dict(params, **{name: params[name] + h})
-        J[:, j] = (_model_theta(t, inertia, bumped) - base) / h
+    J = _jacobian(t, inertia, params, release_range_s)
     # generalised least squares: the covariance and everything after it are of the whitened problem
     J, r = whiten(J, noise), whiten(base - theta, noise)
     dt = float(np.median(np.diff(t)))
@@ -637,6 +763,8 @@ class ReleaseEstimate:
     # ones hold; None when the error is white
     white_error_ci95: dict | None = None
     slow_error_ci95: dict | None = None  # and the white-plus-slow models' own, before the white ones are held
+    # the error tied to the angle itself (ThetaDistortion) when the intervals allow for it, else None
+    distortion: ThetaDistortion | None = field(default=None, repr=False)
 
     @property
     def chosen(self) -> ModelFit:
@@ -652,6 +780,7 @@ class ReleaseEstimate:
                 "reaction_fade_s": chosen.get("fade_s"),
                 "b_ci95": list(self.ci95["b"]), "k_s_ci95": list(self.ci95["k_s"]),
                 "slow_error": self.chosen.slow_error.as_dict() if self.chosen.slow_error is not None else None,
+                "theta_distortion": self.distortion.as_dict() if self.distortion is not None else None,
                 "poorly_determined": list(self.poorly_determined) or None,
                 "ambiguity": self.ambiguity or None,
                 "white_error_ci95": {q: list(v) for q, v in self.white_error_ci95.items()}
@@ -699,6 +828,14 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
     # and from the valleys of the global search over its hold and fade (_valley_starts), each refined on its own
     valley_starts = _valley_starts(t, th, inertia, duration, dt, p["t_release_s"], window, max_reaction_nm)
     reaction = fit_model(t, th, inertia, "reaction", rstarts, valley_starts=valley_starts, **bound)
+    # a video's angle carries an error that is a function of the angle itself (a marker's centroid under MJPG
+    # follows its place on the block grid, which the swing revisits): when the larger model's residuals show it,
+    # every fit's profiles allow for it (re-fitted at each step under its prior; profile_interval). It is not
+    # fitted with the estimate: one record cannot tell it from the dynamics, and fitted jointly it took the motion
+    # with it (a body 2.6 times too stiff; pushes outside the model's family read as one 7 times too stiff)
+    distortion = find_distortion(t, th, inertia, reaction, window)
+    if distortion is not None:
+        free, reaction = (_with_distortion(f, distortion) for f in (free, reaction))
     white_fits = {"free": free, "reaction": reaction}
     # video errors vary slowly as well as from frame to frame: when the larger model's residuals show it, both
     # models are fitted again with a white-plus-slow error (its conditional likelihood, by least squares of the
@@ -710,6 +847,8 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
                          slow_error=error, **bound)
         reaction = fit_model(t, th, inertia, "reaction", [_nonlinear(reaction)] + rstarts, slow_error=error,
                              valley_starts=[q for _, q in reaction.valleys[1:]], **bound)
+        if distortion is not None:
+            free, reaction = (_with_distortion(f, distortion) for f in (free, reaction))
     # one noise model for both: the effective sample count from the larger model's residuals (a misfit's
     # autocorrelation is evidence against that model, not noise to discount it by)
     n_eff = reaction.n_eff
@@ -771,7 +910,7 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
                            fits=fits, t_s=t_s, theta_model=full_theta, inertia_kgm2=float(inertia),
                            t_release_s=float(t_release_s + fits[preferred].params["t_release_s"]),
                            poorly_determined=tuple(poorly), used=used, ambiguity=ambiguity,
-                           white_error_ci95=white_ci, slow_error_ci95=slow_ci)
+                           white_error_ci95=white_ci, slow_error_ci95=slow_ci, distortion=distortion)
 
 
 def _ambiguity(t, theta, inertia, fits: list) -> str:
