@@ -187,7 +187,7 @@ class ThetaDistortion:
     columns.T @ u + white noise, u ~ N(0, tau_rad^2 I). Video gives it: a marker's centroid under MJPG is off
     by a function of its place on the 8x8 / 16x16 block grid (0.1-0.15 px), and in a sway the marker's place is
     a function of theta, so the error comes back whenever the swing does (neither white nor slowly varying in
-    time). columns: (m, N) cubic B-splines in the measured angle (distortion_basis); sigma_rad, the white
+    time). columns: (m, N) cubic B-splines in the fitted angle (distortion_basis); sigma_rad, the white
     error's SD beside it; deviance, the restricted likelihood ratio that switched it on. In a fit's profiles u is
     concentrated out (variable projection) under its prior, as m rows ridge * u of the residual."""
 
@@ -204,9 +204,10 @@ class ThetaDistortion:
 
 def distortion_basis(theta: np.ndarray, knot_step_rad: float = DISTORTION_KNOT_STEP_RAD,
                      smooth_degree: int = DISTORTION_SMOOTH_DEGREE) -> np.ndarray:
-    """(m, N) cubic B-splines of the measured angle theta (N,) rad, knots knot_step_rad apart over its range,
-    less their least-squares projection on the polynomials in theta up to smooth_degree; (0, N) where that
-    leaves nothing (a range of under smooth_degree knot steps)."""
+    """(m, N) cubic B-splines of the angle theta (N,) rad, knots knot_step_rad apart over its range,
+    less their least-squares projection on the polynomials in theta up to smooth_degree (the cubics are in the
+    splines' span, so m - 4 directions are left); (0, N) where there are smooth_degree + 1 splines or fewer (a
+    range of at most 3 knot steps at degree 5: nothing of a block-grid scale to tell)."""
     theta = np.asarray(theta, float)
     lo, hi = float(theta.min()), float(theta.max())
     spans = int(math.ceil((hi - lo) / knot_step_rad))
@@ -226,7 +227,10 @@ def find_distortion(t, theta, inertia, fit: "ModelFit", release_range_s) -> "The
     """The ThetaDistortion behind a fit's (white-error) residuals, or None when its restricted likelihood ratio
     (random_effect_variance, the fit's own directions projected out; its SD held to DISTORTION_MAX_SD_RAD) is
     under the 1 % point: t, theta (N,) the fitted samples."""
-    columns = distortion_basis(theta)
+    # the basis at the fitted angle, not the measured one: splines of the measured angle carry its own white
+    # error, and their correlation with it switched the distortion on in 83 of 200 white-noise records (3 of 200
+    # at the fitted angle)
+    columns = distortion_basis(fit.theta_model)
     if len(columns) == 0:
         return None
     effect = random_effect_variance(fit.theta_model - theta, columns.T, _jacobian(t, inertia, fit.params,
