@@ -78,5 +78,5 @@ def test_the_distortion_basis_leaves_out_the_smooth_part():
     x = (theta - theta.mean()) / np.ptp(theta)
     for j in range(6):
         assert np.allclose(columns @ x ** j, 0.0, atol=1e-9)
-    assert np.linalg.matrix_rank(columns) == 11 - 4
+    assert np.linalg.matrix_rank(columns, tol=1e-9) == 11 - 4
     assert distortion_basis(np.radians(np.linspace(0.0, 0.4, 50))).shape == (0, 50)

@@ -14,6 +14,8 @@ core.analysis.estimation) call it; nothing here knows a pendulum, and nothing fo
   likelihood ratio at 1 % (slow_error, shared_slow_error), written as an ARMA(1,1) whose inverse whitens
   residuals and Jacobians (whiten: generalised least squares by the conditional likelihood), and corrected for
   what a fit absorbs of it by indirect inference (debiased_slow_error).
+- A random effect on a basis behind residuals (the release model's distortion of the angle): its variance by
+  restricted maximum likelihood and its likelihood ratio (random_effect_variance).
 - Intervals: profile likelihood, walked out on the log scale until the (curvature-adjusted) deviance crosses the
   chi-square(1) 95 % point (walk_profile; the model supplies the deviance); the Wald interval on the log scale
   where no profile is run (log_interval).

@@ -38,6 +38,11 @@ The error: white, unless the residuals show a slowly varying part as well (slow_
 1 %); then both models are fitted again with that error's two parameters beside their own, by least squares of
 the residuals whitened by it (its conditional likelihood), and the profiles re-fit them too. Modelling that
 error may widen an interval, never narrow it: the white model's interval is kept inside the reported one.
+
+A video's angle carries an error that is a function of the angle itself as well (MJPG moves a marker's centroid
+by a function of its place on the block grid, which the swing revisits): when the residuals show it (a
+restricted likelihood ratio at 1 %), the profiles allow for it, a distortion on a smooth basis in theta re-fitted
+under its prior at every step (ThetaDistortion); the estimate is not moved by it and the interval only widens.
 The statistics (HAC, AICc, the slow-error model, the profile walk) are core.analysis.inference.
 """
 
