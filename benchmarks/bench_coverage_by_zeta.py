@@ -8,7 +8,8 @@ over 1.05) and with or without a push: trials, how many are called well determin
 all trials and among the well-determined (target 90-98 %), with each share's exact 95 % interval; how many
 well-determined trials miss the truth by more than their interval's own width; how often the slow-error model is
 switched on (every world here has white pixel noise) and whether it ever narrowed an interval below the white
-model's (it must not: core.analysis.release keeps the white model's interval inside the reported one).
+model's (it must not: core.analysis.release keeps the white model's interval inside the reported one); how often
+the angle's distortion (an error tied to theta, core.analysis.release.ThetaDistortion) is allowed for.
 
     python benchmarks/bench_coverage_by_zeta.py [--trials 200] [--pixel-trials 24] [--jobs 1] [--out FILE]
 """
@@ -77,6 +78,7 @@ def run_one(job):
     print(f"{source} {seed}: zeta {scene.zeta:.2f} {scene.push}, {elapsed:.1f} s", file=sys.stderr, flush=True)
     return {**row, "result": {q: d[q] for q in QUANTITIES}, "truth": {q: truth[q] for q in QUANTITIES},
             "ci": intervals, "well": not d["poorly_determined"], "slow": d.get("slow_error") is not None,
+            "distortion": d.get("theta_distortion") is not None,
             "narrowed": narrowed, "slow_narrower": slow_narrower, "seconds": elapsed}
 
 
@@ -116,7 +118,9 @@ def table(rows: list, title: str) -> list[str]:
     lines += ["", f"slow-error model switched on in {len(slow)} of {len(ok)} trials "
                   f"({100 * len(slow) / max(len(ok), 1):.0f} %; every world here has white noise); its own interval "
                   f"narrower than the white model's in {len(slow_narrower)} of them; a reported interval narrower "
-                  f"than the white model's in {len(narrowed)}"]
+                  f"than the white model's in {len(narrowed)}",
+              f"the angle's distortion (an error tied to theta) allowed for in {sum(r['distortion'] for r in ok)} of "
+              f"{len(ok)} trials"]
     if ok:
         lines.append(f"analysis time per trial: median {np.median([r['seconds'] for r in ok]):.2f} s")
     reasons = [r["reason"] for r in rows if r["result"] is None]
