@@ -27,9 +27,9 @@ def test_a_rendered_mjpg_trial_called_well_determined_holds_the_truth():
     cal, streams, mass, truth = pixel_record(scene)
     analysis = analyse_tracks(cal, [track_frames(f, k) for k, f in enumerate(streams)], mass_kg=mass)
     d = analysis.result.as_dict()
-    assert d["theta_distortion"] is not None and 0 < d["theta_distortion"]["tau_mrad"] <= 1.0
     for name in ("k", "k_s", "b"):
         assert _inside(d[f"{name}_ci95"], truth[name]), (name, d[f"{name}_ci95"], truth[name])
+    assert d["theta_distortion"] is not None and 0 < d["theta_distortion"]["tau_mrad"] <= 1.0
     assert not d["poorly_determined"], d["poorly_determined"]
     assert abs(d["k_s"] - 319) < 3 and abs(d["b"] - 150) < 3, (d["k_s"], d["b"])
 
