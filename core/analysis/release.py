@@ -194,7 +194,7 @@ class ThetaDistortion:
     a function of theta, so the error comes back whenever the swing does (neither white nor slowly varying in
     time). columns: (m, N) cubic B-splines in the fitted angle (distortion_basis); sigma_rad, the white
     error's SD beside it; deviance, the restricted likelihood ratio that switched it on. In a fit's profiles u is
-    concentrated out (variable projection) under its prior, as m rows ridge * u of the residual."""
+    concentrated out (variable projection) under its prior, ridge^2 |u|^2 beside the RSS (_solve_into)."""
 
     columns: np.ndarray = field(repr=False)
     tau_rad: float
@@ -289,74 +289,72 @@ class ModelFit:
 @compiled(error_model="numpy")
 def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, phi, psi, max_reaction, extra, ridge,
                 coef, residual):
-    """The variable projection's inner solve, into coef (2 or 3, then m,) and residual (N + m,): the columns of
-    the linear part are theta0 - theta_f, theta_f[, a], with |a| <= max_reaction (N m; where the unbounded a is
-    beyond it, the bounded optimum has a on the bound, the others solved again), then the m columns of extra
-    (m, N) (a distortion of the measured angle, ThetaDistortion; m = 0 without one), their coefficients held
-    to their prior by m rows of ridge (the residual's last m entries are ridge times them). The held body is
-    still when it is let go, and a velocity cannot jump, so the motion starts from rest: omega0 = 0 (a free
-    initial velocity would mimic the reaction's push and confound it with b and k_s). phi, psi: the error's
-    ARMA(1,1) (0, 0: white); the columns and the angle are whitened by it before the solve (generalised least
-    squares) and the residual is the whitened one. False when a column is not finite (a system so stiff its
-    response overflows: far from any fit)."""
+    """The variable projection's inner solve, into coef (2 or 3,) and residual (N,): the columns of the linear
+    part are theta0 - theta_f, theta_f[, a], with |a| <= max_reaction (N m; where the unbounded a is beyond it,
+    the bounded optimum has a on the bound, the other two solved again). The held body is still when it is let
+    go, and a velocity cannot jump, so the motion starts from rest: omega0 = 0 (a free initial velocity would
+    mimic the reaction's push and confound it with b and k_s). phi, psi: the error's ARMA(1,1) (0, 0: white);
+    the columns and the angle are whitened by it before the solve (generalised least squares) and the residual
+    is the whitened one. extra (m, N): a distortion's columns C (ThetaDistortion; m = 0 without one), whitened
+    alike, its coefficients w concentrated out under the prior ridge^2 |w|^2: min over w of |r - C w|^2 +
+    ridge^2 |w|^2 is r' M r with M = I - C (C'C + ridge^2)^-1 C', so the columns and the angle go through M's
+    square root (I - V diag(1 - ridge / sqrt(s^2 + ridge^2)) V', C = V S U' its SVD) and the residual's squares
+    sum to the penalised RSS. False when a column is not finite (a system so stiff its response overflows: far
+    from any fit)."""
     since = np.maximum(t - t_release, 0.0)
     a, c = k_s / inertia, b / inertia
     ec, es = np.empty_like(since), np.empty_like(since)
     transition_terms_into(since, a, c, ec, es)
-    m = extra.shape[0]
-    n_lin = coef.size - m
-    n = since.size
-    design = np.empty((coef.size, n))  # column j is design[j]: the transpose is Fortran-ordered
+    design = np.empty((coef.size, since.size))  # column j is design[j]: the transpose is Fortran-ordered
     design[0] = ec + 0.5 * c * es  # the response to a unit displacement, from rest
     design[1] = 1.0
     if reaction:
         _reaction_into(since, ec, es, b, k_s, inertia, hold_s, fade_s, design[2])
-    if not np.all(np.isfinite(design[:n_lin])):
+    if not np.all(np.isfinite(design)):
         return False
-    for j in range(m):
-        design[n_lin + j] = extra[j]
     target = theta
-    if phi != 0.0 or psi != 0.0:
+    white = phi == 0.0 and psi == 0.0
+    if not white:
         for j in range(coef.size):
             _whiten_into(design[j].copy(), phi, psi, design[j])
         target = np.empty_like(theta)
         _whiten_into(theta, phi, psi, target)
-    rcond = 2.220446049250313e-16 * (n + m)  # numpy's rcond=None
-    if m == 0:
-        A = design.T
-        coef[:] = np.linalg.lstsq(A, target, rcond)[0]
-        if reaction and abs(coef[2]) > max_reaction:
-            coef[2] = max_reaction if coef[2] > 0 else -max_reaction
-            coef[:2] = np.linalg.lstsq(np.ascontiguousarray(design[:2].T), target - coef[2] * design[2], rcond)[0]
-        residual[:] = A @ coef - target
-        return True
-    A = np.zeros((n + m, coef.size))
-    A[:n] = design.T
-    for j in range(m):
-        A[n + j, n_lin + j] = ridge
-    y = np.zeros(n + m)
-    y[:n] = target
-    coef[:] = np.linalg.lstsq(A, y, rcond)[0]
+    m = extra.shape[0]
+    if m > 0:
+        columns = extra.copy()
+        if not white:
+            for j in range(m):
+                _whiten_into(extra[j], phi, psi, columns[j])
+        # M's square root through C's Gram matrix (m x m; C' C = U S^2 U'): I - C K C' with
+        # K = U diag((1 - ridge / sqrt(s^2 + ridge^2)) / s^2) U', a quarter of an SVD's time
+        s2, u = np.linalg.eigh(columns @ columns.T)
+        scale = np.zeros(m)
+        for j in range(m):
+            if s2[j] > 1e-12 * s2[m - 1]:
+                scale[j] = (1.0 - ridge / math.sqrt(s2[j] + ridge * ridge)) / s2[j]
+        k = (u * scale) @ u.T
+        target = target - columns.T @ (k @ (columns @ target))
+        for j in range(coef.size):
+            design[j] = design[j] - columns.T @ (k @ (columns @ design[j]))
+    A = design.T
+    rcond = 2.220446049250313e-16 * since.size  # numpy's rcond=None
+    coef[:] = np.linalg.lstsq(A, target, rcond)[0]
     if reaction and abs(coef[2]) > max_reaction:
         coef[2] = max_reaction if coef[2] > 0 else -max_reaction
-        keep = np.array([j for j in range(coef.size) if j != 2])
-        y2 = y - coef[2] * A[:, 2]
-        coef[keep] = np.linalg.lstsq(np.ascontiguousarray(A[:, keep]), y2, rcond)[0]
-    residual[:] = A @ coef - y
+        coef[:2] = np.linalg.lstsq(np.ascontiguousarray(design[:2].T), target - coef[2] * design[2], rcond)[0]
+    residual[:] = A @ coef - target
     return True
 
 
 def _solve(t, theta, inertia, q, model, noise=WHITE, max_reaction_nm=math.inf, distortion=None):
     """q: (b, k_s, t_release[, hold_s, fade_s]); before the release the body is held at theta0. noise: the
     error's (phi, psi), see _whiten_into; max_reaction_nm: the bound on the reaction a; distortion: a
-    ThetaDistortion of the measured angle, or None. Returns the linear part's coefficients (2 or 3, then the
-    distortion's m) and the (whitened) residual (N + m,: the last m its prior's rows) (NaN and ones far from
-    any fit)."""
+    ThetaDistortion of the measured angle concentrated out under its prior, or None. Returns the linear part's
+    coefficients (2 or 3,) and the (whitened) residual (N,) (NaN and ones far from any fit)."""
     reaction = model == "reaction"
     theta = np.ascontiguousarray(theta, dtype=float)
     extra, ridge = (distortion.columns, distortion.ridge) if distortion is not None else (_NO_COLUMNS, 0.0)
-    m = extra.shape[0]
-    coef, residual = np.empty((3 if reaction else 2) + m), np.empty(theta.size + m)
+    coef, residual = np.empty(3 if reaction else 2), np.empty_like(theta)
     try:
         ok = _solve_into(np.ascontiguousarray(t, dtype=float), theta, float(inertia), float(q[0]), float(q[1]),
                          float(q[2]), float(q[3]) if reaction else 0.0, float(q[4]) if reaction else 1.0, reaction,
@@ -365,7 +363,7 @@ def _solve(t, theta, inertia, q, model, noise=WHITE, max_reaction_nm=math.inf, d
     except np.linalg.LinAlgError:
         ok = False
     if not ok:
-        return np.full(coef.size, np.nan), np.ones(theta.size + m)
+        return np.full(coef.size, np.nan), np.ones_like(theta)
     return coef, residual
 
 
@@ -424,8 +422,8 @@ def _nonlinear(fit: "ModelFit") -> np.ndarray:
 
 
 def _residual(t, theta, inertia, q, model, slow_dt_s, max_reaction_nm, distortion=None):
-    """The (whitened) residual at the nonlinear parameters q (_bounds' order), with a distortion's prior rows
-    last when one is given."""
+    """The (whitened) residual at the nonlinear parameters q (_bounds' order), a distortion concentrated out when
+    one is given."""
     if slow_dt_s is None:
         return _solve(t, theta, inertia, q, model, max_reaction_nm=max_reaction_nm, distortion=distortion)[1]
     m = len(q) - 2
