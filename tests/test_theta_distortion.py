@@ -19,7 +19,7 @@ def _inside(interval, value) -> bool:
 
 
 def test_a_rendered_mjpg_trial_called_well_determined_holds_the_truth():
-    """Scene 100002 + 19 of the pixel benchmark (zeta 0.57, a ramp push; MJPG at quality 60-92, blur, noise):
+    """Scene 100021 of the pixel benchmark (zeta 0.57, a ramp push; blur, noise and MJPG):
     the code before called it well determined with k_s 319 (312-326) N m/rad and b 150 (145-158) N m s/rad for a
     true 328 and 159, both missed. With the angle's distortion allowed for, both intervals (and k's) hold the
     truth and the trial is still well determined; the point estimates are the fit's own (not moved by it)."""
