@@ -297,7 +297,7 @@ def cmd_analyze(args) -> int:
     from core.study.formatting import analysis_lines
     from core.study.records import result_from_summary
 
-    lines = analysis_lines(result_from_summary(out), out.get("slow_error"))
+    lines = analysis_lines(result_from_summary(out), out.get("slow_error"), out.get("theta_distortion"))
     # the text says what the JSON says
     lines += [f"warning: {terminal_text(w, lines=False)}" for w in out.get("warnings") or []]
     if trial is not None:

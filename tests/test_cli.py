@@ -163,6 +163,11 @@ def test_analyze_the_demo_videos(demo_run, capsys, tmp_path):
     # frame: the fit models it and says so
     assert 0.1 < res["slow_error"]["slow_fraction"] < 1 and 0 < res["slow_error"]["time_constant_s"] < 0.1
     assert (tmp_path / "again" / "frames.csv").exists()
+    # the angle's MJPG error tied to the angle is allowed for in the intervals, and the text says so as the JSON does
+    code, printed, err = run(capsys, "analyze", "--calibration", str(out / "calibration.json"), "--video",
+                             str(out / "cam0.avi"), "--video", str(out / "cam1.avi"), "--mass", "75")
+    tau = res["theta_distortion"]["tau_mrad"]
+    assert 0 < tau <= 1.0 and f"angle error tied to the angle itself (video compression): SD {tau:.2f} mrad" in printed
     # the trial's own angle record through `fit`: the same estimator, the same b and k_s (issue 32); frames.csv
     # keeps 6 significant digits of theta
     code, text, err = run(capsys, "fit", str(tmp_path / "again" / "frames.csv"), "--mass", "75", "--h-m",

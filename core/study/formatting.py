@@ -292,15 +292,19 @@ def record_fit_lines(record) -> list[str]:
     return lines + notes
 
 
-def analysis_lines(result: FiledResult, slow_error: Mapping | None) -> list[str]:
+def analysis_lines(result: FiledResult, slow_error: Mapping | None, distortion: Mapping | None = None) -> list[str]:
     """A fresh analysis of videos as `anklecam analyze` prints it: result_lines, then how it was fitted (inertia,
     equilibrium, the marker error's slow part, slow_error's slow_fraction and time_constant_s, when it was
-    modelled), the recoil and the frame counts, and its warnings."""
+    modelled; the angle's error tied to the angle itself, distortion's tau_mrad, when the intervals allow for
+    it), the recoil and the frame counts."""
     lines = [*result_lines(result),
              f"I = {result.inertia_kgm2:.1f} kg m^2, theta_f = {result.theta_f:.4f} rad"]
     if slow_error:
         lines.append(f"marker error: {100 * slow_error['slow_fraction']:.0f} % of it correlated over time (time "
                      f"constant {slow_error['time_constant_s']:.2f} s); fitted with the model")
+    if distortion:
+        lines.append(f"angle error tied to the angle itself (video compression): SD {distortion['tau_mrad']:.2f} mrad, "
+                     "allowed for in the intervals")
     drops = " / ".join(str(d) for d in result.lost_frames) if result.lost_frames else "not known"
     lines.append(f"recoil from t = {result.t_recoil_s:.2f} s; {result.frames} frames, {result.frames_missing} "
                  f"missing; camera drops {drops}")
