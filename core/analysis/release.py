@@ -116,12 +116,24 @@ def reaction_response(t_s: np.ndarray, b: float, k_s: float, inertia: float, hol
 def _reaction_into(s, ec, es, b, k_s, inertia, hold_s, fade_s, theta):
     """reaction_response into theta (N,), with the transition terms ec, es (N,) at s already known (the design
     needs them too)."""
+    faded = np.empty_like(theta)
+    _reaction_parts_into(s, ec, es, b, k_s, inertia, hold_s, fade_s, theta, faded)
+    for i in range(s.size):
+        theta[i] += faded[i]
+
+
+@compiled(error_model="numpy")
+def _reaction_parts_into(s, ec, es, b, k_s, inertia, hold_s, fade_s, held, faded):
+    """The reaction's two parts into held and faded (N,): theta driven by 1 N m held for hold_s s and nothing
+    after it (the step response, then the free motion from the state reached at d), and by a fade e^-(s-d)/T
+    N m from d on, from rest (_fade_into; 0 before d). Their sum is reaction_response."""
     a, c = k_s / inertia, b / inertia
     rate = 1.0 / max(fade_s, 1e-6)
     after = np.flatnonzero(~(s < hold_s))
     for i in range(s.size):
         if s[i] < hold_s:
-            theta[i] = (1.0 - ec[i] - 0.5 * c * es[i]) / k_s  # the step response
+            held[i] = (1.0 - ec[i] - 0.5 * c * es[i]) / k_s  # the step response
+            faded[i] = 0.0
     if after.size == 0:
         return
     d = max(hold_s, 0.0)
@@ -145,7 +157,52 @@ def _reaction_into(s, ec, es, b, k_s, inertia, hold_s, fade_s, theta):
                 forced[:] = (4.0 * (sides[0] + sides[1]) - (sides[2] + sides[3])) / 6.0
                 break
     for j in range(after.size):
-        theta[after[j]] = ec_s[j] * theta_d + es_s[j] * (0.5 * c * theta_d + omega_d) + forced[j]
+        held[after[j]] = ec_s[j] * theta_d + es_s[j] * (0.5 * c * theta_d + omega_d)
+        faded[after[j]] = forced[j]
+
+
+def reaction_parts(t_s: np.ndarray, b: float, k_s: float, inertia: float, hold_s: float, fade_s: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(held, faded), each (N,) rad at t_s (s from the release, >= 0): the responses to 1 N m held for hold_s s
+    and to 1 N m fading from hold_s on (_reaction_parts_into); the model's reaction is a times the first plus
+    a_fade times the second."""
+    s = np.ascontiguousarray(t_s, dtype=float)
+    ec, es = transition_terms(s, k_s / inertia, b / inertia)
+    held, faded = np.empty_like(s), np.empty_like(s)
+    _reaction_parts_into(s, ec, es, float(b), float(k_s), float(inertia), float(hold_s), float(fade_s), held, faded)
+    return held, faded
+
+
+@compiled(error_model="numpy")
+def _bounded_lstsq(A, target, max_reaction, coef):
+    """coef (p,) = argmin |A coef - target| (A (N, p)) with |coef[j]| <= max_reaction for j >= 2 (the reaction's
+    amplitudes): the unbounded solve, then the amplitude furthest beyond the bound put on it and the others
+    solved again, until none is beyond it (an active set that only grows: the bounded optimum where the
+    amplitudes' columns are not strongly confounded)."""
+    rcond = 2.220446049250313e-16 * A.shape[0]  # numpy's rcond=None
+    coef[:] = np.linalg.lstsq(A, target, rcond)[0]
+    p = coef.size
+    fixed = np.zeros(p, dtype=np.bool_)
+    for _ in range(p - 2):
+        worst, over = -1, 0.0
+        for j in range(2, p):
+            if not fixed[j] and abs(coef[j]) - max_reaction > over:
+                worst, over = j, abs(coef[j]) - max_reaction
+        if worst < 0:
+            return
+        fixed[worst] = True
+        coef[worst] = max_reaction if coef[worst] > 0 else -max_reaction
+        free = np.flatnonzero(~fixed)
+        rest = target.copy()
+        for j in range(p):
+            if fixed[j]:
+                rest -= coef[j] * A[:, j]
+        sub = np.empty((A.shape[0], free.size))
+        for m in range(free.size):
+            sub[:, m] = A[:, free[m]]
+        solved = np.linalg.lstsq(sub, rest, rcond)[0]
+        for m in range(free.size):
+            coef[free[m]] = solved[m]
 
 
 @compiled(error_model="numpy")
@@ -258,7 +315,8 @@ def _with_distortion(fit: "ModelFit", distortion: ThetaDistortion) -> "ModelFit"
 
 @dataclass(frozen=True)
 class ModelFit:
-    """One release model fitted. params: theta0, b, k_s, theta_f, t_release_s[, reaction_nm, hold_s, fade_s];
+    """One release model fitted. params: theta0, b, k_s, theta_f, t_release_s[, reaction_nm, reaction_fade_nm,
+    hold_s, fade_s] (the reaction held at reaction_nm N m for hold_s s, then fading from reaction_fade_nm);
     cov: (p, p) in the same order (HAC-widened); theta_model: (N,) at the fitted samples."""
 
     model: str
@@ -290,8 +348,8 @@ class ModelFit:
 def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, phi, psi, max_reaction, extra, ridge,
                 coef, residual):
     """The variable projection's inner solve, into coef (2 or 3,) and residual (N,): the columns of the linear
-    part are theta0 - theta_f, theta_f[, a], with |a| <= max_reaction (N m; where the unbounded a is beyond it,
-    the bounded optimum has a on the bound, the other two solved again). The held body is still when it is let
+    part are theta0 - theta_f, theta_f[, a, a_fade] (the reaction held at a, then fading from a_fade: two
+    amplitudes, _reaction_parts_into), with |a|, |a_fade| <= max_reaction (N m; _bounded_lstsq). The held body is still when it is let
     go, and a velocity cannot jump, so the motion starts from rest: omega0 = 0 (a free initial velocity would
     mimic the reaction's push and confound it with b and k_s). phi, psi: the error's ARMA(1,1) (0, 0: white);
     the columns and the angle are whitened by it before the solve (generalised least squares) and the residual
@@ -309,7 +367,7 @@ def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, 
     design[0] = ec + 0.5 * c * es  # the response to a unit displacement, from rest
     design[1] = 1.0
     if reaction:
-        _reaction_into(since, ec, es, b, k_s, inertia, hold_s, fade_s, design[2])
+        _reaction_parts_into(since, ec, es, b, k_s, inertia, hold_s, fade_s, design[2], design[3])
     if not np.all(np.isfinite(design)):
         return False
     target = theta
@@ -337,11 +395,7 @@ def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, 
         for j in range(coef.size):
             design[j] = design[j] - columns.T @ (k @ (columns @ design[j]))
     A = design.T
-    rcond = 2.220446049250313e-16 * since.size  # numpy's rcond=None
-    coef[:] = np.linalg.lstsq(A, target, rcond)[0]
-    if reaction and abs(coef[2]) > max_reaction:
-        coef[2] = max_reaction if coef[2] > 0 else -max_reaction
-        coef[:2] = np.linalg.lstsq(np.ascontiguousarray(design[:2].T), target - coef[2] * design[2], rcond)[0]
+    _bounded_lstsq(np.ascontiguousarray(A), target, max_reaction, coef)
     residual[:] = A @ coef - target
     return True
 
@@ -350,11 +404,11 @@ def _solve(t, theta, inertia, q, model, noise=WHITE, max_reaction_nm=math.inf, d
     """q: (b, k_s, t_release[, hold_s, fade_s]); before the release the body is held at theta0. noise: the
     error's (phi, psi), see _whiten_into; max_reaction_nm: the bound on the reaction a; distortion: a
     ThetaDistortion of the measured angle concentrated out under its prior, or None. Returns the linear part's
-    coefficients (2 or 3,) and the (whitened) residual (N,) (NaN and ones far from any fit)."""
+    coefficients (2 or 4,) and the (whitened) residual (N,) (NaN and ones far from any fit)."""
     reaction = model == "reaction"
     theta = np.ascontiguousarray(theta, dtype=float)
     extra, ridge = (distortion.columns, distortion.ridge) if distortion is not None else (_NO_COLUMNS, 0.0)
-    coef, residual = np.empty(3 if reaction else 2), np.empty_like(theta)
+    coef, residual = np.empty(4 if reaction else 2), np.empty_like(theta)
     try:
         ok = _solve_into(np.ascontiguousarray(t, dtype=float), theta, float(inertia), float(q[0]), float(q[1]),
                          float(q[2]), float(q[3]) if reaction else 0.0, float(q[4]) if reaction else 1.0, reaction,
@@ -383,7 +437,7 @@ def warm_up() -> None:
 def _full_params(q, coef, model) -> dict:
     p = {"theta0": coef[0] + coef[1], "b": q[0], "k_s": q[1], "theta_f": coef[1], "t_release_s": q[2]}
     if model == "reaction":
-        p.update({"reaction_nm": coef[2], "hold_s": q[3], "fade_s": q[4]})
+        p.update({"reaction_nm": coef[2], "reaction_fade_nm": coef[3], "hold_s": q[3], "fade_s": q[4]})
     return {k: float(v) for k, v in p.items()}
 
 
@@ -391,8 +445,8 @@ def _model_theta(t, inertia, p: dict) -> np.ndarray:
     since = np.maximum(t - p["t_release_s"], 0.0)
     theta, _ = free_response(since, p["theta0"], 0.0, p["b"], p["k_s"], inertia, p["theta_f"])
     if "reaction_nm" in p:
-        theta = theta + p["reaction_nm"] * reaction_response(since, p["b"], p["k_s"], inertia, p["hold_s"],
-                                                             p["fade_s"])
+        held, faded = reaction_parts(since, p["b"], p["k_s"], inertia, p["hold_s"], p["fade_s"])
+        theta = theta + p["reaction_nm"] * held + p["reaction_fade_nm"] * faded
     return theta
 
 
@@ -663,54 +717,31 @@ MAX_VALLEY_STARTS = 4
 @compiled(error_model="numpy")
 def _shape_grid_costs(t, theta, inertia, bs, ks, t_release, holds, fades, max_reaction, costs):
     """The reaction model's RSS (white error) into costs (G, S) for G bodies (bs, ks (G,)) and S shapes (holds,
-    fades (S,)), the release at t_release: _solve_into's solve by normal equations (for ranking a grid; the
-    chosen starts are refined by _solve), the transition terms computed once per body. inf where a response is
-    not finite or the equations singular."""
+    fades (S,)), the release at t_release: _solve_into's bounded solve (_bounded_lstsq), the transition terms
+    computed once per body. inf where a response is not finite."""
     since = np.maximum(t - t_release, 0.0)
     n = since.size
     ec, es = np.empty(n), np.empty(n)
-    x0, x2 = np.empty(n), np.empty(n)
+    A = np.empty((n, 4))
+    held, faded = np.empty(n), np.empty(n)
+    coef = np.empty(4)
     for g in range(bs.size):
         b, k_s = bs[g], ks[g]
         c = b / inertia
         transition_terms_into(since, k_s / inertia, c, ec, es)
         for i in range(n):
-            x0[i] = ec[i] + 0.5 * c * es[i]
-        s00, s01, s11, t0_, t1_ = 0.0, 0.0, float(n), 0.0, 0.0
-        for i in range(n):
-            s00 += x0[i] * x0[i]
-            s01 += x0[i]
-            t0_ += x0[i] * theta[i]
-            t1_ += theta[i]
-        yy = 0.0
-        for i in range(n):
-            yy += theta[i] * theta[i]
+            A[i, 0] = ec[i] + 0.5 * c * es[i]
+            A[i, 1] = 1.0
         for j in range(holds.size):
-            _reaction_into(since, ec, es, b, k_s, inertia, holds[j], fades[j], x2)
-            s02, s12, s22, t2_ = 0.0, 0.0, 0.0, 0.0
-            for i in range(n):
-                s02 += x0[i] * x2[i]
-                s12 += x2[i]
-                s22 += x2[i] * x2[i]
-                t2_ += x2[i] * theta[i]
-            A = np.array([[s00, s01, s02], [s01, s11, s12], [s02, s12, s22]])
-            rhs = np.array([t0_, t1_, t2_])
-            if not (np.all(np.isfinite(A)) and np.all(np.isfinite(rhs))) or abs(np.linalg.det(A)) < 1e-300:
+            _reaction_parts_into(since, ec, es, b, k_s, inertia, holds[j], fades[j], held, faded)
+            A[:, 2] = held
+            A[:, 3] = faded
+            if not (np.all(np.isfinite(A))):
                 costs[g, j] = np.inf
                 continue
-            coef = np.linalg.solve(A, rhs)
-            if abs(coef[2]) > max_reaction:  # the reaction on its bound, the other two solved again
-                coef[2] = max_reaction if coef[2] > 0 else -max_reaction
-                det = s00 * s11 - s01 * s01
-                r0, r1 = t0_ - coef[2] * s02, t1_ - coef[2] * s12
-                coef[0] = (s11 * r0 - s01 * r1) / det
-                coef[1] = (s00 * r1 - s01 * r0) / det
-            # RSS = y'y - 2 coef'X'y + coef'X'X coef
-            cost = yy - 2.0 * (coef[0] * t0_ + coef[1] * t1_ + coef[2] * t2_)
-            for p in range(3):
-                for q in range(3):
-                    cost += coef[p] * A[p, q] * coef[q]
-            costs[g, j] = cost if cost > 0 else 0.0
+            _bounded_lstsq(A, theta, max_reaction, coef)
+            r = A @ coef - theta
+            costs[g, j] = float(r @ r)
 
 
 def _valley_starts(t, theta, inertia, duration_s, dt_s, t_release, release_range_s, max_reaction_nm) -> list:
@@ -783,7 +814,8 @@ class ReleaseEstimate:
                 "release_model_weights": dict(self.weights), "release_models_used": list(self.used),
                 "release_model_estimates": {m: {q: f.params[q] for q in ("b", "k_s", "reaction_nm") if q in f.params}
                                             for m, f in self.fits.items()},
-                "reaction_nm": chosen.get("reaction_nm"), "reaction_hold_s": chosen.get("hold_s"),
+                "reaction_nm": chosen.get("reaction_nm"), "reaction_fade_nm": chosen.get("reaction_fade_nm"),
+                "reaction_hold_s": chosen.get("hold_s"),
                 "reaction_fade_s": chosen.get("fade_s"),
                 "b_ci95": list(self.ci95["b"]), "k_s_ci95": list(self.ci95["k_s"]),
                 "slow_error": self.chosen.slow_error.as_dict() if self.chosen.slow_error is not None else None,
@@ -937,7 +969,8 @@ def _ambiguity(t, theta, inertia, fits: list) -> str:
         for q in readings:
             coef, _ = _solve(t, theta, inertia, q[:len(q) - (2 if fit.slow_error is not None else 0)], fit.model,
                              noise, fit.max_reaction_nm)
-            push = f" with a push of {coef[2]:.0f} N m after the release" if len(coef) > 2 and abs(coef[2]) > 0.5 \
+            push = f" with a push of {coef[2]:.0f} N m after the release" if len(coef) > 2 and \
+                max(abs(coef[2]), abs(coef[3])) > 0.5 \
                 else " without a push"
             said.append(f"k_s {q[1]:.0f} N m/rad and b {q[0]:.0f} N m s/rad{push}")
         stiffer = max(readings, key=lambda q: q[1])
