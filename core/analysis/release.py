@@ -3,19 +3,21 @@
 At the release the experimenter's hold is gone at once, but the subject's own torque against it fades over a
 reaction time. From the release on (eq. 7 with an input):
 
-    I theta'' + b theta' + k_s (theta - theta_f) = u(t),   u(t) = a            for t - t0 <  d
-                                                           u(t) = a e^-(t-t0-d)/T  after,
+    I theta'' + b theta' + k_s (theta - theta_f) = u(t),   u(t) = a              for t - t0 <  d
+                                                           u(t) = a_f e^-(t-t0-d)/T  after,
 
-a held-then-fading reaction torque: a step of size a (N m) held for d s, then fading with time constant T s.
-T -> 0 is a step that ends at d (a reaction time), d = 0 an exponential fade, a = 0 no reaction at all (the
-"free" model, eq. 7 from the release). The held body is still and a velocity cannot jump, so the motion
-starts from rest (omega0 = 0); before the release the model is the held angle, and the release time t0 is a
-parameter too. Both models are fitted to the same samples, from a little before the release to the end of the
-recoil, by variable projection: for given (b, k_s, t0, d, T) the response is linear in (theta0 - theta_f,
-theta_f, a), solved exactly, and a bounded least-squares search runs over the nonlinear five (three for the
-free model), from a grid of starts. The reaction is the subject's own torque, so it is bounded by what a
-standing subject can add at the ankle: |a| <= m g REACTION_LEVER_M (the centre of pressure moved the length of
-a large adult's foot).
+a held-then-fading reaction torque: a step of size a (N m) held for d s, then fading with time constant T s from
+a_f N m, its own amplitude of either sign (a_f = a: the torque held, then fading; a_f of the other sign: a push and
+a pull after it, which with a_f tied to a read as extra damping, b a third too high in such scenes of the
+independent generator). T -> 0 is a step that ends at d (a reaction time), d = 0 an exponential fade, a = a_f = 0
+no reaction at all (the "free" model, eq. 7 from the release). The held body is still and a velocity cannot jump,
+so the motion starts from rest (omega0 = 0); before the release the model is the held angle, and the release time
+t0 is a parameter too. Both models are fitted to the same samples, from a little before the release to the end of
+the recoil, by variable projection: for given (b, k_s, t0, d, T) the response is linear in (theta0 - theta_f,
+theta_f, a, a_f), solved exactly, and a bounded least-squares search runs over the nonlinear five (three for the
+free model), from a grid of starts. The reaction is the subject's own torque, so it is bounded by what a standing
+subject can add at the ankle: |a|, |a_f| <= m g REACTION_LEVER_M (the centre of pressure moved the length of a
+large adult's foot).
 
 Near critical damping a fading push and a stiffer, more damped body explain one record nearly alike: the
 reaction model's cost has more than one valley. So its search is global over the reaction's hold and fade: the
@@ -347,10 +349,10 @@ class ModelFit:
 @compiled(error_model="numpy")
 def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, phi, psi, max_reaction, extra, ridge,
                 coef, residual):
-    """The variable projection's inner solve, into coef (2 or 3,) and residual (N,): the columns of the linear
+    """The variable projection's inner solve, into coef (2 or 4,) and residual (N,): the columns of the linear
     part are theta0 - theta_f, theta_f[, a, a_fade] (the reaction held at a, then fading from a_fade: two
-    amplitudes, _reaction_parts_into), with |a|, |a_fade| <= max_reaction (N m; _bounded_lstsq). The held body is still when it is let
-    go, and a velocity cannot jump, so the motion starts from rest: omega0 = 0 (a free initial velocity would
+    amplitudes, _reaction_parts_into), with |a|, |a_fade| <= max_reaction (N m; _bounded_lstsq). The held body
+    is still when it is let go, and a velocity cannot jump, so the motion starts from rest: omega0 = 0 (a free initial velocity would
     mimic the reaction's push and confound it with b and k_s). phi, psi: the error's ARMA(1,1) (0, 0: white);
     the columns and the angle are whitened by it before the solve (generalised least squares) and the residual
     is the whitened one. extra (m, N): a distortion's columns C (ThetaDistortion; m = 0 without one), whitened
