@@ -68,12 +68,19 @@ from core.analysis.responses import transition_terms_into
 from core.compiled import compiled
 from core.errors import EstimationError
 
-MODELS = ("free", "reaction")
+# "reaction": the fade's amplitude its own; "reaction_tied": the fade starting where the hold ends (a_f = a), the
+# family the model had before the fade's amplitude was freed, kept beside it (fit_from_release)
+MODELS = ("free", "reaction", "reaction_tied")
+
+
+def _has_reaction(model: str) -> bool:
+    return model in ("reaction", "reaction_tied")
 MAX_HOLD_S = 0.6  # a reaction held longer than this is no reaction to a release
 FADE_RANGE_S = (0.01, 1.5)
 MIN_OMEGA_N = 0.15  # rad/s: a natural period over 40 s is no standing subject's (and no record tells it)
 POORLY_DETERMINED_HALF_WIDTH = 0.25  # of the value: a 95 % interval wider than +-25 % is poorly determined
-MODEL_DELTA_KEPT = 10.0  # AICc above the best's: under a slowly varying error the free model is used within it
+# AICc above the best: the tied reaction is used within it, and under a slowly varying error the free model
+MODEL_DELTA_KEPT = 10.0
 HAC_WINDOW_S = 2.0  # s: the Newey-West window of the covariance's widening for correlated residuals
 # m: a standing subject's own torque moves the centre of pressure under the foot, no further than the foot is
 # long (a large adult's), so the reaction is at most m g times this. Unbounded, an over-damped record at the
@@ -368,8 +375,10 @@ def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, 
     design = np.empty((coef.size, since.size))  # column j is design[j]: the transpose is Fortran-ordered
     design[0] = ec + 0.5 * c * es  # the response to a unit displacement, from rest
     design[1] = 1.0
-    if reaction:
+    if reaction and coef.size == 4:
         _reaction_parts_into(since, ec, es, b, k_s, inertia, hold_s, fade_s, design[2], design[3])
+    elif reaction:
+        _reaction_into(since, ec, es, b, k_s, inertia, hold_s, fade_s, design[2])
     if not np.all(np.isfinite(design)):
         return False
     target = theta
@@ -406,11 +415,12 @@ def _solve(t, theta, inertia, q, model, noise=WHITE, max_reaction_nm=math.inf, d
     """q: (b, k_s, t_release[, hold_s, fade_s]); before the release the body is held at theta0. noise: the
     error's (phi, psi), see _whiten_into; max_reaction_nm: the bound on the reaction a; distortion: a
     ThetaDistortion of the measured angle concentrated out under its prior, or None. Returns the linear part's
-    coefficients (2 or 4,) and the (whitened) residual (N,) (NaN and ones far from any fit)."""
-    reaction = model == "reaction"
+    coefficients (2, 4, or 3 for "reaction_tied") and the (whitened) residual (N,) (NaN and ones far from any
+    fit)."""
+    reaction = _has_reaction(model)
     theta = np.ascontiguousarray(theta, dtype=float)
     extra, ridge = (distortion.columns, distortion.ridge) if distortion is not None else (_NO_COLUMNS, 0.0)
-    coef, residual = np.empty(4 if reaction else 2), np.empty_like(theta)
+    coef, residual = np.empty((3 if model == "reaction_tied" else 4) if reaction else 2), np.empty_like(theta)
     try:
         ok = _solve_into(np.ascontiguousarray(t, dtype=float), theta, float(inertia), float(q[0]), float(q[1]),
                          float(q[2]), float(q[3]) if reaction else 0.0, float(q[4]) if reaction else 1.0, reaction,
@@ -440,6 +450,8 @@ def _full_params(q, coef, model) -> dict:
     p = {"theta0": coef[0] + coef[1], "b": q[0], "k_s": q[1], "theta_f": coef[1], "t_release_s": q[2]}
     if model == "reaction":
         p.update({"reaction_nm": coef[2], "reaction_fade_nm": coef[3], "hold_s": q[3], "fade_s": q[4]})
+    elif model == "reaction_tied":
+        p.update({"reaction_nm": coef[2], "hold_s": q[3], "fade_s": q[4]})
     return {k: float(v) for k, v in p.items()}
 
 
@@ -448,7 +460,7 @@ def _model_theta(t, inertia, p: dict) -> np.ndarray:
     theta, _ = free_response(since, p["theta0"], 0.0, p["b"], p["k_s"], inertia, p["theta_f"])
     if "reaction_nm" in p:
         held, faded = reaction_parts(since, p["b"], p["k_s"], inertia, p["hold_s"], p["fade_s"])
-        theta = theta + p["reaction_nm"] * held + p["reaction_fade_nm"] * faded
+        theta = theta + p["reaction_nm"] * held + p.get("reaction_fade_nm", p["reaction_nm"]) * faded
     return theta
 
 
@@ -456,7 +468,7 @@ def _bounds(inertia: float, model: str, release_range_s, slow_dt_s: float | None
     """Bounds of the nonlinear parameters (b, k_s, t_release[, hold_s, fade_s][, rho, slow_fraction]); the
     slow error's two when slow_dt_s (its sample interval) is given."""
     k_min = MIN_OMEGA_N ** 2 * inertia  # below it k_s trades against theta_f without bound
-    if model == "reaction":
+    if _has_reaction(model):
         lo, hi = ([-np.inf, k_min, release_range_s[0], 0.0, FADE_RANGE_S[0]],
                   [np.inf, np.inf, release_range_s[1], MAX_HOLD_S, FADE_RANGE_S[1]])
     else:
@@ -470,7 +482,7 @@ def _nonlinear(fit: "ModelFit") -> np.ndarray:
     """The fit's nonlinear parameters in _bounds' order, the slow error's last when it has one."""
     p = fit.params
     q = [p["b"], p["k_s"], p["t_release_s"]]
-    if fit.model == "reaction":
+    if _has_reaction(fit.model):
         q += [p["hold_s"], p["fade_s"]]
     if fit.slow_error is not None:
         q += [fit.slow_error.rho, fit.slow_error.slow_fraction]
@@ -565,7 +577,7 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
         # than the one it walks along, so each step starts from every valley the fit found and tries every
         # shape of the reaction's global grid as well
         starts = [np.delete(q_start, index), np.delete(q_hat, index)] + valley_others
-        if fit.model == "reaction":  # hold and fade are 2 and 3 of the others
+        if _has_reaction(fit.model):  # hold and fade are 2 and 3 of the others
             starts += [np.concatenate([np.delete(q_start, index)[:2], [d, T], np.delete(q_start, index)[4:]])
                        for d, T in SHAPE_GRID]
         starts = [np.clip(o, np.array(lo_o) + 1e-9, np.array(hi_o) - 1e-9) for o in starts]
@@ -641,7 +653,7 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
     # the reaction model has several valleys (its hold and fade trade against b, k_s and the release time): the
     # best few starts and every valley's start (valley_starts: the global search's, _valley_starts) are each
     # refined; the lowest end is the fit, the distinct ends its valleys
-    chosen = [q0 for _, q0 in scored[:REFINED_STARTS if model == "reaction" else 1]]
+    chosen = [q0 for _, q0 in scored[:REFINED_STARTS if _has_reaction(model) else 1]]
     for q0 in valley_starts:
         q0 = np.asarray(q0, float)
         if slow_error is not None and len(q0) == len(lo) - 2:
@@ -835,7 +847,7 @@ def _starts(inertia, duration_s, dt_s, model, t_release):
     for wn in np.geomspace(max(2 * np.pi / max(duration_s, 1.0) * 0.5, 0.3), min(np.pi / dt_s, 30.0), 14):
         for zeta in (0.05, 0.15, 0.3, 0.5, 0.8, 1.2, 1.8, 3.0):
             b, k = 2 * zeta * inertia * wn, inertia * wn * wn
-            if model == "reaction":
+            if _has_reaction(model):
                 out += [(b, k, t_release, d, T) for d in (0.0, 0.15, 0.3) for T in (0.05, 0.2)]
             else:
                 out.append((b, k, t_release))
@@ -869,6 +881,11 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
     # and from the valleys of the global search over its hold and fade (_valley_starts), each refined on its own
     valley_starts = _valley_starts(t, th, inertia, duration, dt, p["t_release_s"], window, max_reaction_nm)
     reaction = fit_model(t, th, inertia, "reaction", rstarts, valley_starts=valley_starts, **bound)
+    # the tied reaction (a_f = a) beside it: where the data cannot tell a freed fade from a tied one, the freed
+    # fade's extra freedom found a stiffer body with a short strong push or a release moved earlier under a held
+    # pull, and its interval missed readings the tied family holds; so the tied model's interval is added unless
+    # the data rule it out (fit_from_release's used models)
+    tied = fit_model(t, th, inertia, "reaction_tied", rstarts, valley_starts=valley_starts, **bound)
     # a video's angle carries an error that is a function of the angle itself (a marker's centroid under MJPG
     # follows its place on the block grid, which the swing revisits): when the larger model's residuals show it,
     # every fit's profiles allow for it (re-fitted at each step under its prior; profile_interval). It is not
@@ -876,8 +893,8 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
     # with it (a body 2.6 times too stiff; pushes outside the model's family read as one 7 times too stiff)
     distortion = find_distortion(t, th, inertia, reaction, window)
     if distortion is not None:
-        free, reaction = (_with_distortion(f, distortion) for f in (free, reaction))
-    white_fits = {"free": free, "reaction": reaction}
+        free, reaction, tied = (_with_distortion(f, distortion) for f in (free, reaction, tied))
+    white_fits = {"free": free, "reaction": reaction, "reaction_tied": tied}
     # video errors vary slowly as well as from frame to frame: when the larger model's residuals show it, both
     # models are fitted again with a white-plus-slow error (its conditional likelihood, by least squares of the
     # residuals whitened by it), the error's two parameters with the model's, and profiled with them: slow error
@@ -888,13 +905,16 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
                          slow_error=error, **bound)
         reaction = fit_model(t, th, inertia, "reaction", [_nonlinear(reaction)] + rstarts, slow_error=error,
                              valley_starts=[q for _, q in reaction.valleys[1:]], **bound)
+        tied = fit_model(t, th, inertia, "reaction_tied", [_nonlinear(tied)] + rstarts, slow_error=error,
+                         valley_starts=[q for _, q in tied.valleys[1:]], **bound)
         if distortion is not None:
-            free, reaction = (_with_distortion(f, distortion) for f in (free, reaction))
+            free, reaction, tied = (_with_distortion(f, distortion) for f in (free, reaction, tied))
     # one noise model for both: the effective sample count from the larger model's residuals (a misfit's
     # autocorrelation is evidence against that model, not noise to discount it by)
     n_eff = reaction.n_eff
-    free, reaction = (replace(f, n_eff=n_eff, aicc=aicc(f.rss, f.n, n_eff, len(f.params))) for f in (free, reaction))
-    fits = {"free": free, "reaction": reaction}
+    free, reaction, tied = (replace(f, n_eff=n_eff, aicc=aicc(f.rss, f.n, n_eff, len(f.params)))
+                            for f in (free, reaction, tied))
+    fits = {"free": free, "reaction": reaction, "reaction_tied": tied}
     best = min(f.aicc for f in fits.values())
     raw = {m: math.exp(-0.5 * (f.aicc - best)) for m, f in fits.items()}
     total = sum(raw.values())
@@ -906,8 +926,12 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
     # AICc says less (the reaction's fade and an error correlated over tenths of a second stand in for each
     # other), so there the free model is used unless the data rule it out (Burnham & Anderson's "essentially no
     # support" begins 10 AICc behind the best)
-    free_used = free.aicc <= reaction.aicc or (error is not None and free.aicc - best <= MODEL_DELTA_KEPT)
-    used = ("free", "reaction") if free_used else ("reaction",)
+    free_used = free.aicc <= min(reaction.aicc, tied.aicc) or \
+        (error is not None and free.aicc - best <= MODEL_DELTA_KEPT)
+    # the tied reaction unless the data rule it out (10 AICc behind the best, as above): a push and a pull after
+    # it rule it out (the pull read as damping); where they do not, its interval is added to the freed one's
+    tied_used = tied.aicc - best <= MODEL_DELTA_KEPT
+    used = ("free",) * free_used + ("reaction",) + ("reaction_tied",) * tied_used
     # the numbers come from converged fits only: the preferred model's is refused if it did not converge
     # (analyse_markers), and the other, over-damped along the ridge where b and k_s grow together, is left out
     preferred = min(fits, key=lambda m: fits[m].aicc)
