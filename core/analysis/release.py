@@ -28,13 +28,15 @@ valley the data do not exclude (its deviance under the chi-square(1) 95 % point)
 all; a trial with two such readings is poorly determined, and says which (ReleaseEstimate.ambiguity).
 
 Which model: AICc with one effective number of samples for both (n over the larger model's residual long-run
-variance factor, so correlated video errors do not make a tiny improvement look decisive). The models used:
-the reaction model always (it holds the free one, a = 0, so its interval holds with or without a reaction),
-and the free model as well when it has the lower AICc (under a slowly varying error, unless it is 10 AICc
-behind). The reported b and k_s are the Akaike-weighted average over the models used, their standard errors
-Buckland's model-averaged ones (each model's own, from the Jacobian at the optimum widened by a prewhitened
-Newey-West estimate over 2 s, with the spread between the models added), and their 95 % intervals the profile
-likelihoods (profile_interval) united over the same models.
+variance factor, so correlated video errors do not make a tiny improvement look decisive). The models used: the
+reaction model always (it holds the free one, a = a_f = 0, so its interval holds with or without a reaction), the
+tied reaction (a_f = a: "reaction_tied") unless it is 10 AICc behind the best (the freed fade's extra freedom can
+find a reading the tied family's data do not support: its interval is added), and the free model as well when it
+has the lower AICc (under a slowly varying error, unless it is 10 AICc behind). The reported b and k_s are the
+Akaike-weighted average over the models used, their standard errors Buckland's model-averaged ones (each model's
+own, from the Jacobian at the optimum widened by a prewhitened Newey-West estimate over 2 s, with the spread
+between the models added), and their 95 % intervals the profile likelihoods (profile_interval) united over the same
+models.
 
 The error: white, unless the residuals show a slowly varying part as well (slow_error, a likelihood ratio at
 1 %); then both models are fitted again with that error's two parameters beside their own, by least squares of
@@ -791,10 +793,11 @@ class ReleaseEstimate:
     """b (N m s/rad) and k_s (N m/rad) from the release on, averaged over the release models.
 
     se: Buckland's model-averaged SEs; ci95: (lo, hi) per quantity; weights: Akaike weight per model;
-    fits: the models; used: the models the numbers are averaged over and the intervals united over (the
-    reaction model, and the free one when it has the lower AICc or, under a slowly varying error, is not 10
-    AICc behind; a model whose fit did not converge only if it is the preferred one); t_s: (N,) absolute s
-    of the fitted samples; theta_model: (N,) rad, averaged over the models used."""
+    fits: the models; used: the models the numbers are averaged over and the intervals united over (the reaction
+    model, the tied reaction unless it is 10 AICc behind the best, and the free one when it has the lower AICc
+    or, under a slowly varying error, is not 10 AICc behind; a model whose fit did not converge only if it is
+    the preferred one); t_s: (N,) absolute s of the fitted samples; theta_model: (N,) rad, averaged over the
+    models used."""
 
     b: float
     k_s: float
@@ -996,7 +999,7 @@ def _ambiguity(t, theta, inertia, fits: list) -> str:
             coef, _ = _solve(t, theta, inertia, q[:len(q) - (2 if fit.slow_error is not None else 0)], fit.model,
                              noise, fit.max_reaction_nm)
             push = f" with a push of {coef[2]:.0f} N m after the release" if len(coef) > 2 and \
-                max(abs(coef[2]), abs(coef[3])) > 0.5 \
+                np.max(np.abs(coef[2:])) > 0.5 \
                 else " without a push"
             said.append(f"k_s {q[1]:.0f} N m/rad and b {q[0]:.0f} N m s/rad{push}")
         stiffer = max(readings, key=lambda q: q[1])
