@@ -929,7 +929,7 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
     # AICc says less (the reaction's fade and an error correlated over tenths of a second stand in for each
     # other), so there the free model is used unless the data rule it out (Burnham & Anderson's "essentially no
     # support" begins 10 AICc behind the best)
-    free_used = free.aicc <= min(reaction.aicc, tied.aicc) or \
+    free_used = free.aicc <= tied.aicc or \
         (error is not None and free.aicc - best <= MODEL_DELTA_KEPT)
     # the tied reaction unless the data rule it out (10 AICc behind the best, as above): a push and a pull after
     # it rule it out (the pull read as damping); where they do not, its interval is added to the freed one's
