@@ -914,7 +914,7 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
             free, reaction, tied = (_with_distortion(f, distortion) for f in (free, reaction, tied))
     # one noise model for both: the effective sample count from the larger model's residuals (a misfit's
     # autocorrelation is evidence against that model, not noise to discount it by)
-    n_eff = reaction.n_eff
+    n_eff = tied.n_eff
     free, reaction, tied = (replace(f, n_eff=n_eff, aicc=aicc(f.rss, f.n, n_eff, len(f.params)))
                             for f in (free, reaction, tied))
     fits = {"free": free, "reaction": reaction, "reaction_tied": tied}
