@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from decimal import ROUND_CEILING, ROUND_FLOOR, ROUND_HALF_EVEN, Decimal
 from typing import Mapping
 
-from core.study.records import FiledResult, FiledTrial, result_of
+from core.study.records import FiledResult, FiledTrial, result_from_summary, result_of
 
 MAX_DECIMALS = 6
 SIGNIFICANT_DIGITS_OF_HALF_WIDTH = 2
@@ -272,8 +272,6 @@ ESTIMATOR_TEXT = {"paper EKF": "the paper's iterated EKF (II.F)",
 def record_fit_lines(record) -> list[str]:
     """An angle record's fit (core.analysis.trial.RecordFit) as the command line prints it, through the one
     formatter's names, units and rounding; its notes last."""
-    from core.study.records import result_from_summary
-
     result = result_from_summary(record.summary)
     notes = [f"note: {n}" for n in record.notes]
     if record.estimator == "release model":
