@@ -477,14 +477,14 @@ def _both_cameras_delivering(pid: int) -> bool:
     except OSError:
         return False
     rings = {line.split()[-1] for line in maps.splitlines() if "/dev/shm/" in line}
-    busy = 0
-    for child in _children(pid):
+    children, busy = _children(pid), 0
+    for child in children:
         try:
             fields = Path(f"/proc/{child}/stat").read_text().rsplit(")", 1)[1].split()
         except OSError:
             continue
-        busy += int(fields[11]) + int(fields[12]) > 50  # utime + stime in clock ticks: over 0.5 s of work
-    return len(_children(pid)) >= 3 and len(rings) >= 2 and busy >= 2
+        busy += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK") > 0.5  # user + system CPU, s
+    return len(children) >= 3 and len(rings) >= 2 and busy >= 2
 
 
 def _children(pid: int) -> list[int]:
