@@ -103,6 +103,22 @@ def _ready() -> bool:
     return True
 
 
+# imported once by the forkserver that forks the analysis workers, so a worker (the first, a replacement for one
+# that died, each GUI session's) starts in a tenth of a second instead of importing them again for two
+WORKER_PRELOAD = ("core.geometry.rig_calibration", "core.analysis.video_analysis")
+
+
+def _worker_context():
+    """multiprocessing's forkserver (Linux, macOS): each worker forks from a process that has imported
+    WORKER_PRELOAD and nothing of the GUI (no Qt, no threads), the same as a spawned one but already
+    imported. Windows has no forkserver: a worker is spawned and imports them itself."""
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    context = mp.get_context("forkserver")
+    context.set_forkserver_preload(list(WORKER_PRELOAD))
+    return context
+
+
 class AnalysisProcess(Executor):
     """One worker process for heavy jobs, started (and warmed up) ahead of the first one.
 
@@ -117,7 +133,7 @@ class AnalysisProcess(Executor):
 
     def start(self) -> None:
         if self._pool is None:
-            context = mp.get_context("spawn")
+            context = _worker_context()
             self._progress = context.Queue()
             self._pool = ProcessPoolExecutor(max_workers=1, mp_context=context,
                                              initializer=_lower_priority_and_warm_up, initargs=(self._progress,))

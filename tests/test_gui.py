@@ -453,7 +453,7 @@ def test_sigterm_closes_the_app_in_order(tmp_path):
         while time.monotonic() < deadline and not _both_cameras_delivering(proc.pid):
             time.sleep(0.2)
         assert proc.poll() is None, proc.communicate()
-        children = _children(proc.pid)
+        children = _descendants(proc.pid)  # the analysis worker is the forkserver's child, the app's grandchild
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=30)
     finally:
@@ -462,7 +462,7 @@ def test_sigterm_closes_the_app_in_order(tmp_path):
     assert proc.returncode == 0, err
     assert "leaked" not in err and "Traceback" not in err, err
     if sys.platform.startswith("linux"):
-        assert len(children) >= 3  # two cameras and the analysis worker (and multiprocessing's tracker)
+        assert len(children) >= 4  # two cameras, the analysis worker, its forkserver (and multiprocessing's tracker)
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline and any(Path(f"/proc/{pid}").exists() for pid in children):
             time.sleep(0.2)
@@ -485,6 +485,15 @@ def _both_cameras_delivering(pid: int) -> bool:
             continue
         busy += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK") > 0.5  # user + system CPU, s
     return len(children) >= 3 and len(rings) >= 2 and busy >= 2
+
+
+def _descendants(pid: int) -> list[int]:
+    out, todo = [], [pid]
+    while todo:
+        kids = _children(todo.pop())
+        out += kids
+        todo += kids
+    return out
 
 
 def _children(pid: int) -> list[int]:

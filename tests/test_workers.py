@@ -42,6 +42,45 @@ def test_as_an_executor_a_dead_worker_fails_its_job_and_the_next_submit_gets_a_n
         worker.shutdown()
 
 
+def _parent_command_line() -> str:
+    with open(f"/proc/{os.getppid()}/cmdline", "rb") as fh:
+        return fh.read().replace(b"\0", b" ").decode()
+
+
+def _has_imported(name: str) -> bool:
+    import sys
+    return name in sys.modules
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/cmdline"), reason="reads the worker's parent from /proc")
+def test_a_worker_forks_from_a_server_that_has_the_analysis_imported_and_no_qt():
+    """A new worker (the first, or one replacing a worker that died) starts from multiprocessing's forkserver,
+    which imported the analysis once: not from the GUI's process (Qt, threads) and not a fresh interpreter."""
+    worker = AnalysisProcess()
+    try:
+        assert "forkserver" in worker.call(_parent_command_line)
+        assert worker.call(_has_imported, "core.analysis.video_analysis")
+        assert not worker.call(_has_imported, "PySide6.QtWidgets")
+    finally:
+        worker.shutdown()
+
+
+def test_without_a_forkserver_a_worker_is_spawned_and_does_the_same(monkeypatch):
+    """Windows has no forkserver: the worker is a spawned interpreter, still below the GUI's priority."""
+    import multiprocessing
+
+    monkeypatch.setattr(multiprocessing, "get_all_start_methods", lambda: ["spawn"])
+    worker = AnalysisProcess()
+    try:
+        assert worker.call(math.hypot, 3.0, 4.0) == 5.0
+        if os.path.exists("/proc/self/cmdline"):
+            assert "forkserver" not in worker.call(_parent_command_line)
+        if hasattr(os, "nice"):
+            assert worker.call(os.nice, 0) >= 10
+    finally:
+        worker.shutdown()
+
+
 def test_the_gui_process_runs_opencv_on_its_own_threads_and_switches_the_gil_often():
     import subprocess
     import sys
