@@ -9,7 +9,7 @@ import html
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt
-from PySide6.QtWidgets import QGridLayout, QGroupBox, QLabel
+from PySide6.QtWidgets import QGridLayout, QGroupBox, QLabel, QVBoxLayout
 
 from core.study.formatting import trial_figures
 from core.study.records import FiledResult, FiledTrial, result_of
@@ -90,6 +90,11 @@ def result_html(source: FiledTrial | FiledResult | None, recorder_drops=None) ->
     return "<br>".join(lines) + warn
 
 
+# the EKF plots' key sits beside them, not over them: a legend inside plots this small covered the filter's start
+EKF_KEY_HTML = ("<span style='color:#1565c0'><b>&#9472;&#9472;</b></span> the paper's EKF, shaded blue: its 95 % "
+                "band<br><span style='color:#c62828'><b>- -</b></span> the reported estimate, shaded red: its 95 % "
+                "interval")
+
 EKF_TIP = ("The paper's method (the augmented-state hybrid EKF, last pass over the recoil): its b and k_s as they "
            "settle along the record, with the filter's 95 % band, beside the reported estimate (release model, "
            "dashed) and its 95 % interval (shaded). The two should end close; a large gap is said in the text.")
@@ -103,7 +108,6 @@ class _EstimatePanel:
         plot.setLabel("left", label)
         plot.setLabel("bottom", "time", units="s")
         plot.getAxis("left").enableAutoSIPrefix(False)
-        plot.addLegend(offset=(5, 5), labelTextSize="7pt")
         self.upper = pg.PlotDataItem(pen=pg.mkPen(None))
         self.lower = pg.PlotDataItem(pen=pg.mkPen(None))
         self.band = pg.FillBetweenItem(self.lower, self.upper, brush=pg.mkBrush(21, 101, 192, 45))
@@ -115,8 +119,6 @@ class _EstimatePanel:
         self.interval = pg.LinearRegionItem(orientation="horizontal", movable=False,
                                             brush=pg.mkBrush(198, 40, 40, 40), pen=pg.mkPen(None))
         plot.addItem(self.interval)
-        plot.legend.addItem(pg.PlotDataItem(pen=pg.mkPen("#c62828", width=2, style=Qt.DashLine)),
-                            "reported, 95 % CI")
 
     def clear(self) -> None:
         for item in (self.track, self.upper, self.lower):
@@ -154,7 +156,8 @@ class ResultView(QGroupBox):
         self.theta_plot = pg.PlotWidget()
         self.theta_plot.setLabel("left", "theta", units="deg")
         self.theta_plot.setLabel("bottom", "time", units="s")
-        self.theta_plot.addLegend(offset=(10, 10))
+        # bottom right: the record holds its push low on the left and settles at the lean on the right
+        self.theta_plot.addLegend(offset=(-10, -10))
         self.theta_measured = self.theta_plot.plot(pen=None, symbol="o", symbolSize=3, symbolBrush="#757575",
                                                    symbolPen=None, name="measured")
         self.theta_estimated = self.theta_plot.plot(pen=pg.mkPen("#c62828", width=2), name="fitted model")
@@ -195,7 +198,19 @@ class ResultView(QGroupBox):
         self.label.setMaximumWidth(400)
         self.label.setAlignment(Qt.AlignTop | Qt.AlignLeft)
         self.label.setToolTip(K_FREQ_AGREEMENT_TIP + "\n\n" + RESIDUAL_TIP + "\n\n" + COUNTS_TIP)
-        r.addWidget(self.label, 0, 1, 4, 1)
+        side = QVBoxLayout()
+        side.setContentsMargins(0, 0, 0, 0)
+        side.addWidget(self.label, 1)
+        self.ekf_key = QLabel(EKF_KEY_HTML)
+        self.ekf_key.setObjectName("ekfKey")
+        self.ekf_key.setTextFormat(Qt.RichText)
+        self.ekf_key.setWordWrap(True)
+        self.ekf_key.setMaximumWidth(400)
+        self.ekf_key.setAlignment(Qt.AlignBottom | Qt.AlignLeft)
+        self.ekf_key.setToolTip(EKF_TIP)
+        self.ekf_key.setVisible(False)
+        side.addWidget(self.ekf_key)
+        r.addLayout(side, 0, 1, 4, 1)
         for plot in (self.theta_plot, self.residual_plot, self.ekf_plots):  # no empty axes before there is data
             plot.setVisible(False)
         r.setColumnStretch(0, 1)
@@ -250,6 +265,7 @@ class ResultView(QGroupBox):
         else:
             why = ""
         self.ekf_plots.setVisible(not why)
+        self.ekf_key.setVisible(not why)
         self.grid.setRowStretch(2, 0 if why else 2)
         self.ekf_note.setText(why)
         self.ekf_note.setVisible(bool(why))

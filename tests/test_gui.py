@@ -207,6 +207,7 @@ def test_whole_flow_on_the_virtual_lab(app_window, qtbot, tmp_path, monkeypatch)
     # the paper's EKF's b and k_s along the recoil, beside the reported values and their intervals (issue 32)
     view = window.results.result_view
     assert view.ekf_plots.isVisible() and not view.ekf_note.isVisible()
+    assert view.ekf_key.isVisible() and "the paper's EKF" in view.ekf_key.text()  # beside the plots, not over them
     for name in ("b", "k_s"):
         panel = view.ekf_panels[name]
         assert len(panel.track.getData()[0]) > 20 and panel.reported.isVisible()
@@ -545,6 +546,7 @@ def test_a_trial_without_an_estimate_shows_its_record_and_nothing_of_the_last_es
     assert view.theta_estimated.getData()[0] is None or len(view.theta_estimated.getData()[0]) == 0
     # no b and k_s plot without an estimate: the reason instead of empty axes
     assert not view.ekf_plots.isVisible() and view.ekf_note.text().startswith("no b and k_s plot: no estimate")
+    assert not view.ekf_key.isVisible()
     assert view.residual_curve.getData()[0] is None or len(view.residual_curve.getData()[0]) == 0
     assert not view.fitted_region.isVisible() and not view.residual_plot.isVisible()
     assert "No estimate" in view.label.text() and "still moving" in view.label.text()
