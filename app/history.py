@@ -15,7 +15,7 @@ from PySide6.QtWidgets import (QAbstractItemView, QHBoxLayout, QHeaderView, QLab
 from core.study.formatting import show_estimate, show_spread, trial_figures
 from core.study.records import FiledTrial
 from core.study.report import FLAG_LEGEND, flag_codes
-from core.study.subject_stats import describe, shared_error_text
+from core.study.subject_stats import SubjectPooled, describe, shared_error_text
 from core.study.session import Action, allows
 
 COLUMNS = ["trial", "date", "state", "accepted", "k (N m/rad)", "k_s (N m/rad)", "b (N m s/rad)", "flags", "note"]
@@ -36,12 +36,12 @@ def _value(t: FiledTrial, key: str) -> str:
     return "-" if e.shown.value is None else f"{e.shown.value} ({e.shown.interval_text()})"
 
 
-def _pooled(pooled: dict, key: str) -> str:
-    shown = show_estimate(pooled[key], pooled[f"{key}_ci95"])
+def _pooled(pooled: SubjectPooled, key: str) -> str:
+    shown = show_estimate(pooled.value(key), pooled.ci95(key))
     return f"{shown.value} (95 % CI {shown.interval_text()})"
 
 
-def summary_html(trials: list[FiledTrial], pooled: dict | None, pooled_note: str) -> str:
+def summary_html(trials: list[FiledTrial], pooled: SubjectPooled | None, pooled_note: str) -> str:
     """n, mean +- SD and CV of k, k_s and b over the accepted trials, and the pooled estimate (or why not)."""
     accepted = [t for t in trials if t.accepted == 1 and t.has_estimate]
     parts = [f"<b>{len(accepted)}</b> of {len(trials)} trials accepted"]
@@ -56,7 +56,7 @@ def summary_html(trials: list[FiledTrial], pooled: dict | None, pooled_note: str
                                                     else "")
         parts.append(text + f" {unit}")
     shared_error = shared_error_text(pooled)
-    if pooled:
+    if pooled is not None:
         parts.append(f"<b>pooled</b>: k {_pooled(pooled, 'k')}, k<sub>s</sub> {_pooled(pooled, 'k_s')}, "
                      f"b {_pooled(pooled, 'b')}"
                      + (f"; {html.escape(shared_error)}" if shared_error else ""))
@@ -81,7 +81,7 @@ class TrialHistory(QWidget):
         self.study = study
         self.subject_id = ""
         self.trials: list[FiledTrial] = []
-        self.pooled: tuple[dict | None, str] = (None, "")
+        self.pooled: tuple[SubjectPooled | None, str] = (None, "")
         lay = QVBoxLayout(self)
         self.summary = QLabel("no subject")
         self.summary.setObjectName("subjectSummary")
@@ -153,7 +153,7 @@ class TrialHistory(QWidget):
         self.subject_id = subject_id
         self.refresh()
 
-    def set_pooled(self, subject_id: str, pooled: dict | None, note: str) -> None:
+    def set_pooled(self, subject_id: str, pooled: SubjectPooled | None, note: str) -> None:
         if subject_id == self.subject_id:
             self.pooled = (pooled, note)
             self._show_summary()

@@ -15,7 +15,8 @@ from core.errors import AnkleCamError
 from core.study.batch import BatchReanalysis
 from core.study.records import FiledTrial, result_from_summary
 from core.study.session import Action, allows
-from core.study.subject_stats import pooled_estimate, pooled_key, read_fitted_record, subject_records
+from core.study.subject_stats import (keep_pooled, kept_pooled, pooled_estimate, pooled_key, read_fitted_record,
+                                      subject_records)
 
 
 class ResultsPresenter(QObject):
@@ -136,7 +137,7 @@ class ResultsPresenter(QObject):
             return
         try:
             key = pooled_key(self.study, subject)
-            kept = self.study.cached_pooled(subject, key)  # kept with the study: the same results, the same code
+            kept = kept_pooled(self.study, subject, key)  # kept with the study: the same results, the same code
             data = subject_records(self.study, subject) if kept is None else None
         except AnkleCamError as exc:
             self.history.set_pooled(subject, None, str(exc))
@@ -155,7 +156,7 @@ class ResultsPresenter(QObject):
     def _keep_pooled(self, subject: str, key: str, result) -> None:
         """Kept with the study (so an export never fits it again), then shown."""
         try:
-            self.study.cache_pooled(subject, key, *result)
+            keep_pooled(self.study, subject, key, *result)
         except AnkleCamError as exc:
             self.history.message.setText(f"the pooled estimate could not be kept with the study: {exc}")
         self.history.set_pooled(subject, *result)

@@ -134,7 +134,7 @@ def test_the_screen_the_csv_the_pdf_and_the_cli_show_the_same_figures(study, tmp
     assert "+-" not in pdf
     # the subject: the pooled estimate on screen, in the CSV and in the PDF, from one formatter
     pooled = summary.pooled
-    shown = show_estimate(pooled["k"], pooled["k_ci95"])
+    shown = show_estimate(pooled.k, pooled.k_ci95)
     assert f"k {shown.value} (95 % CI {shown.interval_text()})" in _plain(summary_html(study.trials("P32"), pooled, ""))
     k_row = rows[rows.index(["over accepted trials", "n", "mean", "sd", "cv_percent", "pooled", "pooled_ci95_low",
                              "pooled_ci95_high"]) + 1]
@@ -291,17 +291,22 @@ def test_the_pooled_estimate_is_kept_with_the_study_and_fitted_again_only_when_i
     assert stats.pooled_for_subject(study, "P32") == first and calls == []  # kept: an export fits nothing
     # an edited entry is not trusted: fitted again
     study.db.execute("UPDATE pooled_cache SET estimate=? WHERE subject_id='P32'", ('{"k": "967", "k_s": 1}',))
-    assert stats.pooled_for_subject(study, "P32")[0]["k"] == pytest.approx(first[0]["k"]) and len(calls) == 1
+    assert stats.pooled_for_subject(study, "P32")[0].k == pytest.approx(first[0].k) and len(calls) == 1
+    # one whose numbers look right but whose trial count was edited away: not read as an estimate, fitted again
+    edited = {**first[0].as_dict(), "n_trials": "all of them"}
+    study.db.execute("UPDATE pooled_cache SET estimate=? WHERE subject_id='P32'", (json.dumps(edited),))
+    assert stats.pooled_for_subject(study, "P32") == first and len(calls) == 2
+    calls.clear()
     # another set of trials (one rejected): another key, fitted again, and kept for that set
     trial = study.trials("P32")[1]
     study.review_trial(trial.id, accepted=False)
     try:
         estimate, note = stats.pooled_for_subject(study, "P32")
-        assert estimate is None and "needs 2 or more accepted trials" in note and len(calls) == 2
-        assert stats.pooled_for_subject(study, "P32") == (estimate, note) and len(calls) == 2
+        assert estimate is None and "needs 2 or more accepted trials" in note and len(calls) == 1
+        assert stats.pooled_for_subject(study, "P32") == (estimate, note) and len(calls) == 1
     finally:
         study.review_trial(trial.id, accepted=True)
-    assert stats.pooled_for_subject(study, "P32")[0]["k"] == pytest.approx(first[0]["k"])
+    assert stats.pooled_for_subject(study, "P32")[0].k == pytest.approx(first[0].k)
 
 
 def test_an_archived_study_of_the_schema_before_the_pooled_cache_is_still_reported(study, tmp_path):

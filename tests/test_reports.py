@@ -57,7 +57,7 @@ def test_the_csv_names_each_quantity_once_with_its_unit_and_gives_the_pooled_est
     k_row = rows[summary_header + 1]
     assert k_row[0] == "k_Nm_per_rad" and k_row[1] == "2"
     pooled, lo, hi = (float(v) for v in k_row[5:8])
-    assert lo < pooled < hi and summary.pooled["n_trials"] == 2
+    assert lo < pooled < hi and summary.pooled.n_trials == 2
     assert any(r and r[0] == "retest_note" and "needs two or more subjects" in r[1] for r in rows)
     legend = rows[rows.index(["flag", "meaning"]) + 1:]
     assert {r[0] for r in legend} == set(FLAG_LEGEND)
@@ -70,7 +70,7 @@ def test_the_pdf_has_identity_calibration_verdict_trials_plots_and_flags_in_word
     for expected in ("P07", "68.0 kg", "1.70 m", "2026-05-04", "3 recorded, 2 accepted", "pooled (95 % CI)",
                      "good", "k (95 % CI)", "Flags and notes", "k is the number to report"):
         assert expected in text, expected
-    assert str(show_estimate(summary.pooled["k"], summary.pooled["k_ci95"]).value) in text
+    assert str(show_estimate(summary.pooled.k, summary.pooled.k_ci95).value) in text
     plot_page = next(p for p in pages if "sway angle, fitted model" in _texts([p]))
     theta_axes = [ax for ax in plot_page.axes if ax.get_ylabel().startswith("theta")]
     assert len(theta_axes) == 2  # one per accepted trial, measured and model drawn

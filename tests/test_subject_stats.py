@@ -4,6 +4,7 @@ trials are written by tests/worlds.py (the nonlinear pendulum, a fading reaction
 analysed by the same code as a recording; their per-frame records are filed the way the app files them."""
 
 import csv
+import json
 import math
 
 import numpy as np
@@ -15,7 +16,7 @@ from core.analysis.release import SlowError, debiased_slow_error, max_reaction_n
     slow_plus_white
 from core.analysis.trial import analyse_markers
 from core.analysis.video_analysis import FRAME_COLUMNS, fitted_columns
-from core.errors import EstimationError
+from core.errors import EstimationError, InputError
 from core.study.report import subject_report
 from core.study.store import Study
 from core.study.subject_stats import describe, icc_3_1, pooled_for_subject, retest_reliability
@@ -66,19 +67,19 @@ def test_the_pooled_estimate_of_four_trials_holds_the_truth_and_is_tighter_than_
     study, truths = _subject_with_trials(tmp_path, worlds)
     pooled, why = pooled_for_subject(study, "S01")
     assert pooled is not None, why
-    assert pooled["n_trials"] == 4
-    assert pooled["slow_error"] is None  # white marker noise: no slow error is invented
+    assert pooled.n_trials == 4
+    assert pooled.slow_error is None  # white marker noise: no slow error is invented
     assert "marker error" not in summary_html(study.trials("S01"), pooled, "")
     single = [t for t in study.trials("S01")]
     for name in ("k", "k_s", "b"):
-        lo, hi = pooled[f"{name}_ci95"]
+        lo, hi = pooled.ci95(name)
         # within 3 SE (the 95 % interval itself misses 1 in 20 by design: benchmarks/bench_pooled_coverage.py
         # measures its coverage over many subjects)
-        assert abs(pooled[name] - truths[0][name]) < 3 * pooled[f"{name}_se"], (name, pooled[name], (lo, hi))
+        assert abs(pooled.value(name) - truths[0][name]) < 3 * getattr(pooled, f"{name}_se"), (name, pooled.value(name), (lo, hi))
         width = hi - lo
         widths = [getattr(t.result, f"{name}_ci95")[1] - getattr(t.result, f"{name}_ci95")[0] for t in single]
         assert width < np.median(widths), (name, width, widths)
-    assert abs(pooled["k"] - truths[0]["k"]) / truths[0]["k"] < 0.01
+    assert abs(pooled.k - truths[0]["k"]) / truths[0]["k"] < 0.01
 
 
 @pytest.mark.slow
@@ -94,8 +95,8 @@ def test_a_reaction_no_trial_of_an_over_damped_subject_shows_does_not_give_a_tig
     pooled, why = pooled_for_subject(study, "S01")
     assert pooled is not None, why
     for name in ("b", "k_s"):
-        lo, hi = pooled[f"{name}_ci95"]
-        assert lo <= truths[0][name] <= hi, (name, pooled[name], (lo, hi), truths[0][name])
+        lo, hi = pooled.ci95(name)
+        assert lo <= truths[0][name] <= hi, (name, pooled.value(name), (lo, hi), truths[0][name])
 
 
 @pytest.mark.parametrize("subject", [5, 11])
@@ -111,8 +112,8 @@ def test_over_damped_trials_that_cannot_tell_b_from_k_s_do_not_pool_to_a_tight_w
     pooled, why = pooled_for_subject(study, "S01")
     assert pooled is not None, why
     for name in ("b", "k_s"):
-        lo, hi = pooled[f"{name}_ci95"]
-        assert lo <= truths[0][name] <= hi, (name, pooled[name], (lo, hi), truths[0][name])
+        lo, hi = pooled.ci95(name)
+        assert lo <= truths[0][name] <= hi, (name, pooled.value(name), (lo, hi), truths[0][name])
 
 
 @pytest.mark.slow
@@ -140,9 +141,9 @@ def test_an_over_damped_subject_is_not_taken_for_a_stiff_body_held_by_an_impossi
     pooled, why = pooled_for_subject(study, "S01")
     assert pooled is not None, why
     for name in ("b", "k_s"):
-        lo, hi = pooled[f"{name}_ci95"]
-        assert lo <= truth[name] <= hi, (name, pooled[name], (lo, hi), truth[name])
-        assert 0.5 < pooled[name] / truth[name] < 2.0, (name, pooled[name], truth[name])
+        lo, hi = pooled.ci95(name)
+        assert lo <= truth[name] <= hi, (name, pooled.value(name), (lo, hi), truth[name])
+        assert 0.5 < pooled.value(name) / truth[name] < 2.0, (name, pooled.value(name), truth[name])
 
 
 @pytest.mark.slow
@@ -186,13 +187,13 @@ def test_the_pooled_fit_models_a_slowly_varying_error_the_trials_share(tmp_path)
     rows, summary = subject_report(study, "S01")  # the CSV report's rows, with the pooled fit
     pooled = summary.pooled
     assert pooled is not None, summary.pooled_note
-    slow = pooled["slow_error"]
-    assert slow is not None and 0.55 < slow["slow_fraction"] < 0.85 and 0.45 < slow["time_constant_s"] < 0.9, slow
+    slow = pooled.slow_error
+    assert slow is not None and 0.55 < slow.slow_fraction < 0.85 and 0.45 < slow.time_constant_s < 0.9, slow
     for name in ("k", "k_s", "b"):
-        lo, hi = pooled[f"{name}_ci95"]
-        assert lo <= truths[0][name] <= hi, (name, pooled[name], (lo, hi), truths[0][name])
+        lo, hi = pooled.ci95(name)
+        assert lo <= truths[0][name] <= hi, (name, pooled.value(name), (lo, hi), truths[0][name])
     # and it is said where the pooled figures are: the subject view's summary and the CSV report
-    said = f"marker error {100 * slow['slow_fraction']:.0f} % correlated over {slow['time_constant_s']:.2f} s"
+    said = f"marker error {100 * slow.slow_fraction:.0f} % correlated over {slow.time_constant_s:.2f} s"
     assert said in summary_html(study.trials("S01"), pooled, "")
     assert [r for r in rows if r and r[0] == "pooled_error"][0][1].startswith(said)
 
@@ -239,11 +240,11 @@ def test_trials_that_truly_differ_widen_the_pooled_interval(tmp_path):
     study, truths = _subject_with_trials(tmp_path, worlds)
     pooled, why = pooled_for_subject(study, "S01")
     assert pooled is not None, why
-    assert pooled["heterogeneity"]["k_s"] > 4.0
-    lo, hi = pooled["k_s_ci95"]
+    assert pooled.heterogeneity_k_s > 4.0
+    lo, hi = pooled.k_s_ci95
     mean_truth = np.mean([t["k_s"] for t in truths])
     assert lo <= mean_truth <= hi
-    assert (hi - lo) / 2 > 0.05 * pooled["k_s"]
+    assert (hi - lo) / 2 > 0.05 * pooled.k_s
 
 
 @pytest.mark.slow
@@ -325,3 +326,24 @@ def test_retest_reliability_over_a_study_uses_each_subjects_first_two_days(tmp_p
     study2.add_subject("A", 70.0, 1.7)
     assert retest_reliability(study2) == ({}, "test-retest needs two or more subjects measured on two or more "
                                                "days; 0 are")
+
+
+def test_a_kept_pooled_estimate_is_read_back_as_it_was_and_a_damaged_one_is_named():
+    from core.study.subject_stats import SharedSlowError, SubjectPooled
+
+    pooled = SubjectPooled(b=120.0, b_se=4.0, b_ci95=(112.0, 128.0), k_s=300.0, k_s_se=10.0,
+                           k_s_ci95=(280.0, math.inf), k=960.0, k_se=10.0, k_ci95=(940.0, math.inf),
+                           mgh_Nm_per_rad=660.0, n_trials=3, heterogeneity_b=1.0, heterogeneity_k_s=2.5,
+                           slow_error=SharedSlowError(0.6, 0.4))
+    kept = json.loads(json.dumps(pooled.as_dict()))  # as the study keeps it: JSON, an open end as null
+    assert kept["k_s_ci95"] == [280.0, None]
+    assert SubjectPooled.from_dict(kept) == pooled
+    for damage, said in (("not a dict", "is not a pooled estimate"), ({**kept, "k": "960"}, "k is not a number"),
+                         ({**kept, "b_se": -1.0}, "b SE is not a number"),
+                         ({**kept, "k_s_ci95": [280.0]}, "k_s interval is not two numbers"),
+                         ({**kept, "n_trials": 1}, "trial count is not a whole number of 2 or more"),
+                         ({**kept, "slow_error": [0.6]}, "shared marker error is not one"),
+                         ({**kept, "slow_error": {"slow_fraction": 0.6}}, "time constant is not a number")):
+        with pytest.raises(InputError, match=said) as info:
+            SubjectPooled.from_dict(damage)
+        assert "accept or reject a trial of the subject to fit it again" in str(info.value)

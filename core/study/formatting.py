@@ -371,8 +371,8 @@ def show_spread(mean, sd, cv_percent=None) -> ShownSpread:
                        None if cv is None else _quantized(cv, 1, ROUND_HALF_EVEN))
 
 
-def _pooled_text(pooled: Mapping, key: str) -> str:
-    shown = show_estimate(pooled[key], pooled[f"{key}_ci95"])
+def _pooled_text(pooled, key: str) -> str:
+    shown = show_estimate(pooled.value(key), pooled.ci95(key))
     return f"{shown.value} (95 % CI {shown.interval_text()})"
 
 
@@ -387,7 +387,7 @@ def subject_lines(summary, shared_error: str = "") -> list[str]:
     lines.append("pooled over accepted trials: " + (
         f"k {_pooled_text(pooled, 'k')} N m/rad, k_s {_pooled_text(pooled, 'k_s')} N m/rad, "
         f"b {_pooled_text(pooled, 'b')} N m s/rad" + (f"; {shared_error}" if shared_error else "")
-        if pooled else summary.pooled_note or "none"))
+        if pooled is not None else summary.pooled_note or "none"))
     retest = summary.retest.get("k")
     lines.append("test-retest: " + (
         f"ICC(3,1) of k {retest['icc']:.2f} ({retest['icc_ci95'][0]:.2f} to {retest['icc_ci95'][1]:.2f}), SEM "

@@ -22,8 +22,8 @@ from core.study.sources import with_source_warnings
 from core.study.session import State, analysed, as_state
 from core.tables import looks_like_formula
 from core.study.store import Study
-from core.study.subject_stats import QUANTITIES, accepted_trials, describe, pooled_for_subject, retest_reliability, \
-    shared_error_text
+from core.study.subject_stats import QUANTITIES, SubjectPooled, accepted_trials, describe, pooled_for_subject, \
+    retest_reliability, shared_error_text
 
 # one name per quantity, with its unit, the same in the trial rows and the summary
 UNITS = {"k": "Nm_per_rad", "k_s": "Nm_per_rad", "b": "Nms_per_rad", "k_freq": "Nm_per_rad"}
@@ -71,7 +71,7 @@ class Spread:
 class SubjectSummary:
     """What a subject's report says over its trials, the one summary the CSV, the PDF and the command line
     render. spreads: Spread by quantity (SPREAD_QUANTITIES) over the accepted trials; pooled: the pooled
-    estimate's JSON (core.analysis.pooled: k, k_s, b with _ci95, n_trials, ...) or None, pooled_note why not or
+    estimate (core.study.subject_stats.SubjectPooled) or None, pooled_note why not or
     what to know; k_freq_vs_k_n and k_freq_vs_k_mean_abs_percent: the FFT cross-check's mean absolute
     difference from k (None without any); retest: Reliability JSON by quantity over the study, retest_note
     why there is none. as_dict() is its JSON, versioned SUBJECT_SUMMARY_SCHEMA (docs/result-schema.md)."""
@@ -83,7 +83,7 @@ class SubjectSummary:
     accepted: int
     dates: tuple[str, ...]
     spreads: Mapping[str, Spread]
-    pooled: Mapping | None
+    pooled: SubjectPooled | None
     pooled_note: str
     k_freq_vs_k_n: int
     k_freq_vs_k_mean_abs_percent: float | None
@@ -94,7 +94,7 @@ class SubjectSummary:
         return {"schema": SUBJECT_SUMMARY_SCHEMA, "subject": self.subject, "mass_kg": self.mass_kg,
                 "height_m": self.height_m, "trials": self.trials, "accepted": self.accepted,
                 "dates": list(self.dates), **{q: asdict(self.spreads[q]) for q in SPREAD_QUANTITIES},
-                "pooled": None if self.pooled is None else dict(self.pooled), "pooled_note": self.pooled_note,
+                "pooled": None if self.pooled is None else self.pooled.as_dict(), "pooled_note": self.pooled_note,
                 "k_freq_corrected_vs_k_percent": {"n": self.k_freq_vs_k_n,
                                                   "mean_abs": self.k_freq_vs_k_mean_abs_percent},
                 "retest": {q: dict(r) for q, r in self.retest.items()}, "retest_note": self.retest_note}
@@ -227,8 +227,8 @@ def subject_report(study: Study, subject_id: str, *, pooled: bool = True) -> tup
                        ("k_freq", "k_freq_Nm_per_rad"), ("k_freq_corrected", "k_freq_corrected_Nm_per_rad"),
                        ("zeta", "zeta"), ("h_m", "h_m")):
         d = spreads[key] = Spread(**describe(getattr(t.result, key) for t in accepted))
-        pooled_cells = (show_estimate(pooled_est.get(key), pooled_est[f"{key}_ci95"]).cells()
-                        if pooled_est and key in QUANTITIES else (None, None, None))
+        pooled_cells = (show_estimate(pooled_est.value(key), pooled_est.ci95(key)).cells()
+                        if pooled_est is not None and key in QUANTITIES else (None, None, None))
         spread = show_spread(d.mean, d.sd, d.cv_percent)
         rows.append([label, d.n, spread.mean, spread.sd, spread.cv_percent] + list(pooled_cells))
     if pooled_why:

@@ -31,8 +31,8 @@ from core.study.pdf_text import PdfText, quiet_glyphs
 from core.study.records import FiledResult, FiledTrial, result_of
 from core.study.sources import CALIBRATION_KEY, file_sha256, with_source_warnings
 from core.study.store import Study
-from core.study.subject_stats import (MAX_FRAMES_CSV_BYTES, FittedRecord, fitted_record_path, read_fitted_record_file,
-                                      shared_error_text)
+from core.study.subject_stats import (MAX_FRAMES_CSV_BYTES, QUANTITIES, FittedRecord, fitted_record_path,
+                                      read_fitted_record_file, shared_error_text)
 
 A4_IN = (8.27, 11.69)
 TRIALS_PER_TABLE_PAGE = 28
@@ -117,7 +117,7 @@ def _summary_page(pages: list, study: Study, subject, summary: SubjectSummary, t
         y -= 0.004
     y -= 0.015
     fig.text(0.07, y, "Over the accepted trials", fontsize=11, weight="bold")
-    pooled = summary.pooled or {}
+    pooled = summary.pooled
     cells = []
     for key in ("k", "k_s", "b", "k_freq_corrected"):
         d = summary.spreads[key]
@@ -125,7 +125,8 @@ def _summary_page(pages: list, study: Study, subject, summary: SubjectSummary, t
         spread = show_spread(d.mean, d.sd, d.cv_percent)
         mean_sd = "-" if spread.mean is None else (f"{spread.mean} \u00b1 {spread.sd}" if spread.sd is not None
                                                    else str(spread.mean))
-        shown = show_estimate(pooled[key], pooled[f"{key}_ci95"]) if key in pooled else None
+        shown = show_estimate(pooled.value(key), pooled.ci95(key)) if pooled is not None and key in QUANTITIES \
+            else None
         pooled_text = f"{shown.value} ({shown.interval_text()})" if shown and shown.value is not None else "-"
         cells.append([f"{name} ({unit})", str(d.n), mean_sd, "-" if spread.cv_percent is None else
                       str(spread.cv_percent), pooled_text])

@@ -25,7 +25,7 @@ from core.analysis.pooled import MIN_TRIALS, PooledEstimate, TrialRecord, pooled
 from core.analysis.pendulum import G_M_S2
 from core.analysis.release import max_reaction_nm
 from core.errors import AnkleCamError, EstimationError, InputError
-from core.study.records import FiledTrial
+from core.study.records import FiledTrial, holds, interval
 from core.study.store import Study
 from core.tables import parse_float, read_csv_rows
 
@@ -134,7 +134,100 @@ def subject_records(study: Study, subject_id: str) -> SubjectRecords:
     return SubjectRecords(tuple(records), tuple(left_out), mgh, len(trials))
 
 
-def pooled_estimate(data: SubjectRecords) -> tuple[dict | None, str]:
+@dataclass(frozen=True)
+class SharedSlowError:
+    """The marker error the pooled trials share, when it is not white: its slowly varying part's share of the
+    variance (0-1) and time constant (s)."""
+
+    slow_fraction: float
+    time_constant_s: float
+
+
+@dataclass(frozen=True)
+class SubjectPooled:
+    """A subject's pooled estimate over its accepted trials (core.analysis.pooled: b and k_s shared by every
+    trial, each trial's release and reaction its own). b, b_se in N m s/rad; k_s, k, their SEs and
+    mgh_Nm_per_rad in N m/rad; k = k_s + the trials' mean m g h, its interval k_s's moved by it. Each *_ci95 is
+    a 95 % interval (low, high), high inf where it is open. heterogeneity: by b and k_s, how much more the
+    trials differ than their own errors allow (1 = not at all), which widened the interval. n_trials: the
+    trials pooled. as_dict() is its JSON (kept in the study, printed by --json); from_dict reads it back."""
+
+    b: float
+    b_se: float
+    b_ci95: tuple[float, float]
+    k_s: float
+    k_s_se: float
+    k_s_ci95: tuple[float, float]
+    k: float
+    k_se: float
+    k_ci95: tuple[float, float]
+    mgh_Nm_per_rad: float
+    n_trials: int
+    heterogeneity_b: float
+    heterogeneity_k_s: float
+    slow_error: SharedSlowError | None
+
+    def value(self, name: str) -> float:
+        """The estimate of k, k_s or b."""
+        return {"k": self.k, "k_s": self.k_s, "b": self.b}[name]
+
+    def ci95(self, name: str) -> tuple[float, float]:
+        """The 95 % interval of k, k_s or b."""
+        return {"k": self.k_ci95, "k_s": self.k_s_ci95, "b": self.b_ci95}[name]
+
+    def as_dict(self) -> dict:
+        out = {}
+        for name in QUANTITIES:
+            low, high = self.ci95(name)
+            out.update({name: self.value(name), f"{name}_se": getattr(self, f"{name}_se"),
+                        f"{name}_ci95": [low, None if math.isinf(high) else high]})
+        return {**out, "mgh_Nm_per_rad": self.mgh_Nm_per_rad, "n_trials": self.n_trials,
+                "heterogeneity": {"b": self.heterogeneity_b, "k_s": self.heterogeneity_k_s},
+                "slow_error": None if self.slow_error is None else
+                {"slow_fraction": self.slow_error.slow_fraction, "time_constant_s": self.slow_error.time_constant_s}}
+
+    @classmethod
+    def from_dict(cls, d) -> "SubjectPooled":
+        """as_dict's JSON read back (from the study: untrusted). Raises InputError naming what is wrong."""
+        def number(v, what: str, *, low: float = -math.inf) -> float:
+            if not holds(v, "number") or not math.isfinite(float(v)) or float(v) < low:
+                raise InputError(f"the kept pooled estimate's {what} is not a number: the study's database was "
+                                 "edited or damaged; accept or reject a trial of the subject to fit it again")
+            return float(v)
+
+        if not isinstance(d, dict):
+            raise InputError("the kept pooled estimate is not a pooled estimate: the study's database was edited or "
+                             "damaged; accept or reject a trial of the subject to fit it again")
+        fields = {}
+        for name in QUANTITIES:
+            fields[name] = number(d.get(name), name)
+            fields[f"{name}_se"] = number(d.get(f"{name}_se"), f"{name} SE", low=0.0)
+            ci = interval(d.get(f"{name}_ci95"))
+            if ci is None:
+                raise InputError(f"the kept pooled estimate's {name} interval is not two numbers: the study's "
+                                 "database was edited or damaged; accept or reject a trial of the subject to fit it "
+                                 "again")
+            fields[f"{name}_ci95"] = ci
+        n_trials = d.get("n_trials")
+        if not holds(n_trials, "whole") or n_trials < MIN_TRIALS:
+            raise InputError(f"the kept pooled estimate's trial count is not a whole number of {MIN_TRIALS} or more: "
+                             "the study's database was edited or damaged; accept or reject a trial of the subject to "
+                             "fit it again")
+        spread = d.get("heterogeneity") if isinstance(d.get("heterogeneity"), dict) else {}
+        slow = d.get("slow_error")
+        if slow is not None:
+            if not isinstance(slow, dict):
+                raise InputError("the kept pooled estimate's shared marker error is not one: the study's database "
+                                 "was edited or damaged; accept or reject a trial of the subject to fit it again")
+            slow = SharedSlowError(number(slow.get("slow_fraction"), "share of slow marker error", low=0.0),
+                                   number(slow.get("time_constant_s"), "slow marker error's time constant", low=0.0))
+        return cls(**fields, mgh_Nm_per_rad=number(d.get("mgh_Nm_per_rad"), "m g h", low=0.0), n_trials=int(n_trials),
+                   heterogeneity_b=number(spread.get("b", 1.0), "heterogeneity of b", low=0.0),
+                   heterogeneity_k_s=number(spread.get("k_s", 1.0), "heterogeneity of k_s", low=0.0),
+                   slow_error=slow)
+
+
+def pooled_estimate(data: SubjectRecords) -> tuple[SubjectPooled | None, str]:
     """(the pooled b, k_s and k = k_s + mean m g h with 95 % intervals, or None; why not, or notes on the
     trials left out). k's interval is k_s's moved by the trials' mean m g h."""
     if len(data.records) < MIN_TRIALS:
@@ -148,18 +241,25 @@ def pooled_estimate(data: SubjectRecords) -> tuple[dict | None, str]:
     if not pooled.converged:
         return None, "the pooled fit did not converge"
     mgh = data.mgh_Nm_per_rad
-    out = pooled.as_dict()
-    out.update({"k": pooled.k_s + mgh, "k_se": pooled.se["k_s"], "k_ci95": [v + mgh for v in pooled.ci95["k_s"]],
-                "mgh_Nm_per_rad": mgh})
-    return out, "; ".join(data.left_out)
+    slow = pooled.slow_error
+    k_s_low, k_s_high = (float(v) for v in pooled.ci95["k_s"])
+    estimate = SubjectPooled(
+        b=float(pooled.b), b_se=float(pooled.se["b"]), b_ci95=tuple(float(v) for v in pooled.ci95["b"]),
+        k_s=float(pooled.k_s), k_s_se=float(pooled.se["k_s"]), k_s_ci95=(k_s_low, k_s_high),
+        k=float(pooled.k_s + mgh), k_se=float(pooled.se["k_s"]), k_ci95=(k_s_low + mgh, k_s_high + mgh),
+        mgh_Nm_per_rad=float(mgh), n_trials=int(pooled.n_trials),
+        heterogeneity_b=float(pooled.heterogeneity.get("b", 1.0)),
+        heterogeneity_k_s=float(pooled.heterogeneity.get("k_s", 1.0)),
+        slow_error=None if slow is None else SharedSlowError(float(slow.slow_fraction), float(slow.time_constant_s)))
+    return estimate, "; ".join(data.left_out)
 
 
-def shared_error_text(pooled: dict | None) -> str:
+def shared_error_text(pooled: SubjectPooled | None) -> str:
     """What the pooled fit found of the marker error the trials share: '' when it took it as white."""
-    slow = (pooled or {}).get("slow_error")
-    if not slow:
+    slow = pooled.slow_error if pooled is not None else None
+    if slow is None:
         return ""
-    return (f"marker error {100 * slow['slow_fraction']:.0f} % correlated over {slow['time_constant_s']:.2f} s, "
+    return (f"marker error {100 * slow.slow_fraction:.0f} % correlated over {slow.time_constant_s:.2f} s, "
             "shared by the trials and modelled")
 
 
@@ -195,16 +295,36 @@ def pooled_key(study: Study, subject_id: str) -> str:
     return hashlib.sha256(json.dumps([used, mass, POOLED_CODE_VERSION]).encode()).hexdigest()
 
 
-def pooled_for_subject(study: Study, subject_id: str) -> tuple[dict | None, str]:
+def pooled_for_subject(study: Study, subject_id: str) -> tuple[SubjectPooled | None, str]:
     """pooled_estimate of the subject's accepted trials: the one kept with the study for the same results and
     code (fitted when a trial was accepted, rejected or analysed again), else fitted now and kept."""
     key = pooled_key(study, subject_id)
-    kept = study.cached_pooled(subject_id, key)
+    kept = kept_pooled(study, subject_id, key)
     if kept is not None:
         return kept
     estimate, note = pooled_estimate(subject_records(study, subject_id))
-    study.cache_pooled(subject_id, key, estimate, note)
+    keep_pooled(study, subject_id, key, estimate, note)
     return estimate, note
+
+
+def keep_pooled(study: Study, subject_id: str, key: str, estimate: SubjectPooled | None, note: str) -> None:
+    """Keep the subject's pooled estimate (or why there is none) with the study for `key` (pooled_key)."""
+    study.cache_pooled(subject_id, key, None if estimate is None else estimate.as_dict(), note)
+
+
+def kept_pooled(study: Study, subject_id: str, key: str) -> tuple[SubjectPooled | None, str] | None:
+    """The pooled estimate kept with the study for `key` (pooled_key), or None when there is none for it or
+    the kept one is damaged (then it is fitted again)."""
+    kept = study.cached_pooled(subject_id, key)
+    if kept is None:
+        return None
+    estimate, note = kept
+    if estimate is None:
+        return None, note
+    try:
+        return SubjectPooled.from_dict(estimate), note
+    except InputError:
+        return None
 
 
 @dataclass(frozen=True)
