@@ -325,7 +325,7 @@ def test_retest_reliability_over_a_study_uses_each_subjects_first_two_days(tmp_p
     study2 = Study(tmp_path / "other")
     study2.add_subject("A", 70.0, 1.7)
     assert retest_reliability(study2) == ({}, "test-retest needs two or more subjects measured on two or more "
-                                               "days; 0 are")
+                                               "days; none is yet")
 
 
 def test_a_kept_pooled_estimate_is_read_back_as_it_was_and_a_damaged_one_is_named():

@@ -389,8 +389,8 @@ def retest_reliability(study: Study) -> tuple[dict, str]:
     means = session_means(study)
     retested = {s: days for s, days in means.items() if len(days) >= 2}
     if len(retested) < 2:
-        return {}, (f"test-retest needs two or more subjects measured on two or more days; {len(retested)} "
-                    f"{'is' if len(retested) == 1 else 'are'}")
+        return {}, ("test-retest needs two or more subjects measured on two or more days; "
+                    + ("none is yet" if not retested else "only 1 is so far"))
     out = {}
     for q in QUANTITIES:
         scores = np.array([[days[d][q] for d in sorted(days)[:2]] for days in retested.values()])
