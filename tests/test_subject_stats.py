@@ -338,7 +338,7 @@ def test_a_kept_pooled_estimate_is_read_back_as_it_was_and_a_damaged_one_is_name
     kept = json.loads(json.dumps(pooled.as_dict()))  # as the study keeps it: JSON, an open end as null
     assert kept["k_s_ci95"] == [280.0, None]
     assert SubjectPooled.from_dict(kept) == pooled
-    for damage, said in (("not a dict", "is not a pooled estimate"), ({**kept, "k": "960"}, "k is not a number"),
+    for damage, said in (("not a dict", "record is not a pooled estimate"), ({**kept, "k": "960"}, "k is not a number"),
                          ({**kept, "b_se": -1.0}, "b SE is not a number"),
                          ({**kept, "k_s_ci95": [280.0]}, "k_s interval is not two numbers"),
                          ({**kept, "n_trials": 1}, "trial count is not a whole number of 2 or more"),

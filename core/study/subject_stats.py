@@ -189,36 +189,32 @@ class SubjectPooled:
     @classmethod
     def from_dict(cls, d) -> "SubjectPooled":
         """as_dict's JSON read back (from the study: untrusted). Raises InputError naming what is wrong."""
+        def damaged(what: str) -> InputError:
+            return InputError(f"the kept pooled estimate's {what}: the study's database was edited or damaged; accept "
+                              "or reject a trial of the subject to fit it again")
+
         def number(v, what: str, *, low: float = -math.inf) -> float:
-            if not holds(v, "number") or not math.isfinite(float(v)) or float(v) < low:
-                raise InputError(f"the kept pooled estimate's {what} is not a number: the study's database was "
-                                 "edited or damaged; accept or reject a trial of the subject to fit it again")
+            if not holds(v, "number") or v < low:
+                raise damaged(f"{what} is not a number")
             return float(v)
 
         if not isinstance(d, dict):
-            raise InputError("the kept pooled estimate is not a pooled estimate: the study's database was edited or "
-                             "damaged; accept or reject a trial of the subject to fit it again")
+            raise damaged("record is not a pooled estimate")
         fields = {}
         for name in QUANTITIES:
             fields[name] = number(d.get(name), name)
             fields[f"{name}_se"] = number(d.get(f"{name}_se"), f"{name} SE", low=0.0)
-            ci = interval(d.get(f"{name}_ci95"))
-            if ci is None:
-                raise InputError(f"the kept pooled estimate's {name} interval is not two numbers: the study's "
-                                 "database was edited or damaged; accept or reject a trial of the subject to fit it "
-                                 "again")
-            fields[f"{name}_ci95"] = ci
+            fields[f"{name}_ci95"] = interval(d.get(f"{name}_ci95"))
+            if fields[f"{name}_ci95"] is None:
+                raise damaged(f"{name} interval is not two numbers")
         n_trials = d.get("n_trials")
         if not holds(n_trials, "whole") or n_trials < MIN_TRIALS:
-            raise InputError(f"the kept pooled estimate's trial count is not a whole number of {MIN_TRIALS} or more: "
-                             "the study's database was edited or damaged; accept or reject a trial of the subject to "
-                             "fit it again")
+            raise damaged(f"trial count is not a whole number of {MIN_TRIALS} or more")
         spread = d.get("heterogeneity") if isinstance(d.get("heterogeneity"), dict) else {}
         slow = d.get("slow_error")
         if slow is not None:
             if not isinstance(slow, dict):
-                raise InputError("the kept pooled estimate's shared marker error is not one: the study's database "
-                                 "was edited or damaged; accept or reject a trial of the subject to fit it again")
+                raise damaged("shared marker error is not one")
             slow = SharedSlowError(number(slow.get("slow_fraction"), "share of slow marker error", low=0.0),
                                    number(slow.get("time_constant_s"), "slow marker error's time constant", low=0.0))
         return cls(**fields, mgh_Nm_per_rad=number(d.get("mgh_Nm_per_rad"), "m g h", low=0.0), n_trials=int(n_trials),
