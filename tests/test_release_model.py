@@ -9,6 +9,7 @@ import pytest
 from core.analysis.trial import analyse_markers
 from core.errors import EstimationError
 
+from independent_scenes import angle_record, draw_scene
 from worlds import hold_release_trial as _trial
 
 
@@ -258,3 +259,41 @@ def test_intervals_hold_when_most_of_the_marker_error_varies_slowly():
         assert d["slow_error"] is not None and 0.2 < d["slow_error"]["slow_fraction"] < 1.0
         covered += all(_inside(d, truth, name) for name in ("k", "k_s", "b"))
     assert covered >= 7
+
+
+def test_the_reactions_held_part_is_the_pendulum_driven_by_the_hold_alone():
+    """reaction_parts' first part against solve_ivp with u = 1 N m for s < d and nothing after (1e-10 of the
+    response); the second is the rest of reaction_response (the fade from d on)."""
+    from scipy.integrate import solve_ivp
+
+    from core.analysis.release import reaction_parts, reaction_response
+
+    inertia, b, k_s, hold_s, fade_s = 70.0, 60.0, 300.0, 0.2, 0.15
+    t_s = np.sort(np.random.default_rng(2).uniform(0.0, 8.0, 200))
+
+    def rhs(t, x):
+        return [x[1], ((1.0 if t < hold_s else 0.0) - b * x[1] - k_s * x[0]) / inertia]
+
+    held_ivp = solve_ivp(rhs, (0.0, hold_s), np.zeros(2), rtol=1e-12, atol=1e-15, dense_output=True)
+    after = solve_ivp(rhs, (hold_s, t_s.max()), held_ivp.y[:, -1], rtol=1e-12, atol=1e-15, dense_output=True)
+    truth = np.where(t_s < hold_s, held_ivp.sol(np.minimum(t_s, hold_s))[0], after.sol(np.maximum(t_s, hold_s))[0])
+    held, faded = reaction_parts(t_s, b, k_s, inertia, hold_s, fade_s)
+    np.testing.assert_allclose(held, truth, rtol=0, atol=1e-10 * np.max(np.abs(truth)))
+    assert np.all(faded[t_s < hold_s] == 0.0)
+    np.testing.assert_allclose(held + faded, reaction_response(t_s, b, k_s, inertia, hold_s, fade_s), rtol=0,
+                               atol=1e-14)
+
+
+def test_a_push_followed_by_a_pull_does_not_bias_the_stiffness_of_a_well_determined_trial():
+    """Scene 54 of the independent generator (zeta 0.64; a 22 N m push held 0.24 s, then a pull of 0.4 of it for
+    as long, then fading: tests/independent_scenes.py's biphasic). With the fade's amplitude tied to the held
+    push the pull read as extra damping and a softer body: well determined with k_s 196 (171-223) for a true 285,
+    missed by more than the interval's width. The fade's own amplitude (either sign) fits the pull: the
+    intervals hold the truth."""
+    scene = draw_scene(54)
+    assert scene.push == "biphasic" and 0.5 <= scene.zeta < 0.85
+    t, ankle, cog, mass, truth = angle_record(scene)
+    d = analyse_markers(t, ankle, cog, mass_kg=mass).as_dict()
+    for name in ("k", "k_s", "b"):
+        assert _inside(d, truth, name), (name, d[f"{name}_ci95"], truth[name])
+    assert d["release_model"] == "reaction" and d["reaction_fade_nm"] * d["reaction_nm"] < 0

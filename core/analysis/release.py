@@ -3,19 +3,21 @@
 At the release the experimenter's hold is gone at once, but the subject's own torque against it fades over a
 reaction time. From the release on (eq. 7 with an input):
 
-    I theta'' + b theta' + k_s (theta - theta_f) = u(t),   u(t) = a            for t - t0 <  d
-                                                           u(t) = a e^-(t-t0-d)/T  after,
+    I theta'' + b theta' + k_s (theta - theta_f) = u(t),   u(t) = a              for t - t0 <  d
+                                                           u(t) = a_f e^-(t-t0-d)/T  after,
 
-a held-then-fading reaction torque: a step of size a (N m) held for d s, then fading with time constant T s.
-T -> 0 is a step that ends at d (a reaction time), d = 0 an exponential fade, a = 0 no reaction at all (the
-"free" model, eq. 7 from the release). The held body is still and a velocity cannot jump, so the motion
-starts from rest (omega0 = 0); before the release the model is the held angle, and the release time t0 is a
-parameter too. Both models are fitted to the same samples, from a little before the release to the end of the
-recoil, by variable projection: for given (b, k_s, t0, d, T) the response is linear in (theta0 - theta_f,
-theta_f, a), solved exactly, and a bounded least-squares search runs over the nonlinear five (three for the
-free model), from a grid of starts. The reaction is the subject's own torque, so it is bounded by what a
-standing subject can add at the ankle: |a| <= m g REACTION_LEVER_M (the centre of pressure moved the length of
-a large adult's foot).
+a held-then-fading reaction torque: a step of size a (N m) held for d s, then fading with time constant T s from
+a_f N m, its own amplitude of either sign (a_f = a: the torque held, then fading; a_f of the other sign: a push and
+a pull after it, which with a_f tied to a read as extra damping, b a third too high in such scenes of the
+independent generator). T -> 0 is a step that ends at d (a reaction time), d = 0 an exponential fade, a = a_f = 0
+no reaction at all (the "free" model, eq. 7 from the release). The held body is still and a velocity cannot jump,
+so the motion starts from rest (omega0 = 0); before the release the model is the held angle, and the release time
+t0 is a parameter too. Both models are fitted to the same samples, from a little before the release to the end of
+the recoil, by variable projection: for given (b, k_s, t0, d, T) the response is linear in (theta0 - theta_f,
+theta_f, a, a_f), solved exactly, and a bounded least-squares search runs over the nonlinear five (three for the
+free model), from a grid of starts. The reaction is the subject's own torque, so it is bounded by what a standing
+subject can add at the ankle: |a|, |a_f| <= m g REACTION_LEVER_M (the centre of pressure moved the length of a
+large adult's foot).
 
 Near critical damping a fading push and a stiffer, more damped body explain one record nearly alike: the
 reaction model's cost has more than one valley. So its search is global over the reaction's hold and fade: the
@@ -26,13 +28,15 @@ valley the data do not exclude (its deviance under the chi-square(1) 95 % point)
 all; a trial with two such readings is poorly determined, and says which (ReleaseEstimate.ambiguity).
 
 Which model: AICc with one effective number of samples for both (n over the larger model's residual long-run
-variance factor, so correlated video errors do not make a tiny improvement look decisive). The models used:
-the reaction model always (it holds the free one, a = 0, so its interval holds with or without a reaction),
-and the free model as well when it has the lower AICc (under a slowly varying error, unless it is 10 AICc
-behind). The reported b and k_s are the Akaike-weighted average over the models used, their standard errors
-Buckland's model-averaged ones (each model's own, from the Jacobian at the optimum widened by a prewhitened
-Newey-West estimate over 2 s, with the spread between the models added), and their 95 % intervals the profile
-likelihoods (profile_interval) united over the same models.
+variance factor, so correlated video errors do not make a tiny improvement look decisive). The models used: the
+reaction model always (it holds the free one, a = a_f = 0, so its interval holds with or without a reaction), the
+tied reaction (a_f = a: "reaction_tied") unless it is 10 AICc behind the best (the freed fade's extra freedom can
+find a reading the tied family's data do not support: its interval is added), and the free model as well when it
+has the lower AICc (under a slowly varying error, unless it is 10 AICc behind). The reported b and k_s are the
+Akaike-weighted average over the models used, their standard errors Buckland's model-averaged ones (each model's
+own, from the Jacobian at the optimum widened by a prewhitened Newey-West estimate over 2 s, with the spread
+between the models added), and their 95 % intervals the profile likelihoods (profile_interval) united over the same
+models.
 
 The error: white, unless the residuals show a slowly varying part as well (slow_error, a likelihood ratio at
 1 %); then both models are fitted again with that error's two parameters beside their own, by least squares of
@@ -66,12 +70,19 @@ from core.analysis.responses import transition_terms_into
 from core.compiled import compiled
 from core.errors import EstimationError
 
-MODELS = ("free", "reaction")
+# "reaction": the fade's amplitude its own; "reaction_tied": the fade starting where the hold ends (a_f = a), the
+# family the model had before the fade's amplitude was freed, kept beside it (fit_from_release)
+MODELS = ("free", "reaction", "reaction_tied")
+
+
+def _has_reaction(model: str) -> bool:
+    return model in ("reaction", "reaction_tied")
 MAX_HOLD_S = 0.6  # a reaction held longer than this is no reaction to a release
 FADE_RANGE_S = (0.01, 1.5)
 MIN_OMEGA_N = 0.15  # rad/s: a natural period over 40 s is no standing subject's (and no record tells it)
 POORLY_DETERMINED_HALF_WIDTH = 0.25  # of the value: a 95 % interval wider than +-25 % is poorly determined
-MODEL_DELTA_KEPT = 10.0  # AICc above the best's: under a slowly varying error the free model is used within it
+# AICc above the best: the tied reaction is used within it, and under a slowly varying error the free model
+MODEL_DELTA_KEPT = 10.0
 HAC_WINDOW_S = 2.0  # s: the Newey-West window of the covariance's widening for correlated residuals
 # m: a standing subject's own torque moves the centre of pressure under the foot, no further than the foot is
 # long (a large adult's), so the reaction is at most m g times this. Unbounded, an over-damped record at the
@@ -116,12 +127,24 @@ def reaction_response(t_s: np.ndarray, b: float, k_s: float, inertia: float, hol
 def _reaction_into(s, ec, es, b, k_s, inertia, hold_s, fade_s, theta):
     """reaction_response into theta (N,), with the transition terms ec, es (N,) at s already known (the design
     needs them too)."""
+    faded = np.empty_like(theta)
+    _reaction_parts_into(s, ec, es, b, k_s, inertia, hold_s, fade_s, theta, faded)
+    for i in range(s.size):
+        theta[i] += faded[i]
+
+
+@compiled(error_model="numpy")
+def _reaction_parts_into(s, ec, es, b, k_s, inertia, hold_s, fade_s, held, faded):
+    """The reaction's two parts into held and faded (N,): theta driven by 1 N m held for hold_s s and nothing
+    after it (the step response, then the free motion from the state reached at d), and by a fade e^-(s-d)/T
+    N m from d on, from rest (_fade_into; 0 before d). Their sum is reaction_response."""
     a, c = k_s / inertia, b / inertia
     rate = 1.0 / max(fade_s, 1e-6)
     after = np.flatnonzero(~(s < hold_s))
     for i in range(s.size):
         if s[i] < hold_s:
-            theta[i] = (1.0 - ec[i] - 0.5 * c * es[i]) / k_s  # the step response
+            held[i] = (1.0 - ec[i] - 0.5 * c * es[i]) / k_s  # the step response
+            faded[i] = 0.0
     if after.size == 0:
         return
     d = max(hold_s, 0.0)
@@ -145,7 +168,52 @@ def _reaction_into(s, ec, es, b, k_s, inertia, hold_s, fade_s, theta):
                 forced[:] = (4.0 * (sides[0] + sides[1]) - (sides[2] + sides[3])) / 6.0
                 break
     for j in range(after.size):
-        theta[after[j]] = ec_s[j] * theta_d + es_s[j] * (0.5 * c * theta_d + omega_d) + forced[j]
+        held[after[j]] = ec_s[j] * theta_d + es_s[j] * (0.5 * c * theta_d + omega_d)
+        faded[after[j]] = forced[j]
+
+
+def reaction_parts(t_s: np.ndarray, b: float, k_s: float, inertia: float, hold_s: float, fade_s: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(held, faded), each (N,) rad at t_s (s from the release, >= 0): the responses to 1 N m held for hold_s s
+    and to 1 N m fading from hold_s on (_reaction_parts_into); the model's reaction is a times the first plus
+    a_fade times the second."""
+    s = np.ascontiguousarray(t_s, dtype=float)
+    ec, es = transition_terms(s, k_s / inertia, b / inertia)
+    held, faded = np.empty_like(s), np.empty_like(s)
+    _reaction_parts_into(s, ec, es, float(b), float(k_s), float(inertia), float(hold_s), float(fade_s), held, faded)
+    return held, faded
+
+
+@compiled(error_model="numpy")
+def _bounded_lstsq(A, target, max_reaction, coef):
+    """coef (p,) = argmin |A coef - target| (A (N, p)) with |coef[j]| <= max_reaction for j >= 2 (the reaction's
+    amplitudes): the unbounded solve, then the amplitude furthest beyond the bound put on it and the others
+    solved again, until none is beyond it (an active set that only grows: the bounded optimum where the
+    amplitudes' columns are not strongly confounded)."""
+    rcond = 2.220446049250313e-16 * A.shape[0]  # numpy's rcond=None
+    coef[:] = np.linalg.lstsq(A, target, rcond)[0]
+    p = coef.size
+    fixed = np.zeros(p, dtype=np.bool_)
+    for _ in range(p - 2):
+        worst, over = -1, 0.0
+        for j in range(2, p):
+            if not fixed[j] and abs(coef[j]) - max_reaction > over:
+                worst, over = j, abs(coef[j]) - max_reaction
+        if worst < 0:
+            return
+        fixed[worst] = True
+        coef[worst] = max_reaction if coef[worst] > 0 else -max_reaction
+        free = np.flatnonzero(~fixed)
+        rest = target.copy()
+        for j in range(p):
+            if fixed[j]:
+                rest -= coef[j] * A[:, j]
+        sub = np.empty((A.shape[0], free.size))
+        for m in range(free.size):
+            sub[:, m] = A[:, free[m]]
+        solved = np.linalg.lstsq(sub, rest, rcond)[0]
+        for m in range(free.size):
+            coef[free[m]] = solved[m]
 
 
 @compiled(error_model="numpy")
@@ -258,7 +326,8 @@ def _with_distortion(fit: "ModelFit", distortion: ThetaDistortion) -> "ModelFit"
 
 @dataclass(frozen=True)
 class ModelFit:
-    """One release model fitted. params: theta0, b, k_s, theta_f, t_release_s[, reaction_nm, hold_s, fade_s];
+    """One release model fitted. params: theta0, b, k_s, theta_f, t_release_s[, reaction_nm, reaction_fade_nm,
+    hold_s, fade_s] (the reaction held at reaction_nm N m for hold_s s, then fading from reaction_fade_nm);
     cov: (p, p) in the same order (HAC-widened); theta_model: (N,) at the fitted samples."""
 
     model: str
@@ -289,10 +358,10 @@ class ModelFit:
 @compiled(error_model="numpy")
 def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, phi, psi, max_reaction, extra, ridge,
                 coef, residual):
-    """The variable projection's inner solve, into coef (2 or 3,) and residual (N,): the columns of the linear
-    part are theta0 - theta_f, theta_f[, a], with |a| <= max_reaction (N m; where the unbounded a is beyond it,
-    the bounded optimum has a on the bound, the other two solved again). The held body is still when it is let
-    go, and a velocity cannot jump, so the motion starts from rest: omega0 = 0 (a free initial velocity would
+    """The variable projection's inner solve, into coef (2 or 4,) and residual (N,): the columns of the linear
+    part are theta0 - theta_f, theta_f[, a, a_fade] (the reaction held at a, then fading from a_fade: two
+    amplitudes, _reaction_parts_into), with |a|, |a_fade| <= max_reaction (N m; _bounded_lstsq). The held body
+    is still when it is let go, and a velocity cannot jump, so the motion starts from rest: omega0 = 0 (a free initial velocity would
     mimic the reaction's push and confound it with b and k_s). phi, psi: the error's ARMA(1,1) (0, 0: white);
     the columns and the angle are whitened by it before the solve (generalised least squares) and the residual
     is the whitened one. extra (m, N): a distortion's columns C (ThetaDistortion; m = 0 without one), whitened
@@ -308,7 +377,9 @@ def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, 
     design = np.empty((coef.size, since.size))  # column j is design[j]: the transpose is Fortran-ordered
     design[0] = ec + 0.5 * c * es  # the response to a unit displacement, from rest
     design[1] = 1.0
-    if reaction:
+    if reaction and coef.size == 4:
+        _reaction_parts_into(since, ec, es, b, k_s, inertia, hold_s, fade_s, design[2], design[3])
+    elif reaction:
         _reaction_into(since, ec, es, b, k_s, inertia, hold_s, fade_s, design[2])
     if not np.all(np.isfinite(design)):
         return False
@@ -337,11 +408,7 @@ def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, 
         for j in range(coef.size):
             design[j] = design[j] - columns.T @ (k @ (columns @ design[j]))
     A = design.T
-    rcond = 2.220446049250313e-16 * since.size  # numpy's rcond=None
-    coef[:] = np.linalg.lstsq(A, target, rcond)[0]
-    if reaction and abs(coef[2]) > max_reaction:
-        coef[2] = max_reaction if coef[2] > 0 else -max_reaction
-        coef[:2] = np.linalg.lstsq(np.ascontiguousarray(design[:2].T), target - coef[2] * design[2], rcond)[0]
+    _bounded_lstsq(np.ascontiguousarray(A), target, max_reaction, coef)
     residual[:] = A @ coef - target
     return True
 
@@ -350,11 +417,12 @@ def _solve(t, theta, inertia, q, model, noise=WHITE, max_reaction_nm=math.inf, d
     """q: (b, k_s, t_release[, hold_s, fade_s]); before the release the body is held at theta0. noise: the
     error's (phi, psi), see _whiten_into; max_reaction_nm: the bound on the reaction a; distortion: a
     ThetaDistortion of the measured angle concentrated out under its prior, or None. Returns the linear part's
-    coefficients (2 or 3,) and the (whitened) residual (N,) (NaN and ones far from any fit)."""
-    reaction = model == "reaction"
+    coefficients (2, 4, or 3 for "reaction_tied") and the (whitened) residual (N,) (NaN and ones far from any
+    fit)."""
+    reaction = _has_reaction(model)
     theta = np.ascontiguousarray(theta, dtype=float)
     extra, ridge = (distortion.columns, distortion.ridge) if distortion is not None else (_NO_COLUMNS, 0.0)
-    coef, residual = np.empty(3 if reaction else 2), np.empty_like(theta)
+    coef, residual = np.empty((3 if model == "reaction_tied" else 4) if reaction else 2), np.empty_like(theta)
     try:
         ok = _solve_into(np.ascontiguousarray(t, dtype=float), theta, float(inertia), float(q[0]), float(q[1]),
                          float(q[2]), float(q[3]) if reaction else 0.0, float(q[4]) if reaction else 1.0, reaction,
@@ -383,6 +451,8 @@ def warm_up() -> None:
 def _full_params(q, coef, model) -> dict:
     p = {"theta0": coef[0] + coef[1], "b": q[0], "k_s": q[1], "theta_f": coef[1], "t_release_s": q[2]}
     if model == "reaction":
+        p.update({"reaction_nm": coef[2], "reaction_fade_nm": coef[3], "hold_s": q[3], "fade_s": q[4]})
+    elif model == "reaction_tied":
         p.update({"reaction_nm": coef[2], "hold_s": q[3], "fade_s": q[4]})
     return {k: float(v) for k, v in p.items()}
 
@@ -391,8 +461,8 @@ def _model_theta(t, inertia, p: dict) -> np.ndarray:
     since = np.maximum(t - p["t_release_s"], 0.0)
     theta, _ = free_response(since, p["theta0"], 0.0, p["b"], p["k_s"], inertia, p["theta_f"])
     if "reaction_nm" in p:
-        theta = theta + p["reaction_nm"] * reaction_response(since, p["b"], p["k_s"], inertia, p["hold_s"],
-                                                             p["fade_s"])
+        held, faded = reaction_parts(since, p["b"], p["k_s"], inertia, p["hold_s"], p["fade_s"])
+        theta = theta + p["reaction_nm"] * held + p.get("reaction_fade_nm", p["reaction_nm"]) * faded
     return theta
 
 
@@ -400,7 +470,7 @@ def _bounds(inertia: float, model: str, release_range_s, slow_dt_s: float | None
     """Bounds of the nonlinear parameters (b, k_s, t_release[, hold_s, fade_s][, rho, slow_fraction]); the
     slow error's two when slow_dt_s (its sample interval) is given."""
     k_min = MIN_OMEGA_N ** 2 * inertia  # below it k_s trades against theta_f without bound
-    if model == "reaction":
+    if _has_reaction(model):
         lo, hi = ([-np.inf, k_min, release_range_s[0], 0.0, FADE_RANGE_S[0]],
                   [np.inf, np.inf, release_range_s[1], MAX_HOLD_S, FADE_RANGE_S[1]])
     else:
@@ -414,7 +484,7 @@ def _nonlinear(fit: "ModelFit") -> np.ndarray:
     """The fit's nonlinear parameters in _bounds' order, the slow error's last when it has one."""
     p = fit.params
     q = [p["b"], p["k_s"], p["t_release_s"]]
-    if fit.model == "reaction":
+    if _has_reaction(fit.model):
         q += [p["hold_s"], p["fade_s"]]
     if fit.slow_error is not None:
         q += [fit.slow_error.rho, fit.slow_error.slow_fraction]
@@ -509,7 +579,7 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
         # than the one it walks along, so each step starts from every valley the fit found and tries every
         # shape of the reaction's global grid as well
         starts = [np.delete(q_start, index), np.delete(q_hat, index)] + valley_others
-        if fit.model == "reaction":  # hold and fade are 2 and 3 of the others
+        if _has_reaction(fit.model):  # hold and fade are 2 and 3 of the others
             starts += [np.concatenate([np.delete(q_start, index)[:2], [d, T], np.delete(q_start, index)[4:]])
                        for d, T in SHAPE_GRID]
         starts = [np.clip(o, np.array(lo_o) + 1e-9, np.array(hi_o) - 1e-9) for o in starts]
@@ -585,7 +655,7 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
     # the reaction model has several valleys (its hold and fade trade against b, k_s and the release time): the
     # best few starts and every valley's start (valley_starts: the global search's, _valley_starts) are each
     # refined; the lowest end is the fit, the distinct ends its valleys
-    chosen = [q0 for _, q0 in scored[:REFINED_STARTS if model == "reaction" else 1]]
+    chosen = [q0 for _, q0 in scored[:REFINED_STARTS if _has_reaction(model) else 1]]
     for q0 in valley_starts:
         q0 = np.asarray(q0, float)
         if slow_error is not None and len(q0) == len(lo) - 2:
@@ -663,54 +733,31 @@ MAX_VALLEY_STARTS = 4
 @compiled(error_model="numpy")
 def _shape_grid_costs(t, theta, inertia, bs, ks, t_release, holds, fades, max_reaction, costs):
     """The reaction model's RSS (white error) into costs (G, S) for G bodies (bs, ks (G,)) and S shapes (holds,
-    fades (S,)), the release at t_release: _solve_into's solve by normal equations (for ranking a grid; the
-    chosen starts are refined by _solve), the transition terms computed once per body. inf where a response is
-    not finite or the equations singular."""
+    fades (S,)), the release at t_release: _solve_into's bounded solve (_bounded_lstsq), the transition terms
+    computed once per body. inf where a response is not finite."""
     since = np.maximum(t - t_release, 0.0)
     n = since.size
     ec, es = np.empty(n), np.empty(n)
-    x0, x2 = np.empty(n), np.empty(n)
+    A = np.empty((n, 4))
+    held, faded = np.empty(n), np.empty(n)
+    coef = np.empty(4)
     for g in range(bs.size):
         b, k_s = bs[g], ks[g]
         c = b / inertia
         transition_terms_into(since, k_s / inertia, c, ec, es)
         for i in range(n):
-            x0[i] = ec[i] + 0.5 * c * es[i]
-        s00, s01, s11, t0_, t1_ = 0.0, 0.0, float(n), 0.0, 0.0
-        for i in range(n):
-            s00 += x0[i] * x0[i]
-            s01 += x0[i]
-            t0_ += x0[i] * theta[i]
-            t1_ += theta[i]
-        yy = 0.0
-        for i in range(n):
-            yy += theta[i] * theta[i]
+            A[i, 0] = ec[i] + 0.5 * c * es[i]
+            A[i, 1] = 1.0
         for j in range(holds.size):
-            _reaction_into(since, ec, es, b, k_s, inertia, holds[j], fades[j], x2)
-            s02, s12, s22, t2_ = 0.0, 0.0, 0.0, 0.0
-            for i in range(n):
-                s02 += x0[i] * x2[i]
-                s12 += x2[i]
-                s22 += x2[i] * x2[i]
-                t2_ += x2[i] * theta[i]
-            A = np.array([[s00, s01, s02], [s01, s11, s12], [s02, s12, s22]])
-            rhs = np.array([t0_, t1_, t2_])
-            if not (np.all(np.isfinite(A)) and np.all(np.isfinite(rhs))) or abs(np.linalg.det(A)) < 1e-300:
+            _reaction_parts_into(since, ec, es, b, k_s, inertia, holds[j], fades[j], held, faded)
+            A[:, 2] = held
+            A[:, 3] = faded
+            if not (np.all(np.isfinite(A))):
                 costs[g, j] = np.inf
                 continue
-            coef = np.linalg.solve(A, rhs)
-            if abs(coef[2]) > max_reaction:  # the reaction on its bound, the other two solved again
-                coef[2] = max_reaction if coef[2] > 0 else -max_reaction
-                det = s00 * s11 - s01 * s01
-                r0, r1 = t0_ - coef[2] * s02, t1_ - coef[2] * s12
-                coef[0] = (s11 * r0 - s01 * r1) / det
-                coef[1] = (s00 * r1 - s01 * r0) / det
-            # RSS = y'y - 2 coef'X'y + coef'X'X coef
-            cost = yy - 2.0 * (coef[0] * t0_ + coef[1] * t1_ + coef[2] * t2_)
-            for p in range(3):
-                for q in range(3):
-                    cost += coef[p] * A[p, q] * coef[q]
-            costs[g, j] = cost if cost > 0 else 0.0
+            _bounded_lstsq(A, theta, max_reaction, coef)
+            r = A @ coef - theta
+            costs[g, j] = float(r @ r)
 
 
 def _valley_starts(t, theta, inertia, duration_s, dt_s, t_release, release_range_s, max_reaction_nm) -> list:
@@ -746,10 +793,11 @@ class ReleaseEstimate:
     """b (N m s/rad) and k_s (N m/rad) from the release on, averaged over the release models.
 
     se: Buckland's model-averaged SEs; ci95: (lo, hi) per quantity; weights: Akaike weight per model;
-    fits: the models; used: the models the numbers are averaged over and the intervals united over (the
-    reaction model, and the free one when it has the lower AICc or, under a slowly varying error, is not 10
-    AICc behind; a model whose fit did not converge only if it is the preferred one); t_s: (N,) absolute s
-    of the fitted samples; theta_model: (N,) rad, averaged over the models used."""
+    fits: the models; used: the models the numbers are averaged over and the intervals united over (the reaction
+    model, the tied reaction unless it is 10 AICc behind the best, and the free one when it has the lower AICc
+    or, under a slowly varying error, is not 10 AICc behind; a model whose fit did not converge only if it is
+    the preferred one); t_s: (N,) absolute s of the fitted samples; theta_model: (N,) rad, averaged over the
+    models used."""
 
     b: float
     k_s: float
@@ -783,7 +831,8 @@ class ReleaseEstimate:
                 "release_model_weights": dict(self.weights), "release_models_used": list(self.used),
                 "release_model_estimates": {m: {q: f.params[q] for q in ("b", "k_s", "reaction_nm") if q in f.params}
                                             for m, f in self.fits.items()},
-                "reaction_nm": chosen.get("reaction_nm"), "reaction_hold_s": chosen.get("hold_s"),
+                "reaction_nm": chosen.get("reaction_nm"), "reaction_fade_nm": chosen.get("reaction_fade_nm"),
+                "reaction_hold_s": chosen.get("hold_s"),
                 "reaction_fade_s": chosen.get("fade_s"),
                 "b_ci95": list(self.ci95["b"]), "k_s_ci95": list(self.ci95["k_s"]),
                 "slow_error": self.chosen.slow_error.as_dict() if self.chosen.slow_error is not None else None,
@@ -801,7 +850,7 @@ def _starts(inertia, duration_s, dt_s, model, t_release):
     for wn in np.geomspace(max(2 * np.pi / max(duration_s, 1.0) * 0.5, 0.3), min(np.pi / dt_s, 30.0), 14):
         for zeta in (0.05, 0.15, 0.3, 0.5, 0.8, 1.2, 1.8, 3.0):
             b, k = 2 * zeta * inertia * wn, inertia * wn * wn
-            if model == "reaction":
+            if _has_reaction(model):
                 out += [(b, k, t_release, d, T) for d in (0.0, 0.15, 0.3) for T in (0.05, 0.2)]
             else:
                 out.append((b, k, t_release))
@@ -835,6 +884,11 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
     # and from the valleys of the global search over its hold and fade (_valley_starts), each refined on its own
     valley_starts = _valley_starts(t, th, inertia, duration, dt, p["t_release_s"], window, max_reaction_nm)
     reaction = fit_model(t, th, inertia, "reaction", rstarts, valley_starts=valley_starts, **bound)
+    # the tied reaction (a_f = a) beside it: where the data cannot tell a freed fade from a tied one, the freed
+    # fade's extra freedom found a stiffer body with a short strong push or a release moved earlier under a held
+    # pull, and its interval missed readings the tied family holds; so the tied model's interval is added unless
+    # the data rule it out (fit_from_release's used models)
+    tied = fit_model(t, th, inertia, "reaction_tied", rstarts, valley_starts=valley_starts, **bound)
     # a video's angle carries an error that is a function of the angle itself (a marker's centroid under MJPG
     # follows its place on the block grid, which the swing revisits): when the larger model's residuals show it,
     # every fit's profiles allow for it (re-fitted at each step under its prior; profile_interval). It is not
@@ -842,8 +896,8 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
     # with it (a body 2.6 times too stiff; pushes outside the model's family read as one 7 times too stiff)
     distortion = find_distortion(t, th, inertia, reaction, window)
     if distortion is not None:
-        free, reaction = (_with_distortion(f, distortion) for f in (free, reaction))
-    white_fits = {"free": free, "reaction": reaction}
+        free, reaction, tied = (_with_distortion(f, distortion) for f in (free, reaction, tied))
+    white_fits = {"free": free, "reaction": reaction, "reaction_tied": tied}
     # video errors vary slowly as well as from frame to frame: when the larger model's residuals show it, both
     # models are fitted again with a white-plus-slow error (its conditional likelihood, by least squares of the
     # residuals whitened by it), the error's two parameters with the model's, and profiled with them: slow error
@@ -854,13 +908,16 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
                          slow_error=error, **bound)
         reaction = fit_model(t, th, inertia, "reaction", [_nonlinear(reaction)] + rstarts, slow_error=error,
                              valley_starts=[q for _, q in reaction.valleys[1:]], **bound)
+        tied = fit_model(t, th, inertia, "reaction_tied", [_nonlinear(tied)] + rstarts, slow_error=error,
+                         valley_starts=[q for _, q in tied.valleys[1:]], **bound)
         if distortion is not None:
-            free, reaction = (_with_distortion(f, distortion) for f in (free, reaction))
+            free, reaction, tied = (_with_distortion(f, distortion) for f in (free, reaction, tied))
     # one noise model for both: the effective sample count from the larger model's residuals (a misfit's
     # autocorrelation is evidence against that model, not noise to discount it by)
-    n_eff = reaction.n_eff
-    free, reaction = (replace(f, n_eff=n_eff, aicc=aicc(f.rss, f.n, n_eff, len(f.params))) for f in (free, reaction))
-    fits = {"free": free, "reaction": reaction}
+    n_eff = tied.n_eff
+    free, reaction, tied = (replace(f, n_eff=n_eff, aicc=aicc(f.rss, f.n, n_eff, len(f.params)))
+                            for f in (free, reaction, tied))
+    fits = {"free": free, "reaction": reaction, "reaction_tied": tied}
     best = min(f.aicc for f in fits.values())
     raw = {m: math.exp(-0.5 * (f.aicc - best)) for m, f in fits.items()}
     total = sum(raw.values())
@@ -872,8 +929,12 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
     # AICc says less (the reaction's fade and an error correlated over tenths of a second stand in for each
     # other), so there the free model is used unless the data rule it out (Burnham & Anderson's "essentially no
     # support" begins 10 AICc behind the best)
-    free_used = free.aicc <= reaction.aicc or (error is not None and free.aicc - best <= MODEL_DELTA_KEPT)
-    used = ("free", "reaction") if free_used else ("reaction",)
+    free_used = free.aicc <= tied.aicc or \
+        (error is not None and free.aicc - best <= MODEL_DELTA_KEPT)
+    # the tied reaction unless the data rule it out (10 AICc behind the best, as above): a push and a pull after
+    # it rule it out (the pull read as damping); where they do not, its interval is added to the freed one's
+    tied_used = tied.aicc - best <= MODEL_DELTA_KEPT
+    used = ("free",) * free_used + ("reaction",) + ("reaction_tied",) * tied_used
     # the numbers come from converged fits only: the preferred model's is refused if it did not converge
     # (analyse_markers), and the other, over-damped along the ridge where b and k_s grow together, is left out
     preferred = min(fits, key=lambda m: fits[m].aicc)
@@ -937,7 +998,8 @@ def _ambiguity(t, theta, inertia, fits: list) -> str:
         for q in readings:
             coef, _ = _solve(t, theta, inertia, q[:len(q) - (2 if fit.slow_error is not None else 0)], fit.model,
                              noise, fit.max_reaction_nm)
-            push = f" with a push of {coef[2]:.0f} N m after the release" if len(coef) > 2 and abs(coef[2]) > 0.5 \
+            push = f" with a push of {coef[2]:.0f} N m after the release" if len(coef) > 2 and \
+                np.max(np.abs(coef[2:])) > 0.5 \
                 else " without a push"
             said.append(f"k_s {q[1]:.0f} N m/rad and b {q[0]:.0f} N m s/rad{push}")
         stiffer = max(readings, key=lambda q: q[1])

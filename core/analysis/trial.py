@@ -187,9 +187,12 @@ def release_fit_result(release: ReleaseEstimate, ekf: EkfCrossCheck, *, missing_
     good = np.isfinite(release.theta_model)
     t, theta = release.t_s[good], release.theta_model[good]
     chosen = release.chosen
+    used = [m.replace("reaction_tied", "tied reaction") for m in release.used]
     notes = [note for note in (missing_note,) if note] + list(ekf.notes) + [
-        f"b and k_s from the release on, {chosen.model} model (Akaike weight {release.weights[chosen.model]:.2f}); "
-        f"estimates and intervals over the {' and '.join(release.used)} model{'s' if len(release.used) > 1 else ''}; "
+        f"b and k_s from the release on, {chosen.model.replace('reaction_tied', 'tied reaction')} model "
+        f"(Akaike weight {release.weights[chosen.model]:.2f}); "
+        f"estimates and intervals over the {', '.join(used[:-1])}{' and ' if len(used) > 1 else ''}{used[-1]} "
+        f"model{'s' if len(used) > 1 else ''}; "
         "SEs model-averaged, widened for correlated residuals"]
     return FitResult(method="best", measure="theta", inertia_kgm2=release.inertia_kgm2, b=release.b,
                      b_se=release.se["b"], k_s=release.k_s, k_s_se=release.se["k_s"], theta_f=release.theta_f,
