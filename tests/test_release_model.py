@@ -296,4 +296,4 @@ def test_a_push_followed_by_a_pull_does_not_bias_the_stiffness_of_a_well_determi
     d = analyse_markers(t, ankle, cog, mass_kg=mass).as_dict()
     for name in ("k", "k_s", "b"):
         assert _inside(d, truth, name), (name, d[f"{name}_ci95"], truth[name])
-    assert d["release_model"] == "reaction" and d["reaction_fade_nm"] * d["reaction_nm"] < 0
+    assert d["release_model"] == "reaction_freed" and d["reaction_fade_nm"] * d["reaction_nm"] < 0

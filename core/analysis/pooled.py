@@ -92,7 +92,7 @@ def _layout(records):
     at = 2
     for rec in records:
         own_lo, own_hi, own_x0 = [-RELEASE_SEARCH_S], [RELEASE_SEARCH_S], [0.0]
-        if rec.model in ("reaction", "reaction_tied"):
+        if rec.model in ("reaction", "reaction_freed"):
             own_lo += [0.0, FADE_RANGE_S[0]]
             own_hi += [MAX_HOLD_S, FADE_RANGE_S[1]]
             own_x0 += [float(np.clip(rec.hold_s, 0.0, MAX_HOLD_S)),
@@ -123,7 +123,7 @@ def _separate_fit(rec: TrialRecord, q0: np.ndarray, lo: np.ndarray, hi: np.ndarr
     res = scipy.optimize.least_squares(residuals, np.clip(q0, lo + 1e-9, hi - 1e-9), bounds=(lo, hi), method="trf",
                                        x_scale="jac")
     r, J = res.fun, res.jac
-    n_linear = {"reaction": 4, "reaction_tied": 3}.get(rec.model, 2)
+    n_linear = {"reaction": 3, "reaction_freed": 4}.get(rec.model, 2)
     s2 = float(r @ r) / max(len(r) - len(q0) - n_linear, 1)
     factor = long_run_factor(r, float(np.median(np.diff(rec.t_s))))
     cov = normal_pseudo_inverse(J) * s2 * factor

@@ -27,12 +27,14 @@ Each step of a profile starts from every valley and every shape of the grid, the
 valley the data do not exclude (its deviance under the chi-square(1) 95 % point), and the interval spans them
 all; a trial with two such readings is poorly determined, and says which (ReleaseEstimate.ambiguity).
 
-Which model: AICc with one effective number of samples for both (n over the larger model's residual long-run
-variance factor, so correlated video errors do not make a tiny improvement look decisive). The models used: the
-reaction model always (it holds the free one, a = a_f = 0, so its interval holds with or without a reaction), the
-tied reaction (a_f = a: "reaction_tied") unless it is 10 AICc behind the best (the freed fade's extra freedom can
-find a reading the tied family's data do not support: its interval is added), and the free model as well when it
-has the lower AICc (under a slowly varying error, unless it is 10 AICc behind). The reported b and k_s are the
+Which model: AICc with one effective number of samples for all three (n over the reaction model's residual
+long-run variance factor, so correlated video errors do not make a tiny improvement look decisive). "reaction" is
+the fade tied to the hold (a_f = a), "reaction_freed" the fade with its own amplitude; the freed fade is weighed
+only where the data rule the tied fade out (10 AICc behind it: a push and a pull after it; below that its extra
+freedom, searched over every shape, took noise for a kick or a pull at the subject's largest torque far more often
+than the nominal tests allow). The models used: the reaction model (it holds the free one, a = 0, so its interval
+holds with or without a reaction), or the freed fade in its place where it is weighed, and the free model as well
+when it has the lower AICc than these (under a slowly varying error, unless it is 10 AICc behind the best). The reported b and k_s are the
 Akaike-weighted average over the models used, their standard errors Buckland's model-averaged ones (each model's
 own, from the Jacobian at the optimum widened by a prewhitened Newey-West estimate over 2 s, with the spread
 between the models added), and their 95 % intervals the profile likelihoods (profile_interval) united over the same
@@ -70,18 +72,18 @@ from core.analysis.responses import transition_terms_into
 from core.compiled import compiled
 from core.errors import EstimationError
 
-# "reaction": the fade's amplitude its own; "reaction_tied": the fade starting where the hold ends (a_f = a), the
-# family the model had before the fade's amplitude was freed, kept beside it (fit_from_release)
-MODELS = ("free", "reaction", "reaction_tied")
+# "reaction": the fade starting where the hold ends (a_f = a); "reaction_freed": the fade's amplitude its own, of
+# either sign (a push and a pull after it), used beside it when the data ask for it (fit_from_release)
+MODELS = ("free", "reaction", "reaction_freed")
 
 
 def _has_reaction(model: str) -> bool:
-    return model in ("reaction", "reaction_tied")
+    return model in ("reaction", "reaction_freed")
 MAX_HOLD_S = 0.6  # a reaction held longer than this is no reaction to a release
 FADE_RANGE_S = (0.01, 1.5)
 MIN_OMEGA_N = 0.15  # rad/s: a natural period over 40 s is no standing subject's (and no record tells it)
 POORLY_DETERMINED_HALF_WIDTH = 0.25  # of the value: a 95 % interval wider than +-25 % is poorly determined
-# AICc above the best: the tied reaction is used within it, and under a slowly varying error the free model
+# AICc above the best: the reaction model is used within it, and under a slowly varying error the free model
 MODEL_DELTA_KEPT = 10.0
 HAC_WINDOW_S = 2.0  # s: the Newey-West window of the covariance's widening for correlated residuals
 # m: a standing subject's own torque moves the centre of pressure under the foot, no further than the foot is
@@ -417,12 +419,12 @@ def _solve(t, theta, inertia, q, model, noise=WHITE, max_reaction_nm=math.inf, d
     """q: (b, k_s, t_release[, hold_s, fade_s]); before the release the body is held at theta0. noise: the
     error's (phi, psi), see _whiten_into; max_reaction_nm: the bound on the reaction a; distortion: a
     ThetaDistortion of the measured angle concentrated out under its prior, or None. Returns the linear part's
-    coefficients (2, 4, or 3 for "reaction_tied") and the (whitened) residual (N,) (NaN and ones far from any
+    coefficients (2, 3, or 4 for "reaction_freed") and the (whitened) residual (N,) (NaN and ones far from any
     fit)."""
     reaction = _has_reaction(model)
     theta = np.ascontiguousarray(theta, dtype=float)
     extra, ridge = (distortion.columns, distortion.ridge) if distortion is not None else (_NO_COLUMNS, 0.0)
-    coef, residual = np.empty((3 if model == "reaction_tied" else 4) if reaction else 2), np.empty_like(theta)
+    coef, residual = np.empty((4 if model == "reaction_freed" else 3) if reaction else 2), np.empty_like(theta)
     try:
         ok = _solve_into(np.ascontiguousarray(t, dtype=float), theta, float(inertia), float(q[0]), float(q[1]),
                          float(q[2]), float(q[3]) if reaction else 0.0, float(q[4]) if reaction else 1.0, reaction,
@@ -450,9 +452,9 @@ def warm_up() -> None:
 
 def _full_params(q, coef, model) -> dict:
     p = {"theta0": coef[0] + coef[1], "b": q[0], "k_s": q[1], "theta_f": coef[1], "t_release_s": q[2]}
-    if model == "reaction":
+    if model == "reaction_freed":
         p.update({"reaction_nm": coef[2], "reaction_fade_nm": coef[3], "hold_s": q[3], "fade_s": q[4]})
-    elif model == "reaction_tied":
+    elif model == "reaction":
         p.update({"reaction_nm": coef[2], "hold_s": q[3], "fade_s": q[4]})
     return {k: float(v) for k, v in p.items()}
 
@@ -731,16 +733,18 @@ MAX_VALLEY_STARTS = 4
 
 
 @compiled(error_model="numpy")
-def _shape_grid_costs(t, theta, inertia, bs, ks, t_release, holds, fades, max_reaction, costs):
-    """The reaction model's RSS (white error) into costs (G, S) for G bodies (bs, ks (G,)) and S shapes (holds,
+def _shape_grid_costs(t, theta, inertia, bs, ks, t_release, holds, fades, max_reaction, freed, costs):
+    """A reaction model's RSS (white error) into costs (G, S) for G bodies (bs, ks (G,)) and S shapes (holds,
     fades (S,)), the release at t_release: _solve_into's bounded solve (_bounded_lstsq), the transition terms
-    computed once per body. inf where a response is not finite."""
+    computed once per body; freed: the fade's amplitude its own ("reaction_freed"), else tied to the hold's. inf
+    where a response is not finite."""
     since = np.maximum(t - t_release, 0.0)
     n = since.size
     ec, es = np.empty(n), np.empty(n)
-    A = np.empty((n, 4))
+    p = 4 if freed else 3
+    A = np.empty((n, p))
     held, faded = np.empty(n), np.empty(n)
-    coef = np.empty(4)
+    coef = np.empty(p)
     for g in range(bs.size):
         b, k_s = bs[g], ks[g]
         c = b / inertia
@@ -750,8 +754,11 @@ def _shape_grid_costs(t, theta, inertia, bs, ks, t_release, holds, fades, max_re
             A[i, 1] = 1.0
         for j in range(holds.size):
             _reaction_parts_into(since, ec, es, b, k_s, inertia, holds[j], fades[j], held, faded)
-            A[:, 2] = held
-            A[:, 3] = faded
+            if freed:
+                A[:, 2] = held
+                A[:, 3] = faded
+            else:
+                A[:, 2] = held + faded
             if not (np.all(np.isfinite(A))):
                 costs[g, j] = np.inf
                 continue
@@ -760,9 +767,11 @@ def _shape_grid_costs(t, theta, inertia, bs, ks, t_release, holds, fades, max_re
             costs[g, j] = float(r @ r)
 
 
-def _valley_starts(t, theta, inertia, duration_s, dt_s, t_release, release_range_s, max_reaction_nm) -> list:
+def _valley_starts(t, theta, inertia, duration_s, dt_s, t_release, release_range_s, max_reaction_nm,
+                   model: str = "reaction") -> list:
     """[(b, k_s, t_release, hold_s, fade_s)], at most MAX_VALLEY_STARTS: the discrete local minima (8 neighbours)
-    of min over SHAPE_GRID of the reaction model's cost on an (omega_n, zeta) grid, lowest first."""
+    of min over SHAPE_GRID of the reaction model's (model: "reaction" or "reaction_freed") cost on an (omega_n,
+    zeta) grid, lowest first."""
     wns = np.geomspace(max(2 * np.pi / max(duration_s, 1.0) * 0.5, 0.3), min(np.pi / dt_s, 30.0), VALLEY_OMEGAS)
     zetas = VALLEY_ZETAS
     t0 = float(np.clip(t_release, release_range_s[0], release_range_s[1]))
@@ -772,7 +781,8 @@ def _valley_starts(t, theta, inertia, duration_s, dt_s, t_release, release_range
     fades = np.array([T for _, T in SHAPE_GRID])
     costs = np.empty((len(bs), len(SHAPE_GRID)))
     _shape_grid_costs(np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(theta, dtype=float),
-                      float(inertia), bs, ks, t0, holds, fades, float(max_reaction_nm), costs)
+                      float(inertia), bs, ks, t0, holds, fades, float(max_reaction_nm), model == "reaction_freed",
+                      costs)
     costs[~(ks >= MIN_OMEGA_N ** 2 * inertia)] = np.inf
     costs = np.where(np.isfinite(costs), costs, np.inf)
     cost = costs.min(axis=1).reshape(len(wns), len(zetas))
@@ -794,9 +804,10 @@ class ReleaseEstimate:
 
     se: Buckland's model-averaged SEs; ci95: (lo, hi) per quantity; weights: Akaike weight per model;
     fits: the models; used: the models the numbers are averaged over and the intervals united over (the reaction
-    model, the tied reaction unless it is 10 AICc behind the best, and the free one when it has the lower AICc
-    or, under a slowly varying error, is not 10 AICc behind; a model whose fit did not converge only if it is
-    the preferred one); t_s: (N,) absolute s of the fitted samples; theta_model: (N,) rad, averaged over the
+    model, or in its place the freed fade where the data rule the tied fade out (10 AICc behind it; else the
+    freed fade's weight is 0), and the free one when its AICc is the lower or, under a slowly varying error, is
+    not 10 AICc behind; a model whose fit did not converge only if it is the preferred one); t_s: (N,) absolute s
+    of the fitted samples; theta_model: (N,) rad, averaged over the
     models used."""
 
     b: float
@@ -882,13 +893,12 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
                for d in (0.0, 0.1, 0.2, 0.3, 0.45) for T in (0.03, 0.1, 0.3, 0.8)] + \
         _starts(inertia, duration, dt, "reaction", 0.0)[::3]
     # and from the valleys of the global search over its hold and fade (_valley_starts), each refined on its own
-    valley_starts = _valley_starts(t, th, inertia, duration, dt, p["t_release_s"], window, max_reaction_nm)
-    reaction = fit_model(t, th, inertia, "reaction", rstarts, valley_starts=valley_starts, **bound)
-    # the tied reaction (a_f = a) beside it: where the data cannot tell a freed fade from a tied one, the freed
-    # fade's extra freedom found a stiffer body with a short strong push or a release moved earlier under a held
-    # pull, and its interval missed readings the tied family holds; so the tied model's interval is added unless
-    # the data rule it out (fit_from_release's used models)
-    tied = fit_model(t, th, inertia, "reaction_tied", rstarts, valley_starts=valley_starts, **bound)
+    reaction = fit_model(t, th, inertia, "reaction", rstarts, valley_starts=_valley_starts(
+        t, th, inertia, duration, dt, p["t_release_s"], window, max_reaction_nm), **bound)
+    # the fade with its own amplitude beside it, searched over its own grid: a push and a pull after it, which the
+    # tied fade reads as extra damping (fit_from_release's used models)
+    freed = fit_model(t, th, inertia, "reaction_freed", rstarts, valley_starts=_valley_starts(
+        t, th, inertia, duration, dt, p["t_release_s"], window, max_reaction_nm, "reaction_freed"), **bound)
     # a video's angle carries an error that is a function of the angle itself (a marker's centroid under MJPG
     # follows its place on the block grid, which the swing revisits): when the larger model's residuals show it,
     # every fit's profiles allow for it (re-fitted at each step under its prior; profile_interval). It is not
@@ -896,8 +906,8 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
     # with it (a body 2.6 times too stiff; pushes outside the model's family read as one 7 times too stiff)
     distortion = find_distortion(t, th, inertia, reaction, window)
     if distortion is not None:
-        free, reaction, tied = (_with_distortion(f, distortion) for f in (free, reaction, tied))
-    white_fits = {"free": free, "reaction": reaction, "reaction_tied": tied}
+        free, reaction, freed = (_with_distortion(f, distortion) for f in (free, reaction, freed))
+    white_fits = {"free": free, "reaction": reaction, "reaction_freed": freed}
     # video errors vary slowly as well as from frame to frame: when the larger model's residuals show it, both
     # models are fitted again with a white-plus-slow error (its conditional likelihood, by least squares of the
     # residuals whitened by it), the error's two parameters with the model's, and profiled with them: slow error
@@ -908,18 +918,27 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
                          slow_error=error, **bound)
         reaction = fit_model(t, th, inertia, "reaction", [_nonlinear(reaction)] + rstarts, slow_error=error,
                              valley_starts=[q for _, q in reaction.valleys[1:]], **bound)
-        tied = fit_model(t, th, inertia, "reaction_tied", [_nonlinear(tied)] + rstarts, slow_error=error,
-                         valley_starts=[q for _, q in tied.valleys[1:]], **bound)
+        freed = fit_model(t, th, inertia, "reaction_freed", [_nonlinear(freed)] + rstarts, slow_error=error,
+                          valley_starts=[q for _, q in freed.valleys[1:]], **bound)
         if distortion is not None:
-            free, reaction, tied = (_with_distortion(f, distortion) for f in (free, reaction, tied))
+            free, reaction, freed = (_with_distortion(f, distortion) for f in (free, reaction, freed))
     # one noise model for both: the effective sample count from the larger model's residuals (a misfit's
     # autocorrelation is evidence against that model, not noise to discount it by)
-    n_eff = tied.n_eff
-    free, reaction, tied = (replace(f, n_eff=n_eff, aicc=aicc(f.rss, f.n, n_eff, len(f.params)))
-                            for f in (free, reaction, tied))
-    fits = {"free": free, "reaction": reaction, "reaction_tied": tied}
-    best = min(f.aicc for f in fits.values())
-    raw = {m: math.exp(-0.5 * (f.aicc - best)) for m, f in fits.items()}
+    n_eff = reaction.n_eff
+    free, reaction, freed = (replace(f, n_eff=n_eff, aicc=aicc(f.rss, f.n, n_eff, len(f.params)))
+                             for f in (free, reaction, freed))
+    fits = {"free": free, "reaction": reaction, "reaction_freed": freed}
+    # the freed fade is weighed only where the data rule the tied fade out (10 AICc behind it, Burnham &
+    # Anderson's "essentially no support"): a push and a pull after it (11-37 AICc in the independent generator's
+    # biphasic scenes). The nominal tests do not hold here: searched over every hold, fade and release, the extra
+    # amplitude's best improvement is a maximum over shapes, and with the tied fade true (tests/worlds.py, 30
+    # records a world) its likelihood ratio passed the chi-square(1) 95 % point in 3-10 % of records at 2 mrad and
+    # 30-40 % at the paper's 20 mrad (its 95th percentile 4.2-10.4, so 10 AICc, a ratio of about 12, is passed in
+    # under 5 % of every world). Weighed at the nominal points it took the noise for a kick or a pull at the
+    # subject's largest torque and became the reported model (k_s 879 and b 5 for a true 260 and 319)
+    weighed = ("free", "reaction") + ("reaction_freed",) * (reaction.aicc - freed.aicc > MODEL_DELTA_KEPT)
+    best = min(fits[m].aicc for m in weighed)
+    raw = {m: math.exp(-0.5 * (f.aicc - best)) if m in weighed else 0.0 for m, f in fits.items()}
     total = sum(raw.values())
     weights = {m: w / total for m, w in raw.items()}
     # the models behind the reported numbers: the reaction model always (it holds the free one, a = 0, so its
@@ -929,15 +948,15 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
     # AICc says less (the reaction's fade and an error correlated over tenths of a second stand in for each
     # other), so there the free model is used unless the data rule it out (Burnham & Anderson's "essentially no
     # support" begins 10 AICc behind the best)
-    free_used = free.aicc <= tied.aicc or \
+    free_used = free.aicc <= min(fits[m].aicc for m in weighed if m != "free") or \
         (error is not None and free.aicc - best <= MODEL_DELTA_KEPT)
-    # the tied reaction unless the data rule it out (10 AICc behind the best, as above): a push and a pull after
-    # it rule it out (the pull read as damping); where they do not, its interval is added to the freed one's
-    tied_used = tied.aicc - best <= MODEL_DELTA_KEPT
-    used = ("free",) * free_used + ("reaction",) + ("reaction_tied",) * tied_used
+    # the freed fade where it is weighed, and then not the tied one (the data rule it out: 10 AICc behind, a push
+    # and a pull after it, the pull read as damping)
+    reaction_used = reaction.aicc - best <= MODEL_DELTA_KEPT
+    used = ("free",) * free_used + ("reaction",) * reaction_used + ("reaction_freed",) * ("reaction_freed" in weighed)
     # the numbers come from converged fits only: the preferred model's is refused if it did not converge
     # (analyse_markers), and the other, over-damped along the ridge where b and k_s grow together, is left out
-    preferred = min(fits, key=lambda m: fits[m].aicc)
+    preferred = min(weighed, key=lambda m: fits[m].aicc)
     used = tuple(m for m in used if fits[m].converged or m == preferred)
     used_weights = {m: weights[m] / sum(weights[u] for u in used) for m in used}
     est, se, ci = {}, {}, {}

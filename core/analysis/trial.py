@@ -187,9 +187,9 @@ def release_fit_result(release: ReleaseEstimate, ekf: EkfCrossCheck, *, missing_
     good = np.isfinite(release.theta_model)
     t, theta = release.t_s[good], release.theta_model[good]
     chosen = release.chosen
-    used = [m.replace("reaction_tied", "tied reaction") for m in release.used]
+    used = [m.replace("reaction_freed", "freed-fade reaction") for m in release.used]
     notes = [note for note in (missing_note,) if note] + list(ekf.notes) + [
-        f"b and k_s from the release on, {chosen.model.replace('reaction_tied', 'tied reaction')} model "
+        f"b and k_s from the release on, {chosen.model.replace('reaction_freed', 'freed-fade reaction')} model "
         f"(Akaike weight {release.weights[chosen.model]:.2f}); "
         f"estimates and intervals over the {', '.join(used[:-1])}{' and ' if len(used) > 1 else ''}{used[-1]} "
         f"model{'s' if len(used) > 1 else ''}; "
