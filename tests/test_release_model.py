@@ -297,3 +297,20 @@ def test_a_push_followed_by_a_pull_does_not_bias_the_stiffness_of_a_well_determi
     for name in ("k", "k_s", "b"):
         assert _inside(d, truth, name), (name, d[f"{name}_ci95"], truth[name])
     assert d["release_model"] == "reaction_freed" and d["reaction_fade_nm"] * d["reaction_nm"] < 0
+
+
+def test_a_kick_at_the_largest_torque_is_not_taken_for_a_pull_after_the_push():
+    """Over-damped (zeta 1.2) at the paper's noise, no reaction (a trial of test_subject_stats' over-damped subject).
+    The fade with its own amplitude, searched over every hold, fade and release, improves the tied fade's fit of
+    such records beyond the nominal 5 % point in 30-40 % of them; weighed by its AICc it read this one as a kick at
+    the subject's largest torque (212 N m) and a body 3.4 times too stiff with a sixtieth of its damping (k_s 879,
+    b 5 for a true 260 and 319), became the reported model and moved the subject's pooled b to 3.2 times the
+    truth. It is weighed only where the data rule the tied fade out (10 AICc): here they do not, and the
+    numbers and intervals are the free and tied models', which hold the truth."""
+    t, ankle, cog, mass, truth = _trial(6, zeta=1.2, reaction_nm=0.0, noise_rad=0.02)
+    d = analyse_markers(t, ankle, cog, mass_kg=mass).as_dict()
+    assert d["reaction_fade_nm"] is None  # the reported model's fade is not one of its own
+    assert d["release_model_weights"]["reaction_freed"] == 0.0
+    assert "reaction_freed" not in d["release_models_used"] and d["release_model"] in ("free", "reaction")
+    for name in ("k", "k_s", "b"):
+        assert _inside(d, truth, name), (name, d[f"{name}_ci95"], truth[name])
