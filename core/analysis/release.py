@@ -33,8 +33,9 @@ the fade tied to the hold (a_f = a), "reaction_freed" the fade with its own ampl
 only where the data rule the tied fade out (10 AICc behind it: a push and a pull after it; below that its extra
 freedom, searched over every shape, took noise for a kick or a pull at the subject's largest torque far more often
 than the nominal tests allow). The models used: the reaction model (it holds the free one, a = 0, so its interval
-holds with or without a reaction), or the freed fade in its place where it is weighed, and the free model as well
-when it has the lower AICc than these (under a slowly varying error, unless it is 10 AICc behind the best). The reported b and k_s are the
+holds with or without a reaction), or the freed fade in its place where it is weighed (beside it under a slowly
+varying error or a distortion, where the AICc says less), and the free model as well when it has the lower AICc
+than these (under a slowly varying error, unless it is 10 AICc behind the best). The reported b and k_s are the
 Akaike-weighted average over the models used, their standard errors Buckland's model-averaged ones (each model's
 own, from the Jacobian at the optimum widened by a prewhitened Newey-West estimate over 2 s, with the spread
 between the models added), and their 95 % intervals the profile likelihoods (profile_interval) united over the same
@@ -805,7 +806,7 @@ class ReleaseEstimate:
     se: Buckland's model-averaged SEs; ci95: (lo, hi) per quantity; weights: Akaike weight per model;
     fits: the models; used: the models the numbers are averaged over and the intervals united over (the reaction
     model, or in its place the freed fade where the data rule the tied fade out (10 AICc behind it; else the
-    freed fade's weight is 0), and the free one when its AICc is the lower or, under a slowly varying error, is
+    freed fade's weight is 0; beside it under a slowly varying error or a distortion), and the free one when its AICc is the lower or, under a slowly varying error, is
     not 10 AICc behind; a model whose fit did not converge only if it is the preferred one); t_s: (N,) absolute s
     of the fitted samples; theta_model: (N,) rad, averaged over the
     models used."""
@@ -951,8 +952,10 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
     free_used = free.aicc <= min(fits[m].aicc for m in weighed if m != "free") or \
         (error is not None and free.aicc - best <= MODEL_DELTA_KEPT)
     # the freed fade where it is weighed, and then not the tied one (the data rule it out: 10 AICc behind, a push
-    # and a pull after it, the pull read as damping)
-    reaction_used = reaction.aicc - best <= MODEL_DELTA_KEPT
+    # and a pull after it, the pull read as damping), unless the error is slowly varying or tied to the angle: the
+    # AICc says less there (its fits do not model the distortion, and the freed fade took a pixel scene's error
+    # for a pull 16 AICc better than the tied fade, with no push in it; alone its interval missed k_s by 2 N m/rad)
+    reaction_used = reaction.aicc - best <= MODEL_DELTA_KEPT or error is not None or distortion is not None
     used = ("free",) * free_used + ("reaction",) * reaction_used + ("reaction_freed",) * ("reaction_freed" in weighed)
     # the numbers come from converged fits only: the preferred model's is refused if it did not converge
     # (analyse_markers), and the other, over-damped along the ridge where b and k_s grow together, is left out
