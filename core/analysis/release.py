@@ -361,18 +361,18 @@ class ModelFit:
 @compiled(error_model="numpy")
 def _solve_into(t, theta, inertia, b, k_s, t_release, hold_s, fade_s, reaction, phi, psi, max_reaction, extra, ridge,
                 coef, residual):
-    """The variable projection's inner solve, into coef (2 or 4,) and residual (N,): the columns of the linear
-    part are theta0 - theta_f, theta_f[, a, a_fade] (the reaction held at a, then fading from a_fade: two
-    amplitudes, _reaction_parts_into), with |a|, |a_fade| <= max_reaction (N m; _bounded_lstsq). The held body
-    is still when it is let go, and a velocity cannot jump, so the motion starts from rest: omega0 = 0 (a free initial velocity would
-    mimic the reaction's push and confound it with b and k_s). phi, psi: the error's ARMA(1,1) (0, 0: white);
-    the columns and the angle are whitened by it before the solve (generalised least squares) and the residual
-    is the whitened one. extra (m, N): a distortion's columns C (ThetaDistortion; m = 0 without one), whitened
-    alike, its coefficients w concentrated out under the prior ridge^2 |w|^2: min over w of |r - C w|^2 +
-    ridge^2 |w|^2 is r' M r with M = I - C (C'C + ridge^2)^-1 C', so the columns and the angle go through M's
-    square root (I - V diag(1 - ridge / sqrt(s^2 + ridge^2)) V', C = V S U' its SVD) and the residual's squares
-    sum to the penalised RSS. False when a column is not finite (a system so stiff its response overflows: far
-    from any fit)."""
+    """The variable projection's inner solve, into coef (2, 3 or 4,) and residual (N,): the columns of the linear
+    part are theta0 - theta_f, theta_f[, a[, a_fade]] (the reaction held at a, then fading from a, or from its own
+    a_fade: two amplitudes, _reaction_parts_into), with |a|, |a_fade| <= max_reaction (N m; _bounded_lstsq). The
+    held body is still when it is let go, and a velocity cannot jump, so the motion starts from rest: omega0 = 0 (a
+    free initial velocity would mimic the reaction's push and confound it with b and k_s). phi, psi: the error's
+    ARMA(1,1) (0, 0: white); the columns and the angle are whitened by it before the solve (generalised least
+    squares) and the residual is the whitened one. extra (m, N): a distortion's columns C (ThetaDistortion; m = 0
+    without one), whitened alike, its coefficients w concentrated out under the prior ridge^2 |w|^2: min over w of
+    |r - C w|^2 + ridge^2 |w|^2 is r' M r with M = I - C (C'C + ridge^2)^-1 C', so the columns and the angle go
+    through M's square root (I - V diag(1 - ridge / sqrt(s^2 + ridge^2)) V', C = V S U' its SVD) and the residual's
+    squares sum to the penalised RSS. False when a column is not finite (a system so stiff its response overflows:
+    far from any fit)."""
     since = np.maximum(t - t_release, 0.0)
     a, c = k_s / inertia, b / inertia
     ec, es = np.empty_like(since), np.empty_like(since)
@@ -806,10 +806,10 @@ class ReleaseEstimate:
     se: Buckland's model-averaged SEs; ci95: (lo, hi) per quantity; weights: Akaike weight per model;
     fits: the models; used: the models the numbers are averaged over and the intervals united over (the reaction
     model, or in its place the freed fade where the data rule the tied fade out (10 AICc behind it; else the
-    freed fade's weight is 0; beside it under a slowly varying error or a distortion), and the free one when its AICc is the lower or, under a slowly varying error, is
-    not 10 AICc behind; a model whose fit did not converge only if it is the preferred one); t_s: (N,) absolute s
-    of the fitted samples; theta_model: (N,) rad, averaged over the
-    models used."""
+    freed fade's weight is 0; beside it under a slowly varying error or a distortion), and the free one when
+    its AICc is the lower or, under a slowly varying error, is not 10 AICc behind; a model whose fit did not
+    converge only if it is the preferred one); t_s: (N,) absolute s of the fitted samples; theta_model: (N,)
+    rad, averaged over the models used."""
 
     b: float
     k_s: float
@@ -932,23 +932,24 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
     # the freed fade is weighed only where the data rule the tied fade out (10 AICc behind it, Burnham &
     # Anderson's "essentially no support"): a push and a pull after it (11-37 AICc in the independent generator's
     # biphasic scenes). The nominal tests do not hold here: searched over every hold, fade and release, the extra
-    # amplitude's best improvement is a maximum over shapes, and with the tied fade true (tests/worlds.py, 30
-    # records a world) its likelihood ratio passed the chi-square(1) 95 % point in 3-10 % of records at 2 mrad and
-    # 30-40 % at the paper's 20 mrad (its 95th percentile 4.2-10.4, so 10 AICc, a ratio of about 12, is passed in
-    # under 5 % of every world). Weighed at the nominal points it took the noise for a kick or a pull at the
-    # subject's largest torque and became the reported model (k_s 879 and b 5 for a true 260 and 319)
+    # amplitude's best improvement is a maximum over shapes, and with the tied fade true (tests/worlds.py, zeta
+    # 0.35-1.2, 40 records a world) its likelihood ratio passed the chi-square(1) 95 % point in 5-10 % of records
+    # at 2 mrad and up to 33 % at the paper's 20 mrad (its 95th percentile at most 9.4, so 10 AICc, a ratio of
+    # about 12, is passed in under 5 % of every world: in 1 of 275). Weighed at the nominal points (an F test
+    # alike) it took the noise for a kick or a pull at the subject's largest torque and became the reported
+    # model (k_s 879 and b 5 for a true 260 and 319)
     weighed = ("free", "reaction") + ("reaction_freed",) * (reaction.aicc - freed.aicc > MODEL_DELTA_KEPT)
     best = min(fits[m].aicc for m in weighed)
     raw = {m: math.exp(-0.5 * (f.aicc - best)) if m in weighed else 0.0 for m, f in fits.items()}
     total = sum(raw.values())
     weights = {m: w / total for m, w in raw.items()}
-    # the models behind the reported numbers: the reaction model always (it holds the free one, a = 0, so its
-    # interval holds whether or not there was a reaction), and the free model as well when the data prefer it
-    # (the lower AICc): then the reaction's hold and fade are barely told by the data, the reaction model's
-    # profile is irregular, and the simpler model's interval is added to it. Under a slowly varying error the
-    # AICc says less (the reaction's fade and an error correlated over tenths of a second stand in for each
-    # other), so there the free model is used unless the data rule it out (Burnham & Anderson's "essentially no
-    # support" begins 10 AICc behind the best)
+    # the models behind the reported numbers: the reaction model (or the freed fade in its place, below; either
+    # holds the free one, a = 0, so its interval holds whether or not there was a reaction), and the free model as
+    # well when the data prefer it (the lower AICc): then the reaction's hold and fade are barely told by the data,
+    # the reaction model's profile is irregular, and the simpler model's interval is added to it. Under a slowly
+    # varying error the AICc says less (the reaction's fade and an error correlated over tenths of a second stand in
+    # for each other), so there the free model is used unless the data rule it out (Burnham & Anderson's
+    # "essentially no support" begins 10 AICc behind the best)
     free_used = free.aicc <= min(fits[m].aicc for m in weighed if m != "free") or \
         (error is not None and free.aicc - best <= MODEL_DELTA_KEPT)
     # the freed fade where it is weighed, and then not the tied one (the data rule it out: 10 AICc behind, a push
