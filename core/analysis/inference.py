@@ -189,6 +189,7 @@ def warm_up() -> None:
     """Compile (or load from numba's cache) the error model's kernels now rather than in a trial's analysis."""
     x = np.linspace(0.0, 1.0, 8)
     whiten(x, (0.5, 0.1))
+    whiten(np.column_stack([x, x]), (0.5, 0.1))  # a matrix's columns are strided views: numba's second signature
     _first_order_into(x, 0.5, 0.0, np.empty(8))
 
 
