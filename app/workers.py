@@ -103,8 +103,8 @@ def _ready() -> bool:
     return True
 
 
-# imported once by the forkserver that forks the analysis workers, so a worker (the first, a replacement for one
-# that died, each GUI session's) starts in a tenth of a second instead of importing them again for two
+# imported once by the forkserver that forks the analysis workers, so a worker (a replacement for one that died,
+# each GUI session's after the first) is ready in 0.45 s, loading its kernels, instead of 1.3-1.5 s
 WORKER_PRELOAD = ("core.geometry.rig_calibration", "core.analysis.video_analysis")
 
 
