@@ -86,11 +86,11 @@ def calibrate_with_progress(views, rig, **kwargs):
     return calibrate_from_images(views, rig, progress=report_progress, **kwargs)
 
 
-def _lower_priority_and_warm_up(progress=None) -> None:
+def _lower_priority_and_warm_up(progress=None, app_pid: int | None = None) -> None:
     global _PROGRESS
     _PROGRESS = progress
     ignore_interrupts()
-    exit_with_parent()
+    exit_with_parent(app_pid=app_pid)  # a forkserver's worker: its parent is the server, which outlives the app
     if hasattr(os, "nice"):
         os.nice(ANALYSIS_NICENESS)
     import core.geometry.rig_calibration  # noqa: F401  (imports paid once, at start-up, not by the first trial)
@@ -136,7 +136,8 @@ class AnalysisProcess(Executor):
             context = _worker_context()
             self._progress = context.Queue()
             self._pool = ProcessPoolExecutor(max_workers=1, mp_context=context,
-                                             initializer=_lower_priority_and_warm_up, initargs=(self._progress,))
+                                             initializer=_lower_priority_and_warm_up,
+                                             initargs=(self._progress, os.getpid()))
             with children_ignore_interrupts():
                 self._pool.submit(_ready)  # start the worker now
 

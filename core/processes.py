@@ -4,6 +4,7 @@ yield the CPU to the live view."""
 from __future__ import annotations
 
 import os
+import select
 import signal
 import sys
 import threading
@@ -11,18 +12,47 @@ import time
 from contextlib import contextmanager
 
 
-def exit_with_parent(poll_s: float = 1.0) -> None:
-    """In a child process: exit at once when the parent (the app) is gone, crashed or killed, so that nothing
-    keeps rendering or analysing for nobody. Starts a daemon thread that watches the parent."""
+def exit_with_parent(poll_s: float = 1.0, *, app_pid: int | None = None) -> None:
+    """In a child process: exit at once when the app is gone, crashed or killed, so that nothing keeps
+    rendering or analysing for nobody. Starts a daemon thread that watches it. app_pid: the app's process when
+    it is not this one's parent (a worker forked by multiprocessing's forkserver, whose parent is the server:
+    that server outlives the app for as long as the worker does, since the worker holds its "alive" pipe);
+    None: the parent."""
     parent = os.getppid()
+    watched = parent if app_pid is None else app_pid
+    if app_pid is not None and hasattr(os, "pidfd_open"):  # Linux: told by the kernel, not by polling
+        try:
+            handle = os.pidfd_open(watched)
+        except ProcessLookupError:  # the app died before the watch began
+            os._exit(0)
+        except OSError:  # an old kernel: polled below
+            handle = None
+        if handle is not None:
+            def wait_for_exit() -> None:
+                select.select([handle], [], [])  # readable once the app has exited
+                os._exit(0)
+
+            threading.Thread(target=wait_for_exit, name="exit with the app", daemon=True).start()
+            return
+
+    def gone() -> bool:
+        if watched == parent:
+            return os.getppid() != parent
+        try:
+            os.kill(watched, 0)  # POSIX only (app_pid is passed where the parent is not the app: no Windows)
+        except ProcessLookupError:
+            return True
+        except PermissionError:  # alive, someone else's: the pid was reused after the app died
+            return True
+        return False
 
     def watch() -> None:
         while True:
             time.sleep(poll_s)
-            if os.getppid() != parent:
+            if gone():
                 os._exit(0)
 
-    threading.Thread(target=watch, name="exit with parent", daemon=True).start()
+    threading.Thread(target=watch, name="exit with the app", daemon=True).start()
 
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h

@@ -2,6 +2,11 @@
 
 import math
 import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
@@ -63,6 +68,52 @@ def test_a_worker_forks_from_a_server_that_has_the_analysis_imported_and_no_qt()
         assert not worker.call(_has_imported, "PySide6.QtWidgets")
     finally:
         worker.shutdown()
+
+
+APP_THAT_IS_KILLED = """
+import os, time
+from app.workers import AnalysisProcess
+worker = AnalysisProcess()
+worker_pid = worker.call(os.getpid)
+server_pid = worker.call(os.getppid)
+print(worker_pid, server_pid, flush=True)
+time.sleep(600)
+"""
+
+
+def _running(pid: int) -> bool:
+    """A process that has exited (a zombie its reaper has not collected yet is gone too)."""
+    try:
+        state = Path(f"/proc/{pid}/status").read_text().split("State:")[1].split()[0]
+    except (FileNotFoundError, IndexError):
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads the processes' state from /proc")
+@pytest.mark.slow
+def test_an_app_killed_with_9_leaves_no_worker_and_no_forkserver_behind():
+    """The worker's parent is the forkserver, not the app, and the server lives as long as any worker holds its
+    "alive" pipe: a worker that watched its parent outlived a killed app for ever, and so did the server. The
+    worker watches the app itself."""
+    proc = subprocess.Popen([sys.executable, "-c", APP_THAT_IS_KILLED], stdout=subprocess.PIPE, text=True,
+                            start_new_session=True, cwd=Path(__file__).resolve().parent.parent)
+    left = []
+    try:
+        worker_pid, server_pid = (int(v) for v in proc.stdout.readline().split())
+        assert _running(worker_pid) and _running(server_pid) and server_pid != proc.pid
+        proc.kill()
+        proc.wait()
+        deadline = time.monotonic() + 30
+        while (_running(worker_pid) or _running(server_pid)) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        left = [pid for pid in (worker_pid, server_pid) if _running(pid)]
+        assert not left, f"processes {left} outlived the killed app"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for pid in left:  # not to leave them to the rest of the run
+            os.kill(pid, signal.SIGKILL)
 
 
 def test_without_a_forkserver_a_worker_is_spawned_and_does_the_same(monkeypatch):
