@@ -60,8 +60,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.interpolate
-import scipy.optimize
 
+from core.analysis import trust_region
 from core.analysis.inference import CHI2_1_95, CHIBAR2_1_99, SLOW_ERROR_MAX_TAU_S, WHITE, Z95, SlowError, \
     _whiten_into, aicc, hac_covariance, long_run_factor, normal_pseudo_inverse, random_effect_variance, \
     slow_error, standard_error, walk_profile, whiten
@@ -508,9 +508,10 @@ _ROOT_EPS = float(np.finfo(float).eps) ** 0.5  # scipy's relative step for '2-po
 
 
 class _ForwardDifferences:
-    """Residuals (fun) and their Jacobian (jac) for least_squares, the Jacobian by scipy's own '2-point' rule
-    step for step (the same steps, turned or shortened at the bounds as scipy's _adjust_scheme_to_bounds does,
-    the same column order and memory layout), so a fit ends exactly where scipy's would, without
+    """Residuals (fun) and their Jacobian (jac) for trust_region.least_squares (scipy's trf, compiled), the
+    Jacobian by scipy's own '2-point' rule step for step (the same steps, turned or shortened at the bounds as
+    scipy's _adjust_scheme_to_bounds does, the same column order and memory layout), so a fit ends exactly where
+    scipy's would, without
     approx_derivative's per-call work (about a tenth of a trial's analysis). The residual at x comes
     from fun's last call there (least_squares evaluates a point before its Jacobian). lo, hi: (n,) bounds."""
 
@@ -596,8 +597,8 @@ def profile_interval(t, theta, inertia, fit: "ModelFit", name: str, *, release_r
         for i in picked:
             # the deviance needs the RSS to a small part of s^2, about 1/n of it: 1e-6 is ample
             steps = _ForwardDifferences(residuals, lo_o, hi_o)
-            res = scipy.optimize.least_squares(steps.fun, starts[i], jac=steps.jac, args=(v,), bounds=(lo_o, hi_o),
-                                               method="trf", x_scale="jac", max_nfev=25, ftol=1e-6, xtol=1e-6)
+            res = trust_region.least_squares(lambda o: steps.fun(o, v), lambda o: steps.jac(o, v), starts[i], lo_o,
+                                             hi_o, max_nfev=25, ftol=1e-6, xtol=1e-6)
             if best is None or res.cost < best.cost:
                 best = res
         return (2.0 * float(best.cost) - rss_min) / scale, np.insert(best.x, index, v)
@@ -668,8 +669,8 @@ def fit_model(t, theta, inertia, model: str, starts, *, release_range_s: tuple[f
     for q0 in chosen:
         steps = _ForwardDifferences(lambda q: _residual(t, theta, inertia, q, model, slow_dt_s, max_reaction_nm),
                                     lo, hi)
-        trial = scipy.optimize.least_squares(steps.fun, q0, jac=steps.jac, bounds=(lo, hi), method="trf",
-                                             x_scale="jac", max_nfev=FIT_EVALUATIONS_PER_PARAMETER * len(q0))
+        trial = trust_region.least_squares(steps.fun, steps.jac, q0, lo, hi,
+                                           max_nfev=FIT_EVALUATIONS_PER_PARAMETER * len(q0))
         ends.append(trial)
     ends.sort(key=lambda r: r.cost)
     res = ends[0]

@@ -66,7 +66,8 @@ class MarkerTrack:
 
 # the modules whose warm_up compiles a kernel (the release model's solve, the EKF, the marker centroid, the error
 # model's filters), the slowest to compile first
-KERNEL_MODULES = ("core.analysis.release", "core.analysis.ekf", "core.markers.detection", "core.analysis.inference")
+KERNEL_MODULES = ("core.analysis.release", "core.analysis.ekf", "core.markers.detection", "core.analysis.inference",
+                  "core.analysis.trust_region")
 
 
 def _warm_up_module(name: str) -> None:
