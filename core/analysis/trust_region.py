@@ -94,15 +94,22 @@ def _gradient_norm(x, g, lb, ub):
 @compiled(error_model="numpy")
 def _gradient_and_scale(J, f, scale_inv_old):
     """The cost's gradient J^T f (n,) and the Jacobian's column norms as the variables' scale (never below the
-    last ones; 1 for a zero column on the first call, when scale_inv_old is empty)."""
-    g = np.dot(f, J)  # J^T f, without a strided transpose
-    scale_inv = np.sqrt(np.sum(J ** 2, axis=0))
-    if scale_inv_old.size == 0:
-        for i in range(scale_inv.size):
-            if scale_inv[i] == 0.0:
-                scale_inv[i] = 1.0
-    else:
-        scale_inv = np.maximum(scale_inv, scale_inv_old)
+    last ones; 1 for a zero column on the first call, when scale_inv_old is empty). Loops: numba compiles them
+    in a fraction of the time of the array expressions."""
+    m, n = J.shape
+    g = np.zeros(n)
+    squares = np.zeros(n)
+    for i in range(m):
+        for j in range(n):
+            g[j] += J[i, j] * f[i]
+            squares[j] += J[i, j] * J[i, j]
+    scale_inv = np.sqrt(squares)
+    for j in range(n):
+        if scale_inv_old.size == 0:
+            if scale_inv[j] == 0.0:
+                scale_inv[j] = 1.0
+        elif scale_inv_old[j] > scale_inv[j]:
+            scale_inv[j] = scale_inv_old[j]
     return g, scale_inv
 
 
@@ -112,28 +119,43 @@ def _iteration(x, g, lb, ub, scale_inv, J, f):
     Jacobian [J_h; diag(diag_h)^0.5]: uf (n,), s (n,), V (n, n)."""
     m, n = J.shape
     v, dv = _scaling(x, g, lb, ub)
-    for i in range(n):
-        if dv[i] != 0.0:
-            v[i] *= scale_inv[i]
-    scale = 1.0 / scale_inv
-    d = v ** 0.5 * scale
-    diag_h = g * dv * scale
-    g_h = d * g
+    d = np.empty(n)
+    diag_h = np.empty(n)
+    g_h = np.empty(n)
+    for j in range(n):
+        if dv[j] != 0.0:
+            v[j] *= scale_inv[j]
+        scale = 1.0 / scale_inv[j]
+        d[j] = v[j] ** 0.5 * scale
+        diag_h[j] = g[j] * dv[j] * scale
+        g_h[j] = d[j] * g[j]
     augmented = np.zeros((m + n, n))
-    augmented[:m] = J * d
-    for i in range(n):
-        augmented[m + i, i] = diag_h[i] ** 0.5
+    for i in range(m):
+        for j in range(n):
+            augmented[i, j] = J[i, j] * d[j]
+    for j in range(n):
+        augmented[m + j, j] = diag_h[j] ** 0.5
     U, s, VT = np.linalg.svd(augmented, full_matrices=False)
-    f_augmented = np.zeros(m + n)
-    f_augmented[:m] = f
-    uf = np.dot(f_augmented, U)
+    uf = np.zeros(n)
+    for i in range(m):
+        for j in range(n):
+            uf[j] += U[i, j] * f[i]
     return d, diag_h, g_h, augmented[:m].copy(), uf, s, VT.T.copy()
+
+
+@compiled(error_model="numpy")
+def _norm(x):
+    """The Euclidean norm of x (n,) (np.linalg.norm compiles several times slower)."""
+    total = 0.0
+    for value in x:
+        total += value * value
+    return math.sqrt(total)
 
 
 @compiled(error_model="numpy")
 def _phi_and_derivative(alpha, suf, s, Delta):
     denom = s ** 2 + alpha
-    p_norm = np.linalg.norm(suf / denom)
+    p_norm = _norm(suf / denom)
     return p_norm - Delta, -np.sum(suf ** 2 / denom ** 3) / p_norm
 
 
@@ -144,9 +166,9 @@ def _trust_region_step(n, m, uf, s, V, Delta, initial_alpha):
     full_rank = m >= n and s[-1] > EPS * m * s[0]
     if full_rank:
         p = -V.dot(uf / s)
-        if np.linalg.norm(p) <= Delta:
+        if _norm(p) <= Delta:
             return p, 0.0
-    alpha_upper = np.linalg.norm(suf) / Delta
+    alpha_upper = _norm(suf) / Delta
     if full_rank:
         phi, phi_prime = _phi_and_derivative(0.0, suf, s, Delta)
         alpha_lower = -phi / phi_prime
@@ -168,7 +190,7 @@ def _trust_region_step(n, m, uf, s, V, Delta, initial_alpha):
         if abs(phi) < 0.01 * Delta:
             break
     p = -V.dot(suf / (s ** 2 + alpha))
-    p *= Delta / np.linalg.norm(p)
+    p *= Delta / _norm(p)
     return p, alpha
 
 
@@ -261,7 +283,7 @@ def _select_step(x, J_h, diag_h, g_h, p, p_h, d, Delta, lb, ub, theta):
     p_value = _quadratic(J_h, g_h, p_h, diag_h)
     ag_h = -g_h
     ag = d * ag_h
-    to_tr = Delta / np.linalg.norm(ag_h)
+    to_tr = Delta / _norm(ag_h)
     to_bound, _ = _to_bound(x, ag, lb, ub)
     ag_stride = theta * to_bound if to_bound < to_tr else to_tr
     v = J_h.dot(ag_h)
@@ -284,7 +306,7 @@ def _propose(x, J_h, diag_h, g_h, d, uf, s, V, Delta, alpha, lb, ub, theta):
     p_h, alpha = _trust_region_step(n, m, uf, s, V, Delta, alpha)
     step, step_h, predicted = _select_step(x, J_h, diag_h, g_h, d * p_h, p_h, d, Delta, lb, ub, theta)
     x_new = _strictly_feasible(x + step, lb, ub, 0.0)
-    return x_new, np.linalg.norm(step), np.linalg.norm(step_h), predicted, alpha
+    return x_new, _norm(step), _norm(step_h), predicted, alpha
 
 
 def least_squares(fun, jac, x0, lb, ub, *, ftol: float = 1e-8, xtol: float = 1e-8, gtol: float = 1e-8,
@@ -308,7 +330,7 @@ def least_squares(fun, jac, x0, lb, ub, *, ftol: float = 1e-8, xtol: float = 1e-
     g, scale_inv = _gradient_and_scale(J, f, np.empty(0))
     v, dv = _scaling(x, g, lb, ub)
     v[dv != 0] *= scale_inv[dv != 0]
-    Delta = float(np.linalg.norm(x * scale_inv / v ** 0.5)) or 1.0
+    Delta = float(_norm(x * scale_inv / v ** 0.5)) or 1.0
     alpha = 0.0
     status = None
     while True:
@@ -344,7 +366,7 @@ def least_squares(fun, jac, x0, lb, ub, *, ftol: float = 1e-8, xtol: float = 1e-
                 Delta_new = 2.0 * Delta
             # termination (scipy's check_termination)
             ftol_met = actual_reduction < ftol * cost and ratio > 0.25
-            xtol_met = step_norm < xtol * (xtol + float(np.linalg.norm(x)))
+            xtol_met = step_norm < xtol * (xtol + float(_norm(x)))
             if ftol_met or xtol_met:
                 status = 4 if ftol_met and xtol_met else 2 if ftol_met else 3
                 break
