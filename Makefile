@@ -3,6 +3,9 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# one pytest worker more than the cores: a part of the suite waits on the processes it starts (the CLI, killed
+# commands, the virtual cameras), and a third worker fills those waits (3:48 against 3:59 on 2 cores)
+TEST_WORKERS := $(shell $(PYTHON) -c "import os; print((os.cpu_count() or 1) + 1)")
 
 .PHONY: run test test-fast demo bench screenshots clean
 
@@ -11,7 +14,11 @@ $(BIN)/python:
 
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet --no-compile -e '.[test]'
+# pip byte-compiles on one core, compileall on every core (27 s against 37 s for the install here). PySide6's
+# templates are not Python; any other file that fails is named, and only loses its cache, as under pip
+	-$(BIN)/python -m compileall -q -j 0 -x '\.tmpl\.py$$' \
+		"$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
 	$(BIN)/python -c "from core.analysis.video_analysis import compile_kernels; compile_kernels()"  # numba's kernels into its cache, two at once
 	$(BIN)/python -m compileall -q core app  # an editable install byte-compiles none of the project's modules
 	touch $(STAMP)
@@ -23,12 +30,12 @@ run: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/anklecam demo --out demo-output
 
-# On every core (pytest-xdist, each worker single-threaded so that the workers do not fight over the cores),
+# On every core and one more (pytest-xdist, each worker single-threaded so that they do not fight over the cores),
 # then the tests marked `alone` (the GUI's, whose virtual cameras run in real time and yield the CPU to anything
 # busy beside them) two at a time, then the one that loads the machine itself, by itself
 test: $(STAMP)
 	QT_QPA_PLATFORM=offscreen OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
-		$(BIN)/python -m pytest -q -n auto --dist worksteal -m "not alone"
+		$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist worksteal -m "not alone"
 	QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -n 2 --dist worksteal -m "alone and not loads_the_machine" \
 		tests/test_gui.py
 	QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -m "alone and loads_the_machine" tests/test_gui.py
