@@ -43,52 +43,79 @@ def rig_views():
     return lab, views
 
 
-@pytest.fixture(scope="session")
-def lab_calibration(rig_views):
-    """The virtual lab calibrated from its rendered rig images (as the wizard does)."""
-    from core.geometry.rig_calibration import calibrate_from_images
+def _once_per_run(tmp_path_factory, worker_id, name: str, make) -> Path:
+    """root / name, made once per test run however many xdist workers ask: the first to take its lock runs
+    make(path) (which writes it), the others wait for it. A failure is said in every worker that waits."""
+    import time
 
-    lab, views = rig_views
-    return lab, calibrate_from_images(views, lab.rig)
+    root = tmp_path_factory.getbasetemp() if worker_id == "master" else tmp_path_factory.getbasetemp().parent
+    made, failed = root / name, root / f"{name}.failed"
+    try:
+        os.close(os.open(root / f"{name}.lock", os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+    except FileExistsError:
+        deadline = time.monotonic() + 1200
+        while not (made.exists() or failed.exists()):  # another worker makes it
+            if time.monotonic() > deadline:
+                pytest.fail(f"{name} was not made within 20 minutes by the worker that took it on")
+            time.sleep(0.2)
+        if failed.exists():
+            pytest.fail(f"{name} failed in another worker: {failed.read_text(encoding='utf-8')}")
+        return made
+    try:
+        make(made)
+    except BaseException as exc:
+        failed.write_text(repr(exc), encoding="utf-8")
+        raise
+    return made
+
+
+@pytest.fixture(scope="session")
+def lab_calibration(tmp_path_factory, worker_id):
+    """The virtual lab calibrated from its rendered rig images (as the wizard does): rendered and fitted once per
+    run (about 5 s), each worker reading the fit back."""
+    import pickle
+
+    from core.sim.lab import VirtualLab
+
+    def calibrate(path: Path) -> None:
+        from core.geometry.rig_calibration import calibrate_from_images
+        from core.sim.lab import VirtualLabCamera
+
+        lab = VirtualLab(scene="rig", seed=3)
+        views = []
+        for k in range(2):
+            with VirtualLabCamera(lab, k) as cam:
+                views.append([cam.read().image for _ in range(4)])
+        part = path.with_name(path.name + ".part")
+        part.write_bytes(pickle.dumps(calibrate_from_images(views, lab.rig)))
+        part.replace(path)
+
+    made = _once_per_run(tmp_path_factory, worker_id, "lab-calibration.pickle", calibrate)
+    return VirtualLab(scene="rig", seed=3), pickle.loads(made.read_bytes())
 
 
 @pytest.fixture(scope="session")
 def shared_demo(tmp_path_factory, worker_id):
     """(folder, report): `anklecam demo`'s output (rig images' calibration, a 15 s trial's two videos) made once
-    per test run, however many xdist workers need it: the first to take the lock renders it, the others wait
-    for its report. Tests read it and write elsewhere."""
+    per test run, however many xdist workers need it. Tests read it and write elsewhere."""
     import io
     import json
-    import time
     from contextlib import redirect_stdout
 
-    root = tmp_path_factory.getbasetemp() if worker_id == "master" else tmp_path_factory.getbasetemp().parent
-    out, done, failed = root / "shared-demo", root / "shared-demo.json", root / "shared-demo.failed"
-    try:
-        os.close(os.open(root / "shared-demo.lock", os.O_CREAT | os.O_EXCL | os.O_WRONLY))
-    except FileExistsError:
-        deadline = time.monotonic() + 1200
-        while not (done.exists() or failed.exists()):  # another worker renders it
-            if time.monotonic() > deadline:
-                pytest.fail("the shared demo was not made within 20 minutes by the worker that took it on")
-            time.sleep(0.5)
-        if failed.exists():
-            pytest.fail(f"the shared demo failed in another worker: {failed.read_text(encoding='utf-8')}")
-        return out, json.loads(done.read_text(encoding="utf-8"))
-    from app.cli import main
-    try:
+    def demo(done: Path) -> None:
+        from app.cli import main
+
         buf = io.StringIO()
         with redirect_stdout(buf):
-            code = main(["demo", "--out", str(out), "--json"])
+            code = main(["demo", "--out", str(done.parent / "shared-demo"), "--json"])
         assert code == 0, f"anklecam demo exited with {code}"
         report = json.loads(buf.getvalue())
-    except BaseException as exc:
-        failed.write_text(repr(exc), encoding="utf-8")
-        raise
-    part = root / "shared-demo.json.part"
-    part.write_text(json.dumps(report), encoding="utf-8")
-    part.replace(done)
-    return out, report
+        part = done.with_name(done.name + ".part")
+        part.write_text(json.dumps(report), encoding="utf-8")
+        part.replace(done)
+
+    done = _once_per_run(tmp_path_factory, worker_id, "shared-demo.json", demo)
+    return done.parent / "shared-demo", json.loads(done.read_text(encoding="utf-8"))
 
 
 @pytest.fixture(autouse=True, scope="session")
