@@ -144,6 +144,26 @@ def _iteration(x, g, lb, ub, scale_inv, J, f):
 
 
 @compiled(error_model="numpy")
+def _dot(a, b):
+    """a . b for (n,) vectors, as a loop (numba compiles BLAS's bindings for every signature, slowly)."""
+    total = 0.0
+    for i in range(a.size):
+        total += a[i] * b[i]
+    return total
+
+
+@compiled(error_model="numpy")
+def _matvec(A, x):
+    """A (m, n) times x (n,)."""
+    m, n = A.shape
+    out = np.zeros(m)
+    for i in range(m):
+        for j in range(n):
+            out[i] += A[i, j] * x[j]
+    return out
+
+
+@compiled(error_model="numpy")
 def _norm(x):
     """The Euclidean norm of x (n,) (np.linalg.norm compiles several times slower)."""
     total = 0.0
@@ -165,7 +185,7 @@ def _trust_region_step(n, m, uf, s, V, Delta, initial_alpha):
     suf = s * uf
     full_rank = m >= n and s[-1] > EPS * m * s[0]
     if full_rank:
-        p = -V.dot(uf / s)
+        p = -_matvec(V, uf / s)
         if _norm(p) <= Delta:
             return p, 0.0
     alpha_upper = _norm(suf) / Delta
@@ -189,7 +209,7 @@ def _trust_region_step(n, m, uf, s, V, Delta, initial_alpha):
         alpha -= (phi + Delta) * ratio / Delta
         if abs(phi) < 0.01 * Delta:
             break
-    p = -V.dot(suf / (s ** 2 + alpha))
+    p = -_matvec(V, suf / (s ** 2 + alpha))
     p *= Delta / _norm(p)
     return p, alpha
 
@@ -197,8 +217,8 @@ def _trust_region_step(n, m, uf, s, V, Delta, initial_alpha):
 @compiled(error_model="numpy")
 def _quadratic(J, g, s, diag):
     """0.5 s^T (J^T J + diag) s + g^T s."""
-    Js = J.dot(s)
-    return 0.5 * (np.dot(Js, Js) + np.dot(s * diag, s)) + np.dot(s, g)
+    Js = _matvec(J, s)
+    return 0.5 * (_dot(Js, Js) + _dot(s * diag, s)) + _dot(s, g)
 
 
 @compiled(error_model="numpy")
@@ -253,9 +273,9 @@ def _select_step(x, J_h, diag_h, g_h, p, p_h, d, Delta, lb, ub, theta):
     p_h = p_h * p_stride
     x_on_bound = x + p
     # where the reflected direction leaves the trust region (scipy's intersect_trust_region, its positive root)
-    qa = np.dot(r_h, r_h)
-    qb = np.dot(p_h, r_h)
-    qc = np.dot(p_h, p_h) - Delta ** 2
+    qa = _dot(r_h, r_h)
+    qb = _dot(p_h, r_h)
+    qc = _dot(p_h, p_h) - Delta ** 2
     root = math.sqrt(qb * qb - qa * qc)
     q = -(qb + math.copysign(root, qb))
     to_tr = max(q / qa, qc / q)
@@ -268,11 +288,11 @@ def _select_step(x, J_h, diag_h, g_h, p, p_h, d, Delta, lb, ub, theta):
         r_stride_l = 0.0
         r_stride_u = -1.0
     if r_stride_l <= r_stride_u:
-        v = J_h.dot(r_h)
-        a = 0.5 * (np.dot(v, v) + np.dot(r_h * diag_h, r_h))
-        u = J_h.dot(p_h)
-        b = np.dot(g_h, r_h) + np.dot(u, v) + np.dot(p_h * diag_h, r_h)
-        c = 0.5 * np.dot(u, u) + np.dot(g_h, p_h) + 0.5 * np.dot(p_h * diag_h, p_h)
+        v = _matvec(J_h, r_h)
+        a = 0.5 * (_dot(v, v) + _dot(r_h * diag_h, r_h))
+        u = _matvec(J_h, p_h)
+        b = _dot(g_h, r_h) + _dot(u, v) + _dot(p_h * diag_h, r_h)
+        c = 0.5 * _dot(u, u) + _dot(g_h, p_h) + 0.5 * _dot(p_h * diag_h, p_h)
         r_stride, r_value = _minimize_1d(a, b, r_stride_l, r_stride_u, c)
         r_h = r_h * r_stride + p_h
         r = r_h * d
@@ -286,9 +306,9 @@ def _select_step(x, J_h, diag_h, g_h, p, p_h, d, Delta, lb, ub, theta):
     to_tr = Delta / _norm(ag_h)
     to_bound, _ = _to_bound(x, ag, lb, ub)
     ag_stride = theta * to_bound if to_bound < to_tr else to_tr
-    v = J_h.dot(ag_h)
-    a = 0.5 * (np.dot(v, v) + np.dot(ag_h * diag_h, ag_h))
-    b = np.dot(g_h, ag_h)
+    v = _matvec(J_h, ag_h)
+    a = 0.5 * (_dot(v, v) + _dot(ag_h * diag_h, ag_h))
+    b = _dot(g_h, ag_h)
     ag_stride, ag_value = _minimize_1d(a, b, 0.0, ag_stride, 0.0)
     ag_h = ag_h * ag_stride
     ag = ag * ag_stride
