@@ -39,7 +39,7 @@ def exit_with_parent(poll_s: float = 1.0, *, app_pid: int | None = None) -> None
         if watched == parent:
             return os.getppid() != parent
         try:
-            os.kill(watched, 0)  # POSIX only (app_pid is passed where the parent is not the app: no Windows)
+            os.kill(watched, 0)  # only where the app is not the parent: a forkserver's worker, never on Windows
         except ProcessLookupError:
             return True
         except PermissionError:  # alive, someone else's: the pid was reused after the app died

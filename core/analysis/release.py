@@ -511,9 +511,9 @@ class _ForwardDifferences:
     """Residuals (fun) and their Jacobian (jac) for trust_region.least_squares (scipy's trf, compiled), the
     Jacobian by scipy's own '2-point' rule step for step (the same steps, turned or shortened at the bounds as
     scipy's _adjust_scheme_to_bounds does, the same column order and memory layout), so a fit ends exactly where
-    scipy's would, without
-    approx_derivative's per-call work (about a tenth of a trial's analysis). The residual at x comes
-    from fun's last call there (least_squares evaluates a point before its Jacobian). lo, hi: (n,) bounds."""
+    scipy's would, without approx_derivative's per-call work (about a tenth of a trial's analysis). The residual
+    at x comes from fun's last call there (least_squares evaluates a point before its Jacobian). lo, hi: (n,)
+    bounds."""
 
     def __init__(self, residuals, lo, hi):
         self._residuals, self._lo, self._hi = residuals, np.asarray(lo, float), np.asarray(hi, float)
