@@ -26,6 +26,9 @@ class RecoilPhase:
     t_release_s: float
     t_start_s: float
     overshoot: bool
+    # where the forward velocity last rose from rest (its zero crossing) before t_release_s, which it can precede
+    # by much when the motion is slow to stand out of the noise: the release fit looks for the release from here on
+    t_at_rest_s: float = float("nan")
 
 
 REACTION_ALLOWANCE_S = 0.2
@@ -110,6 +113,12 @@ def find_recoil(t_s: np.ndarray, theta: np.ndarray, *, max_duration_s: float = 3
     i_rel = i_peak
     while i_rel > 0 and om[i_rel - 1] > max(0.02 * peak, 3 * noise):  # until at rest, within the noise
         i_rel -= 1
+    # the threshold stops the walk where the motion stands out of the noise, which for a slow start (near critical
+    # damping, a noisy record) can be 0.4-0.7 s after the release: on, to where the velocity was last at rest (a
+    # held body's velocity is noise about zero; the smoothing, centred, moves the crossing earlier, never later)
+    i_rest = i_rel
+    while i_rest > edge and om[i_rest - 1] > 0:
+        i_rest -= 1
     i_start = None
     for i in range(i_peak, len(om) - 1):
         if om[i] > 0 and om[i + 1] <= 0:
@@ -143,7 +152,7 @@ def find_recoil(t_s: np.ndarray, theta: np.ndarray, *, max_duration_s: float = 3
         raise EstimationError(f"the recoil phase after t = {t_start:.2f} s is only {j_end - j_start} samples "
                               "long; keep recording until the subject has settled")
     return RecoilPhase(i_release=i_release, i_start=j_start, i_end=j_end, t_release_s=float(t_rel),
-                       t_start_s=float(t_start), overshoot=overshoot)
+                       t_start_s=float(t_start), overshoot=overshoot, t_at_rest_s=float(grid[i_rest]))
 
 
 START_WINDOW_S = 0.2  # the record's first samples, averaged against the noise
@@ -178,4 +187,4 @@ def recoil_from_first_sample(t_s: np.ndarray, theta: np.ndarray, *, max_duration
         return None
     end = int(np.searchsorted(t_s, t_s[0] + max_duration_s, side="right"))
     return RecoilPhase(i_release=0, i_start=0, i_end=end, t_release_s=float(t_s[0]), t_start_s=float(t_s[0]),
-                       overshoot=False)
+                       overshoot=False, t_at_rest_s=float(t_s[0]))

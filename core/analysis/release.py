@@ -870,13 +870,28 @@ def _starts(inertia, duration_s, dt_s, model, t_release):
 
 
 RELEASE_SEARCH_S = 0.35  # the fit finds the release within this of where the velocity says it is
+# ... and earlier, back to where the velocity last rose from rest (RecoilPhase.t_at_rest_s), at most this far before
+# it: a slow start (near critical damping, a noisy record) stands out of the noise only 0.4-0.7 s after the release
+RELEASE_REACH_BACK_S = 1.0
 
 
-def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reaction_nm: float) -> ReleaseEstimate:
+def release_search_from(t_release_s: float, t_at_rest_s: float | None = None) -> float:
+    """The earliest release the fit looks for (s, absolute): RELEASE_SEARCH_S before the release the velocity
+    shows (t_release_s), or where the velocity last rose from rest (t_at_rest_s, RecoilPhase.t_at_rest_s) if
+    that is earlier, but not more than RELEASE_REACH_BACK_S before it."""
+    earliest = t_release_s - RELEASE_SEARCH_S
+    if t_at_rest_s is not None and np.isfinite(t_at_rest_s):
+        earliest = min(earliest, max(float(t_at_rest_s), t_release_s - RELEASE_REACH_BACK_S))
+    return float(earliest)
+
+
+def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reaction_nm: float,
+                     search_from_s: float | None = None) -> ReleaseEstimate:
     """t_s: (N,) s; theta: (N,) rad (NaN = missing), from a little before the release to the end of the
-    recoil. t_release_s: the release as the velocity shows it; the fit places it within RELEASE_SEARCH_S
-    (the held body is still, so before it the model is the held angle). max_reaction_nm: the largest reaction
-    the subject can add (max_reaction_nm(mass_kg))."""
+    recoil. t_release_s: the release as the velocity shows it; the fit places it from search_from_s (s, absolute;
+    release_search_from, by default RELEASE_SEARCH_S before t_release_s) to RELEASE_SEARCH_S after it (the held
+    body is still, so before it the model is the held angle). max_reaction_nm: the largest reaction the subject
+    can add (max_reaction_nm(mass_kg))."""
     t_s = np.asarray(t_s, float)
     theta = np.asarray(theta, float)
     good = np.isfinite(theta)
@@ -884,7 +899,8 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
         raise EstimationError(f"only {int(good.sum())} angle samples after the release; an estimate needs 20")
     t, th = t_s[good] - t_release_s, theta[good]
     dt = float(np.median(np.diff(t)))
-    window = (max(-RELEASE_SEARCH_S, float(t[0])), min(RELEASE_SEARCH_S, float(t[-1]) - 1.0))
+    reach = t_release_s - (release_search_from(t_release_s) if search_from_s is None else float(search_from_s))
+    window = (max(-reach, float(t[0])), min(RELEASE_SEARCH_S, float(t[-1]) - 1.0))
     duration = float(t[-1])
     bound = {"release_range_s": window, "max_reaction_nm": max_reaction_nm}
     free = fit_model(t, th, inertia, "free", _starts(inertia, duration, dt, "free", 0.0), **bound)

@@ -12,7 +12,7 @@ from core.errors import EstimationError, InputError
 from core.analysis.frequency import FrequencyCheck, frequency_check
 from core.sway.angle import SwayAngle, sway_angle
 from core.analysis.pendulum import G_M_S2, damping_ratio, inertia_from_mass
-from core.analysis.release import RELEASE_SEARCH_S, ReleaseEstimate, fit_from_release, max_reaction_nm
+from core.analysis.release import ReleaseEstimate, fit_from_release, max_reaction_nm, release_search_from
 from core.analysis.recoil import RecoilPhase, find_recoil, recoil_from_first_sample
 from core.analysis.residuals import residual_diagnostics
 
@@ -90,9 +90,11 @@ def analyse_angle(t_s: np.ndarray, sway: SwayAngle, *, mass_kg: float, method: s
         # the paper's EKF over the recoil, the named cross-check beside the reported estimate
         ekf = data_tuned_ekf(t_rec, th_rec, inertia)
         # from a little before the release the velocity shows: the fit places the release itself
-        i_from = int(np.searchsorted(t_s, recoil.t_release_s - RELEASE_SEARCH_S))
+        search_from = release_search_from(recoil.t_release_s, recoil.t_at_rest_s)
+        i_from = int(np.searchsorted(t_s, search_from))
         release = fit_from_release(t_s[i_from:recoil.i_end], sway.theta_rad[i_from:recoil.i_end], inertia,
-                                   t_release_s=recoil.t_release_s, max_reaction_nm=max_reaction_nm(mass_kg))
+                                   t_release_s=recoil.t_release_s, max_reaction_nm=max_reaction_nm(mass_kg),
+                                   search_from_s=search_from)
         # "converged" means the reported numbers did: every model they come from (fit_from_release leaves out
         # an unconverged one unless it is the preferred one), else none is reported
         unconverged = [m for m in release.used if not release.fits[m].converged]
