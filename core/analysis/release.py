@@ -899,11 +899,24 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
         raise EstimationError(f"only {int(good.sum())} angle samples after the release; an estimate needs 20")
     t, th = t_s[good] - t_release_s, theta[good]
     dt = float(np.median(np.diff(t)))
+    window = (max(-RELEASE_SEARCH_S, float(t[0])), min(RELEASE_SEARCH_S, float(t[-1]) - 1.0))
+    # the free model looks for the release from search_from_s on, the reaction models within RELEASE_SEARCH_S: a
+    # held reaction that cancels the body's own torque keeps it still as the hold did, so in them an earlier release
+    # is a later one with a soft start (seen: zeta 1.2 at 20 mrad read as zeta 0.24, the release put 0.3 s early),
+    # while the free body moves as soon as it is let go, and the data place its release
     reach = t_release_s - (release_search_from(t_release_s) if search_from_s is None else float(search_from_s))
-    window = (max(-reach, float(t[0])), min(RELEASE_SEARCH_S, float(t[-1]) - 1.0))
+    free_window = (min(window[0], max(-reach, float(t[0]))), window[1])
+    windows = {"free": free_window, "reaction": window, "reaction_freed": window}
     duration = float(t[-1])
     bound = {"release_range_s": window, "max_reaction_nm": max_reaction_nm}
-    free = fit_model(t, th, inertia, "free", _starts(inertia, duration, dt, "free", 0.0), **bound)
+    free_bound = {**bound, "release_range_s": free_window}
+    free_starts = _starts(inertia, duration, dt, "free", 0.0)
+    free = fit_model(t, th, inertia, "free", free_starts, **free_bound)
+    if free_window[0] < window[0]:  # the best start released in the reach back refined too: the lower end is kept
+        early = fit_model(t, th, inertia, "free", _starts(inertia, duration, dt, "free", 0.5 * (free_window[0] +
+                                                                                                window[0])),
+                          **free_bound)
+        free = early if early.rss < free.rss else free
     # the reaction model starts from the free fit as well as from its own grid
     p = free.params
     rstarts = [(p["b"], p["k_s"], r, d, T) for r in (p["t_release_s"], 0.5 * window[0])
@@ -931,8 +944,7 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
     # is not taken for motion, and an interval allows for how little one trial tells of its own error
     error = slow_error(reaction.theta_model - th, dt)
     if error is not None:
-        free = fit_model(t, th, inertia, "free", [_nonlinear(free)] + _starts(inertia, duration, dt, "free", 0.0),
-                         slow_error=error, **bound)
+        free = fit_model(t, th, inertia, "free", [_nonlinear(free)] + free_starts, slow_error=error, **free_bound)
         reaction = fit_model(t, th, inertia, "reaction", [_nonlinear(reaction)] + rstarts, slow_error=error,
                              valley_starts=[q for _, q in reaction.valleys[1:]], **bound)
         freed = fit_model(t, th, inertia, "reaction_freed", [_nonlinear(freed)] + rstarts, slow_error=error,
@@ -989,7 +1001,7 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
     # intervals: each used model's profile likelihood, and their hull (so it holds the average too); each spans
     # every valley of its model the data do not exclude
     for name in ("b", "k_s"):
-        ends = [profile_interval(t, th, inertia, fits[m], name, release_range_s=window) for m in used]
+        ends = [profile_interval(t, th, inertia, fits[m], name, release_range_s=windows[m]) for m in used]
         ci[name] = (min(e[0] for e in ends), max(e[1] for e in ends))
     white_ci, slow_ci = None, None
     if error is not None:
@@ -998,7 +1010,8 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
         # it: the white model's interval (the same models, ordinary least squares) stays inside the reported one
         white_ci = {}
         for name in ("b", "k_s"):
-            ends = [profile_interval(t, th, inertia, white_fits[m], name, release_range_s=window) for m in used]
+            ends = [profile_interval(t, th, inertia, white_fits[m], name, release_range_s=windows[m])
+                    for m in used]
             white_ci[name] = (min(e[0] for e in ends), max(e[1] for e in ends))
             ci[name] = (min(ci[name][0], white_ci[name][0]), max(ci[name][1], white_ci[name][1]))
     theta_model = sum(w * fits[m].theta_model for m, w in used_weights.items())

@@ -90,11 +90,21 @@ def analyse_angle(t_s: np.ndarray, sway: SwayAngle, *, mass_kg: float, method: s
         # the paper's EKF over the recoil, the named cross-check beside the reported estimate
         ekf = data_tuned_ekf(t_rec, th_rec, inertia)
         # from a little before the release the velocity shows: the fit places the release itself
-        search_from = release_search_from(recoil.t_release_s, recoil.t_at_rest_s)
-        i_from = int(np.searchsorted(t_s, search_from))
+        i_from = int(np.searchsorted(t_s, release_search_from(recoil.t_release_s)))
         release = fit_from_release(t_s[i_from:recoil.i_end], sway.theta_rad[i_from:recoil.i_end], inertia,
-                                   t_release_s=recoil.t_release_s, max_reaction_nm=max_reaction_nm(mass_kg),
-                                   search_from_s=search_from)
+                                   t_release_s=recoil.t_release_s, max_reaction_nm=max_reaction_nm(mass_kg))
+        # a release the fit put at the first sample it may (the search's edge) wants to be earlier, and a fit that
+        # did not converge may have been looking in the wrong place: the velocity can stand out of the noise 0.4 s
+        # after a slow release. Then fitted again, searched back to where the velocity last rose from rest (in the
+        # free model: fit_from_release); a trial whose release is found inside the search is not touched
+        reach_back = release_search_from(recoil.t_release_s, recoil.t_at_rest_s)
+        first = release.t_s[np.isfinite(sway.theta_rad[i_from:recoil.i_end])][0]
+        at_edge = release.t_release_s <= first + 0.5 * float(np.median(np.diff(t_s)))
+        if reach_back < t_s[i_from] and (at_edge or not all(release.fits[m].converged for m in release.used)):
+            i_from = int(np.searchsorted(t_s, reach_back))
+            release = fit_from_release(t_s[i_from:recoil.i_end], sway.theta_rad[i_from:recoil.i_end], inertia,
+                                       t_release_s=recoil.t_release_s, max_reaction_nm=max_reaction_nm(mass_kg),
+                                       search_from_s=reach_back)
         # "converged" means the reported numbers did: every model they come from (fit_from_release leaves out
         # an unconverged one unless it is the preferred one), else none is reported
         unconverged = [m for m in release.used if not release.fits[m].converged]
