@@ -6,7 +6,10 @@ slowly varying error model, switched on by the residuals, never narrows an inter
 
 import numpy as np
 
+from core.analysis.recoil import find_recoil
+from core.analysis.release import RELEASE_REACH_BACK_S, RELEASE_SEARCH_S
 from core.analysis.trial import analyse_markers
+from core.sway.angle import sway_angle
 
 from independent_scenes import angle_record, draw_scene
 from worlds import hold_release_trial
@@ -52,3 +55,24 @@ def test_the_slow_error_model_never_narrows_an_interval_below_the_white_models()
         assert np.isclose(lo, min(slow_lo, white[name][0])) and np.isclose(hi, max(slow_hi, white[name][1]))
     mgh = d["k"] - d["k_s"]
     assert np.allclose(d["k_ci95"], [v + mgh for v in d["k_s_ci95"]])
+
+
+def test_a_release_detected_late_near_critical_damping_is_searched_for_back_to_where_the_body_was_at_rest():
+    """zeta 0.9 with a 15 N m fading reaction at the paper's 20 mrad: the forward velocity stands out of the noise
+    0.44 s after the true release (3.3 s), beyond the fit's search of RELEASE_SEARCH_S about it; the free model,
+    looking for the release where it was not, walked the b-k_s ridge without converging and the trial was refused.
+    The fit is searched again back to where the velocity last rose from rest: it converges, places the release
+    near the true one, and the answer is the honest one: intervals that hold the truth, poorly determined, and
+    why."""
+    t, ankle, cog, mass, truth = hold_release_trial(22, zeta=0.9, reaction_nm=15.0, noise_rad=0.02)
+    recoil = find_recoil(t, sway_angle(ankle, cog).theta_rad)
+    assert recoil.t_release_s - RELEASE_SEARCH_S > 3.3  # the velocity's release: beyond the first search
+    d = analyse_markers(t, ankle, cog, mass_kg=mass).as_dict()
+    assert d["release_fit_from_s"] < 3.3 < d["release_fit_from_s"] + RELEASE_REACH_BACK_S + RELEASE_SEARCH_S
+    assert abs(d["t_release_s"] - 3.3) < 0.15
+    assert d["converged"]
+    for name in ("k", "k_s", "b"):
+        assert _inside(d, truth, name), (name, d[f"{name}_ci95"], truth[name])
+    assert d["poorly_determined"] == ["damping b", "net stiffness k_s"]
+    assert d["ambiguity"] and d["ambiguity"] in d["poorly_determined_advice"]
+    assert "larger push" in d["poorly_determined_advice"]

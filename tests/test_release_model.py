@@ -6,6 +6,7 @@ noise (white, or partly varying slowly: the error model that the release fit the
 import numpy as np
 import pytest
 
+import core.analysis.release as release_module
 from core.analysis.trial import analyse_markers
 from core.errors import EstimationError
 
@@ -83,10 +84,13 @@ def test_an_unconverged_model_that_is_not_preferred_is_left_out_and_the_trial_ke
 
 
 @pytest.mark.slow
-def test_a_fit_that_does_not_converge_gives_no_estimate_and_says_what_to_do():
+def test_a_fit_that_does_not_converge_gives_no_estimate_and_says_what_to_do(monkeypatch):
     """Near critical damping at the paper's noise a release model's search can walk the ridge where b and k_s
-    grow together for longer than it may (1 of 80 such trials); the numbers would come from it, so the trial
-    gets none, and the reason says what to look at."""
+    grow together for longer than it may; the numbers would come from it, so the trial gets none, and the reason
+    says what to look at. (Seed 22 did so until the fit searched back to where the velocity last rose from rest:
+    it converges now, tests/test_near_critical.py. Here the search's budget is cut so that it cannot, the first
+    fit's and the one searched further back alike.)"""
+    monkeypatch.setattr(release_module, "FIT_EVALUATIONS_PER_PARAMETER", 1)
     t, ankle, cog, mass, _ = _trial(22, zeta=0.9, reaction_nm=15.0, noise_rad=0.02)
     with pytest.raises(EstimationError, match="the fit of the free release model did not converge.*look at "
                                               "the theta plot.*record the trial again"):
