@@ -902,7 +902,7 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
     window = (max(-RELEASE_SEARCH_S, float(t[0])), min(RELEASE_SEARCH_S, float(t[-1]) - 1.0))
     # the free model looks for the release from search_from_s on, the reaction models within RELEASE_SEARCH_S: a
     # held reaction that cancels the body's own torque keeps it still as the hold did, so in them an earlier release
-    # is a later one with a soft start (seen: zeta 1.2 at 20 mrad read as zeta 0.24, the release put 0.3 s early),
+    # is a later one with a soft start (seen: zeta 1.2 at 20 mrad read as zeta 0.24, a release put 0.29 s early),
     # while the free body moves as soon as it is let go, and the data place its release
     reach = t_release_s - (release_search_from(t_release_s) if search_from_s is None else float(search_from_s))
     free_window = (min(window[0], max(-reach, float(t[0]))), window[1])
