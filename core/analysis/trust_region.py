@@ -7,7 +7,8 @@ per-iteration work on arrays of 3-7 numbers (the Coleman-Li scaling, the SVD's s
 anti-gradient steps), about twice the time of the residuals themselves. Here the same algorithm (Branch, Coleman
 & Li 1999, as scipy 1.17's trf_bounds and its helpers write it: the same scaling, trust-region solution by one
 SVD and More's root finding, the same step selection, radius update and termination tests) runs its linear
-algebra in two compiled kernels an iteration; the residuals and their Jacobian stay the caller's Python.
+algebra in compiled kernels (an iteration calls three: the scaled problem and its SVD, each trial step, the new
+gradient); the residuals and their Jacobian stay the caller's Python.
 tests/test_trust_region.py holds it to scipy's iterates and ends.
 """
 
