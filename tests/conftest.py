@@ -30,9 +30,8 @@ def rng():
     return np.random.default_rng(12345)
 
 
-@pytest.fixture(scope="session")
-def rig_views():
-    """Four still frames of the rig from each paper camera of the virtual lab (rendered pixels)."""
+def _render_rig_views():
+    """(lab, views): four still frames of the rig from each paper camera of the virtual lab (rendered pixels)."""
     from core.sim.lab import VirtualLab, VirtualLabCamera
 
     lab = VirtualLab(scene="rig", seed=3)
@@ -41,6 +40,12 @@ def rig_views():
         with VirtualLabCamera(lab, k) as cam:
             views.append([cam.read().image for _ in range(4)])
     return lab, views
+
+
+@pytest.fixture(scope="session")
+def rig_views():
+    """Four still frames of the rig from each paper camera of the virtual lab (rendered pixels)."""
+    return _render_rig_views()
 
 
 def _once_per_run(tmp_path_factory, worker_id, name: str, make) -> Path:
@@ -79,13 +84,8 @@ def lab_calibration(tmp_path_factory, worker_id):
 
     def calibrate(path: Path) -> None:
         from core.geometry.rig_calibration import calibrate_from_images
-        from core.sim.lab import VirtualLabCamera
 
-        lab = VirtualLab(scene="rig", seed=3)
-        views = []
-        for k in range(2):
-            with VirtualLabCamera(lab, k) as cam:
-                views.append([cam.read().image for _ in range(4)])
+        lab, views = _render_rig_views()
         part = path.with_name(path.name + ".part")
         part.write_bytes(pickle.dumps(calibrate_from_images(views, lab.rig)))
         part.replace(path)
