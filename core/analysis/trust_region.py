@@ -50,17 +50,13 @@ def _strictly_feasible(x, lb, ub, rstep):
         lower_dist = x[i] - lb[i]
         upper_dist = ub[i] - x[i]
         if rstep == 0.0:
-            lower = x[i] <= lb[i]
-            upper = x[i] >= ub[i]
+            if x[i] >= ub[i]:
+                out[i] = np.nextafter(ub[i], lb[i])
+            elif x[i] <= lb[i]:
+                out[i] = np.nextafter(lb[i], ub[i])
         else:
             lower = np.isfinite(lb[i]) and lower_dist <= min(upper_dist, rstep * max(1.0, abs(lb[i])))
             upper = np.isfinite(ub[i]) and upper_dist <= min(lower_dist, rstep * max(1.0, abs(ub[i])))
-        if rstep == 0.0:
-            if upper:
-                out[i] = np.nextafter(ub[i], lb[i])
-            elif lower:
-                out[i] = np.nextafter(lb[i], ub[i])
-        else:
             if upper:
                 out[i] = ub[i] - rstep * max(1.0, abs(ub[i]))
             elif lower:
