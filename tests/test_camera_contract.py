@@ -243,9 +243,12 @@ def test_process_camera_follows_the_lab_and_counts_what_a_slow_reader_loses():
         before = cam.read()
         time.sleep(0.8)  # a reader stalled for 24 frame periods: the driver keeps only the newest 10
         after = cam.read()
-        assert cam.frames_lost - lost_before >= 8
+        lost = cam.frames_lost - lost_before
+        assert lost >= 8
         assert after.index == before.index + 1
-        assert after.t_capture_s - before.t_capture_s > 0.4
+        # the frame after the stall is the newest kept, not the next one: the lost frames lie between the two,
+        # each an exposure apart at least (a renderer starved by a busy machine skips exposures, never adds any)
+        assert after.t_capture_s - before.t_capture_s >= (lost + 1) / cam.info.fps - 1e-3
         process = cam._process
     assert not process.is_alive()
 
