@@ -24,7 +24,7 @@ EXIT_ERROR = 2
 # the parser's choices, without importing the modules that own them (tests hold them equal)
 IMAGE_ORIGINS = ("top-left", "bottom-left")  # core.geometry.calibration_io.IMAGE_ORIGINS
 METHODS = ("paper", "best")  # core.analysis.estimation.METHODS
-MASS_RANGE_KG = (20.0, 250.0)  # core.analysis.trial.MASS_RANGE_KG
+MASS_RANGE_KG = (20.0, 250.0)  # core.analysis.terms.MASS_RANGE_KG
 HEIGHT_RANGE_M = (0.8, 2.3)  # core.study.store.HEIGHT_RANGE_M
 MAX_JOBS = 64
 MAX_SEED = 2 ** 32 - 1  # numpy's legacy seeds, which the virtual lab's OpenCV noise takes too
@@ -264,7 +264,7 @@ def cmd_markers(args) -> int:
 
 def cmd_analyze(args) -> int:
     from core.geometry import calibration_io
-    from core.analysis.trial import check_mass
+    from core.analysis.terms import check_mass
     from core.analysis.video_analysis import analyse_videos
 
     if (args.study is None) != (args.subject is None):

@@ -206,7 +206,7 @@ def test_command_line_numbers_outside_what_works_are_refused_with_the_real_limit
 
 def test_the_command_lines_limits_are_the_modules_own():
     from app import cli
-    from core.analysis.trial import MASS_RANGE_KG
+    from core.analysis.terms import MASS_RANGE_KG
     from core.study.store import HEIGHT_RANGE_M
 
     assert cli.MASS_RANGE_KG == MASS_RANGE_KG and cli.HEIGHT_RANGE_M == HEIGHT_RANGE_M

@@ -71,11 +71,12 @@ from core.analysis.inference import PROFILE_REACH, debiased_slow_error, log_inte
 from core.analysis.pendulum import G_M_S2, free_response, transition_terms
 from core.analysis.responses import transition_terms_into
 from core.compiled import compiled
+from core.analysis.terms import RELEASE_MODELS
 from core.errors import EstimationError
 
 # "reaction": the fade starting where the hold ends (a_f = a); "reaction_freed": the fade's amplitude its own, of
 # either sign (a push and a pull after it), used beside it when the data ask for it (fit_from_release)
-MODELS = ("free", "reaction", "reaction_freed")
+MODELS = RELEASE_MODELS
 
 
 def _has_reaction(model: str) -> bool:

@@ -8,15 +8,15 @@ import numpy as np
 
 from core.analysis.estimation import EkfCrossCheck, FitResult, data_tuned_ekf, fit_record, total_stiffness
 from core.analysis.inference import log_interval
-from core.errors import EstimationError, InputError
+from core.errors import EstimationError
 from core.analysis.frequency import FrequencyCheck, frequency_check
 from core.sway.angle import SwayAngle, sway_angle
 from core.analysis.pendulum import G_M_S2, damping_ratio, inertia_from_mass
 from core.analysis.release import ReleaseEstimate, fit_from_release, max_reaction_nm, release_search_from
 from core.analysis.recoil import RecoilPhase, find_recoil, recoil_from_first_sample
 from core.analysis.residuals import residual_diagnostics
+from core.analysis.terms import check_mass
 
-MASS_RANGE_KG = (20.0, 250.0)
 # the result's JSON (result.json, --json, the study's stored summary): docs/result-schema.md
 RESULT_SCHEMA = "anklecam-result/1"
 
@@ -50,13 +50,6 @@ class TrialResult:
                 "t_recoil_s": self.recoil.t_start_s, "recoil_overshoot": self.recoil.overshoot,
                 "frames": self.frames, "frames_missing": self.frames_missing, "method": f.method,
                 "iterations": f.iterations, "converged": f.converged, "notes": list(f.notes), **self.extra}
-
-
-def check_mass(mass_kg: float) -> float:
-    lo, hi = MASS_RANGE_KG
-    if not (np.isfinite(mass_kg) and lo <= mass_kg <= hi):
-        raise InputError(f"mass {mass_kg} kg is outside {lo:g}-{hi:g} kg; enter the subject's mass in kg")
-    return float(mass_kg)
 
 
 def analyse_markers(t_s: np.ndarray, ankle_mm: np.ndarray, cog_mm: np.ndarray, *, mass_kg: float,

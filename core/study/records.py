@@ -17,7 +17,7 @@ import re
 from dataclasses import dataclass
 from typing import Mapping
 
-from core.analysis.release import MODELS as RELEASE_MODELS
+from core.analysis.terms import RELEASE_MODELS
 from core.jsonutil import jsonable
 from core.study.sources import stored_checksums
 
@@ -93,7 +93,7 @@ class FiledResult:
     k_ci95, k_s_ci95, b_ci95: (low, high) 95 % intervals (high inf: no upper bound), None when there is none.
     warnings: the analysis' notes; poorly_determined: the quantities the data did not determine ('damping b'...).
     result_dir: the trial folder's result folder ('result', 'result-YYYYmmdd-HHMMSS'); release_model: the
-    release model preferred (core.analysis.release.MODELS); marker_source: 'video' (tracked in the decoded
+    release model preferred (core.analysis.terms.RELEASE_MODELS); marker_source: 'video' (tracked in the decoded
     videos) or 'live' (the live view's fixes); sources: {file name in the trial folder (or
     core.study.sources.CALIBRATION_KEY): SHA-256} of what it was analysed from; k_freq_reason: why k_freq is
     none; ekf_cross_check: the paper's EKF beside it (None when it gave none)."""

@@ -27,7 +27,7 @@ from core.geometry.calibration_io import Calibration, load_calibration_json, sav
 from core.errors import InputError, SessionError
 from core.files import disk_full_error, is_disk_full
 from core.jsonutil import jsonable, parse_json
-from core.analysis.trial import MASS_RANGE_KG
+from core.analysis.terms import MASS_RANGE_KG
 from core.study.session import STORED_STATES, State
 from core.study.records import FiledTrial, PastResult, filed_result, holds as _holds, interval
 

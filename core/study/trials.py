@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from core.analysis.trial import check_mass
+from core.analysis.terms import check_mass
 from core.analysis.video_analysis import RECORDING_NOTES, VideoAnalysis, analyse_videos, check_two_cameras, \
     marker_log_path, write_trial_plots
 from core.capture.camera import check_against_calibration, timestamps_path
