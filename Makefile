@@ -32,11 +32,12 @@ demo: $(STAMP)
 
 # On every core and one more (pytest-xdist, each worker single-threaded so that they do not fight over the cores),
 # then the tests marked `alone` (the GUI's, whose virtual cameras run in real time and yield the CPU to anything
-# busy beside them) two at a time, then the one that loads the machine itself, by itself
+# busy beside them) among themselves, as many at a time (they wait on their cameras: 57 s against 68 s two at a
+# time), then the one that loads the machine itself, by itself
 test: $(STAMP)
 	QT_QPA_PLATFORM=offscreen OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
 		$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist worksteal -m "not alone"
-	QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -n 2 --dist worksteal -m "alone and not loads_the_machine" \
+	QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist worksteal -m "alone and not loads_the_machine" \
 		tests/test_gui.py
 	QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -m "alone and loads_the_machine" tests/test_gui.py
 
