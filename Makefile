@@ -19,8 +19,13 @@ $(STAMP): $(BIN)/python pyproject.toml
 # templates are not Python; any other file that fails is named, and only loses its cache, as under pip
 	-$(BIN)/python -m compileall -q -j 0 -x '\.tmpl\.py$$' \
 		"$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
-	$(BIN)/python -c "from core.analysis.video_analysis import compile_kernels; compile_kernels()"  # numba's kernels into its cache, two at once
 	$(BIN)/python -m compileall -q core app  # an editable install byte-compiles none of the project's modules
+# numba's kernels into its cache, two at once; beside them pytest's assertion rewriting of the test modules into
+# tests/__pycache__, half of each test worker's 8 s start (it compiles no kernel; if it fails, the tests say why)
+	PYTHONDONTWRITEBYTECODE= QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest --collect-only -q -p no:cacheprovider \
+		> /dev/null 2>&1 & collecting=$$!; \
+	$(BIN)/python -c "from core.analysis.video_analysis import compile_kernels; compile_kernels()"; kernels=$$?; \
+	wait $$collecting; exit $$kernels
 	touch $(STAMP)
 
 # The app on the virtual lab (SIMULATED cameras). Linux needs Qt's xcb libraries: `anklecam gui` names them.
@@ -35,16 +40,17 @@ demo: $(STAMP)
 # busy beside them) among themselves, as many at a time (they wait on their cameras: 57 s against 68 s two at a
 # time), then the one that loads the machine itself, by itself
 test: $(STAMP)
-	QT_QPA_PLATFORM=offscreen OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
+	PYTHONDONTWRITEBYTECODE= QT_QPA_PLATFORM=offscreen OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
 		$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist worksteal -m "not alone"
-	QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist worksteal -m "alone and not loads_the_machine" \
+	PYTHONDONTWRITEBYTECODE= QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist worksteal \
+		-m "alone and not loads_the_machine" tests/test_gui.py
+	PYTHONDONTWRITEBYTECODE= QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -m "alone and loads_the_machine" \
 		tests/test_gui.py
-	QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -m "alone and loads_the_machine" tests/test_gui.py
 
 # The inner loop (under 90 s on 2 cores): the suite without the tests marked slow (statistics loops, rendered
 # trials, whole processes) or alone (the GUI's); make test runs them all
 test-fast: $(STAMP)
-	QT_QPA_PLATFORM=offscreen OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
+	PYTHONDONTWRITEBYTECODE= QT_QPA_PLATFORM=offscreen OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
 		$(BIN)/python -m pytest -q -n auto --dist worksteal -m "not slow and not alone"
 
 # The GUI tests, writing their screenshots into docs/screenshots/ (a plain `make test` writes them to a temp folder)

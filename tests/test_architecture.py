@@ -80,7 +80,7 @@ def test_every_stage_is_a_package_with_a_docstring():
 
 def test_the_tests_run_alone_are_the_gui_tests_that_make_test_runs_alone():
     """make test's second part runs `-m alone` in tests/test_gui.py only (collecting the whole suite again
-    would cost seconds), two at a time but for the ones marked loads_the_machine, which run last by themselves:
+    would cost seconds), several at a time but for the ones marked loads_the_machine, which run last by themselves:
     a test marked alone anywhere else would run in neither part, and one that loads the machine anywhere else
     would run beside the others."""
     import re
