@@ -44,8 +44,8 @@ test: $(STAMP)
 		$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist worksteal -m "not alone"
 	PYTHONDONTWRITEBYTECODE= QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist worksteal \
 		-m "alone and not loads_the_machine" tests/test_gui.py
-	PYTHONDONTWRITEBYTECODE= QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -m "alone and loads_the_machine" \
-		tests/test_gui.py
+	PYTHONDONTWRITEBYTECODE= QT_QPA_PLATFORM=offscreen \
+		$(BIN)/python -m pytest -q -m "alone and loads_the_machine" tests/test_gui.py
 
 # The inner loop (under 90 s on 2 cores): the suite without the tests marked slow (statistics loops, rendered
 # trials, whole processes) or alone (the GUI's); make test runs them all
