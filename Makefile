@@ -19,13 +19,8 @@ $(STAMP): $(BIN)/python pyproject.toml
 # templates are not Python; any other file that fails is named, and only loses its cache, as under pip
 	-$(BIN)/python -m compileall -q -j 0 -x '\.tmpl\.py$$' \
 		"$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
+	$(BIN)/python -c "from core.analysis.video_analysis import compile_kernels; compile_kernels()"  # numba's kernels into its cache, two at once
 	$(BIN)/python -m compileall -q core app  # an editable install byte-compiles none of the project's modules
-# numba's kernels into its cache, two at once; beside them pytest's assertion rewriting of the test modules into
-# tests/__pycache__, half of each test worker's 8 s start (it compiles no kernel; if it fails, the tests say why)
-	PYTHONDONTWRITEBYTECODE= QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest --collect-only -q -p no:cacheprovider \
-		> /dev/null 2>&1 & collecting=$$!; \
-	$(BIN)/python -c "from core.analysis.video_analysis import compile_kernels; compile_kernels()"; kernels=$$?; \
-	wait $$collecting; exit $$kernels
 	touch $(STAMP)
 
 # The app on the virtual lab (SIMULATED cameras). Linux needs Qt's xcb libraries: `anklecam gui` names them.
@@ -38,7 +33,8 @@ demo: $(STAMP)
 # On every core and one more (pytest-xdist, each worker single-threaded so that they do not fight over the cores),
 # then the tests marked `alone` (the GUI's, whose virtual cameras run in real time and yield the CPU to anything
 # busy beside them) among themselves, as many at a time (they wait on their cameras: 57 s against 68 s two at a
-# time), then the one that loads the machine itself, by itself
+# time), then the one that loads the machine itself, by itself. Each part keeps pytest's rewritten test modules in
+# tests/__pycache__ for the next (this machine sets PYTHONDONTWRITEBYTECODE)
 test: $(STAMP)
 	PYTHONDONTWRITEBYTECODE= QT_QPA_PLATFORM=offscreen OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
 		$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist worksteal -m "not alone"
