@@ -33,9 +33,9 @@ import scipy.optimize
 from core.analysis.inference import WHITE, SlowError, debiased_slow_error, log_interval, long_run_factor, \
     newey_west_meat, normal_pseudo_inverse, shared_slow_error, walk_profile, whiten
 from core.analysis.release import FADE_RANGE_S, HAC_WINDOW_S, MAX_HOLD_S, MIN_OMEGA_N, RELEASE_SEARCH_S, _solve
+from core.analysis.terms import MIN_TRIALS
 from core.errors import EstimationError
 
-MIN_TRIALS = 2
 # the shared b is at least 0: a subject's damping is not negative. One trial's fit may go below (and is warned of);
 # pooled over trials that each say little, a negative b had only a Wald interval, tight and wrong (b -7, -31 to 16,
 # for a true 505 at the paper's noise)

@@ -71,7 +71,7 @@ from core.analysis.inference import PROFILE_REACH, debiased_slow_error, log_inte
 from core.analysis.pendulum import G_M_S2, free_response, transition_terms
 from core.analysis.responses import transition_terms_into
 from core.compiled import compiled
-from core.analysis.terms import RELEASE_MODELS
+from core.analysis.terms import REACTION_LEVER_M, RELEASE_MODELS, max_reaction_nm  # noqa: F401 (the bound, here too)
 from core.errors import EstimationError
 
 # "reaction": the fade starting where the hold ends (a_f = a); "reaction_freed": the fade's amplitude its own, of
@@ -88,19 +88,6 @@ POORLY_DETERMINED_HALF_WIDTH = 0.25  # of the value: a 95 % interval wider than 
 # AICc above the best: the reaction model is used within it, and under a slowly varying error the free model
 MODEL_DELTA_KEPT = 10.0
 HAC_WINDOW_S = 2.0  # s: the Newey-West window of the covariance's widening for correlated residuals
-# m: a standing subject's own torque moves the centre of pressure under the foot, no further than the foot is
-# long (a large adult's), so the reaction is at most m g times this. Unbounded, an over-damped record at the
-# paper's noise was fitted as a body a hundred times too stiff held by a reaction of thousands of N m that fades
-# as the body would have moved (k_s 35600 N m/rad and a = -2900 N m for a true 396 and none): a ridge on which
-# k_s's interval closed far above the truth
-REACTION_LEVER_M = 0.3
-
-
-def max_reaction_nm(mass_kg: float) -> float:
-    """The largest reaction torque (N m) a standing subject of mass_kg kg can add at the ankle."""
-    return float(mass_kg) * G_M_S2 * REACTION_LEVER_M
-
-
 RESONANCE_MARGIN = 1e-5  # |D| / (I l^2 + |b| l + k_s) below this the fade matches a double pole too closely
 
 

@@ -10,24 +10,25 @@
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import json
 import math
 import os
-import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.special  # fdtri is the F quantile; scipy.stats costs a command 0.4 s to import
 
-from core.analysis import pooled as pooled_module, release as release_module
-from core.analysis.pooled import MIN_TRIALS, PooledEstimate, TrialRecord, pooled_fit
 from core.analysis.pendulum import G_M_S2
-from core.analysis.release import max_reaction_nm
+from core.analysis.terms import MIN_TRIALS, max_reaction_nm
 from core.errors import AnkleCamError, EstimationError, InputError
 from core.study.records import FiledTrial, holds, interval
 from core.study.store import Study
 from core.tables import parse_float, read_csv_rows
+
+if TYPE_CHECKING:
+    from core.analysis.pooled import PooledEstimate, TrialRecord
 
 QUANTITIES = ("k", "k_s", "b")
 MAX_FRAMES_CSV_BYTES = 32 * 1024 * 1024  # an hour at 30 frames/s is ~ 20 MB
@@ -93,6 +94,8 @@ def read_fitted_record_file(path: Path) -> FittedRecord:
 
 
 def _trial_record(study: Study, trial: FiledTrial, mass_kg: float) -> TrialRecord:
+    from core.analysis.pooled import TrialRecord  # the pooled fit's scipy and kernels only when a fit is due
+
     rec = read_fitted_record(study, trial)
     use = rec.in_release_fit & np.isfinite(rec.theta_rad)
     r = trial.result
@@ -230,6 +233,8 @@ def pooled_estimate(data: SubjectRecords) -> tuple[SubjectPooled | None, str]:
         why = (f"a pooled estimate needs {MIN_TRIALS} or more accepted trials with a stored record; "
                f"{len(data.records)} of {data.accepted} accepted have one")
         return None, "; ".join([why, *data.left_out])
+    from core.analysis.pooled import pooled_fit
+
     try:
         pooled: PooledEstimate = pooled_fit(list(data.records))
     except (EstimationError, np.linalg.LinAlgError, ValueError) as exc:
@@ -262,8 +267,9 @@ def shared_error_text(pooled: SubjectPooled | None) -> str:
 def _code_version() -> str:
     """The pooled fit's code, as what a kept pooled estimate was fitted by: its modules' source."""
     digest = hashlib.sha256()
-    for module in (pooled_module, release_module, sys.modules[__name__]):
-        digest.update(Path(module.__file__).read_bytes())
+    sources = [importlib.util.find_spec(name).origin for name in ("core.analysis.pooled", "core.analysis.release")]
+    for source in sources + [__file__]:  # found, not imported: a report loads the fit only when it is due
+        digest.update(Path(source).read_bytes())
     return digest.hexdigest()[:16]
 
 
@@ -356,6 +362,8 @@ def icc_3_1(scores: np.ndarray) -> Reliability:
     ms_rows, ms_err = ss_rows / df_rows, max(ss_err / df_err, 0.0)
     icc = (ms_rows - ms_err) / (ms_rows + (k - 1) * ms_err) if ms_rows + (k - 1) * ms_err > 0 else float("nan")
     if ms_err > 0:
+        import scipy.special  # fdtri is the F quantile (scipy.stats costs a command 0.4 s to import)
+
         f0 = ms_rows / ms_err
         f_lo = f0 / scipy.special.fdtri(df_rows, df_err, 0.975)
         f_hi = f0 * scipy.special.fdtri(df_err, df_rows, 0.975)
