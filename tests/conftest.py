@@ -30,24 +30,6 @@ def rng():
     return np.random.default_rng(12345)
 
 
-def _render_rig_views():
-    """(lab, views): four still frames of the rig from each paper camera of the virtual lab (rendered pixels)."""
-    from core.sim.lab import VirtualLab, VirtualLabCamera
-
-    lab = VirtualLab(scene="rig", seed=3)
-    views = []
-    for k in range(2):
-        with VirtualLabCamera(lab, k) as cam:
-            views.append([cam.read().image for _ in range(4)])
-    return lab, views
-
-
-@pytest.fixture(scope="session")
-def rig_views():
-    """Four still frames of the rig from each paper camera of the virtual lab (rendered pixels)."""
-    return _render_rig_views()
-
-
 def _once_per_run(tmp_path_factory, worker_id, name: str, make) -> Path:
     """root / name, made once per test run however many xdist workers ask: the first to take its lock runs
     make(path) (which writes it), the others wait for it. A failure is said in every worker that waits."""
@@ -74,24 +56,53 @@ def _once_per_run(tmp_path_factory, worker_id, name: str, make) -> Path:
     return made
 
 
-@pytest.fixture(scope="session")
-def lab_calibration(tmp_path_factory, worker_id):
-    """The virtual lab calibrated from its rendered rig images (as the wizard does): rendered and fitted once per
-    run (about 5 s), each worker reading the fit back."""
+def _pickled_once_per_run(tmp_path_factory, worker_id, name: str, make):
+    """make()'s value, made once per test run (_once_per_run) and read back from its pickle by every worker."""
     import pickle
 
-    from core.sim.lab import VirtualLab
-
-    def calibrate(path: Path) -> None:
-        from core.geometry.rig_calibration import calibrate_from_images
-
-        lab, views = _render_rig_views()
+    def write(path: Path) -> None:
         part = path.with_name(path.name + ".part")
-        part.write_bytes(pickle.dumps(calibrate_from_images(views, lab.rig)))
+        part.write_bytes(pickle.dumps(make()))
         part.replace(path)
 
-    made = _once_per_run(tmp_path_factory, worker_id, "lab-calibration.pickle", calibrate)
-    return VirtualLab(scene="rig", seed=3), pickle.loads(made.read_bytes())
+    return pickle.loads(_once_per_run(tmp_path_factory, worker_id, name, write).read_bytes())
+
+
+def _rig_lab():
+    from core.sim.lab import VirtualLab
+
+    return VirtualLab(scene="rig", seed=3)
+
+
+@pytest.fixture(scope="session")
+def rig_views(tmp_path_factory, worker_id):
+    """(lab, views): four still frames of the rig from each paper camera of the virtual lab (rendered pixels),
+    rendered once per run (about 3 s of CPU) for every worker."""
+
+    def render() -> list:
+        from core.sim.lab import VirtualLabCamera
+
+        lab, views = _rig_lab(), []
+        for k in range(2):
+            with VirtualLabCamera(lab, k) as cam:
+                views.append([cam.read().image for _ in range(4)])
+        return views
+
+    return _rig_lab(), _pickled_once_per_run(tmp_path_factory, worker_id, "rig-views.pickle", render)
+
+
+@pytest.fixture(scope="session")
+def lab_calibration(tmp_path_factory, worker_id, rig_views):
+    """The virtual lab calibrated from its rendered rig images (as the wizard does): fitted once per run (about
+    5 s), each worker reading the fit back."""
+
+    def calibrate():
+        from core.geometry.rig_calibration import calibrate_from_images
+
+        lab, views = rig_views
+        return calibrate_from_images(views, lab.rig)
+
+    return _rig_lab(), _pickled_once_per_run(tmp_path_factory, worker_id, "lab-calibration.pickle", calibrate)
 
 
 @pytest.fixture(scope="session")
