@@ -241,7 +241,9 @@ def test_process_camera_follows_the_lab_and_counts_what_a_slow_reader_loses():
         assert diffs[-1] < 6  # sensor noise and JPEG only
         lost_before = cam.frames_lost
         before = cam.read()
-        time.sleep(0.8)  # a reader stalled for 24 frame periods: the driver keeps only the newest 10
+        # a reader stalled for 45 frame periods: the driver keeps only the newest 10 (a renderer starved by a busy
+        # machine renders half of them or more: at 0.8 s, 7 were lost under 4 test workers)
+        time.sleep(1.5)
         after = cam.read()
         lost = cam.frames_lost - lost_before
         assert lost >= 8
