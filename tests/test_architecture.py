@@ -45,6 +45,17 @@ def test_an_analysis_or_a_report_does_not_import_scipy_signal_or_stats():
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
+def test_a_study_command_or_a_csv_report_loads_no_analysis():
+    """The study's store took the mass range from the analysis, and with it scipy.optimize and numba: 0.8 s of
+    `anklecam subject add` (1.1 s in all). A study's subjects, trials and CSV report need neither; the pooled
+    fit is imported when a fit is due."""
+    code = ("import sys, core.study.store, core.study.report, app.cli; "
+            "heavy = [m for m in ('scipy', 'numba', 'core.analysis.trial', 'core.analysis.pooled') "
+            "if m in sys.modules]; print(heavy); sys.exit(bool(heavy))")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_a_virtual_cameras_process_renders_without_scipy():
     """A virtual camera's process (two per app start) renders the subject, a trial its parent started and the
