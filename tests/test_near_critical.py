@@ -76,3 +76,19 @@ def test_a_release_detected_late_near_critical_damping_is_searched_for_back_to_w
     assert d["poorly_determined"] == ["damping b", "net stiffness k_s"]
     assert d["ambiguity"] and d["ambiguity"] in d["poorly_determined_advice"]
     assert "larger push" in d["poorly_determined_advice"]
+
+
+def test_a_push_read_as_a_kick_at_the_largest_torque_is_not_called_well_determined():
+    """Scene 159 of the independent generator (zeta 0.77; a push of 11 N m held 0.17 s, then a pull of 0.4 of it
+    for as long, then fading: a shape beyond both reaction families). The tied fade reads it as a kick at the
+    largest torque a standing subject can add (218 N m for about a frame) and a softer body: k_s 164 (141-189)
+    for a true 241, called well determined and missed by more than the interval's width. A reaction on its
+    bound is a reading the assumed limit sets: the trial says it is poorly determined, and why."""
+    scene = draw_scene(159)
+    assert scene.push == "biphasic" and 0.5 <= scene.zeta < 0.85
+    t, ankle, cog, mass, truth = angle_record(scene)
+    d = analyse_markers(t, ankle, cog, mass_kg=mass).as_dict()
+    covered = all(_inside(d, truth, name) for name in ("k", "k_s", "b"))
+    assert covered or d["poorly_determined"], (d["k_s_ci95"], d["b_ci95"], truth)
+    assert d["poorly_determined"] == ["damping b", "net stiffness k_s"]
+    assert "largest" in d["reaction_at_limit"] and d["reaction_at_limit"] in d["poorly_determined_advice"]

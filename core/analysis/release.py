@@ -827,6 +827,9 @@ class ReleaseEstimate:
     used: tuple = MODELS
     # why the trial is poorly determined when readings in different valleys explain it alike ('' when none do)
     ambiguity: str = ""
+    # why the trial is poorly determined when a used fit's reaction sits on its bound ('' when none does;
+    # reaction_at_limit)
+    reaction_at_limit: str = ""
     # under a slowly varying error: the white model's intervals {"b": (lo, hi), "k_s": ...}, which the reported
     # ones hold; None when the error is white
     white_error_ci95: dict | None = None
@@ -852,6 +855,7 @@ class ReleaseEstimate:
                 "theta_distortion": self.distortion.as_dict() if self.distortion is not None else None,
                 "poorly_determined": list(self.poorly_determined) or None,
                 "ambiguity": self.ambiguity or None,
+                "reaction_at_limit": self.reaction_at_limit or None,
                 "white_error_ci95": {q: list(v) for q, v in self.white_error_ci95.items()}
                 if self.white_error_ci95 is not None else None,
                 "slow_error_ci95": {q: list(v) for q, v in self.slow_error_ci95.items()}
@@ -1018,12 +1022,15 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
     theta_model = sum(w * fits[m].theta_model for m, w in used_weights.items())
     ambiguity = _ambiguity(t, th, inertia, [fits[m] for m in used] +
                            ([white_fits[m] for m in used] if error is not None else []))
+    # and a reaction on its bound is a reading the assumed limit sets (reaction_at_limit)
+    at_limit = reaction_at_limit([fits[m] for m in used] +
+                                 ([white_fits[m] for m in used] if error is not None else []))
     poorly = []
     for name, label in (("b", "damping b"), ("k_s", "net stiffness k_s")):
         lo, hi = ci[name]
         value = est[name]
         if not (np.isfinite(lo) and np.isfinite(hi)) or value <= 0 or \
-                (hi - lo) / 2 > POORLY_DETERMINED_HALF_WIDTH * abs(value) or ambiguity:
+                (hi - lo) / 2 > POORLY_DETERMINED_HALF_WIDTH * abs(value) or ambiguity or at_limit:
             poorly.append(label)
     full_theta = np.full(len(t_s), np.nan)
     full_theta[good] = theta_model
@@ -1031,7 +1038,38 @@ def fit_from_release(t_s, theta, inertia: float, *, t_release_s: float, max_reac
                            fits=fits, t_s=t_s, theta_model=full_theta, inertia_kgm2=float(inertia),
                            t_release_s=float(t_release_s + fits[preferred].params["t_release_s"]),
                            poorly_determined=tuple(poorly), used=used, ambiguity=ambiguity,
-                           white_error_ci95=white_ci, slow_error_ci95=slow_ci, distortion=distortion)
+                           white_error_ci95=white_ci, slow_error_ci95=slow_ci, distortion=distortion,
+                           reaction_at_limit=at_limit)
+
+
+# |a| within 1 % of the bound is on it: _bounded_lstsq puts an amplitude beyond the bound exactly there, and an
+# optimum pressed against it ends just inside (seed 159's tied fade: 217.47 N m of 217.52)
+AT_LIMIT_FRACTION = 0.99
+
+
+def reaction_at_limit(fits: list) -> str:
+    """'' unless a fit's reaction sits on its bound (the largest torque a standing subject can add,
+    max_reaction_nm); then that reading, as a reason. The bound is an assumption (REACTION_LEVER_M), not a
+    measurement: an optimum on it is on the edge of the parameter space, where the profile's chi-square(1)
+    calibration does not hold (the deviance of a value is taken against a constrained optimum) and the numbers
+    are the limit's as much as the record's. In the independent generator's scenes it is a push shape the model
+    has no term for (a push and a pull after it, a pulse) read as a kick at the largest torque, held for a frame
+    or two: seed 159 (zeta 0.77, biphasic) reads k_s 164 (141-189) for a true 241, and with other draws of the
+    same scene's marker noise every one of the 5 trials called well determined with the reaction on its bound
+    missed k_s."""
+    for fit in fits:
+        if not _has_reaction(fit.model) or not math.isfinite(fit.max_reaction_nm):
+            continue
+        p = fit.params
+        amplitudes = [p["reaction_nm"]] + ([p["reaction_fade_nm"]] if "reaction_fade_nm" in p else [])
+        worst = max(amplitudes, key=abs)
+        if abs(worst) >= AT_LIMIT_FRACTION * fit.max_reaction_nm:
+            return (f"the fit explains the start of the motion by a torque of the subject's own at the largest a "
+                    f"standing subject can add ({abs(worst):.0f} N m, held {1e3 * p['hold_s']:.0f} ms, then fading "
+                    f"over {1e3 * p['fade_s']:.0f} ms): a reading set by that assumed limit, not by the record, so "
+                    "b and k_s are not pinned down (the subject's push or pull after the release may have had a "
+                    "shape the model does not describe)")
+    return ""
 
 
 def _ambiguity(t, theta, inertia, fits: list) -> str:
