@@ -223,10 +223,13 @@ def poorly_determined_advice(release: ReleaseEstimate) -> str:
                   "little of it tells damping from stiffness")
     else:
         reason = "the motion after the release is small or short against the noise"
-    if release.ambiguity or release.reaction_at_limit:  # the readings, then what made the record say so little
+    if release.ambiguity:  # the readings the data allow, then what made the record say so little
         said = "; ".join(r for r in (release.ambiguity, release.reaction_at_limit) if r)
         return (f"poorly determined ({what}): {said}; {reason}. A larger push, the subject relaxed into "
                 "the hold and not pushing back after the release, and recording until the subject has settled help")
+    if release.reaction_at_limit:  # the subject's own torque, not the record's size, is what the fit could not read
+        return (f"poorly determined ({what}): {release.reaction_at_limit}. The subject relaxed into the hold and "
+                "neither pushing nor pulling after the release, and recording until the subject has settled help")
     return (f"poorly determined: the 95 % interval of {what} is wider than ±25 % of the value; {reason}. A "
             "larger push, a longer hold (the subject relaxed into it) and recording until the subject has settled "
             "help")
